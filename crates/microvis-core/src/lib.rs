@@ -1,0 +1,11 @@
+//! microvis-core: the pure-Rust core of microvis_rs (no Python in here).
+//!
+//! - [`linalg`]: pseudo-inverse, condition number, Jacobian estimation, homographies.
+//! - [`control`]: the incremental PI law and the fixed-rate loop clock.
+//! - [`features`]: sub-pixel edges, ellipses, lines, the 16-element feature vector.
+//! - [`render`]: exact pixel-area rendering of the simulated microscopes.
+
+pub mod error;
+pub mod image;
+
+pub use error::{CoreError, CoreResult};

@@ -1,0 +1,15 @@
+//! Python bindings of microvis-core: argument conversion, GIL release and error mapping only.
+//! Each concern registers its own functions and classes; no logic lives here.
+
+use pyo3::prelude::*;
+
+mod convert;
+mod errors;
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
+    errors::register(m)?;
+    Ok(())
+}

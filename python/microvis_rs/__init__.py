@@ -1,0 +1,20 @@
+"""microvis_rs: position a cylindrical micro-part with three microscopes and a PI hexapod.
+
+The numerics (sub-pixel features, pseudo-inverse and condition number, the PI control step,
+the loop clock, rendering) live in the Rust extension ``microvis_rs._native`` and are
+re-exported here; devices, simulation, servo schemes and experiments are Python subpackages.
+"""
+
+from ._native import (
+    BUILD_PROFILE,
+    FeatureNotFound,
+    __version__,
+)
+from .errors import SafetyError
+
+__all__ = [
+    "BUILD_PROFILE",
+    "FeatureNotFound",
+    "SafetyError",
+    "__version__",
+]

@@ -1,0 +1,29 @@
+"""The package imports, reports its build and exposes its command line."""
+
+import subprocess
+import sys
+
+import microvis_rs
+
+
+def test_version_and_profile_are_exposed():
+    assert microvis_rs.__version__ == "0.1.0"
+    assert microvis_rs.BUILD_PROFILE in {"release", "debug"}
+
+
+def test_exceptions_have_the_documented_bases():
+    assert issubclass(microvis_rs.FeatureNotFound, RuntimeError)
+    assert issubclass(microvis_rs.SafetyError, RuntimeError)
+
+
+def test_console_script_prints_the_version():
+    out = subprocess.run(
+        [sys.executable, "-m", "microvis_rs.cli", "info"], capture_output=True, text=True, check=True
+    )
+    assert "microvis_rs 0.1.0" in out.stdout
+
+
+def test_cli_without_a_command_prints_help_and_fails():
+    out = subprocess.run([sys.executable, "-m", "microvis_rs.cli"], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert "usage: microvis" in out.stdout
