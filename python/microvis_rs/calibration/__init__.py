@@ -1,0 +1,1 @@
+"""Calibration of the clear imaging planes and homographies (PBVC)."""

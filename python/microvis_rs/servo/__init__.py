@@ -1,0 +1,1 @@
+"""Visual servo schemes: IBVC and PBVC."""

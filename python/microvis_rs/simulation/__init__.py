@@ -1,0 +1,1 @@
+"""The simulated rig: rendered microscopes and a hexapod emulator speaking GCS."""
