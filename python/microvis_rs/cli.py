@@ -15,6 +15,12 @@ def _info(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _hexapod_sim(args: argparse.Namespace) -> int:
+    from .simulation.hexapod_emulator import serve_forever
+
+    return serve_forever(args.host, args.port, args.config)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microvis",
@@ -24,6 +30,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     info = sub.add_parser("info", help="print the version and the native build profile")
     info.set_defaults(func=_info)
+    sim = sub.add_parser("hexapod-sim", help="emulate a PI C-887 hexapod controller (GCS 2.0 over TCP)")
+    sim.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    sim.add_argument("--port", type=int, default=50000, help="TCP port; 0 picks a free one (default: 50000)")
+    sim.add_argument(
+        "--config", metavar="FILE", help="TOML file: travel, velocity, noise, pivot, seed, faults"
+    )
+    sim.set_defaults(func=_hexapod_sim)
     return parser
 
 
