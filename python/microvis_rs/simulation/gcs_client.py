@@ -20,7 +20,7 @@ class ReclosablePISocket(PISocket):  # type: ignore[misc]
             try:
                 super().close()
             except OSError:
-                pass  # the peer dropped the link first: the socket is gone either way
+                self._socket.close()  # shutdown fails once the peer dropped the link: still free the fd
 
 
 @contextmanager

@@ -1,0 +1,226 @@
+"""GCS 2.0 framing, byte for byte: the request parser alone, then raw sockets against the emulator."""
+
+from __future__ import annotations
+
+import random
+import socket
+import time
+
+import pytest
+from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
+from microvis_rs.simulation.hexapod_emulator import HexapodEmulator
+
+FAST = {
+    "controller": {"reference_time_s": 0.0},
+    "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},
+}
+
+
+# --- the parser and the reply framing, no network ---
+
+
+def test_control_bytes_are_commands_even_inside_one_segment() -> None:
+    parser = RequestParser()
+    assert parser.feed(b"\x05POS? X\n\x18ERR?\n") == ["#5", "POS? X", "#24", "ERR?"]
+
+
+def test_partial_lines_wait_for_their_line_feed() -> None:
+    parser = RequestParser()
+    assert parser.feed(b"MOV X") == []
+    assert parser.feed(b" 1.5\nPO") == ["MOV X 1.5"]
+    assert parser.feed(b"S?\n") == ["POS?"]
+
+
+def test_a_control_byte_inside_a_line_does_not_break_the_line() -> None:
+    parser = RequestParser()
+    assert parser.feed(b"PO\x07S?\n") == ["#7", "POS?"]
+
+
+def test_trailing_cr_is_dropped_and_cp1252_is_decoded() -> None:
+    assert RequestParser().feed(b"*IDN?\r\n\xb1\n") == ["*IDN?", "\u00b1"]
+
+
+def test_an_overlong_line_is_reported_once_and_the_stream_resynchronises() -> None:
+    parser = RequestParser(max_line=8)
+    assert parser.feed(b"A" * 5) == []
+    assert parser.feed(b"A" * 5) == [None]
+    assert parser.feed(b"A" * 50 + b"\nERR?\n") == ["ERR?"]
+
+
+def test_parser_rejects_a_bad_limit() -> None:
+    with pytest.raises(ValueError, match="max_line"):
+        RequestParser(max_line=0)
+
+
+def test_multi_line_replies_end_all_but_the_last_line_with_space_lf() -> None:
+    assert format_reply(["X=1", "Y=2", "Z=3"]) == b"X=1 \nY=2 \nZ=3\n"
+    assert format_reply(["0"]) == b"0\n"
+    with pytest.raises(ValueError, match="at least one line"):
+        format_reply([])
+
+
+# --- raw sockets against the emulator ---
+
+
+def read_reply(sock: socket.socket, timeout: float = 2.0) -> bytes:
+    """One reply by pipython's completeness rule: ends in LF not preceded by a space."""
+    sock.settimeout(timeout)
+    buffer = b""
+    while not (len(buffer) >= 2 and buffer.endswith(b"\n") and buffer[-2:-1] != b" "):
+        chunk = sock.recv(4096)
+        if not chunk:
+            raise ConnectionError(f"closed after {buffer!r}")
+        buffer += chunk
+    return buffer
+
+
+def read_bytes(sock: socket.socket, count: int, timeout: float = 2.0) -> bytes:
+    sock.settimeout(timeout)
+    buffer = b""
+    while len(buffer) < count:
+        chunk = sock.recv(count - len(buffer))
+        if not chunk:
+            raise ConnectionError(f"closed after {buffer!r}")
+        buffer += chunk
+    return buffer
+
+
+def assert_silent(sock: socket.socket, seconds: float = 0.15) -> None:
+    sock.settimeout(seconds)
+    with pytest.raises(TimeoutError):
+        data = sock.recv(4096)
+        pytest.fail(f"expected no reply, got {data!r}")
+
+
+@pytest.fixture
+def emulator():
+    with HexapodEmulator(FAST) as emu:
+        yield emu
+
+
+@pytest.fixture
+def raw(emulator):
+    with socket.create_connection(emulator.address) as sock:
+        yield sock
+
+
+def query(sock: socket.socket, text: bytes) -> bytes:
+    sock.sendall(text)
+    return read_reply(sock)
+
+
+def reference(sock: socket.socket) -> None:
+    sock.sendall(b"FRF\nSVO X 1\n")
+    assert query(sock, b"ERR?\n") == b"0\n"
+
+
+def test_multi_line_answer_for_all_axes(raw) -> None:
+    reply = query(raw, b"POS?\n")
+    lines = reply.split(b"\n")[:-1]
+    assert [line[:2] for line in lines] == [b"X=", b"Y=", b"Z=", b"U=", b"V=", b"W="]
+    assert all(line.endswith(b" ") for line in lines[:-1]) and not lines[-1].endswith(b" ")
+
+
+def test_answers_follow_the_requested_axis_order(raw) -> None:
+    assert query(raw, b"TMX? W X\n") == b"W=30.000000 \nX=20.000000\n"
+
+
+def test_single_byte_command_sharing_a_packet_with_the_next_command(raw) -> None:
+    expected = b"0\nX=0.000000\n"
+    raw.sendall(b"\x05POS? X\n")
+    assert read_bytes(raw, len(expected)) == expected
+
+
+def test_ready_byte_and_motion_mask_during_a_move(raw) -> None:
+    reference(raw)
+    assert query(raw, b"\x07") == b"\xb1\n"
+    raw.sendall(b"VLS 1\nMOV X 1 U 0.5\n")
+    assert query(raw, b"\x05") == b"9\n"  # bits 0 (X) and 3 (U)
+    assert query(raw, b"ONT? X Y U\n") == b"X=0 \nY=1 \nU=0\n"
+
+
+def test_idn_and_syntax_version(raw) -> None:
+    assert query(raw, b"CSV?\n") == b"2.0\n"
+    idn = query(raw, b"*IDN?\n").decode()
+    assert idn.split(",")[1].strip() == "C-887.52" and idn.count("\n") == 1
+
+
+def test_help_has_header_footer_and_one_command_per_line(raw) -> None:
+    lines = query(raw, b"HLP?\n").decode().split(" \n")
+    assert lines[0] == "The following commands are valid:" and lines[-1] == "end of help\n"
+    commands = {line.split()[0] for line in lines[1:-1]}
+    assert {"#5", "#7", "#24", "MOV", "MVR", "POS?", "ERR?", "SPI", "VMO?"} <= commands
+
+
+def test_error_register_latches_the_first_error_until_read(raw) -> None:
+    raw.sendall(b"MOV X 1\nFOO 3\nMOV X\n")  # not referenced (5), unknown (2), syntax (1)
+    assert query(raw, b"ERR?\n") == b"5\n"
+    assert query(raw, b"ERR?\n") == b"0\n"
+
+
+def test_unknown_query_gets_no_reply_and_sets_error_2(raw) -> None:
+    raw.sendall(b"QQQ?\n")
+    assert_silent(raw)
+    assert query(raw, b"ERR?\n") == b"2\n"
+
+
+def test_bad_syntax_is_error_1_and_an_unknown_axis_error_15(raw) -> None:
+    reference(raw)
+    for command, code in ((b"MOV X one\n", b"1\n"), (b"MOV X 1 Y\n", b"1\n"), (b"MOV Q 1\n", b"15\n")):
+        raw.sendall(command)
+        assert query(raw, b"ERR?\n") == code, command
+    raw.sendall(b"POS? Q\n")
+    assert_silent(raw)  # a failing query does not answer either
+    assert query(raw, b"ERR?\n") == b"15\n"
+    assert query(raw, b"MOV? X\n") == b"X=0.000000\n"  # nothing moved
+
+
+def test_an_overlong_line_is_error_3_and_the_next_command_works(raw) -> None:
+    raw.sendall(b"MOV X " + b"1" * 5000 + b"\n")
+    assert query(raw, b"ERR?\n") == b"3\n"
+    assert query(raw, b"CSV?\n") == b"2.0\n"
+
+
+def test_garbage_bytes_leave_the_emulator_consistent(emulator, raw) -> None:
+    rng = random.Random(7)
+    garbage = bytes(rng.randrange(256) for _ in range(4000))
+    raw.sendall(garbage.replace(b"\x18", b"") + b"\n")  # keep the stop byte out: it is a valid command
+    raw.sendall(b"ERR?\n")
+    time.sleep(0.2)
+    raw.settimeout(1.0)
+    raw.recv(65536)  # whatever the garbage's queries answered, and the error code
+    assert query(raw, b"ERR?\n") == b"0\n"
+    assert (
+        query(raw, b"MOV?\n")
+        == b"X=0.000000 \nY=0.000000 \nZ=0.000000 \nU=0.000000 \nV=0.000000 \nW=0.000000\n"
+    )
+    assert emulator.client_count == 1
+    with socket.create_connection(emulator.address) as other:
+        raw.close()
+        assert query(other, b"CSV?\n") == b"2.0\n"
+
+
+def test_a_second_client_waits_until_the_first_leaves(emulator) -> None:
+    first = socket.create_connection(emulator.address)
+    with socket.create_connection(emulator.address) as second:
+        second.sendall(b"CSV?\n")
+        assert_silent(second, 0.2)
+        assert query(first, b"CSV?\n") == b"2.0\n"
+        first.close()
+        assert read_reply(second) == b"2.0\n"
+
+
+def test_concurrent_clients_share_one_error_register_when_allowed() -> None:
+    with HexapodEmulator({**FAST, "controller": {"reference_time_s": 0.0, "max_clients": 2}}) as emu:
+        with socket.create_connection(emu.address) as one, socket.create_connection(emu.address) as two:
+            one.sendall(b"FOO\n")
+            assert query(one, b"CSV?\n") == b"2.0\n"
+            assert query(two, b"ERR?\n") == b"2\n"
+            assert query(one, b"ERR?\n") == b"0\n"
+
+
+def test_log_records_commands_and_replies(emulator, raw) -> None:
+    raw.sendall(b"\x07ERR?\n")
+    assert read_bytes(raw, 4) == b"\xb1\n0\n"
+    entries = [(entry.command, entry.reply) for entry in emulator.log]
+    assert entries == [("#7", "\u00b1\n"), ("ERR?", "0\n")]

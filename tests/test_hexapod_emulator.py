@@ -1,0 +1,374 @@
+"""The hexapod emulator driven by PI's own pipython over loopback, plus its motion model and CLI."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from microvis_rs.simulation.gcs_client import connect
+from microvis_rs.simulation.hexapod_emulator import (
+    AXES,
+    HexapodConfig,
+    HexapodController,
+    HexapodEmulator,
+)
+from pipython import GCSError, gcserror, pitools
+
+FAST = {
+    "controller": {"reference_time_s": 0.0},
+    "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},
+}
+POLL = {"polldelay": 0.005}
+REPEATABILITY = HexapodConfig().repeatability
+
+
+@pytest.fixture
+def emulator():
+    with HexapodEmulator(FAST, seed=3) as emu:
+        yield emu
+
+
+@pytest.fixture
+def device(emulator):
+    with connect(*emulator.address) as dev:
+        pitools.startup(dev, servostates=True, refmodes="FRF", **POLL)
+        yield dev
+
+
+def gcs_code(excinfo: pytest.ExceptionInfo[GCSError]) -> int:
+    return int(excinfo.value.val)
+
+
+# --- pipython end to end ---
+
+
+def test_pipython_identifies_a_c887_with_six_axes(emulator) -> None:
+    with connect(*emulator.address) as dev:
+        assert dev.devname == "C-887.52"
+        assert dev.axes == list(AXES) and dev.allaxes == list(AXES)
+        assert dev.qCSV() == 2.0
+        assert dev.HasIsMoving() and dev.HasIsControllerReady() and dev.HasStopAll() and dev.HasqVMO()
+        assert not dev.HasINI() and not dev.HasRON()
+
+
+def test_startup_references_and_switches_the_servo_on(emulator) -> None:
+    with connect(*emulator.address) as dev:
+        assert not any(dev.qFRF().values())
+        pitools.startup(dev, servostates=True, refmodes="FRF", **POLL)
+        assert all(dev.qFRF().values()) and all(dev.qSVO().values())
+        assert dev.qERR() == 0
+    sent = [entry.command for entry in emulator.log]
+    assert sent[:2] == ["CSV?", "ERR?"]  # pipython's handshake; it asks the rest when first needed
+    assert {"*IDN?", "SAI?", "SAI? ALL", "HLP?"} <= set(sent)
+    assert "#24" in sent and "FRF X" in sent and "SVO W 1" in sent
+
+
+def test_referencing_takes_time_and_reports_busy() -> None:
+    with HexapodEmulator({"controller": {"reference_time_s": 0.3}}) as emu, connect(*emu.address) as dev:
+        dev.FRF()
+        assert not dev.IsControllerReady() and not any(dev.qFRF().values())
+        pitools.waitonreferencing(dev, **POLL)
+        assert dev.IsControllerReady() and all(dev.qFRF().values())
+
+
+def test_absolute_and_relative_moves_reach_their_targets(emulator, device) -> None:
+    device.MOV({"X": 1.25, "Y": -0.5, "W": 0.75})
+    pitools.waitontarget(device, **POLL)
+    device.MVR({"X": 0.25, "U": -0.1})
+    assert device.qMOV(["X", "U"]) == {"X": 1.5, "U": -0.1}
+    pitools.waitontarget(device, **POLL)
+    expected = [1.5, -0.5, 0.0, -0.1, 0.0, 0.75]
+    assert list(device.qPOS().values()) == pytest.approx(expected, abs=1e-9)
+    assert all(device.qONT().values()) and not any(device.IsMoving().values())
+    true = emulator.true_pose()
+    for axis, (value, target, bound) in enumerate(zip(true, expected, REPEATABILITY, strict=True)):
+        assert abs(value - target) <= bound, AXES[axis]
+    assert emulator.commanded_pose() == pytest.approx(expected)
+
+
+def test_move_outside_the_travel_is_refused_whole_with_error_7(device) -> None:
+    device.MOV({"X": 1.0})
+    pitools.waitontarget(device, **POLL)
+    for targets in ({"X": 2.0, "Y": 25.0}, {"U": 8.0, "V": 8.0}):  # Y beyond TMX; U, V jointly too far
+        with pytest.raises(GCSError) as excinfo:
+            device.MOV(targets)
+        assert excinfo.value == gcserror.E7_PI_CNTR_POS_OUT_OF_LIMITS
+        assert not device.qVMO(targets)
+        assert device.qMOV()["X"] == 1.0 and device.qPOS()["X"] == 1.0 and not any(device.IsMoving().values())
+    with pytest.raises(GCSError) as excinfo:
+        device.MVR({"Z": 7.0})
+    assert gcs_code(excinfo) == 7
+    assert device.qVMO({"U": 8.0}) and device.qTMX("Z") == {"Z": 6.5} and device.qTMN("W") == {"W": -30.0}
+
+
+def test_moves_need_referencing_and_servo_error_5(emulator) -> None:
+    with connect(*emulator.address) as dev:
+        dev.SVO("X", True)
+        with pytest.raises(GCSError) as excinfo:
+            dev.MOV("X", 1.0)
+        assert gcs_code(excinfo) == gcserror.E5_PI_CNTR_MOVE_WITHOUT_REF_OR_NO_SERVO
+        dev.FRF()
+        dev.SVO("X", False)
+        with pytest.raises(GCSError) as excinfo:
+            dev.MVR("Y", 1.0)
+        assert gcs_code(excinfo) == 5
+        assert dev.qPOS() == dict.fromkeys(AXES, 0.0)
+
+
+def test_unknown_command_is_error_2_and_an_unknown_query_times_out(emulator, device) -> None:
+    with pytest.raises(GCSError) as excinfo:
+        device.send("XYZ 1")
+    assert gcs_code(excinfo) == gcserror.E2_PI_CNTR_UNKNOWN_COMMAND
+    device.timeout = 200
+    with pytest.raises(GCSError) as excinfo:
+        device.read("XYZ?")  # no answer at all: pipython waits for its timeout
+    assert gcs_code(excinfo) == gcserror.E_7_COM_TIMEOUT
+    assert device.qERR() == 2
+
+
+def test_halt_stops_where_the_platform_is_with_error_10(emulator, device) -> None:
+    device.VLS(2.0)
+    device.MOV("X", 2.0)  # one second of travel
+    time.sleep(0.1)
+    with pytest.raises(GCSError) as excinfo:
+        device.HLT()
+    assert gcs_code(excinfo) == gcserror.E10_PI_CNTR_STOP
+    stopped = device.qPOS("X")["X"]
+    assert 0.0 < stopped < 2.0
+    assert device.qMOV("X")["X"] == stopped and device.qONT("X")["X"]
+    time.sleep(0.05)
+    assert device.qPOS("X")["X"] == stopped
+    device.MOV("X", 1.0)
+    device.StopAll(noraise=True)
+    with pytest.raises(GCSError) as excinfo:
+        device.STP()
+    assert gcs_code(excinfo) == 10
+    assert not any(device.IsMoving().values())
+
+
+def test_velocity_is_settable_only_within_range_and_at_rest(device) -> None:
+    device.VLS(10.0)
+    assert device.qVLS() == 10.0
+    with pytest.raises(GCSError) as excinfo:
+        device.VLS(1000.0)
+    assert excinfo.value == gcserror.E8_PI_CNTR_VEL_OUT_OF_LIMITS
+    device.VLS(1.0)
+    device.MOV("X", 1.0)
+    with pytest.raises(GCSError) as excinfo:
+        device.VLS(2.0)
+    assert gcs_code(excinfo) == 53
+    assert device.qVLS() == 1.0
+
+
+def test_pivot_is_settable_only_at_zero_rotation(emulator, device) -> None:
+    device.SPI({"R": 1.0, "S": -2.0, "T": 30.0})
+    assert device.qSPI() == {"R": 1.0, "S": -2.0, "T": 30.0}
+    assert device.qSPI("T") == {"T": 30.0}
+    assert emulator.pivot() == [1.0, -2.0, 30.0]
+    device.MOV({"X": 1.0, "V": 0.5})
+    pitools.waitontarget(device, **POLL)
+    with pytest.raises(GCSError) as excinfo:
+        device.SPI("T", 0.0)
+    assert excinfo.value == gcserror.E9_PI_CNTR_SET_PIVOT_NOT_POSSIBLE
+    assert emulator.pivot() == [1.0, -2.0, 30.0]
+
+
+def test_moves_smaller_than_the_minimum_increment_are_quantised(emulator, device) -> None:
+    device.MVR("X", 0.00004)
+    assert device.qMOV("X")["X"] == pytest.approx(0.00004)
+    assert device.qPOS("X")["X"] == 0.0 and device.qONT("X")["X"]
+    device.MVR("X", 0.00004)  # the accumulated target now rounds to one increment
+    pitools.waitontarget(device, **POLL)
+    assert device.qPOS("X")["X"] == pytest.approx(0.0001, abs=1e-12)
+
+
+def test_true_pose_is_readable_from_another_thread_during_motion(emulator, device) -> None:
+    device.VLS(5.0)
+    device.MOV("Y", 1.0)  # 0.2 s
+    samples: list[float] = []
+
+    def sample() -> None:
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
+            samples.append(emulator.true_pose()[1])
+            time.sleep(0.002)
+
+    reader = threading.Thread(target=sample)
+    reader.start()
+    pitools.waitontarget(device, **POLL)
+    reader.join()
+    assert len(samples) > 20
+    assert any(0.1 < y < 0.9 for y in samples)  # seen in motion
+    assert all(b >= a - 2 * REPEATABILITY[1] for a, b in itertools.pairwise(samples))
+    assert abs(samples[-1] - 1.0) <= REPEATABILITY[1]
+
+
+def test_reconnect_and_clients_in_sequence_keep_the_state(emulator) -> None:
+    with connect(*emulator.address) as dev:
+        pitools.startup(dev, servostates=True, refmodes="FRF", **POLL)
+        dev.MOV("Z", 0.5)
+        pitools.waitontarget(dev, **POLL)
+        emulator.inject_disconnect()
+        # leave the block before reconnecting: pipython calls every live GCSDevice back on any
+        # new connection (class-level callback list), and this one's socket is dead
+    for visit in range(2):
+        with connect(*emulator.address) as again:
+            assert again.qPOS("Z") == {"Z": 0.5 + 0.25 * visit} and all(again.qFRF().values())
+            again.MVR("Z", 0.25)
+            pitools.waitontarget(again, **POLL)
+    with connect(*emulator.address) as last:
+        assert last.qPOS("Z") == {"Z": 1.0}
+        assert emulator.client_count == 1
+
+
+def test_a_move_continues_when_its_client_disconnects(emulator) -> None:
+    with connect(*emulator.address) as dev:
+        pitools.startup(dev, servostates=True, refmodes="FRF", **POLL)
+        dev.VLS(5.0)
+        dev.MOV("X", 1.0)  # 0.2 s
+    with connect(*emulator.address) as dev:
+        assert dev.qMOV("X") == {"X": 1.0}
+        pitools.waitontarget(dev, **POLL)
+        assert dev.qPOS("X") == {"X": 1.0}
+
+
+# --- the motion model with a hand-driven clock ---
+
+
+class ManualClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def referenced_controller(**motion: float) -> tuple[HexapodController, ManualClock]:
+    clock = ManualClock()
+    config = HexapodConfig.from_mapping({"controller": {"reference_time_s": 0.5}, "motion": motion})
+    controller = HexapodController(config, seed=1, clock=clock)
+    controller.execute("FRF")
+    clock.now += 0.5
+    assert controller.execute("FRF? X") == ["X=1"]
+    return controller, clock
+
+
+def test_all_axes_arrive_together_at_the_set_velocity() -> None:
+    controller, clock = referenced_controller(velocity_mm_s=2.0, rotation_deg_per_mm=0.5)
+    controller.execute("MOV X 1 Y 0.5 W 2")  # W needs 2 deg / (2 * 0.5 deg/s) = 2 s, X 0.5 s
+    clock.now += 1.0
+    assert controller.encoder_pose() == pytest.approx([0.5, 0.25, 0, 0, 0, 1.0])
+    assert controller.execute("ONT?") == ["X=0", "Y=0", "Z=1", "U=1", "V=1", "W=0"]
+    assert controller.execute("#5") == ["23"]
+    clock.now += 1.0
+    assert controller.encoder_pose() == pytest.approx([1.0, 0.5, 0, 0, 0, 2.0])
+    assert controller.execute("#5") == ["0"]
+
+
+def test_repeatability_error_is_bounded_seeded_and_varies_per_move() -> None:
+    def arrivals(seed: int) -> list[list[float]]:
+        clock = ManualClock()
+        controller = HexapodController(HexapodConfig(reference_time_s=0.0), seed=seed, clock=clock)
+        controller.execute("FRF")
+        out = []
+        for step in range(40):
+            controller.execute(f"MOV X {0.01 * (step % 2)}")
+            clock.now += 1.0
+            out.append(
+                [t - e for t, e in zip(controller.true_pose(), controller.encoder_pose(), strict=True)]
+            )
+        return out
+
+    first, again, other = arrivals(5), arrivals(5), arrivals(6)
+    assert first == again and first != other
+    for axis, bound in enumerate(REPEATABILITY):
+        errors = [pose[axis] for pose in first]
+        assert max(abs(e) for e in errors) <= bound
+        spread = math.sqrt(sum(e * e for e in errors) / len(errors))
+        assert 0.25 * bound < spread < 0.75 * bound  # sigma = bound / 2
+
+
+# --- configuration and command line ---
+
+
+def test_config_from_toml(tmp_path) -> None:
+    path = tmp_path / "rig.toml"
+    path.write_text(
+        "seed = 9\n[travel]\nmin = [-5, -5, -2, -1, -1, -3]\nmax = [5, 5, 2, 1, 1, 3]\n"
+        "coupled_rotation = false\n"
+        "[motion]\nvelocity_mm_s = 0.5\nrepeatability_mm = [0.001, 0.001, 0.001]\n"
+        "min_increment_deg = [0.001, 0.001, 0.001]\npivot = [0, 0, 12.5]\n[faults]\nreply_delay_ms = 5\n"
+    )
+    config = HexapodConfig.from_toml(path)
+    assert config.seed == 9 and config.travel_max == (5, 5, 2, 1, 1, 3) and not config.coupled_rotation_limit
+    assert config.repeatability[:3] == (0.001,) * 3 and config.repeatability[3:] == REPEATABILITY[3:]
+    assert config.min_increment == (1e-4, 1e-4, 1e-4, 0.001, 0.001, 0.001)
+    assert config.pivot == (0.0, 0.0, 12.5) and config.faults.reply_delay_ms == 5
+    with HexapodEmulator(path) as emu:
+        assert emu.seed == 9 and emu.pivot() == [0.0, 0.0, 12.5]
+
+
+@pytest.mark.parametrize(
+    ("data", "error", "match"),
+    [
+        ({"motion": {"speed": 1}}, ValueError, "unknown key 'speed'"),
+        ({"axes": {}}, ValueError, r"unknown config section \[axes\]"),
+        ({"travel": {"min": [0, 0, 0]}}, ValueError, "travel_min must have 6 entries"),
+        ({"travel": {"max": [1, 1, 1, 1, 1, "a"]}}, TypeError, "travel_max entries must be numbers"),
+        ({"travel": {"min": [1, 0, 0, 0, 0, 0]}}, ValueError, "travel range of X"),
+        ({"motion": {"velocity_mm_s": 5.0}}, ValueError, r"velocity_mm_s must be in \(0.0, 2.5\]"),
+        ({"motion": {"repeatability_deg": [0, 0, float("nan")]}}, ValueError, "must be finite"),
+        ({"faults": {"drop_probability": 2}}, ValueError, "drop_probability"),
+        ({"controller": {"model": "C,887"}}, ValueError, "model"),
+        ({"seed": -1}, ValueError, "seed must be >= 0"),
+    ],
+)
+def test_bad_config_names_the_key(data, error, match) -> None:
+    with pytest.raises(error, match=match):
+        HexapodConfig.from_mapping(data)
+
+
+def test_bad_start_arguments() -> None:
+    emu = HexapodEmulator()
+    with pytest.raises(ValueError, match="port"):
+        emu.start(port=70000)
+    with pytest.raises(TypeError, match="host"):
+        emu.start(host=1)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="config"):
+        HexapodEmulator(3)  # type: ignore[arg-type]
+
+
+def run_cli(*args: str) -> subprocess.Popen[str]:
+    command = [sys.executable, "-m", "microvis_rs.cli", "hexapod-sim", *args]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_cli_serves_on_a_free_port_until_sigterm() -> None:
+    process = run_cli("--port", "0")
+    try:
+        assert process.stdout is not None
+        line = process.stdout.readline()
+        host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
+        assert host == "127.0.0.1"
+        with socket.create_connection((host, int(port)), timeout=2.0) as sock:
+            sock.sendall(b"CSV?\n")
+            assert sock.recv(64) == b"2.0\n"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=5) == 0
+    finally:
+        process.kill()
+        process.communicate()
+
+
+def test_cli_reports_a_port_in_use(emulator) -> None:
+    process = run_cli("--port", str(emulator.address[1]))
+    _out, err = process.communicate(timeout=10)
+    assert process.returncode == 1
+    assert f"port {emulator.address[1]} on 127.0.0.1 is already in use" in err
