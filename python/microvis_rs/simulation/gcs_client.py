@@ -10,7 +10,7 @@ from pipython import GCSDevice
 from pipython.pidevice.interfaces.pisocket import PISocket
 
 
-class ReclosablePISocket(PISocket):  # type: ignore[misc]
+class ReclosablePISocket(PISocket):
     """``PISocket`` whose ``close()`` may run twice: ``GCSDevice`` closes its gateway in
     ``__exit__`` and again in ``__del__``, and a second ``PISocket.close()`` raises EBADF
     (PIPython issue #8, still in 2.11)."""

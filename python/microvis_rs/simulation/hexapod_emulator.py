@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from .. import __version__
 from .gcs_protocol import (
     CODEPAGE,
     GcsCommandError,
@@ -463,8 +464,6 @@ class HexapodController:
         return ["The following commands are valid:", *(f"{cmd} {text}" for cmd, text in _HELP), "end of help"]
 
     def _version_lines(self) -> list[str]:
-        from .. import __version__
-
         return [f"FW_ARM: V{self.config.firmware}", f"HW: {self.config.model}", f"microvis_rs: {__version__}"]
 
     # --- queries ---
@@ -519,9 +518,11 @@ class HexapodController:
         if not _within_travel(self.config, target):
             raise GcsCommandError(GcsErrorCode.POS_OUT_OF_LIMITS)
         pose = self._segment.sample(now)[0]
+        # steps of the minimum increment from where the platform rests or is heading, so that
+        # small moves accumulate in the target until they add up to one increment
         end = [
-            p + round((t - p) / inc) * inc
-            for p, t, inc in zip(pose, target, self.config.min_increment, strict=True)
+            base + round((t - base) / inc) * inc
+            for base, t, inc in zip(self._segment.end, target, self.config.min_increment, strict=True)
         ]
         self._target = target
         rotation_speed = self._velocity * self.config.rotation_deg_per_mm
@@ -759,7 +760,8 @@ class HexapodEmulator:
         return self.controller.commanded_pose()
 
     def pivot(self) -> list[float]:
-        """The pivot point [R, S, T] in mm (what ``SPI?`` reports)."""
+        """The pivot point [R, S, T] in mm (what ``SPI?`` reports), fixed to the platform: it
+        moves with the platform's translations and the rotations U, V, W turn about it."""
         return self.controller.pivot()
 
     @property
