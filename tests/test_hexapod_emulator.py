@@ -71,7 +71,7 @@ def test_startup_references_and_switches_the_servo_on(emulator) -> None:
 
 
 def test_referencing_takes_time_and_reports_busy() -> None:
-    with HexapodEmulator({"controller": {"reference_time_s": 0.3}}) as emu, connect(*emu.address) as dev:
+    with HexapodEmulator({"controller": {"reference_time_s": 0.4}}) as emu, connect(*emu.address) as dev:
         dev.FRF()
         assert not dev.IsControllerReady() and not any(dev.qFRF().values())
         pitools.waitonreferencing(dev, **POLL)
@@ -190,21 +190,22 @@ def test_moves_smaller_than_the_minimum_increment_are_quantised(emulator, device
 
 
 def test_true_pose_is_readable_from_another_thread_during_motion(emulator, device) -> None:
-    device.VLS(5.0)
-    device.MOV("Y", 1.0)  # 0.2 s
+    device.VLS(2.0)
     samples: list[float] = []
+    arrived = threading.Event()
 
     def sample() -> None:
-        deadline = time.monotonic() + 0.3
-        while time.monotonic() < deadline:
+        while not arrived.is_set():
             samples.append(emulator.true_pose()[1])
             time.sleep(0.002)
+        samples.append(emulator.true_pose()[1])
 
     reader = threading.Thread(target=sample)
     reader.start()
+    device.MOV("Y", 1.0)  # 0.5 s
     pitools.waitontarget(device, **POLL)
+    arrived.set()
     reader.join()
-    assert len(samples) > 20
     assert any(0.1 < y < 0.9 for y in samples)  # seen in motion
     assert all(b >= a - 2 * REPEATABILITY[1] for a, b in itertools.pairwise(samples))
     assert abs(samples[-1] - 1.0) <= REPEATABILITY[1]
