@@ -122,7 +122,36 @@ class FaultSettings:
 
 @dataclass(frozen=True)
 class HexapodConfig:
-    """Everything that makes one emulated rig. Units: mm, deg, s. Defaults: the paper's M-810."""
+    """Everything that makes one emulated rig. Units: mm, deg, s. Defaults: the paper's M-810
+    (repeatability from paper.toml; travel and velocity are placeholders, see TMN?/TMX?).
+
+    The TOML layout (every key optional)::
+
+        seed = 0
+        [controller]
+        model = "C-887.52"        # the second field of *IDN?
+        max_clients = 1           # simultaneous TCP connections; later ones wait
+        reference_time_s = 1.0    # duration of FRF
+        [travel]
+        min = [-20, -20, -6.5, -10, -10, -30]   # TMN? for X Y Z (mm) U V W (deg)
+        max = [20, 20, 6.5, 10, 10, 30]         # TMX?
+        coupled_rotation = true   # also limit (U/Umax)^2 + (V/Vmax)^2 + (W/Wmax)^2 <= 1
+        [motion]
+        velocity_mm_s = 1.0       # VLS at power-up
+        max_velocity_mm_s = 2.5
+        rotation_deg_per_mm = 1.0 # rotation speed = VLS * this
+        repeatability_mm = [0.002, 0.002, 0.0005]
+        repeatability_deg = [0.000172, 0.000172, 0.000859]
+        min_increment_mm = [0.0001, 0.0001, 0.0001]
+        min_increment_deg = [0.0001, 0.0001, 0.0001]
+        initial_pose = [0, 0, 0, 0, 0, 0]
+        pivot = [0, 0, 0]         # SPI R S T at power-up, mm
+        [faults]
+        reply_delay_ms = 0
+        drop_probability = 0.0
+        drop_next = 0
+        disconnect_after_commands = 0
+    """
 
     travel_min: tuple[float, ...] = (-20.0, -20.0, -6.5, -10.0, -10.0, -30.0)
     travel_max: tuple[float, ...] = (20.0, 20.0, 6.5, 10.0, 10.0, 30.0)
