@@ -67,6 +67,7 @@ from .gcs_protocol import (
 AXES = ("X", "Y", "Z", "U", "V", "W")
 PIVOT_COORDINATES = ("R", "S", "T")
 LOG_LENGTH = 2000
+_OUTGOING_LIMIT = 1 << 20  # bytes of unsent replies per connection
 _ANGLE_TOLERANCE_DEG = 1e-9
 
 _HELP = (
@@ -693,7 +694,7 @@ class _Connection:
     parser: RequestParser
     outgoing: bytearray = field(default_factory=bytearray)
     delayed: deque[tuple[float, bytes]] = field(default_factory=deque)
-    writing: bool = False
+    events: int = selectors.EVENT_READ
 
 
 class HexapodEmulator:
@@ -723,6 +724,7 @@ class HexapodEmulator:
         self._disconnect_requested = False
         self._connections: list[_Connection] = []
         self._next_number = 1
+        self._command_count = 0
         self.address: tuple[str, int] | None = None
 
     # --- lifecycle ---
@@ -801,7 +803,13 @@ class HexapodEmulator:
 
     @property
     def client_count(self) -> int:
+        """Connections being served now."""
         return len(self._connections)
+
+    @property
+    def command_count(self) -> int:
+        """Commands received since start-up (the log keeps only the last ``LOG_LENGTH``)."""
+        return self._command_count
 
     def inject_disconnect(self) -> None:
         """Drop every client connection now (the controller state is kept)."""
@@ -897,6 +905,7 @@ class HexapodEmulator:
             return
         for command in connection.parser.feed(data):
             reply = self.controller.execute(command)
+            self._command_count += 1
             reply_text = None if reply is None else format_reply(reply).decode(CODEPAGE)
             with self._log_lock:
                 self._log.append(LogEntry(time.monotonic(), connection.number, command, reply_text))
@@ -938,10 +947,13 @@ class HexapodEmulator:
             self._close(selector, connection)
             return
         del connection.outgoing[:sent]
-        writing = bool(connection.outgoing)
-        if writing != connection.writing:
-            connection.writing = writing
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if writing else 0)
+        # a client that does not read its replies is not read either, as a controller whose
+        # output buffer is full stops taking commands
+        events = selectors.EVENT_READ if len(connection.outgoing) < _OUTGOING_LIMIT else 0
+        if connection.outgoing:
+            events |= selectors.EVENT_WRITE
+        if events != connection.events:
+            connection.events = events
             selector.modify(connection.sock, events, connection)
 
 
