@@ -373,3 +373,12 @@ def test_cli_reports_a_port_in_use(emulator) -> None:
     _out, err = process.communicate(timeout=10)
     assert process.returncode == 1
     assert f"port {emulator.address[1]} on 127.0.0.1 is already in use" in err
+
+
+def test_cli_refuses_a_bad_config(tmp_path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[motion]\nvelocity_mm_s = -1\n")
+    process = run_cli("--port", "0", "--config", str(path))
+    _out, err = process.communicate(timeout=10)
+    assert process.returncode == 2
+    assert "bad config" in err and "velocity_mm_s" in err

@@ -975,11 +975,14 @@ def serve_forever(host: str = "127.0.0.1", port: int = 50000, config_path: str |
     """The ``microvis hexapod-sim`` command: serve until SIGINT or SIGTERM; 0 on a clean stop."""
     try:
         emulator = HexapodEmulator(config_path)
-    except (OSError, ValueError, TypeError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, ValueError, TypeError) as exc:  # TOML syntax errors are ValueErrors
         print(f"microvis hexapod-sim: bad config {config_path}: {exc}", file=sys.stderr)
         return 2
     try:
         bound_host, bound_port = emulator.start(host, port)
+    except ValueError as exc:
+        print(f"microvis hexapod-sim: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         reason = (
             "is already in use"
