@@ -5,6 +5,7 @@
 //! - [`features`]: sub-pixel edges, ellipses, lines, the 16-element feature vector.
 //! - [`render`]: exact pixel-area rendering of the simulated microscopes.
 
+pub mod control;
 pub mod error;
 pub mod image;
 

@@ -1,0 +1,17 @@
+//! Control: the incremental PI law (paper eq. 15) and the fixed-rate loop clock.
+//!
+//! - [`pi`]: [`IncrementalPi`], allocation-free, up to [`MAX_DOF`] axes.
+//! - [`ticker`]: the absolute-deadline schedule, its overrun policies, the monotonic clock and
+//!   the lateness statistics shared by both loop kinds.
+//! - [`periodic`]: a pure-Rust loop on its own OS thread that reports each tick through a
+//!   bounded channel (drop-and-count when full), for loops that must not touch Python.
+
+pub mod periodic;
+pub mod pi;
+pub mod ticker;
+
+pub use periodic::{PeriodicConfig, PeriodicThread, Received};
+pub use pi::{IncrementalPi, Limit, MAX_DOF};
+pub use ticker::{
+    Clock, LoopClock, MonotonicClock, Overrun, Plan, Schedule, StatsSnapshot, Tick, TickStats,
+};
