@@ -8,6 +8,10 @@ re-exported here; devices, simulation, servo schemes and experiments are Python 
 from ._native import (
     BUILD_PROFILE,
     FeatureNotFound,
+    IncrementalPI,
+    PeriodicThread,
+    Tick,
+    Ticker,
     __version__,
 )
 from .errors import SafetyError
@@ -15,6 +19,10 @@ from .errors import SafetyError
 __all__ = [
     "BUILD_PROFILE",
     "FeatureNotFound",
+    "IncrementalPI",
+    "PeriodicThread",
     "SafetyError",
+    "Tick",
+    "Ticker",
     "__version__",
 ]

@@ -3,6 +3,7 @@
 
 use pyo3::prelude::*;
 
+mod control;
 mod convert;
 mod errors;
 
@@ -11,5 +12,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
     errors::register(m)?;
+    control::register(m)?;
     Ok(())
 }
