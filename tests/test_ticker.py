@@ -46,8 +46,9 @@ def test_stats_keys_and_sanity():
     empty = ticker.stats()
     assert set(empty) >= STATS_KEYS
     assert empty["ticks"] == 0 and math.isnan(empty["p99_s"])
-    assert list(ticker) == list(range(30)) or ticker.stats()["overruns"] > 0
+    indices = list(ticker)
     s = ticker.stats()
+    assert indices[0] == 0 and indices[-1] == 29 + s["overruns"]
     assert s["ticks"] == 30 and s["period_s"] == 0.002
     assert 0.0 <= s["p50_s"] <= s["p90_s"] <= s["p99_s"] <= s["p999_s"] <= s["max_s"] < 1.0
     assert 0.0 <= s["mean_s"] <= s["max_s"]
@@ -58,17 +59,20 @@ def test_skip_drops_missed_deadlines_and_counts_them():
     period = 0.05
     ticker = Ticker(period, overrun="skip")
     before = [ticker.wait() for _ in range(3)]
+    overruns_before = ticker.stats()["overruns"]
     time.sleep(2.5 * period)  # the body overruns by more than two periods
     body_end = time.monotonic()
     after = ticker.wait()
     missed = after.index - before[-1].index - 1
     assert missed >= 2
-    assert after.missed == missed and ticker.stats()["overruns"] == missed
+    assert after.missed == missed
+    assert ticker.stats()["overruns"] == overruns_before + missed
     # Realigned on the same grid, to the first deadline after the overrun.
     assert after.deadline_s == pytest.approx(before[0].deadline_s + after.index * period, abs=2e-9)
     assert after.deadline_s >= body_end - 1e-6
     assert after.deadline_s - body_end < period
-    assert ticker.wait().index == after.index + 1 or ticker.stats()["overruns"] > missed
+    following = ticker.wait()
+    assert following.index == after.index + 1 + following.missed
 
 
 def test_catch_up_returns_missed_ticks_at_once_and_keeps_every_index():

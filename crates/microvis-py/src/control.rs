@@ -5,13 +5,13 @@ use std::time::{Duration, Instant};
 
 use microvis_core::control::ticker::{MAX_SLICE_NS, period_ns_from_secs, spin_ns_from_secs};
 use microvis_core::control::{
-    IncrementalPi, Limit, LoopClock, MonotonicClock, Overrun, PeriodicConfig, PeriodicThread,
+    IncrementalPi, Limit, LoopClock, MAX_DOF, MonotonicClock, Overrun, PeriodicConfig, PeriodicThread,
     Received, StatsSnapshot, Tick,
 };
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyFloat, PyInt};
+use pyo3::types::{PyDict, PyFloat, PyInt, PyList, PyTuple};
 
 use crate::convert::vector_f64;
 use crate::errors::to_pyerr;
@@ -20,8 +20,9 @@ use crate::errors::to_pyerr;
 const DEFAULT_SPIN_S: f64 = 100e-6;
 const DEFAULT_CAPACITY: i64 = 4096;
 
-/// Runs `f` on the contiguous float64 data of `e` when it is a 1-D float64 ndarray (no copy),
-/// else on a converted copy (lists, tuples, other dtypes; errors name `what`).
+/// Runs `f` on the float64 values of `e`: in place for a contiguous 1-D float64 ndarray, from a
+/// stack buffer for a short list or tuple of numbers, else on a converted copy (other dtypes,
+/// strided arrays; this path also produces the errors, naming `what`).
 fn with_f64_slice<R>(
     what: &str,
     e: &Bound<'_, PyAny>,
@@ -33,7 +34,33 @@ fn with_f64_slice<R>(
             return f(slice);
         }
     }
-    f(&vector_f64(what, e)?)
+    let mut buffer = [0.0; MAX_DOF];
+    let short = if let Ok(list) = e.cast::<PyList>() {
+        fill_from(list.iter(), &mut buffer)
+    } else if let Ok(tuple) = e.cast::<PyTuple>() {
+        fill_from(tuple.iter(), &mut buffer)
+    } else {
+        None
+    };
+    match short {
+        Some(n) => f(&buffer[..n]),
+        None => f(&vector_f64(what, e)?),
+    }
+}
+
+/// Numbers of a short sequence into `buffer`; None if it is too long or holds a non-number.
+fn fill_from<'py>(
+    items: impl ExactSizeIterator<Item = Bound<'py, PyAny>>,
+    buffer: &mut [f64; MAX_DOF],
+) -> Option<usize> {
+    let n = items.len();
+    if n > MAX_DOF {
+        return None;
+    }
+    for (slot, item) in buffer.iter_mut().zip(items) {
+        *slot = item.extract::<f64>().ok()?;
+    }
+    Some(n)
 }
 
 /// Incremental PI controller (paper eq. 15): ``du(k) = Kp (e(k) - e(k-1)) + Ki e(k)``.
@@ -74,7 +101,7 @@ impl PyIncrementalPi {
         py: Python<'py>,
         e: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let mut du = [0.0; microvis_core::control::MAX_DOF];
+        let mut du = [0.0; MAX_DOF];
         let du = &mut du[..self.inner.dof()];
         with_f64_slice("e", e, |e| self.inner.step(e, du).map_err(to_pyerr))?;
         Ok(PyArray1::from_slice(py, du))
@@ -279,7 +306,7 @@ impl PyTicker {
     }
 
     #[pyo3(signature = (*_exc))]
-    fn __exit__(&mut self, _exc: &Bound<'_, pyo3::types::PyTuple>) {
+    fn __exit__(&mut self, _exc: &Bound<'_, PyTuple>) {
         self.close();
     }
 
@@ -434,7 +461,7 @@ impl PyPeriodicThread {
     }
 
     #[pyo3(signature = (*_exc))]
-    fn __exit__(&self, py: Python<'_>, _exc: &Bound<'_, pyo3::types::PyTuple>) {
+    fn __exit__(&self, py: Python<'_>, _exc: &Bound<'_, PyTuple>) {
         self.stop(py);
     }
 

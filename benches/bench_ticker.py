@@ -1,0 +1,97 @@
+"""Loop clock at 1 kHz: Ticker and PeriodicThread against a plain Python loop sleeping to the same
+absolute deadlines, all in the same run.
+
+Goal (issue 2): p99 lateness <= 100 us and at most a third of the Python loop's, zero drift.
+Lateness is measured the same way for the Python-driven loops: ``time.perf_counter()`` right after
+the wait returns, minus the deadline ``start + k * period`` (perf_counter is CLOCK_MONOTONIC on
+Linux, the Ticker's clock). The PeriodicThread's lateness is its own telemetry (it has no Python).
+Run: python -m pytest benches/bench_ticker.py --benchmark-enable --benchmark-only -s
+(5 s per loop; with --benchmark-disable, as in the normal suite, each loop runs 0.2 s.)
+"""
+
+import time
+
+import microvis_rs
+import numpy as np
+import pytest
+
+PERIOD_S = 0.001
+RESULTS: dict[str, dict[str, float]] = {}
+
+
+def _summary(lateness, drift_s):
+    return {
+        "p50_s": float(np.percentile(lateness, 50)),
+        "p99_s": float(np.percentile(lateness, 99)),
+        "max_s": float(np.max(lateness)),
+        "drift_s": float(drift_s),
+        "ticks": len(lateness),
+    }
+
+
+def _run_ticker(n):
+    lateness = np.empty(n)
+    ticker = microvis_rs.Ticker(PERIOD_S, overrun="catch_up", count=n)
+    clock = time.perf_counter
+    start = None
+    for k in ticker:
+        now = clock()
+        if start is None:
+            start = ticker.last.deadline_s
+        lateness[k] = now - (start + k * PERIOD_S)
+    stats = ticker.stats()
+    summary = _summary(lateness, stats["drift_s"])
+    summary["internal_p99_s"] = stats["p99_s"]
+    summary["overruns"] = stats["overruns"]
+    return summary
+
+
+def _run_python(n):
+    lateness = np.empty(n)
+    clock, sleep = time.perf_counter, time.sleep
+    start = clock()
+    now = start
+    for k in range(n):
+        deadline = start + k * PERIOD_S
+        remaining = deadline - clock()
+        if remaining > 0:
+            sleep(remaining)
+        now = clock()
+        lateness[k] = now - deadline
+    return _summary(lateness, (now - start) - (n - 1) * PERIOD_S)
+
+
+def _run_periodic_thread(n):
+    with microvis_rs.PeriodicThread(PERIOD_S, overrun="catch_up", count=n, capacity=n) as loop:
+        ticks = list(loop)
+        stats = loop.stats()
+    lateness = np.array([t.lateness_s for t in ticks])
+    summary = _summary(lateness, stats["drift_s"])
+    summary["dropped"] = stats["dropped"]
+    return summary
+
+
+LOOPS = {"microvis-ticker": _run_ticker, "python-sleep": _run_python, "microvis-thread": _run_periodic_thread}
+
+
+@pytest.mark.benchmark(group="ticker-1khz")
+@pytest.mark.parametrize("impl", list(LOOPS))
+def test_loop_lateness(benchmark, impl):
+    if not benchmark.disabled and microvis_rs.BUILD_PROFILE != "release":
+        pytest.skip("timing goals apply to release builds")
+    seconds = 0.2 if benchmark.disabled else 5.0
+    n = round(seconds / PERIOD_S)
+    result = benchmark.pedantic(LOOPS[impl], args=(n,), rounds=1, iterations=1)
+    assert result["ticks"] == n
+    assert result["drift_s"] < 0.05, "absolute deadlines: drift stays bounded"
+    benchmark.extra_info.update(result)
+    RESULTS[impl] = result
+    print(
+        f"\n{impl}: p50 {result['p50_s'] * 1e6:.1f} us, p99 {result['p99_s'] * 1e6:.1f} us, "
+        f"max {result['max_s'] * 1e6:.1f} us, drift {result['drift_s'] * 1e6:.1f} us over {n} ticks"
+    )
+    # The goal compares two loops of this run: checked by whichever of the two runs second.
+    if not benchmark.disabled and {"microvis-ticker", "python-sleep"} <= set(RESULTS):
+        ours, python = RESULTS["microvis-ticker"]["p99_s"], RESULTS["python-sleep"]["p99_s"]
+        assert ours <= 100e-6, f"Ticker p99 {ours * 1e6:.1f} us > 100 us"
+        assert ours <= python / 3, f"Ticker p99 {ours * 1e6:.1f} us > Python's {python * 1e6:.1f} us / 3"
