@@ -2,14 +2,19 @@
 absolute deadlines, all in the same run.
 
 Goal (issue 2): p99 lateness <= 100 us and at most a third of the Python loop's, zero drift.
-Lateness is measured the same way for the Python-driven loops: ``time.perf_counter()`` right after
-the wait returns, minus the deadline ``start + k * period`` (perf_counter is CLOCK_MONOTONIC on
-Linux, the Ticker's clock). The PeriodicThread's lateness is its own telemetry (it has no Python).
+Every loop skips missed deadlines (the Ticker's default policy), so a stall of the machine counts as
+one late tick, not as a run of catch-up ticks. Lateness is measured the same way for the two
+Python-driven loops: ``time.perf_counter()`` right after the wait returns, minus the deadline
+``start + k * period`` (perf_counter is CLOCK_MONOTONIC on Linux, the Ticker's clock). The
+PeriodicThread's lateness is its own telemetry (it runs no Python); the "-fifo" variant requests
+SCHED_FIFO priority 50 (granted to root or with CAP_SYS_NICE, else it warns and runs normally).
 Run: python -m pytest benches/bench_ticker.py --benchmark-enable --benchmark-only -s
 (5 s per loop; with --benchmark-disable, as in the normal suite, each loop runs 0.2 s.)
 """
 
+import math
 import time
+import warnings
 
 import microvis_rs
 import numpy as np
@@ -19,8 +24,9 @@ PERIOD_S = 0.001
 RESULTS: dict[str, dict[str, float]] = {}
 
 
-def _summary(lateness, drift_s):
+def _summary(lateness, drift_s, overruns):
     return {
+        "overruns": int(overruns),
         "p50_s": float(np.percentile(lateness, 50)),
         "p99_s": float(np.percentile(lateness, 99)),
         "max_s": float(np.max(lateness)),
@@ -31,47 +37,63 @@ def _summary(lateness, drift_s):
 
 def _run_ticker(n):
     lateness = np.empty(n)
-    ticker = microvis_rs.Ticker(PERIOD_S, overrun="catch_up", count=n)
+    ticker = microvis_rs.Ticker(PERIOD_S, overrun="skip", count=n)
     clock = time.perf_counter
     start = None
-    for k in ticker:
+    for i, k in enumerate(ticker):
         now = clock()
         if start is None:
             start = ticker.last.deadline_s
-        lateness[k] = now - (start + k * PERIOD_S)
+        lateness[i] = now - (start + k * PERIOD_S)
     stats = ticker.stats()
-    summary = _summary(lateness, stats["drift_s"])
-    summary["internal_p99_s"] = stats["p99_s"]
-    summary["overruns"] = stats["overruns"]
-    return summary
+    return _summary(lateness, stats["drift_s"], stats["overruns"])
 
 
 def _run_python(n):
+    """Sleeps to absolute deadlines and skips missed ones, as the Ticker's "skip" policy does."""
     lateness = np.empty(n)
     clock, sleep = time.perf_counter, time.sleep
     start = clock()
-    now = start
-    for k in range(n):
+    k, overruns = 0, 0
+    for i in range(n):
+        now = clock()
+        if start + k * PERIOD_S < now and i > 0:
+            first_future = math.ceil((now - start) / PERIOD_S)
+            overruns += first_future - k
+            k = first_future
         deadline = start + k * PERIOD_S
         remaining = deadline - clock()
         if remaining > 0:
             sleep(remaining)
         now = clock()
-        lateness[k] = now - deadline
-    return _summary(lateness, (now - start) - (n - 1) * PERIOD_S)
+        lateness[i] = now - deadline
+        k += 1
+    return _summary(lateness, now - (start + (k - 1) * PERIOD_S), overruns)
 
 
-def _run_periodic_thread(n):
-    with microvis_rs.PeriodicThread(PERIOD_S, overrun="catch_up", count=n, capacity=n) as loop:
+def _run_periodic_thread(n, priority=None):
+    with warnings.catch_warnings(record=True) as refused:
+        warnings.simplefilter("always")
+        loop = microvis_rs.PeriodicThread(PERIOD_S, count=n, capacity=n, priority=priority)
+    with loop:
         ticks = list(loop)
         stats = loop.stats()
     lateness = np.array([t.lateness_s for t in ticks])
-    summary = _summary(lateness, stats["drift_s"])
+    summary = _summary(lateness, stats["drift_s"], stats["overruns"])
     summary["dropped"] = stats["dropped"]
+    if priority is not None:
+        summary["sched_fifo"] = bool(loop.realtime)
+        for w in refused:
+            print(f"\n{w.message}")
     return summary
 
 
-LOOPS = {"microvis-ticker": _run_ticker, "python-sleep": _run_python, "microvis-thread": _run_periodic_thread}
+LOOPS = {
+    "microvis-ticker": _run_ticker,
+    "python-sleep": _run_python,
+    "microvis-thread": _run_periodic_thread,
+    "microvis-thread-fifo": lambda n: _run_periodic_thread(n, priority=50),
+}
 
 
 @pytest.mark.benchmark(group="ticker-1khz")
@@ -83,6 +105,8 @@ def test_loop_lateness(benchmark, impl):
     n = round(seconds / PERIOD_S)
     result = benchmark.pedantic(LOOPS[impl], args=(n,), rounds=1, iterations=1)
     assert result["ticks"] == n
+    if "dropped" in result:
+        assert result["dropped"] == 0
     assert result["drift_s"] < 0.05, "absolute deadlines: drift stays bounded"
     benchmark.extra_info.update(result)
     RESULTS[impl] = result

@@ -6,6 +6,8 @@ Timing is asserted with generous bounds only (CI VMs are noisy); the percentiles
 import itertools
 import math
 import signal
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -213,3 +215,41 @@ def test_realtime_priority_is_granted_or_warned_about():
     assert loop.realtime is (not refusals), "granted silently, or refused with a warning"
     assert len(list(loop)) == 3, "the loop runs either way"
     assert PeriodicThread(0.001, count=1).realtime is None
+
+
+@pytest.mark.parametrize("wait", ["ticker", "periodic_recv"])
+def test_waits_release_the_gil(wait):
+    progress = [0]
+    stop = threading.Event()
+
+    def count():
+        while not stop.is_set():
+            progress[0] += 1
+
+    if wait == "ticker":
+        loop = Ticker(0.2)
+        next(loop)
+        blocking = loop.wait
+    else:
+        loop = PeriodicThread(0.2)
+        loop.recv(1.0)
+        blocking = loop.recv
+    worker = threading.Thread(target=count)
+    worker.start()
+    time.sleep(0.01)
+    before = progress[0]
+    tick = blocking()
+    during = progress[0] - before
+    stop.set()
+    worker.join()
+    loop.close()
+    assert tick.index == 1
+    assert during > 1000, "another Python thread ran while the loop waited"
+
+
+@pytest.mark.parametrize("leftover", ["PeriodicThread(0.001)", "Ticker(0.001)"])
+def test_interpreter_exits_cleanly_with_an_open_loop(leftover):
+    code = f"import microvis_rs as m; loop = m.{leftover}; next(iter(loop)); print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"

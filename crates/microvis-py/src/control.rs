@@ -5,8 +5,8 @@ use std::time::{Duration, Instant};
 
 use microvis_core::control::ticker::{MAX_SLICE_NS, period_ns_from_secs, spin_ns_from_secs};
 use microvis_core::control::{
-    IncrementalPi, Limit, LoopClock, MAX_DOF, MonotonicClock, Overrun, PeriodicConfig, PeriodicThread,
-    Received, StatsSnapshot, Tick,
+    IncrementalPi, Limit, LoopClock, MAX_DOF, MonotonicClock, Overrun, PeriodicConfig,
+    PeriodicThread, Received, StatsSnapshot, Tick,
 };
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
@@ -109,9 +109,9 @@ impl PyIncrementalPi {
 
     /// One step writing du(k) into ``out`` (a contiguous float64 array of the controller's length).
     fn step_into(&mut self, e: &Bound<'_, PyAny>, out: &Bound<'_, PyArray1<f64>>) -> PyResult<()> {
-        let mut out = out.try_readwrite().map_err(|err| {
-            PyValueError::new_err(format!("out: cannot be written ({err})"))
-        })?;
+        let mut out = out
+            .try_readwrite()
+            .map_err(|err| PyValueError::new_err(format!("out: cannot be written ({err})")))?;
         let out = out
             .as_slice_mut()
             .map_err(|_| PyValueError::new_err("out: expected a contiguous float64 array"))?;
@@ -369,8 +369,9 @@ impl PyPeriodicThread {
         priority: Option<i64>,
     ) -> PyResult<Self> {
         let (period_ns, overrun, spin_ns, count) = loop_args(period_s, overrun, spin_s, count)?;
-        let capacity = usize::try_from(capacity)
-            .map_err(|_| PyValueError::new_err(format!("capacity: expected >= 1, got {capacity}")))?;
+        let capacity = usize::try_from(capacity).map_err(|_| {
+            PyValueError::new_err(format!("capacity: expected >= 1, got {capacity}"))
+        })?;
         let fifo_priority = priority
             .map(|p| {
                 i32::try_from(p).map_err(|_| {
@@ -406,7 +407,9 @@ impl PyPeriodicThread {
     fn recv(&self, py: Python<'_>, timeout_s: Option<f64>) -> PyResult<Option<PyTick>> {
         let deadline = match timeout_s {
             None => None,
-            Some(t) if t >= 0.0 && t.is_finite() => Some(Instant::now() + Duration::from_secs_f64(t)),
+            Some(t) if t >= 0.0 && t.is_finite() => {
+                Some(Instant::now() + Duration::from_secs_f64(t))
+            }
             Some(t) if t == f64::INFINITY => None,
             Some(t) => {
                 return Err(PyValueError::new_err(format!(
@@ -422,7 +425,9 @@ impl PyPeriodicThread {
             match py.detach(|| self.inner.recv_timeout(slice)) {
                 Received::Tick(tick) => return Ok(Some(PyTick::from(&tick))),
                 Received::Finished => return Ok(None),
-                Received::Empty if deadline.is_some_and(|d| Instant::now() >= d) => return Ok(None),
+                Received::Empty if deadline.is_some_and(|d| Instant::now() >= d) => {
+                    return Ok(None);
+                }
                 Received::Empty => py.check_signals()?,
             }
         }
