@@ -68,7 +68,17 @@ def _run_python(n):
         now = clock()
         lateness[i] = now - deadline
         k += 1
-    return _summary(lateness, now - (start + (k - 1) * PERIOD_S), overruns)
+    summary = _summary(lateness, now - (start + (k - 1) * PERIOD_S), overruns)
+    summary["timer_slack_ns"] = _timer_slack_ns()
+    return summary
+
+
+def _timer_slack_ns():
+    try:
+        with open("/proc/thread-self/timerslack_ns") as f:
+            return int(f.read())
+    except OSError:
+        return -1
 
 
 def _run_periodic_thread(n, priority=None):
@@ -88,9 +98,11 @@ def _run_periodic_thread(n, priority=None):
     return summary
 
 
+# The baseline runs first: the Ticker sets its thread's timer slack to 1 ns (a lasting, per-thread
+# setting), and the baseline should run as a plain Python loop would, with the default slack.
 LOOPS = {
-    "microvis-ticker": _run_ticker,
     "python-sleep": _run_python,
+    "microvis-ticker": _run_ticker,
     "microvis-thread": _run_periodic_thread,
     "microvis-thread-fifo": lambda n: _run_periodic_thread(n, priority=50),
 }
@@ -115,7 +127,8 @@ def test_loop_lateness(benchmark, impl):
         f"max {result['max_s'] * 1e6:.1f} us, drift {result['drift_s'] * 1e6:.1f} us over {n} ticks"
     )
     # The goal compares two loops of this run: checked by whichever of the two runs second.
-    if not benchmark.disabled and {"microvis-ticker", "python-sleep"} <= set(RESULTS):
+    pair = {"microvis-ticker", "python-sleep"}
+    if not benchmark.disabled and impl in pair and pair <= set(RESULTS):
         ours, python = RESULTS["microvis-ticker"]["p99_s"], RESULTS["python-sleep"]["p99_s"]
         assert ours <= 100e-6, f"Ticker p99 {ours * 1e6:.1f} us > 100 us"
         assert ours <= python / 3, f"Ticker p99 {ours * 1e6:.1f} us > Python's {python * 1e6:.1f} us / 3"

@@ -68,7 +68,18 @@ class Tick:
 
 @final
 class Ticker:
-    """Fixed-rate clock; iterating yields the grid index k of each deadline start + k*period."""
+    """Fixed-rate clock on absolute deadlines ``start + k * period_s`` (no drift).
+
+    The grid starts at the first wait (tick 0 returns at once). Iterating yields the grid index k;
+    ``wait()`` returns the full Tick; ``last`` is the latest one. Waits release the GIL: a coarse
+    clock_nanosleep(TIMER_ABSTIME) in slices of <= 50 ms (Ctrl-C is checked in between) until
+    ``deadline - spin_s`` (default 100e-6), then a spin. Overruns: "skip" (default) drops missed
+    deadlines and waits for the next future grid point (indices jump; each dropped deadline counts
+    as one overrun); "catch_up" returns at once for each missed deadline (each counts as one).
+    ``count`` bounds the iteration. One thread at a time. The first wait on a thread sets that
+    thread's timer slack to 1 ns (prctl PR_SET_TIMERSLACK; it persists for the thread). Under heavy
+    CPU contention a shorter ``spin_s`` (20-50 us) gets preempted less often.
+    """
 
     def __new__(
         cls, period_s: float, *, overrun: _Overrun = "skip", spin_s: float = ..., count: int | None = None
@@ -96,7 +107,13 @@ class Ticker:
 
 @final
 class PeriodicThread:
-    """Fixed-rate loop on a Rust thread that never touches Python; ticks come through a channel."""
+    """Fixed-rate loop on its own Rust thread (same clock and policies as Ticker) that never touches
+    Python. Each tick is queued in a channel of ``capacity`` (default 4096) ticks; when it is full the
+    tick is dropped and counted (``dropped``). Read with ``recv(timeout_s)``, ``drain()`` or
+    iteration (ends when the loop has finished and all ticks were read). ``priority`` requests
+    SCHED_FIFO (1..99) at thread start; if refused, a RuntimeWarning is issued and it runs normally.
+    ``stop()``/``close()``/``with`` end the loop within one 50 ms wait slice; starts on construction.
+    """
 
     def __new__(
         cls,

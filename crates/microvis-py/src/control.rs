@@ -234,6 +234,8 @@ fn loop_args(
 }
 
 /// Fixed-rate clock: iterating waits for the next absolute deadline and yields its grid index.
+/// Waits release the GIL and check for Ctrl-C every <= 50 ms; the waiting thread's timer slack
+/// is set to 1 ns on its first wait (a lasting per-thread setting).
 #[pyclass(name = "Ticker", module = "microvis_rs")]
 pub struct PyTicker {
     clock: LoopClock<MonotonicClock>,
