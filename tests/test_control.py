@@ -143,3 +143,16 @@ def test_bad_error_vectors_are_refused_and_leave_the_state(e):
         pi.step(e)
     assert pi.steps == 1
     np.testing.assert_array_equal(pi.previous_error, [0.5, 0.5])
+
+
+@pytest.mark.parametrize("limit", [0.5, 1, np.float64(0.5), np.int64(1), np.float32(0.5), np.array(0.5)])
+def test_scalar_limits_of_any_kind_apply_to_every_axis(limit):
+    pi = IncrementalPI([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], limit=limit)
+    assert pi.limit.tolist() == [float(limit)] * 3
+    assert pi.step([5.0, -5.0, 0.1]).tolist() == [float(limit), -float(limit), 0.1]
+
+
+def test_step_into_may_overwrite_its_own_input():
+    x = np.array([1.0, 2.0])
+    IncrementalPI([1.0, 1.0], [0.5, 0.5]).step_into(x, x)
+    assert x.tolist() == [1.5, 3.0]

@@ -8,7 +8,7 @@ use microvis_core::control::{
     IncrementalPi, Limit, LoopClock, MAX_DOF, MonotonicClock, Overrun, PeriodicConfig,
     PeriodicThread, Received, StatsSnapshot, Tick,
 };
-use numpy::{PyArray1, PyArrayMethods};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt, PyList, PyTuple};
@@ -28,11 +28,12 @@ fn with_f64_slice<R>(
     e: &Bound<'_, PyAny>,
     f: impl FnOnce(&[f64]) -> PyResult<R>,
 ) -> PyResult<R> {
-    if let Ok(array) = e.cast::<PyArray1<f64>>() {
-        let view = array.readonly();
-        if let Ok(slice) = view.as_slice() {
-            return f(slice);
-        }
+    // try_readonly: an array borrowed for writing (`step_into(x, x)`) is read as a copy below.
+    if let Ok(array) = e.cast::<PyArray1<f64>>()
+        && let Ok(view) = array.try_readonly()
+        && let Ok(slice) = view.as_slice()
+    {
+        return f(slice);
     }
     let mut buffer = [0.0; MAX_DOF];
     let short = if let Ok(list) = e.cast::<PyList>() {
@@ -63,6 +64,18 @@ fn fill_from<'py>(
     Some(n)
 }
 
+/// A real number: Python or numpy scalar, or a 0-d array.
+fn is_scalar(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    if obj.is_instance_of::<PyFloat>() || obj.is_instance_of::<PyInt>() {
+        return Ok(true);
+    }
+    if let Ok(array) = obj.cast::<PyUntypedArray>() {
+        return Ok(array.ndim() == 0);
+    }
+    let real = obj.py().import("numbers")?.getattr("Real")?;
+    obj.is_instance(&real)
+}
+
 /// Incremental PI controller (paper eq. 15): ``du(k) = Kp (e(k) - e(k-1)) + Ki e(k)``.
 #[pyclass(name = "IncrementalPI", module = "microvis_rs")]
 pub struct PyIncrementalPi {
@@ -83,9 +96,7 @@ impl PyIncrementalPi {
         let per_axis;
         let limit = match limit {
             None => Limit::None,
-            Some(l) if l.is_instance_of::<PyFloat>() || l.is_instance_of::<PyInt>() => {
-                Limit::Uniform(l.extract::<f64>()?)
-            }
+            Some(l) if is_scalar(l)? => Limit::Uniform(l.extract::<f64>()?),
             Some(l) => {
                 per_axis = vector_f64("limit", l)?;
                 Limit::PerAxis(&per_axis)
