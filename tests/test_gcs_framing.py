@@ -226,11 +226,14 @@ def test_log_records_commands_and_replies(emulator, raw) -> None:
     assert entries == [("#7", "\u00b1\n"), ("ERR?", "0\n")]
 
 
-def test_a_client_that_does_not_read_is_throttled_not_dropped(emulator, raw) -> None:
-    reply = query(raw, b"POS?\n")
-    count = 30000  # about 2.8 MB of replies: more than the kernel and the emulator buffer
-    raw.sendall(b"POS?\n" * count)
-    time.sleep(0.3)
-    assert emulator.command_count < count  # it stopped reading while its replies were unread
-    assert read_bytes(raw, count * len(reply), timeout=10.0) == reply * count
-    assert query(raw, b"ERR?\n") == b"0\n"
+def test_a_client_that_does_not_read_is_throttled_not_dropped(emulator) -> None:
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32768)  # no receive-buffer autotuning
+        sock.connect(emulator.address)
+        reply = query(sock, b"POS?\n")
+        count = 30000  # about 2.8 MB of replies: more than the kernel and the emulator buffer
+        sock.sendall(b"POS?\n" * count)
+        time.sleep(0.3)
+        assert emulator.command_count < count  # it stopped reading while its replies were unread
+        assert read_bytes(sock, count * len(reply), timeout=10.0) == reply * count
+        assert query(sock, b"ERR?\n") == b"0\n"
