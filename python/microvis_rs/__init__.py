@@ -9,6 +9,8 @@ from ._native import (
     BUILD_PROFILE,
     FeatureNotFound,
     __version__,
+    render_ellipse_image,
+    render_polygon_image,
 )
 from .errors import SafetyError
 
@@ -17,4 +19,6 @@ __all__ = [
     "FeatureNotFound",
     "SafetyError",
     "__version__",
+    "render_ellipse_image",
+    "render_polygon_image",
 ]

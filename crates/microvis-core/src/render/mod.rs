@@ -1,0 +1,547 @@
+//! Exact pixel-area rendering of synthetic microscope images.
+//!
+//! Pipeline, per image: (1) exact coverage of each shape (`coverage`: analytic for ellipses,
+//! scanline accumulation for polygons), painted in order over a background; (2) Gaussian blur
+//! consistent with "blur, then integrate over the pixel" (`blur`), computed only where the image
+//! is not constant; (3) illumination gradient, noise, rounding and clamping (`finish`).
+//! Everything outside the shapes' blurred bounding box is the background constant and is written
+//! with plain fill loops.
+
+pub mod blur;
+pub mod coverage;
+pub mod disc;
+pub mod noise;
+
+use crate::error::{CoreError, CoreResult, ensure_finite};
+use blur::BlurKernel;
+use coverage::{Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
+use noise::{GaussianStream, Rng};
+
+/// Largest accepted image side, in pixels.
+pub const MAX_SIDE: usize = 16384;
+/// Largest accepted blur sigma, in pixels.
+pub const MAX_BLUR_SIGMA: f64 = 50.0;
+
+/// One shape painted with a grey level (before blur), over what lies beneath.
+#[derive(Clone, Copy, Debug)]
+pub struct Layer<'a> {
+    pub coverage: &'a Coverage,
+    pub value: f64,
+}
+
+/// Pixel type of the result.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// Unrounded, unclamped float64 values.
+    Float,
+    /// Rounded and clamped to `0..=2^bits - 1`; 8 -> u8, 12 and 16 -> u16.
+    Bits(u32),
+}
+
+impl Output {
+    pub fn from_bits(bits: u32) -> CoreResult<Self> {
+        match bits {
+            8 | 12 | 16 => Ok(Output::Bits(bits)),
+            _ => Err(CoreError::value(
+                "bits",
+                format!("expected 8, 12 or 16, got {bits}"),
+            )),
+        }
+    }
+}
+
+/// What happens after the blur.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Finish {
+    /// Illumination gradient: values are multiplied by
+    /// `1 + gx (x - W/2)/W + gy (y - H/2)/H` (x = column, y = row).
+    pub gradient: [f64; 2],
+    /// Signal-independent noise sigma, grey levels.
+    pub read_noise: f64,
+    /// Shot noise: variance `shot_gain * value` added to `read_noise^2` (Poisson approximated by
+    /// a Gaussian; `shot_gain` is grey levels per photo-electron). 0 disables it.
+    pub shot_gain: f64,
+    pub output: Output,
+    pub seed: u64,
+}
+
+/// Pixels of a rendered image, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Pixels {
+    F64(Vec<f64>),
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rendered {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Pixels,
+}
+
+/// The blurred, not yet finished image: a rectangle of computed values in a constant field.
+struct Composite {
+    background: f64,
+    /// `(row0, col0, width, height)` of `values` in the image, or None if all background.
+    region: Option<(usize, usize, usize, usize)>,
+    values: Vec<f64>,
+}
+
+/// Checks an image size.
+pub fn check_size(width: usize, height: usize) -> CoreResult<()> {
+    for (what, v) in [("width", width), ("height", height)] {
+        if v == 0 || v > MAX_SIDE {
+            return Err(CoreError::value(
+                what,
+                format!("expected 1..={MAX_SIDE} pixels, got {v}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks a blur sigma.
+pub fn check_blur(blur_sigma: f64) -> CoreResult<()> {
+    ensure_finite("blur_sigma", &[blur_sigma])?;
+    if !(0.0..=MAX_BLUR_SIGMA).contains(&blur_sigma) {
+        return Err(CoreError::value(
+            "blur_sigma",
+            format!("expected 0..={MAX_BLUR_SIGMA} px, got {blur_sigma}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The cells whose coverage a rendering with this blur needs: the image plus the blur support.
+pub fn coverage_window(width: usize, height: usize, blur_sigma: f64) -> Window {
+    Window::around_image(width, height, BlurKernel::radius_for(blur_sigma))
+}
+
+fn compose(
+    width: usize,
+    height: usize,
+    background: f64,
+    layers: &[Layer<'_>],
+    blur_sigma: f64,
+) -> Composite {
+    let kernel = BlurKernel::new(blur_sigma);
+    let r = kernel.as_ref().map_or(0, |k| k.radius) as i64;
+    let bounds = layers
+        .iter()
+        .filter_map(|l| l.coverage.bounds())
+        .reduce(|a, b| Window {
+            r0: a.r0.min(b.r0),
+            r1: a.r1.max(b.r1),
+            c0: a.c0.min(b.c0),
+            c1: a.c1.max(b.c1),
+        });
+    let empty = Composite {
+        background,
+        region: None,
+        values: Vec::new(),
+    };
+    let Some(b) = bounds else { return empty };
+    // Output rectangle: where the blurred image can differ from the background.
+    let or0 = (b.r0 - r).max(0);
+    let or1 = (b.r1 + r).min(height as i64);
+    let oc0 = (b.c0 - r).max(0);
+    let oc1 = (b.c1 + r).min(width as i64);
+    if or0 >= or1 || oc0 >= oc1 {
+        return empty;
+    }
+    // Input rectangle: the output grown by the blur support.
+    let (ir0, ic0) = (or0 - r, oc0 - r);
+    let in_w = (oc1 - oc0 + 2 * r) as usize;
+    let in_h = (or1 - or0 + 2 * r) as usize;
+    let mut input = vec![background; in_w * in_h];
+    let mut cut = Vec::new();
+    for layer in layers {
+        let v = layer.value;
+        for s in &layer.coverage.spans {
+            let y = s.row - ir0;
+            if y < 0 || y >= in_h as i64 {
+                continue;
+            }
+            let x0 = (s.c0 - ic0).clamp(0, in_w as i64) as usize;
+            let x1 = (s.c1 - ic0).clamp(0, in_w as i64) as usize;
+            let row = y as usize * in_w;
+            input[row + x0..row + x1].fill(v);
+        }
+        for c in &layer.coverage.cells {
+            let (x, y) = (c.col - ic0, c.row - ir0);
+            if x < 0 || y < 0 || x >= in_w as i64 || y >= in_h as i64 {
+                continue;
+            }
+            let px = &mut input[y as usize * in_w + x as usize];
+            let contrast = v - *px;
+            *px += contrast * c.moments[0];
+            if kernel.is_some() {
+                cut.push((x - r, y - r, contrast, c.moments));
+            }
+        }
+    }
+    let (out_w, out_h) = ((oc1 - oc0) as usize, (or1 - or0) as usize);
+    let values = match &kernel {
+        None => input,
+        Some(k) => {
+            let mut out = k.convolve_valid(&input, in_w, in_h);
+            let mut scratch = Vec::new();
+            for (x, y, contrast, m) in &cut {
+                k.splat_moments(&mut out, out_w, (*x, *y), m, *contrast, &mut scratch);
+            }
+            out
+        }
+    };
+    Composite {
+        background,
+        region: Some((or0 as usize, oc0 as usize, out_w, out_h)),
+        values,
+    }
+}
+
+/// Gradient, noise and quantisation over the whole image.
+fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered {
+    let [gx, gy] = f.gradient;
+    let has_gradient = gx != 0.0 || gy != 0.0;
+    let col_gain: Vec<f64> = (0..width)
+        .map(|x| gx * (x as f64 - width as f64 / 2.0) / width as f64)
+        .collect();
+    let read_var = f.read_noise * f.read_noise;
+    let noisy = f.read_noise > 0.0 || f.shot_gain > 0.0;
+    let mut gauss = GaussianStream::new(f.seed);
+    let n = width * height;
+    let mut pixels = match f.output {
+        Output::Float => Pixels::F64(vec![0.0; n]),
+        Output::Bits(8) => Pixels::U8(vec![0; n]),
+        Output::Bits(_) => Pixels::U16(vec![0; n]),
+    };
+    let max = match f.output {
+        Output::Float => f64::INFINITY,
+        Output::Bits(b) => ((1u32 << b) - 1) as f64,
+    };
+    let mut line = vec![0.0f64; width];
+    let mut sd = vec![0.0f64; width];
+    let plain = !noisy && !has_gradient;
+    for y in 0..height {
+        let region = comp.region.and_then(|(r0, c0, w, h)| {
+            (r0..r0 + h)
+                .contains(&y)
+                .then(|| (c0, &comp.values[(y - r0) * w..(y - r0 + 1) * w]))
+        });
+        let row = y * width..(y + 1) * width;
+        if plain {
+            // No per-pixel work outside the computed rectangle: fill, then quantise in place.
+            let bg = [comp.background];
+            match &mut pixels {
+                Pixels::F64(p) => p[row.clone()].fill(comp.background),
+                Pixels::U8(p) => p[row.clone()].fill(quantise(&bg, max).next().unwrap_or(0) as u8),
+                Pixels::U16(p) => {
+                    p[row.clone()].fill(quantise(&bg, max).next().unwrap_or(0) as u16)
+                }
+            }
+            if let Some((c0, src)) = region {
+                let at = y * width + c0;
+                store(&mut pixels, at, src, max);
+            }
+            continue;
+        }
+        line.fill(comp.background);
+        if let Some((c0, src)) = region {
+            line[c0..c0 + src.len()].copy_from_slice(src);
+        }
+        if has_gradient {
+            let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64;
+            for (v, g) in line.iter_mut().zip(&col_gain) {
+                *v *= row_gain + g;
+            }
+        }
+        if f.shot_gain > 0.0 {
+            for (s, v) in sd.iter_mut().zip(&line) {
+                *s = (read_var + f.shot_gain * v.max(0.0)).sqrt();
+            }
+            gauss.add_scaled(&mut line, &sd);
+        } else if noisy {
+            gauss.add_scaled(&mut line, &[f.read_noise]);
+        }
+        store(&mut pixels, y * width, &line, max);
+    }
+    Rendered {
+        width,
+        height,
+        pixels,
+    }
+}
+
+/// Rounds half up and clamps to `[0, max]` (clamping first makes the cast a plain truncation).
+#[inline]
+fn quantise(values: &[f64], max: f64) -> impl Iterator<Item = u32> + '_ {
+    values.iter().map(move |v| (v.clamp(0.0, max) + 0.5) as u32)
+}
+
+/// Writes `values` at offset `at` of the output, quantised unless the output is float.
+fn store(pixels: &mut Pixels, at: usize, values: &[f64], max: f64) {
+    let range = at..at + values.len();
+    match pixels {
+        Pixels::F64(p) => p[range].copy_from_slice(values),
+        Pixels::U8(p) => p[range]
+            .iter_mut()
+            .zip(quantise(values, max))
+            .for_each(|(d, q)| *d = q as u8),
+        Pixels::U16(p) => p[range]
+            .iter_mut()
+            .zip(quantise(values, max))
+            .for_each(|(d, q)| *d = q as u16),
+    }
+}
+
+/// Renders layers over a background: coverage, blur, then `finish`.
+/// The coverages must have been computed within `coverage_window(width, height, blur_sigma)`.
+pub fn render_layers(
+    width: usize,
+    height: usize,
+    background: f64,
+    layers: &[Layer<'_>],
+    blur_sigma: f64,
+    finish_with: &Finish,
+) -> CoreResult<Rendered> {
+    check_size(width, height)?;
+    check_blur(blur_sigma)?;
+    ensure_finite("background", &[background])?;
+    for l in layers {
+        ensure_finite("layer value", &[l.value])?;
+    }
+    check_finish(finish_with)?;
+    let comp = compose(width, height, background, layers, blur_sigma);
+    Ok(finish(width, height, &comp, finish_with))
+}
+
+fn check_finish(f: &Finish) -> CoreResult<()> {
+    ensure_finite("gradient", &f.gradient)?;
+    for (what, v) in [("noise_sigma", f.read_noise), ("shot_gain", f.shot_gain)] {
+        ensure_finite(what, &[v])?;
+        if v < 0.0 {
+            return Err(CoreError::value(what, format!("must be >= 0, got {v}")));
+        }
+    }
+    if let Output::Bits(b) = f.output {
+        Output::from_bits(b)?;
+    }
+    Ok(())
+}
+
+/// Options of the single-shape test images.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TestImage {
+    pub inside: f64,
+    pub outside: f64,
+    pub blur_sigma: f64,
+    pub noise_sigma: f64,
+    pub gradient: [f64; 2],
+    pub seed: u64,
+    pub output: Output,
+}
+
+impl TestImage {
+    fn finish(&self) -> Finish {
+        Finish {
+            gradient: self.gradient,
+            read_noise: self.noise_sigma,
+            shot_gain: 0.0,
+            output: self.output,
+            seed: self.seed,
+        }
+    }
+
+    fn check(&self, width: usize, height: usize) -> CoreResult<()> {
+        check_size(width, height)?;
+        check_blur(self.blur_sigma)?;
+        ensure_finite("inside", &[self.inside])?;
+        ensure_finite("outside", &[self.outside])?;
+        check_finish(&self.finish())
+    }
+}
+
+/// Vertices of an ellipse whose rim is displaced by a smooth seeded random function of the
+/// parameter angle: `p(phi) = centre + R(theta) ((a + d(phi)) cos phi, (b + d(phi)) sin phi)`,
+/// `d = Σ_{k=3..8} (α_k cos k phi + β_k sin k phi)` with `α_k, β_k ~ N(0, 1/k^2)`, scaled to an
+/// RMS of `amplitude` px. Harmonics 0-2 are left out: they would move, scale or reshape the
+/// ellipse itself, so the ideal ellipse stays the best-fitting one.
+pub fn irregular_rim(e: &EllipseShape, amplitude: f64, seed: u64) -> Vec<[f64; 2]> {
+    let mut rng = Rng::new(seed ^ 0x5249_4D5F_5345_4544); // independent of the noise stream
+    let coeffs: Vec<(f64, f64, f64)> = (3..=8)
+        .map(|k| {
+            let k = k as f64;
+            (k, rng.normal() / k, rng.normal() / k)
+        })
+        .collect();
+    let rms = (coeffs.iter().map(|(_, a, b)| a * a + b * b).sum::<f64>() / 2.0).sqrt();
+    let scale = amplitude / rms;
+    let n = (16.0 * (e.a + e.b)).ceil().clamp(4096.0, 262_144.0) as usize;
+    let (st, ct) = e.theta.sin_cos();
+    (0..n)
+        .map(|i| {
+            let phi = std::f64::consts::TAU * i as f64 / n as f64;
+            let d: f64 = coeffs
+                .iter()
+                .map(|(k, a, b)| a * (k * phi).cos() + b * (k * phi).sin())
+                .sum::<f64>()
+                * scale;
+            let (u, v) = ((e.a + d) * phi.cos(), (e.b + d) * phi.sin());
+            [e.xc + ct * u - st * v, e.yc + st * u + ct * v]
+        })
+        .collect()
+}
+
+/// A single filled ellipse (optionally with an irregular rim) on a uniform background.
+pub fn render_ellipse_image(
+    width: usize,
+    height: usize,
+    ellipse: [f64; 5],
+    rim_irregularity: f64,
+    opts: &TestImage,
+) -> CoreResult<Rendered> {
+    opts.check(width, height)?;
+    let [xc, yc, a, b, theta] = ellipse;
+    let e = EllipseShape::normalised(xc, yc, a, b, theta)?;
+    ensure_finite("rim_irregularity", &[rim_irregularity])?;
+    if !(0.0..=0.2 * e.b).contains(&rim_irregularity) {
+        return Err(CoreError::value(
+            "rim_irregularity",
+            format!(
+                "expected 0..=0.2*b = {} px, got {rim_irregularity}",
+                0.2 * e.b
+            ),
+        ));
+    }
+    let window = coverage_window(width, height, opts.blur_sigma);
+    let coverage = if rim_irregularity > 0.0 {
+        polygon_coverage(&irregular_rim(&e, rim_irregularity, opts.seed), &window)?
+    } else {
+        ellipse_coverage(&e, &window)
+    };
+    single_layer(width, height, &coverage, opts)
+}
+
+/// A single filled simple polygon (n x 2 vertices, x then y) on a uniform background.
+pub fn render_polygon_image(
+    width: usize,
+    height: usize,
+    vertices: &[[f64; 2]],
+    opts: &TestImage,
+) -> CoreResult<Rendered> {
+    opts.check(width, height)?;
+    if vertices.len() < 3 {
+        return Err(CoreError::shape(
+            "vertices",
+            "at least 3 vertices",
+            format!("{}", vertices.len()),
+        ));
+    }
+    if !vertices.iter().flatten().all(|v| v.is_finite()) {
+        return Err(CoreError::non_finite("vertices"));
+    }
+    let window = coverage_window(width, height, opts.blur_sigma);
+    let coverage = polygon_coverage(vertices, &window)?;
+    single_layer(width, height, &coverage, opts)
+}
+
+fn single_layer(
+    width: usize,
+    height: usize,
+    coverage: &Coverage,
+    opts: &TestImage,
+) -> CoreResult<Rendered> {
+    let layer = Layer {
+        coverage,
+        value: opts.inside,
+    };
+    render_layers(
+        width,
+        height,
+        opts.outside,
+        &[layer],
+        opts.blur_sigma,
+        &opts.finish(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn float_opts(blur: f64) -> TestImage {
+        TestImage {
+            inside: 200.0,
+            outside: 50.0,
+            blur_sigma: blur,
+            noise_sigma: 0.0,
+            gradient: [0.0, 0.0],
+            seed: 0,
+            output: Output::Float,
+        }
+    }
+
+    fn values(r: &Rendered) -> &[f64] {
+        match &r.pixels {
+            Pixels::F64(v) => v,
+            _ => panic!("float output expected"),
+        }
+    }
+
+    /// Value of a pixel next to a blurred straight vertical edge at x = e (inside on the left):
+    /// `∫_{x-1/2}^{x+1/2} (1 - Φ((u - e)/σ)) du`.
+    fn edge_profile(x: f64, e: f64, sigma: f64) -> f64 {
+        let ip = |z: f64| {
+            z * 0.5 * libm::erfc(-z / std::f64::consts::SQRT_2)
+                + (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt()
+        };
+        1.0 - sigma * (ip((x + 0.5 - e) / sigma) - ip((x - 0.5 - e) / sigma))
+    }
+
+    #[test]
+    fn blurred_straight_edge_matches_the_analytic_profile() {
+        for (sigma, tol) in [(1.0, 5e-4), (1.5, 1e-4), (3.0, 2e-5)] {
+            for e in [20.0, 20.13, 20.5, 20.77] {
+                let poly = [[-100.0, -100.0], [e, -100.0], [e, 140.0], [-100.0, 140.0]];
+                let img = render_polygon_image(40, 40, &poly, &float_opts(sigma)).unwrap();
+                let v = values(&img);
+                let row = &v[20 * 40..21 * 40];
+                for (x, got) in row.iter().enumerate() {
+                    let want = 50.0 + 150.0 * edge_profile(x as f64, e, sigma);
+                    assert!(
+                        (got - want).abs() < tol * 150.0,
+                        "sigma {sigma} e {e} x {x}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quantised_outputs_are_clamped() {
+        let mut opts = float_opts(1.0);
+        opts.inside = 5000.0;
+        opts.outside = -3.0;
+        opts.output = Output::Bits(12);
+        let img = render_ellipse_image(32, 32, [16.0, 16.0, 8.0, 5.0, 0.2], 0.0, &opts).unwrap();
+        let Pixels::U16(p) = &img.pixels else {
+            panic!()
+        };
+        assert_eq!(*p.iter().max().unwrap(), 4095);
+        assert_eq!(*p.iter().min().unwrap(), 0);
+    }
+
+    #[test]
+    fn bad_arguments_name_themselves() {
+        let opts = float_opts(1.0);
+        let err = render_ellipse_image(0, 10, [1.0, 1.0, 1.0, 1.0, 0.0], 0.0, &opts).unwrap_err();
+        assert!(err.to_string().starts_with("width"));
+        let err = Output::from_bits(10).unwrap_err();
+        assert!(err.to_string().starts_with("bits"));
+        let mut o = opts;
+        o.blur_sigma = -1.0;
+        let err = render_ellipse_image(8, 8, [1.0, 1.0, 1.0, 1.0, 0.0], 0.0, &o).unwrap_err();
+        assert!(err.to_string().starts_with("blur_sigma"));
+    }
+}
