@@ -11,6 +11,7 @@ from ._native import (
     __version__,
     render_ellipse_image,
     render_polygon_image,
+    render_shapes,
 )
 from .errors import SafetyError
 
@@ -21,4 +22,5 @@ __all__ = [
     "__version__",
     "render_ellipse_image",
     "render_polygon_image",
+    "render_shapes",
 ]

@@ -47,3 +47,17 @@ def render_polygon_image(
     bits: int = 8,
     float_output: bool = False,
 ) -> npt.NDArray[Any]: ...
+def render_shapes(
+    width: int,
+    height: int,
+    shapes: Sequence[tuple[float, Any]],
+    *,
+    background: float,
+    blur_sigma: float = 0.0,
+    noise_sigma: float = 0.0,
+    shot_gain: float = 0.0,
+    gradient: Sequence[float] | None = ...,
+    seed: int = 0,
+    bits: int = 8,
+    float_output: bool = False,
+) -> npt.NDArray[Any]: ...

@@ -1,9 +1,9 @@
 //! Bindings of the exact-area renderer: argument conversion, GIL release, error mapping.
 
-use microvis_core::render::{self, Output, Pixels, Rendered, TestImage};
+use microvis_core::render::{self, Finish, Output, Pixels, Rendered, Shape, TestImage};
 use numpy::IntoPyArray;
 use numpy::ndarray::Array2;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::convert::{matrix_f64, vector_f64};
@@ -161,7 +161,75 @@ fn render_polygon_image<'py>(
     to_numpy(py, r)
 }
 
+/// One `(value, geometry)` entry of `shapes`: a 5-sequence is an ellipse, an n x 2 array a polygon.
+fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
+    let (value, geometry): (f64, Bound<'_, PyAny>) = item.extract().map_err(|_| {
+        PyTypeError::new_err("shapes: expected a sequence of (value, ellipse or vertices) pairs")
+    })?;
+    let ndim: usize = item
+        .py()
+        .import("numpy")?
+        .call_method1("ndim", (&geometry,))?
+        .extract()?;
+    if ndim == 2 {
+        let m = matrix_f64("shapes", &geometry)?;
+        if m.ncols() != 2 {
+            return Err(PyValueError::new_err(format!(
+                "shapes: polygon vertices must be n x 2, got {} x {}",
+                m.nrows(),
+                m.ncols()
+            )));
+        }
+        Ok((
+            value,
+            Shape::Polygon(m.row_iter().map(|r| [r[0], r[1]]).collect()),
+        ))
+    } else {
+        Ok((value, Shape::Ellipse(ellipse_arg(&geometry)?)))
+    }
+}
+
+/// Several shapes painted in order over a background, blurred, with read and shot noise.
+#[pyfunction]
+#[pyo3(signature = (width, height, shapes, *, background, blur_sigma=0.0, noise_sigma=0.0,
+    shot_gain=0.0, gradient=None, seed=0, bits=8, float_output=false))]
+#[allow(clippy::too_many_arguments)]
+fn render_shapes<'py>(
+    py: Python<'py>,
+    width: i64,
+    height: i64,
+    shapes: &Bound<'py, PyAny>,
+    background: f64,
+    blur_sigma: f64,
+    noise_sigma: f64,
+    shot_gain: f64,
+    gradient: Option<&Bound<'py, PyAny>>,
+    seed: u64,
+    bits: u32,
+    float_output: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (w, h) = (side("width", width)?, side("height", height)?);
+    let shapes = shapes
+        .try_iter()
+        .map_err(|_| PyTypeError::new_err("shapes: expected a sequence of (value, geometry)"))?
+        .map(|item| shape_arg(&item?))
+        .collect::<PyResult<Vec<_>>>()?;
+    let (gradient, output) = gradient_and_output(gradient, bits, float_output)?;
+    let finish = Finish {
+        gradient,
+        read_noise: noise_sigma,
+        shot_gain,
+        output,
+        seed,
+    };
+    let r = py
+        .detach(|| render::render_shapes(w, h, background, &shapes, blur_sigma, &finish))
+        .map_err(to_pyerr)?;
+    to_numpy(py, r)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(render_shapes, m)?)?;
     m.add_function(wrap_pyfunction!(render_ellipse_image, m)?)?;
     m.add_function(wrap_pyfunction!(render_polygon_image, m)?)?;
     Ok(())

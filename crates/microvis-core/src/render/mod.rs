@@ -330,6 +330,57 @@ fn check_finish(f: &Finish) -> CoreResult<()> {
     Ok(())
 }
 
+/// A shape of a scene, in pixel coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Shape {
+    /// `(xc, yc, a, b, theta)`, see [`EllipseShape::normalised`].
+    Ellipse([f64; 5]),
+    /// A simple polygon, `(x, y)` vertices.
+    Polygon(Vec<[f64; 2]>),
+}
+
+/// Renders shapes painted in order (later ones on top) over a uniform background. Pixels where
+/// two boundaries meet are composited by coverage ("over"), exact everywhere else.
+pub fn render_shapes(
+    width: usize,
+    height: usize,
+    background: f64,
+    shapes: &[(f64, Shape)],
+    blur_sigma: f64,
+    finish_with: &Finish,
+) -> CoreResult<Rendered> {
+    check_size(width, height)?;
+    check_blur(blur_sigma)?;
+    let window = coverage_window(width, height, blur_sigma);
+    let coverages = shapes
+        .iter()
+        .map(|(_, shape)| match shape {
+            Shape::Ellipse([xc, yc, a, b, theta]) => {
+                let e = EllipseShape::normalised(*xc, *yc, *a, *b, *theta)?;
+                Ok(ellipse_coverage(&e, &window))
+            }
+            Shape::Polygon(v) => {
+                if v.len() < 3 || !v.iter().flatten().all(|x| x.is_finite()) {
+                    return Err(CoreError::value(
+                        "shapes",
+                        "a polygon needs at least 3 finite vertices",
+                    ));
+                }
+                polygon_coverage(v, &window)
+            }
+        })
+        .collect::<CoreResult<Vec<_>>>()?;
+    let layers: Vec<Layer<'_>> = coverages
+        .iter()
+        .zip(shapes)
+        .map(|(coverage, (value, _))| Layer {
+            coverage,
+            value: *value,
+        })
+        .collect();
+    render_layers(width, height, background, &layers, blur_sigma, finish_with)
+}
+
 /// Options of the single-shape test images.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TestImage {
