@@ -31,9 +31,10 @@ Ground truth (``ground_truth``): the 16 features of CONVENTIONS, exact for this 
 end-face ellipses (the image of a circle under an orthographic projection and a homography is
 an exact conic), the two silhouette lines of microscope 2 (the images of the tangent
 generators in Hesse form with rho >= 0 (alpha near +pi/2 for the horizontal cylinder); line 1
-is the one with the smaller rho, i.e. the upper edge in the image), and the end-edge centres = the images of the two
-end-face centres in microscope 2 (for a grey-weighted centre of the end-edge region this is the
-reference point: the region is symmetric about it to first order), ``x0, y0`` their mean.
+is the one with the smaller rho, i.e. the upper edge in the image), and the end-edge centres =
+the images of the two end-face centres in microscope 2 (the reference point for a grey-weighted
+centre of the end-edge region, which is symmetric about it to first order), ``x0, y0`` their
+mean.
 """
 
 from __future__ import annotations
@@ -296,7 +297,7 @@ class Scene:
         scale = 2.0 ** (self.bits - 8)
         dark, bright = self.dark_level * scale, self.bright_level * scale
         centre, rot = self._place(pose)
-        axis, e1, e2 = self._axis_frame(rot)
+        _, e1, e2 = self._axis_frame(rot)
         r = 0.5 * self.cylinder_diameter_mm
         if mic.lighting == "front":
             background, part = dark, bright

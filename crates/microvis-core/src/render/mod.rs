@@ -256,7 +256,19 @@ fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered
                 *v *= row_gain + g;
             }
         }
-        if f.shot_gain > 0.0 {
+        if f.shot_gain > 0.0 && !has_gradient {
+            // The background runs have one noise sigma; only the computed rectangle varies.
+            let bg_sd = [(read_var + f.shot_gain * comp.background.max(0.0)).sqrt()];
+            let (c0, c1) = region.map_or((width, width), |(c0, src)| (c0, c0 + src.len()));
+            let (left, rest) = line.split_at_mut(c0);
+            let (mid, right) = rest.split_at_mut(c1 - c0);
+            gauss.add_scaled(left, &bg_sd);
+            for (s, v) in sd.iter_mut().zip(mid.iter()) {
+                *s = (read_var + f.shot_gain * v.max(0.0)).sqrt();
+            }
+            gauss.add_scaled(mid, &sd[..c1 - c0]);
+            gauss.add_scaled(right, &bg_sd);
+        } else if f.shot_gain > 0.0 {
             for (s, v) in sd.iter_mut().zip(&line) {
                 *s = (read_var + f.shot_gain * v.max(0.0)).sqrt();
             }
