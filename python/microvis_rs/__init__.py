@@ -13,6 +13,9 @@ from ._native import (
     Tick,
     Ticker,
     __version__,
+    render_ellipse_image,
+    render_polygon_image,
+    render_shapes,
 )
 from .errors import SafetyError
 
@@ -25,4 +28,7 @@ __all__ = [
     "Tick",
     "Ticker",
     "__version__",
+    "render_ellipse_image",
+    "render_polygon_image",
+    "render_shapes",
 ]

@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod control;
 mod convert;
 mod errors;
+mod render;
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -13,5 +14,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
     errors::register(m)?;
     control::register(m)?;
+    render::register(m)?;
     Ok(())
 }
