@@ -208,6 +208,7 @@ fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered
         .map(|x| gx * (x as f64 - width as f64 / 2.0) / width as f64)
         .collect();
     let read_var = f.read_noise * f.read_noise;
+    let sigma_of = |v: f64| (read_var + f.shot_gain * v.max(0.0)).sqrt();
     let noisy = f.read_noise > 0.0 || f.shot_gain > 0.0;
     let mut gauss = GaussianStream::new(f.seed);
     let n = width * height;
@@ -220,68 +221,77 @@ fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered
         Output::Float => f64::INFINITY,
         Output::Bits(b) => ((1u32 << b) - 1) as f64,
     };
+    let bg = comp.background;
+    let bg_q = (bg.clamp(0.0, max) + 0.5) as u32;
+    // Background runs of a noisy quantised image without gradient: one lookup per pixel.
+    let bg_lut = (noisy && !has_gradient && f.output != Output::Float).then(|| {
+        let sd = sigma_of(bg);
+        gauss.lookup_table(|z| (bg + sd * z).clamp(0.0, max) + 0.5)
+    });
+    let lut8: Vec<u8> = bg_lut.iter().flatten().map(|&v| v as u8).collect();
+    let lut16: Vec<u16> = bg_lut.iter().flatten().map(|&v| v as u16).collect();
     let mut line = vec![0.0f64; width];
     let mut sd = vec![0.0f64; width];
-    let plain = !noisy && !has_gradient;
     for y in 0..height {
-        let region = comp.region.and_then(|(r0, c0, w, h)| {
-            (r0..r0 + h)
-                .contains(&y)
-                .then(|| (c0, &comp.values[(y - r0) * w..(y - r0 + 1) * w]))
-        });
-        let row = y * width..(y + 1) * width;
-        if plain {
-            // No per-pixel work outside the computed rectangle: fill, then quantise in place.
-            let bg = [comp.background];
-            match &mut pixels {
-                Pixels::F64(p) => p[row.clone()].fill(comp.background),
-                Pixels::U8(p) => p[row.clone()].fill(quantise(&bg, max).next().unwrap_or(0) as u8),
-                Pixels::U16(p) => {
-                    p[row.clone()].fill(quantise(&bg, max).next().unwrap_or(0) as u16)
+        let (c0, src) = comp
+            .region
+            .filter(|&(r0, _, _, h)| (r0..r0 + h).contains(&y))
+            .map_or((width, &[][..]), |(r0, c0, w, _)| {
+                (c0, &comp.values[(y - r0) * w..(y - r0 + 1) * w])
+            });
+        let c1 = c0 + src.len();
+        let row0 = y * width;
+        if !has_gradient && (!noisy || bg_lut.is_some()) {
+            // Background runs by fill or lookup; per-pixel work only in the computed rectangle.
+            for run in [row0..row0 + c0, row0 + c1..row0 + width] {
+                match &mut pixels {
+                    Pixels::F64(p) => p[run].fill(bg),
+                    Pixels::U8(p) if noisy => gauss.fill_from(&mut p[run], &lut8),
+                    Pixels::U16(p) if noisy => gauss.fill_from(&mut p[run], &lut16),
+                    Pixels::U8(p) => p[run].fill(bg_q as u8),
+                    Pixels::U16(p) => p[run].fill(bg_q as u16),
                 }
             }
-            if let Some((c0, src)) = region {
-                let at = y * width + c0;
-                store(&mut pixels, at, src, max);
-            }
+            let mid = &mut line[..src.len()];
+            mid.copy_from_slice(src);
+            add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
+            store(&mut pixels, row0 + c0, mid, max);
             continue;
         }
-        line.fill(comp.background);
-        if let Some((c0, src)) = region {
-            line[c0..c0 + src.len()].copy_from_slice(src);
-        }
+        line.fill(bg);
+        line[c0..c1].copy_from_slice(src);
         if has_gradient {
             let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64;
             for (v, g) in line.iter_mut().zip(&col_gain) {
                 *v *= row_gain + g;
             }
         }
-        if f.shot_gain > 0.0 && !has_gradient {
-            // The background runs have one noise sigma; only the computed rectangle varies.
-            let bg_sd = [(read_var + f.shot_gain * comp.background.max(0.0)).sqrt()];
-            let (c0, c1) = region.map_or((width, width), |(c0, src)| (c0, c0 + src.len()));
-            let (left, rest) = line.split_at_mut(c0);
-            let (mid, right) = rest.split_at_mut(c1 - c0);
-            gauss.add_scaled(left, &bg_sd);
-            for (s, v) in sd.iter_mut().zip(mid.iter()) {
-                *s = (read_var + f.shot_gain * v.max(0.0)).sqrt();
-            }
-            gauss.add_scaled(mid, &sd[..c1 - c0]);
-            gauss.add_scaled(right, &bg_sd);
-        } else if f.shot_gain > 0.0 {
-            for (s, v) in sd.iter_mut().zip(&line) {
-                *s = (read_var + f.shot_gain * v.max(0.0)).sqrt();
-            }
-            gauss.add_scaled(&mut line, &sd);
-        } else if noisy {
-            gauss.add_scaled(&mut line, &[f.read_noise]);
-        }
-        store(&mut pixels, y * width, &line, max);
+        add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
+        store(&mut pixels, row0, &line, max);
     }
     Rendered {
         width,
         height,
         pixels,
+    }
+}
+
+/// Read and shot noise on `values` (`sd` is scratch of at least the same length).
+fn add_noise(
+    gauss: &mut GaussianStream,
+    values: &mut [f64],
+    sd: &mut [f64],
+    f: &Finish,
+    sigma_of: &dyn Fn(f64) -> f64,
+) {
+    if f.shot_gain > 0.0 {
+        let sd = &mut sd[..values.len()];
+        for (s, v) in sd.iter_mut().zip(values.iter()) {
+            *s = sigma_of(*v);
+        }
+        gauss.add_scaled(values, sd);
+    } else if f.read_noise > 0.0 {
+        gauss.add_scaled(values, &[f.read_noise]);
     }
 }
 

@@ -143,6 +143,25 @@ impl GaussianStream {
         }
     }
 
+    /// `f` of every table entry: with a constant signal and sigma, the finished pixel depends
+    /// only on the drawn table index, so a pixel costs one lookup (see `fill_from`).
+    pub fn lookup_table<T>(&self, f: impl Fn(f64) -> T) -> Vec<T> {
+        self.table.iter().map(|&z| f(f64::from(z))).collect()
+    }
+
+    /// Fills `out` with `lut[k]` for successive draws `k` of the table index.
+    pub fn fill_from<T: Copy>(&mut self, out: &mut [T], lut: &[T]) {
+        let per_word = (64 / TABLE_BITS) as usize;
+        let mask = TABLE_LEN as u64 - 1;
+        for chunk in out.chunks_mut(per_word) {
+            let mut bits = self.rng.next_u64();
+            for o in chunk.iter_mut() {
+                *o = lut[(bits & mask) as usize];
+                bits >>= TABLE_BITS;
+            }
+        }
+    }
+
     /// Adds `scale[i] * N(0, 1)` (or `scale[0] *` for a one-element `scale`) to each value.
     pub fn add_scaled(&mut self, values: &mut [f64], scale: &[f64]) {
         let per_word = (64 / TABLE_BITS) as usize;
