@@ -225,3 +225,26 @@ def test_a_axis_swap_is_normalised():
     a = coverage(64, 64, (32.0, 30.0, 10.0, 20.0, 0.1))
     b = coverage(64, 64, (32.0, 30.0, 20.0, 10.0, 0.1 + math.pi / 2))
     np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_render_shapes_paints_in_order_over_the_background():
+    disc = (20.0, 20.0, 8.0, 8.0, 0.0)
+    square = np.array([[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]) - 0.5
+    img = mv.render_shapes(40, 40, [(100.0, square), (200.0, disc)], background=10.0, float_output=True)
+    assert img[20, 20] == pytest.approx(200.0) and img[11, 11] == pytest.approx(100.0)
+    assert img[0, 0] == pytest.approx(10.0)
+    # total: background + square contrast over 400 px^2 + disc contrast (over the square)
+    assert img.sum() == pytest.approx(10.0 * 1600 + 90.0 * 400 + 100.0 * math.pi * 64, rel=1e-12)
+
+
+def test_render_shapes_refuses_bad_entries():
+    with pytest.raises(TypeError, match="shapes"):
+        mv.render_shapes(10, 10, 5, background=0.0)
+    with pytest.raises(TypeError, match="shapes"):
+        mv.render_shapes(10, 10, [(1.0,)], background=0.0)
+    with pytest.raises(ValueError, match="shapes"):
+        mv.render_shapes(10, 10, [(1.0, np.zeros((4, 3)))], background=0.0)
+    with pytest.raises(ValueError, match="ellipse"):
+        mv.render_shapes(10, 10, [(1.0, (1.0, 2.0, 3.0))], background=0.0)
+    with pytest.raises(ValueError, match="shot_gain"):
+        mv.render_shapes(10, 10, [], background=0.0, shot_gain=-1.0)

@@ -14,7 +14,7 @@ pub mod noise;
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
 use blur::BlurKernel;
-use coverage::{Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
+use coverage::{CellMoments, Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
 use noise::{GaussianStream, Rng};
 
 /// Largest accepted image side, in pixels.
@@ -155,7 +155,15 @@ fn compose(
     let in_w = (oc1 - oc0 + 2 * r) as usize;
     let in_h = (or1 - or0 + 2 * r) as usize;
     let mut input = vec![background; in_w * in_h];
-    let mut cut = Vec::new();
+    // Cut cells' higher moments, splatted after the blur. A later layer hides what it covers:
+    // `cut_at` finds an earlier entry of a pixel so that it can be scaled by the uncovered part.
+    let mut cut: Vec<(i64, i64, f64, CellMoments)> = Vec::new();
+    let track = kernel.is_some() && layers.len() > 1;
+    let mut cut_at = if track {
+        vec![u32::MAX; in_w * in_h]
+    } else {
+        Vec::new()
+    };
     for layer in layers {
         let v = layer.value;
         for s in &layer.coverage.spans {
@@ -167,16 +175,30 @@ fn compose(
             let x1 = (s.c1 - ic0).clamp(0, in_w as i64) as usize;
             let row = y as usize * in_w;
             input[row + x0..row + x1].fill(v);
+            if track && !cut.is_empty() {
+                for at in &cut_at[row + x0..row + x1] {
+                    if *at != u32::MAX {
+                        cut[*at as usize].2 = 0.0;
+                    }
+                }
+            }
         }
         for c in &layer.coverage.cells {
             let (x, y) = (c.col - ic0, c.row - ir0);
             if x < 0 || y < 0 || x >= in_w as i64 || y >= in_h as i64 {
                 continue;
             }
-            let px = &mut input[y as usize * in_w + x as usize];
+            let idx = y as usize * in_w + x as usize;
+            let px = &mut input[idx];
             let contrast = v - *px;
             *px += contrast * c.moments[0];
             if kernel.is_some() {
+                if track {
+                    if cut_at[idx] != u32::MAX {
+                        cut[cut_at[idx] as usize].2 *= 1.0 - c.moments[0];
+                    }
+                    cut_at[idx] = cut.len() as u32;
+                }
                 cut.push((x - r, y - r, contrast, c.moments));
             }
         }
@@ -589,6 +611,27 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_covered_shape_leaves_no_trace_after_the_blur() {
+        let finish = Finish {
+            gradient: [0.0, 0.0],
+            read_noise: 0.0,
+            shot_gain: 0.0,
+            output: Output::Float,
+            seed: 0,
+        };
+        let square = Shape::Polygon(vec![[5.3, 5.6], [30.2, 5.6], [30.2, 28.9], [5.3, 28.9]]);
+        let hidden = Shape::Ellipse([17.3, 16.8, 6.2, 4.1, 0.4]);
+        let both = [(80.0, hidden), (200.0, square.clone())];
+        let a = render_shapes(36, 34, 20.0, &both, 1.5, &finish).unwrap();
+        let b = render_shapes(36, 34, 20.0, &[(200.0, square)], 1.5, &finish).unwrap();
+        let (Pixels::F64(a), Pixels::F64(b)) = (&a.pixels, &b.pixels) else {
+            panic!()
+        };
+        let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-9, "{worst}");
     }
 
     #[test]
