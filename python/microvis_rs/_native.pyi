@@ -17,6 +17,11 @@ class FeatureNotFound(RuntimeError): ...
 # Then the multiplicative gradient 1 + gx (x - W/2)/W + gy (y - H/2)/H, additive Gaussian noise
 # of noise_sigma grey levels (seeded), rounding and clamping to uint8 (bits=8) or uint16 holding
 # 0..4095 (bits=12) or 0..65535 (bits=16); float_output=True returns the unrounded float64 values.
+# ellipse: (xc, yc, a, b, theta) or an object with those attributes (a < b is normalised).
+# rim_irregularity: RMS px of a seeded radial displacement made of harmonics 3..8 of the
+# parameter angle (polygonised with >= 4096 vertices). render_shapes paints (value, ellipse or
+# n x 2 vertices) entries in order over `background`, with read noise (noise_sigma) and shot
+# noise (variance shot_gain * value); the GIL is released while rendering.
 
 def render_ellipse_image(
     width: int,

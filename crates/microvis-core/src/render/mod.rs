@@ -630,7 +630,11 @@ mod tests {
         let (Pixels::F64(a), Pixels::F64(b)) = (&a.pixels, &b.pixels) else {
             panic!()
         };
-        let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
         assert!(worst < 1e-9, "{worst}");
     }
 
