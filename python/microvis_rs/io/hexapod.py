@@ -1,0 +1,483 @@
+"""The PI hexapod (C-887 controller, GCS 2.0) through PI's own ``pipython``, with safety always on.
+
+Axis keys: commands accept the GCS axis names ``X Y Z U V W`` or the pose keys ``tx ty tz rx ry rz``
+(same order); :meth:`Hexapod.position` always answers with the GCS names. X Y Z are in mm, U V W in
+degrees, rotations about the pivot point (``SPI?``) as GCS defines them.
+
+Safety (see :mod:`microvis_rs.io.safety`): every command is validated before anything is written;
+any exception inside a move or a :meth:`Hexapod.motion` block (Ctrl-C included), a move timeout or
+an expired frame watchdog sends ``HLT`` and latches the hexapod: nothing moves until
+:meth:`Hexapod.enable`. A lost link is reported in :attr:`Hexapod.events`; when it happens while
+idle the next command reconnects transparently, when it happens during a move the hexapod latches.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+from ..errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError, SafetyError
+from .safety import AXES, SafetyLimits, normalize_command
+
+log = logging.getLogger(__name__)
+
+Connector = Callable[[], Any]
+"""Returns a connected pipython ``GCSDevice`` (or a test double with the same methods)."""
+
+
+def _gcs_error_class() -> type[BaseException]:
+    try:
+        from pipython import GCSError
+    except ImportError:  # only test doubles without pipython installed
+        return type("NoGCSError", (Exception,), {})
+    return GCSError  # type: ignore[no-any-return]
+
+
+def _is_link_failure(exc: BaseException) -> bool:
+    """Host-side GCS errors (negative codes: -7 timeout, -1004 garbled answer...) mean the stream is
+    out of step or gone; PIPython never resynchronises it, so the link must be rebuilt."""
+    if isinstance(exc, ConnectionLostError | ConnectionError | BrokenPipeError):
+        return True
+    value = getattr(exc, "val", None)
+    return isinstance(exc, _gcs_error_class()) and isinstance(value, int) and value < 0
+
+
+class Hexapod:
+    """One owner of one controller connection; methods are thread-safe (one command at a time)."""
+
+    def __init__(
+        self,
+        connect: Connector,
+        *,
+        address: str = "",
+        limits: SafetyLimits | None = None,
+        reference: bool = True,
+        poll_s: float = 0.002,
+        reconnect_attempts: int = 3,
+        reference_timeout_s: float = 120.0,
+        on_close: Callable[[], None] | None = None,
+    ) -> None:
+        self.address = address
+        self._connect = connect
+        self._requested_limits = limits or SafetyLimits()
+        self.limits = self._requested_limits
+        self._reference = reference
+        self._poll_s = poll_s
+        self._reconnect_attempts = reconnect_attempts
+        self._reference_timeout_s = reference_timeout_s
+        self._on_close = on_close
+        self._lock = threading.RLock()
+        self._dev: Any = None
+        self._target: dict[str, float] | None = None  # last commanded target (what MVR adds to)
+        self._moving = False
+        self._fault: str | None = None
+        self._closed = False
+        self.events: list[tuple[float, str, str]] = []  # (monotonic s, kind, message)
+        self.reconnects = 0
+        self._info: dict[str, Any] = {}
+        try:
+            self._dev = self._connect()
+            self._startup()
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ connection
+    def _event(self, kind: str, message: str) -> None:
+        self.events.append((time.monotonic(), kind, message))
+        (log.warning if kind in ("fault", "link-lost") else log.info)(
+            "%s: %s: %s", self.address, kind, message
+        )
+
+    def _startup(self) -> None:
+        dev = self._dev
+        idn = str(dev.qIDN()).strip()
+        axes = [str(a) for a in dev.qSAI()]
+        missing = [a for a in AXES if a not in axes]
+        if missing:
+            raise SafetyError(f"controller {idn!r} lacks hexapod axes {missing} (SAI? gave {axes})")
+        servo = dev.qSVO(list(AXES))
+        if not all(servo.values()):
+            dev.SVO(list(AXES), [True] * len(AXES))
+        referenced = dev.qFRF(list(AXES))
+        if not all(referenced.values()):
+            if not self._reference:
+                raise SafetyError("the hexapod is not referenced and reference=False; refusing to drive it")
+            self._event("startup", "referencing (FRF)")
+            dev.FRF(list(AXES))
+            self._wait_referenced()
+        tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
+        self.limits = self._requested_limits.within(tmn, tmx)
+        if self.limits.max_velocity is not None:
+            with contextlib.suppress(Exception):  # VLS is optional on some firmware
+                if float(dev.qVLS()) > self.limits.max_velocity:
+                    dev.VLS(self.limits.max_velocity)
+        self._info = {
+            "address": self.address,
+            "idn": idn,
+            "axes": axes,
+            "controller_limits": {a: (float(tmn[a]), float(tmx[a])) for a in AXES},
+            "soft_limits": dict(self.limits.workspace),
+            "max_step_mm": self.limits.max_step_mm,
+            "max_step_deg": self.limits.max_step_deg,
+            "pivot": self._optional(lambda: {k: float(v) for k, v in dev.qSPI(["R", "S", "T"]).items()}),
+            "coordinate_system": self._optional(lambda: {str(k): str(v) for k, v in dev.qKEN().items()}),
+            "velocity": self._optional(lambda: float(dev.qVLS())),
+            "pipython": self._optional(lambda: __import__("pipython").__version__),
+        }
+        self._target = {a: float(v) for a, v in dev.qMOV(list(AXES)).items()}
+        self._event("startup", f"connected to {idn}")
+
+    @staticmethod
+    def _optional(read: Callable[[], Any]) -> Any:
+        """A value not every controller answers (an unknown query leaves error 2 for the next ERR?)."""
+        try:
+            return read()
+        except Exception as exc:
+            if _is_link_failure(exc):
+                raise
+            return None
+
+    def _wait_referenced(self) -> None:
+        deadline = time.monotonic() + self._reference_timeout_s
+        while time.monotonic() < deadline:
+            if self._dev.IsControllerReady() and all(self._dev.qFRF(list(AXES)).values()):
+                return
+            time.sleep(0.05)
+        raise MotionTimeoutError(f"referencing did not finish in {self._reference_timeout_s} s")
+
+    def _drop_link(self) -> None:
+        dev, self._dev = self._dev, None
+        if dev is not None:
+            with contextlib.suppress(Exception):
+                dev.close()
+
+    def _reconnect(self) -> None:
+        self._drop_link()
+        last: BaseException | None = None
+        for attempt in range(self._reconnect_attempts):
+            try:
+                self._dev = self._connect()
+                referenced = self._dev.qFRF(list(AXES))
+                self._target = {a: float(v) for a, v in self._dev.qMOV(list(AXES)).items()}
+            except Exception as exc:
+                last = exc
+                self._drop_link()
+                time.sleep(0.05 * 2**attempt)
+                continue
+            self.reconnects += 1
+            self._event("reconnected", f"attempt {attempt + 1}")
+            if not all(referenced.values()):
+                self._latch("the controller lost its reference while disconnected")
+            return
+        raise ConnectionLostError(
+            f"{self.address}: reconnecting failed after {self._reconnect_attempts} attempts: {last}"
+        ) from last
+
+    def _call(self, name: str, *args: Any, query: bool = True) -> Any:
+        """Run one pipython command; on a lost link reconnect when idle and retry a query once."""
+        with self._lock:
+            if self._closed:
+                raise SafetyError(f"{self.address}: the hexapod is closed")
+            for retry in (True, False):
+                if self._dev is None:
+                    if self._moving:
+                        raise ConnectionLostError(f"{self.address}: link lost during a move")
+                    self._reconnect()
+                try:
+                    return getattr(self._dev, name)(*args)
+                except (KeyboardInterrupt, SystemExit):
+                    self._drop_link()  # interrupted mid-answer: the stream is out of step
+                    raise
+                except Exception as exc:
+                    if not _is_link_failure(exc):
+                        raise
+                    self._event("link-lost", f"{name}: {exc}")
+                    self._drop_link()
+                    if self._moving or not query or not retry:
+                        self._target = None
+                        if self._moving:
+                            self._latch(f"link lost during a move ({exc})")
+                        raise ConnectionLostError(f"{self.address}: link lost during {name}: {exc}") from exc
+            raise AssertionError("unreachable")
+
+    # ------------------------------------------------------------------ state
+    @property
+    def faulted(self) -> str | None:
+        """The reason of the latched fault, or None when enabled."""
+        return self._fault
+
+    @property
+    def connected(self) -> bool:
+        return self._dev is not None
+
+    @property
+    def wire(self) -> list[str]:
+        """What was written to the controller recently (from the gateway's log), oldest first."""
+        gateway = getattr(self._dev, "gateway", None) or getattr(self._dev, "_gateway", None)
+        return list(getattr(gateway, "sent", []))
+
+    def info(self) -> dict[str, Any]:
+        """Identity, axes, controller and soft limits, pivot (R S T, mm), coordinate system, velocity."""
+        return dict(self._info)
+
+    def _latch(self, reason: str) -> None:
+        if self._fault is None:
+            self._fault = reason
+        self._event("fault", reason)
+
+    def _require_enabled(self) -> None:
+        if self._fault is not None:
+            raise FaultLatchedError(
+                f"{self.address}: motion is disabled after a fault ({self._fault}); "
+                "call enable() once the cause is cleared"
+            )
+
+    def fault(self, reason: str) -> None:
+        """Halt and latch: nothing moves until :meth:`enable`. Safe to call from any thread."""
+        self._latch(reason)
+        try:
+            self.halt()
+        except Exception as exc:
+            self._event("fault", f"HLT failed: {exc}")
+
+    def enable(self) -> None:
+        """Clear a latched fault (reconnecting first if the link is down)."""
+        with self._lock:
+            if self._dev is None:
+                self._reconnect()
+            self._moving = False
+            self._target = None
+            self._fault = None
+            if not all(self._call("qFRF", list(AXES)).values()):
+                self._latch("the hexapod is not referenced")
+                self._require_enabled()
+            self._event("enabled", "motion enabled")
+
+    # ------------------------------------------------------------------ queries
+    def position(self) -> dict[str, float]:
+        """Actual position ``{"X": mm, ..., "W": deg}`` (GCS ``POS?``)."""
+        answer = self._call("qPOS", list(AXES))
+        return {a: float(answer[a]) for a in AXES}
+
+    def target(self) -> dict[str, float]:
+        """Commanded target (GCS ``MOV?``), the base of the next relative move."""
+        answer = self._call("qMOV", list(AXES))
+        return {a: float(answer[a]) for a in AXES}
+
+    @property
+    def velocity(self) -> float:
+        """Platform velocity (GCS ``VLS?``)."""
+        return float(self._call("qVLS"))
+
+    def set_velocity(self, velocity: float) -> None:
+        self.limits.check_velocity(velocity)
+        self._require_enabled()
+        self._call("VLS", float(velocity), query=False)
+
+    # ------------------------------------------------------------------ motion
+    def move_absolute(
+        self, target: Mapping[str, float], *, wait: bool = True, timeout_s: float | None = None
+    ) -> None:
+        """Move to ``target`` (absolute, GCS ``MOV``); axes left out keep their target."""
+        command = normalize_command(target, "move_absolute")
+        self._require_enabled()
+        self.limits.check_target(command)
+        self._move("MOV", command, command, wait, timeout_s)
+
+    def move_relative(
+        self, delta: Mapping[str, float], *, wait: bool = True, timeout_s: float | None = None
+    ) -> None:
+        """Move by ``delta`` from the last commanded target (GCS ``MVR``).
+
+        Refused with :class:`SafetyError` naming the axis if a component exceeds the per-step limit
+        or the resulting target leaves the soft workspace; never clipped.
+        """
+        command = normalize_command(delta, "move_relative")
+        self._require_enabled()
+        self.limits.check_step(command)
+        with self._lock:
+            if self._target is None:
+                self._target = self.target()
+            new_target = {a: self._target[a] + d for a, d in command.items()}
+            self.limits.check_target(new_target)
+            self._move("MVR", command, new_target, wait, timeout_s)
+
+    def _move(
+        self,
+        name: str,
+        command: dict[str, float],
+        new_target: dict[str, float],
+        wait: bool,
+        timeout_s: float | None,
+    ) -> None:
+        with self._lock:
+            self._require_enabled()
+            self._moving = True
+            try:
+                self._call(name, command, query=False)
+            except BaseException as exc:
+                self._target = None
+                self.fault(f"{name} failed: {type(exc).__name__}: {exc}")
+                raise
+            if self._target is not None:
+                self._target = {**self._target, **new_target}
+            elif len(new_target) == len(AXES):
+                self._target = new_target
+        if wait:
+            self.wait_on_target(list(command), timeout_s)
+
+    def wait_on_target(self, axes: list[str] | None = None, timeout_s: float | None = None) -> None:
+        """Poll ``ONT?`` until ``axes`` (default all) are on target; halt and latch on timeout, fault or
+        any exception (Ctrl-C included)."""
+        axes = axes or list(AXES)
+        timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout_s
+        try:
+            while True:
+                self._require_enabled()
+                if all(self._call("qONT", axes).values()):
+                    self._moving = False
+                    return
+                if time.monotonic() > deadline:
+                    raise MotionTimeoutError(f"{self.address}: axes {axes} not on target after {timeout_s} s")
+                time.sleep(self._poll_s)  # releases the GIL for the camera threads
+        except FaultLatchedError:
+            raise
+        except BaseException as exc:
+            self.fault(f"{type(exc).__name__} while waiting on target: {exc}")
+            raise
+
+    def halt(self) -> None:
+        """Stop all axes smoothly (GCS ``HLT``; the error 10 it sets is expected and masked)."""
+        with self._lock:
+            self._moving = False
+            self._target = None
+            if self._dev is None and not self._closed:
+                self._reconnect()
+            if self._dev is not None:
+                self._dev.HLT(noraise=True)
+                self._event("halt", "HLT sent")
+
+    @contextlib.contextmanager
+    def motion(self) -> Iterator[Hexapod]:
+        """A block of motion: any exception escaping it (KeyboardInterrupt too) halts and latches."""
+        try:
+            yield self
+        except BaseException as exc:
+            self.fault(f"{type(exc).__name__} in a motion block: {exc}")
+            raise
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Halt if a move is under way, then close the link (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            if self._moving and self._dev is not None:
+                with contextlib.suppress(Exception):
+                    self._dev.HLT(noraise=True)
+            self._closed = True
+            self._drop_link()
+            if self._on_close is not None:
+                self._on_close()
+
+    def __enter__(self) -> Hexapod:
+        return self
+
+    def __exit__(self, exc_type: object, exc: BaseException | None, tb: object) -> None:
+        if exc is not None and not self._closed:
+            self.fault(f"{type(exc).__name__} with the hexapod open: {exc}")
+        self.close()
+
+    def __repr__(self) -> str:
+        state = f"faulted: {self._fault}" if self._fault else "enabled"
+        return f"<Hexapod {self.address} {state}>"
+
+
+# ---------------------------------------------------------------------- addresses
+def _pipython_device(gateway: Any) -> Any:
+    from pipython import GCSDevice
+
+    # One owner: the device closes the gateway (whose close is idempotent); never a second `with`.
+    return GCSDevice(gateway=gateway)
+
+
+def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
+    from .gateways import SocketGateway
+
+    return lambda: _pipython_device(SocketGateway(host, port, timeout_ms=timeout_ms))
+
+
+def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None, **options: Any) -> Hexapod:
+    """Open, start up (servo on, reference if needed) and return a :class:`Hexapod`.
+
+    Addresses: ``gcs+tcp://HOST:PORT`` (C-887 default port 50000), ``gcs+serial://DEVICE?baud=N``,
+    ``gcs+usb://SERIAL?pid=0xPID``, ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``).
+    Optional query ``timeout_ms=`` (GCS read timeout). ``options`` go to :class:`Hexapod`.
+    """
+    if not isinstance(address, str):
+        raise TypeError(f"address: expected a str, got {type(address).__name__}")
+    parts = urlsplit(address)
+    query = {k: v[-1] for k, v in parse_qs(parts.query).items()}
+    timeout_ms = int(query.pop("timeout_ms", 7000))
+    scheme = parts.scheme
+    if scheme == "sim":
+        try:
+            from ..simulation.hexapod_emulator import HexapodEmulator
+        except ImportError as exc:
+            raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
+        emulator = HexapodEmulator(seed=int(query.pop("seed", 0)))
+        host, port = emulator.start(host="127.0.0.1", port=0)
+        try:
+            hexapod = Hexapod(
+                _tcp_connector(host, port, timeout_ms),
+                address=address,
+                limits=limits,
+                on_close=emulator.stop,
+                **options,
+            )
+        except BaseException:
+            emulator.stop()
+            raise
+        hexapod.emulator = emulator  # type: ignore[attr-defined]
+        return hexapod
+    if scheme == "gcs+tcp":
+        if not parts.hostname:
+            raise ValueError(f"address {address!r}: expected gcs+tcp://HOST:PORT")
+        connector = _tcp_connector(parts.hostname, parts.port or 50000, timeout_ms)
+    elif scheme == "gcs+serial":
+        device = parts.netloc + parts.path
+        if not device:
+            raise ValueError(f"address {address!r}: expected gcs+serial://DEVICE?baud=N")
+        baud = int(query.pop("baud", 115200))
+        from .gateways import SerialGateway
+
+        def connector() -> Any:
+            return _pipython_device(SerialGateway(device, baud, timeout_ms=timeout_ms))
+
+    elif scheme == "gcs+usb":
+        if not parts.netloc or "pid" not in query:
+            raise ValueError(f"address {address!r}: expected gcs+usb://SERIAL?pid=0xPID")
+        serial_number, pid = parts.netloc, int(query.pop("pid"), 0)
+
+        def connector() -> Any:
+            from pipython.pidevice.interfaces.piusb import PIUSB
+
+            gateway = PIUSB()
+            gateway.connect(serial_number, pid)
+            return _pipython_device(gateway)
+
+    else:
+        raise ValueError(
+            f"address {address!r}: unknown scheme {scheme!r}; "
+            "expected gcs+tcp://, gcs+serial://, gcs+usb:// or sim://"
+        )
+    if query:
+        raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
+    return Hexapod(connector, address=address, limits=limits, **options)
