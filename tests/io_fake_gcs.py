@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipython import GCSError
-
 from microvis_rs.errors import ConnectionLostError
+from pipython import GCSError
 
 AXES = ["X", "Y", "Z", "U", "V", "W"]
 TMN = {"X": -20.0, "Y": -20.0, "Z": -6.5, "U": -10.0, "V": -10.0, "W": -30.0}

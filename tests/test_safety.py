@@ -10,12 +10,11 @@ import pytest
 
 pytest.importorskip("pipython", reason="pipython (PI's GCS library) is a dependency of the hexapod layer")
 
-from io_fake_gcs import FakeController  # noqa: E402
-
-from microvis_rs import SafetyError  # noqa: E402
-from microvis_rs.errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError  # noqa: E402
-from microvis_rs.io.hexapod import Hexapod  # noqa: E402
-from microvis_rs.io.safety import SafetyLimits, Watchdog, normalize_command  # noqa: E402
+from io_fake_gcs import FakeController
+from microvis_rs import SafetyError
+from microvis_rs.errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError
+from microvis_rs.io.hexapod import Hexapod
+from microvis_rs.io.safety import SafetyLimits, Watchdog, normalize_command
 
 MOTION = {"MOV", "MVR", "VLS", "SVO", "FRF"}
 
@@ -77,7 +76,12 @@ def test_moves_reach_the_wire_and_position_uses_gcs_names() -> None:
         ("move_absolute", {"X": True}, TypeError, "expected a real number, got bool"),
         ("move_absolute", [1.0], TypeError, "expected a dict"),
         ("move_absolute", {}, ValueError, "no axis given"),
-        ("move_absolute", {"X": 5.01}, SafetyError, r"axis X = 5.01 mm is outside the soft limits \[-5.0, 5.0\]"),
+        (
+            "move_absolute",
+            {"X": 5.01},
+            SafetyError,
+            r"axis X = 5.01 mm is outside the soft limits \[-5.0, 5.0\]",
+        ),
         ("move_absolute", {"W": -31.0}, SafetyError, r"axis W = -31 deg is outside the soft limits"),
         ("move_relative", {"Y": 0.51}, SafetyError, "axis Y by 0.51 mm exceeds the per-step limit 0.5 mm"),
         ("move_relative", {"rx": -0.6}, SafetyError, "axis U by -0.6 deg exceeds the per-step limit 0.5 deg"),
@@ -95,7 +99,7 @@ def test_relative_moves_are_checked_against_the_accumulated_target() -> None:
     hexapod, controller = open_fake()
     for _ in range(10):
         hexapod.move_relative({"Z": 0.2})  # reaches Z = 2.0, the soft limit
-    with pytest.raises(SafetyError, match="axis Z = 2.2"):
+    with pytest.raises(SafetyError, match=r"axis Z = 2\.2 mm"):
         hexapod.move_relative({"Z": 0.2})
     assert len(motion_sent(controller)) == 10
     assert hexapod.position()["Z"] == pytest.approx(2.0)
@@ -136,7 +140,7 @@ def test_ctrl_c_while_waiting_on_target_halts_and_latches() -> None:
 
 def test_move_timeout_halts_and_latches() -> None:
     hexapod, controller = open_fake(FakeController(settle_polls=10**9))
-    with pytest.raises(MotionTimeoutError, match="not on target after 0.05 s"):
+    with pytest.raises(MotionTimeoutError, match=r"not on target after 0\.05 s"):
         hexapod.move_relative({"Y": 0.1}, timeout_s=0.05)
     assert controller.wire[-1][0] == "HLT"
     assert hexapod.faulted is not None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -113,10 +114,13 @@ class Hexapod:
             self._wait_referenced()
         tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
         self.limits = self._requested_limits.within(tmn, tmx)
-        if self.limits.max_velocity is not None:
-            with contextlib.suppress(Exception):  # VLS is optional on some firmware
-                if float(dev.qVLS()) > self.limits.max_velocity:
-                    dev.VLS(self.limits.max_velocity)
+        velocity = self._optional("qVLS", lambda: float(dev.qVLS()))
+        if (
+            self.limits.max_velocity is not None
+            and velocity is not None
+            and velocity > self.limits.max_velocity
+        ):
+            dev.VLS(self.limits.max_velocity)
         self._info = {
             "address": self.address,
             "idn": idn,
@@ -125,17 +129,24 @@ class Hexapod:
             "soft_limits": dict(self.limits.workspace),
             "max_step_mm": self.limits.max_step_mm,
             "max_step_deg": self.limits.max_step_deg,
-            "pivot": self._optional(lambda: {k: float(v) for k, v in dev.qSPI(["R", "S", "T"]).items()}),
-            "coordinate_system": self._optional(lambda: {str(k): str(v) for k, v in dev.qKEN().items()}),
-            "velocity": self._optional(lambda: float(dev.qVLS())),
-            "pipython": self._optional(lambda: __import__("pipython").__version__),
+            "pivot": self._optional(
+                "qSPI", lambda: {k: float(v) for k, v in dev.qSPI(["R", "S", "T"]).items()}
+            ),
+            "coordinate_system": self._optional(
+                "qKEN", lambda: {str(k): str(v) for k, v in dev.qKEN().items()}
+            ),
+            "velocity": self._optional("qVLS", lambda: float(dev.qVLS())),
+            "pipython": getattr(sys.modules.get("pipython"), "__version__", None),
         }
         self._target = {a: float(v) for a, v in dev.qMOV(list(AXES)).items()}
         self._event("startup", f"connected to {idn}")
 
-    @staticmethod
-    def _optional(read: Callable[[], Any]) -> Any:
-        """A value not every controller answers (an unknown query leaves error 2 for the next ERR?)."""
+    def _optional(self, command: str, read: Callable[[], Any]) -> Any:
+        """A value not every controller answers. An unknown query gets no reply at all (a 7 s timeout
+        and error 2), so ask only what the controller's ``HLP?`` lists (pipython's ``HasXXX()``)."""
+        has = getattr(self._dev, f"Has{command}", None)
+        if has is not None and not has():
+            return None
         try:
             return read()
         except Exception as exc:
@@ -414,12 +425,19 @@ def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
     return lambda: _pipython_device(SocketGateway(host, port, timeout_ms=timeout_ms))
 
 
-def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None, **options: Any) -> Hexapod:
+def open_hexapod(
+    address: str = "sim://",
+    *,
+    limits: SafetyLimits | None = None,
+    emulator_config: Any = None,
+    **options: Any,
+) -> Hexapod:
     """Open, start up (servo on, reference if needed) and return a :class:`Hexapod`.
 
     Addresses: ``gcs+tcp://HOST:PORT`` (C-887 default port 50000), ``gcs+serial://DEVICE?baud=N``,
     ``gcs+usb://SERIAL?pid=0xPID``, ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``).
-    Optional query ``timeout_ms=`` (GCS read timeout). ``options`` go to :class:`Hexapod`.
+    Optional query ``timeout_ms=`` (GCS read timeout). ``emulator_config`` goes to the emulator of
+    ``sim://`` (its ``HexapodEmulator(config)``); ``options`` go to :class:`Hexapod`.
     """
     if not isinstance(address, str):
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
@@ -432,7 +450,8 @@ def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None,
             from ..simulation.hexapod_emulator import HexapodEmulator
         except ImportError as exc:
             raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        emulator = HexapodEmulator(seed=int(query.pop("seed", 0)))
+        seed = int(query.pop("seed")) if "seed" in query else None
+        emulator = HexapodEmulator(emulator_config, seed=seed)
         host, port = emulator.start(host="127.0.0.1", port=0)
         try:
             hexapod = Hexapod(

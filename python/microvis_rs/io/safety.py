@@ -121,7 +121,8 @@ class SafetyLimits:
             lo, hi = self.workspace[axis]
             if not lo <= value <= hi:
                 raise SafetyError(
-                    f"target of axis {axis} = {value:.9g} {unit_of(axis)} is outside the soft limits [{lo}, {hi}]"
+                    f"target of axis {axis} = {value:.9g} {unit_of(axis)} "
+                    f"is outside the soft limits [{lo}, {hi}]"
                 )
 
     def check_velocity(self, velocity: float) -> None:

@@ -1,0 +1,360 @@
+"""Cameras: one grabber thread per camera copying frames into :class:`Frame`, and ``open_camera``.
+
+Two delivery modes:
+
+* live cameras (``sim://``, ``genicam://``, ``aravis://``, ``opencv://INDEX``) run free; ``grab``
+  returns the first frame that *arrives after the call* (never a stale one, which matters after a move);
+* recorded sequences (``file://``, ``opencv://PATH``) are lossless: ``grab`` returns the next frame of
+  the sequence in order; at the end it raises ``EOFError`` unless the address asks to ``loop``.
+
+Exposure (``exposure_us``), gain (``gain_db``) and ``roi`` ``(x, y, width, height)`` are properties
+where the backend has them, otherwise they raise :class:`CameraError`.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import parse_qs
+
+import numpy as np
+
+from ..errors import CameraError
+from .frames import Frame
+
+FrameListener = Callable[[Frame], object]
+
+
+class EndOfSequence(Exception):
+    """Raised by a recorded backend's ``_read`` after its last frame."""
+
+
+def to_mono(image: np.ndarray, what: str) -> np.ndarray:
+    """A mono uint8/uint16 ``(h, w)`` array: colour (BGR/BGRA or RGBa planes) is converted to grey."""
+    if image.ndim == 3:
+        if image.shape[2] == 1:
+            image = image[:, :, 0]
+        else:
+            import cv2
+
+            code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+            image = cv2.cvtColor(np.ascontiguousarray(image), code)
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise CameraError(f"{what}: expected a mono uint8/uint16 image, got {image.dtype} {image.shape}")
+    return image
+
+
+def parse_options(query: str, allowed: dict[str, Callable[[str], Any]], address: str) -> dict[str, Any]:
+    """``?a=1&b=x`` -> typed dict; an unknown key is a ValueError naming it and the allowed ones."""
+    options: dict[str, Any] = {}
+    for key, values in parse_qs(query, keep_blank_values=True).items():
+        if key not in allowed:
+            raise ValueError(
+                f"camera address {address!r}: unknown option {key!r}; expected one of {sorted(allowed)}"
+            )
+        try:
+            options[key] = allowed[key](values[-1])
+        except ValueError as exc:
+            raise ValueError(f"camera address {address!r}: option {key}={values[-1]!r}: {exc}") from exc
+    return options
+
+
+def parse_bool(text: str) -> bool:
+    if text.lower() in ("", "1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError("expected a boolean (1/0, true/false)")
+
+
+class Camera:
+    """Base class: subclasses implement ``_read(timeout_s)`` (an owned array, or None when nothing
+    arrived yet) and may implement ``_stop_acquisition``/``_start_acquisition``/``_release`` and the
+    ``_get_*``/``_set_*`` feature hooks."""
+
+    lossless = False
+    queue_depth = 2  # recorded sequences: frames read ahead
+
+    def __init__(self, address: str) -> None:
+        self.address = address
+        self._cond = threading.Condition()
+        self._latest: Frame | None = None
+        self._queue: collections.deque[Frame] = collections.deque()
+        self._count = 0
+        self._ended = False
+        self._error: BaseException | None = None
+        self._listeners: list[FrameListener] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ grabber thread
+    def _start_grabber(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._grab_loop, name=f"grabber {self.address}", daemon=True)
+        self._thread.start()
+
+    def _stop_grabber(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        self._thread = None
+
+    def _grab_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                image = self._read(0.1)
+            except EndOfSequence:
+                with self._cond:
+                    self._ended = True
+                    self._cond.notify_all()
+                return
+            except BaseException as exc:
+                with self._cond:
+                    self._error = exc
+                    self._cond.notify_all()
+                return
+            if image is None:
+                continue
+            arrived = time.monotonic()
+            with self._cond:
+                if self.lossless:
+                    while len(self._queue) >= self.queue_depth and not self._stop.is_set():
+                        self._cond.wait(0.1)
+                frame = Frame(to_mono(image, self.address), arrived, self._count, self.address)
+                self._count += 1
+                if self.lossless:
+                    self._queue.append(frame)
+                self._latest = frame
+                self._cond.notify_all()
+            for listener in list(self._listeners):
+                listener(frame)
+
+    def add_frame_listener(self, listener: FrameListener) -> None:
+        """Call ``listener(frame)`` from the grabber thread on every frame (e.g. ``Watchdog.feed``)."""
+        self._listeners.append(listener)
+
+    def remove_frame_listener(self, listener: FrameListener) -> None:
+        self._listeners.remove(listener)
+
+    # ------------------------------------------------------------------ grabbing
+    def _mark(self) -> int:
+        with self._cond:
+            return self._count
+
+    def _wait(self, mark: int, deadline: float, timeout_s: float) -> Frame:
+        with self._cond:
+            while True:
+                if self.lossless and self._queue:
+                    frame = self._queue.popleft()
+                    self._cond.notify_all()
+                    return frame
+                if not self.lossless and self._count > mark and self._latest is not None:
+                    return self._latest
+                if self._error is not None:
+                    raise CameraError(f"{self.address}: the grabber failed: {self._error}") from self._error
+                if self._ended:
+                    raise EOFError(f"{self.address}: end of the recorded sequence ({self._count} frames)")
+                if self._closed:
+                    raise CameraError(f"{self.address}: the camera is closed")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"{self.address}: no frame within {timeout_s} s")
+                self._cond.wait(remaining)
+
+    def grab(self, timeout_s: float = 1.0) -> Frame:
+        """The next frame (see the module doc); ``TimeoutError`` if none comes within ``timeout_s``."""
+        timeout_s = _check_timeout(timeout_s)
+        return self._wait(self._mark(), time.monotonic() + timeout_s, timeout_s)
+
+    # ------------------------------------------------------------------ features
+    def _unsupported(self, name: str) -> CameraError:
+        return CameraError(f"{self.address}: {name} is not available on this backend")
+
+    def _reconfigure(self, apply: Callable[[], None]) -> None:
+        """Apply a setting that needs acquisition stopped (ROI, pixel format)."""
+        self._stop_grabber()
+        self._stop_acquisition()
+        try:
+            apply()
+        finally:
+            self._start_acquisition()
+            self._start_grabber()
+
+    @property
+    def exposure_us(self) -> float:
+        return self._get_exposure_us()
+
+    @exposure_us.setter
+    def exposure_us(self, value: float) -> None:
+        self._set_exposure_us(_positive("exposure_us", value))
+
+    @property
+    def gain_db(self) -> float:
+        return self._get_gain_db()
+
+    @gain_db.setter
+    def gain_db(self, value: float) -> None:
+        self._set_gain_db(_finite("gain_db", value))
+
+    @property
+    def roi(self) -> tuple[int, int, int, int]:
+        return self._get_roi()
+
+    @roi.setter
+    def roi(self, value: Sequence[int]) -> None:
+        if len(value) != 4 or not all(isinstance(v, int | np.integer) for v in value):
+            raise TypeError(f"roi: expected (x, y, width, height) integers, got {value!r}")
+        x, y, w, h = (int(v) for v in value)
+        if x < 0 or y < 0 or w <= 0 or h <= 0:
+            raise ValueError(f"roi: expected x, y >= 0 and width, height > 0, got {(x, y, w, h)}")
+        self._reconfigure(lambda: self._set_roi(x, y, w, h))
+
+    def _get_exposure_us(self) -> float:
+        raise self._unsupported("exposure")
+
+    def _set_exposure_us(self, value: float) -> None:
+        raise self._unsupported("exposure")
+
+    def _get_gain_db(self) -> float:
+        raise self._unsupported("gain")
+
+    def _set_gain_db(self, value: float) -> None:
+        raise self._unsupported("gain")
+
+    def _get_roi(self) -> tuple[int, int, int, int]:
+        raise self._unsupported("roi")
+
+    def _set_roi(self, x: int, y: int, width: int, height: int) -> None:
+        raise self._unsupported("roi")
+
+    # ------------------------------------------------------------------ backend hooks
+    def _read(self, timeout_s: float) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def _start_acquisition(self) -> None:
+        """Resume after ``_stop_acquisition`` (the grabber calls ``_read`` only while started)."""
+
+    def _stop_acquisition(self) -> None:
+        """Stop streaming so settings can change."""
+
+    def _release(self) -> None:
+        """Free the driver's resources (called once, after the grabber has stopped)."""
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Stop the grabber and release the device (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop_grabber()
+        try:
+            self._stop_acquisition()
+        finally:
+            self._release()
+
+    def __enter__(self) -> Camera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.address}>"
+
+
+def _check_timeout(timeout_s: float) -> float:
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float) or not timeout_s >= 0:
+        raise ValueError(f"timeout_s: expected a non-negative number of seconds, got {timeout_s!r}")
+    return float(timeout_s)
+
+
+def _finite(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _positive(name: str, value: float) -> float:
+    if _finite(name, value) <= 0:
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    """Frames of several cameras grabbed together; ``spread_s`` = latest minus earliest timestamp."""
+
+    frames: tuple[Frame, ...]
+
+    @property
+    def timestamps(self) -> tuple[float, ...]:
+        return tuple(f.timestamp for f in self.frames)
+
+    @property
+    def spread_s(self) -> float:
+        return max(self.timestamps) - min(self.timestamps)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(self.frames)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> Frame:
+        return self.frames[index]
+
+
+def grab_all(cameras: Sequence[Camera], timeout_s: float = 1.0) -> FrameSet:
+    """One frame from each camera, all arriving after this call, waited for in parallel (the grabber
+    threads run concurrently, so the cost is the slowest camera's next frame, not the sum)."""
+    timeout_s = _check_timeout(timeout_s)
+    if not cameras:
+        raise ValueError("cameras: expected at least one camera")
+    marks = [camera._mark() for camera in cameras]
+    deadline = time.monotonic() + timeout_s
+    return FrameSet(tuple(c._wait(m, deadline, timeout_s) for c, m in zip(cameras, marks, strict=True)))
+
+
+SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
+
+
+def open_camera(address: str, **options: Any) -> Camera:
+    """Open a camera by address (see CONVENTIONS "Device addresses"); grabbing starts at once.
+
+    ``sim://N`` (simulated microscope N; ``options`` go to the simulator), ``genicam://PATH.cti?serial=S``,
+    ``aravis://DEVICE-ID``, ``opencv://INDEX-OR-PATH``, ``file://FOLDER-OR-GLOB[?loop=1&fps=F]``.
+    """
+    if not isinstance(address, str):
+        raise TypeError(f"address: expected a str, got {type(address).__name__}")
+    scheme, sep, rest = address.partition("://")
+    if not sep or scheme not in SCHEMES:
+        raise ValueError(
+            f"camera address {address!r}: unknown scheme {scheme if sep else address!r}; "
+            f"expected one of {', '.join(s + '://' for s in SCHEMES)}"
+        )
+    if scheme == "file":
+        from .cameras.replay import FileCamera
+
+        return FileCamera(address, rest)
+    if scheme == "opencv":
+        from .cameras.opencv import OpenCVCamera
+
+        return OpenCVCamera(address, rest)
+    if scheme == "genicam":
+        from .cameras.genicam import GenICamCamera
+
+        return GenICamCamera(address, rest)
+    if scheme == "aravis":
+        from .cameras.aravis import AravisCamera
+
+        return AravisCamera(address, rest)
+    from .cameras.sim import SimulatedCamera
+
+    return SimulatedCamera(address, rest, **options)

@@ -1,0 +1,129 @@
+"""``genicam://PATH.cti?serial=S``: a GenTL producer through harvesters.
+
+Following harvesters' known issues: acquirers are created once per camera and kept, every fetch has a
+timeout, buffers are copied before they are re-queued, and ``Harvester.update()`` is never called while
+an acquirer of the same producer is alive (one shared Harvester per producer file).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from typing import Any
+
+import numpy as np
+
+from ...errors import CameraNotFoundError
+from ..camera import Camera, parse_options
+
+_harvesters: dict[str, tuple[Any, int]] = {}  # cti path -> (Harvester, acquirers alive)
+_harvesters_lock = threading.Lock()
+
+
+def _acquire_harvester(cti: str) -> Any:
+    from harvesters.core import Harvester
+
+    with _harvesters_lock:
+        harvester, users = _harvesters.get(cti, (None, 0))
+        if harvester is None:
+            harvester = Harvester()
+            harvester.add_file(cti, check_existence=True, check_validity=True)
+            harvester.update()
+        _harvesters[cti] = (harvester, users + 1)
+        return harvester
+
+
+def _release_harvester(cti: str) -> None:
+    with _harvesters_lock:
+        harvester, users = _harvesters[cti]
+        if users > 1:
+            _harvesters[cti] = (harvester, users - 1)
+        else:
+            del _harvesters[cti]
+            harvester.reset()
+
+
+class GenICamCamera(Camera):
+    def __init__(self, address: str, rest: str) -> None:
+        super().__init__(address)
+        cti, _, query = rest.partition("?")
+        options = parse_options(query, {"serial": str, "pixel_format": str}, address)
+        if not cti.endswith(".cti"):
+            raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
+        if not os.path.isfile(cti):
+            raise CameraNotFoundError(f"{address}: GenTL producer {cti!r} does not exist")
+        self._cti = cti
+        harvester = _acquire_harvester(cti)
+        try:
+            serials = [info.serial_number for info in harvester.device_info_list]
+            serial = options.get("serial", serials[0] if serials else "")
+            if serial not in serials:
+                raise CameraNotFoundError(
+                    f"{address}: no camera with serial {serial!r}; producer lists {serials}"
+                )
+            self._acquirer = harvester.create({"serial_number": serial})
+        except BaseException:
+            _release_harvester(cti)
+            raise
+        self._nodes = self._acquirer.remote_device.node_map
+        pixel_format = options.get("pixel_format")
+        formats = self._nodes.PixelFormat.symbolics if hasattr(self._nodes, "PixelFormat") else ()
+        if pixel_format is None:
+            pixel_format = next((f for f in ("Mono16", "Mono8") if f in formats), None)
+        if pixel_format is not None:
+            self._nodes.PixelFormat.value = pixel_format
+        self._acquirer.start()
+        self._start_grabber()
+
+    def _read(self, timeout_s: float) -> np.ndarray | None:
+        buffer = self._acquirer.try_fetch(timeout=timeout_s)
+        if buffer is None:
+            return None
+        with buffer:  # re-queued on exit: copy the data first
+            component = buffer.payload.components[0]
+            channels = int(component.num_components_per_pixel) or 1
+            shape = (component.height, component.width) + ((channels,) if channels > 1 else ())
+            return np.array(component.data.reshape(shape), copy=True)
+
+    def _node(self, name: str) -> Any:
+        if not hasattr(self._nodes, name):
+            raise self._unsupported(name)
+        return getattr(self._nodes, name)
+
+    def _get_exposure_us(self) -> float:
+        return float(self._node("ExposureTime").value)
+
+    def _set_exposure_us(self, value: float) -> None:
+        self._node("ExposureTime").value = value
+
+    def _get_gain_db(self) -> float:
+        return float(self._node("Gain").value)
+
+    def _set_gain_db(self, value: float) -> None:
+        self._node("Gain").value = value
+
+    def _get_roi(self) -> tuple[int, int, int, int]:
+        x = int(self._nodes.OffsetX.value) if hasattr(self._nodes, "OffsetX") else 0
+        y = int(self._nodes.OffsetY.value) if hasattr(self._nodes, "OffsetY") else 0
+        return x, y, int(self._node("Width").value), int(self._node("Height").value)
+
+    def _set_roi(self, x: int, y: int, width: int, height: int) -> None:
+        if (x or y) and not (hasattr(self._nodes, "OffsetX") and hasattr(self._nodes, "OffsetY")):
+            raise self._unsupported("an ROI offset")
+        self._node("Width").value = width
+        self._node("Height").value = height
+        if hasattr(self._nodes, "OffsetX"):
+            self._nodes.OffsetX.value = x
+            self._nodes.OffsetY.value = y
+
+    def _start_acquisition(self) -> None:
+        self._acquirer.start()
+
+    def _stop_acquisition(self) -> None:
+        self._acquirer.stop()
+
+    def _release(self) -> None:
+        try:
+            self._acquirer.destroy()
+        finally:
+            _release_harvester(self._cti)
