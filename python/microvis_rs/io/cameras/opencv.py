@@ -19,7 +19,11 @@ class OpenCVCamera(Camera):
         self.lossless = isinstance(source, str)  # a file replays every frame in order
         if not rest:
             raise ValueError(f"camera address {address!r}: expected opencv://INDEX or opencv://PATH")
-        self._capture = cv2.VideoCapture(source)
+        if isinstance(source, str) and "%" in source:
+            # An image sequence (img_%03d.png): CAP_IMAGES keeps 16-bit data, FFMPEG would make 8-bit BGR.
+            self._capture = cv2.VideoCapture(source, cv2.CAP_IMAGES)
+        else:
+            self._capture = cv2.VideoCapture(source)
         if not self._capture.isOpened():
             self._capture.release()
             raise CameraNotFoundError(f"{address}: OpenCV cannot open {source!r}")

@@ -1,0 +1,132 @@
+"""The rig file: the shipped default, good files and bad files (errors name the key)."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from microvis_rs.errors import RigConfigError
+from microvis_rs.io import load_rig, parse_rig
+
+
+def sim_rig() -> dict[str, Any]:
+    return tomllib.loads(resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text())
+
+
+def test_default_is_the_simulated_rig() -> None:
+    rig = load_rig()
+    assert rig.hexapod_address == "sim://"
+    assert [c.address for c in rig.cameras.values()] == ["sim://1", "sim://2", "sim://3"]
+    assert rig.safety.max_step_mm == 0.2
+    assert rig.safety.workspace["U"] == (-3.0, 3.0)
+    assert rig.frame_timeout_s == 1.0
+
+
+def test_a_real_rig_file(tmp_path: Path) -> None:
+    path = tmp_path / "lab.toml"
+    path.write_text(
+        """
+[hexapod]
+address = "gcs+tcp://192.0.2.10:50000"
+velocity = 0.5
+[cameras.m1]
+address = "genicam:///opt/producer.cti?serial=A1"
+exposure_us = 5000
+roi = [100, 0, 2048, 2048]
+[cameras.m2]
+address = "aravis://Basler-123"
+gain_db = 0
+[cameras.m3]
+address = "file:///data/m3/*.png"
+[target]
+diameter_mm = 0.8
+length_mm = 2.5
+[safety]
+max_step_mm = 0.05
+max_step_deg = 0.1
+max_velocity = 1.0
+[safety.workspace]
+Z = [-1, 1]
+"""
+    )
+    rig = load_rig(path)
+    assert rig.velocity == 0.5 and rig.reference is True
+    assert rig.cameras["m1"].roi == (100, 0, 2048, 2048)
+    assert rig.cameras["m1"].exposure_us == 5000.0
+    assert rig.cameras["m2"].gain_db == 0.0
+    assert rig.safety.workspace == {"Z": (-1.0, 1.0)}
+    assert rig.safety.max_velocity == 1.0
+    assert rig.target_diameter_mm == 0.8
+
+
+def edit(path: tuple[str, ...], value: Any) -> dict[str, Any]:
+    data = sim_rig()
+    table = data
+    for key in path[:-1]:
+        table = table[key]
+    if value is KeyError:
+        del table[path[-1]]
+    else:
+        table[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        (("safety", "max_step_mm"), -1, r"\[safety\]\.max_step_mm: expected a positive number, got -1"),
+        (
+            ("safety", "max_step_deg"),
+            "0.1",
+            r"\[safety\]\.max_step_deg: expected a positive number, got '0.1'",
+        ),
+        (("safety", "max_step_mm"), KeyError, r"\[safety\]\.max_step_mm: missing"),
+        (
+            ("safety", "frame_timeout_s"),
+            float("nan"),
+            r"\[safety\]\.frame_timeout_s: expected a positive number",
+        ),
+        (("safety", "max_stp_mm"), 1.0, r"\[safety\]\.max_stp_mm: unknown key"),
+        (("safety", "workspace", "X"), [1, -1], r"\[safety.workspace\]\.X: expected \[min, max\]"),
+        (("safety", "workspace", "Q"), [0, 1], r"\[safety.workspace\]\.Q: unknown key"),
+        (("hexapod", "address"), 5, r"\[hexapod\]\.address: expected an address"),
+        (("hexapod", "reference"), "yes", r"\[hexapod\]\.reference: expected true or false"),
+        (("hexapod", "velocity"), True, r"\[hexapod\]\.velocity: expected a positive number, got True"),
+        (("cameras", "m2"), KeyError, r"\[cameras\]\.m2: missing"),
+        (("cameras", "m4"), {"address": "sim://1"}, r"\[cameras\]\.m4: unknown key"),
+        (("cameras", "m1", "roi"), [0, 0, 10], r"\[cameras.m1\]\.roi: expected \[x, y, width, height\]"),
+        (("cameras", "m1", "exposure_us"), 0, r"\[cameras.m1\]\.exposure_us: expected a positive number"),
+        (("target", "diameter_mm"), -0.1, r"\[target\]\.diameter_mm: expected a positive number"),
+        (("target",), KeyError, r"\[target\]: missing"),
+        (("extra",), {}, r"\[extra\]: unknown key"),
+    ],
+)
+def test_bad_rig_files_name_the_key(path: tuple[str, ...], value: Any, message: str) -> None:
+    with pytest.raises(RigConfigError, match=message):
+        parse_rig(edit(path, value), "bad.toml")
+
+
+def test_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(RigConfigError, match="cannot read rig file"):
+        load_rig(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[hexapod\n")
+    with pytest.raises(RigConfigError, match="not valid TOML"):
+        load_rig(broken)
+
+
+def test_validation_happens_before_anything_opens(monkeypatch: pytest.MonkeyPatch) -> None:
+    import microvis_rs.io.rig as rig_module
+
+    opened: list[str] = []
+    monkeypatch.setattr(rig_module, "open_hexapod", lambda *a, **k: opened.append("hexapod"))
+    data = copy.deepcopy(sim_rig())
+    data["safety"]["max_step_mm"] = 0
+    with pytest.raises(RigConfigError):
+        parse_rig(data).open_hexapod()
+    assert opened == []
