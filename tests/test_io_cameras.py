@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from microvis_rs.errors import CameraError, CameraNotFoundError
 from microvis_rs.io import Camera, Frame, grab_all, open_camera
 
@@ -62,8 +61,8 @@ def test_file_replay_glob_loop_and_pacing(tmp_path: Path) -> None:
         frames = [camera.grab(2.0) for _ in range(7)]
     np.testing.assert_array_equal(frames[6].image, images[0])  # looped: 0 1 2 0 1 2 0
     assert [f.index for f in frames] == list(range(7))
-    intervals = np.diff([f.timestamp for f in frames[2:]])
-    assert intervals.min() > 0.002  # paced at 200 fps (5 ms), not as fast as the disk
+    # Paced at 200 fps (5 ms a frame, catching up after a late one), not as fast as the disk.
+    assert frames[6].timestamp - frames[1].timestamp >= 4 * 0.005
 
 
 def test_file_replay_errors(tmp_path: Path) -> None:
@@ -184,7 +183,7 @@ def test_grab_all_spread_and_errors() -> None:
         assert frames.spread_s == max(frames.timestamps) - min(frames.timestamps)
         assert frames.spread_s < 0.5
         stalled = StalledCamera(0)
-        with pytest.raises(TimeoutError, match="no frame within 0.1 s"):
+        with pytest.raises(TimeoutError, match=r"no frame within 0\.1 s"):
             grab_all([*cameras, stalled], timeout_s=0.1)
         stalled.close()
         with pytest.raises(ValueError, match="at least one camera"):

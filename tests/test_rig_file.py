@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from microvis_rs.errors import RigConfigError
 from microvis_rs.io import load_rig, parse_rig
 
