@@ -16,7 +16,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs
@@ -301,7 +301,7 @@ class FrameSet:
     def spread_s(self) -> float:
         return max(self.timestamps) - min(self.timestamps)
 
-    def __iter__(self):  # type: ignore[no-untyped-def]
+    def __iter__(self) -> Iterator[Frame]:
         return iter(self.frames)
 
     def __len__(self) -> int:

@@ -29,7 +29,7 @@ from ..errors import ConnectionLostError
 CODEPAGE = "cp1252"  # PI controllers' code page, both directions
 
 
-class _GatewayBase(PIGateway):  # type: ignore[misc]
+class _GatewayBase(PIGateway):
     """Shared state: timeout in ms (PIPython's unit), callbacks per instance, sent log."""
 
     def __init__(self, timeout_ms: int = 7000, poll_s: float = 0.05) -> None:

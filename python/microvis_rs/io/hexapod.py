@@ -36,7 +36,7 @@ def _gcs_error_class() -> type[BaseException]:
         from pipython import GCSError
     except ImportError:  # only test doubles without pipython installed
         return type("NoGCSError", (Exception,), {})
-    return GCSError  # type: ignore[no-any-return]
+    return GCSError
 
 
 def _is_link_failure(exc: BaseException) -> bool:

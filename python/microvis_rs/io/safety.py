@@ -15,7 +15,6 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from numbers import Real
 from typing import Any
 
 from ..errors import SafetyError
@@ -41,7 +40,7 @@ def normalize_command(command: Mapping[str, Any], what: str) -> dict[str, float]
             raise ValueError(f"{what}: unknown axis {key!r}; expected one of {AXES} or {POSE_KEYS}")
         if axis in out:
             raise ValueError(f"{what}: axis {axis} given twice (as {key!r} and its other name)")
-        if isinstance(value, bool) or not isinstance(value, Real):
+        if isinstance(value, bool) or not isinstance(value, int | float):
             raise TypeError(f"{what}[{key!r}]: expected a real number, got {type(value).__name__}")
         value = float(value)
         if not math.isfinite(value):
@@ -69,7 +68,7 @@ class SafetyLimits:
     def __post_init__(self) -> None:
         for name in ("max_step_mm", "max_step_deg", "move_timeout_s"):
             value = getattr(self, name)
-            if not (isinstance(value, Real) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"SafetyLimits.{name}: expected a positive number, got {value!r}")
         if self.max_velocity is not None and not (math.isfinite(self.max_velocity) and self.max_velocity > 0):
             raise ValueError(
@@ -126,7 +125,7 @@ class SafetyLimits:
                 )
 
     def check_velocity(self, velocity: float) -> None:
-        if isinstance(velocity, bool) or not isinstance(velocity, Real) or not math.isfinite(velocity):
+        if isinstance(velocity, bool) or not isinstance(velocity, int | float) or not math.isfinite(velocity):
             raise ValueError(f"velocity: expected a finite number, got {velocity!r}")
         if velocity <= 0:
             raise ValueError(f"velocity: expected a positive number, got {velocity}")
@@ -142,8 +141,8 @@ class Watchdog:
     After firing it stays expired until :meth:`rearm`.
     """
 
-    def __init__(self, timeout_s: float, on_expire: Callable[[], object], *, name: str = "watchdog"):
-        if not (isinstance(timeout_s, Real) and math.isfinite(timeout_s) and timeout_s > 0):
+    def __init__(self, timeout_s: float, on_expire: Callable[[], object], *, name: str = "watchdog") -> None:
+        if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s) and timeout_s > 0):
             raise ValueError(f"timeout_s: expected a positive number, got {timeout_s!r}")
         self.timeout_s = float(timeout_s)
         self._on_expire = on_expire

@@ -34,7 +34,7 @@ class OpenCVCamera(Camera):
         ok, image = self._capture.read()
         if ok:
             self._failures = 0
-            return image  # type: ignore[no-any-return]
+            return image
         if self.lossless:
             raise EndOfSequence
         self._failures += 1  # a live device may skip a frame; give up after a while

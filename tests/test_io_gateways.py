@@ -1,0 +1,136 @@
+"""Our pipython gateways: no busy-wait, one idempotent close, per-instance callbacks, prompt loss."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+pytest.importorskip("pipython", reason="pipython (PI's GCS library) is a dependency of the hexapod layer")
+
+from microvis_rs.errors import ConnectionLostError
+from microvis_rs.io.gateways import SocketGateway
+from pipython import GCSDevice
+from pipython.pidevice.interfaces.pigateway import PIGateway
+
+ANSWERS = {"CSV?": "2.0", "ERR?": "0", "POS? X": "X=1.5", "SLOW?": "X=2.5"}
+
+
+class TinyController:
+    """A loopback GCS responder for a handful of lines; ``SLOW?`` answers after ``delay_s``."""
+
+    def __init__(self, delay_s: float = 0.5) -> None:
+        self.delay_s = delay_s
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.clients: list[socket.socket] = []
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                client, _ = self.listener.accept()
+            except OSError:
+                return
+            self.clients.append(client)
+            threading.Thread(target=self._talk, args=(client,), daemon=True).start()
+
+    def _talk(self, client: socket.socket) -> None:
+        buffer = b""
+        with client:
+            while True:
+                try:
+                    data = client.recv(4096)
+                except OSError:
+                    return
+                if not data:
+                    return
+                buffer += data
+                while b"\n" in buffer:
+                    line, buffer = buffer.split(b"\n", 1)
+                    command = line.decode()
+                    if command == "SLOW?":
+                        time.sleep(self.delay_s)
+                    if command in ANSWERS:
+                        client.sendall(ANSWERS[command].encode() + b"\n")
+
+    def drop_clients(self) -> None:
+        for client in self.clients:
+            client.shutdown(socket.SHUT_RDWR)
+
+    def close(self) -> None:
+        self.listener.close()
+
+
+@pytest.fixture
+def controller() -> Iterator[TinyController]:
+    server = TinyController()
+    yield server
+    server.close()
+
+
+def test_pipython_talks_through_the_gateway(controller: TinyController) -> None:
+    gateway = SocketGateway("127.0.0.1", controller.port)
+    with GCSDevice(gateway=gateway) as device:
+        assert device.qPOS("X") == {"X": 1.5}
+    assert list(gateway.sent)[-2:] == ["POS? X\n", "ERR?\n"]
+
+
+def test_a_waiting_read_does_not_burn_the_cpu(controller: TinyController) -> None:
+    gateway = SocketGateway("127.0.0.1", controller.port)
+    with GCSDevice(gateway=gateway) as device:
+        wall, cpu = time.monotonic(), time.process_time()
+        assert device.read("SLOW?") == "X=2.5\n"
+        wall, cpu = time.monotonic() - wall, time.process_time() - cpu
+    assert wall >= controller.delay_s
+    assert cpu < 0.25 * wall  # pipython's own PISocket spins: cpu ~= wall
+
+
+def test_close_is_idempotent_with_one_owner(controller: TinyController) -> None:
+    gateway = SocketGateway("127.0.0.1", controller.port)
+    device = GCSDevice(gateway=gateway)
+    device.close()
+    gateway.close()
+    device.close()
+    del device  # GCSDevice.__del__ closes once more; an error there would be an unraisable warning
+    assert not gateway.connected
+
+
+def test_callbacks_are_per_gateway(controller: TinyController) -> None:
+    before = list(PIGateway._connection_status_changed_callbacks)
+    first = SocketGateway("127.0.0.1", controller.port)
+    second = SocketGateway("127.0.0.1", controller.port)
+    calls: list[object] = []
+    first.register_connection_status_changed_callback(calls.append)
+    with GCSDevice(gateway=second):
+        pass
+    assert calls == []  # the other gateway's events do not reach this one
+    first.close()
+    assert calls == [first]
+    assert PIGateway._connection_status_changed_callbacks == before
+
+
+def test_a_lost_peer_is_reported_at_once(controller: TinyController) -> None:
+    gateway = SocketGateway("127.0.0.1", controller.port, timeout_ms=7000)
+    with GCSDevice(gateway=gateway) as device:
+        controller.drop_clients()
+        start = time.monotonic()
+        with pytest.raises(ConnectionLostError, match="closed the connection"):
+            device.qPOS("X")
+        assert time.monotonic() - start < 2.0  # not the 7 s GCS timeout
+    with pytest.raises(ConnectionLostError, match="is closed"):
+        gateway.send("POS?\n")
+
+
+def test_connection_refused_is_a_clear_error() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(
+        ConnectionLostError, match=f"cannot connect to the GCS controller at 127.0.0.1:{port}"
+    ):
+        SocketGateway("127.0.0.1", port)
