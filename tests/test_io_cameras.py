@@ -61,8 +61,8 @@ def test_file_replay_glob_loop_and_pacing(tmp_path: Path) -> None:
         frames = [camera.grab(2.0) for _ in range(7)]
     np.testing.assert_array_equal(frames[6].image, images[0])  # looped: 0 1 2 0 1 2 0
     assert [f.index for f in frames] == list(range(7))
-    # Paced at 200 fps (5 ms a frame, catching up after a late one), not as fast as the disk.
-    assert frames[6].timestamp - frames[1].timestamp >= 4 * 0.005
+    # Paced at 200 fps (a read every 5 ms, give or take the read's own jitter), not as fast as the disk.
+    assert frames[6].timestamp - frames[0].timestamp > 6 * 0.005 - 0.004
 
 
 def test_file_replay_errors(tmp_path: Path) -> None:

@@ -108,6 +108,10 @@ class Camera:
 
     def _grab_loop(self) -> None:
         while not self._stop.is_set():
+            if self.lossless:  # room first, so pacing and timestamps follow delivery, not read-ahead
+                with self._cond:
+                    while len(self._queue) >= self.queue_depth and not self._stop.is_set():
+                        self._cond.wait(0.1)
             try:
                 image = self._read(0.1)
             except EndOfSequence:
@@ -124,9 +128,6 @@ class Camera:
                 continue
             arrived = time.monotonic()
             with self._cond:
-                if self.lossless:
-                    while len(self._queue) >= self.queue_depth and not self._stop.is_set():
-                        self._cond.wait(0.1)
                 frame = Frame(to_mono(image, self.address), arrived, self._count, self.address)
                 self._count += 1
                 if self.lossless:

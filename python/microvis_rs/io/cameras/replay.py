@@ -59,7 +59,7 @@ class FileCamera(Camera):
                 time.sleep(timeout_s)
                 return None
             time.sleep(max(wait, 0.0))
-            self._due = max(self._due + self._period, time.monotonic() - self._period)
+            self._due = max(self._due + self._period, time.monotonic())  # never a burst
         path = self.paths[self._next]
         image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
         if image is None:

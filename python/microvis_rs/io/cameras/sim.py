@@ -47,7 +47,7 @@ class SimulatedCamera(Camera):
             time.sleep(timeout_s)
             return None
         time.sleep(max(wait, 0.0))
-        self._due = max(self._due + self._period, time.monotonic() - self._period)
+        self._due = max(self._due + self._period, time.monotonic())  # never a burst
         return np.array(self._render(), copy=True)
 
     def _release(self) -> None:
