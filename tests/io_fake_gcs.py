@@ -1,8 +1,8 @@
 """A test double of the part of pipython's GCSDevice that microvis_rs.io.hexapod calls.
 
 Every call is appended to ``wire`` as ``(command, args)`` so tests can prove what was sent; moves
-take ``settle_polls`` ONT? queries to finish; ``drop_link()`` makes the next call fail like a closed
-socket (and the device factory then hands out a fresh, connected device).
+take ``settle_polls`` ONT? queries to finish; ``drop_link()`` (or ``drop_on = "MVR"``) makes the next
+call (or that command) fail like a closed socket, and ``connect`` then hands out a fresh connection.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ class FakeController:
         self.link_up = True
         self.connections = 0
         self.refuse_connections = 0
+        self.drop_on: str | None = None  # the link drops when this command is sent
 
     def connect(self) -> FakeGCSDevice:
         if self.refuse_connections:
@@ -50,6 +51,9 @@ class FakeGCSDevice:
         self.closed = False
 
     def _io(self, command: str, args: Any = None) -> None:
+        if command == self.c.drop_on:
+            self.c.drop_on = None
+            self.c.link_up = False
         if self.closed or not self.c.link_up:
             raise ConnectionLostError("fake: the controller closed the connection")
         self.c.wire.append((command, args))
@@ -131,6 +135,11 @@ class FakeGCSDevice:
             raise GCSError(7)
         self.c.target.update(target)
         self.c.polls_left = self.c.settle_polls
+
+    def qVMO(self, target: dict[str, float]) -> bool:
+        """Coupled rotations, as on a hexapod: (U/10)^2 + (V/10)^2 + (W/30)^2 <= 1."""
+        self._io("VMO?", dict(target))
+        return sum((target.get(a, 0.0) / TMX[a]) ** 2 for a in "UVW") <= 1.0
 
     def MOV(self, command: dict[str, float]) -> None:
         self._io("MOV", dict(command))

@@ -19,6 +19,7 @@ from microvis_rs.errors import ConnectionLostError, FaultLatchedError  # noqa: E
 from microvis_rs.io import Camera, Hexapod, SafetyLimits, Watchdog, open_hexapod  # noqa: E402
 
 LIMITS = SafetyLimits(max_step_mm=0.5, max_step_deg=0.5, workspace={"X": (-2.0, 2.0), "Z": (-1.0, 1.0)})
+Connect = Callable[..., Hexapod]
 MOTION = ("MOV ", "MVR ", "VLS ", "SVO ", "FRF")
 
 
@@ -114,6 +115,16 @@ def test_oversized_relative_step_never_reaches_the_wire(connect: Callable[..., H
     with pytest.raises(SafetyError, match=r"axis Z by 0\.6 mm exceeds the per-step limit 0\.5 mm"):
         hexapod.move_relative({"Z": 0.6})
     assert hexapod.wire[sent:] == []
+
+
+def test_coupled_rotations_are_refused_before_the_wire(connect: Connect) -> None:
+    hexapod = connect()
+    hexapod.move_absolute({"U": 0.5})
+    with pytest.raises(SafetyError, match="outside the controller's coupled workspace"):
+        hexapod.move_absolute({"U": 9.0, "V": 9.0})  # each within TMN?/TMX?, not both at once
+    assert motion_on_wire(hexapod)[-1] == "MOV U 0.5\n"
+    assert hexapod.faulted is None
+    hexapod.move_absolute({"U": 0.0})
 
 
 def test_an_exception_in_a_servo_loop_halts(connect: Callable[..., Hexapod], emulator: object) -> None:

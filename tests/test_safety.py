@@ -193,13 +193,22 @@ def test_link_lost_while_idle_is_recovered_transparently() -> None:
     assert hexapod.position()["X"] == pytest.approx(1.5)
 
 
-def test_link_lost_on_a_motion_command_is_not_retried() -> None:
+def test_link_lost_while_idle_is_recovered_before_a_move() -> None:
     hexapod, controller = open_fake()
     controller.drop_link()
+    hexapod.move_relative({"X": 0.1})  # the VMO? query finds the link down and reconnects
+    assert hexapod.reconnects == 1
+    assert motion_sent(controller) == [("MVR", {"X": 0.1})]
+
+
+def test_link_lost_on_a_motion_command_is_not_retried() -> None:
+    hexapod, controller = open_fake()
+    controller.drop_on = "MVR"
     with pytest.raises(ConnectionLostError):
         hexapod.move_relative({"X": 0.1})
     assert motion_sent(controller) == []  # never re-sent blindly
-    assert hexapod.faulted is not None
+    assert "link lost during a move" in str(hexapod.faulted)
+    assert controller.wire[-1][0] == "HLT"  # reconnected to halt, in case it did arrive
 
 
 def test_link_lost_during_a_move_latches() -> None:
@@ -236,3 +245,49 @@ def test_limits_validate_themselves() -> None:
     with pytest.raises(ValueError, match=r"workspace\['X'\]: expected finite min < max"):
         SafetyLimits(workspace={"X": (1.0, -1.0)})
     assert normalize_command({"rz": 1, "tx": 2}, "cmd") == {"X": 2.0, "W": 1.0}
+
+
+def test_coupled_workspace_is_checked_with_vmo_before_moving() -> None:
+    hexapod, controller = open_fake()
+    hexapod.move_absolute({"U": 8.0})  # inside every per-axis range, and reachable alone
+    with pytest.raises(SafetyError, match=r"U=8, V=8.*outside the controller's coupled workspace"):
+        hexapod.move_absolute({"V": 8.0})  # together with U = 8 it is not
+    hexapod.move_relative({"V": 0.5})
+    assert [w for w in controller.wire if w[0] == "VMO?"][-1] == (
+        "VMO?",
+        {**dict.fromkeys("XYZW", 0.0), "U": 8.0, "V": 0.5},
+    )
+    assert [w[0] for w in motion_sent(controller)] == ["MOV", "MVR"]
+    assert hexapod.faulted is None
+
+
+def test_frame_watchdogs_fire_for_the_one_camera_that_stalls() -> None:
+    from microvis_rs.io.safety import frame_watchdogs
+
+    class Feeder:
+        def __init__(self, address: str) -> None:
+            self.address, self.listeners = address, []
+
+        def add_frame_listener(self, listener) -> None:  # type: ignore[no-untyped-def]
+            self.listeners.append(listener)
+
+        def remove_frame_listener(self, listener) -> None:  # type: ignore[no-untyped-def]
+            self.listeners.remove(listener)
+
+    cameras = [Feeder(f"sim://{i}") for i in (1, 2, 3)]
+    hexapod, controller = open_fake(FakeController(settle_polls=10**9))
+    with hexapod.watch(cameras, 0.1):
+        hexapod.move_relative({"X": 0.1}, wait=False)
+        deadline = time.monotonic() + 3
+        while hexapod.faulted is None and time.monotonic() < deadline:
+            for camera in cameras[::2]:  # sim://2 has stalled
+                for listener in camera.listeners:
+                    listener(None)
+            time.sleep(0.01)
+    assert hexapod.faulted == "no frame from sim://2 for 0.1 s"
+    assert controller.wire[-1][0] == "HLT"
+    assert all(camera.listeners == [] for camera in cameras)
+    fired: list[str] = []
+    with frame_watchdogs(cameras, 0.05, fired.append):
+        time.sleep(0.3)
+    assert sorted(fired) == ["sim://1", "sim://2", "sim://3"]

@@ -18,12 +18,12 @@ import logging
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from ..errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError, SafetyError
-from .safety import AXES, SafetyLimits, normalize_command
+from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,8 @@ class Hexapod:
         address: str = "",
         limits: SafetyLimits | None = None,
         reference: bool = True,
-        poll_s: float = 0.002,
+        poll_s: float = 0.001,
+        max_poll_s: float = 0.02,
         reconnect_attempts: int = 3,
         reference_timeout_s: float = 120.0,
         on_close: Callable[[], None] | None = None,
@@ -68,7 +69,7 @@ class Hexapod:
         self._requested_limits = limits or SafetyLimits()
         self.limits = self._requested_limits
         self._reference = reference
-        self._poll_s = poll_s
+        self._poll_s, self._max_poll_s = poll_s, max_poll_s
         self._reconnect_attempts = reconnect_attempts
         self._reference_timeout_s = reference_timeout_s
         self._on_close = on_close
@@ -81,6 +82,7 @@ class Hexapod:
         self.events: list[tuple[float, str, str]] = []  # (monotonic s, kind, message)
         self.reconnects = 0
         self._info: dict[str, Any] = {}
+        self._has_vmo = False
         try:
             self._dev = self._connect()
             self._startup()
@@ -112,6 +114,8 @@ class Hexapod:
             self._event("startup", "referencing (FRF)")
             dev.FRF(list(AXES))
             self._wait_referenced()
+        has_vmo = getattr(dev, "HasqVMO", None)
+        self._has_vmo = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
         tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
         self.limits = self._requested_limits.within(tmn, tmx)
         velocity = self._optional("qVLS", lambda: float(dev.qVLS()))
@@ -295,11 +299,17 @@ class Hexapod:
     def move_absolute(
         self, target: Mapping[str, float], *, wait: bool = True, timeout_s: float | None = None
     ) -> None:
-        """Move to ``target`` (absolute, GCS ``MOV``); axes left out keep their target."""
+        """Move to ``target`` (absolute, GCS ``MOV``); axes left out keep their target.
+
+        Refused with :class:`SafetyError` if the target leaves the soft workspace or, where the
+        controller answers ``VMO?``, its coupled workspace (the hexapod's ranges depend on each other).
+        """
         command = normalize_command(target, "move_absolute")
         self._require_enabled()
         self.limits.check_target(command)
-        self._move("MOV", command, command, wait, timeout_s)
+        with self._lock:
+            self._check_reachable({**self._commanded(), **command})
+            self._move("MOV", command, command, wait, timeout_s)
 
     def move_relative(
         self, delta: Mapping[str, float], *, wait: bool = True, timeout_s: float | None = None
@@ -313,11 +323,23 @@ class Hexapod:
         self._require_enabled()
         self.limits.check_step(command)
         with self._lock:
-            if self._target is None:
-                self._target = self.target()
-            new_target = {a: self._target[a] + d for a, d in command.items()}
+            base = self._commanded()
+            new_target = {a: base[a] + d for a, d in command.items()}
             self.limits.check_target(new_target)
+            self._check_reachable({**base, **new_target})
             self._move("MVR", command, new_target, wait, timeout_s)
+
+    def _commanded(self) -> dict[str, float]:
+        if self._target is None:
+            self._target = self.target()
+        return self._target
+
+    def _check_reachable(self, target: dict[str, float]) -> None:
+        if self._has_vmo and not self._call("qVMO", target):
+            pose = ", ".join(f"{a}={v:.9g}" for a, v in target.items())
+            raise SafetyError(
+                f"target ({pose}) is outside the controller's coupled workspace (VMO? answered 0)"
+            )
 
     def _move(
         self,
@@ -349,6 +371,8 @@ class Hexapod:
         axes = axes or list(AXES)
         timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout_s
+        # Short steps (the servo loop's) finish in a few ms; long moves should not hammer the link.
+        poll_s = self._poll_s
         try:
             while True:
                 self._require_enabled()
@@ -357,7 +381,8 @@ class Hexapod:
                     return
                 if time.monotonic() > deadline:
                     raise MotionTimeoutError(f"{self.address}: axes {axes} not on target after {timeout_s} s")
-                time.sleep(self._poll_s)  # releases the GIL for the camera threads
+                time.sleep(poll_s)  # releases the GIL for the camera threads
+                poll_s = min(poll_s * 1.5, self._max_poll_s)
         except FaultLatchedError:
             raise
         except BaseException as exc:
@@ -369,11 +394,30 @@ class Hexapod:
         with self._lock:
             self._moving = False
             self._target = None
-            if self._dev is None and not self._closed:
-                self._reconnect()
-            if self._dev is not None:
-                self._dev.HLT(noraise=True)
+            if self._closed:
+                return
+            for retry in (True, False):
+                if self._dev is None:
+                    self._reconnect()
+                try:
+                    self._dev.HLT(noraise=True)
+                except Exception as exc:
+                    if not (retry and _is_link_failure(exc)):
+                        raise
+                    self._event("link-lost", f"HLT: {exc}")
+                    self._drop_link()
+                    continue
                 self._event("halt", "HLT sent")
+                return
+
+    def watch(
+        self, cameras: Sequence[Any], timeout_s: float
+    ) -> contextlib.AbstractContextManager[list[Watchdog]]:
+        """Halt and latch when any of ``cameras`` delivers no frame for ``timeout_s``:
+        ``with hexapod.watch(cameras, rig.frame_timeout_s): ...servo loop...``."""
+        return frame_watchdogs(
+            cameras, timeout_s, lambda address: self.fault(f"no frame from {address} for {timeout_s} s")
+        )
 
     @contextlib.contextmanager
     def motion(self) -> Iterator[Hexapod]:
@@ -451,6 +495,8 @@ def open_hexapod(
         except ImportError as exc:
             raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
         seed = int(query.pop("seed")) if "seed" in query else None
+        if query:
+            raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
         emulator = HexapodEmulator(emulator_config, seed=seed)
         host, port = emulator.start(host="127.0.0.1", port=0)
         try:

@@ -11,9 +11,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -193,3 +195,24 @@ class Watchdog:
                 self._on_expire()
             except BaseException as exc:  # keep the thread alive and the failure visible
                 self.error = exc
+
+
+@contextlib.contextmanager
+def frame_watchdogs(
+    cameras: Sequence[Any], timeout_s: float, on_expire: Callable[[str], object]
+) -> Iterator[list[Watchdog]]:
+    """One :class:`Watchdog` per camera, fed by its frames: ``on_expire(address)`` when *any* camera
+    delivers nothing for ``timeout_s`` (one watchdog fed by all three would miss a single stall)."""
+    watched: list[tuple[Any, Watchdog]] = []
+    try:
+        for camera in cameras:
+            dog = Watchdog(
+                timeout_s, functools.partial(on_expire, camera.address), name=f"watchdog {camera.address}"
+            )
+            camera.add_frame_listener(dog.feed)
+            watched.append((camera, dog.start()))
+        yield [dog for _, dog in watched]
+    finally:
+        for camera, dog in watched:
+            camera.remove_frame_listener(dog.feed)
+            dog.stop()
