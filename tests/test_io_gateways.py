@@ -134,3 +134,63 @@ def test_connection_refused_is_a_clear_error() -> None:
         ConnectionLostError, match=f"cannot connect to the GCS controller at 127.0.0.1:{port}"
     ):
         SocketGateway("127.0.0.1", port)
+
+
+def test_serial_gateway_over_a_pseudo_terminal() -> None:
+    import os
+
+    from microvis_rs.io.gateways import SerialGateway
+
+    master, slave = os.openpty()
+    stop = threading.Event()
+
+    def respond() -> None:
+        buffer = b""
+        while not stop.is_set():
+            try:
+                buffer += os.read(master, 1024)
+            except OSError:
+                return
+            while b"\n" in buffer:
+                line, buffer = buffer.split(b"\n", 1)
+                answer = ANSWERS.get(line.decode())
+                if answer is not None:
+                    os.write(master, answer.encode() + b"\n")
+
+    thread = threading.Thread(target=respond, daemon=True)
+    thread.start()
+    try:
+        gateway = SerialGateway(os.ttyname(slave), 115200)
+        with GCSDevice(gateway=gateway) as device:
+            assert device.qPOS("X") == {"X": 1.5}
+        assert not gateway.connected
+        gateway.close()  # idempotent
+    finally:
+        stop.set()
+        os.close(slave)
+        os.close(master)
+
+
+def test_missing_serial_port_is_a_clear_error() -> None:
+    from microvis_rs.io.gateways import SerialGateway
+
+    with pytest.raises(ConnectionLostError, match="cannot open serial port '/dev/nonexistent-tty'"):
+        SerialGateway("/dev/nonexistent-tty", 115200)
+
+
+@pytest.mark.parametrize(
+    ("address", "match"),
+    [
+        ("tcp://1.2.3.4:50000", "unknown scheme 'tcp'"),
+        ("gcs+tcp://", "expected gcs\\+tcp://HOST:PORT"),
+        ("gcs+serial://", "expected gcs\\+serial://DEVICE\\?baud=N"),
+        ("gcs+usb://123", "expected gcs\\+usb://SERIAL\\?pid=0xPID"),
+        ("gcs+tcp://127.0.0.1:1?speed=9", "unknown option\\(s\\) \\['speed'\\]"),
+        ("sim://?colour=red", "unknown option\\(s\\) \\['colour'\\]"),
+    ],
+)
+def test_bad_hexapod_addresses(address: str, match: str) -> None:
+    from microvis_rs.io import open_hexapod
+
+    with pytest.raises(ValueError, match=match):
+        open_hexapod(address)

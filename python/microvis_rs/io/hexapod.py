@@ -490,13 +490,13 @@ def open_hexapod(
     timeout_ms = int(query.pop("timeout_ms", 7000))
     scheme = parts.scheme
     if scheme == "sim":
+        seed = int(query.pop("seed")) if "seed" in query else None
+        if query:
+            raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
         try:
             from ..simulation.hexapod_emulator import HexapodEmulator
         except ImportError as exc:
             raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        seed = int(query.pop("seed")) if "seed" in query else None
-        if query:
-            raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
         emulator = HexapodEmulator(emulator_config, seed=seed)
         host, port = emulator.start(host="127.0.0.1", port=0)
         try:
