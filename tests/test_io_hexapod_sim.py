@@ -219,3 +219,21 @@ def test_link_lost_mid_move_latches_until_enabled(connect: Callable[..., Hexapod
     hexapod.enable()
     hexapod.move_absolute({"X": 0.0})
     assert hexapod.position()["X"] == pytest.approx(0.0, abs=0.01)
+
+
+def test_the_default_rig_opens_the_simulated_hexapod_with_its_soft_limits() -> None:
+    from microvis_rs.io import load_rig
+
+    rig = load_rig()
+    with rig.open_hexapod(emulator_config=fast_config()) as hexapod:
+        assert hexapod.limits.workspace["U"] == (-3.0, 3.0)
+        assert hexapod.limits.max_step_mm == rig.safety.max_step_mm
+        with pytest.raises(SafetyError, match=r"axis U = 3\.5 deg is outside the soft limits"):
+            hexapod.move_absolute({"U": 3.5})
+
+
+def test_soft_limits_beyond_the_controller_are_refused_at_open(emulator: object) -> None:
+    host, port = emulator.address  # type: ignore[attr-defined]
+    wide = SafetyLimits(workspace={"Z": (-7.0, 7.0)})
+    with pytest.raises(SafetyError, match=r"axis Z \[-7\.0, 7\.0\] mm exceeds the controller's TMN\?/TMX\?"):
+        open_hexapod(f"gcs+tcp://{host}:{port}", limits=wide)
