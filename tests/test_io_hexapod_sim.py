@@ -237,3 +237,17 @@ def test_soft_limits_beyond_the_controller_are_refused_at_open(emulator: object)
     wide = SafetyLimits(workspace={"Z": (-7.0, 7.0)})
     with pytest.raises(SafetyError, match=r"axis Z \[-7\.0, 7\.0\] mm exceeds the controller's TMN\?/TMX\?"):
         open_hexapod(f"gcs+tcp://{host}:{port}", limits=wide)
+
+
+def test_velocity_is_set_and_checked(connect: Connect) -> None:
+    hexapod = connect()
+    before = hexapod.velocity
+    hexapod.set_velocity(0.5)
+    assert hexapod.velocity == pytest.approx(0.5)
+    sent = len(hexapod.wire)
+    with pytest.raises(ValueError, match="velocity: expected a finite number"):
+        hexapod.set_velocity(math.nan)
+    with pytest.raises(ValueError, match="velocity: expected a positive number"):
+        hexapod.set_velocity(-1.0)
+    assert hexapod.wire[sent:] == []
+    hexapod.set_velocity(before)

@@ -291,3 +291,11 @@ def test_frame_watchdogs_fire_for_the_one_camera_that_stalls() -> None:
     with frame_watchdogs(cameras, 0.05, fired.append):
         time.sleep(0.3)
     assert sorted(fired) == ["sim://1", "sim://2", "sim://3"]
+
+
+def test_velocity_above_the_safety_limit_is_refused() -> None:
+    hexapod, controller = open_fake(max_velocity=2.0)
+    hexapod.set_velocity(1.5)
+    with pytest.raises(SafetyError, match=r"velocity 2\.5 exceeds the safety limit 2\.0"):
+        hexapod.set_velocity(2.5)
+    assert motion_sent(controller) == [("VLS", 1.5)]
