@@ -246,6 +246,8 @@ def test_genicam_viky_three_cameras() -> None:
     cameras = [open_camera(a) for a in addresses]
     try:
         assert cameras[0].roi == (0, 0, 400, 400)
+        with pytest.raises(CameraError, match="ExposureTime is not available"):
+            cameras[0].exposure_us = 1000.0  # viky has no exposure feature
         cameras[1].roi = (0, 0, 320, 240)
         sets = [grab_all(cameras, timeout_s=3.0) for _ in range(2)]
     finally:
