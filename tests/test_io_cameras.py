@@ -260,6 +260,15 @@ def test_genicam_viky_three_cameras() -> None:
     assert sets[1][2].timestamp > sets[0][2].timestamp
 
 
+def test_genicam_keeps_ctrl_c_a_keyboard_interrupt() -> None:
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    with open_camera(f"genicam://{viky_cti()}?serial=0") as camera:
+        camera.grab(3.0)
+        assert signal.getsignal(signal.SIGINT) is before  # harvesters' create() replaces it
+
+
 def test_genicam_errors() -> None:
     cti = viky_cti()
     with pytest.raises(

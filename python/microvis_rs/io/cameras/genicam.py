@@ -1,13 +1,15 @@
 """``genicam://PATH.cti?serial=S``: a GenTL producer through harvesters.
 
 Following harvesters' known issues: acquirers are created once per camera and kept, every fetch has a
-timeout, buffers are copied before they are re-queued, and ``Harvester.update()`` is never called while
-an acquirer of the same producer is alive (one shared Harvester per producer file).
+timeout, buffers are copied before they are re-queued, ``Harvester.update()`` is never called while
+an acquirer of the same producer is alive (one shared Harvester per producer file), and the SIGINT
+handler that ``create()`` installs is undone (Ctrl-C must stay a KeyboardInterrupt).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import threading
 from typing import Any
 
@@ -43,6 +45,18 @@ def _release_harvester(cti: str) -> None:
             harvester.reset()
 
 
+def _create_keeping_sigint(harvester: Any, serial: str) -> Any:
+    """harvesters' ``create()`` on the main thread replaces the SIGINT handler with one that silently
+    destroys the acquirer and never gives it back: Ctrl-C would then no longer raise KeyboardInterrupt,
+    which is what halts the hexapod. Put the previous handler back."""
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        return harvester.create({"serial_number": serial})
+    finally:
+        if threading.current_thread() is threading.main_thread() and previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
 class GenICamCamera(Camera):
     def __init__(self, address: str, rest: str) -> None:
         super().__init__(address)
@@ -61,7 +75,7 @@ class GenICamCamera(Camera):
                 raise CameraNotFoundError(
                     f"{address}: no camera with serial {serial!r}; producer lists {serials}"
                 )
-            self._acquirer = harvester.create({"serial_number": serial})
+            self._acquirer = _create_keeping_sigint(harvester, serial)
         except BaseException:
             _release_harvester(cti)
             raise
