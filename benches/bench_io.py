@@ -3,8 +3,9 @@
 - triple grab (viky through harvesters; sim when the simulator is there): ``grab_all`` vs grabbing the
   three cameras one after the other;
 - a relative move's round trip against the GCS emulator: pipython's ``MVR`` (+``ERR?``) through its own
-  ``PISocket`` vs our checked ``move_relative`` (validation, soft limits, our gateway), without and
-  with waiting on target (pipython: ``pitools.waitontarget``).
+  ``PISocket`` vs our checked ``move_relative`` (validation, soft limits, our gateway; with and without
+  the ``VMO?`` coupled-workspace query), without and with waiting on target (pipython:
+  ``pitools.waitontarget``).
 
 Run: ``python -m pytest benches/bench_io.py --benchmark-enable --benchmark-only``.
 """
@@ -60,10 +61,11 @@ def emulator_module() -> Any:
     )
 
 
-@pytest.fixture(params=["pipython", "microvis_rs"])
+@pytest.fixture(params=["pipython", "microvis_rs", "microvis_rs-no-vmo"])
 def relative_mover(request: pytest.FixtureRequest) -> Iterator[tuple[str, Callable[[float, bool], None]]]:
     module = emulator_module()
-    emulator = module.HexapodEmulator(None, seed=0)
+    # Referencing is not what is measured: make it quick (pitools.startup references axis by axis).
+    emulator = module.HexapodEmulator(module.HexapodConfig(reference_time_s=0.05), seed=0)
     host, port = emulator.start(host="127.0.0.1", port=0)
     try:
         if request.param == "pipython":
@@ -84,7 +86,8 @@ def relative_mover(request: pytest.FixtureRequest) -> Iterator[tuple[str, Callab
 
                 yield request.param, move
         else:
-            with open_hexapod(f"gcs+tcp://{host}:{port}") as hexapod:
+            check_vmo = request.param == "microvis_rs"  # the coupled-workspace query costs a round trip
+            with open_hexapod(f"gcs+tcp://{host}:{port}", check_vmo=check_vmo) as hexapod:
 
                 def move(step: float, wait: bool) -> None:
                     hexapod.move_relative({"X": step}, wait=wait)

@@ -299,3 +299,11 @@ def test_velocity_above_the_safety_limit_is_refused() -> None:
     with pytest.raises(SafetyError, match=r"velocity 2\.5 exceeds the safety limit 2\.0"):
         hexapod.set_velocity(2.5)
     assert motion_sent(controller) == [("VLS", 1.5)]
+
+
+def test_the_vmo_query_can_be_switched_off() -> None:
+    controller = FakeController()
+    hexapod = Hexapod(controller.connect, check_vmo=False, poll_s=0.0)
+    hexapod.move_relative({"U": 0.5})
+    assert "VMO?" not in [w[0] for w in controller.wire]
+    assert hexapod.info()["vmo_check"] is False

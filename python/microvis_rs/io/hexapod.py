@@ -62,6 +62,7 @@ class Hexapod:
         max_poll_s: float = 0.02,
         reconnect_attempts: int = 3,
         reference_timeout_s: float = 120.0,
+        check_vmo: bool = True,
         on_close: Callable[[], None] | None = None,
     ) -> None:
         self.address = address
@@ -82,6 +83,7 @@ class Hexapod:
         self.events: list[tuple[float, str, str]] = []  # (monotonic s, kind, message)
         self.reconnects = 0
         self._info: dict[str, Any] = {}
+        self._check_vmo = check_vmo  # one more round trip per move (VMO?), for the coupled workspace
         self._has_vmo = False
         try:
             self._dev = self._connect()
@@ -115,7 +117,8 @@ class Hexapod:
             dev.FRF(list(AXES))
             self._wait_referenced()
         has_vmo = getattr(dev, "HasqVMO", None)
-        self._has_vmo = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
+        supported = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
+        self._has_vmo = self._check_vmo and supported
         tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
         self.limits = self._requested_limits.within(tmn, tmx)
         velocity = self._optional("qVLS", lambda: float(dev.qVLS()))
@@ -133,6 +136,7 @@ class Hexapod:
             "soft_limits": dict(self.limits.workspace),
             "max_step_mm": self.limits.max_step_mm,
             "max_step_deg": self.limits.max_step_deg,
+            "vmo_check": self._has_vmo,
             "pivot": self._optional(
                 "qSPI", lambda: {k: float(v) for k, v in dev.qSPI(["R", "S", "T"]).items()}
             ),
