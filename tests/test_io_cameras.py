@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 import types
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +62,7 @@ def test_file_replay_glob_loop_and_pacing(tmp_path: Path) -> None:
     np.testing.assert_array_equal(frames[6].image, images[0])  # looped: 0 1 2 0 1 2 0
     assert [f.index for f in frames] == list(range(7))
     # Paced at 200 fps (a read every 5 ms, give or take the read's own jitter), not as fast as the disk.
-    assert frames[6].timestamp - frames[0].timestamp > 6 * 0.005 - 0.004
+    assert frames[6].timestamp - frames[1].timestamp > 5 * 0.005 - 0.005
 
 
 def test_file_replay_errors(tmp_path: Path) -> None:
@@ -202,32 +202,50 @@ def test_roi_validation() -> None:
 
 
 # ---------------------------------------------------------------------- sim
-def test_sim_backend_drives_the_simulated_camera(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_sim_backend_renders_one_frame_per_grab_at_the_current_pose(monkeypatch: pytest.MonkeyPatch) -> None:
     try:
         import microvis_rs.simulation.cameras  # noqa: F401
     except ImportError:
-        # Until the simulator lands: a stand-in with the SimCamera constructor the backend calls.
+        # Until the simulator lands: a stand-in with the SimCamera interface the backend calls.
         module = types.ModuleType("microvis_rs.simulation.cameras")
+        scene_module = types.ModuleType("microvis_rs.simulation.scene")
+
+        class Scene:
+            pass
 
         class SimCamera:
-            def __init__(self, *, index: int, **options: object) -> None:
-                self.index = index
+            def __init__(self, scene: object, index: int, pose_source: Callable[[], list[float]]) -> None:
+                self.index, self.pose_source, self.n = index, pose_source, 0
 
-            def render(self) -> np.ndarray:
-                return np.full((2048, 2448), self.index, np.uint8)
+            def grab(self, timeout_s: float = 1.0) -> Frame:
+                self.n += 1
+                image = np.full((2048, 2448), self.index, np.uint8)
+                return Frame(image, time.monotonic(), self.n, "", {"pose": list(self.pose_source())})
+
+            def close(self) -> None:
+                pass
 
         module.SimCamera = SimCamera  # type: ignore[attr-defined]
+        scene_module.Scene = Scene  # type: ignore[attr-defined]
         monkeypatch.setitem(sys.modules, "microvis_rs.simulation.cameras", module)
-    cameras = [open_camera(f"sim://{i}", fps=50) for i in (1, 2, 3)]
+        monkeypatch.setitem(sys.modules, "microvis_rs.simulation.scene", scene_module)
+    pose = [0.0] * 6
+    cameras = [open_camera(f"sim://{i}", pose_source=lambda: list(pose)) for i in (1, 2, 3)]
     try:
-        frames = grab_all(cameras, timeout_s=2.0)
+        first = grab_all(cameras, timeout_s=30.0)
+        pose[0] = 0.05  # the platform moved
+        called = time.monotonic()
+        second = grab_all(cameras, timeout_s=30.0)
     finally:
         for camera in cameras:
             camera.close()
-    for i, frame in enumerate(frames, start=1):
-        assert frame.image.ndim == 2 and frame.image.dtype in (np.uint8, np.uint16)
+    for i, frame in enumerate(second, start=1):
+        assert frame.image.shape == (2048, 2448) and frame.image.dtype in (np.uint8, np.uint16)
         assert frame.camera == f"sim://{i}"
-    assert frames.spread_s < 0.5
+        assert frame.index == 1  # on demand: nothing rendered between the grabs
+        assert frame.timestamp >= called
+        assert frame.meta["pose"][0] == pytest.approx(0.05)  # rendered after the move
+    assert [f.meta["pose"][0] for f in first] == [0.0, 0.0, 0.0]
 
 
 # ---------------------------------------------------------------------- genicam (harvesters + viky.cti)

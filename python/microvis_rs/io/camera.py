@@ -2,8 +2,9 @@
 
 Two delivery modes:
 
-* live cameras (``sim://``, ``genicam://``, ``aravis://``, ``opencv://INDEX``) run free; ``grab``
-  returns the first frame that *arrives after the call* (never a stale one, which matters after a move);
+* live cameras (``genicam://``, ``aravis://``, ``opencv://INDEX``) run free; ``grab`` returns the
+  first frame that *arrives after the call* (never a stale one, which matters after a move);
+  ``sim://`` renders one frame per grab, at the pose of that moment;
 * recorded sequences (``file://``, ``opencv://PATH``) are lossless: ``grab`` returns the next frame of
   the sequence in order; at the end it raises ``EOFError`` unless the address asks to ``loop``.
 
@@ -72,12 +73,13 @@ def parse_bool(text: str) -> bool:
 
 
 class Camera:
-    """Base class: subclasses implement ``_read(timeout_s)`` (an owned array, or None when nothing
-    arrived yet) and may implement ``_stop_acquisition``/``_start_acquisition``/``_release`` and the
-    ``_get_*``/``_set_*`` feature hooks."""
+    """Base class: subclasses implement ``_read(timeout_s)`` (an owned array or a :class:`Frame` they
+    stamped, or None when nothing arrived yet) and may implement ``_stop_acquisition``,
+    ``_start_acquisition``, ``_release`` and the ``_get_*``/``_set_*`` feature hooks."""
 
     lossless = False
     queue_depth = 2  # recorded sequences: frames read ahead
+    on_demand = False  # render-on-request backends (sim): read one frame per grab, none in between
 
     def __init__(self, address: str) -> None:
         self.address = address
@@ -89,6 +91,7 @@ class Camera:
         self._error: BaseException | None = None
         self._listeners: list[FrameListener] = []
         self._stop = threading.Event()
+        self._wanted = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
 
@@ -112,6 +115,10 @@ class Camera:
                 with self._cond:
                     while len(self._queue) >= self.queue_depth and not self._stop.is_set():
                         self._cond.wait(0.1)
+            if self.on_demand:
+                if not self._wanted.wait(0.1):
+                    continue
+                self._wanted.clear()
             try:
                 image = self._read(0.1)
             except EndOfSequence:
@@ -125,10 +132,15 @@ class Camera:
                     self._cond.notify_all()
                 return
             if image is None:
+                if self.on_demand:
+                    self._wanted.set()  # nothing came (a dropped frame): try again
                 continue
-            arrived = time.monotonic()
+            if isinstance(image, Frame):  # the backend stamped it itself (when the image was ready)
+                arrived, meta, image = image.timestamp, image.meta, image.image
+            else:
+                arrived, meta = time.monotonic(), {}
             with self._cond:
-                frame = Frame(to_mono(image, self.address), arrived, self._count, self.address)
+                frame = Frame(to_mono(image, self.address), arrived, self._count, self.address, meta)
                 self._count += 1
                 if self.lossless:
                     self._queue.append(frame)
@@ -147,6 +159,8 @@ class Camera:
     # ------------------------------------------------------------------ grabbing
     def _mark(self) -> int:
         with self._cond:
+            if self.on_demand:
+                self._wanted.set()
             return self._count
 
     def _wait(self, mark: int, deadline: float, timeout_s: float) -> Frame:
@@ -236,7 +250,7 @@ class Camera:
         raise self._unsupported("roi")
 
     # ------------------------------------------------------------------ backend hooks
-    def _read(self, timeout_s: float) -> np.ndarray | None:
+    def _read(self, timeout_s: float) -> np.ndarray | Frame | None:
         raise NotImplementedError
 
     def _start_acquisition(self) -> None:
