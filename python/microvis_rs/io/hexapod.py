@@ -238,8 +238,7 @@ class Hexapod:
     @property
     def wire(self) -> list[str]:
         """What was written to the controller recently (from the gateway's log), oldest first."""
-        gateway = getattr(self._dev, "gateway", None) or getattr(self._dev, "_gateway", None)
-        return list(getattr(gateway, "sent", []))
+        return list(getattr(getattr(self._dev, "_gateway", None), "sent", []))
 
     def info(self) -> dict[str, Any]:
         """Identity, axes, controller and soft limits, pivot (R S T, mm), coordinate system, velocity."""
