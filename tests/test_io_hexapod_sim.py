@@ -251,3 +251,22 @@ def test_velocity_is_set_and_checked(connect: Connect) -> None:
         hexapod.set_velocity(-1.0)
     assert hexapod.wire[sent:] == []
     hexapod.set_velocity(before)
+
+
+def test_a_real_ctrl_c_during_a_move_halts(connect: Connect, emulator: object) -> None:
+    import signal
+    import threading
+
+    hexapod = connect()
+    timer = threading.Timer(0.2, signal.pthread_kill, (threading.main_thread().ident, signal.SIGINT))
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        hexapod.move_absolute({"Y": 1.5})  # ~1.5 s at the emulator's speed
+    timer.join()
+    assert "KeyboardInterrupt" in str(hexapod.faulted)
+    assert "HLT\n" in hexapod.wire
+    time.sleep(0.05)
+    y = emulator.true_pose()[1]  # type: ignore[attr-defined]
+    assert 0.0 < y < 1.0
+    hexapod.enable()
+    hexapod.move_absolute({"Y": 0.0})
