@@ -6,6 +6,7 @@
 //! - [`render`]: exact pixel-area rendering of the simulated microscopes.
 
 pub mod error;
+pub mod features;
 pub mod image;
 
 pub use error::{CoreError, CoreResult};

@@ -1,0 +1,489 @@
+//! Sub-pixel edge points from the image gradient.
+//!
+//! Two entry points share one peak interpolator:
+//! - [`detect`]: the whole image (or ROI view). Gaussian smoothing matched to the blur, central
+//!   differences, non-maximum suppression along the gradient with horizontal/vertical-only
+//!   interpolation (Devernay's correction as refined by Grompone von Gioi and Randall, 2017: a
+//!   pixel is a maximum along the row when `|gx| >= |gy|`, along the column otherwise, which avoids
+//!   the oscillation of diagonal interpolation), a Gaussian (log-parabola) peak, then hysteresis:
+//!   8-connected chains kept when one of their pixels reaches the high threshold.
+//! - [`probe`]: one 1-D profile along a given normal (tracking bands, ViSP's "moving edges" idea
+//!   with sub-pixel peaks). Cubic interpolation along the exact normal, a derivative-of-Gaussian
+//!   along the profile only (so the smoothing adds no curvature bias: that comes from the
+//!   optical blur alone), the strongest peak of the expected polarity, a log-parabola refinement.
+//!   It allocates nothing: the scratch buffer is the caller's.
+//!
+//! Coordinates: pixel `(row r, column c)` has its centre at `x = c, y = r` of the view.
+
+use crate::error::{CoreError, CoreResult};
+use crate::image::{ImageView, Pixel};
+
+/// Parameters of [`detect`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeParams {
+    /// Gaussian smoothing sigma in px (>= 0.5); about max(1, blur sigma) is best.
+    pub sigma: f64,
+    /// Hysteresis thresholds on the gradient magnitude of the smoothed image, grey levels per px.
+    pub low: f32,
+    pub high: f32,
+    /// Chains with fewer points are dropped.
+    pub min_chain: usize,
+}
+
+impl Default for EdgeParams {
+    fn default() -> Self {
+        Self {
+            sigma: 1.5,
+            low: 5.0,
+            high: 15.0,
+            min_chain: 10,
+        }
+    }
+}
+
+/// One sub-pixel edge point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgePoint {
+    pub x: f64,
+    pub y: f64,
+    /// Unit gradient direction of the smoothed image (pointing from dark to bright).
+    pub nx: f32,
+    pub ny: f32,
+    /// Gradient magnitude of the smoothed image at the pixel, grey levels per px.
+    pub magnitude: f32,
+    /// Index of the 8-connected chain the point belongs to (points of a chain are contiguous).
+    pub chain: u32,
+}
+
+/// Normalised sampled Gaussian of standard deviation `sigma`, radius `ceil(3 sigma)`.
+pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
+    let radius = (3.0 * sigma).ceil() as i64;
+    let w: Vec<f64> = (-radius..=radius)
+        .map(|j| (-(j * j) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = w.iter().sum();
+    w.iter().map(|v| (v / sum) as f32).collect()
+}
+
+fn check_sigma(sigma: f64) -> CoreResult<()> {
+    if !sigma.is_finite() || !(0.5..=20.0).contains(&sigma) {
+        return Err(CoreError::value(
+            "sigma",
+            format!("smoothing sigma must be in [0.5, 20] px, got {sigma}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Sub-pixel edge points of the whole view (see the module documentation).
+pub fn detect<T: Pixel>(img: &ImageView<'_, T>, params: &EdgeParams) -> CoreResult<Vec<EdgePoint>> {
+    check_sigma(params.sigma)?;
+    if !(params.low.is_finite() && params.high.is_finite() && params.low >= 0.0)
+        || params.high < params.low
+    {
+        return Err(CoreError::value(
+            "thresholds",
+            format!(
+                "expected 0 <= low <= high, got low={}, high={}",
+                params.low, params.high
+            ),
+        ));
+    }
+    let (w, h) = (img.width(), img.height());
+    let kernel = gaussian_kernel(params.sigma);
+    let radius = kernel.len() / 2;
+    // Points need the smoothing footprint plus the NMS neighbours inside the view.
+    let margin = radius + 2;
+    if w <= 2 * margin || h <= 2 * margin {
+        return Ok(Vec::new());
+    }
+    let smooth = smooth_separable(img, &kernel);
+    let mut gx = vec![0f32; w * h];
+    let mut gy = vec![0f32; w * h];
+    let mut mag = vec![0f32; w * h];
+    for r in 1..h - 1 {
+        for c in 1..w - 1 {
+            let i = r * w + c;
+            let dx = 0.5 * (smooth[i + 1] - smooth[i - 1]);
+            let dy = 0.5 * (smooth[i + w] - smooth[i - w]);
+            gx[i] = dx;
+            gy[i] = dy;
+            mag[i] = dx.hypot(dy);
+        }
+    }
+    // Non-maximum suppression with the sub-pixel offset along the row or the column.
+    let mut offset = vec![f32::NAN; w * h];
+    for r in margin..h - margin {
+        for c in margin..w - margin {
+            let i = r * w + c;
+            let m = mag[i];
+            if m < params.low || m == 0.0 {
+                continue;
+            }
+            let step = if gx[i].abs() >= gy[i].abs() { 1 } else { w };
+            let (before, after) = (mag[i - step], mag[i + step]);
+            if before < m && m >= after {
+                offset[i] = peak_offset(before, m, after).0 as f32;
+            }
+        }
+    }
+    Ok(link_chains(
+        w,
+        h,
+        &offset,
+        &gx,
+        &gy,
+        &mag,
+        params.high,
+        params.min_chain,
+    ))
+}
+
+/// The view as f32, smoothed by the separable `kernel` (edges replicated).
+fn smooth_separable<T: Pixel>(img: &ImageView<'_, T>, kernel: &[f32]) -> Vec<f32> {
+    let (w, h) = (img.width(), img.height());
+    let radius = kernel.len() / 2;
+    let mut rows = vec![0f32; w * h];
+    let mut line = vec![0f32; w + 2 * radius];
+    for r in 0..h {
+        let src = img.row(r);
+        for (k, v) in line.iter_mut().enumerate() {
+            let c = k.saturating_sub(radius).min(w - 1);
+            *v = src[c].to_f32();
+        }
+        let out = &mut rows[r * w..(r + 1) * w];
+        for (c, o) in out.iter_mut().enumerate() {
+            *o = kernel
+                .iter()
+                .zip(&line[c..c + kernel.len()])
+                .map(|(k, v)| k * v)
+                .sum();
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for r in 0..h {
+        let dst = &mut out[r * w..(r + 1) * w];
+        for (j, k) in kernel.iter().enumerate() {
+            let rr = (r + j).saturating_sub(radius).min(h - 1);
+            let src = &rows[rr * w..(rr + 1) * w];
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += k * s;
+            }
+        }
+    }
+    out
+}
+
+/// Hysteresis: 8-connected chains of maxima, kept when one point reaches `high`.
+#[allow(clippy::too_many_arguments)]
+fn link_chains(
+    w: usize,
+    h: usize,
+    offset: &[f32],
+    gx: &[f32],
+    gy: &[f32],
+    mag: &[f32],
+    high: f32,
+    min_chain: usize,
+) -> Vec<EdgePoint> {
+    let mut visited = vec![false; w * h];
+    let mut points = Vec::new();
+    let mut stack = Vec::new();
+    let mut chain = 0u32;
+    for start in 0..w * h {
+        if visited[start] || offset[start].is_nan() {
+            continue;
+        }
+        visited[start] = true;
+        stack.push(start);
+        let first = points.len();
+        let mut strong = false;
+        while let Some(i) = stack.pop() {
+            let (r, c) = (i / w, i % w);
+            let m = mag[i];
+            strong |= m >= high;
+            let (nx, ny) = (gx[i] / m, gy[i] / m);
+            let off = f64::from(offset[i]);
+            let (x, y) = if gx[i].abs() >= gy[i].abs() {
+                (c as f64 + off, r as f64)
+            } else {
+                (c as f64, r as f64 + off)
+            };
+            points.push(EdgePoint {
+                x,
+                y,
+                nx,
+                ny,
+                magnitude: m,
+                chain,
+            });
+            for dr in [-1isize, 0, 1] {
+                for dc in [-1isize, 0, 1] {
+                    let (rr, cc) = (r as isize + dr, c as isize + dc);
+                    if rr < 0 || cc < 0 || rr >= h as isize || cc >= w as isize {
+                        continue;
+                    }
+                    let j = rr as usize * w + cc as usize;
+                    if !visited[j] && !offset[j].is_nan() {
+                        visited[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        if strong && points.len() - first >= min_chain {
+            chain += 1;
+        } else {
+            points.truncate(first);
+        }
+    }
+    points
+}
+
+/// Sub-pixel offset in [-0.5, 0.5] of the peak of three positive samples `a < b >= c`, and the
+/// curvature term `ln a - 2 ln b + ln c` (for a Gaussian peak `-1 / sigma^2`). A Gaussian peak
+/// is exact in the log domain; a plain parabola is used if a sample is not positive.
+fn peak_offset(a: f32, b: f32, c: f32) -> (f64, f64) {
+    let (a, b, c) = (f64::from(a), f64::from(b), f64::from(c));
+    let (num, den) = if a > 0.0 && c > 0.0 {
+        let (la, lb, lc) = (a.ln(), b.ln(), c.ln());
+        (la - lc, la - 2.0 * lb + lc)
+    } else {
+        (a - c, (a - 2.0 * b + c) / b.max(f64::MIN_POSITIVE))
+    };
+    if den >= 0.0 {
+        return (0.0, den);
+    }
+    ((0.5 * num / den).clamp(-0.5, 0.5), den)
+}
+
+/// Pre-computed filter of [`probe`]: derivative-of-Gaussian taps along the profile.
+#[derive(Clone, Debug)]
+pub struct ProbeKernel {
+    sigma: f64,
+    /// `taps[j]` weights sample `t + j - radius`; normalised so a unit ramp gives 1.
+    taps: Vec<f32>,
+    half_range: usize,
+}
+
+impl ProbeKernel {
+    /// Derivative of Gaussian of `sigma` px; peaks searched within `+-half_range` px of the site.
+    pub fn new(sigma: f64, half_range: f64) -> CoreResult<Self> {
+        check_sigma(sigma)?;
+        if !half_range.is_finite() || !(1.0..=200.0).contains(&half_range) {
+            return Err(CoreError::value(
+                "half_range",
+                format!("search half-range must be in [1, 200] px, got {half_range}"),
+            ));
+        }
+        let radius = (3.0 * sigma).ceil() as i64;
+        let raw: Vec<f64> = (-radius..=radius)
+            .map(|j| j as f64 * (-(j * j) as f64 / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let norm: f64 = (-radius..=radius)
+            .zip(&raw)
+            .map(|(j, v)| j as f64 * v)
+            .sum();
+        Ok(Self {
+            sigma,
+            taps: raw.iter().map(|v| (v / norm) as f32).collect(),
+            half_range: half_range.ceil() as usize,
+        })
+    }
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+    pub fn half_range(&self) -> usize {
+        self.half_range
+    }
+    fn radius(&self) -> usize {
+        self.taps.len() / 2
+    }
+    /// Profile samples one probe reads (the scratch length it needs).
+    pub fn profile_len(&self) -> usize {
+        2 * (self.half_range + 1 + self.radius()) + 1
+    }
+}
+
+/// The edge found by [`probe`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProbeEdge {
+    pub x: f64,
+    pub y: f64,
+    /// Signed distance from the site along the normal, px.
+    pub offset: f64,
+    /// Derivative along the normal at the peak, grey levels per px (signed).
+    pub strength: f32,
+    /// Squared width of the derivative peak, px^2: blur^2 + pixel box (1/12) + kernel sigma^2.
+    pub width2: f64,
+}
+
+/// Keys' cubic convolution weights (a = -0.5) for fractional position `f` in [0, 1).
+#[inline]
+fn cubic_weights(f: f32) -> [f32; 4] {
+    let f2 = f * f;
+    let f3 = f2 * f;
+    [
+        -0.5 * f3 + f2 - 0.5 * f,
+        1.5 * f3 - 2.5 * f2 + 1.0,
+        -1.5 * f3 + 2.0 * f2 + 0.5 * f,
+        0.5 * f3 - 0.5 * f2,
+    ]
+}
+
+/// The edge on the line through `(x, y)` along the unit normal `(nx, ny)`: the strongest
+/// derivative peak within the kernel's half-range whose sign matches `polarity` (+1: intensity
+/// increases along the normal, -1: decreases, 0: either) and whose magnitude reaches
+/// `min_strength`. `None` when there is none or the profile leaves the image. `scratch` is
+/// resized to [`ProbeKernel::profile_len`] (no allocation once it has that capacity).
+#[allow(clippy::too_many_arguments)]
+pub fn probe<T: Pixel>(
+    img: &ImageView<'_, T>,
+    kernel: &ProbeKernel,
+    x: f64,
+    y: f64,
+    nx: f64,
+    ny: f64,
+    polarity: f32,
+    min_strength: f32,
+    scratch: &mut Vec<f32>,
+) -> Option<ProbeEdge> {
+    let n = kernel.profile_len();
+    let reach = (n / 2) as f64;
+    // The cubic footprint of both profile ends must lie inside the image.
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    let inside = |px: f64, py: f64| px >= 1.0 && py >= 1.0 && px < w - 2.0 && py < h - 2.0;
+    if !(inside(x - reach * nx, y - reach * ny) && inside(x + reach * nx, y + reach * ny)) {
+        return None;
+    }
+    scratch.clear();
+    scratch.resize(n, 0.0);
+    for (k, s) in scratch.iter_mut().enumerate() {
+        let t = k as f64 - reach;
+        let (px, py) = (x + t * nx, y + t * ny);
+        let (cx, cy) = (px.floor(), py.floor());
+        let wx = cubic_weights((px - cx) as f32);
+        let wy = cubic_weights((py - cy) as f32);
+        let (c0, r0) = (cx as usize - 1, cy as usize - 1);
+        let mut acc = 0f32;
+        for (dr, wyr) in wy.iter().enumerate() {
+            let row = &img.row(r0 + dr)[c0..c0 + 4];
+            let v = row[0].to_f32() * wx[0]
+                + row[1].to_f32() * wx[1]
+                + row[2].to_f32() * wx[2]
+                + row[3].to_f32() * wx[3];
+            acc += wyr * v;
+        }
+        *s = acc;
+    }
+    // Derivative at profile index i (t = i - reach), for |t| <= half_range + 1.
+    let radius = kernel.radius();
+    let deriv = |i: usize| -> f32 {
+        kernel
+            .taps
+            .iter()
+            .zip(&scratch[i - radius..=i + radius])
+            .map(|(k, v)| k * v)
+            .sum()
+    };
+    let sign = if polarity > 0.0 {
+        1.0
+    } else if polarity < 0.0 {
+        -1.0
+    } else {
+        0.0
+    };
+    let centre = n / 2;
+    let hr = kernel.half_range;
+    let mut best: Option<(usize, f32, f32, f32)> = None;
+    let mut prev = deriv(centre - hr - 1);
+    let mut cur = deriv(centre - hr);
+    for i in centre - hr..=centre + hr {
+        let next = deriv(i + 1);
+        let s = if sign == 0.0 { cur.signum() } else { sign };
+        let (a, b, c) = (s * prev, s * cur, s * next);
+        if b >= min_strength && a < b && b >= c && best.is_none_or(|(_, _, bb, _)| b > bb) {
+            best = Some((i, a, b, c));
+        }
+        prev = cur;
+        cur = next;
+    }
+    let (i, a, b, c) = best?;
+    let (off, curvature) = peak_offset(a, b, c);
+    let t = i as f64 - reach + off;
+    let s = if sign == 0.0 { 1.0 } else { sign };
+    Some(ProbeEdge {
+        x: x + t * nx,
+        y: y + t * ny,
+        offset: t,
+        strength: s * b,
+        width2: if curvature < 0.0 {
+            -1.0 / curvature
+        } else {
+            f64::INFINITY
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A vertical blurred step at x = `edge` (error-function profile), 8-bit.
+    fn step_image(w: usize, h: usize, edge: f64, blur: f64) -> Vec<u8> {
+        let mut data = vec![0u8; w * h];
+        for r in 0..h {
+            for c in 0..w {
+                let u = (c as f64 - edge) / (blur * std::f64::consts::SQRT_2);
+                let v = 50.0 + 150.0 * 0.5 * (1.0 + erf(u));
+                data[r * w + c] = v.round() as u8;
+            }
+        }
+        data
+    }
+
+    fn erf(x: f64) -> f64 {
+        // Abramowitz-Stegun 7.1.26 is too coarse here; integrate the Gaussian numerically.
+        let n = 2000;
+        let h = x / n as f64;
+        let f = |t: f64| (-t * t).exp();
+        let mut s = f(0.0) + f(x);
+        for k in 1..n {
+            s += f(k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
+        }
+        s * h / 3.0 * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    #[test]
+    fn detect_finds_a_straight_edge_to_a_few_hundredths() {
+        let (w, h) = (40, 30);
+        let data = step_image(w, h, 20.3, 1.2);
+        let img = ImageView::contiguous(&data, w, h).unwrap();
+        let pts = detect(&img, &EdgeParams::default()).unwrap();
+        assert!(pts.len() > 15, "{} points", pts.len());
+        for p in &pts {
+            assert!((p.x - 20.3).abs() < 0.03, "x = {}", p.x);
+            assert!(p.nx > 0.99);
+            assert_eq!(p.chain, 0);
+        }
+    }
+
+    #[test]
+    fn probe_finds_the_edge_along_an_oblique_normal() {
+        let (w, h) = (40, 30);
+        let data = step_image(w, h, 20.3, 1.2);
+        let img = ImageView::contiguous(&data, w, h).unwrap();
+        let kernel = ProbeKernel::new(1.2, 5.0).unwrap();
+        let mut scratch = Vec::new();
+        let (nx, ny) = (0.8f64, 0.6f64);
+        let e = probe(&img, &kernel, 18.0, 15.0, nx, ny, 1.0, 5.0, &mut scratch).unwrap();
+        assert!((e.x - 20.3).abs() < 0.03, "x = {}", e.x);
+        assert!(e.strength > 0.0);
+        // Width along the oblique normal: blur^2 / cos^2 of the angle + kernel^2.
+        assert!((e.width2 - (1.44 / 0.64 + 1.44)).abs() < 0.5, "{}", e.width2);
+        // Wrong polarity: nothing.
+        assert!(probe(&img, &kernel, 18.0, 15.0, nx, ny, -1.0, 5.0, &mut scratch).is_none());
+        // Leaving the image: nothing.
+        assert!(probe(&img, &kernel, 2.0, 15.0, 1.0, 0.0, 1.0, 5.0, &mut scratch).is_none());
+    }
+}

@@ -1,0 +1,4 @@
+//! Image features: sub-pixel edges, end-face ellipses, side-view lines and edges, focus, and the
+//! 16-element feature vector (paper eq. 11).
+
+pub mod edges;
