@@ -2,3 +2,4 @@
 //! 16-element feature vector (paper eq. 11).
 
 pub mod edges;
+pub mod ellipse;

@@ -1,0 +1,538 @@
+//! Ellipses and circles from edge points: Taubin's algebraic fit, refined by robust orthogonal
+//! distance (geometric) fitting with the curvature bias of blurred edges in the model.
+//!
+//! **Convention** (CONVENTIONS.md): `Ellipse { xc, yc, a, b, theta }`, centre in px, semi-axes
+//! `a >= b`, `theta` = angle of the major axis from +x towards +y, radians, in `(-pi/2, pi/2]`.
+//!
+//! **Curvature bias.** A blurred curved edge (gradient peak or 50 % level) sits inward of the
+//! true contour by `sigma_e^2 kappa / 2` along the normal (`sigma_e^2` = optical blur^2 + the
+//! pixel box's 1/12, `kappa` the local curvature). The geometric fit models that shift per point
+//! (`bias_variance` = `sigma_e^2`), so the semi-axes come out unbiased on full contours and arcs.
+//!
+//! **Robust weights.** Tukey's biweight on the orthogonal residuals, scaled by the MAD with a
+//! floor (sub-pixel edge points scatter by ~0.02-0.1 px; a smaller floor would let a perfect fit
+//! reject good points).
+
+use crate::error::{CoreError, CoreResult};
+use nalgebra::{Matrix5, SMatrix, SVector, Vector5};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+const TUKEY_C: f64 = 4.685;
+const MIN_ROBUST_SCALE_PX: f64 = 0.02;
+const MAX_ITERATIONS: usize = 30;
+
+/// An ellipse in the project convention (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ellipse {
+    pub xc: f64,
+    pub yc: f64,
+    pub a: f64,
+    pub b: f64,
+    pub theta: f64,
+}
+
+/// Wraps an axis angle into `(-pi/2, pi/2]`.
+fn wrap_axis_angle(theta: f64) -> f64 {
+    let t = theta.rem_euclid(PI); // [0, pi)
+    if t > FRAC_PI_2 { t - PI } else { t }
+}
+
+impl Ellipse {
+    /// Normalises the semi-axes (`a >= b`, swapping and turning by 90 degrees) and the angle.
+    pub fn new(xc: f64, yc: f64, a: f64, b: f64, theta: f64) -> CoreResult<Self> {
+        crate::error::ensure_finite("ellipse", &[xc, yc, a, b, theta])?;
+        if a <= 0.0 || b <= 0.0 {
+            return Err(CoreError::value(
+                "ellipse",
+                format!("semi-axes must be positive, got a={a}, b={b}"),
+            ));
+        }
+        let (a, b, theta) = if a >= b {
+            (a, b, theta)
+        } else {
+            (b, a, theta + FRAC_PI_2)
+        };
+        Ok(Self {
+            xc,
+            yc,
+            a,
+            b,
+            theta: wrap_axis_angle(theta),
+        })
+    }
+
+    pub fn to_array(&self) -> [f64; 5] {
+        [self.xc, self.yc, self.a, self.b, self.theta]
+    }
+
+    /// The point at eccentric anomaly `t` and the outward unit normal there.
+    pub fn point_normal(&self, t: f64) -> ([f64; 2], [f64; 2]) {
+        let (st, ct) = t.sin_cos();
+        let (s, c) = self.theta.sin_cos();
+        let (u, v) = (self.a * ct, self.b * st);
+        let (nu, nv) = (self.b * ct, self.a * st);
+        let norm = nu.hypot(nv);
+        (
+            [self.xc + c * u - s * v, self.yc + s * u + c * v],
+            [(c * nu - s * nv) / norm, (s * nu + c * nv) / norm],
+        )
+    }
+
+    /// Ramanujan's second approximation of the perimeter.
+    pub fn perimeter(&self) -> f64 {
+        let h = ((self.a - self.b) / (self.a + self.b)).powi(2);
+        PI * (self.a + self.b) * (1.0 + 3.0 * h / (10.0 + (4.0 - 3.0 * h).sqrt()))
+    }
+}
+
+/// A fit with its uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EllipseFit {
+    pub ellipse: Ellipse,
+    /// Standard deviations of `(xc, yc, a, b, theta)`.
+    pub std: [f64; 5],
+    /// Covariance of `(xc, yc, a, b, theta)`.
+    pub cov: [[f64; 5]; 5],
+    /// Points with a non-zero robust weight.
+    pub inliers: usize,
+    /// RMS orthogonal residual of the inliers, px.
+    pub rms_px: f64,
+}
+
+/// How [`fit_points`] models and weighs the points.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitOptions {
+    /// `sigma_e^2` (px^2) of the curvature-bias model; 0 for points that lie on the contour.
+    pub bias_variance: f64,
+    /// Tukey weights (true) or plain least squares.
+    pub robust: bool,
+    /// Factor on the covariance for correlated points (1 for independent points).
+    pub variance_inflation: f64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            bias_variance: 0.0,
+            robust: true,
+            variance_inflation: 1.0,
+        }
+    }
+}
+
+fn check_points(points: &[[f64; 2]], min: usize) -> CoreResult<()> {
+    if points.len() < min {
+        return Err(CoreError::value(
+            "points",
+            format!("need at least {min} points, got {}", points.len()),
+        ));
+    }
+    if points.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(CoreError::non_finite("points"));
+    }
+    Ok(())
+}
+
+/// Centroid and RMS radius (for conditioning); an error when the points coincide.
+fn normalisation(points: &[[f64; 2]]) -> CoreResult<(f64, f64, f64)> {
+    let n = points.len() as f64;
+    let mx = points.iter().map(|p| p[0]).sum::<f64>() / n;
+    let my = points.iter().map(|p| p[1]).sum::<f64>() / n;
+    let s = (points
+        .iter()
+        .map(|p| (p[0] - mx).powi(2) + (p[1] - my).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    if s.is_nan() || s <= 1e-9 * (mx.abs() + my.abs()).max(1.0) {
+        return Err(CoreError::value("points", "all points coincide"));
+    }
+    Ok((mx, my, s))
+}
+
+fn degenerate() -> CoreError {
+    CoreError::value(
+        "points",
+        "do not determine an ellipse (collinear, or the best conic is not an ellipse)",
+    )
+}
+
+/// Taubin's algebraic fit (the gradient-weighted normalisation; nearly unbiased), in centred
+/// and scaled f64 coordinates, deterministic.
+pub fn fit_algebraic(points: &[[f64; 2]]) -> CoreResult<Ellipse> {
+    check_points(points, 5)?;
+    let (mx, my, s) = normalisation(points)?;
+    let n = points.len() as f64;
+    let lift = |p: &[f64; 2]| {
+        let (u, v) = ((p[0] - mx) / s, (p[1] - my) / s);
+        (u, v, Vector5::new(u * u, u * v, v * v, u, v))
+    };
+    let mean: Vector5<f64> = points.iter().map(|p| lift(p).2).sum::<Vector5<f64>>() / n;
+    let mut m = Matrix5::zeros();
+    let mut nn = Matrix5::zeros();
+    for p in points {
+        let (u, v, z) = lift(p);
+        let d = z - mean;
+        m += d * d.transpose();
+        let zu = Vector5::new(2.0 * u, v, 0.0, 1.0, 0.0);
+        let zv = Vector5::new(0.0, u, 2.0 * v, 0.0, 1.0);
+        nn += zu * zu.transpose() + zv * zv.transpose();
+    }
+    m /= n;
+    nn /= n;
+    // M theta = lambda N theta, N positive definite: whiten with N's Cholesky factor.
+    let chol = nn.cholesky().ok_or_else(degenerate)?;
+    let l_inv = chol.l().try_inverse().ok_or_else(degenerate)?;
+    let k = l_inv * m * l_inv.transpose();
+    let eig = (0.5 * (k + k.transpose())).symmetric_eigen();
+    let imin = eig.eigenvalues.imin();
+    let theta = l_inv.transpose() * eig.eigenvectors.column(imin);
+    let f = -mean.dot(&theta);
+    let e = conic_to_ellipse([theta[0], theta[1], theta[2], theta[3], theta[4], f])
+        .ok_or_else(degenerate)?;
+    Ellipse::new(mx + s * e.xc, my + s * e.yc, s * e.a, s * e.b, e.theta)
+}
+
+/// The ellipse of the conic `A x^2 + B xy + C y^2 + D x + E y + F = 0`, if it is one.
+fn conic_to_ellipse(q: [f64; 6]) -> Option<Ellipse> {
+    let [a, b, c, d, e, f] = q;
+    let det = 4.0 * a * c - b * b;
+    if det <= 1e-12 * (a * a + b * b + c * c) {
+        return None;
+    }
+    let xc = (b * e - 2.0 * c * d) / det;
+    let yc = (b * d - 2.0 * a * e) / det;
+    let f0 = f + 0.5 * (d * xc + e * yc);
+    let phi = 0.5 * b.atan2(a - c);
+    let (sp, cp) = phi.sin_cos();
+    let q1 = a * cp * cp + b * cp * sp + c * sp * sp;
+    let q2 = a * sp * sp - b * cp * sp + c * cp * cp;
+    let (r1, r2) = (-f0 / q1, -f0 / q2);
+    if !(r1 > 0.0 && r2 > 0.0) {
+        return None;
+    }
+    Ellipse::new(xc, yc, r1.sqrt(), r2.sqrt(), phi).ok()
+}
+
+/// Weighted Gauss-Newton with Tukey IRLS over `P` parameters. `residual(params, i)` returns the
+/// residual of point `i` and its gradient. Returns the parameters, the covariance, the inlier
+/// count and the inlier RMS.
+fn robust_gauss_newton<const P: usize>(
+    mut params: SVector<f64, P>,
+    n: usize,
+    robust: bool,
+    variance_inflation: f64,
+    residual: impl Fn(&SVector<f64, P>, usize) -> (f64, SVector<f64, P>),
+) -> CoreResult<(SVector<f64, P>, SMatrix<f64, P, P>, usize, f64)> {
+    let mut weights = vec![1.0; n];
+    let mut abs_res = vec![0.0; n];
+    let mut rows = vec![(0.0, SVector::<f64, P>::zeros()); n];
+    let tukey = |r: f64, c: f64| {
+        if r.abs() < c {
+            (1.0 - (r / c).powi(2)).powi(2)
+        } else {
+            0.0
+        }
+    };
+    for iteration in 0..MAX_ITERATIONS {
+        for (i, row) in rows.iter_mut().enumerate() {
+            *row = residual(&params, i);
+        }
+        // Robust scale from the current residuals (MAD, floored).
+        if robust {
+            for (a, row) in abs_res.iter_mut().zip(&rows) {
+                *a = row.0.abs();
+            }
+            let mad = *abs_res.select_nth_unstable_by(n / 2, f64::total_cmp).1;
+            let c = TUKEY_C * (1.4826 * mad).max(MIN_ROBUST_SCALE_PX);
+            for (w, row) in weights.iter_mut().zip(&rows) {
+                *w = tukey(row.0, c);
+            }
+        }
+        let mut h = SMatrix::<f64, P, P>::zeros();
+        let mut g = SVector::<f64, P>::zeros();
+        for (&w, (r, j)) in weights.iter().zip(&rows) {
+            if w > 0.0 {
+                h += w * j * j.transpose();
+                g += (w * r) * j;
+            }
+        }
+        // A tiny ridge keeps a circle's undetermined angle from making H singular.
+        let ridge = 1e-12 * h.trace().max(1e-300);
+        for k in 0..P {
+            h[(k, k)] += ridge;
+        }
+        let step = h
+            .cholesky()
+            .ok_or_else(|| CoreError::NotConverged("ellipse fit: singular normal equations".into()))?
+            .solve(&(-g));
+        params += step;
+        if !params.iter().all(|v| v.is_finite()) {
+            return Err(CoreError::NotConverged("ellipse fit diverged".into()));
+        }
+        if iteration > 1 && step.iter().all(|s| s.abs() < 1e-9) {
+            break;
+        }
+    }
+    let mut h = SMatrix::<f64, P, P>::zeros();
+    let (mut sw, mut swr2, mut inliers, mut sr2) = (0.0, 0.0, 0usize, 0.0);
+    for (i, &w) in weights.iter().enumerate() {
+        if w > 0.0 {
+            let (r, j) = residual(&params, i);
+            h += w * j * j.transpose();
+            sw += w;
+            swr2 += w * r * r;
+            inliers += 1;
+            sr2 += r * r;
+        }
+    }
+    if inliers <= P {
+        return Err(CoreError::value(
+            "points",
+            format!("only {inliers} points support the fit, need more than {P}"),
+        ));
+    }
+    let s2 = swr2 / (sw * (inliers - P) as f64 / inliers as f64);
+    let ridge = 1e-12 * h.trace().max(1e-300);
+    for k in 0..P {
+        h[(k, k)] += ridge;
+    }
+    let cov = h
+        .try_inverse()
+        .ok_or_else(|| CoreError::NotConverged("ellipse fit: singular covariance".into()))?
+        * (s2 * variance_inflation);
+    Ok((params, cov, inliers, (sr2 / inliers as f64).sqrt()))
+}
+
+/// Foot point of `(u, v)` (ellipse frame) on the ellipse of semi-axes `a, b`: the eccentric
+/// anomaly, by Newton's method on the orthogonality condition from the radial guess.
+fn foot_anomaly(a: f64, b: f64, u: f64, v: f64) -> f64 {
+    let mut t = (a * v).atan2(b * u);
+    let d = a * a - b * b;
+    for _ in 0..6 {
+        let (st, ct) = t.sin_cos();
+        let f = d * st * ct - u * a * st + v * b * ct;
+        let df = d * (ct * ct - st * st) - u * a * ct - v * b * st;
+        if df.abs() < 1e-300 {
+            break;
+        }
+        let dt = f / df;
+        t -= dt;
+        if dt.abs() < 1e-12 {
+            break;
+        }
+    }
+    t
+}
+
+/// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
+/// its gradient with respect to `(xc, yc, a, b, theta)`.
+fn ellipse_residual(p: &Vector5<f64>, q: [f64; 2], bias_variance: f64) -> (f64, Vector5<f64>) {
+    let (xc, yc, a, b, th) = (p[0], p[1], p[2].abs(), p[3].abs(), p[4]);
+    let (s, c) = th.sin_cos();
+    let (dx, dy) = (q[0] - xc, q[1] - yc);
+    let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+    let t = foot_anomaly(a, b, u, v);
+    let (st, ct) = t.sin_cos();
+    let (eu, ev) = (a * ct, b * st);
+    let (mut nu, mut nv) = (b * ct, a * st);
+    let norm = nu.hypot(nv);
+    nu /= norm;
+    nv /= norm;
+    let dist = nu * (u - eu) + nv * (v - ev);
+    let kappa = a * b / norm.powi(3);
+    let r = dist + 0.5 * bias_variance * kappa;
+    let (nx, ny) = (c * nu - s * nv, s * nu + c * nv);
+    let grad = Vector5::new(-nx, -ny, -nu * ct, -nv * st, nu * ev - nv * eu);
+    (r, grad)
+}
+
+fn finish(
+    p: Vector5<f64>,
+    cov: Matrix5<f64>,
+    inliers: usize,
+    rms_px: f64,
+) -> CoreResult<EllipseFit> {
+    let ellipse = Ellipse::new(p[0], p[1], p[2].abs(), p[3].abs(), p[4])?;
+    // Axes swapped by the normalisation: permute the covariance to match.
+    let swapped = (ellipse.a - p[2].abs()).abs() > 0.0;
+    let order = if swapped {
+        [0, 1, 3, 2, 4]
+    } else {
+        [0, 1, 2, 3, 4]
+    };
+    let mut out = [[0.0; 5]; 5];
+    for (i, &oi) in order.iter().enumerate() {
+        for (j, &oj) in order.iter().enumerate() {
+            out[i][j] = cov[(oi, oj)];
+        }
+    }
+    Ok(EllipseFit {
+        ellipse,
+        std: std::array::from_fn(|i| out[i][i].max(0.0).sqrt()),
+        cov: out,
+        inliers,
+        rms_px,
+    })
+}
+
+/// Geometric (orthogonal-distance) fit from `initial`, robust and bias-corrected per `options`.
+pub fn fit_geometric(
+    points: &[[f64; 2]],
+    initial: &Ellipse,
+    options: &FitOptions,
+) -> CoreResult<EllipseFit> {
+    check_points(points, 6)?;
+    let p0 = Vector5::from(initial.to_array());
+    let (p, cov, inliers, rms) = robust_gauss_newton(
+        p0,
+        points.len(),
+        options.robust,
+        options.variance_inflation,
+        |p, i| ellipse_residual(p, points[i], options.bias_variance),
+    )?;
+    if !(p[2].abs() > 0.0 && p[3].abs() > 0.0) {
+        return Err(degenerate());
+    }
+    finish(p, cov, inliers, rms)
+}
+
+/// Taubin's fit refined geometrically: the fit of given points.
+pub fn fit_points(points: &[[f64; 2]], options: &FitOptions) -> CoreResult<EllipseFit> {
+    let initial = fit_algebraic(points)?;
+    fit_geometric(points, &initial, options)
+}
+
+/// A circle fit with its uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CircleFit {
+    pub xc: f64,
+    pub yc: f64,
+    pub radius: f64,
+    /// Standard deviations of `(xc, yc, radius)`.
+    pub std: [f64; 3],
+    pub inliers: usize,
+    pub rms_px: f64,
+}
+
+/// Robust geometric circle fit from `initial` (centre, radius), with the curvature-bias model.
+pub fn fit_circle(
+    points: &[[f64; 2]],
+    initial: [f64; 3],
+    options: &FitOptions,
+) -> CoreResult<CircleFit> {
+    check_points(points, 4)?;
+    let (p, cov, inliers, rms_px) = robust_gauss_newton(
+        SVector::<f64, 3>::from(initial),
+        points.len(),
+        options.robust,
+        options.variance_inflation,
+        |p, i| {
+            let (dx, dy) = (points[i][0] - p[0], points[i][1] - p[1]);
+            let d = dx.hypot(dy).max(1e-300);
+            let r = d - p[2] + 0.5 * options.bias_variance / p[2];
+            (r, SVector::<f64, 3>::new(-dx / d, -dy / d, -1.0))
+        },
+    )?;
+    if !(p[2] > 0.0) {
+        return Err(degenerate());
+    }
+    Ok(CircleFit {
+        xc: p[0],
+        yc: p[1],
+        radius: p[2],
+        std: std::array::from_fn(|i| cov[(i, i)].max(0.0).sqrt()),
+        inliers,
+        rms_px,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(e: &Ellipse, n: usize, from: f64, to: f64) -> Vec<[f64; 2]> {
+        (0..n)
+            .map(|k| e.point_normal(from + (to - from) * k as f64 / n as f64).0)
+            .collect()
+    }
+
+    #[test]
+    fn new_normalises_axes_and_angle() {
+        let e = Ellipse::new(1.0, 2.0, 3.0, 5.0, 0.2).unwrap();
+        assert_eq!((e.a, e.b), (5.0, 3.0));
+        assert!((e.theta - (0.2 - FRAC_PI_2)).abs() < 1e-12);
+        let e = Ellipse::new(0.0, 0.0, 5.0, 3.0, PI).unwrap();
+        assert!(e.theta.abs() < 1e-12);
+        assert!(Ellipse::new(0.0, 0.0, -1.0, 3.0, 0.0).is_err());
+        assert!(Ellipse::new(f64::NAN, 0.0, 1.0, 3.0, 0.0).is_err());
+    }
+
+    #[test]
+    fn exact_points_give_the_ellipse() {
+        let truth = Ellipse::new(100.3, 50.7, 40.0, 25.0, -0.7).unwrap();
+        let pts = sample(&truth, 200, 0.0, 2.0 * PI);
+        let alg = fit_algebraic(&pts).unwrap();
+        let fit = fit_points(&pts, &FitOptions::default()).unwrap();
+        for (x, y) in alg.to_array().iter().zip(truth.to_array()) {
+            assert!((x - y).abs() < 1e-8, "{x} vs {y}");
+        }
+        for (x, y) in fit.ellipse.to_array().iter().zip(truth.to_array()) {
+            assert!((x - y).abs() < 1e-8, "{x} vs {y}");
+        }
+        assert_eq!(fit.inliers, 200);
+    }
+
+    #[test]
+    fn bias_model_recovers_the_true_axes_from_shifted_points() {
+        let truth = Ellipse::new(10.0, -4.0, 60.0, 30.0, 0.3).unwrap();
+        let var = 4.0;
+        // Move each point inward by var * kappa / 2, as a blurred edge does.
+        let pts: Vec<[f64; 2]> = (0..400)
+            .map(|k| {
+                let t = 2.0 * PI * k as f64 / 400.0;
+                let (p, n) = truth.point_normal(t);
+                let norm = (truth.a * t.sin()).hypot(truth.b * t.cos());
+                let kappa = truth.a * truth.b / norm.powi(3);
+                [p[0] - 0.5 * var * kappa * n[0], p[1] - 0.5 * var * kappa * n[1]]
+            })
+            .collect();
+        let options = FitOptions {
+            bias_variance: var,
+            ..FitOptions::default()
+        };
+        let fit = fit_points(&pts, &options).unwrap();
+        assert!((fit.ellipse.a - 60.0).abs() < 1e-6);
+        assert!((fit.ellipse.b - 30.0).abs() < 1e-6);
+        let plain = fit_points(&pts, &FitOptions::default()).unwrap();
+        assert!(plain.ellipse.a < 59.9);
+    }
+
+    #[test]
+    fn outliers_are_rejected() {
+        let truth = Ellipse::new(0.0, 0.0, 50.0, 45.0, 1.0).unwrap();
+        let mut pts = sample(&truth, 300, 0.0, 2.0 * PI);
+        for k in 0..30 {
+            pts[k * 10][0] += 5.0;
+        }
+        let fit = fit_points(&pts, &FitOptions::default()).unwrap();
+        assert!((fit.ellipse.xc).abs() < 1e-6 && (fit.ellipse.a - 50.0).abs() < 1e-6);
+        assert_eq!(fit.inliers, 270);
+    }
+
+    #[test]
+    fn degenerate_points_are_refused() {
+        let line: Vec<[f64; 2]> = (0..10).map(|k| [k as f64, 2.0 * k as f64]).collect();
+        assert!(fit_points(&line, &FitOptions::default()).is_err());
+        assert!(fit_points(&[[1.0, 1.0]; 8], &FitOptions::default()).is_err());
+        assert!(fit_points(&line[..4], &FitOptions::default()).is_err());
+    }
+
+    #[test]
+    fn circle_fit() {
+        let truth = Ellipse::new(3.0, 4.0, 20.0, 20.0, 0.0).unwrap();
+        let pts = sample(&truth, 100, 0.0, 2.0 * PI);
+        let fit = fit_circle(&pts, [0.0, 0.0, 15.0], &FitOptions::default()).unwrap();
+        assert!((fit.xc - 3.0).abs() < 1e-8 && (fit.radius - 20.0).abs() < 1e-8);
+    }
+}
