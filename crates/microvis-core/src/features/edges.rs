@@ -299,6 +299,14 @@ impl ProbeKernel {
     fn radius(&self) -> usize {
         self.taps.len() / 2
     }
+    /// Whether the profile through `(x, y)` along `(nx, ny)` lies inside the image, with the
+    /// cubic interpolation's footprint.
+    pub fn fits<T: Pixel>(&self, img: &ImageView<'_, T>, x: f64, y: f64, nx: f64, ny: f64) -> bool {
+        let reach = (self.profile_len() / 2) as f64;
+        let (w, h) = (img.width() as f64, img.height() as f64);
+        let inside = |px: f64, py: f64| px >= 1.0 && py >= 1.0 && px < w - 2.0 && py < h - 2.0;
+        inside(x - reach * nx, y - reach * ny) && inside(x + reach * nx, y + reach * ny)
+    }
     /// Profile samples one probe reads (the scratch length it needs).
     pub fn profile_len(&self) -> usize {
         2 * (self.half_range + 1 + self.radius()) + 1
@@ -348,14 +356,11 @@ pub fn probe<T: Pixel>(
     min_strength: f32,
     scratch: &mut Vec<f32>,
 ) -> Option<ProbeEdge> {
-    let n = kernel.profile_len();
-    let reach = (n / 2) as f64;
-    // The cubic footprint of both profile ends must lie inside the image.
-    let (w, h) = (img.width() as f64, img.height() as f64);
-    let inside = |px: f64, py: f64| px >= 1.0 && py >= 1.0 && px < w - 2.0 && py < h - 2.0;
-    if !(inside(x - reach * nx, y - reach * ny) && inside(x + reach * nx, y + reach * ny)) {
+    if !kernel.fits(img, x, y, nx, ny) {
         return None;
     }
+    let n = kernel.profile_len();
+    let reach = (n / 2) as f64;
     scratch.clear();
     scratch.resize(n, 0.0);
     for (k, s) in scratch.iter_mut().enumerate() {

@@ -3,3 +3,5 @@
 
 pub mod edges;
 pub mod ellipse;
+pub mod ellipse_track;
+pub mod locate;

@@ -1,0 +1,526 @@
+//! Ellipses in images: the full-frame measurement and the tracking mode the control loop uses.
+//!
+//! Both measure edges only in a band around a predicted contour: sites every pixel of arc
+//! along the predicted ellipse, one [`edges::probe`] along the normal at each site (sub-pixel
+//! derivative peak of the expected polarity), then the robust geometric fit with the
+//! curvature-bias model. Cost is proportional to the contour length, not the frame.
+//!
+//! - [`fit_ellipse`]: coarse blob ([`locate`]) -> a wide band (a few decimation steps) -> a
+//!   narrow band with the smoothing matched to the measured blur and the bias correction.
+//! - [`EllipseTracker`]: only the narrow band around the previous result; falls back to
+//!   [`fit_ellipse`] when the target is lost (too few inliers or a large residual). Once warm it
+//!   allocates nothing proportional to the frame, only to the number of sites.
+//!
+//! Blur: the width of the derivative peaks along the normals is `sigma_e^2 + sigma_s^2`
+//! (`sigma_e^2` = optical blur^2 + 1/12 of the pixel box, `sigma_s` the probe kernel; the cubic
+//! interpolation adds nothing to second order), so `sigma_e^2`, the curvature-bias variance, is
+//! measured on the image itself unless the caller gives the blur.
+
+use crate::error::{CoreError, CoreResult};
+use crate::features::edges::{ProbeKernel, probe};
+use crate::features::ellipse::{
+    CircleFit, Ellipse, EllipseFit, FitOptions, fit_circle, fit_geometric,
+};
+use crate::features::locate::{Polarity, locate};
+use crate::image::{ImageView, Pixel};
+
+/// Options of the image measurements.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EllipseParams {
+    pub polarity: Polarity,
+    /// Optical blur sigma in px; None: measured from the edge profiles.
+    pub blur_sigma: Option<f64>,
+    /// Arc length between sites, px.
+    pub site_spacing: f64,
+    /// Fraction of the sites that must support the fit.
+    pub min_inlier_fraction: f64,
+    /// Largest inlier RMS residual accepted, px.
+    pub max_rms_px: f64,
+}
+
+impl Default for EllipseParams {
+    fn default() -> Self {
+        Self {
+            polarity: Polarity::Any,
+            blur_sigma: None,
+            site_spacing: 1.0,
+            min_inlier_fraction: 0.5,
+            max_rms_px: 0.5,
+        }
+    }
+}
+
+impl EllipseParams {
+    pub fn validate(&self) -> CoreResult<()> {
+        if let Some(s) = self.blur_sigma
+            && !(s.is_finite() && (0.0..=20.0).contains(&s))
+        {
+            return Err(CoreError::value(
+                "blur_sigma",
+                format!("expected None or a blur in [0, 20] px, got {s}"),
+            ));
+        }
+        if !(self.site_spacing.is_finite() && (0.25..=20.0).contains(&self.site_spacing)) {
+            return Err(CoreError::value(
+                "site_spacing",
+                format!("expected 0.25..20 px, got {}", self.site_spacing),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_inlier_fraction) {
+            return Err(CoreError::value(
+                "min_inlier_fraction",
+                format!("expected 0..1, got {}", self.min_inlier_fraction),
+            ));
+        }
+        if !(self.max_rms_px.is_finite() && self.max_rms_px > 0.0) {
+            return Err(CoreError::value(
+                "max_rms_px",
+                format!("expected a positive residual in px, got {}", self.max_rms_px),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An ellipse measured in an image, with what tracking needs to continue.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EllipseMeasurement {
+    pub fit: EllipseFit,
+    /// +1 when the intensity rises outward across the rim (dark target), -1 otherwise.
+    pub outward_sign: f32,
+    /// `sigma_e^2` used for the curvature bias, px^2.
+    pub bias_variance: f64,
+    /// Median edge strength (derivative along the normal), grey levels per px.
+    pub strength: f32,
+    /// Sites probed in the last band.
+    pub sites: usize,
+}
+
+/// Reusable buffers of the band measurement.
+#[derive(Default, Debug)]
+struct Band {
+    points: Vec<[f64; 2]>,
+    width2: Vec<f64>,
+    strength: Vec<f32>,
+    scratch: Vec<f32>,
+}
+
+/// Counts of one band pass.
+struct BandCounts {
+    sites: usize,
+    outside: usize,
+}
+
+/// Edge strength a peak must reach, as a fraction of the expected one.
+const MIN_STRENGTH_FRACTION: f32 = 0.3;
+/// Tracking band half-width, px (the largest motion between two frames).
+const DEFAULT_TRACK_RANGE: f64 = 4.0;
+/// Fraction of the sites whose profile may leave the image before the target counts as cut.
+const MAX_OUTSIDE_FRACTION: f64 = 0.05;
+/// The probe points are correlated over about one site spacing by the cubic interpolation and
+/// the derivative kernel; calibrated on rendered images (tests/test_ellipse_accuracy.py).
+const PROBE_VARIANCE_INFLATION: f64 = 1.0;
+/// Pixel box variance, px^2.
+const PIXEL_BOX_VARIANCE: f64 = 1.0 / 12.0;
+
+#[allow(clippy::too_many_arguments)]
+fn measure_band<T: Pixel>(
+    img: &ImageView<'_, T>,
+    predicted: &Ellipse,
+    sign: f32,
+    kernel: &ProbeKernel,
+    min_strength: f32,
+    spacing: f64,
+    band: &mut Band,
+) -> BandCounts {
+    band.points.clear();
+    band.width2.clear();
+    band.strength.clear();
+    let (mut sites, mut outside) = (0, 0);
+    let mut t = 0.0;
+    let two_pi = 2.0 * std::f64::consts::PI;
+    while t < two_pi {
+        let (p, n) = predicted.point_normal(t);
+        sites += 1;
+        if !kernel.fits(img, p[0], p[1], n[0], n[1]) {
+            outside += 1;
+        } else if let Some(e) = probe(
+            img,
+            kernel,
+            p[0],
+            p[1],
+            n[0],
+            n[1],
+            sign,
+            min_strength,
+            &mut band.scratch,
+        ) {
+            band.points.push([e.x, e.y]);
+            band.width2.push(e.width2);
+            band.strength.push(e.strength);
+        }
+        let speed = (predicted.a * t.sin()).hypot(predicted.b * t.cos());
+        t += spacing / speed.max(1e-9);
+    }
+    BandCounts { sites, outside }
+}
+
+fn median_f64(values: &mut [f64]) -> f64 {
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+fn median_abs_f32(values: &mut [f32]) -> f32 {
+    for v in values.iter_mut() {
+        *v = v.abs();
+    }
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// The smoothing sigma matched to a blur variance (>= 1 px: finer kernels lock to pixels).
+fn kernel_sigma(bias_variance: f64) -> f64 {
+    (bias_variance - PIXEL_BOX_VARIANCE).max(0.0).sqrt().clamp(1.0, 4.0)
+}
+
+/// One band pass and its fit; errors say why the target was not found.
+#[allow(clippy::too_many_arguments)]
+fn band_fit<T: Pixel>(
+    img: &ImageView<'_, T>,
+    predicted: &Ellipse,
+    sign: f32,
+    kernel: &ProbeKernel,
+    min_strength: f32,
+    bias_variance: Option<f64>,
+    params: &EllipseParams,
+    band: &mut Band,
+) -> CoreResult<EllipseMeasurement> {
+    let counts = measure_band(
+        img,
+        predicted,
+        sign,
+        kernel,
+        min_strength,
+        params.site_spacing,
+        band,
+    );
+    if counts.outside as f64 > MAX_OUTSIDE_FRACTION * counts.sites as f64 {
+        return Err(CoreError::FeatureNotFound(format!(
+            "target cut by the image border: {} of {} rim sites fall outside the image or ROI",
+            counts.outside, counts.sites
+        )));
+    }
+    let needed = ((params.min_inlier_fraction * counts.sites as f64).ceil() as usize).max(12);
+    if band.points.len() < needed {
+        return Err(CoreError::FeatureNotFound(format!(
+            "no elliptical rim: edges found at {} of {} sites around the expected contour",
+            band.points.len(),
+            counts.sites
+        )));
+    }
+    let bias_variance = match bias_variance {
+        Some(v) => v,
+        None => (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(PIXEL_BOX_VARIANCE),
+    };
+    let options = FitOptions {
+        bias_variance,
+        robust: true,
+        variance_inflation: PROBE_VARIANCE_INFLATION,
+    };
+    let fit = fit_geometric(&band.points, predicted, &options).map_err(|e| {
+        CoreError::FeatureNotFound(format!("no elliptical rim: the edge points do not fit ({e})"))
+    })?;
+    if fit.inliers < needed || fit.rms_px > params.max_rms_px {
+        return Err(CoreError::FeatureNotFound(format!(
+            "no elliptical rim: {} of {} sites fit, RMS residual {:.3} px",
+            fit.inliers, counts.sites, fit.rms_px
+        )));
+    }
+    Ok(EllipseMeasurement {
+        fit,
+        outward_sign: sign,
+        bias_variance,
+        strength: median_abs_f32(&mut band.strength),
+        sites: counts.sites,
+    })
+}
+
+/// The view of `roi = [x0, y0, width, height]` (or the whole image) and its offset.
+pub fn roi_view<'a, T: Pixel>(
+    img: &ImageView<'a, T>,
+    roi: Option<[usize; 4]>,
+) -> CoreResult<(ImageView<'a, T>, f64, f64)> {
+    match roi {
+        None => Ok((*img, 0.0, 0.0)),
+        Some([x0, y0, w, h]) => Ok((img.sub_view(x0, y0, w, h)?, x0 as f64, y0 as f64)),
+    }
+}
+
+fn shifted(e: &Ellipse, dx: f64, dy: f64) -> Ellipse {
+    Ellipse {
+        xc: e.xc + dx,
+        yc: e.yc + dy,
+        ..*e
+    }
+}
+
+fn measure_full<T: Pixel>(
+    view: &ImageView<'_, T>,
+    params: &EllipseParams,
+    band: &mut Band,
+) -> CoreResult<EllipseMeasurement> {
+    params.validate()?;
+    let blob = locate(view, params.polarity)?;
+    let given_variance = params
+        .blur_sigma
+        .map(|s| s * s + PIXEL_BOX_VARIANCE);
+    // Wide pass: the coarse ellipse is good to about a decimation step.
+    let sigma1 = given_variance.map_or(1.5, kernel_sigma);
+    let wide = ProbeKernel::new(sigma1, 1.5 * blob.step as f64 + 3.0)?;
+    let expected = blob.contrast / (2.5066 * (sigma1 * sigma1 + 16.0).sqrt() as f32);
+    let first = band_fit(
+        view,
+        &blob.ellipse,
+        blob.outward_sign,
+        &wide,
+        MIN_STRENGTH_FRACTION * expected,
+        Some(0.0),
+        params,
+        band,
+    )?;
+    // Narrow pass around the refined contour, smoothing matched to the blur.
+    let variance = given_variance.unwrap_or_else(|| {
+        (median_f64(&mut band.width2) - sigma1 * sigma1).max(PIXEL_BOX_VARIANCE)
+    });
+    let narrow = ProbeKernel::new(kernel_sigma(variance), DEFAULT_TRACK_RANGE)?;
+    let mut result = first;
+    for _ in 0..2 {
+        let previous = result.fit.ellipse;
+        result = band_fit(
+            view,
+            &previous,
+            blob.outward_sign,
+            &narrow,
+            MIN_STRENGTH_FRACTION * first.strength,
+            given_variance,
+            params,
+            band,
+        )?;
+        let moved = (result.fit.ellipse.xc - previous.xc)
+            .hypot(result.fit.ellipse.yc - previous.yc)
+            + (result.fit.ellipse.a - previous.a).abs();
+        if moved < 0.5 {
+            break;
+        }
+    }
+    Ok(result)
+}
+
+/// The dominant ellipse of `img` (or its ROI `[x0, y0, width, height]`), in image coordinates.
+pub fn fit_ellipse<T: Pixel>(
+    img: &ImageView<'_, T>,
+    roi: Option<[usize; 4]>,
+    params: &EllipseParams,
+) -> CoreResult<EllipseMeasurement> {
+    let (view, dx, dy) = roi_view(img, roi)?;
+    let mut m = measure_full(&view, params, &mut Band::default())?;
+    m.fit.ellipse = shifted(&m.fit.ellipse, dx, dy);
+    Ok(m)
+}
+
+/// The centre and radius of a disc (the calibration sphere): the image measurement of
+/// [`fit_ellipse`], then a circle fit of the same edge points.
+pub fn fit_sphere<T: Pixel>(
+    img: &ImageView<'_, T>,
+    roi: Option<[usize; 4]>,
+    params: &EllipseParams,
+) -> CoreResult<CircleFit> {
+    let (view, dx, dy) = roi_view(img, roi)?;
+    let mut band = Band::default();
+    let m = measure_full(&view, params, &mut band)?;
+    let e = m.fit.ellipse;
+    let options = FitOptions {
+        bias_variance: m.bias_variance,
+        robust: true,
+        variance_inflation: PROBE_VARIANCE_INFLATION,
+    };
+    let mut c = fit_circle(&band.points, [e.xc, e.yc, (e.a * e.b).sqrt()], &options)?;
+    c.xc += dx;
+    c.yc += dy;
+    Ok(c)
+}
+
+struct TrackState {
+    ellipse: Ellipse,
+    outward_sign: f32,
+    bias_variance: f64,
+    strength: f32,
+    kernel: ProbeKernel,
+}
+
+/// Tracking mode (see the module documentation). Ellipses are in image coordinates.
+pub struct EllipseTracker {
+    params: EllipseParams,
+    roi: Option<[usize; 4]>,
+    range: f64,
+    state: Option<TrackState>,
+    band: Band,
+}
+
+impl EllipseTracker {
+    /// `range`: the band half-width in px, i.e. the largest expected motion between frames.
+    pub fn new(params: EllipseParams, roi: Option<[usize; 4]>, range: Option<f64>) -> CoreResult<Self> {
+        params.validate()?;
+        let range = range.unwrap_or(DEFAULT_TRACK_RANGE);
+        ProbeKernel::new(1.0, range)?;
+        Ok(Self {
+            params,
+            roi,
+            range,
+            state: None,
+            band: Band::default(),
+        })
+    }
+
+    /// Forgets the target: the next update searches the whole frame (or ROI).
+    pub fn reset(&mut self) {
+        self.state = None;
+    }
+
+    /// The last tracked ellipse, if any.
+    pub fn ellipse(&self) -> Option<Ellipse> {
+        self.state.as_ref().map(|s| s.ellipse)
+    }
+
+    fn adopt(&mut self, m: &EllipseMeasurement, dx: f64, dy: f64) -> CoreResult<()> {
+        let kernel = ProbeKernel::new(kernel_sigma(m.bias_variance), self.range)?;
+        self.state = Some(TrackState {
+            ellipse: shifted(&m.fit.ellipse, dx, dy),
+            outward_sign: m.outward_sign,
+            bias_variance: m.bias_variance,
+            strength: m.strength,
+            kernel,
+        });
+        Ok(())
+    }
+
+    /// Measures the ellipse in `img`: in the band around the last result when there is one,
+    /// else (or when it is lost there) over the whole frame. Returns the measurement and whether
+    /// it came from a full-frame search.
+    pub fn update<T: Pixel>(&mut self, img: &ImageView<'_, T>) -> CoreResult<(EllipseMeasurement, bool)> {
+        let (view, dx, dy) = roi_view(img, self.roi)?;
+        if let Some(s) = &self.state {
+            let predicted = shifted(&s.ellipse, -dx, -dy);
+            let tracked = band_fit(
+                &view,
+                &predicted,
+                s.outward_sign,
+                &s.kernel,
+                MIN_STRENGTH_FRACTION * s.strength,
+                self.params.blur_sigma.map(|b| b * b + PIXEL_BOX_VARIANCE).or(Some(s.bias_variance)),
+                &self.params,
+                &mut self.band,
+            );
+            if let Ok(mut m) = tracked {
+                self.state.as_mut().expect("state checked above").ellipse =
+                    shifted(&m.fit.ellipse, dx, dy);
+                m.fit.ellipse = shifted(&m.fit.ellipse, dx, dy);
+                return Ok((m, false));
+            }
+        }
+        self.state = None;
+        let mut m = measure_full(&view, &self.params, &mut self.band)?;
+        self.adopt(&m, dx, dy)?;
+        m.fit.ellipse = shifted(&m.fit.ellipse, dx, dy);
+        Ok((m, true))
+    }
+
+    /// Starts tracking from a known ellipse (image coordinates), e.g. the previous result of
+    /// [`fit_ellipse`]. `outward_sign`: +1 for a dark target, -1 for a bright one.
+    pub fn start_from(&mut self, m: &EllipseMeasurement) -> CoreResult<()> {
+        self.adopt(m, 0.0, 0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bright ellipse on a dark background, 4x4 supersampled then box-blurred (enough for a
+    /// smoke test; the accuracy tests use the exact renderer).
+    fn render(w: usize, h: usize, e: &Ellipse) -> Vec<u8> {
+        let (s, c) = e.theta.sin_cos();
+        let mut img = vec![0f64; w * h];
+        let ss = 4;
+        for r in 0..h {
+            for col in 0..w {
+                let mut inside = 0;
+                for i in 0..ss {
+                    for j in 0..ss {
+                        let x = col as f64 - 0.5 + (j as f64 + 0.5) / ss as f64 - e.xc;
+                        let y = r as f64 - 0.5 + (i as f64 + 0.5) / ss as f64 - e.yc;
+                        let (u, v) = (c * x + s * y, -s * x + c * y);
+                        if (u / e.a).powi(2) + (v / e.b).powi(2) <= 1.0 {
+                            inside += 1;
+                        }
+                    }
+                }
+                img[r * w + col] = 50.0 + 150.0 * inside as f64 / (ss * ss) as f64;
+            }
+        }
+        // 3x3 binomial blur twice (sigma ~ 1 px).
+        for _ in 0..2 {
+            let src = img.clone();
+            for r in 1..h - 1 {
+                for col in 1..w - 1 {
+                    let mut acc = 0.0;
+                    for (dr, wr) in [(-1isize, 1.0), (0, 2.0), (1, 1.0)] {
+                        for (dc, wc) in [(-1isize, 1.0), (0, 2.0), (1, 1.0)] {
+                            let rr = (r as isize + dr) as usize;
+                            let cc = (col as isize + dc) as usize;
+                            acc += wr * wc * src[rr * w + cc];
+                        }
+                    }
+                    img[r * w + col] = acc / 16.0;
+                }
+            }
+        }
+        img.iter().map(|v| v.round() as u8).collect()
+    }
+
+    #[test]
+    fn full_frame_and_tracking_find_the_ellipse() {
+        let truth = Ellipse::new(101.3, 93.6, 60.0, 42.0, 0.4).unwrap();
+        let (w, h) = (200, 190);
+        let data = render(w, h, &truth);
+        let img = ImageView::contiguous(&data, w, h).unwrap();
+        let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
+        let e = m.fit.ellipse;
+        assert!((e.xc - truth.xc).abs() < 0.02 && (e.yc - truth.yc).abs() < 0.02, "{e:?}");
+        assert!((e.a - truth.a).abs() < 0.1 && (e.b - truth.b).abs() < 0.1, "{e:?}");
+        assert!((e.theta - truth.theta).abs() < 2e-3);
+        assert_eq!(m.outward_sign, -1.0);
+        let mut tracker = EllipseTracker::new(EllipseParams::default(), None, None).unwrap();
+        let (_, full) = tracker.update(&img).unwrap();
+        assert!(full);
+        let (t, full) = tracker.update(&img).unwrap();
+        assert!(!full);
+        assert!((t.fit.ellipse.xc - e.xc).abs() < 1e-3);
+        // With an ROI the result is still in image coordinates.
+        let r = fit_ellipse(&img, Some([20, 30, 170, 140]), &EllipseParams::default()).unwrap();
+        assert!((r.fit.ellipse.xc - e.xc).abs() < 0.01);
+    }
+
+    #[test]
+    fn bad_images_say_what_is_missing() {
+        let flat = vec![77u8; 100 * 100];
+        let img = ImageView::contiguous(&flat, 100, 100).unwrap();
+        let err = fit_ellipse(&img, None, &EllipseParams::default()).unwrap_err();
+        assert!(matches!(err, CoreError::FeatureNotFound(ref m) if m.contains("constant")));
+        let truth = Ellipse::new(10.0, 50.0, 30.0, 25.0, 0.0).unwrap();
+        let data = render(100, 100, &truth);
+        let img = ImageView::contiguous(&data, 100, 100).unwrap();
+        let err = fit_ellipse(&img, None, &EllipseParams::default()).unwrap_err();
+        assert!(matches!(err, CoreError::FeatureNotFound(ref m) if m.contains("border")), "{err}");
+    }
+}
