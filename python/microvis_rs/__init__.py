@@ -7,14 +7,26 @@ re-exported here; devices, simulation, servo schemes and experiments are Python 
 
 from ._native import (
     BUILD_PROFILE,
+    FOCUS_METHODS,
     FeatureNotFound,
+    Line,
+    SideView,
     __version__,
+    fit_line_points,
+    fit_side_view,
+    focus_measure,
 )
 from .errors import SafetyError
 
 __all__ = [
     "BUILD_PROFILE",
+    "FOCUS_METHODS",
     "FeatureNotFound",
+    "Line",
     "SafetyError",
+    "SideView",
     "__version__",
+    "fit_line_points",
+    "fit_side_view",
+    "focus_measure",
 ]

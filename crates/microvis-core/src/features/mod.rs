@@ -2,6 +2,9 @@
 //! 16-element feature vector (paper eq. 11).
 
 pub mod edges;
+pub mod focus;
+pub mod line;
+pub mod side_view;
 pub mod ellipse;
 pub mod ellipse_track;
 pub mod locate;

@@ -1,0 +1,454 @@
+//! Bindings of the side-view measurements: `Line`, `fit_line_points`, `SideView`,
+//! `fit_side_view`, `focus_measure`, plus the image-argument conversion they share.
+
+use crate::convert::matrix_f64;
+use crate::errors::to_pyerr;
+use microvis_core::features::focus::{FocusMethod, focus_measure as core_focus};
+use microvis_core::features::line::{Line, fit_line_points as core_fit_line};
+use microvis_core::features::side_view::{
+    Polarity, Roi, SideView, SideViewOptions, fit_side_view as core_fit_side_view,
+};
+use microvis_core::image::{ImageView, Pixel};
+use microvis_core::{CoreError, CoreResult};
+use numpy::ndarray::arr2;
+use numpy::{
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArray2,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+/// A borrowed 2-D uint8 or uint16 image argument.
+pub enum ImageArg<'py> {
+    U8(PyReadonlyArray2<'py, u8>),
+    U16(PyReadonlyArray2<'py, u16>),
+}
+
+/// A view of an [`ImageArg`] the core can read (Send, so it crosses `py.detach`).
+pub enum AnyView<'a> {
+    U8(ImageView<'a, u8>),
+    U16(ImageView<'a, u16>),
+}
+
+/// Pixel storage for a view: in place when rows are unit-strided, else a contiguous copy.
+pub enum Pixels<'a> {
+    U8(ViewData<'a, u8>),
+    U16(ViewData<'a, u16>),
+}
+
+pub struct ViewData<'a, T: Clone> {
+    data: std::borrow::Cow<'a, [T]>,
+    width: usize,
+    height: usize,
+    row_stride: usize,
+}
+
+impl<'py> ImageArg<'py> {
+    /// Checks type, dtype (TypeError) and dimensionality (ValueError) of `obj`.
+    pub fn extract(what: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+        let py = obj.py();
+        let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "{what}: expected a 2-D numpy array of uint8 or uint16, got {}",
+                obj.get_type().name().map_or("?".into(), |n| n.to_string())
+            ))
+        })?;
+        let dtype = arr.dtype();
+        let is_u8 = dtype.is_equiv_to(&numpy::dtype::<u8>(py));
+        let is_u16 = dtype.is_equiv_to(&numpy::dtype::<u16>(py));
+        if !is_u8 && !is_u16 {
+            return Err(PyTypeError::new_err(format!(
+                "{what}: expected dtype uint8 or uint16, got {}",
+                dtype.str()?
+            )));
+        }
+        if arr.ndim() != 2 {
+            return Err(PyValueError::new_err(format!(
+                "{what}: expected a 2-D (height, width) mono image, got shape {:?}",
+                arr.shape()
+            )));
+        }
+        Ok(if is_u8 {
+            ImageArg::U8(obj.extract()?)
+        } else {
+            ImageArg::U16(obj.extract()?)
+        })
+    }
+
+    pub fn pixels(&self) -> Pixels<'_> {
+        match self {
+            ImageArg::U8(a) => Pixels::U8(view_data(a)),
+            ImageArg::U16(a) => Pixels::U16(view_data(a)),
+        }
+    }
+}
+
+fn view_data<'a, T: Element + Copy>(arr: &'a PyReadonlyArray2<'_, T>) -> ViewData<'a, T> {
+    let a = arr.as_array();
+    let (height, width) = a.dim();
+    let strides = a.strides();
+    if height > 0 && width > 0 && strides[1] == 1 && strides[0] >= width as isize {
+        let row_stride = strides[0] as usize;
+        let len = (height - 1) * row_stride + width;
+        // SAFETY: the array is borrowed read-only for 'a; rows of `width` unit-strided elements
+        // start `row_stride` apart, so the first `len` elements from the base lie in its buffer.
+        let data = unsafe { std::slice::from_raw_parts(a.as_ptr(), len) };
+        ViewData {
+            data: std::borrow::Cow::Borrowed(data),
+            width,
+            height,
+            row_stride,
+        }
+    } else {
+        ViewData {
+            data: std::borrow::Cow::Owned(a.iter().copied().collect()),
+            width,
+            height,
+            row_stride: width,
+        }
+    }
+}
+
+impl<T: Pixel> ViewData<'_, T> {
+    fn view(&self) -> CoreResult<ImageView<'_, T>> {
+        ImageView::new(&self.data, self.width, self.height, self.row_stride)
+    }
+}
+
+impl Pixels<'_> {
+    pub fn view(&self) -> CoreResult<AnyView<'_>> {
+        Ok(match self {
+            Pixels::U8(d) => AnyView::U8(d.view()?),
+            Pixels::U16(d) => AnyView::U16(d.view()?),
+        })
+    }
+}
+
+/// `roi` as `(x, y, width, height)` in pixels, or None.
+pub fn roi_arg(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<Roi>> {
+    roi.map(|(x, y, width, height)| {
+        if x < 0 || y < 0 || width <= 0 || height <= 0 {
+            return Err(PyValueError::new_err(format!(
+                "roi: expected (x, y, width, height) with x, y >= 0 and a positive size, got \
+                 ({x}, {y}, {width}, {height})"
+            )));
+        }
+        Ok(Roi {
+            x: x as usize,
+            y: y as usize,
+            width: width as usize,
+            height: height as usize,
+        })
+    })
+    .transpose()
+}
+
+fn polarity_arg(polarity: Option<&str>) -> PyResult<Option<Polarity>> {
+    match polarity {
+        None => Ok(None),
+        Some("dark") => Ok(Some(Polarity::Dark)),
+        Some("bright") => Ok(Some(Polarity::Bright)),
+        Some(other) => Err(PyValueError::new_err(format!(
+            "polarity: expected None, 'dark' or 'bright', got {other:?}"
+        ))),
+    }
+}
+
+fn polarity_name(p: Polarity) -> &'static str {
+    match p {
+        Polarity::Dark => "dark",
+        Polarity::Bright => "bright",
+    }
+}
+
+/// A straight line `x cos(alpha) + y sin(alpha) = rho` (px, radians), canonical sign
+/// `rho >= 0`, `alpha` in `(-pi, pi]`.
+#[pyclass(frozen, name = "Line", module = "microvis_rs")]
+#[derive(Clone)]
+pub struct PyLine(pub Line);
+
+#[pymethods]
+impl PyLine {
+    #[new]
+    fn new(rho: f64, alpha: f64) -> PyResult<Self> {
+        Line::new(rho, alpha).map(PyLine).map_err(to_pyerr)
+    }
+    #[getter]
+    fn rho(&self) -> f64 {
+        self.0.rho
+    }
+    #[getter]
+    fn alpha(&self) -> f64 {
+        self.0.alpha
+    }
+    /// `(std_rho, std_alpha)`: rho about the image origin, px; alpha, rad.
+    #[getter]
+    fn std(&self) -> (f64, f64) {
+        (self.0.std_rho, self.0.std_alpha)
+    }
+    /// Covariance matrix of `(rho, alpha)`.
+    #[getter]
+    fn cov<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let l = &self.0;
+        arr2(&[
+            [l.std_rho * l.std_rho, l.cov_rho_alpha],
+            [l.cov_rho_alpha, l.std_alpha * l.std_alpha],
+        ])
+        .into_pyarray(py)
+    }
+    #[getter]
+    fn inliers(&self) -> usize {
+        self.0.inliers
+    }
+    #[getter]
+    fn rms_px(&self) -> f64 {
+        self.0.rms_px
+    }
+    /// The two extreme supporting points projected on the line, `((x, y), (x, y))`; None for a
+    /// line that was given, not fitted.
+    #[getter]
+    #[allow(clippy::type_complexity)]
+    fn span(&self) -> Option<((f64, f64), (f64, f64))> {
+        let [a, b] = self.0.span;
+        a[0].is_finite().then_some(((a[0], a[1]), (b[0], b[1])))
+    }
+    /// Unit normal `(cos alpha, sin alpha)`.
+    #[getter]
+    fn normal(&self) -> (f64, f64) {
+        let [x, y] = self.0.normal();
+        (x, y)
+    }
+    /// Unit direction `(-sin alpha, cos alpha)`.
+    #[getter]
+    fn direction(&self) -> (f64, f64) {
+        let [x, y] = self.0.direction();
+        (x, y)
+    }
+    /// Signed orthogonal distance of `(x, y)` in px, positive on the side away from the origin.
+    fn distance(&self, x: f64, y: f64) -> f64 {
+        self.0.distance(x, y)
+    }
+    /// The intersection `(x, y)` with `other`, or None when parallel.
+    fn intersection(&self, other: &PyLine) -> Option<(f64, f64)> {
+        self.0.intersection(&other.0).map(|[x, y]| (x, y))
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Line(rho={:.6}, alpha={:.9}, std=({:.2e}, {:.2e}), inliers={})",
+            self.0.rho, self.0.alpha, self.0.std_rho, self.0.std_alpha, self.0.inliers
+        )
+    }
+}
+
+/// Total-least-squares line through `points` (n x 2, columns x, y); `robust`: Tukey IRLS with
+/// MAD-scaled weights.
+#[pyfunction]
+#[pyo3(signature = (points, *, robust = false))]
+fn fit_line_points(py: Python<'_>, points: &Bound<'_, PyAny>, robust: bool) -> PyResult<PyLine> {
+    let m = matrix_f64("points", points)?;
+    if m.ncols() != 2 {
+        return Err(to_pyerr(CoreError::shape(
+            "points",
+            "an (n, 2) array of (x, y)",
+            format!("({}, {})", m.nrows(), m.ncols()),
+        )));
+    }
+    let pts: Vec<[f64; 2]> = (0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)]]).collect();
+    py.detach(|| core_fit_line(&pts, robust))
+        .map(PyLine)
+        .map_err(to_pyerr)
+}
+
+/// The side view: two silhouette lines and two end-edge centres (see `fit_side_view`).
+#[pyclass(frozen, name = "SideView", module = "microvis_rs")]
+#[derive(Clone)]
+pub struct PySideView(pub SideView);
+
+impl PySideView {
+    /// `[rho1, alpha1, rho2, alpha2, x0, y0]` (CONVENTIONS order) and their standard deviations.
+    pub fn features_and_std(&self) -> ([f64; 6], [f64; 6]) {
+        let s = &self.0;
+        let [l0, l1] = s.lines;
+        (
+            [l0.rho, l0.alpha, l1.rho, l1.alpha, s.x0, s.y0],
+            [
+                l0.std_rho,
+                l0.std_alpha,
+                l1.std_rho,
+                l1.std_alpha,
+                s.std_x0,
+                s.std_y0,
+            ],
+        )
+    }
+}
+
+#[pymethods]
+impl PySideView {
+    /// The two silhouette lines, nearer the image origin first.
+    #[getter]
+    fn lines(&self) -> (PyLine, PyLine) {
+        (PyLine(self.0.lines[0]), PyLine(self.0.lines[1]))
+    }
+    /// The two end-edge centres as a 2 x 2 array of rows (x, y), first along the axis first.
+    #[getter]
+    fn edges<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let [a, b] = self.0.edges;
+        arr2(&[[a.x, a.y], [b.x, b.y]]).into_pyarray(py)
+    }
+    /// Standard deviations of `edges` (same layout).
+    #[getter]
+    fn edges_std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let [a, b] = self.0.edges;
+        arr2(&[[a.std_x, a.std_y], [b.std_x, b.std_y]]).into_pyarray(py)
+    }
+    /// Semi-axis along the cylinder axis of the end faces' thin ellipses, px (0: flat ends).
+    #[getter]
+    fn bulge(&self) -> f64 {
+        self.0.bulge
+    }
+    /// Numbers of edge points used for the two end edges.
+    #[getter]
+    fn edge_points(&self) -> (usize, usize) {
+        (self.0.edges[0].points, self.0.edges[1].points)
+    }
+    #[getter]
+    fn x0(&self) -> f64 {
+        self.0.x0
+    }
+    #[getter]
+    fn y0(&self) -> f64 {
+        self.0.y0
+    }
+    /// `(std_x0, std_y0)`.
+    #[getter]
+    fn std_center(&self) -> (f64, f64) {
+        (self.0.std_x0, self.0.std_y0)
+    }
+    /// `[rho1, alpha1, rho2, alpha2, x0, y0]`, the side-view part of the feature vector.
+    #[getter]
+    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.features_and_std().0.to_vec().into_pyarray(py)
+    }
+    /// Standard deviations of `s`.
+    #[getter]
+    fn std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.features_and_std().1.to_vec().into_pyarray(py)
+    }
+    /// `"dark"` (part darker than the background) or `"bright"`.
+    #[getter]
+    fn polarity(&self) -> &'static str {
+        polarity_name(self.0.polarity)
+    }
+    /// Optical blur sigma of the edges, px (estimated unless given).
+    #[getter]
+    fn blur(&self) -> f64 {
+        self.0.blur
+    }
+    /// Grey-level step between part and background.
+    #[getter]
+    fn contrast(&self) -> f64 {
+        self.0.contrast
+    }
+    /// True when tracked from `previous`, False after a full-frame detection.
+    #[getter]
+    fn tracked(&self) -> bool {
+        self.0.tracked
+    }
+    fn __repr__(&self) -> String {
+        let [l0, l1] = self.0.lines;
+        format!(
+            "SideView(lines=[(rho={:.4}, alpha={:.6}), (rho={:.4}, alpha={:.6})], x0={:.4}, \
+             y0={:.4}, tracked={})",
+            l0.rho,
+            l0.alpha,
+            l1.rho,
+            l1.alpha,
+            self.0.x0,
+            self.0.y0,
+            if self.0.tracked { "True" } else { "False" }
+        )
+    }
+}
+
+/// Runs `f` on the image's view with the GIL released.
+pub fn detached<R: Send>(
+    py: Python<'_>,
+    image: &ImageArg<'_>,
+    f: impl Fn(&AnyView<'_>) -> CoreResult<R> + Send + Sync,
+) -> PyResult<R> {
+    let pixels = image.pixels();
+    let view = pixels.view().map_err(to_pyerr)?;
+    py.detach(|| f(&view)).map_err(to_pyerr)
+}
+
+pub fn side_view_options(
+    polarity: Option<&str>,
+    blur: Option<f64>,
+    search_px: f64,
+) -> PyResult<SideViewOptions> {
+    Ok(SideViewOptions {
+        polarity: polarity_arg(polarity)?,
+        blur,
+        search_px,
+    })
+}
+
+/// Measures microscope 2's side view; with `previous`, tracks it in narrow bands and falls back
+/// to full-frame detection on loss.
+#[pyfunction]
+#[pyo3(signature = (image, roi = None, *, polarity = None, blur = None, previous = None, search_px = 4.0))]
+#[allow(clippy::too_many_arguments)]
+fn fit_side_view(
+    py: Python<'_>,
+    image: &Bound<'_, PyAny>,
+    roi: Option<(i64, i64, i64, i64)>,
+    polarity: Option<&str>,
+    blur: Option<f64>,
+    previous: Option<PyRef<'_, PySideView>>,
+    search_px: f64,
+) -> PyResult<PySideView> {
+    let image = ImageArg::extract("image", image)?;
+    let roi = roi_arg(roi)?;
+    let options = side_view_options(polarity, blur, search_px)?;
+    let previous = previous.map(|p| p.0);
+    detached(py, &image, |view| match view {
+        AnyView::U8(v) => core_fit_side_view(v, roi, &options, previous.as_ref()),
+        AnyView::U16(v) => core_fit_side_view(v, roi, &options, previous.as_ref()),
+    })
+    .map(PySideView)
+}
+
+/// Sharpness score of `image` (or its `roi`): larger is sharper, 0 for a constant image.
+#[pyfunction]
+#[pyo3(signature = (image, roi = None, *, method = "tenengrad"))]
+fn focus_measure(
+    py: Python<'_>,
+    image: &Bound<'_, PyAny>,
+    roi: Option<(i64, i64, i64, i64)>,
+    method: &str,
+) -> PyResult<f64> {
+    let image = ImageArg::extract("image", image)?;
+    let roi = roi_arg(roi)?;
+    let method = FocusMethod::parse(method).map_err(to_pyerr)?;
+    fn on<T: Pixel>(v: &ImageView<'_, T>, roi: Option<Roi>, m: FocusMethod) -> CoreResult<f64> {
+        match roi {
+            None => core_focus(v, m),
+            Some(r) => core_focus(&v.sub_view(r.x, r.y, r.width, r.height)?, m),
+        }
+    }
+    detached(py, &image, |view| match view {
+        AnyView::U8(v) => on(v, roi, method),
+        AnyView::U16(v) => on(v, roi, method),
+    })
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyLine>()?;
+    m.add_class::<PySideView>()?;
+    m.add_function(wrap_pyfunction!(fit_line_points, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_side_view, m)?)?;
+    m.add_function(wrap_pyfunction!(focus_measure, m)?)?;
+    m.add("FOCUS_METHODS", FocusMethod::NAMES.to_vec())?;
+    Ok(())
+}
