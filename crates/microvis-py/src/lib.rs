@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 mod convert;
 mod errors;
+mod features;
 mod side_view;
 
 #[pymodule]
@@ -12,6 +13,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
     errors::register(m)?;
+    features::register(m)?;
     side_view::register(m)?;
     Ok(())
 }

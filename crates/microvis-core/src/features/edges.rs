@@ -485,7 +485,11 @@ mod tests {
         assert!((e.x - 20.3).abs() < 0.03, "x = {}", e.x);
         assert!(e.strength > 0.0);
         // Width along the oblique normal: blur^2 / cos^2 of the angle + kernel^2.
-        assert!((e.width2 - (1.44 / 0.64 + 1.44)).abs() < 0.5, "{}", e.width2);
+        assert!(
+            (e.width2 - (1.44 / 0.64 + 1.44)).abs() < 0.5,
+            "{}",
+            e.width2
+        );
         // Wrong polarity: nothing.
         assert!(probe(&img, &kernel, 18.0, 15.0, nx, ny, -1.0, 5.0, &mut scratch).is_none());
         // Leaving the image: nothing.

@@ -127,7 +127,10 @@ fn check_points(points: &[[f64; 2]], min: usize) -> CoreResult<()> {
             format!("need at least {min} points, got {}", points.len()),
         ));
     }
-    if points.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+    if points
+        .iter()
+        .any(|p| !(p[0].is_finite() && p[1].is_finite()))
+    {
         return Err(CoreError::non_finite("points"));
     }
     Ok(())
@@ -264,7 +267,9 @@ fn robust_gauss_newton<const P: usize>(
         }
         let step = h
             .cholesky()
-            .ok_or_else(|| CoreError::NotConverged("ellipse fit: singular normal equations".into()))?
+            .ok_or_else(|| {
+                CoreError::NotConverged("ellipse fit: singular normal equations".into())
+            })?
             .solve(&(-g));
         params += step;
         if !params.iter().all(|v| v.is_finite()) {
@@ -398,8 +403,18 @@ pub fn fit_geometric(
 }
 
 /// Taubin's fit refined geometrically: the fit of given points.
+/// Five points determine the conic exactly: no residual, the uncertainties are unknown (NaN).
 pub fn fit_points(points: &[[f64; 2]], options: &FitOptions) -> CoreResult<EllipseFit> {
     let initial = fit_algebraic(points)?;
+    if points.len() == 5 {
+        return Ok(EllipseFit {
+            ellipse: initial,
+            std: [f64::NAN; 5],
+            cov: [[f64::NAN; 5]; 5],
+            inliers: 5,
+            rms_px: 0.0,
+        });
+    }
     fit_geometric(points, &initial, options)
 }
 
@@ -494,7 +509,10 @@ mod tests {
                 let (p, n) = truth.point_normal(t);
                 let norm = (truth.a * t.sin()).hypot(truth.b * t.cos());
                 let kappa = truth.a * truth.b / norm.powi(3);
-                [p[0] - 0.5 * var * kappa * n[0], p[1] - 0.5 * var * kappa * n[1]]
+                [
+                    p[0] - 0.5 * var * kappa * n[0],
+                    p[1] - 0.5 * var * kappa * n[1],
+                ]
             })
             .collect();
         let options = FitOptions {
@@ -526,6 +544,9 @@ mod tests {
         assert!(fit_points(&line, &FitOptions::default()).is_err());
         assert!(fit_points(&[[1.0, 1.0]; 8], &FitOptions::default()).is_err());
         assert!(fit_points(&line[..4], &FitOptions::default()).is_err());
+        let truth = Ellipse::new(1.0, 2.0, 9.0, 4.0, 0.5).unwrap();
+        let five = fit_points(&sample(&truth, 5, 0.0, 6.0), &FitOptions::default()).unwrap();
+        assert!((five.ellipse.a - 9.0).abs() < 1e-9 && five.std[0].is_nan());
     }
 
     #[test]

@@ -75,7 +75,10 @@ impl EllipseParams {
         if !(self.max_rms_px.is_finite() && self.max_rms_px > 0.0) {
             return Err(CoreError::value(
                 "max_rms_px",
-                format!("expected a positive residual in px, got {}", self.max_rms_px),
+                format!(
+                    "expected a positive residual in px, got {}",
+                    self.max_rms_px
+                ),
             ));
         }
         Ok(())
@@ -180,7 +183,10 @@ fn median_abs_f32(values: &mut [f32]) -> f32 {
 
 /// The smoothing sigma matched to a blur variance (>= 1 px: finer kernels lock to pixels).
 fn kernel_sigma(bias_variance: f64) -> f64 {
-    (bias_variance - PIXEL_BOX_VARIANCE).max(0.0).sqrt().clamp(1.0, 4.0)
+    (bias_variance - PIXEL_BOX_VARIANCE)
+        .max(0.0)
+        .sqrt()
+        .clamp(1.0, 4.0)
 }
 
 /// One band pass and its fit; errors say why the target was not found.
@@ -228,7 +234,9 @@ fn band_fit<T: Pixel>(
         variance_inflation: PROBE_VARIANCE_INFLATION,
     };
     let fit = fit_geometric(&band.points, predicted, &options).map_err(|e| {
-        CoreError::FeatureNotFound(format!("no elliptical rim: the edge points do not fit ({e})"))
+        CoreError::FeatureNotFound(format!(
+            "no elliptical rim: the edge points do not fit ({e})"
+        ))
     })?;
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
         return Err(CoreError::FeatureNotFound(format!(
@@ -271,9 +279,7 @@ fn measure_full<T: Pixel>(
 ) -> CoreResult<EllipseMeasurement> {
     params.validate()?;
     let blob = locate(view, params.polarity)?;
-    let given_variance = params
-        .blur_sigma
-        .map(|s| s * s + PIXEL_BOX_VARIANCE);
+    let given_variance = params.blur_sigma.map(|s| s * s + PIXEL_BOX_VARIANCE);
     // Wide pass: the coarse ellipse is good to about a decimation step.
     let sigma1 = given_variance.map_or(1.5, kernel_sigma);
     let wide = ProbeKernel::new(sigma1, 1.5 * blob.step as f64 + 3.0)?;
@@ -369,7 +375,11 @@ pub struct EllipseTracker {
 
 impl EllipseTracker {
     /// `range`: the band half-width in px, i.e. the largest expected motion between frames.
-    pub fn new(params: EllipseParams, roi: Option<[usize; 4]>, range: Option<f64>) -> CoreResult<Self> {
+    pub fn new(
+        params: EllipseParams,
+        roi: Option<[usize; 4]>,
+        range: Option<f64>,
+    ) -> CoreResult<Self> {
         params.validate()?;
         let range = range.unwrap_or(DEFAULT_TRACK_RANGE);
         ProbeKernel::new(1.0, range)?;
@@ -407,7 +417,10 @@ impl EllipseTracker {
     /// Measures the ellipse in `img`: in the band around the last result when there is one,
     /// else (or when it is lost there) over the whole frame. Returns the measurement and whether
     /// it came from a full-frame search.
-    pub fn update<T: Pixel>(&mut self, img: &ImageView<'_, T>) -> CoreResult<(EllipseMeasurement, bool)> {
+    pub fn update<T: Pixel>(
+        &mut self,
+        img: &ImageView<'_, T>,
+    ) -> CoreResult<(EllipseMeasurement, bool)> {
         let (view, dx, dy) = roi_view(img, self.roi)?;
         if let Some(s) = &self.state {
             let predicted = shifted(&s.ellipse, -dx, -dy);
@@ -417,7 +430,10 @@ impl EllipseTracker {
                 s.outward_sign,
                 &s.kernel,
                 MIN_STRENGTH_FRACTION * s.strength,
-                self.params.blur_sigma.map(|b| b * b + PIXEL_BOX_VARIANCE).or(Some(s.bias_variance)),
+                self.params
+                    .blur_sigma
+                    .map(|b| b * b + PIXEL_BOX_VARIANCE)
+                    .or(Some(s.bias_variance)),
                 &self.params,
                 &mut self.band,
             );
@@ -496,8 +512,14 @@ mod tests {
         let img = ImageView::contiguous(&data, w, h).unwrap();
         let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
         let e = m.fit.ellipse;
-        assert!((e.xc - truth.xc).abs() < 0.02 && (e.yc - truth.yc).abs() < 0.02, "{e:?}");
-        assert!((e.a - truth.a).abs() < 0.1 && (e.b - truth.b).abs() < 0.1, "{e:?}");
+        assert!(
+            (e.xc - truth.xc).abs() < 0.02 && (e.yc - truth.yc).abs() < 0.02,
+            "{e:?}"
+        );
+        assert!(
+            (e.a - truth.a).abs() < 0.1 && (e.b - truth.b).abs() < 0.1,
+            "{e:?}"
+        );
         assert!((e.theta - truth.theta).abs() < 2e-3);
         assert_eq!(m.outward_sign, -1.0);
         let mut tracker = EllipseTracker::new(EllipseParams::default(), None, None).unwrap();
@@ -521,6 +543,9 @@ mod tests {
         let data = render(100, 100, &truth);
         let img = ImageView::contiguous(&data, 100, 100).unwrap();
         let err = fit_ellipse(&img, None, &EllipseParams::default()).unwrap_err();
-        assert!(matches!(err, CoreError::FeatureNotFound(ref m) if m.contains("border")), "{err}");
+        assert!(
+            matches!(err, CoreError::FeatureNotFound(ref m) if m.contains("border")),
+            "{err}"
+        );
     }
 }

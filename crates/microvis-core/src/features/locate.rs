@@ -136,13 +136,7 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     let s = step as f64;
     let off = 0.5 * (s - 1.0);
     Ok(Blob {
-        ellipse: Ellipse::new(
-            s * e.xc + off,
-            s * e.yc + off,
-            s * e.a,
-            s * e.b,
-            e.theta,
-        )?,
+        ellipse: Ellipse::new(s * e.xc + off, s * e.yc + off, s * e.a, s * e.b, e.theta)?,
         outward_sign: if c.high { -1.0 } else { 1.0 },
         contrast,
         step,
@@ -177,7 +171,11 @@ fn otsu(values: &[f32], lo: f32, hi: f32) -> (f32, f32) {
         hist[((v - lo) * scale) as usize] += 1;
     }
     let total = values.len() as f64;
-    let sum_all: f64 = hist.iter().enumerate().map(|(i, &n)| i as f64 * n as f64).sum();
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| i as f64 * n as f64)
+        .sum();
     let (mut w0, mut sum0, mut best, mut best_var, mut best_diff) = (0.0, 0.0, 0, -1.0, 0.0);
     for (i, &n) in hist.iter().enumerate().take(bins - 1) {
         w0 += n as f64;

@@ -1,0 +1,392 @@
+//! Bindings of the end-face measurements: `Ellipse`, `fit_ellipse`, `fit_ellipse_points`,
+//! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
+//! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
+
+use crate::convert::matrix_f64;
+use crate::errors::to_pyerr;
+use crate::side_view::{AnyView, ImageArg, detached, roi_arg};
+use microvis_core::CoreError;
+use microvis_core::features::edges::{EdgeParams, detect};
+use microvis_core::features::ellipse::{CircleFit, Ellipse, EllipseFit, FitOptions, fit_points};
+use microvis_core::features::ellipse_track::{
+    EllipseParams, EllipseTracker as CoreTracker, fit_ellipse as core_fit_ellipse,
+    fit_sphere as core_fit_sphere,
+};
+use microvis_core::features::locate::Polarity;
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyTuple;
+use std::sync::Mutex;
+
+/// An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
+/// from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
+/// the same five numbers (zeros for a given ellipse), `inliers` the supporting edge points.
+#[pyclass(frozen, name = "Ellipse", module = "microvis_rs")]
+#[derive(Clone)]
+pub struct PyEllipse(pub EllipseFit);
+
+fn given(e: Ellipse) -> EllipseFit {
+    EllipseFit {
+        ellipse: e,
+        std: [0.0; 5],
+        cov: [[0.0; 5]; 5],
+        inliers: 0,
+        rms_px: 0.0,
+    }
+}
+
+#[pymethods]
+impl PyEllipse {
+    #[new]
+    fn new(xc: f64, yc: f64, a: f64, b: f64, theta: f64) -> PyResult<Self> {
+        Ellipse::new(xc, yc, a, b, theta)
+            .map(|e| Self(given(e)))
+            .map_err(to_pyerr)
+    }
+
+    /// From OpenCV's `fitEllipse` result `((cx, cy), (width, height), angle_deg)`: full axes,
+    /// the angle of the `width` side in degrees.
+    #[staticmethod]
+    fn from_opencv(rect: ((f64, f64), (f64, f64), f64)) -> PyResult<Self> {
+        let ((cx, cy), (w, h), angle) = rect;
+        Ellipse::new(
+            cx,
+            cy,
+            0.5 * h,
+            0.5 * w,
+            angle.to_radians() - std::f64::consts::FRAC_PI_2,
+        )
+        .map(|e| Self(given(e)))
+        .map_err(to_pyerr)
+    }
+
+    #[getter]
+    fn xc(&self) -> f64 {
+        self.0.ellipse.xc
+    }
+    #[getter]
+    fn yc(&self) -> f64 {
+        self.0.ellipse.yc
+    }
+    #[getter]
+    fn a(&self) -> f64 {
+        self.0.ellipse.a
+    }
+    #[getter]
+    fn b(&self) -> f64 {
+        self.0.ellipse.b
+    }
+    #[getter]
+    fn theta(&self) -> f64 {
+        self.0.ellipse.theta
+    }
+    /// Standard deviations of `(xc, yc, a, b, theta)`.
+    #[getter]
+    fn std(&self) -> (f64, f64, f64, f64, f64) {
+        let s = self.0.std;
+        (s[0], s[1], s[2], s[3], s[4])
+    }
+    /// 5x5 covariance of `(xc, yc, a, b, theta)`.
+    #[getter]
+    fn cov<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        Array2::from_shape_fn((5, 5), |(i, j)| self.0.cov[i][j]).into_pyarray(py)
+    }
+    #[getter]
+    fn inliers(&self) -> usize {
+        self.0.inliers
+    }
+    #[getter]
+    fn rms_px(&self) -> f64 {
+        self.0.rms_px
+    }
+    fn to_tuple(&self) -> (f64, f64, f64, f64, f64) {
+        let e = self.0.ellipse;
+        (e.xc, e.yc, e.a, e.b, e.theta)
+    }
+    /// OpenCV's `RotatedRect` form `((cx, cy), (2 b, 2 a), angle of the minor axis in degrees)`.
+    fn to_opencv(&self) -> ((f64, f64), (f64, f64), f64) {
+        let e = self.0.ellipse;
+        let angle = (e.theta + std::f64::consts::FRAC_PI_2)
+            .to_degrees()
+            .rem_euclid(180.0);
+        ((e.xc, e.yc), (2.0 * e.b, 2.0 * e.a), angle)
+    }
+    fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        PyTuple::new(py, self.0.ellipse.to_array())?
+            .as_any()
+            .try_iter()
+            .map(|it| it.into_any())
+    }
+    fn __len__(&self) -> usize {
+        5
+    }
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other
+            .cast::<PyEllipse>()
+            .is_ok_and(|o| o.get().0.ellipse == self.0.ellipse)
+    }
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        self.0.ellipse.to_array().map(f64::to_bits).hash(&mut h);
+        h.finish()
+    }
+    fn __repr__(&self) -> String {
+        let e = self.0.ellipse;
+        format!(
+            "Ellipse(xc={:.4}, yc={:.4}, a={:.4}, b={:.4}, theta={:.5}, inliers={}, rms_px={:.4})",
+            e.xc, e.yc, e.a, e.b, e.theta, self.0.inliers, self.0.rms_px
+        )
+    }
+}
+
+/// A disc (the calibration sphere): centre and radius in px, `std` of `(xc, yc, radius)`.
+#[pyclass(frozen, name = "Sphere", module = "microvis_rs")]
+pub struct PySphere(CircleFit);
+
+#[pymethods]
+impl PySphere {
+    #[getter]
+    fn xc(&self) -> f64 {
+        self.0.xc
+    }
+    #[getter]
+    fn yc(&self) -> f64 {
+        self.0.yc
+    }
+    #[getter]
+    fn radius(&self) -> f64 {
+        self.0.radius
+    }
+    #[getter]
+    fn std(&self) -> (f64, f64, f64) {
+        (self.0.std[0], self.0.std[1], self.0.std[2])
+    }
+    #[getter]
+    fn inliers(&self) -> usize {
+        self.0.inliers
+    }
+    #[getter]
+    fn rms_px(&self) -> f64 {
+        self.0.rms_px
+    }
+    fn to_tuple(&self) -> (f64, f64, f64) {
+        (self.0.xc, self.0.yc, self.0.radius)
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "Sphere(xc={:.4}, yc={:.4}, radius={:.4}, inliers={})",
+            self.0.xc, self.0.yc, self.0.radius, self.0.inliers
+        )
+    }
+}
+
+fn params(polarity: Option<&str>, blur_sigma: Option<f64>) -> PyResult<EllipseParams> {
+    let p = EllipseParams {
+        polarity: Polarity::parse(polarity).map_err(to_pyerr)?,
+        blur_sigma,
+        ..EllipseParams::default()
+    };
+    p.validate().map_err(to_pyerr)?;
+    Ok(p)
+}
+
+fn roi4(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<[usize; 4]>> {
+    Ok(roi_arg(roi)?.map(|r| [r.x, r.y, r.width, r.height]))
+}
+
+/// The dominant ellipse of an end-face image (uint8 or uint16, `roi = (x, y, width, height)`),
+/// sub-pixel, bias-corrected, with per-parameter standard deviations.
+#[pyfunction]
+#[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None))]
+fn fit_ellipse(
+    py: Python<'_>,
+    image: &Bound<'_, PyAny>,
+    roi: Option<(i64, i64, i64, i64)>,
+    polarity: Option<&str>,
+    blur_sigma: Option<f64>,
+) -> PyResult<PyEllipse> {
+    let image = ImageArg::extract("image", image)?;
+    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma)?);
+    detached(py, &image, |view| match view {
+        AnyView::U8(v) => core_fit_ellipse(v, roi, &p),
+        AnyView::U16(v) => core_fit_ellipse(v, roi, &p),
+    })
+    .map(|m| PyEllipse(m.fit))
+}
+
+/// The ellipse through n x 2 points `(x, y)` (n >= 5; with exactly 5 the std are NaN): Taubin's fit refined by orthogonal
+/// distances, with Tukey weights when `robust`.
+#[pyfunction]
+#[pyo3(signature = (points, *, robust = true))]
+fn fit_ellipse_points(
+    py: Python<'_>,
+    points: &Bound<'_, PyAny>,
+    robust: bool,
+) -> PyResult<PyEllipse> {
+    let m = matrix_f64("points", points)?;
+    if m.ncols() != 2 {
+        return Err(PyValueError::new_err(format!(
+            "points: expected an n x 2 array of (x, y), got shape ({}, {})",
+            m.nrows(),
+            m.ncols()
+        )));
+    }
+    let pts: Vec<[f64; 2]> = (0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)]]).collect();
+    let options = FitOptions {
+        robust,
+        ..FitOptions::default()
+    };
+    py.detach(|| fit_points(&pts, &options))
+        .map(PyEllipse)
+        .map_err(to_pyerr)
+}
+
+/// Centre and radius of the calibration sphere's disc.
+#[pyfunction]
+#[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None))]
+fn fit_sphere(
+    py: Python<'_>,
+    image: &Bound<'_, PyAny>,
+    roi: Option<(i64, i64, i64, i64)>,
+    polarity: Option<&str>,
+    blur_sigma: Option<f64>,
+) -> PyResult<PySphere> {
+    let image = ImageArg::extract("image", image)?;
+    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma)?);
+    detached(py, &image, |view| match view {
+        AnyView::U8(v) => core_fit_sphere(v, roi, &p),
+        AnyView::U16(v) => core_fit_sphere(v, roi, &p),
+    })
+    .map(PySphere)
+}
+
+/// Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
+/// searches the whole frame (or `roi`) at the start, after `reset()` and when the target is lost.
+#[pyclass(frozen, name = "EllipseTracker", module = "microvis_rs")]
+pub struct PyEllipseTracker {
+    inner: Mutex<(CoreTracker, bool)>,
+}
+
+#[pymethods]
+impl PyEllipseTracker {
+    #[new]
+    #[pyo3(signature = (roi = None, *, polarity = None, blur_sigma = None, range_px = 4.0))]
+    fn new(
+        roi: Option<(i64, i64, i64, i64)>,
+        polarity: Option<&str>,
+        blur_sigma: Option<f64>,
+        range_px: f64,
+    ) -> PyResult<Self> {
+        let tracker = CoreTracker::new(params(polarity, blur_sigma)?, roi4(roi)?, Some(range_px))
+            .map_err(to_pyerr)?;
+        Ok(Self {
+            inner: Mutex::new((tracker, false)),
+        })
+    }
+
+    fn update(&self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<PyEllipse> {
+        let image = ImageArg::extract("image", image)?;
+        let (m, _) = detached(py, &image, |view| {
+            let mut guard = self
+                .inner
+                .lock()
+                .map_err(|_| CoreError::NotConverged("tracker poisoned by a panic".into()))?;
+            let out = match view {
+                AnyView::U8(v) => guard.0.update(v),
+                AnyView::U16(v) => guard.0.update(v),
+            };
+            guard.1 = matches!(out, Ok((_, true)));
+            out
+        })?;
+        Ok(PyEllipse(m.fit))
+    }
+
+    /// Forgets the target: the next update searches the whole frame.
+    fn reset(&self) {
+        if let Ok(mut g) = self.inner.lock() {
+            g.0.reset();
+        }
+    }
+
+    /// The last ellipse measured, or None.
+    #[getter]
+    fn ellipse(&self) -> Option<(f64, f64, f64, f64, f64)> {
+        let g = self.inner.lock().ok()?;
+        g.0.ellipse().map(|e| (e.xc, e.yc, e.a, e.b, e.theta))
+    }
+
+    /// Whether the last update searched the whole frame (start, reset or loss).
+    #[getter]
+    fn reacquired(&self) -> bool {
+        self.inner.lock().map(|g| g.1).unwrap_or(false)
+    }
+}
+
+/// Sub-pixel edge points of an image as an (n, 6) float64 array with columns
+/// `x, y, nx, ny, magnitude, chain` (unit gradient direction dark -> bright, chain index).
+#[pyfunction]
+#[pyo3(signature = (image, roi = None, *, sigma = 1.5, low = 5.0, high = 15.0, min_chain = 10))]
+#[allow(clippy::too_many_arguments)]
+fn detect_edges<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+    roi: Option<(i64, i64, i64, i64)>,
+    sigma: f64,
+    low: f32,
+    high: f32,
+    min_chain: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let image = ImageArg::extract("image", image)?;
+    let roi = roi4(roi)?;
+    let p = EdgeParams {
+        sigma,
+        low,
+        high,
+        min_chain,
+    };
+    let pts = detached(py, &image, |view| {
+        fn run<T: microvis_core::image::Pixel>(
+            v: &microvis_core::image::ImageView<'_, T>,
+            roi: Option<[usize; 4]>,
+            p: &EdgeParams,
+        ) -> microvis_core::CoreResult<Vec<microvis_core::features::edges::EdgePoint>> {
+            let (view, dx, dy) = microvis_core::features::ellipse_track::roi_view(v, roi)?;
+            let mut pts = detect(&view, p)?;
+            for q in &mut pts {
+                q.x += dx;
+                q.y += dy;
+            }
+            Ok(pts)
+        }
+        match view {
+            AnyView::U8(v) => run(v, roi, &p),
+            AnyView::U16(v) => run(v, roi, &p),
+        }
+    })?;
+    let arr = Array2::from_shape_fn((pts.len(), 6), |(i, j)| {
+        let q = &pts[i];
+        match j {
+            0 => q.x,
+            1 => q.y,
+            2 => f64::from(q.nx),
+            3 => f64::from(q.ny),
+            4 => f64::from(q.magnitude),
+            _ => f64::from(q.chain),
+        }
+    });
+    Ok(arr.into_pyarray(py))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyEllipse>()?;
+    m.add_class::<PySphere>()?;
+    m.add_class::<PyEllipseTracker>()?;
+    m.add_function(wrap_pyfunction!(fit_ellipse, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_ellipse_points, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_sphere, m)?)?;
+    m.add_function(wrap_pyfunction!(detect_edges, m)?)?;
+    Ok(())
+}
