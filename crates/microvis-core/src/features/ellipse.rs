@@ -15,11 +15,14 @@
 
 use crate::error::{CoreError, CoreResult};
 use nalgebra::{Matrix5, SMatrix, SVector, Vector5};
+use std::cell::Cell;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const TUKEY_C: f64 = 4.685;
 const MIN_ROBUST_SCALE_PX: f64 = 0.02;
 const MAX_ITERATIONS: usize = 30;
+/// Converged when no parameter moves more than this (px or rad): far below any accuracy.
+const STEP_TOLERANCE: f64 = 1e-5;
 
 /// An ellipse in the project convention (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -71,7 +74,7 @@ impl Ellipse {
         let (s, c) = self.theta.sin_cos();
         let (u, v) = (self.a * ct, self.b * st);
         let (nu, nv) = (self.b * ct, self.a * st);
-        let norm = nu.hypot(nv);
+        let norm = (nu * nu + nv * nv).sqrt();
         (
             [self.xc + c * u - s * v, self.yc + s * u + c * v],
             [(c * nu - s * nv) / norm, (s * nu + c * nv) / norm],
@@ -275,7 +278,7 @@ fn robust_gauss_newton<const P: usize>(
         if !params.iter().all(|v| v.is_finite()) {
             return Err(CoreError::NotConverged("ellipse fit diverged".into()));
         }
-        if iteration > 1 && step.iter().all(|s| s.abs() < 1e-9) {
+        if iteration > 1 && step.iter().all(|s| s.abs() < STEP_TOLERANCE) {
             break;
         }
     }
@@ -310,12 +313,17 @@ fn robust_gauss_newton<const P: usize>(
 }
 
 /// Foot point of `(u, v)` (ellipse frame) on the ellipse of semi-axes `a, b`: the eccentric
-/// anomaly, by Newton's method on the orthogonality condition from the radial guess.
-fn foot_anomaly(a: f64, b: f64, u: f64, v: f64) -> f64 {
-    let mut t = (a * v).atan2(b * u);
+/// anomaly, by Newton's method on the orthogonality condition from `guess` (the previous
+/// iteration's anomaly) or, when that is NaN, from the radial guess.
+fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: f64) -> (f64, f64, f64) {
+    let mut t = if guess.is_finite() {
+        guess
+    } else {
+        (a * v).atan2(b * u)
+    };
     let d = a * a - b * b;
-    for _ in 0..6 {
-        let (st, ct) = t.sin_cos();
+    let (mut st, mut ct) = t.sin_cos();
+    for _ in 0..8 {
         let f = d * st * ct - u * a * st + v * b * ct;
         let df = d * (ct * ct - st * st) - u * a * ct - v * b * st;
         if df.abs() < 1e-300 {
@@ -323,25 +331,38 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64) -> f64 {
         }
         let dt = f / df;
         t -= dt;
-        if dt.abs() < 1e-12 {
-            break;
+        if dt.abs() < 1e-3 {
+            // Rotate (sin, cos) by -dt with a 4th-order series: exact to ~1e-14 here, and no
+            // second sin_cos per point (the hot path of every fit).
+            let (s1, c1) = (dt - dt * dt * dt / 6.0, 1.0 - 0.5 * dt * dt);
+            (st, ct) = (st * c1 - ct * s1, ct * c1 + st * s1);
+            if dt.abs() < 1e-9 {
+                break;
+            }
+        } else {
+            (st, ct) = t.sin_cos();
         }
     }
-    t
+    (t, st, ct)
 }
 
 /// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
 /// its gradient with respect to `(xc, yc, a, b, theta)`.
-fn ellipse_residual(p: &Vector5<f64>, q: [f64; 2], bias_variance: f64) -> (f64, Vector5<f64>) {
+fn ellipse_residual(
+    p: &Vector5<f64>,
+    q: [f64; 2],
+    bias_variance: f64,
+    anomaly: &Cell<f64>,
+) -> (f64, Vector5<f64>) {
     let (xc, yc, a, b, th) = (p[0], p[1], p[2].abs(), p[3].abs(), p[4]);
     let (s, c) = th.sin_cos();
     let (dx, dy) = (q[0] - xc, q[1] - yc);
     let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
-    let t = foot_anomaly(a, b, u, v);
-    let (st, ct) = t.sin_cos();
+    let (t, st, ct) = foot_anomaly(a, b, u, v, anomaly.get());
+    anomaly.set(t);
     let (eu, ev) = (a * ct, b * st);
     let (mut nu, mut nv) = (b * ct, a * st);
-    let norm = nu.hypot(nv);
+    let norm = (nu * nu + nv * nv).sqrt();
     nu /= norm;
     nv /= norm;
     let dist = nu * (u - eu) + nv * (v - ev);
@@ -382,19 +403,26 @@ fn finish(
 }
 
 /// Geometric (orthogonal-distance) fit from `initial`, robust and bias-corrected per `options`.
+/// `anomalies`, when given, are the points' eccentric anomalies on `initial` (the foot-point
+/// search starts there, e.g. from the sites the points were measured at).
 pub fn fit_geometric(
     points: &[[f64; 2]],
+    anomalies: Option<&[f64]>,
     initial: &Ellipse,
     options: &FitOptions,
 ) -> CoreResult<EllipseFit> {
     check_points(points, 6)?;
     let p0 = Vector5::from(initial.to_array());
+    let anomalies: Vec<Cell<f64>> = match anomalies {
+        Some(t) if t.len() == points.len() => t.iter().map(|&v| Cell::new(v)).collect(),
+        _ => vec![Cell::new(f64::NAN); points.len()],
+    };
     let (p, cov, inliers, rms) = robust_gauss_newton(
         p0,
         points.len(),
         options.robust,
         options.variance_inflation,
-        |p, i| ellipse_residual(p, points[i], options.bias_variance),
+        |p, i| ellipse_residual(p, points[i], options.bias_variance, &anomalies[i]),
     )?;
     if !(p[2].abs() > 0.0 && p[3].abs() > 0.0) {
         return Err(degenerate());
@@ -415,7 +443,7 @@ pub fn fit_points(points: &[[f64; 2]], options: &FitOptions) -> CoreResult<Ellip
             rms_px: 0.0,
         });
     }
-    fit_geometric(points, &initial, options)
+    fit_geometric(points, None, &initial, options)
 }
 
 /// A circle fit with its uncertainty.

@@ -103,6 +103,8 @@ pub struct EllipseMeasurement {
 #[derive(Default, Debug)]
 struct Band {
     points: Vec<[f64; 2]>,
+    /// Eccentric anomaly of each point's site on the predicted ellipse.
+    anomalies: Vec<f64>,
     width2: Vec<f64>,
     strength: Vec<f32>,
     scratch: Vec<f32>,
@@ -123,6 +125,8 @@ const MAX_OUTSIDE_FRACTION: f64 = 0.05;
 /// The probe points are correlated over about one site spacing by the cubic interpolation and
 /// the derivative kernel; calibrated on rendered images (tests/test_ellipse_accuracy.py).
 const PROBE_VARIANCE_INFLATION: f64 = 1.0;
+/// Arc length between the sites of the wide (seeding) pass, px.
+const WIDE_SITE_SPACING: f64 = 3.0;
 /// Pixel box variance, px^2.
 const PIXEL_BOX_VARIANCE: f64 = 1.0 / 12.0;
 
@@ -137,6 +141,7 @@ fn measure_band<T: Pixel>(
     band: &mut Band,
 ) -> BandCounts {
     band.points.clear();
+    band.anomalies.clear();
     band.width2.clear();
     band.strength.clear();
     let (mut sites, mut outside) = (0, 0);
@@ -159,10 +164,13 @@ fn measure_band<T: Pixel>(
             &mut band.scratch,
         ) {
             band.points.push([e.x, e.y]);
+            band.anomalies.push(t);
             band.width2.push(e.width2);
             band.strength.push(e.strength);
         }
-        let speed = (predicted.a * t.sin()).hypot(predicted.b * t.cos());
+        // |d point / dt| = |normal before normalisation|: the arc length per unit anomaly.
+        let (st, ct) = t.sin_cos();
+        let speed = ((predicted.a * st).powi(2) + (predicted.b * ct).powi(2)).sqrt();
         t += spacing / speed.max(1e-9);
     }
     BandCounts { sites, outside }
@@ -233,11 +241,12 @@ fn band_fit<T: Pixel>(
         robust: true,
         variance_inflation: PROBE_VARIANCE_INFLATION,
     };
-    let fit = fit_geometric(&band.points, predicted, &options).map_err(|e| {
-        CoreError::FeatureNotFound(format!(
-            "no elliptical rim: the edge points do not fit ({e})"
-        ))
-    })?;
+    let fit =
+        fit_geometric(&band.points, Some(&band.anomalies), predicted, &options).map_err(|e| {
+            CoreError::FeatureNotFound(format!(
+                "no elliptical rim: the edge points do not fit ({e})"
+            ))
+        })?;
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
         return Err(CoreError::FeatureNotFound(format!(
             "no elliptical rim: {} of {} sites fit, RMS residual {:.3} px",
@@ -284,6 +293,11 @@ fn measure_full<T: Pixel>(
     let sigma1 = given_variance.map_or(1.5, kernel_sigma);
     let wide = ProbeKernel::new(sigma1, 1.5 * blob.step as f64 + 3.0)?;
     let expected = blob.contrast / (2.5066 * (sigma1 * sigma1 + 16.0).sqrt() as f32);
+    // The wide pass only seeds the narrow one: sparse sites suffice.
+    let seed_params = EllipseParams {
+        site_spacing: params.site_spacing.max(WIDE_SITE_SPACING),
+        ..*params
+    };
     let first = band_fit(
         view,
         &blob.ellipse,
@@ -291,7 +305,7 @@ fn measure_full<T: Pixel>(
         &wide,
         MIN_STRENGTH_FRACTION * expected,
         Some(0.0),
-        params,
+        &seed_params,
         band,
     )?;
     // Narrow pass around the refined contour, smoothing matched to the blur.

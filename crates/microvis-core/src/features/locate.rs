@@ -42,7 +42,7 @@ pub struct Blob {
 }
 
 /// Decimated pixels aimed at: enough to see a target of radius ~10 px at full resolution.
-const TARGET_PIXELS: usize = 1 << 16;
+const TARGET_PIXELS: usize = 1 << 15;
 /// Shape test: area of the blob / area of its moment ellipse.
 const AREA_RATIO: std::ops::RangeInclusive<f64> = 0.8..=1.2;
 const MIN_BLOB_PIXELS: usize = 30;
@@ -143,14 +143,16 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     })
 }
 
-/// Block means of `step x step` pixels.
+/// Block means of `step x step` pixels, from every other row of a block when it has four or more
+/// (half the memory traffic of the full-frame search; the noise still averages down).
 fn decimate<T: Pixel>(img: &ImageView<'_, T>, step: usize, dw: usize, dh: usize) -> Vec<f32> {
     let mut out = vec![0f32; dw * dh];
     let mut acc = vec![0f32; dw * step];
-    let scale = 1.0 / (step * step) as f32;
+    let row_step = if step >= 4 { 2 } else { 1 };
+    let scale = 1.0 / (step * step.div_ceil(row_step)) as f32;
     for (br, dst) in out.chunks_exact_mut(dw).enumerate() {
         acc.fill(0.0);
-        for r in br * step..(br + 1) * step {
+        for r in (br * step..(br + 1) * step).step_by(row_step) {
             for (a, p) in acc.iter_mut().zip(&img.row(r)[..dw * step]) {
                 *a += p.to_f32();
             }
