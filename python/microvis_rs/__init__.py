@@ -7,10 +7,13 @@ re-exported here; devices, simulation, servo schemes and experiments are Python 
 
 from ._native import (
     BUILD_PROFILE,
+    FEATURE_NAMES,
     FOCUS_METHODS,
     Ellipse,
     EllipseTracker,
     FeatureNotFound,
+    Features,
+    FeatureTracker,
     Line,
     SideView,
     Sphere,
@@ -22,15 +25,19 @@ from ._native import (
     fit_side_view,
     fit_sphere,
     focus_measure,
+    measure_features,
 )
 from .errors import SafetyError
 
 __all__ = [
     "BUILD_PROFILE",
+    "FEATURE_NAMES",
     "FOCUS_METHODS",
     "Ellipse",
     "EllipseTracker",
     "FeatureNotFound",
+    "FeatureTracker",
+    "Features",
     "Line",
     "SafetyError",
     "SideView",
@@ -43,4 +50,5 @@ __all__ = [
     "fit_side_view",
     "fit_sphere",
     "focus_measure",
+    "measure_features",
 ]

@@ -75,9 +75,9 @@ def fit_side_view(
     roi: tuple[int, int, int, int] | None = None,
     *,
     polarity: str | None = None,
-    blur: float | None = None,
+    blur_sigma: float | None = None,
     previous: SideView | None = None,
-    search_px: float = 4.0,
+    range_px: float = 4.0,
 ) -> SideView: ...
 def focus_measure(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
@@ -85,6 +85,70 @@ def focus_measure(
     *,
     method: str = "tenengrad",
 ) -> float: ...
+
+# --- 16-feature vector of eq. 11 (crates/microvis-py/src/side_view.rs) ---
+FEATURE_NAMES: list[str]
+
+@final
+class Features:
+    @property
+    def s(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def std(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def ellipse1(self) -> Ellipse: ...
+    @property
+    def ellipse2(self) -> Ellipse: ...
+    @property
+    def side(self) -> SideView: ...
+    @property
+    def reacquired(self) -> tuple[bool, bool, bool]: ...
+    def __getitem__(self, name: str, /) -> float: ...
+    def __len__(self) -> int: ...
+
+@final
+class FeatureTracker:
+    def __new__(
+        cls,
+        *,
+        roi1: tuple[int, int, int, int] | None = None,
+        roi2: tuple[int, int, int, int] | None = None,
+        roi3: tuple[int, int, int, int] | None = None,
+        polarity1: str | None = None,
+        polarity2: str | None = None,
+        polarity3: str | None = None,
+        blur_sigma: float | None = None,
+        range_px: float = 4.0,
+        parallel: bool = True,
+    ) -> FeatureTracker: ...
+    def update(
+        self,
+        img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    ) -> Features: ...
+    def reset(self) -> None: ...
+    @property
+    def last(self) -> Features | None: ...
+
+def measure_features(
+    img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    *,
+    previous: Features | None = None,
+    roi1: tuple[int, int, int, int] | None = None,
+    roi2: tuple[int, int, int, int] | None = None,
+    roi3: tuple[int, int, int, int] | None = None,
+    polarity1: str | None = None,
+    polarity2: str | None = None,
+    polarity3: str | None = None,
+    blur_sigma: float | None = None,
+    range_px: float = 4.0,
+    parallel: bool = True,
+) -> Features: ...
 
 # --- end-face ellipses, sphere, edges (crates/microvis-py/src/features.rs) ---
 

@@ -1,12 +1,20 @@
 //! Bindings of the side-view measurements: `Line`, `fit_line_points`, `SideView`,
-//! `fit_side_view`, `focus_measure`, plus the image-argument conversion they share.
+//! `fit_side_view`, `focus_measure`, the 16-feature vector (`Features`, `measure_features`,
+//! `FeatureTracker`), plus the image-argument conversion every image function shares.
 
 use crate::convert::matrix_f64;
 use crate::errors::to_pyerr;
+use crate::features::PyEllipse;
+use microvis_core::features::ellipse_track::{EllipseParams, roi_view};
 use microvis_core::features::focus::{FocusMethod, focus_measure as core_focus};
 use microvis_core::features::line::{Line, fit_line_points as core_fit_line};
+use microvis_core::features::locate::Polarity;
 use microvis_core::features::side_view::{
-    Polarity, Roi, SideView, SideViewOptions, fit_side_view as core_fit_side_view,
+    SideView, SideViewOptions, fit_side_view as core_fit_side_view,
+};
+use microvis_core::features::vector::{
+    FEATURE_NAMES, FeatureOptions, FeatureTracker, Features,
+    measure_features as core_measure_features,
 };
 use microvis_core::image::{ImageView, Pixel};
 use microvis_core::{CoreError, CoreResult};
@@ -15,8 +23,9 @@ use numpy::{
     Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArray2,
     PyUntypedArray, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyKeyError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use std::sync::Mutex;
 
 /// A borrowed 2-D uint8 or uint16 image argument.
 pub enum ImageArg<'py> {
@@ -25,10 +34,7 @@ pub enum ImageArg<'py> {
 }
 
 /// A view of an [`ImageArg`] the core can read (Send, so it crosses `py.detach`).
-pub enum AnyView<'a> {
-    U8(ImageView<'a, u8>),
-    U16(ImageView<'a, u16>),
-}
+pub use microvis_core::features::vector::AnyImage as AnyView;
 
 /// Pixel storage for a view: in place when rows are unit-strided, else a contiguous copy.
 pub enum Pixels<'a> {
@@ -124,6 +130,15 @@ impl Pixels<'_> {
     }
 }
 
+/// A validated `roi` argument: columns `[x, x + width)`, rows `[y, y + height)`.
+#[derive(Clone, Copy)]
+pub struct Roi {
+    pub x: usize,
+    pub y: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
 /// `roi` as `(x, y, width, height)` in pixels, or None.
 pub fn roi_arg(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<Roi>> {
     roi.map(|(x, y, width, height)| {
@@ -143,21 +158,10 @@ pub fn roi_arg(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<Roi>> {
     .transpose()
 }
 
-fn polarity_arg(polarity: Option<&str>) -> PyResult<Option<Polarity>> {
-    match polarity {
-        None => Ok(None),
-        Some("dark") => Ok(Some(Polarity::Dark)),
-        Some("bright") => Ok(Some(Polarity::Bright)),
-        Some(other) => Err(PyValueError::new_err(format!(
-            "polarity: expected None, 'dark' or 'bright', got {other:?}"
-        ))),
-    }
-}
-
 fn polarity_name(p: Polarity) -> &'static str {
     match p {
-        Polarity::Dark => "dark",
         Polarity::Bright => "bright",
+        _ => "dark",
     }
 }
 
@@ -384,33 +388,33 @@ pub fn detached<R: Send>(
 
 pub fn side_view_options(
     polarity: Option<&str>,
-    blur: Option<f64>,
-    search_px: f64,
+    blur_sigma: Option<f64>,
+    range_px: f64,
 ) -> PyResult<SideViewOptions> {
     Ok(SideViewOptions {
-        polarity: polarity_arg(polarity)?,
-        blur,
-        search_px,
+        polarity: Polarity::parse(polarity).map_err(to_pyerr)?,
+        blur_sigma,
+        range_px,
     })
 }
 
 /// Measures microscope 2's side view; with `previous`, tracks it in narrow bands and falls back
 /// to full-frame detection on loss.
 #[pyfunction]
-#[pyo3(signature = (image, roi = None, *, polarity = None, blur = None, previous = None, search_px = 4.0))]
+#[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None, previous = None, range_px = 4.0))]
 #[allow(clippy::too_many_arguments)]
 fn fit_side_view(
     py: Python<'_>,
     image: &Bound<'_, PyAny>,
     roi: Option<(i64, i64, i64, i64)>,
     polarity: Option<&str>,
-    blur: Option<f64>,
+    blur_sigma: Option<f64>,
     previous: Option<PyRef<'_, PySideView>>,
-    search_px: f64,
+    range_px: f64,
 ) -> PyResult<PySideView> {
     let image = ImageArg::extract("image", image)?;
-    let roi = roi_arg(roi)?;
-    let options = side_view_options(polarity, blur, search_px)?;
+    let roi = roi_arg(roi)?.map(|r| [r.x, r.y, r.width, r.height]);
+    let options = side_view_options(polarity, blur_sigma, range_px)?;
     let previous = previous.map(|p| p.0);
     detached(py, &image, |view| match view {
         AnyView::U8(v) => core_fit_side_view(v, roi, &options, previous.as_ref()),
@@ -429,13 +433,14 @@ fn focus_measure(
     method: &str,
 ) -> PyResult<f64> {
     let image = ImageArg::extract("image", image)?;
-    let roi = roi_arg(roi)?;
+    let roi = roi_arg(roi)?.map(|r| [r.x, r.y, r.width, r.height]);
     let method = FocusMethod::parse(method).map_err(to_pyerr)?;
-    fn on<T: Pixel>(v: &ImageView<'_, T>, roi: Option<Roi>, m: FocusMethod) -> CoreResult<f64> {
-        match roi {
-            None => core_focus(v, m),
-            Some(r) => core_focus(&v.sub_view(r.x, r.y, r.width, r.height)?, m),
-        }
+    fn on<T: Pixel>(
+        v: &ImageView<'_, T>,
+        roi: Option<[usize; 4]>,
+        m: FocusMethod,
+    ) -> CoreResult<f64> {
+        core_focus(&roi_view(v, roi)?.0, m)
     }
     detached(py, &image, |view| match view {
         AnyView::U8(v) => on(v, roi, method),
@@ -443,7 +448,236 @@ fn focus_measure(
     })
 }
 
+/// The 16 features of eq. 11 from the three views, with their standard deviations and parts.
+#[pyclass(frozen, name = "Features", module = "microvis_rs")]
+#[derive(Clone)]
+pub struct PyFeatures(pub Features);
+
+#[pymethods]
+impl PyFeatures {
+    /// `[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`.
+    #[getter]
+    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.0.vector().to_vec().into_pyarray(py)
+    }
+    /// Standard deviations of `s`.
+    #[getter]
+    fn std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.0.std().to_vec().into_pyarray(py)
+    }
+    /// The names of the entries of `s` (`FEATURE_NAMES`).
+    #[getter]
+    fn names(&self) -> Vec<&'static str> {
+        FEATURE_NAMES.to_vec()
+    }
+    /// The end-face ellipse of microscope 1.
+    #[getter]
+    fn ellipse1(&self) -> PyEllipse {
+        PyEllipse(self.0.ellipses[0].fit)
+    }
+    /// The end-face ellipse of microscope 3.
+    #[getter]
+    fn ellipse2(&self) -> PyEllipse {
+        PyEllipse(self.0.ellipses[1].fit)
+    }
+    /// Microscope 2's side view (both lines and both end-edge centres).
+    #[getter]
+    fn side(&self) -> PySideView {
+        PySideView(self.0.side)
+    }
+    /// Per view (1, 2, 3): True when searched over the whole frame instead of tracked.
+    #[getter]
+    fn reacquired(&self) -> (bool, bool, bool) {
+        let [a, b, c] = self.0.reacquired;
+        (a, b, c)
+    }
+    /// The feature called `name` (one of `FEATURE_NAMES`).
+    fn __getitem__(&self, name: &str) -> PyResult<f64> {
+        FEATURE_NAMES
+            .iter()
+            .position(|n| *n == name)
+            .map(|i| self.0.vector()[i])
+            .ok_or_else(|| {
+                PyKeyError::new_err(format!(
+                    "{name:?}: not a feature, expected one of {FEATURE_NAMES:?}"
+                ))
+            })
+    }
+    fn __len__(&self) -> usize {
+        FEATURE_NAMES.len()
+    }
+    fn __repr__(&self) -> String {
+        let s = self.0.vector();
+        let body: Vec<String> = FEATURE_NAMES
+            .iter()
+            .zip(s)
+            .map(|(n, v)| format!("{n}={v:.4}"))
+            .collect();
+        format!("Features({})", body.join(", "))
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn feature_options(
+    rois: [Option<(i64, i64, i64, i64)>; 3],
+    polarities: [Option<&str>; 3],
+    blur_sigma: Option<f64>,
+    range_px: f64,
+    parallel: bool,
+) -> PyResult<FeatureOptions> {
+    let mut roi = [None; 3];
+    for (r, given) in roi.iter_mut().zip(rois) {
+        *r = roi_arg(given)?.map(|r| [r.x, r.y, r.width, r.height]);
+    }
+    let ellipse = |p: Option<&str>| -> PyResult<EllipseParams> {
+        let params = EllipseParams {
+            polarity: Polarity::parse(p).map_err(to_pyerr)?,
+            blur_sigma,
+            ..EllipseParams::default()
+        };
+        params.validate().map_err(to_pyerr)?;
+        Ok(params)
+    };
+    Ok(FeatureOptions {
+        ellipse: [ellipse(polarities[0])?, ellipse(polarities[2])?],
+        side: side_view_options(polarities[1], blur_sigma, range_px)?,
+        rois: roi,
+        ellipse_range_px: range_px,
+        parallel,
+    })
+}
+
+/// Runs `f` on the three images' views with the GIL released.
+fn detached3<R: Send>(
+    py: Python<'_>,
+    images: [&Bound<'_, PyAny>; 3],
+    f: impl FnOnce([&AnyView<'_>; 3]) -> CoreResult<R> + Send,
+) -> PyResult<R> {
+    let args = [
+        ImageArg::extract("img1", images[0])?,
+        ImageArg::extract("img2", images[1])?,
+        ImageArg::extract("img3", images[2])?,
+    ];
+    let pixels = args.each_ref().map(|a| a.pixels());
+    let mut views = Vec::with_capacity(3);
+    for p in &pixels {
+        views.push(p.view().map_err(to_pyerr)?);
+    }
+    py.detach(|| f([&views[0], &views[1], &views[2]]))
+        .map_err(to_pyerr)
+}
+
+/// The 16-element feature vector from microscopes 1, 2, 3 (`img1`, `img2`, `img3`); with
+/// `previous`, each view is tracked from it (full-frame search on loss).
+#[pyfunction]
+#[pyo3(signature = (img1, img2, img3, *, previous = None, roi1 = None, roi2 = None, roi3 = None, polarity1 = None, polarity2 = None, polarity3 = None, blur_sigma = None, range_px = 4.0, parallel = true))]
+#[allow(clippy::too_many_arguments)]
+fn measure_features(
+    py: Python<'_>,
+    img1: &Bound<'_, PyAny>,
+    img2: &Bound<'_, PyAny>,
+    img3: &Bound<'_, PyAny>,
+    previous: Option<PyRef<'_, PyFeatures>>,
+    roi1: Option<(i64, i64, i64, i64)>,
+    roi2: Option<(i64, i64, i64, i64)>,
+    roi3: Option<(i64, i64, i64, i64)>,
+    polarity1: Option<&str>,
+    polarity2: Option<&str>,
+    polarity3: Option<&str>,
+    blur_sigma: Option<f64>,
+    range_px: f64,
+    parallel: bool,
+) -> PyResult<PyFeatures> {
+    let options = feature_options(
+        [roi1, roi2, roi3],
+        [polarity1, polarity2, polarity3],
+        blur_sigma,
+        range_px,
+        parallel,
+    )?;
+    let previous = previous.map(|p| p.0);
+    detached3(py, [img1, img2, img3], |views| {
+        core_measure_features(views, &options, previous.as_ref())
+    })
+    .map(PyFeatures)
+}
+
+/// Tracks the three views from one `update(img1, img2, img3)` to the next (the control loop's
+/// path): narrow bands around the last result, full-frame search at the start, after `reset()`
+/// and on loss.
+#[pyclass(frozen, name = "FeatureTracker", module = "microvis_rs")]
+pub struct PyFeatureTracker {
+    inner: Mutex<(FeatureTracker, Option<Features>)>,
+}
+
+#[pymethods]
+impl PyFeatureTracker {
+    #[new]
+    #[pyo3(signature = (*, roi1 = None, roi2 = None, roi3 = None, polarity1 = None, polarity2 = None, polarity3 = None, blur_sigma = None, range_px = 4.0, parallel = true))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        roi1: Option<(i64, i64, i64, i64)>,
+        roi2: Option<(i64, i64, i64, i64)>,
+        roi3: Option<(i64, i64, i64, i64)>,
+        polarity1: Option<&str>,
+        polarity2: Option<&str>,
+        polarity3: Option<&str>,
+        blur_sigma: Option<f64>,
+        range_px: f64,
+        parallel: bool,
+    ) -> PyResult<Self> {
+        let options = feature_options(
+            [roi1, roi2, roi3],
+            [polarity1, polarity2, polarity3],
+            blur_sigma,
+            range_px,
+            parallel,
+        )?;
+        let tracker = FeatureTracker::new(&options).map_err(to_pyerr)?;
+        Ok(Self {
+            inner: Mutex::new((tracker, None)),
+        })
+    }
+
+    fn update(
+        &self,
+        py: Python<'_>,
+        img1: &Bound<'_, PyAny>,
+        img2: &Bound<'_, PyAny>,
+        img3: &Bound<'_, PyAny>,
+    ) -> PyResult<PyFeatures> {
+        detached3(py, [img1, img2, img3], |views| {
+            let mut guard = self
+                .inner
+                .lock()
+                .map_err(|_| CoreError::NotConverged("tracker poisoned by a panic".into()))?;
+            let features = guard.0.update(views)?;
+            guard.1 = Some(features);
+            Ok(features)
+        })
+        .map(PyFeatures)
+    }
+
+    /// Forgets the targets: the next update searches the whole frames.
+    fn reset(&self) {
+        if let Ok(mut g) = self.inner.lock() {
+            g.0.reset();
+            g.1 = None;
+        }
+    }
+
+    /// The last features measured, or None.
+    #[getter]
+    fn last(&self) -> Option<PyFeatures> {
+        self.inner.lock().ok()?.1.map(PyFeatures)
+    }
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyFeatures>()?;
+    m.add_class::<PyFeatureTracker>()?;
+    m.add_function(wrap_pyfunction!(measure_features, m)?)?;
+    m.add("FEATURE_NAMES", FEATURE_NAMES.to_vec())?;
     m.add_class::<PyLine>()?;
     m.add_class::<PySideView>()?;
     m.add_function(wrap_pyfunction!(fit_line_points, m)?)?;

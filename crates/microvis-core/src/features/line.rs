@@ -164,7 +164,7 @@ pub fn fit_line_weighted(
             let moved =
                 (next.rho - fit.rho).abs() + (wrap_angle(next.alpha - fit.alpha)).abs() * 1e3;
             fit = next;
-            if moved < 1e-9 {
+            if moved < 1e-8 {
                 break;
             }
         }

@@ -2,9 +2,10 @@
 //! 16-element feature vector (paper eq. 11).
 
 pub mod edges;
-pub mod focus;
-pub mod line;
-pub mod side_view;
 pub mod ellipse;
 pub mod ellipse_track;
+pub mod focus;
+pub mod line;
 pub mod locate;
+pub mod side_view;
+pub mod vector;

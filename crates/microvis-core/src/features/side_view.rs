@@ -27,54 +27,37 @@
 //! poor fit) the full-frame detection runs instead and `tracked` is false.
 
 use crate::error::{CoreError, CoreResult};
+use crate::features::ellipse_track::roi_view;
 use crate::features::line::{Line, fit_line_weighted, wrap_angle};
+use crate::features::locate::Polarity;
 use crate::image::{ImageView, Pixel};
 use nalgebra::{Matrix3, Vector3};
 
-/// Which way the part's contrast goes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Polarity {
-    /// The part is darker than the background (back-lit silhouette).
-    Dark,
-    /// The part is brighter than the background.
-    Bright,
-}
-
-impl Polarity {
-    /// +1 when the grey level rises going out of the part.
-    fn outward_sign(self) -> f64 {
-        match self {
-            Polarity::Dark => 1.0,
-            Polarity::Bright => -1.0,
-        }
+/// +1 when the grey level rises going out of the part (a dark part), -1 for a bright one.
+fn outward_sign(polarity: Polarity) -> f64 {
+    if polarity == Polarity::Bright {
+        -1.0
+    } else {
+        1.0
     }
-}
-
-/// A region of interest: columns `[x, x + width)`, rows `[y, y + height)`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Roi {
-    pub x: usize,
-    pub y: usize,
-    pub width: usize,
-    pub height: usize,
 }
 
 #[derive(Clone, Copy, Debug)]
 pub struct SideViewOptions {
-    /// None: decided from the image (the background is what surrounds the part).
-    pub polarity: Option<Polarity>,
+    /// `Any`: decided from the image (the background is what surrounds the part).
+    pub polarity: Polarity,
     /// Optical blur sigma of the edges in px; None: estimated from the image.
-    pub blur: Option<f64>,
+    pub blur_sigma: Option<f64>,
     /// Half-width in px of the bands searched around the previous result when tracking.
-    pub search_px: f64,
+    pub range_px: f64,
 }
 
 impl Default for SideViewOptions {
     fn default() -> Self {
         Self {
-            polarity: None,
-            blur: None,
-            search_px: 4.0,
+            polarity: Polarity::Any,
+            blur_sigma: None,
+            range_px: 4.0,
         }
     }
 }
@@ -111,48 +94,42 @@ pub struct SideView {
 }
 
 /// Measures the side view in `image` (optionally within `roi`); with `previous`, tracks it.
-/// Coordinates are always those of the full image.
+/// `roi = [x, y, width, height]`; coordinates are always those of the full image.
 pub fn fit_side_view<T: Pixel>(
     image: &ImageView<'_, T>,
-    roi: Option<Roi>,
+    roi: Option<[usize; 4]>,
     options: &SideViewOptions,
     previous: Option<&SideView>,
 ) -> CoreResult<SideView> {
-    if let Some(blur) = options.blur
+    if let Some(blur) = options.blur_sigma
         && !(blur.is_finite() && (0.0..=20.0).contains(&blur))
     {
         return Err(CoreError::value(
-            "blur",
-            format!("{blur}: expected 0..20 px"),
+            "blur_sigma",
+            format!("expected None or a blur in [0, 20] px, got {blur}"),
         ));
     }
-    if !(options.search_px.is_finite() && options.search_px >= 1.0 && options.search_px <= 100.0) {
+    if !(options.range_px.is_finite() && options.range_px >= 1.0 && options.range_px <= 100.0) {
         return Err(CoreError::value(
-            "search_px",
-            format!("{}: expected 1..100 px", options.search_px),
+            "range_px",
+            format!("expected a band of 1..100 px, got {}", options.range_px),
         ));
     }
-    let frame = match roi {
-        None => Frame {
-            view: *image,
-            x0: 0,
-            y0: 0,
-        },
-        Some(r) => Frame {
-            view: image.sub_view(r.x, r.y, r.width, r.height)?,
-            x0: r.x as isize,
-            y0: r.y as isize,
-        },
+    let (view, x0, y0) = roi_view(image, roi)?;
+    let frame = Frame {
+        view,
+        x0: x0 as isize,
+        y0: y0 as isize,
     };
     if let Some(prev) = previous {
         let mut predicted = Geometry::from_side_view(prev);
-        if let Some(p) = options.polarity {
-            predicted.polarity = p;
+        if options.polarity != Polarity::Any {
+            predicted.polarity = options.polarity;
         }
-        if let Some(b) = options.blur {
+        if let Some(b) = options.blur_sigma {
             predicted.sigma_g = profile_sigma(b);
         }
-        if let Ok(mut found) = measure(&frame, &predicted, options.search_px, false) {
+        if let Ok(mut found) = measure(&frame, &predicted, options.range_px, false) {
             found.tracked = true;
             return Ok(found);
         }
@@ -164,10 +141,15 @@ pub fn fit_side_view<T: Pixel>(
 fn detect<T: Pixel>(frame: &Frame<'_, T>, options: &SideViewOptions) -> CoreResult<SideView> {
     let coarse = coarse_silhouette(frame, options.polarity)?;
     let mut geometry = coarse.geometry;
-    geometry.sigma_g = options.blur.map_or(DEFAULT_SIGMA_G, profile_sigma);
-    let first = measure(frame, &geometry, coarse.search_px, options.blur.is_none())?;
+    geometry.sigma_g = options.blur_sigma.map_or(DEFAULT_SIGMA_G, profile_sigma);
+    let first = measure(
+        frame,
+        &geometry,
+        coarse.search_px,
+        options.blur_sigma.is_none(),
+    )?;
     let mut geometry = Geometry::from_side_view(&first);
-    if options.blur.is_none() {
+    if options.blur_sigma.is_none() {
         geometry.sigma_g = profile_sigma(first.blur);
     }
     measure(frame, &geometry, REFINE_SEARCH_PX, false)
@@ -180,9 +162,23 @@ const REFINE_SEARCH_PX: f64 = 2.0;
 /// Least share of a silhouette line's sites that must yield an edge point.
 const MIN_SITE_SHARE: f64 = 0.5;
 const MIN_LINE_POINTS: usize = 10;
+/// Sites per silhouette line at most: bounds the tracking time on long lines, whose error is
+/// then still a few thousandths of a pixel.
+const MAX_LINE_SITES: usize = 1024;
 const MIN_END_POINTS: usize = 5;
 /// Silhouette lines of a cylinder are parallel under an affine camera.
 const MAX_LINE_ANGLE_RAD: f64 = 0.05;
+
+/// The centroid iteration stops once a step is below this (far below the noise of one point).
+const CENTROID_TOLERANCE_PX: f64 = 1e-5;
+const MAX_CENTROID_ITERATIONS: usize = 6;
+
+/// `x.floor()` as an integer, without the libm call (x is a pixel coordinate, far from overflow).
+#[inline]
+fn floor(x: f64) -> isize {
+    let i = x as isize;
+    if (i as f64) > x { i - 1 } else { i }
+}
 
 /// Sigma of the first-difference profile of an edge with optical blur `blur`: the pixel box and
 /// the differencing each add a variance of 1/12.
@@ -204,6 +200,12 @@ impl<T: Pixel> Frame<'_, T> {
         self.view
             .get((x - self.x0) as usize, (y - self.y0) as usize)
             .to_f32()
+    }
+
+    /// Full-image row `y` as a slice of the view's pixels (index `x - self.x0`).
+    #[inline]
+    fn row(&self, y: isize) -> &[T] {
+        self.view.row((y - self.y0) as usize)
     }
 
     /// Half-open full-image range of coordinate `axis` (0 = x, 1 = y).
@@ -257,6 +259,7 @@ fn axis_direction(line: &Line) -> [f64; 2] {
 #[derive(Clone, Copy, Debug)]
 struct Window {
     radius: f64,
+    inv_radius: f64,
     /// Share of the offset that one centroid step leaves (for a Gaussian profile): the step is
     /// divided by `1 - kappa` to converge in a few iterations.
     kappa: f64,
@@ -267,13 +270,14 @@ impl Window {
         let sigma_w = (1.5 * sigma_g).max(1.2);
         Self {
             radius: 3.0 * sigma_w,
+            inv_radius: 1.0 / (3.0 * sigma_w),
             kappa: sigma_g * sigma_g / (sigma_g * sigma_g + sigma_w * sigma_w),
         }
     }
 
     #[inline]
     fn weight(&self, x: f64) -> f64 {
-        let q = x / self.radius;
+        let q = x * self.inv_radius;
         let s = 1.0 - q * q;
         if s > 0.0 { s * s * s } else { 0.0 }
     }
@@ -317,31 +321,35 @@ impl Profile {
         min_step: f64,
     ) -> Option<ProfileEdge> {
         let reach = search + window.radius + 1.0;
-        let start = (predicted - reach).floor() as isize;
-        let end = (predicted + reach).ceil() as isize;
+        let start = floor(predicted - reach);
+        let end = floor(predicted + reach) + 1;
         let (lo, hi) = frame.range(axis);
         let (flo, fhi) = frame.range(1 - axis);
         if start < lo || end >= hi || fixed < flo || fixed >= fhi {
             return None;
         }
-        let pixel = |i: isize| {
-            if axis == 0 {
-                frame.at(i, fixed)
-            } else {
-                frame.at(fixed, i)
-            }
-        };
         self.diffs.clear();
-        let mut prev = pixel(start);
-        for i in start + 1..=end {
-            let cur = pixel(i);
-            self.diffs.push(sign * f64::from(cur - prev));
-            prev = cur;
+        if axis == 0 {
+            let row = frame.row(fixed);
+            let base = start - frame.x0;
+            let mut prev = row[base as usize].to_f32();
+            for &p in &row[base as usize + 1..=(end - frame.x0) as usize] {
+                let cur = p.to_f32();
+                self.diffs.push(sign * f64::from(cur - prev));
+                prev = cur;
+            }
+        } else {
+            let mut prev = frame.at(fixed, start);
+            for i in start + 1..=end {
+                let cur = frame.at(fixed, i);
+                self.diffs.push(sign * f64::from(cur - prev));
+                prev = cur;
+            }
         }
+        let n = self.diffs.len();
         // Coarse peak: largest 3-sample sum of differences inside the search band.
-        let first = ((predicted - search - 0.5).ceil() as isize - start).max(1) as usize;
-        let last = (((predicted + search - 0.5).floor() as isize - start) as usize)
-            .min(self.diffs.len() - 2);
+        let first = (floor(predicted - search - 0.5) + 1 - start).max(1) as usize;
+        let last = ((floor(predicted + search - 0.5) - start) as usize).min(n - 2);
         let mut best = (f64::NEG_INFINITY, first);
         for i in first..=last {
             let s = self.diffs[i - 1] + self.diffs[i] + self.diffs[i + 1];
@@ -350,26 +358,43 @@ impl Profile {
             }
         }
         let origin = start as f64 + 0.5;
-        let mut pos = origin + best.1 as f64;
+        // Start from the parabola through the peak: the centroid iteration then needs 1-3 steps.
+        let (dm, d0, dp) = (
+            self.diffs[best.1 - 1],
+            self.diffs[best.1],
+            self.diffs[best.1 + 1],
+        );
+        let curvature = dm - 2.0 * d0 + dp;
+        let offset = if curvature < 0.0 {
+            (0.5 * (dm - dp) / curvature).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        let mut pos = origin + best.1 as f64 + offset;
+        // Indices of the differences within the window around `pos`.
+        let span = |pos: f64| {
+            let a = (floor(pos - origin - window.radius) + 1).max(0) as usize;
+            let b = (floor(pos - origin + window.radius) as usize).min(n - 1);
+            (a, b)
+        };
         let step_of = |pos: f64| -> f64 {
-            let a = ((pos - origin - window.radius).ceil().max(0.0)) as usize;
-            let b = ((pos - origin + window.radius).floor() as usize).min(self.diffs.len() - 1);
+            let (a, b) = span(pos);
             self.diffs[a..=b].iter().sum()
         };
         if step_of(pos) < min_step {
             return None;
         }
         let (mut m1, mut m2, mut wsum) = (0.0, 0.0, 0.0);
-        for _ in 0..8 {
-            let a = ((pos - origin - window.radius).ceil().max(0.0)) as usize;
-            let b = ((pos - origin + window.radius).floor() as usize).min(self.diffs.len() - 1);
+        for _ in 0..MAX_CENTROID_ITERATIONS {
+            let (a, b) = span(pos);
             (m1, m2, wsum) = (0.0, 0.0, 0.0);
-            for (i, d) in self.diffs[a..=b].iter().enumerate() {
-                let x = origin + (a + i) as f64 - pos;
+            let mut x = origin + a as f64 - pos;
+            for d in &self.diffs[a..=b] {
                 let wd = window.weight(x) * d;
                 wsum += wd;
                 m1 += wd * x;
                 m2 += wd * x * x;
+                x += 1.0;
             }
             if wsum <= 0.0 {
                 return None;
@@ -379,7 +404,7 @@ impl Profile {
             if (pos - predicted).abs() > search + 1.0 {
                 return None;
             }
-            if shift.abs() < 1e-6 {
+            if shift.abs() < CENTROID_TOLERANCE_PX {
                 break;
             }
         }
@@ -543,11 +568,15 @@ fn measure_line<T: Pixel>(
     let inside = line.distance(c[0], c[1]);
     // Going along +axis moves outward when the normal's component points away from the centre.
     let outward = -inside.signum() * n_along.signum();
-    let sign = outward * geometry.polarity.outward_sign();
+    let sign = outward * outward_sign(geometry.polarity);
     let (lo, hi) = frame.range(1 - axis);
-    let mut points = Vec::with_capacity((hi - lo) as usize);
+    // Evenly thinned to at most MAX_LINE_SITES sites (long lines are far inside the goal).
+    let step = ((t_range.1 - t_range.0) / MAX_LINE_SITES as f64)
+        .ceil()
+        .max(1.0) as usize;
+    let mut points = Vec::with_capacity((hi - lo) as usize / step + 1);
     let mut sites = 0usize;
-    for q in lo..hi {
+    for q in (lo..hi).step_by(step) {
         let along = (line.rho - q as f64 * n_fixed) / n_along;
         let p = if axis == 1 {
             [q as f64, along]
@@ -638,7 +667,7 @@ fn measure_ends<T: Pixel>(
     for (k, count) in counts.iter_mut().enumerate() {
         let out = if k == 0 { -1.0 } else { 1.0 };
         let t_end = geometry.ends[k];
-        let sign = (out * u[axis]).signum() * geometry.polarity.outward_sign();
+        let sign = (out * u[axis]).signum() * outward_sign(geometry.polarity);
         for q in lo..hi {
             // Solve centre + t u + v n = q on the fixed axis, t following the predicted curve.
             let mut t = t_end;
@@ -782,10 +811,7 @@ struct Coarse {
 
 /// Finds the silhouette from a subsampled image: Otsu threshold, polarity from the border,
 /// then the foreground's moments give centre, axis, length and width of the strip.
-fn coarse_silhouette<T: Pixel>(
-    frame: &Frame<'_, T>,
-    polarity: Option<Polarity>,
-) -> CoreResult<Coarse> {
+fn coarse_silhouette<T: Pixel>(frame: &Frame<'_, T>, polarity: Polarity) -> CoreResult<Coarse> {
     let (w, h) = (frame.view.width(), frame.view.height());
     if w < 16 || h < 16 {
         return Err(CoreError::shape(
@@ -878,15 +904,12 @@ fn coarse_silhouette<T: Pixel>(
             }
         }
     }
-    let polarity = polarity.unwrap_or(if 2 * border_bright >= border_total {
-        Polarity::Dark
-    } else {
-        Polarity::Bright
-    });
-    let is_part = |v: f32| match polarity {
-        Polarity::Dark => v <= threshold,
-        Polarity::Bright => v > threshold,
+    let polarity = match polarity {
+        Polarity::Any if 2 * border_bright >= border_total => Polarity::Dark,
+        Polarity::Any => Polarity::Bright,
+        given => given,
     };
+    let is_part = |v: f32| (polarity == Polarity::Bright) == (v > threshold);
     let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
     let mut on_border = 0usize;
     for r in (0..h).step_by(step) {
