@@ -1,0 +1,87 @@
+"""measure_features / FeatureTracker: the 16 features of eq. 11 from three views, in CONVENTIONS
+order, equal to the per-view measurements, tracked, with errors naming the view."""
+
+import math
+
+import cv2
+import microvis_rs as mv
+import numpy as np
+import pytest
+from _side_render import Strip, quantise, render_strip
+
+SHAPE = (384, 512)
+NAMES = ["x1", "y1", "a1", "b1", "theta1", "x2", "y2", "a2", "b2", "theta2"]
+NAMES += ["rho1", "alpha1", "rho2", "alpha2", "x0", "y0"]
+
+
+def end_face(xc, yc, a, b, theta, seed=0):
+    """A dark end face on a bright background: 8x supersampled fill, area binning, blur, noise."""
+    ss = 8
+    big = np.full((SHAPE[0] * ss, SHAPE[1] * ss), 200, np.uint8)
+    centre = (round((xc + 0.5) * ss - 0.5), round((yc + 0.5) * ss - 0.5))
+    cv2.ellipse(big, centre, (round(a * ss), round(b * ss)), math.degrees(theta), 0, 360, 50, -1)
+    img = cv2.resize(big.astype(np.float32), SHAPE[::-1], interpolation=cv2.INTER_AREA)
+    return quantise(cv2.GaussianBlur(img, (0, 0), 1.2).astype(np.float64), 2.0, seed)
+
+
+@pytest.fixture(scope="module")
+def views():
+    side = quantise(render_strip(SHAPE, Strip(256.2, 190.7, 0.02, 360.0, 110.0)), 2.0)
+    return end_face(250.0, 200.0, 110.0, 95.0, 0.3), side, end_face(260.0, 185.0, 105.0, 98.0, -0.4, seed=1)
+
+
+def test_vector_is_the_per_view_measurements_in_conventions_order(views):
+    img1, img2, img3 = views
+    f = mv.measure_features(img1, img2, img3)
+    assert mv.FEATURE_NAMES == NAMES == f.names
+    assert f.s.shape == f.std.shape == (16,)
+    assert len(f) == 16
+    assert np.all(f.std > 0) and np.all(np.isfinite(f.std))
+    e1, e3, side = mv.fit_ellipse(img1), mv.fit_ellipse(img3), mv.fit_side_view(img2)
+    np.testing.assert_allclose(f.s[:5], tuple(e1), atol=1e-9)
+    np.testing.assert_allclose(f.s[5:10], tuple(e3), atol=1e-9)
+    np.testing.assert_allclose(f.s[10:], side.s, atol=1e-9)
+    np.testing.assert_allclose(f.std[10:], side.std, atol=1e-12)
+    assert tuple(f.ellipse1) == pytest.approx(tuple(e1))
+    assert tuple(f.ellipse2) == pytest.approx(tuple(e3))
+    np.testing.assert_allclose(f.side.edges, side.edges)
+    assert f["rho2"] == f.s[12] and f["x0"] == f.side.x0
+    assert f.reacquired == (True, True, True)
+    with pytest.raises(KeyError, match="not a feature"):
+        f["z0"]
+    # Serial and parallel give the same numbers.
+    np.testing.assert_array_equal(mv.measure_features(img1, img2, img3, parallel=False).s, f.s)
+
+
+def test_tracker_tracks_all_three_views(views):
+    img1, img2, img3 = views
+    tracker = mv.FeatureTracker()
+    assert tracker.last is None
+    first = tracker.update(img1, img2, img3)
+    assert first.reacquired == (True, True, True)
+    second = tracker.update(img1, img2, img3)
+    assert second.reacquired == (False, False, False)
+    np.testing.assert_allclose(second.s, first.s, atol=2e-3)
+    np.testing.assert_array_equal(tracker.last.s, second.s)
+    tracked = mv.measure_features(img1, img2, img3, previous=first)
+    assert tracked.reacquired == (False, False, False)
+    tracker.reset()
+    assert tracker.last is None
+    assert tracker.update(img1, img2, img3).reacquired == (True, True, True)
+
+
+def test_errors_name_the_view(views):
+    img1, img2, img3 = views
+    blank = np.full(SHAPE, 128, np.uint8)
+    with pytest.raises(mv.FeatureNotFound, match="microscope 2"):
+        mv.measure_features(img1, blank, img3)
+    with pytest.raises(mv.FeatureNotFound, match="microscope 3"):
+        mv.measure_features(img1, img2, blank)
+    with pytest.raises(TypeError, match="img3"):
+        mv.measure_features(img1, img2, img3.astype(np.float32))
+    with pytest.raises(ValueError, match="img1"):
+        mv.measure_features(img1[None], img2, img3)
+    with pytest.raises(ValueError, match="polarity"):
+        mv.FeatureTracker(polarity2="grey")
+    with pytest.raises(ValueError, match="roi"):
+        mv.measure_features(img1, img2, img3, roi2=(0, 0, 0, 5))
