@@ -1,10 +1,13 @@
-"""Side-view test images: a rotated strip (the cylinder's silhouette) with exact area coverage.
+"""Test images of the three views, and the OpenCV line pipeline used as the baseline.
+
+Side view: a rotated strip (the cylinder's silhouette) with exact area coverage.
 
 Each pixel is split into 4 x 4 sub-pixels whose coverage by the strip is the exact area of the
 sub-pixel square on the inside of each of the four edges (closed form for a half-plane; at the
 four corners, where two edges cross one sub-pixel, the product of the two). The Gaussian blur is
 applied on the sub-pixel grid, before the 4 x 4 binning, so pixel values are area integrals of
-the blurred scene. Ground truth: the strip's edges and end centres.
+the blurred scene. Ground truth: the strip's edges and end centres. End faces (`end_face`) are
+8x supersampled fills, good enough where the ellipse itself is not what is checked.
 """
 
 from __future__ import annotations
@@ -110,3 +113,37 @@ def line_crb_end_distance(length: float, contrast: float, noise: float, blur: fl
     sigma_e = math.sqrt(blur**2 + 1 / 12)
     info = contrast**2 / (noise**2 * 2 * math.sqrt(math.pi) * sigma_e)
     return 2.0 / math.sqrt(info * length)
+
+
+def end_face(shape, xc, yc, a, b, theta, *, blur_sigma=1.2, noise_sigma=2.0, seed=0):
+    """A dark end face on a bright background: 8x supersampled fill, area binning, blur, noise."""
+    ss = 8
+    big = np.full((shape[0] * ss, shape[1] * ss), 200, np.uint8)
+    centre = (round((xc + 0.5) * ss - 0.5), round((yc + 0.5) * ss - 0.5))
+    cv2.ellipse(big, centre, (round(a * ss), round(b * ss)), math.degrees(theta), 0, 360, 50, -1)
+    img = cv2.resize(big.astype(np.float32), shape[::-1], interpolation=cv2.INTER_AREA)
+    return quantise(cv2.GaussianBlur(img, (0, 0), blur_sigma).astype(np.float64), noise_sigma, seed)
+
+
+def opencv_lines(img):
+    """The user's pipeline for the two silhouette lines of a dark part: Otsu threshold,
+    findContours, the two long sides of minAreaRect, fitLine(DIST_L2); as Hesse (rho, alpha)
+    pairs ordered by rho."""
+    _, mask = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
+    (cx, cy), (rw, rh), angle = cv2.minAreaRect(pts.astype(np.float32))
+    theta = math.radians(angle) if rw >= rh else math.radians(angle + 90)
+    length = max(rw, rh)
+    u = np.array([math.cos(theta), math.sin(theta)])
+    n = np.array([-u[1], u[0]])
+    t, v = (pts - (cx, cy)) @ u, (pts - (cx, cy)) @ n
+    lines = []
+    for side in (-1, 1):
+        sel = (np.abs(t) < length / 2 - 5) & (side * v > 0)
+        vx, vy, x0, y0 = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+        rho, alpha = -vy * x0 + vx * y0, math.atan2(vx, -vy)
+        if rho < 0:
+            rho, alpha = -rho, math.atan2(-vx, vy)
+        lines.append((float(rho), float(alpha)))
+    return sorted(lines)

@@ -1,33 +1,24 @@
 """measure_features / FeatureTracker: the 16 features of eq. 11 from three views, in CONVENTIONS
 order, equal to the per-view measurements, tracked, with errors naming the view."""
 
-import math
-
-import cv2
 import microvis_rs as mv
 import numpy as np
 import pytest
-from _side_render import Strip, quantise, render_strip
+from _side_render import Strip, end_face, quantise, render_strip
 
 SHAPE = (384, 512)
 NAMES = ["x1", "y1", "a1", "b1", "theta1", "x2", "y2", "a2", "b2", "theta2"]
 NAMES += ["rho1", "alpha1", "rho2", "alpha2", "x0", "y0"]
 
 
-def end_face(xc, yc, a, b, theta, seed=0):
-    """A dark end face on a bright background: 8x supersampled fill, area binning, blur, noise."""
-    ss = 8
-    big = np.full((SHAPE[0] * ss, SHAPE[1] * ss), 200, np.uint8)
-    centre = (round((xc + 0.5) * ss - 0.5), round((yc + 0.5) * ss - 0.5))
-    cv2.ellipse(big, centre, (round(a * ss), round(b * ss)), math.degrees(theta), 0, 360, 50, -1)
-    img = cv2.resize(big.astype(np.float32), SHAPE[::-1], interpolation=cv2.INTER_AREA)
-    return quantise(cv2.GaussianBlur(img, (0, 0), 1.2).astype(np.float64), 2.0, seed)
-
-
 @pytest.fixture(scope="module")
 def views():
     side = quantise(render_strip(SHAPE, Strip(256.2, 190.7, 0.02, 360.0, 110.0)), 2.0)
-    return end_face(250.0, 200.0, 110.0, 95.0, 0.3), side, end_face(260.0, 185.0, 105.0, 98.0, -0.4, seed=1)
+    return (
+        end_face(SHAPE, 250.0, 200.0, 110.0, 95.0, 0.3),
+        side,
+        end_face(SHAPE, 260.0, 185.0, 105.0, 98.0, -0.4, seed=1),
+    )
 
 
 def test_vector_is_the_per_view_measurements_in_conventions_order(views):

@@ -7,7 +7,7 @@ import cv2
 import microvis_rs
 import numpy as np
 import pytest
-from _side_render import Strip, line_crb_end_distance, quantise, render_strip
+from _side_render import Strip, line_crb_end_distance, opencv_lines, quantise, render_strip
 from microvis_rs import FeatureNotFound, fit_side_view
 
 SHAPE = (384, 512)
@@ -38,25 +38,6 @@ def end_errors(sv, strip):
     return np.hypot(*(sv.edges - truth).T)
 
 
-def opencv_lines(img):
-    """Otsu threshold + findContours + fitLine on the two long sides (what a user would write)."""
-    _, mask = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    pts = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
-    (cx, cy), (rw, rh), angle = cv2.minAreaRect(pts.astype(np.float32))
-    theta = math.radians(angle) if rw >= rh else math.radians(angle + 90)
-    length = max(rw, rh)
-    u = np.array([math.cos(theta), math.sin(theta)])
-    n = np.array([-u[1], u[0]])
-    t, v = (pts - (cx, cy)) @ u, (pts - (cx, cy)) @ n
-    lines = []
-    for side in (-1, 1):
-        sel = (np.abs(t) < length / 2 - 5) & (side * v > 0)
-        vx, vy, x0, y0 = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
-        lines.append(microvis_rs.Line(-vy * x0 + vx * y0, math.atan2(vx, -vy)))
-    return sorted(lines, key=lambda line: line.rho)
-
-
 class Fitted:
     def __init__(self, lines):
         self.lines = lines
@@ -79,7 +60,7 @@ def test_line_and_end_goals_at_blur_1_5_noise_2_against_crb_and_opencv():
             ours += line_errors(sv, strip)
             ends += list(end_errors(sv, strip))
             if dark:
-                cv += line_errors(Fitted(opencv_lines(img)), strip)
+                cv += line_errors(Fitted([microvis_rs.Line(*rl) for rl in opencv_lines(img)]), strip)
     rms = float(np.sqrt(np.mean(np.square(ours))))
     rms_cv = float(np.sqrt(np.mean(np.square(cv))))
     rms_end = float(np.sqrt(np.mean(np.square(ends))))
