@@ -234,3 +234,5 @@ def test_bad_roi_and_options():
         mv.fit_ellipse(img, polarity="grey")
     with pytest.raises(ValueError, match="blur_sigma"):
         mv.fit_ellipse(img, blur_sigma=-1.0)
+    with pytest.raises(ValueError, match="site_spacing"):
+        mv.EllipseTracker(site_spacing=0.0)

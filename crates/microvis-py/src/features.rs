@@ -183,10 +183,15 @@ impl PySphere {
     }
 }
 
-fn params(polarity: Option<&str>, blur_sigma: Option<f64>) -> PyResult<EllipseParams> {
+fn params(
+    polarity: Option<&str>,
+    blur_sigma: Option<f64>,
+    site_spacing: f64,
+) -> PyResult<EllipseParams> {
     let p = EllipseParams {
         polarity: Polarity::parse(polarity).map_err(to_pyerr)?,
         blur_sigma,
+        site_spacing,
         ..EllipseParams::default()
     };
     p.validate().map_err(to_pyerr)?;
@@ -200,16 +205,17 @@ fn roi4(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<[usize; 4]>> {
 /// The dominant ellipse of an end-face image (uint8 or uint16, `roi = (x, y, width, height)`),
 /// sub-pixel, bias-corrected, with per-parameter standard deviations.
 #[pyfunction]
-#[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None))]
+#[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None, site_spacing = 1.0))]
 fn fit_ellipse(
     py: Python<'_>,
     image: &Bound<'_, PyAny>,
     roi: Option<(i64, i64, i64, i64)>,
     polarity: Option<&str>,
     blur_sigma: Option<f64>,
+    site_spacing: f64,
 ) -> PyResult<PyEllipse> {
     let image = ImageArg::extract("image", image)?;
-    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma)?);
+    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma, site_spacing)?);
     detached(py, &image, |view| match view {
         AnyView::U8(v) => core_fit_ellipse(v, roi, &p),
         AnyView::U16(v) => core_fit_ellipse(v, roi, &p),
@@ -255,7 +261,7 @@ fn fit_sphere(
     blur_sigma: Option<f64>,
 ) -> PyResult<PySphere> {
     let image = ImageArg::extract("image", image)?;
-    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma)?);
+    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma, 1.0)?);
     detached(py, &image, |view| match view {
         AnyView::U8(v) => core_fit_sphere(v, roi, &p),
         AnyView::U16(v) => core_fit_sphere(v, roi, &p),
@@ -265,6 +271,8 @@ fn fit_sphere(
 
 /// Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
 /// searches the whole frame (or `roi`) at the start, after `reset()` and when the target is lost.
+/// Sites every `site_spacing` px of arc (1.5 by default: the cubic profiles overlap, so this
+/// costs ~8 % of centre precision against 1.0 and saves a third of the time).
 #[pyclass(frozen, name = "EllipseTracker", module = "microvis_rs")]
 pub struct PyEllipseTracker {
     inner: Mutex<(CoreTracker, bool)>,
@@ -273,15 +281,16 @@ pub struct PyEllipseTracker {
 #[pymethods]
 impl PyEllipseTracker {
     #[new]
-    #[pyo3(signature = (roi = None, *, polarity = None, blur_sigma = None, range_px = 4.0))]
+    #[pyo3(signature = (roi = None, *, polarity = None, blur_sigma = None, range_px = 4.0, site_spacing = 1.5))]
     fn new(
         roi: Option<(i64, i64, i64, i64)>,
         polarity: Option<&str>,
         blur_sigma: Option<f64>,
         range_px: f64,
+        site_spacing: f64,
     ) -> PyResult<Self> {
-        let tracker = CoreTracker::new(params(polarity, blur_sigma)?, roi4(roi)?, Some(range_px))
-            .map_err(to_pyerr)?;
+        let p = params(polarity, blur_sigma, site_spacing)?;
+        let tracker = CoreTracker::new(p, roi4(roi)?, Some(range_px)).map_err(to_pyerr)?;
         Ok(Self {
             inner: Mutex::new((tracker, false)),
         })

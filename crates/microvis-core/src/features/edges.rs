@@ -366,10 +366,11 @@ pub fn probe<T: Pixel>(
     for (k, s) in scratch.iter_mut().enumerate() {
         let t = k as f64 - reach;
         let (px, py) = (x + t * nx, y + t * ny);
-        let (cx, cy) = (px.floor(), py.floor());
-        let wx = cubic_weights((px - cx) as f32);
-        let wy = cubic_weights((py - cy) as f32);
-        let (c0, r0) = (cx as usize - 1, cy as usize - 1);
+        // `fits` keeps px, py >= 1, so truncation is the floor (and avoids a libm call).
+        let (cx, cy) = (px as usize, py as usize);
+        let wx = cubic_weights((px - cx as f64) as f32);
+        let wy = cubic_weights((py - cy as f64) as f32);
+        let (c0, r0) = (cx - 1, cy - 1);
         let mut acc = 0f32;
         for (dr, wyr) in wy.iter().enumerate() {
             let row = &img.row(r0 + dr)[c0..c0 + 4];

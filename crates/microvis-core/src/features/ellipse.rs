@@ -240,6 +240,10 @@ fn robust_gauss_newton<const P: usize>(
             0.0
         }
     };
+    // Normal equations and residual sums of the last iteration: the covariance uses them (the
+    // final step is below STEP_TOLERANCE, so re-evaluating would change nothing).
+    let mut h = SMatrix::<f64, P, P>::zeros();
+    let (mut sw, mut swr2, mut inliers, mut sr2) = (0.0, 0.0, 0usize, 0.0);
     for iteration in 0..MAX_ITERATIONS {
         for (i, row) in rows.iter_mut().enumerate() {
             *row = residual(&params, i);
@@ -255,18 +259,26 @@ fn robust_gauss_newton<const P: usize>(
                 *w = tukey(row.0, c);
             }
         }
-        let mut h = SMatrix::<f64, P, P>::zeros();
+        h = SMatrix::<f64, P, P>::zeros();
         let mut g = SVector::<f64, P>::zeros();
+        (sw, swr2, inliers, sr2) = (0.0, 0.0, 0, 0.0);
         for (&w, (r, j)) in weights.iter().zip(&rows) {
             if w > 0.0 {
                 h += w * j * j.transpose();
                 g += (w * r) * j;
+                sw += w;
+                swr2 += w * r * r;
+                inliers += 1;
+                sr2 += r * r;
             }
         }
         // A tiny ridge keeps a circle's undetermined angle from making H singular.
         let ridge = 1e-12 * h.trace().max(1e-300);
         for k in 0..P {
             h[(k, k)] += ridge;
+        }
+        if inliers <= P {
+            break;
         }
         let step = h
             .cholesky()
@@ -278,20 +290,8 @@ fn robust_gauss_newton<const P: usize>(
         if !params.iter().all(|v| v.is_finite()) {
             return Err(CoreError::NotConverged("ellipse fit diverged".into()));
         }
-        if iteration > 1 && step.iter().all(|s| s.abs() < STEP_TOLERANCE) {
+        if iteration > 0 && step.iter().all(|s| s.abs() < STEP_TOLERANCE) {
             break;
-        }
-    }
-    let mut h = SMatrix::<f64, P, P>::zeros();
-    let (mut sw, mut swr2, mut inliers, mut sr2) = (0.0, 0.0, 0usize, 0.0);
-    for (i, &w) in weights.iter().enumerate() {
-        if w > 0.0 {
-            let (r, j) = residual(&params, i);
-            h += w * j * j.transpose();
-            sw += w;
-            swr2 += w * r * r;
-            inliers += 1;
-            sr2 += r * r;
         }
     }
     if inliers <= P {
@@ -301,10 +301,6 @@ fn robust_gauss_newton<const P: usize>(
         ));
     }
     let s2 = swr2 / (sw * (inliers - P) as f64 / inliers as f64);
-    let ridge = 1e-12 * h.trace().max(1e-300);
-    for k in 0..P {
-        h[(k, k)] += ridge;
-    }
     let cov = h
         .try_inverse()
         .ok_or_else(|| CoreError::NotConverged("ellipse fit: singular covariance".into()))?

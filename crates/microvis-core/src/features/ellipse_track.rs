@@ -123,8 +123,9 @@ const DEFAULT_TRACK_RANGE: f64 = 4.0;
 /// Fraction of the sites whose profile may leave the image before the target counts as cut.
 const MAX_OUTSIDE_FRACTION: f64 = 0.05;
 /// The probe points are correlated over about one site spacing by the cubic interpolation and
-/// the derivative kernel; calibrated on rendered images (tests/test_ellipse_accuracy.py).
-const PROBE_VARIANCE_INFLATION: f64 = 1.0;
+/// the derivative kernel: the plain least-squares covariance is ~0.83x the observed centre
+/// scatter on rendered images (tests/test_ellipse_accuracy.py checks the ratio).
+const PROBE_VARIANCE_INFLATION: f64 = 1.45;
 /// Arc length between the sites of the wide (seeding) pass, px.
 const WIDE_SITE_SPACING: f64 = 3.0;
 /// Pixel box variance, px^2.

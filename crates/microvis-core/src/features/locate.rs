@@ -104,9 +104,11 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
         Polarity::Dark => !c.high,
         Polarity::Any => true,
     };
+    // The background: the largest component touching the border (the target may be larger).
     let background = comps
         .iter()
         .enumerate()
+        .filter(|(_, c)| c.touches_border)
         .max_by_key(|(_, c)| c.area)
         .map(|(i, _)| i);
     let mut best: Option<(&Component, Ellipse)> = None;
