@@ -162,9 +162,10 @@ const REFINE_SEARCH_PX: f64 = 2.0;
 /// Least share of a silhouette line's sites that must yield an edge point.
 const MIN_SITE_SHARE: f64 = 0.5;
 const MIN_LINE_POINTS: usize = 10;
-/// Sites per silhouette line at most: bounds the tracking time on long lines, whose error is
-/// then still a few thousandths of a pixel.
-const MAX_LINE_SITES: usize = 1024;
+/// Sites per silhouette line and per end edge at most: bounds the tracking time on large parts,
+/// whose errors then stay a few thousandths of a pixel (lines) and a few hundredths (ends).
+const MAX_LINE_SITES: usize = 512;
+const MAX_END_SITES: usize = 256;
 const MIN_END_POINTS: usize = 5;
 /// Silhouette lines of a cylinder are parallel under an affine camera.
 const MAX_LINE_ANGLE_RAD: f64 = 0.05;
@@ -664,11 +665,12 @@ fn measure_ends<T: Pixel>(
     // (end, v, outward offset from the predicted end) per edge point.
     let mut samples: Vec<(usize, f64, f64)> = Vec::with_capacity(4 * w as usize + 4);
     let mut counts = [0usize; 2];
+    let step = (2.0 * v_max / MAX_END_SITES as f64).ceil().max(1.0) as usize;
     for (k, count) in counts.iter_mut().enumerate() {
         let out = if k == 0 { -1.0 } else { 1.0 };
         let t_end = geometry.ends[k];
         let sign = (out * u[axis]).signum() * outward_sign(geometry.polarity);
-        for q in lo..hi {
+        for q in (lo..hi).step_by(step) {
             // Solve centre + t u + v n = q on the fixed axis, t following the predicted curve.
             let mut t = t_end;
             let mut v = (q as f64 - c[fixed_axis] - t * u[fixed_axis]) / n[fixed_axis];
