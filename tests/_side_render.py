@@ -28,6 +28,7 @@ class Strip:
     angle: float  # of the axis, from +x towards +y, rad
     length: float
     width: float
+    bulge: float = 0.0  # semi-axis along the axis of the end faces' thin elliptic caps
 
     @property
     def u(self) -> np.ndarray:
@@ -43,7 +44,8 @@ class Strip:
         return c - self.length / 2 * self.u, c + self.length / 2 * self.u
 
     def end_centre(self, end: int) -> np.ndarray:
-        """Centre of the end edge at -1 (first along +u) or +1."""
+        """Centre of the end face's image at -1 (first along +u) or +1: the centre of the cap's
+        ellipse, i.e. of the end edge when flat."""
         return np.array([self.cx, self.cy]) + end * self.length / 2 * self.u
 
 
@@ -80,10 +82,12 @@ def render_strip(
     t = dx * strip.u[0] + dy * strip.u[1]
     v = dx * strip.n[0] + dy * strip.n[1]
     cover = np.ones_like(x)
-    # Four half-planes: |t| <= length/2, |v| <= width/2; distances measured inwards.
+    # Four half-planes: |t| <= length/2 (+ the caps' thin ellipses), |v| <= width/2; distances
+    # measured inwards. A cap's slope is small, so its distance is taken along the axis.
+    cap = strip.bulge * np.sqrt(np.clip(1.0 - (2.0 * v / strip.width) ** 2, 0.0, None))
     for dist, normal in (
-        (strip.length / 2 - t, -strip.u),
-        (strip.length / 2 + t, strip.u),
+        (strip.length / 2 + cap - t, -strip.u),
+        (strip.length / 2 + cap + t, strip.u),
         (strip.width / 2 - v, -strip.n),
         (strip.width / 2 + v, strip.n),
     ):

@@ -100,6 +100,18 @@ def test_accuracy_over_blur_noise_and_illumination(blur, noise, gradient, line_g
     assert np.max(ends) <= end_goal
 
 
+def test_end_edge_centre_is_the_end_face_centre_for_elliptic_caps():
+    """A part tilted out of the image plane shows its end faces as thin ellipses: the end-edge
+    centre is the ellipse's centre on the mid-line, not the tip of the silhouette."""
+    strip = Strip(250.4, 190.2, 0.02, 340.0, 110.0, bulge=2.0)
+    clean = render_strip(SHAPE, strip, blur_sigma=1.5)
+    for k in range(3):
+        sv = fit_side_view(quantise(clean, 2.0, seed=k))
+        assert np.max(end_errors(sv, strip)) < 0.06
+        assert sv.bulge == pytest.approx(2.0, abs=0.1)
+        assert max(line_errors(sv, strip)) < 0.02
+
+
 def test_reported_std_is_realistic():
     strip = Strip(250.4, 190.2, 0.013, 360.0, 110.0)
     clean = render_strip(SHAPE, strip, blur_sigma=1.5)
