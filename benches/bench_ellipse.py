@@ -5,10 +5,9 @@ write (Otsu threshold + findContours + fitEllipse), in the same run.
 """
 
 import cv2
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 WIDTH, HEIGHT = 2448, 2048
 TRUTH = (1203.4, 1011.7, 180.0, 140.0, 0.5)

@@ -1,9 +1,8 @@
 """Sub-pixel edge points (detect_edges): position along the rim, direction, chains, dtypes."""
 
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 DISC = (160.3, 150.8, 90.0, 90.0, 0.0)
 BLUR = 1.5

@@ -3,10 +3,9 @@
 import math
 
 import cv2
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 TRUTH = (300.4, 241.7, 120.0, 85.0, 0.6)
 
@@ -53,6 +52,7 @@ def test_opencv_conversion_both_ways():
     e = mv.Ellipse.from_opencv(cv2.fitEllipse(pts))
     assert np.allclose(tuple(e), TRUTH, atol=2e-3)
     (cx, cy), (w, h), angle = e.to_opencv()
+    assert (cx, cy) == (e.xc, e.yc)
     assert (w, h) == pytest.approx((2 * e.b, 2 * e.a))
     assert math.radians(angle) == pytest.approx((e.theta + math.pi / 2) % math.pi)
 
@@ -153,7 +153,8 @@ def test_sphere_centre_and_radius():
 def test_tracker_follows_motion_and_recovers_from_loss():
     tracker = mv.EllipseTracker()
     assert tracker.ellipse is None
-    path = [(TRUTH[0] + 1.7 * k, TRUTH[1] - 0.9 * k, TRUTH[2], TRUTH[3], TRUTH[4] + 0.01 * k) for k in range(5)]
+    x, y, a, b, th = TRUTH
+    path = [(x + 1.7 * k, y - 0.9 * k, a, b, th + 0.01 * k) for k in range(5)]
     for k, e in enumerate(path):
         fit = tracker.update(render(e, seed=k))
         assert tracker.reacquired == (k == 0)

@@ -6,10 +6,9 @@ the pixel intensities) and the OpenCV pipelines a user would write are printed b
 """
 
 import cv2
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 SIZE = 512
 CONTRAST = (50.0, 200.0)  # outside, inside grey levels

@@ -2,7 +2,7 @@
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
 //! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
 
-use crate::convert::matrix_f64;
+use crate::convert::{matrix_f64, matrix_to_numpy};
 use crate::errors::to_pyerr;
 use crate::side_view::{AnyView, ImageArg, detached, roi_arg};
 use microvis_core::CoreError;
@@ -13,6 +13,7 @@ use microvis_core::features::ellipse_track::{
     fit_sphere as core_fit_sphere,
 };
 use microvis_core::features::locate::Polarity;
+use nalgebra::DMatrix;
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};
 use pyo3::exceptions::PyValueError;
@@ -91,7 +92,7 @@ impl PyEllipse {
     /// 5x5 covariance of `(xc, yc, a, b, theta)`.
     #[getter]
     fn cov<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        Array2::from_shape_fn((5, 5), |(i, j)| self.0.cov[i][j]).into_pyarray(py)
+        matrix_to_numpy(py, &DMatrix::from_fn(5, 5, |i, j| self.0.cov[i][j]))
     }
     #[getter]
     fn inliers(&self) -> usize {

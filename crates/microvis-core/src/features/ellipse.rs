@@ -468,12 +468,13 @@ pub fn fit_circle(
         options.variance_inflation,
         |p, i| {
             let (dx, dy) = (points[i][0] - p[0], points[i][1] - p[1]);
-            let d = dx.hypot(dy).max(1e-300);
+            let d = (dx * dx + dy * dy).sqrt().max(1e-300);
             let r = d - p[2] + 0.5 * options.bias_variance / p[2];
             (r, SVector::<f64, 3>::new(-dx / d, -dy / d, -1.0))
         },
     )?;
-    if !(p[2] > 0.0) {
+    // The parameters are finite (checked in the iterations).
+    if p[2] <= 0.0 {
         return Err(degenerate());
     }
     Ok(CircleFit {
