@@ -5,8 +5,10 @@
 //! - [`features`]: sub-pixel edges, ellipses, lines, the 16-element feature vector.
 //! - [`render`]: exact pixel-area rendering of the simulated microscopes.
 
+pub mod control;
 pub mod error;
 pub mod features;
 pub mod image;
+pub mod render;
 
 pub use error::{CoreError, CoreResult};

@@ -3,9 +3,11 @@
 
 use pyo3::prelude::*;
 
+mod control;
 mod convert;
 mod errors;
 mod features;
+mod render;
 mod side_view;
 
 #[pymodule]
@@ -15,5 +17,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     features::register(m)?;
     side_view::register(m)?;
+    control::register(m)?;
+    render::register(m)?;
     Ok(())
 }

@@ -570,14 +570,27 @@ fn measure_line<T: Pixel>(
     // Going along +axis moves outward when the normal's component points away from the centre.
     let outward = -inside.signum() * n_along.signum();
     let sign = outward * outward_sign(geometry.polarity);
+    // Sites are the rows/columns q whose crossing with the line lies in t_range; t is linear in
+    // q, so that range of q is computed, not searched (time and memory follow the contour).
+    let t_at = |q: f64| {
+        let along = (line.rho - q * n_fixed) / n_along;
+        let p = if axis == 1 { [q, along] } else { [along, q] };
+        (p[0] - c[0]) * u[0] + (p[1] - c[1]) * u[1]
+    };
+    let slope = t_at(1.0) - t_at(0.0);
     let (lo, hi) = frame.range(1 - axis);
+    let (qa, qb) = (
+        (t_range.0 - t_at(0.0)) / slope,
+        (t_range.1 - t_at(0.0)) / slope,
+    );
+    let q_first = (floor(qa.min(qb)) + 1).max(lo);
+    let q_last = floor(qa.max(qb)).min(hi - 1);
     // Evenly thinned to at most MAX_LINE_SITES sites (long lines are far inside the goal).
-    let step = ((t_range.1 - t_range.0) / MAX_LINE_SITES as f64)
-        .ceil()
-        .max(1.0) as usize;
-    let mut points = Vec::with_capacity((hi - lo) as usize / step + 1);
+    let span = (q_last - q_first + 1).max(0) as usize;
+    let step = span.div_ceil(MAX_LINE_SITES).max(1);
+    let mut points = Vec::with_capacity(span / step + 1);
     let mut sites = 0usize;
-    for q in (lo..hi).step_by(step) {
+    for q in (q_first..=q_last).step_by(step) {
         let along = (line.rho - q as f64 * n_fixed) / n_along;
         let p = if axis == 1 {
             [q as f64, along]
@@ -670,7 +683,12 @@ fn measure_ends<T: Pixel>(
         let out = if k == 0 { -1.0 } else { 1.0 };
         let t_end = geometry.ends[k];
         let sign = (out * u[axis]).signum() * outward_sign(geometry.polarity);
-        for q in (lo..hi).step_by(step) {
+        // Rows/columns within reach of the end: |v| <= w plus the bulge's shift of t.
+        let reach = (w + geometry.bulge.abs() + 1.0) * (1.0 + u[fixed_axis].abs());
+        let q_mid = c[fixed_axis] + t_end * u[fixed_axis];
+        let q_first = floor(q_mid - reach).max(lo);
+        let q_last = (floor(q_mid + reach) + 1).min(hi - 1);
+        for q in (q_first..=q_last).step_by(step) {
             // Solve centre + t u + v n = q on the fixed axis, t following the predicted curve.
             let mut t = t_end;
             let mut v = (q as f64 - c[fixed_axis] - t * u[fixed_axis]) / n[fixed_axis];
