@@ -171,3 +171,16 @@ def test_irregular_rim_and_clutter():
     d = errors(fit, e)
     assert np.hypot(d[0], d[1]) < 0.1
     assert np.abs(d[2:4]).max() < 0.3
+
+
+def test_no_pixel_locking_over_a_sub_pixel_phase_sweep():
+    """Translate the ellipse in 1/20 px steps over one pixel (noise-free): the centre error must
+    not follow the phase (the S-curve of a poor peak interpolator)."""
+    errs = []
+    for k in range(20):
+        e = (250.0 + k / 20, 256.3 + k / 40, 120.0, 90.0, 0.0)
+        errs.append(errors(mv.fit_ellipse(render(e, noise=0.0)), e))
+    d = np.array(errs)
+    print(f"\nphase sweep: worst centre error {np.abs(d[:, :2]).max():.4f} px")
+    assert np.abs(d[:, :2]).max() < 0.002
+    assert np.abs(d[:, 2:4]).max() < 0.005
