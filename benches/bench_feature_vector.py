@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from _side_render import Strip, end_face, opencv_lines, quantise, render_strip
+from _side_render import Strip, end_face, opencv_lines, render_strip
 
 WIDTH, HEIGHT = 2448, 2048
 ELLIPSES = ((1203.4, 1011.7, 180.0, 150.0, 0.5), (1250.2, 990.3, 175.0, 160.0, -0.3))
@@ -22,29 +22,13 @@ STRIP = Strip(1224.3, 1023.6, 0.012, 1500.0, 320.0)
 MARGIN = 20
 
 
-def paste(patch, x0, y0, background=200.0):
-    img = np.full((HEIGHT, WIDTH), background)
-    img[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1]] = patch
-    return img
-
-
-def end_view(e, seed):
-    half = int(e[2]) + 30
-    x0, y0 = int(e[0]) - half, int(e[1]) - half
-    patch = end_face((2 * half, 2 * half), e[0] - x0, e[1] - y0, *e[2:], noise_sigma=0.0)
-    return quantise(paste(patch.astype(np.float64), x0, y0), 2.0, seed)
-
-
-def side_view():
-    w, h = 1700, 480
-    x0, y0 = int(STRIP.cx) - w // 2, int(STRIP.cy) - h // 2
-    local = Strip(STRIP.cx - x0, STRIP.cy - y0, STRIP.angle, STRIP.length, STRIP.width)
-    return quantise(paste(render_strip((h, w), local, blur_sigma=1.5), x0, y0), 2.0, 7)
-
-
 @pytest.fixture(scope="module")
 def views():
-    return end_view(ELLIPSES[0], 1), side_view(), end_view(ELLIPSES[1], 2)
+    return (
+        end_face((HEIGHT, WIDTH), *ELLIPSES[0], blur_sigma=1.5, seed=1),
+        render_strip((HEIGHT, WIDTH), STRIP, blur_sigma=1.5, noise_sigma=2.0, seed=7),
+        end_face((HEIGHT, WIDTH), *ELLIPSES[1], blur_sigma=1.5, seed=2),
+    )
 
 
 def opencv_ellipse(img, e):

@@ -9,25 +9,18 @@ import sys
 from pathlib import Path
 
 import microvis_rs as mv
-import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from _side_render import Strip, opencv_lines, quantise, render_strip
+from _side_render import Strip, opencv_lines, render_strip
 
 WIDTH, HEIGHT = 2448, 2048
-STRIP = Strip(1224.3, 1023.6, 0.012, 1500.0, 320.0)  # in full-frame coordinates
-PATCH = (1700, 480)  # width, height of the rendered region around the part
+STRIP = Strip(1224.3, 1023.6, 0.012, 1500.0, 320.0)
 ROI_MARGIN = 20
 
 
 def frame():
-    """The part rendered exactly in a patch, pasted into a uniform noisy background."""
-    x0, y0 = int(STRIP.cx) - PATCH[0] // 2, int(STRIP.cy) - PATCH[1] // 2
-    local = Strip(STRIP.cx - x0, STRIP.cy - y0, STRIP.angle, STRIP.length, STRIP.width)
-    img = np.full((HEIGHT, WIDTH), 200.0)
-    img[y0 : y0 + PATCH[1], x0 : x0 + PATCH[0]] = render_strip(PATCH[::-1], local, blur_sigma=1.5)
-    return quantise(img, 2.0)
+    return render_strip((HEIGHT, WIDTH), STRIP, blur_sigma=1.5, noise_sigma=2.0)
 
 
 @pytest.fixture(scope="module")

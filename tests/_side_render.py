@@ -1,13 +1,10 @@
-"""Test images of the three views, and the OpenCV line pipeline used as the baseline.
+"""Test images of the three views through the project's exact-area renderer, and the OpenCV
+line pipeline used as the baseline.
 
-Side view: a rotated strip (the cylinder's silhouette) with exact area coverage.
-
-Each pixel is split into 4 x 4 sub-pixels whose coverage by the strip is the exact area of the
-sub-pixel square on the inside of each of the four edges (closed form for a half-plane; at the
-four corners, where two edges cross one sub-pixel, the product of the two). The Gaussian blur is
-applied on the sub-pixel grid, before the 4 x 4 binning, so pixel values are area integrals of
-the blurred scene. Ground truth: the strip's edges and end centres. End faces (`end_face`) are
-8x supersampled fills, good enough where the ellipse itself is not what is checked.
+Side view: a rotated strip (the cylinder's silhouette) whose ends are the thin elliptic caps of a
+part tilted out of the image plane (`bulge` = their semi-axis along the axis; 0 = flat ends),
+rendered as a polygon by `microvis_rs.render_polygon_image` (exact pixel-area coverage, blur
+before integration). Ground truth: the strip's edges and the end faces' centres.
 """
 
 from __future__ import annotations
@@ -16,9 +13,10 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import microvis_rs
 import numpy as np
 
-SUB = 4
+CAP_VERTICES = 64
 
 
 @dataclass(frozen=True)
@@ -48,19 +46,16 @@ class Strip:
         ellipse, i.e. of the end edge when flat."""
         return np.array([self.cx, self.cy]) + end * self.length / 2 * self.u
 
-
-def _half_plane_coverage(s: np.ndarray, nx: float, ny: float, size: float) -> np.ndarray:
-    """Area fraction of a square of side `size` whose centre is at signed distance `s` inside
-    the half-plane with unit normal (nx, ny)."""
-    a, b = sorted((abs(nx) * size, abs(ny) * size))
-    out = np.empty_like(s)
-    inner = np.abs(s) <= (b - a) / 2
-    out[inner] = 0.5 + s[inner] / b if b > 0 else 0.5
-    corner = ~inner
-    t = np.clip((a + b) / 2 - np.abs(s[corner]), 0.0, None)
-    small = t * t / (2 * a * b) if a > 0 else np.zeros_like(t)
-    out[corner] = np.where(s[corner] > 0, 1.0 - small, small)
-    return out
+    def polygon(self) -> np.ndarray:
+        """Vertices (x, y): the long sides and the outer halves of the caps' ellipses."""
+        phi = np.linspace(-math.pi / 2, math.pi / 2, CAP_VERTICES)
+        centre = np.array([self.cx, self.cy])
+        caps = []
+        for end in (1, -1):
+            along = end * (self.length / 2 + self.bulge * np.cos(phi))
+            across = end * self.width / 2 * np.sin(phi)
+            caps.append(centre + along[:, None] * self.u + across[:, None] * self.n)
+        return np.vstack(caps)
 
 
 def render_strip(
@@ -70,43 +65,38 @@ def render_strip(
     inside: float = 50.0,
     outside: float = 200.0,
     blur_sigma: float = 1.5,
-    gradient: tuple[float, float] = (0.0, 0.0),
+    noise_sigma: float = 0.0,
+    gradient: tuple[float, float] | None = None,
+    seed: int = 0,
 ) -> np.ndarray:
-    """The noise-free image as float64 grey levels (see `quantise` for noise and uint8)."""
+    """The side view as uint8 (defaults: a dark part on a bright background)."""
     h, w = shape
-    step = 1.0 / SUB
-    xs = (np.arange(w * SUB) + 0.5) * step - 0.5
-    ys = (np.arange(h * SUB) + 0.5) * step - 0.5
-    x, y = np.meshgrid(xs.astype(np.float32), ys.astype(np.float32))
-    dx, dy = x - strip.cx, y - strip.cy
-    t = dx * strip.u[0] + dy * strip.u[1]
-    v = dx * strip.n[0] + dy * strip.n[1]
-    cover = np.ones_like(x)
-    # Four half-planes: |t| <= length/2 (+ the caps' thin ellipses), |v| <= width/2; distances
-    # measured inwards. A cap's slope is small, so its distance is taken along the axis.
-    cap = strip.bulge * np.sqrt(np.clip(1.0 - (2.0 * v / strip.width) ** 2, 0.0, None))
-    for dist, normal in (
-        (strip.length / 2 + cap - t, -strip.u),
-        (strip.length / 2 + cap + t, strip.u),
-        (strip.width / 2 - v, -strip.n),
-        (strip.width / 2 + v, strip.n),
-    ):
-        near = np.abs(dist) < step
-        cover[dist <= -step] = 0.0
-        cover[near] *= _half_plane_coverage(dist[near], normal[0], normal[1], step)
-    if blur_sigma > 0:
-        cover = cv2.GaussianBlur(cover, (0, 0), blur_sigma * SUB, borderType=cv2.BORDER_REPLICATE)
-    pixels = cover.reshape(h, SUB, w, SUB).mean(axis=(1, 3))
-    img = outside + (inside - outside) * pixels
-    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
-    return img + gradient[0] * (cols - w / 2) + gradient[1] * (rows - h / 2)
+    return microvis_rs.render_polygon_image(
+        w,
+        h,
+        strip.polygon(),
+        inside=inside,
+        outside=outside,
+        blur_sigma=blur_sigma,
+        noise_sigma=noise_sigma,
+        gradient=gradient,
+        seed=seed,
+    )
 
 
-def quantise(img: np.ndarray, noise_sigma: float = 0.0, seed: int = 0) -> np.ndarray:
-    """Adds Gaussian noise and rounds to uint8."""
-    if noise_sigma > 0:
-        img = img + np.random.default_rng(seed).normal(0.0, noise_sigma, img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+def end_face(shape, xc, yc, a, b, theta, *, blur_sigma=1.2, noise_sigma=2.0, seed=0):
+    """A dark end face on a bright background, uint8."""
+    h, w = shape
+    return microvis_rs.render_ellipse_image(
+        w,
+        h,
+        (xc, yc, a, b, theta),
+        inside=50.0,
+        outside=200.0,
+        blur_sigma=blur_sigma,
+        noise_sigma=noise_sigma,
+        seed=seed,
+    )
 
 
 def line_crb_end_distance(length: float, contrast: float, noise: float, blur: float) -> float:
@@ -117,16 +107,6 @@ def line_crb_end_distance(length: float, contrast: float, noise: float, blur: fl
     sigma_e = math.sqrt(blur**2 + 1 / 12)
     info = contrast**2 / (noise**2 * 2 * math.sqrt(math.pi) * sigma_e)
     return 2.0 / math.sqrt(info * length)
-
-
-def end_face(shape, xc, yc, a, b, theta, *, blur_sigma=1.2, noise_sigma=2.0, seed=0):
-    """A dark end face on a bright background: 8x supersampled fill, area binning, blur, noise."""
-    ss = 8
-    big = np.full((shape[0] * ss, shape[1] * ss), 200, np.uint8)
-    centre = (round((xc + 0.5) * ss - 0.5), round((yc + 0.5) * ss - 0.5))
-    cv2.ellipse(big, centre, (round(a * ss), round(b * ss)), math.degrees(theta), 0, 360, 50, -1)
-    img = cv2.resize(big.astype(np.float32), shape[::-1], interpolation=cv2.INTER_AREA)
-    return quantise(cv2.GaussianBlur(img, (0, 0), blur_sigma).astype(np.float64), noise_sigma, seed)
 
 
 def opencv_lines(img):

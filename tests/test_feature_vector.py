@@ -4,7 +4,7 @@ order, equal to the per-view measurements, tracked, with errors naming the view.
 import microvis_rs as mv
 import numpy as np
 import pytest
-from _side_render import Strip, end_face, quantise, render_strip
+from _side_render import Strip, end_face, render_strip
 
 SHAPE = (384, 512)
 NAMES = ["x1", "y1", "a1", "b1", "theta1", "x2", "y2", "a2", "b2", "theta2"]
@@ -13,7 +13,7 @@ NAMES += ["rho1", "alpha1", "rho2", "alpha2", "x0", "y0"]
 
 @pytest.fixture(scope="module")
 def views():
-    side = quantise(render_strip(SHAPE, Strip(256.2, 190.7, 0.02, 360.0, 110.0)), 2.0)
+    side = render_strip(SHAPE, Strip(256.2, 190.7, 0.02, 360.0, 110.0), noise_sigma=2.0)
     return (
         end_face(SHAPE, 250.0, 200.0, 110.0, 95.0, 0.3),
         side,

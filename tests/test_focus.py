@@ -3,7 +3,7 @@
 import microvis_rs
 import numpy as np
 import pytest
-from _side_render import Strip, quantise, render_strip
+from _side_render import Strip, render_strip
 from microvis_rs import FOCUS_METHODS, focus_measure
 
 SHAPE = (120, 160)
@@ -16,7 +16,7 @@ def through_focus():
     """Defocus blur grows linearly with the distance from the focal plane (z = FOCUS_Z); low
     noise, as the Laplacian variance has a noise floor of 20 sigma_n^2."""
     return [
-        quantise(render_strip(SHAPE, STRIP, blur_sigma=0.7 + 0.6 * abs(z - FOCUS_Z)), 0.5, seed=z)
+        render_strip(SHAPE, STRIP, blur_sigma=0.7 + 0.6 * abs(z - FOCUS_Z), noise_sigma=0.5, seed=z)
         for z in range(9)
     ]
 

@@ -7,7 +7,7 @@ import cv2
 import microvis_rs
 import numpy as np
 import pytest
-from _side_render import Strip, line_crb_end_distance, opencv_lines, quantise, render_strip
+from _side_render import Strip, line_crb_end_distance, opencv_lines, render_strip
 from microvis_rs import FeatureNotFound, fit_side_view
 
 SHAPE = (384, 512)
@@ -50,11 +50,9 @@ def test_line_and_end_goals_at_blur_1_5_noise_2_against_crb_and_opencv():
     for g in range(6):
         strip = random_strip(rng)
         dark = g % 2 == 0
-        clean = render_strip(
-            SHAPE, strip, inside=50.0 if dark else 200.0, outside=200.0 if dark else 50.0, blur_sigma=1.5
-        )
+        levels = {"inside": 50.0, "outside": 200.0} if dark else {"inside": 200.0, "outside": 50.0}
         for k in range(5):
-            img = quantise(clean, 2.0, seed=100 * g + k)
+            img = render_strip(SHAPE, strip, **levels, noise_sigma=2.0, seed=100 * g + k)
             sv = fit_side_view(img)
             assert sv.polarity == ("dark" if dark else "bright")
             ours += line_errors(sv, strip)
@@ -81,16 +79,16 @@ def test_line_and_end_goals_at_blur_1_5_noise_2_against_crb_and_opencv():
         (0.7, 0.0, (0.0, 0.0), 0.005, 0.02),
         (0.7, 6.0, (0.0, 0.0), 0.03, 0.15),
         (4.0, 2.0, (0.0, 0.0), 0.02, 0.15),
-        (1.5, 2.0, (0.05, -0.04), 0.015, 0.1),
+        (1.5, 2.0, (0.15, -0.1), 0.015, 0.1),
     ],
 )
 def test_accuracy_over_blur_noise_and_illumination(blur, noise, gradient, line_goal, end_goal):
     rng = np.random.default_rng(int(blur * 10 + noise))
     strip = random_strip(rng)
-    clean = render_strip(SHAPE, strip, blur_sigma=blur, gradient=gradient)
     worst, ends = [], []
     for k in range(4):
-        sv = fit_side_view(quantise(clean, noise, seed=k))
+        img = render_strip(SHAPE, strip, blur_sigma=blur, noise_sigma=noise, gradient=gradient, seed=k)
+        sv = fit_side_view(img)
         worst += line_errors(sv, strip)
         ends += list(end_errors(sv, strip))
         assert sv.blur == pytest.approx(blur, abs=0.25 + 0.1 * blur)
@@ -104,9 +102,8 @@ def test_end_edge_centre_is_the_end_face_centre_for_elliptic_caps():
     """A part tilted out of the image plane shows its end faces as thin ellipses: the end-edge
     centre is the ellipse's centre on the mid-line, not the tip of the silhouette."""
     strip = Strip(250.4, 190.2, 0.02, 340.0, 110.0, bulge=2.0)
-    clean = render_strip(SHAPE, strip, blur_sigma=1.5)
     for k in range(3):
-        sv = fit_side_view(quantise(clean, 2.0, seed=k))
+        sv = fit_side_view(render_strip(SHAPE, strip, noise_sigma=2.0, seed=k))
         assert np.max(end_errors(sv, strip)) < 0.06
         assert sv.bulge == pytest.approx(2.0, abs=0.1)
         assert max(line_errors(sv, strip)) < 0.02
@@ -114,8 +111,7 @@ def test_end_edge_centre_is_the_end_face_centre_for_elliptic_caps():
 
 def test_reported_std_is_realistic():
     strip = Strip(250.4, 190.2, 0.013, 360.0, 110.0)
-    clean = render_strip(SHAPE, strip, blur_sigma=1.5)
-    fits = [fit_side_view(quantise(clean, 2.0, seed=k)) for k in range(12)]
+    fits = [fit_side_view(render_strip(SHAPE, strip, noise_sigma=2.0, seed=k)) for k in range(12)]
     rho = np.array([f.lines[0].rho for f in fits])
     std = np.mean([f.lines[0].std[0] for f in fits])
     s = np.array([f.s for f in fits])
@@ -127,7 +123,7 @@ def test_reported_std_is_realistic():
 
 def test_canonical_order_and_sign():
     strip = Strip(250.0, 190.0, -0.03, 360.0, 110.0)
-    sv = fit_side_view(quantise(render_strip(SHAPE, strip)))
+    sv = fit_side_view(render_strip(SHAPE, strip))
     first, second = sv.lines
     assert 0 <= first.rho < second.rho
     assert abs(first.alpha - (strip.angle + math.pi / 2)) < 1e-3
@@ -135,32 +131,32 @@ def test_canonical_order_and_sign():
     assert (sv.x0, sv.y0) == pytest.approx(tuple(sv.edges.mean(axis=0)))
     # A vertical cylinder: alpha near 0, the first end is the lower one (u points up).
     vertical = Strip(190.0, 250.0, math.pi / 2 + 0.02, 360.0, 110.0)
-    sv = fit_side_view(quantise(render_strip((512, 384), vertical)))
+    sv = fit_side_view(render_strip((512, 384), vertical))
     assert abs(sv.lines[0].alpha) < 0.05
     assert sv.edges[0, 1] > sv.edges[1, 1]
 
 
 def test_tracking_follows_and_falls_back():
     strip = Strip(250.0, 190.0, 0.01, 360.0, 110.0)
-    img = quantise(render_strip(SHAPE, strip), 2.0)
+    img = render_strip(SHAPE, strip, noise_sigma=2.0)
     full = fit_side_view(img)
     assert not full.tracked
     moved = Strip(252.5, 188.8, 0.013, 360.0, 110.0)
-    img2 = quantise(render_strip(SHAPE, moved), 2.0, seed=1)
+    img2 = render_strip(SHAPE, moved, noise_sigma=2.0, seed=1)
     tracked = fit_side_view(img2, previous=full)
     assert tracked.tracked
     assert max(line_errors(tracked, moved)) < 0.02
     assert np.max(end_errors(tracked, moved)) < 0.1
     # Far jump: the bands miss the part; full-frame detection takes over.
     far = Strip(230.0, 210.0, 0.01, 360.0, 110.0)
-    again = fit_side_view(quantise(render_strip(SHAPE, far), 2.0), previous=full)
+    again = fit_side_view(render_strip(SHAPE, far, noise_sigma=2.0), previous=full)
     assert not again.tracked
     assert max(line_errors(again, far)) < 0.02
 
 
 def test_roi_and_strided_views_use_full_image_coordinates():
     strip = Strip(250.0, 190.0, 0.01, 300.0, 100.0)
-    img = quantise(render_strip(SHAPE, strip), 1.0)
+    img = render_strip(SHAPE, strip, noise_sigma=1.0)
     full = fit_side_view(img)
     in_roi = fit_side_view(img, roi=(60, 100, 400, 180))
     np.testing.assert_allclose(in_roi.s, full.s, atol=1e-9)
@@ -187,7 +183,7 @@ def test_images_without_a_side_view_raise_feature_not_found(image, message):
 
 
 def test_cut_or_missing_parts_raise_feature_not_found():
-    cut = quantise(render_strip(SHAPE, Strip(100.0, 190.0, 0.0, 360.0, 110.0)))
+    cut = render_strip(SHAPE, Strip(100.0, 190.0, 0.0, 360.0, 110.0))
     with pytest.raises(FeatureNotFound, match="border"):
         fit_side_view(cut)
     disc = np.full(SHAPE, 200, np.uint8)
@@ -197,7 +193,7 @@ def test_cut_or_missing_parts_raise_feature_not_found():
 
 
 def test_bad_arguments():
-    img = quantise(render_strip(SHAPE, Strip(250.0, 190.0, 0.0, 300.0, 100.0)))
+    img = render_strip(SHAPE, Strip(250.0, 190.0, 0.0, 300.0, 100.0))
     with pytest.raises(TypeError, match="uint8 or uint16"):
         fit_side_view(img.astype(np.float64))
     with pytest.raises(TypeError, match="numpy array"):
