@@ -398,8 +398,15 @@ pub fn side_view_options(
     })
 }
 
-/// Measures microscope 2's side view; with `previous`, tracks it in narrow bands and falls back
-/// to full-frame detection on loss.
+/// Measures microscope 2's side view (uint8/uint16 image, `roi = (x, y, width, height)`,
+/// results in full-image pixels): the two silhouette lines (`lines[0]` nearer the image origin,
+/// each `rho >= 0`, `alpha` in `(-pi, pi]`) and the two end-edge centres (the centres of the end
+/// faces' thin ellipses on the mid-line between the lines, i.e. the projections of the end-face
+/// centres; `edges[0]` first along `u = (sin alpha0, -cos alpha0)`), from sub-pixel edge points
+/// (grey-level centroids of 1-D profiles). With `previous`, tracks it in bands of `range_px`
+/// and falls back to full-frame detection on loss (`tracked` tells which). `polarity`: None,
+/// "dark" (part darker than the background) or "bright"; `blur_sigma`: the optical blur in px,
+/// estimated when None. Raises FeatureNotFound naming what is missing.
 #[pyfunction]
 #[pyo3(signature = (image, roi = None, *, polarity = None, blur_sigma = None, previous = None, range_px = 4.0))]
 #[allow(clippy::too_many_arguments)]
