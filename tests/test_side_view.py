@@ -109,6 +109,19 @@ def test_end_edge_centre_is_the_end_face_centre_for_elliptic_caps():
         assert max(line_errors(sv, strip)) < 0.02
 
 
+def test_dust_on_an_edge_and_in_the_background_is_rejected():
+    strip = Strip(250.4, 190.2, 0.02, 340.0, 110.0)
+    img = render_strip(SHAPE, strip, noise_sigma=2.0)
+    clean = fit_side_view(img)
+    a, _ = strip.side_segment(-1)
+    cv2.circle(img, (200, round(a[1] + (200 - a[0]) * math.tan(strip.angle)) - 4), 5, 60, -1)
+    cv2.circle(img, (330, 300), 6, 60, -1)
+    dirty = fit_side_view(img)
+    assert dirty.lines[0].inliers < clean.lines[0].inliers - 5  # the dusty sites were dropped
+    assert max(line_errors(dirty, strip)) < 0.01
+    assert np.max(end_errors(dirty, strip)) < 0.05
+
+
 def test_reported_std_is_realistic():
     strip = Strip(250.4, 190.2, 0.013, 360.0, 110.0)
     fits = [fit_side_view(render_strip(SHAPE, strip, noise_sigma=2.0, seed=k)) for k in range(12)]
