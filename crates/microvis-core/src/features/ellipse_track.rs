@@ -126,6 +126,9 @@ const MAX_OUTSIDE_FRACTION: f64 = 0.05;
 /// the derivative kernel: the plain least-squares covariance is ~0.83x the observed centre
 /// scatter on rendered images (tests/test_ellipse_accuracy.py checks the ratio).
 const PROBE_VARIANCE_INFLATION: f64 = 1.45;
+/// Most sites per view in tracking mode: bounds the time per view (~0.7 us per site) for large
+/// ellipses (their centre precision then stays about that of a 150 px ellipse at 1.5 px spacing).
+const MAX_TRACK_SITES: f64 = 700.0;
 /// Arc length between the sites of the wide (seeding) pass, px.
 const WIDE_SITE_SPACING: f64 = 3.0;
 /// Pixel box variance, px^2.
@@ -439,17 +442,22 @@ impl EllipseTracker {
         let (view, dx, dy) = roi_view(img, self.roi)?;
         if let Some(s) = &self.state {
             let predicted = shifted(&s.ellipse, -dx, -dy);
+            // A bounded number of sites keeps the time per view bounded for large ellipses.
+            let params = EllipseParams {
+                site_spacing: self
+                    .params
+                    .site_spacing
+                    .max(predicted.perimeter() / MAX_TRACK_SITES),
+                ..self.params
+            };
             let tracked = band_fit(
                 &view,
                 &predicted,
                 s.outward_sign,
                 &s.kernel,
                 MIN_STRENGTH_FRACTION * s.strength,
-                self.params
-                    .blur_sigma
-                    .map(|b| b * b + PIXEL_BOX_VARIANCE)
-                    .or(Some(s.bias_variance)),
-                &self.params,
+                Some(s.bias_variance),
+                &params,
                 &mut self.band,
             );
             if let Ok(mut m) = tracked {
@@ -466,8 +474,8 @@ impl EllipseTracker {
         Ok((m, true))
     }
 
-    /// Starts tracking from a known ellipse (image coordinates), e.g. the previous result of
-    /// [`fit_ellipse`]. `outward_sign`: +1 for a dark target, -1 for a bright one.
+    /// Starts tracking from a measurement in image coordinates, e.g. a result of [`fit_ellipse`]
+    /// (it carries the polarity and blur the band needs).
     pub fn start_from(&mut self, m: &EllipseMeasurement) -> CoreResult<()> {
         self.adopt(m, 0.0, 0.0)
     }
