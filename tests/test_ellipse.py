@@ -237,3 +237,14 @@ def test_bad_roi_and_options():
         mv.fit_ellipse(img, blur_sigma=-1.0)
     with pytest.raises(ValueError, match="site_spacing"):
         mv.EllipseTracker(site_spacing=0.0)
+
+
+def test_tracker_on_a_large_ellipse_uses_a_bounded_number_of_sites():
+    e = (500.3, 450.6, 400.0, 330.0, -0.2)
+    img = mv.render_ellipse_image(1000, 900, e, noise_sigma=2.0)
+    tracker = mv.EllipseTracker()
+    full, tracked = tracker.update(img), tracker.update(img)
+    assert not tracker.reacquired
+    # 1.5 px spacing for the full-frame search, at most 700 sites when tracking.
+    assert full.inliers > 1400 and 500 < tracked.inliers <= 700
+    assert np.allclose(tuple(tracked), e, atol=0.02)
