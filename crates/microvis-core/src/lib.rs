@@ -7,6 +7,7 @@
 
 pub mod control;
 pub mod error;
+pub mod features;
 pub mod image;
 pub mod render;
 
