@@ -7,5 +7,6 @@
 
 pub mod error;
 pub mod image;
+pub mod linalg;
 
 pub use error::{CoreError, CoreResult};

@@ -1,0 +1,166 @@
+//! Linear algebra of the servo: pseudo-inverse and condition number (numpy-compatible), the
+//! exploratory Jacobian estimate `L = dS dR^+` (paper eq. 13), its Broyden update, and planar
+//! homographies for PBVC.
+//!
+//! Every matrix up to 16 x 6 (or its transpose) takes an allocation-free nalgebra `SMatrix` path
+//! ([`Svd16`]); larger ones go through faer, sequentially.
+
+mod general;
+pub mod homography;
+mod jacobian;
+mod small;
+
+use nalgebra::{DMatrix, DMatrixView, Dyn};
+
+use crate::error::{CoreError, CoreResult};
+use general::GeneralSvd;
+pub use jacobian::{JacobianEstimate, broyden_update, estimate_jacobian};
+pub use small::Svd16;
+
+/// A read-only matrix view with arbitrary strides (numpy arrays map onto it without copying).
+pub type MatrixRef<'a> = DMatrixView<'a, f64, Dyn, Dyn>;
+
+/// `numpy.linalg.pinv(a)`'s cutoff when neither `rcond` nor `rtol` is given (numpy 2.x): singular
+/// values `<= 1e-15 * s_max` are dropped. (numpy's explicit `rtol=None` means `max(m, n) * eps`.)
+pub const PINV_DEFAULT_RTOL: f64 = 1e-15;
+
+/// Refuses an empty or non-finite matrix, naming the argument.
+pub fn check_matrix(what: &str, a: MatrixRef<'_>) -> CoreResult<()> {
+    let (rows, cols) = a.shape();
+    if rows == 0 || cols == 0 {
+        return Err(CoreError::shape(
+            what,
+            "a non-empty 2-D matrix",
+            format!("{rows} x {cols}"),
+        ));
+    }
+    if a.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(CoreError::non_finite(what))
+    }
+}
+
+fn check_rtol(rtol: f64) -> CoreResult<()> {
+    if rtol.is_finite() && rtol >= 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::value(
+            "rtol",
+            format!("expected a finite number >= 0, got {rtol}"),
+        ))
+    }
+}
+
+/// Singular value decomposition, on the stack for matrices up to 16 x 6 (either orientation).
+#[derive(Clone, Debug)]
+pub struct Svd {
+    rows: usize,
+    cols: usize,
+    inner: Backend,
+}
+
+#[derive(Clone, Debug)]
+enum Backend {
+    Small(Svd16),
+    General(GeneralSvd),
+}
+
+impl Svd {
+    /// Decomposes `a` (validated: non-empty, finite); `vectors` also computes what `pinv` needs.
+    pub fn new(what: &str, a: MatrixRef<'_>, vectors: bool) -> CoreResult<Self> {
+        check_matrix(what, a)?;
+        let (rows, cols) = a.shape();
+        let inner = if Svd16::fits(rows, cols) {
+            Backend::Small(Svd16::new(what, a, vectors)?)
+        } else {
+            Backend::General(GeneralSvd::new(what, a, vectors)?)
+        };
+        Ok(Svd { rows, cols, inner })
+    }
+
+    pub fn shape(&self) -> (usize, usize) {
+        (self.rows, self.cols)
+    }
+
+    /// The `min(rows, cols)` singular values, descending.
+    pub fn singular_values(&self) -> &[f64] {
+        match &self.inner {
+            Backend::Small(svd) => svd.singular_values(),
+            Backend::General(svd) => svd.singular_values(),
+        }
+    }
+
+    /// 2-norm condition number `s_max / s_min`, as `numpy.linalg.cond`: infinite when `s_min` is 0
+    /// (numpy turns the 0/0 of a zero matrix into inf as well).
+    pub fn cond(&self) -> f64 {
+        let s = self.singular_values();
+        let (max, min) = (s[0], s[s.len() - 1]);
+        if min == 0.0 { f64::INFINITY } else { max / min }
+    }
+
+    /// Numerical rank: singular values above `tol`, or above numpy `matrix_rank`'s default
+    /// `s_max * max(rows, cols) * eps` when `tol` is None.
+    pub fn rank(&self, tol: Option<f64>) -> usize {
+        let s = self.singular_values();
+        let tol = tol.unwrap_or(s[0] * self.rows.max(self.cols) as f64 * f64::EPSILON);
+        s.iter().filter(|&&v| v > tol).count()
+    }
+
+    /// Writes the pseudo-inverse (`cols x rows`, row-major) into `out`, as `numpy.linalg.pinv`:
+    /// singular values `<= rtol * s_max` are dropped (`rtol` None: [`PINV_DEFAULT_RTOL`]).
+    pub fn pinv_into(&self, rtol: Option<f64>, out: &mut [f64]) -> CoreResult<()> {
+        let rtol = rtol.unwrap_or(PINV_DEFAULT_RTOL);
+        check_rtol(rtol)?;
+        if out.len() != self.rows * self.cols {
+            return Err(CoreError::shape(
+                "out",
+                format!("{} values", self.rows * self.cols),
+                format!("{}", out.len()),
+            ));
+        }
+        let cutoff = rtol * self.singular_values()[0];
+        match &self.inner {
+            Backend::Small(svd) if svd.has_vectors() => svd.pinv_into(cutoff, out),
+            Backend::General(svd) if svd.has_vectors() => svd.pinv_into(cutoff, out),
+            _ => {
+                return Err(CoreError::value(
+                    "svd",
+                    "computed without singular vectors: decompose with vectors = true for pinv",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The pseudo-inverse as a `cols x rows` matrix (see [`Svd::pinv_into`]).
+    pub fn pinv(&self, rtol: Option<f64>) -> CoreResult<DMatrix<f64>> {
+        let mut row_major = vec![0.0; self.rows * self.cols];
+        self.pinv_into(rtol, &mut row_major)?;
+        Ok(DMatrix::from_row_slice(self.cols, self.rows, &row_major))
+    }
+}
+
+/// `numpy.linalg.pinv(a)` (with `rtol` as numpy's relative cutoff).
+pub fn pinv(what: &str, a: MatrixRef<'_>, rtol: Option<f64>) -> CoreResult<DMatrix<f64>> {
+    Svd::new(what, a, true)?.pinv(rtol)
+}
+
+/// `numpy.linalg.cond(a)` (2-norm).
+pub fn cond(what: &str, a: MatrixRef<'_>) -> CoreResult<f64> {
+    Ok(Svd::new(what, a, false)?.cond())
+}
+
+/// Both from one decomposition: what the servo needs every step.
+pub fn pinv_cond(what: &str, a: MatrixRef<'_>, rtol: Option<f64>) -> CoreResult<(DMatrix<f64>, f64)> {
+    let svd = Svd::new(what, a, true)?;
+    Ok((svd.pinv(rtol)?, svd.cond()))
+}
+
+/// The singular values of `a`, descending (`numpy.linalg.svd(a, compute_uv=False)`).
+pub fn singular_values(what: &str, a: MatrixRef<'_>) -> CoreResult<Vec<f64>> {
+    Ok(Svd::new(what, a, false)?.singular_values().to_vec())
+}
+
+#[cfg(test)]
+mod tests;

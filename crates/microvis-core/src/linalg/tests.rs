@@ -1,0 +1,244 @@
+use nalgebra::DMatrix;
+
+use super::*;
+use crate::error::CoreError;
+
+/// Deterministic uniform numbers in [-1, 1) (xorshift64*), so the tests need no rand crate.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let bits = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11;
+        bits as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    fn matrix(&mut self, rows: usize, cols: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(rows, cols, |_, _| self.next())
+    }
+
+    /// An orthonormal `rows x cols` matrix (rows >= cols).
+    fn orthonormal(&mut self, rows: usize, cols: usize) -> DMatrix<f64> {
+        self.matrix(rows, cols).qr().q().columns(0, cols).into_owned()
+    }
+
+    /// `U diag(s) V^T` with the given singular values.
+    fn with_singular_values(&mut self, rows: usize, cols: usize, s: &[f64]) -> DMatrix<f64> {
+        let k = rows.min(cols);
+        let u = self.orthonormal(rows, k);
+        let v = self.orthonormal(cols, k);
+        u * DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(s)) * v.transpose()
+    }
+}
+
+fn rel_err(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
+    (a - b).norm() / b.norm()
+}
+
+/// The four Penrose conditions hold for `p = pinv(a)`.
+fn assert_penrose(a: &DMatrix<f64>, p: &DMatrix<f64>, tol: f64) {
+    assert_eq!(p.shape(), (a.ncols(), a.nrows()));
+    assert!(rel_err(&(a * p * a), a) < tol, "A A+ A != A");
+    assert!(rel_err(&(p * a * p), p) < tol, "A+ A A+ != A+");
+    let ap = a * p;
+    let pa = p * a;
+    assert!((&ap - ap.transpose()).norm() < tol * ap.norm(), "A A+ not symmetric");
+    assert!((&pa - pa.transpose()).norm() < tol * pa.norm(), "A+ A not symmetric");
+}
+
+const SHAPES: [(usize, usize); 12] = [
+    (1, 1),
+    (1, 6),
+    (3, 3),
+    (16, 1),
+    (16, 3),
+    (16, 6),
+    (6, 16),
+    (5, 12),
+    (17, 6),
+    (6, 20),
+    (40, 33),
+    (64, 64),
+];
+
+#[test]
+fn singular_values_and_cond_match_the_constructed_ones() {
+    let mut rng = Rng(7);
+    for (rows, cols) in SHAPES {
+        let k = rows.min(cols);
+        // from 10 down to 0.01: cond 1e3
+        let s: Vec<f64> = (0..k)
+            .map(|i| 10.0 * 1e-3_f64.powf(i as f64 / (k.max(2) - 1) as f64))
+            .collect();
+        let a = rng.with_singular_values(rows, cols, &s);
+        let svd = Svd::new("a", (&a).into(), false).unwrap();
+        for (got, want) in svd.singular_values().iter().zip(&s) {
+            assert!((got - want).abs() < 1e-13 * s[0], "{rows}x{cols}: {got} vs {want}");
+        }
+        let want_cond = s[0] / s[k - 1];
+        assert!((svd.cond() - want_cond).abs() < 1e-11 * want_cond);
+        assert_eq!(svd.rank(None), k);
+    }
+}
+
+#[test]
+fn pinv_satisfies_the_penrose_conditions_on_every_path() {
+    let mut rng = Rng(11);
+    for (rows, cols) in SHAPES {
+        let a = rng.matrix(rows, cols);
+        let p = pinv("a", (&a).into(), None).unwrap();
+        assert_penrose(&a, &p, 1e-11);
+    }
+}
+
+#[test]
+fn fixed_and_general_paths_agree() {
+    let mut rng = Rng(3);
+    for (rows, cols) in [(16, 6), (6, 16), (10, 4), (2, 2), (16, 1)] {
+        assert!(Svd16::fits(rows, cols));
+        let a = rng.matrix(rows, cols);
+        let small = Svd::new("a", (&a).into(), true).unwrap();
+        let general = general::GeneralSvd::new("a", (&a).into(), true).unwrap();
+        for (x, y) in small.singular_values().iter().zip(general.singular_values()) {
+            assert!((x - y).abs() < 1e-13 * general.singular_values()[0]);
+        }
+        let mut out = vec![0.0; rows * cols];
+        general.pinv_into(PINV_DEFAULT_RTOL * general.singular_values()[0], &mut out);
+        let want = DMatrix::from_row_slice(cols, rows, &out);
+        assert!(rel_err(&small.pinv(None).unwrap(), &want) < 1e-12);
+    }
+}
+
+#[test]
+fn zero_padded_rows_change_neither_singular_values_nor_pinv() {
+    // Svd16 pads to 16 rows; a 16 x 4 matrix with zero rows must give [pinv(core) 0].
+    let mut rng = Rng(5);
+    let core = rng.matrix(7, 4);
+    let mut padded = DMatrix::zeros(16, 4);
+    padded.rows_mut(0, 7).copy_from(&core);
+    let p_core = pinv("a", (&core).into(), None).unwrap();
+    let p_pad = pinv("a", (&padded).into(), None).unwrap();
+    assert!(rel_err(&p_pad.columns(0, 7).into_owned(), &p_core) < 1e-13);
+    assert_eq!(p_pad.columns(7, 9).amax(), 0.0);
+}
+
+#[test]
+fn rank_deficient_input_is_treated_as_numpy_does() {
+    let mut rng = Rng(9);
+    for (rows, cols) in [(16, 6), (30, 20)] {
+        // rank 3: the small singular values must be cut and cond must be huge or infinite
+        let a = rng.matrix(rows, 3) * rng.matrix(3, cols);
+        let svd = Svd::new("a", (&a).into(), true).unwrap();
+        assert_eq!(svd.rank(None), 3);
+        assert!(svd.cond() >= 1e15, "cond {}", svd.cond());
+        let p = svd.pinv(None).unwrap();
+        assert_penrose(&a, &p, 1e-10);
+        assert!(p.norm() < 1e3, "small singular values were inverted");
+    }
+    let zero = DMatrix::<f64>::zeros(16, 6);
+    assert_eq!(cond("a", (&zero).into()).unwrap(), f64::INFINITY);
+    assert_eq!(pinv("a", (&zero).into(), None).unwrap().amax(), 0.0);
+}
+
+#[test]
+fn rtol_cuts_relative_to_the_largest_singular_value() {
+    let mut rng = Rng(13);
+    let a = rng.with_singular_values(16, 6, &[1.0, 0.5, 0.1, 1e-3, 1e-5, 1e-7]);
+    let svd = Svd::new("a", (&a).into(), true).unwrap();
+    for (rtol, kept) in [(0.0, 6), (1e-6, 5), (2e-3, 3), (0.99, 1)] {
+        let p = svd.pinv(Some(rtol)).unwrap();
+        let ap = &a * &p; // projector of rank `kept`
+        assert!((ap.trace() - kept as f64).abs() < 1e-6, "rtol {rtol}: trace {}", ap.trace());
+    }
+    assert!(matches!(svd.pinv(Some(-1.0)), Err(CoreError::Value { .. })));
+    assert!(matches!(svd.pinv(Some(f64::NAN)), Err(CoreError::Value { .. })));
+}
+
+#[test]
+fn bad_matrices_are_refused_naming_the_argument() {
+    let empty = DMatrix::<f64>::zeros(0, 3);
+    let err = cond("a", (&empty).into()).unwrap_err();
+    assert!(matches!(&err, CoreError::Shape { what, .. } if what == "a"), "{err}");
+    let mut nan = DMatrix::<f64>::zeros(4, 4);
+    nan[(1, 2)] = f64::NAN;
+    assert_eq!(pinv("m", (&nan).into(), None).unwrap_err(), CoreError::non_finite("m"));
+    let svd = Svd::new("a", (&DMatrix::<f64>::identity(3, 3)).into(), false).unwrap();
+    assert!(svd.pinv(None).is_err(), "pinv needs the vectors");
+}
+
+#[test]
+fn published_jacobians_are_ill_conditioned() {
+    // paper.toml [jacobian] eq27_5dof; its comment quotes s ~ [463, 0.99, 0.26, 0.21, 0.0094]
+    #[rustfmt::skip]
+    let eq27 = DMatrix::from_row_slice(16, 5, &[
+        -25.89, -10.79, 4.316, 6.47, -12.94, -226.9, -94.54, 37.82, 56.72, -113.45,
+        0.2200, -0.092, 0.0367, 0.055, -0.11, -15.35, -6.399, 2.559, 3.84, -7.679,
+        -11.44, -4.768, 1.907, 2.86, -5.722, -40.27, -16.78, 6.712, 10.06, -20.13,
+        -181.5, -75.63, 30.25, 45.37, -90.76, 3.68, 1.534, -0.614, -0.092, 1.84,
+        1.78, 0.744, -0.297, -0.044, 0.893, -0.7192, -0.299, -0.119, -0.179, -0.359,
+        -123.44, -51.43, 20.57, 30.86, -61.72, -0.4359, -0.181, 0.072, -0.108, -0.217,
+        -127.1, -52.96, 21.19, 31.78, -63.56, -0.3180, -0.132, 0.053, 0.079, -0.159,
+        -73.99, -30.83, 12.33, 18.49, -36.99, -132.37, -55.15, 22.06, 33.09, -66.18,
+    ]);
+    let svd = Svd::new("eq27", (&eq27).into(), false).unwrap();
+    assert!(svd.cond() > 1e4, "cond {}", svd.cond());
+    let quoted = [463.0, 0.99, 0.26, 0.21, 0.0094];
+    for (got, want) in svd.singular_values().iter().zip(quoted) {
+        assert!((got / want - 1.0).abs() < 0.06, "{got} vs {want}");
+    }
+}
+
+#[test]
+fn jacobian_from_exact_motions_is_recovered() {
+    let mut rng = Rng(17);
+    let l_true = rng.matrix(16, 6);
+    let dr = rng.matrix(6, 12);
+    let ds = &l_true * &dr;
+    let est = estimate_jacobian((&ds).into(), (&dr).into()).unwrap();
+    assert!(rel_err(&est.matrix, &l_true) < 1e-12);
+    assert_eq!(est.rank, 6);
+    let svd = Svd::new("l", (&l_true).into(), false).unwrap();
+    assert!((est.cond / svd.cond() - 1.0).abs() < 1e-10);
+    assert_eq!(est.singular_values.len(), 6);
+}
+
+#[test]
+fn jacobian_refuses_bad_motions() {
+    let mut rng = Rng(19);
+    let (ds, dr) = (rng.matrix(16, 4), rng.matrix(6, 4));
+    let err = estimate_jacobian((&ds).into(), (&dr).into()).unwrap_err();
+    assert!(matches!(&err, CoreError::Value { what, .. } if what == "dr"), "{err}");
+    let err = estimate_jacobian((&rng.matrix(16, 7)).into(), (&rng.matrix(3, 8)).into()).unwrap_err();
+    assert!(matches!(&err, CoreError::Shape { what, .. } if what == "dr"), "{err}");
+    let mut bad = rng.matrix(16, 8);
+    bad[(0, 0)] = f64::INFINITY;
+    let err = estimate_jacobian((&bad).into(), (&rng.matrix(3, 8)).into()).unwrap_err();
+    assert_eq!(err, CoreError::non_finite("ds"));
+}
+
+#[test]
+fn broyden_update_meets_the_secant_condition() {
+    let mut rng = Rng(23);
+    let l = rng.matrix(16, 5);
+    let dr: Vec<f64> = (0..5).map(|_| rng.next()).collect();
+    let ds: Vec<f64> = (0..16).map(|_| rng.next()).collect();
+    let dr_v = nalgebra::DVector::from_row_slice(&dr);
+    let ds_v = nalgebra::DVector::from_row_slice(&ds);
+    for alpha in [1.0, 0.5] {
+        let updated = broyden_update((&l).into(), &ds, &dr, alpha).unwrap();
+        let before = &ds_v - &l * &dr_v;
+        let after = &ds_v - &updated * &dr_v;
+        assert!((&after - &before * (1.0 - alpha)).norm() < 1e-13);
+        // a direction orthogonal to dr is unaffected
+        let mut ortho = nalgebra::DVector::from_fn(5, |_, _| rng.next());
+        ortho -= &dr_v * (ortho.dot(&dr_v) / dr_v.dot(&dr_v));
+        assert!((&updated * &ortho - &l * &ortho).norm() < 1e-13);
+    }
+    let zero = [0.0; 5];
+    assert!(matches!(broyden_update((&l).into(), &ds, &zero, 1.0), Err(CoreError::Value { what, .. }) if what == "dr"));
+    assert!(matches!(broyden_update((&l).into(), &ds[..15], &dr, 1.0), Err(CoreError::Shape { what, .. }) if what == "ds"));
+    assert!(matches!(broyden_update((&l).into(), &ds, &dr[..4], 1.0), Err(CoreError::Shape { what, .. }) if what == "dr"));
+    assert!(matches!(broyden_update((&l).into(), &ds, &dr, 2.0), Err(CoreError::Value { what, .. }) if what == "alpha"));
+}
