@@ -8,13 +8,35 @@ re-exported here; devices, simulation, servo schemes and experiments are Python 
 from ._native import (
     BUILD_PROFILE,
     FeatureNotFound,
+    Homography,
+    JacobianEstimate,
     __version__,
+    apply_homography,
+    apply_homography_inverse,
+    broyden_update,
+    cond,
+    estimate_homography,
+    estimate_jacobian,
+    pinv,
+    pinv_cond,
+    singular_values,
 )
 from .errors import SafetyError
 
 __all__ = [
     "BUILD_PROFILE",
     "FeatureNotFound",
+    "Homography",
+    "JacobianEstimate",
     "SafetyError",
     "__version__",
+    "apply_homography",
+    "apply_homography_inverse",
+    "broyden_update",
+    "cond",
+    "estimate_homography",
+    "estimate_jacobian",
+    "pinv",
+    "pinv_cond",
+    "singular_values",
 ]

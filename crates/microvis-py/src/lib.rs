@@ -5,11 +5,13 @@ use pyo3::prelude::*;
 
 mod convert;
 mod errors;
+mod linalg;
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
     errors::register(m)?;
+    linalg::register(m)?;
     Ok(())
 }

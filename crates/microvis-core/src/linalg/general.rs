@@ -1,16 +1,16 @@
 //! SVD of matrices of any size through faer (sequential, never rayon), for what does not fit the
 //! fixed-size path.
 
+use faer::diag::Diag;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::svd::{self, ComputeSvdVectors};
-use faer::diag::Diag;
 use faer::{Mat, Par};
 
 use super::MatrixRef;
 use crate::error::{CoreError, CoreResult};
 
 #[derive(Clone, Debug)]
-pub struct GeneralSvd {
+pub(super) struct GeneralSvd {
     /// Singular values, descending (`min(rows, cols)` of them).
     s: Vec<f64>,
     /// Thin factors `U` (rows x k) and `V` (cols x k), when vectors were computed.
@@ -21,7 +21,11 @@ impl GeneralSvd {
     pub fn new(what: &str, a: MatrixRef<'_>, vectors: bool) -> CoreResult<Self> {
         let (rows, cols) = a.shape();
         let k = rows.min(cols);
-        let matrix = Mat::<f64>::from_fn(rows, cols, |i, j| a[(i, j)]);
+        // Scaled to a largest entry of 1, as nalgebra does: faer's Householder norms would
+        // underflow on entries near 1e-200 (and overflow near 1e200) and return wrong vectors.
+        let amax = a.amax();
+        let scale = if amax > 0.0 { 1.0 / amax } else { 1.0 };
+        let matrix = Mat::<f64>::from_fn(rows, cols, |i, j| a[(i, j)] * scale);
         let mut s = Diag::<f64>::zeros(k);
         let mut factors = vectors.then(|| (Mat::<f64>::zeros(rows, k), Mat::<f64>::zeros(cols, k)));
         let job = if vectors {
@@ -53,7 +57,7 @@ impl GeneralSvd {
         )
         .map_err(|_| CoreError::NotConverged(format!("SVD of {what} ({rows} x {cols})")))?;
         Ok(GeneralSvd {
-            s: s.column_vector().iter().copied().collect(),
+            s: s.column_vector().iter().map(|v| v / scale).collect(),
             factors,
         })
     }
@@ -64,6 +68,12 @@ impl GeneralSvd {
 
     pub fn has_vectors(&self) -> bool {
         self.factors.is_some()
+    }
+
+    /// Column `l` of `V` (the right singular vector of the `l`-th largest singular value).
+    pub(super) fn right_singular_vector(&self, l: usize) -> Option<Vec<f64>> {
+        let (_, v) = self.factors.as_ref()?;
+        Some((0..v.nrows()).map(|r| v[(r, l)]).collect())
     }
 
     /// Writes the pseudo-inverse (`cols x rows`, row-major) into `out`, keeping the singular values

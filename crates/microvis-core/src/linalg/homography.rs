@@ -2,8 +2,9 @@
 //! Levenberg-Marquardt on the reprojection error in `dst`, the maximum-likelihood estimate for
 //! Gaussian noise in `dst`), and mapping of points through `H` and its inverse.
 
-use nalgebra::{DMatrix, Matrix3, SMatrix, SVD, SVector, Vector3};
+use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
+use super::general::GeneralSvd;
 use super::{MatrixRef, Svd, check_matrix};
 use crate::error::{CoreError, CoreResult};
 
@@ -92,10 +93,7 @@ pub fn apply_into(h: &Matrix3<f64>, points: MatrixRef<'_>, out: &mut [f64]) -> C
     for i in 0..n {
         let (x, y) = (points[(i, 0)], points[(i, 1)]);
         let mapped = project(h, x, y).ok_or_else(|| {
-            CoreError::value(
-                "points",
-                format!("point {i} ({x}, {y}) maps to infinity"),
-            )
+            CoreError::value("points", format!("point {i} ({x}, {y}) maps to infinity"))
         })?;
         out[2 * i..2 * i + 2].copy_from_slice(&mapped);
     }
@@ -120,9 +118,22 @@ fn normalisation(what: &str, points: MatrixRef<'_>) -> CoreResult<Matrix3<f64>> 
         / n;
     if mean_distance.is_normal() {
         let s = std::f64::consts::SQRT_2 / mean_distance;
-        Ok(Matrix3::new(s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0))
+        Ok(Matrix3::new(
+            s,
+            0.0,
+            -s * cx,
+            0.0,
+            s,
+            -s * cy,
+            0.0,
+            0.0,
+            1.0,
+        ))
     } else {
-        Err(CoreError::value(what, "degenerate configuration: all points coincide"))
+        Err(CoreError::value(
+            what,
+            "degenerate configuration: all points coincide",
+        ))
     }
 }
 
@@ -160,8 +171,9 @@ fn normalise_all(t: &Matrix3<f64>, points: MatrixRef<'_>) -> Vec<[f64; 2]> {
 
 /// Direct linear transform on normalised points: the null vector of the 2n x 9 system.
 fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> CoreResult<Matrix3<f64>> {
-    // With exactly 4 points the system is 8 x 9 and nalgebra's thin SVD would omit the null
-    // vector: pad with zero rows to 9.
+    // With exactly 4 points the system is 8 x 9 and a thin SVD would omit the null vector: pad
+    // with zero rows to 9. (faer's SVD: nalgebra's returns wrong values for some inputs when
+    // vectors are requested, nalgebra issue #1172.)
     let rows = (2 * src.len()).max(9);
     let mut a = DMatrix::<f64>::zeros(rows, 9);
     for (i, (&[x, y], &[u, v])) in src.iter().zip(dst).enumerate() {
@@ -171,10 +183,8 @@ fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> CoreResult<Matrix3<f64>> {
         a.row_mut(r + 1)
             .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u]);
     }
-    let svd = SVD::try_new(a, false, true, 5.0 * f64::EPSILON, 2000)
-        .ok_or_else(|| CoreError::NotConverged("SVD of the DLT system".into()))?;
-    let s = &svd.singular_values;
-    let v_t = svd.v_t.as_ref().expect("v_t was requested");
+    let svd = GeneralSvd::new("the DLT system", (&a).into(), true)?;
+    let s = svd.singular_values();
     if s[7] <= DLT_DEGENERATE_RTOL * s[0] {
         return Err(CoreError::value(
             "src",
@@ -182,7 +192,10 @@ fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> CoreResult<Matrix3<f64>> {
              (three or more points collinear?)",
         ));
     }
-    Ok(Matrix3::from_fn(|i, j| v_t[(8, 3 * i + j)]))
+    let null = svd
+        .right_singular_vector(8)
+        .expect("vectors were requested");
+    Ok(Matrix3::from_row_slice(&null))
 }
 
 /// Sum of squared reprojection distances of `h` (with `h33 = 1`) on normalised points, or None
@@ -232,8 +245,8 @@ fn refine(start: Vector8, src: &[[f64; 2]], dst: &[[f64; 2]]) -> (Vector8, usize
         let trial = step.map(|d| h + d);
         match trial.and_then(|t| cost(&t, src, dst).map(|c| (t, c))) {
             Some((t, c)) if c < current => {
-                let converged = (h - t).norm() <= 1e-14 * (1.0 + h.norm())
-                    || current - c <= 1e-15 * current;
+                let converged =
+                    (h - t).norm() <= 1e-14 * (1.0 + h.norm()) || current - c <= 1e-15 * current;
                 h = t;
                 current = c;
                 lambda = (lambda * 0.1).max(1e-15);
@@ -313,9 +326,8 @@ pub fn estimate_homography(src: MatrixRef<'_>, dst: MatrixRef<'_>) -> CoreResult
     let matrix = h / h33;
     let (mut sum2, mut max) = (0.0_f64, 0.0_f64);
     for i in 0..n {
-        let [u, v] = project(&matrix, src[(i, 0)], src[(i, 1)]).ok_or_else(|| {
-            CoreError::value("src", format!("point {i} maps to infinity"))
-        })?;
+        let [u, v] = project(&matrix, src[(i, 0)], src[(i, 1)])
+            .ok_or_else(|| CoreError::value("src", format!("point {i} maps to infinity")))?;
         let d = (dst[(i, 0)] - u).hypot(dst[(i, 1)] - v);
         sum2 += d * d;
         max = max.max(d);
@@ -326,4 +338,100 @@ pub fn estimate_homography(src: MatrixRef<'_>, dst: MatrixRef<'_>) -> CoreResult
         max_px: max,
         iterations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The paper's H1 (paper.toml [optics.homography]).
+    fn h1() -> Matrix3<f64> {
+        Matrix3::new(
+            322.014, 8.225, 597.515, 8.604, -322.408, 1617.161, 0.0006, 0.0008, 1.0,
+        )
+    }
+
+    fn grid(n: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(n * n, 2, |r, c| {
+            let (i, j) = (r / n, r % n);
+            if c == 0 {
+                0.5 * j as f64 - 1.0
+            } else {
+                0.4 * i as f64 - 0.5
+            }
+        })
+    }
+
+    fn mapped(h: &Matrix3<f64>, points: &DMatrix<f64>) -> DMatrix<f64> {
+        let mut out = vec![0.0; points.len()];
+        apply_into(h, points.into(), &mut out).unwrap();
+        DMatrix::from_row_slice(points.nrows(), 2, &out)
+    }
+
+    #[test]
+    fn exact_points_give_the_homography_back() {
+        for n in [2, 3, 6] {
+            let src = grid(n);
+            let dst = mapped(&h1(), &src);
+            let fit = estimate_homography((&src).into(), (&dst).into()).unwrap();
+            assert!(
+                (fit.matrix - h1()).norm() < 1e-9 * h1().norm(),
+                "{n}: {}",
+                fit.matrix
+            );
+            assert!(fit.max_px < 1e-9);
+            assert_eq!(fit.matrix[(2, 2)], 1.0);
+        }
+    }
+
+    #[test]
+    fn lm_lowers_the_reprojection_error_of_the_dlt() {
+        let src = grid(5);
+        let mut dst = mapped(&h1(), &src);
+        // a deterministic perturbation of a few tenths of a pixel
+        for (i, v) in dst.iter_mut().enumerate() {
+            *v += 0.3 * ((i * 7919 % 13) as f64 / 13.0 - 0.5);
+        }
+        let fit = estimate_homography((&src).into(), (&dst).into()).unwrap();
+        assert!(fit.iterations >= 1);
+        // the DLT estimate alone, mapped back to pixels
+        let (t_src, t_dst) = (
+            normalisation("src", (&src).into()).unwrap(),
+            normalisation("dst", (&dst).into()).unwrap(),
+        );
+        let s = normalise_all(&t_src, (&src).into());
+        let d = normalise_all(&t_dst, (&dst).into());
+        let dlt_h = t_dst.try_inverse().unwrap() * dlt(&s, &d).unwrap() * t_src;
+        let dlt_rms = ((mapped(&dlt_h, &src) - &dst).norm_squared() / 25.0).sqrt();
+        assert!(fit.rms_px <= dlt_rms, "{} > {}", fit.rms_px, dlt_rms);
+        assert!(fit.rms_px < 0.2);
+    }
+
+    #[test]
+    fn inverse_round_trips() {
+        let src = grid(4);
+        let back = mapped(&inverse(&h1()).unwrap(), &mapped(&h1(), &src));
+        assert!((back - src).amax() < 1e-12);
+    }
+
+    #[test]
+    fn degenerate_input_is_refused() {
+        let line = DMatrix::from_fn(6, 2, |r, c| if c == 0 { r as f64 } else { 2.0 * r as f64 });
+        let other = grid(3).rows(0, 6).into_owned();
+        let err = estimate_homography((&line).into(), (&other).into()).unwrap_err();
+        assert!(err.to_string().contains("collinear"), "{err}");
+        let three = DMatrix::from_row_slice(4, 2, &[0.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 1.0]);
+        let err = estimate_homography((&three).into(), (&three).into()).unwrap_err();
+        assert!(err.to_string().contains("degenerate"), "{err}");
+        let few = grid(2).rows(0, 3).into_owned();
+        assert!(estimate_homography((&few).into(), (&few).into()).is_err());
+        let singular =
+            DMatrix::from_row_slice(3, 3, &[1.0, 2.0, 3.0, 2.0, 4.0, 6.0, 0.0, 0.0, 1.0]);
+        assert!(homography_matrix("h", (&singular).into()).is_err());
+        let horizon = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, -1.0);
+        let on_it = DMatrix::from_row_slice(1, 2, &[1.0, 5.0]);
+        let mut out = [0.0; 2];
+        let err = apply_into(&horizon, (&on_it).into(), &mut out).unwrap_err();
+        assert!(err.to_string().contains("infinity"), "{err}");
+    }
 }

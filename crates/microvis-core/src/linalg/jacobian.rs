@@ -38,11 +38,15 @@ pub fn estimate_jacobian(ds: MatrixRef<'_>, dr: MatrixRef<'_>) -> CoreResult<Jac
     if n < k {
         return Err(CoreError::value(
             "dr",
-            format!("{n} motions cannot determine {k} DOF: need at least as many motions (columns) as DOF (rows)"),
+            format!(
+                "{n} motions cannot determine {k} DOF: need at least as many motions (columns) as DOF (rows)"
+            ),
         ));
     }
     let dr_pinv = Svd::new("dr", dr, true)?.pinv(None)?;
-    let matrix = ds * dr_pinv;
+    // Owned first: nalgebra 0.35's gemm indexes out of bounds on views with a row stride
+    // (numpy's C order), so `ds * dr_pinv` on the view is not safe.
+    let matrix = ds.clone_owned() * dr_pinv;
     let svd = Svd::new("L", (&matrix).into(), false)?;
     Ok(JacobianEstimate {
         cond: svd.cond(),
@@ -89,7 +93,9 @@ pub fn broyden_update(
     if !length2.is_normal() {
         return Err(CoreError::value(
             "dr",
-            format!("a motion of squared length {length2:e} cannot update the Jacobian: it must be non-zero"),
+            format!(
+                "a motion of squared length {length2:e} cannot update the Jacobian: it must be non-zero"
+            ),
         ));
     }
     let mut updated = l.into_owned();

@@ -152,7 +152,11 @@ pub fn cond(what: &str, a: MatrixRef<'_>) -> CoreResult<f64> {
 }
 
 /// Both from one decomposition: what the servo needs every step.
-pub fn pinv_cond(what: &str, a: MatrixRef<'_>, rtol: Option<f64>) -> CoreResult<(DMatrix<f64>, f64)> {
+pub fn pinv_cond(
+    what: &str,
+    a: MatrixRef<'_>,
+    rtol: Option<f64>,
+) -> CoreResult<(DMatrix<f64>, f64)> {
     let svd = Svd::new(what, a, true)?;
     Ok((svd.pinv(rtol)?, svd.cond()))
 }

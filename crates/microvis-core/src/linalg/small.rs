@@ -1,11 +1,13 @@
 //! Allocation-free SVD of matrices up to 16 x 6 (the servo's Jacobians), on the stack.
 //!
 //! A wide matrix is decomposed through its transpose, so the factored form is always tall
-//! (`p` rows >= `k` columns). It is padded with zero rows to 16: zero rows change neither the
-//! singular values nor `V`, and the Householder reflections of the bidiagonalisation leave them
-//! untouched, so the padded rows of `U` are exactly zero and `pinv` keeps its structure.
+//! (`p` rows >= `k` columns). The decomposition is one-sided Jacobi (Hestenes; convergence test of
+//! Demmel and Veselic): orthogonalise the columns by plane rotations until every pair is
+//! orthogonal to rounding. It is accurate to high relative precision and robust on rank-deficient
+//! input. (nalgebra 0.35's `SVD` is not used: with singular vectors requested it returns wrong
+//! singular values for some inputs, e.g. any 5 x 3 matrix of ones; nalgebra issue #1172.)
 
-use nalgebra::{SMatrix, SVD};
+use nalgebra::SMatrix;
 
 use super::MatrixRef;
 use crate::error::{CoreError, CoreResult};
@@ -15,9 +17,9 @@ pub const MAX_ROWS: usize = 16;
 /// Columns of the padded tall form.
 pub const MAX_COLS: usize = 6;
 
-/// Iteration budget of the implicit-shift QR sweeps: 16 x 6 matrices converge in a few dozen;
-/// the bound only keeps a pathological input from stalling the control loop.
-const MAX_SWEEPS: usize = 600;
+/// Sweep budget: Jacobi converges quadratically, 16 x 6 matrices take 5 to 10 sweeps; the bound
+/// only keeps a pathological input from stalling the control loop.
+const MAX_SWEEPS: usize = 60;
 
 /// SVD of a matrix with `max(rows, cols) <= 16` and `min(rows, cols) <= 6`, held on the stack.
 #[derive(Clone, Copy, Debug)]
@@ -52,7 +54,6 @@ impl Svd16 {
             ));
         }
         let transposed = cols > rows;
-        let k = rows.min(cols);
         let entry = |i: usize, j: usize| if transposed { a[(j, i)] } else { a[(i, j)] };
         let mut out = Svd16 {
             rows,
@@ -62,14 +63,7 @@ impl Svd16 {
             u: None,
             v: None,
         };
-        let converged = match k {
-            1 => decompose_tall_1(entry, vectors, &mut out),
-            2 => decompose_tall_2(entry, vectors, &mut out),
-            3 => decompose_tall_3(entry, vectors, &mut out),
-            4 => decompose_tall_4(entry, vectors, &mut out),
-            5 => decompose_tall_5(entry, vectors, &mut out),
-            _ => decompose_tall_6(entry, vectors, &mut out),
-        };
+        let converged = jacobi(&entry, vectors, &mut out);
         if converged {
             Ok(out)
         } else {
@@ -117,38 +111,114 @@ impl Svd16 {
     }
 }
 
-/// One `decompose_tall_K` per column count: nalgebra's SVD on the zero-padded 16 x K tall form,
-/// with a bounded number of sweeps; each returns false if it did not converge. (A macro, because
-/// nalgebra's dimension traits cannot be bounded generically over `const K` in stable Rust.)
-macro_rules! decompose_tall {
-    ($($name:ident => $k:literal),* $(,)?) => {$(
-        fn $name(entry: impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) -> bool {
-            let p = out.rows.max(out.cols);
-            let tall =
-                SMatrix::<f64, MAX_ROWS, $k>::from_fn(|i, j| if i < p { entry(i, j) } else { 0.0 });
-            let eps = 5.0 * f64::EPSILON; // nalgebra's own default convergence threshold
-            let Some(svd) = SVD::try_new(tall, vectors, vectors, eps, MAX_SWEEPS) else {
-                return false;
-            };
-            out.s[..$k].copy_from_slice(svd.singular_values.as_slice());
-            if let (Some(u), Some(v_t)) = (svd.u, svd.v_t) {
-                let mut u_pad = SMatrix::<f64, MAX_ROWS, MAX_COLS>::zeros();
-                let mut v_pad = SMatrix::<f64, MAX_COLS, MAX_COLS>::zeros();
-                u_pad.fixed_view_mut::<MAX_ROWS, $k>(0, 0).copy_from(&u);
-                v_pad.fixed_view_mut::<$k, $k>(0, 0).copy_from(&v_t.transpose());
-                out.u = Some(u_pad);
-                out.v = Some(v_pad);
-            }
-            true
+/// One-sided Jacobi on the tall form (`p x k`); false if it did not converge in the budget.
+fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) -> bool {
+    let (p, k) = (out.rows.max(out.cols), out.rows.min(out.cols));
+    // Columns of the working matrix, scaled to a largest entry of 1 so no square over- or
+    // underflows for any representable input.
+    let mut w = [[0.0_f64; MAX_ROWS]; MAX_COLS];
+    let mut amax = 0.0_f64;
+    for (j, col) in w.iter_mut().enumerate().take(k) {
+        for (i, x) in col.iter_mut().enumerate().take(p) {
+            *x = entry(i, j);
+            amax = amax.max(x.abs());
         }
-    )*};
+    }
+    if amax > 0.0 {
+        w.iter_mut().flatten().for_each(|x| *x /= amax);
+    }
+    let mut v = [[0.0_f64; MAX_COLS]; MAX_COLS];
+    for (j, col) in v.iter_mut().enumerate().take(k) {
+        col[j] = 1.0;
+    }
+    let tolerance = p as f64 * f64::EPSILON;
+    // A column whose norm is below rounding of the whole matrix is noise: rotating it against a
+    // large column only re-creates the same noise and never converges (LAPACK's dgesvj treats
+    // such columns as zero too). Its singular value is then known to eps * |A|_F, as numpy's is,
+    // and it lies below pinv's default cutoff (1e-15 s_max >= eps |A|_F for k <= 6).
+    let frobenius2: f64 = w.iter().flatten().map(|x| x * x).sum();
+    let negligible = f64::EPSILON * f64::EPSILON * frobenius2;
+    let mut converged = false;
+    for _ in 0..MAX_SWEEPS {
+        let mut rotated = false;
+        for i in 0..k {
+            for j in i + 1..k {
+                let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
+                for r in 0..p {
+                    alpha += w[i][r] * w[i][r];
+                    beta += w[j][r] * w[j][r];
+                    gamma += w[i][r] * w[j][r];
+                }
+                // Orthogonal to rounding (also when a column is zero). The tolerance grows with
+                // the column length, as in LAPACK's dgesvj: the rounding of a dot product does.
+                if alpha.min(beta) <= negligible
+                    || gamma.abs() <= tolerance * alpha.sqrt() * beta.sqrt()
+                {
+                    continue;
+                }
+                rotated = true;
+                let zeta = (beta - alpha) / (2.0 * gamma);
+                let t = zeta.signum() / (zeta.abs() + zeta.hypot(1.0));
+                let c = 1.0 / t.hypot(1.0);
+                let s = c * t;
+                rotate(&mut w, i, j, c, s, p);
+                if vectors {
+                    rotate(&mut v, i, j, c, s, k);
+                }
+            }
+        }
+        if !rotated {
+            converged = true;
+            break;
+        }
+    }
+    if !converged {
+        return false;
+    }
+    // Singular values are the column norms; sort descending, carrying the vectors along.
+    let mut norms = [0.0_f64; MAX_COLS];
+    for (norm, col) in norms.iter_mut().zip(&w).take(k) {
+        *norm = col[..p].iter().map(|x| x * x).sum::<f64>().sqrt();
+    }
+    let mut order = [0, 1, 2, 3, 4, 5];
+    order[..k].sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    let mut u_out = SMatrix::<f64, MAX_ROWS, MAX_COLS>::zeros();
+    let mut v_out = SMatrix::<f64, MAX_COLS, MAX_COLS>::zeros();
+    for (l, &src) in order[..k].iter().enumerate() {
+        out.s[l] = norms[src] * amax;
+        if vectors {
+            let inv = if norms[src] > 0.0 {
+                1.0 / norms[src]
+            } else {
+                0.0
+            };
+            for r in 0..p {
+                u_out[(r, l)] = w[src][r] * inv;
+            }
+            for r in 0..k {
+                v_out[(r, l)] = v[src][r];
+            }
+        }
+    }
+    if vectors {
+        out.u = Some(u_out);
+        out.v = Some(v_out);
+    }
+    true
 }
 
-decompose_tall!(
-    decompose_tall_1 => 1,
-    decompose_tall_2 => 2,
-    decompose_tall_3 => 3,
-    decompose_tall_4 => 4,
-    decompose_tall_5 => 5,
-    decompose_tall_6 => 6,
-);
+/// Applies the plane rotation `(c, s)` to columns `i` and `j` (first `len` entries).
+fn rotate<const N: usize>(
+    cols: &mut [[f64; N]; MAX_COLS],
+    i: usize,
+    j: usize,
+    c: f64,
+    s: f64,
+    len: usize,
+) {
+    for r in 0..len {
+        let (x, y) = (cols[i][r], cols[j][r]);
+        cols[i][r] = c * x - s * y;
+        cols[j][r] = s * x + c * y;
+    }
+}

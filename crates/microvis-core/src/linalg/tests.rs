@@ -1,4 +1,4 @@
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Dyn};
 
 use super::*;
 use crate::error::CoreError;
@@ -21,7 +21,11 @@ impl Rng {
 
     /// An orthonormal `rows x cols` matrix (rows >= cols).
     fn orthonormal(&mut self, rows: usize, cols: usize) -> DMatrix<f64> {
-        self.matrix(rows, cols).qr().q().columns(0, cols).into_owned()
+        self.matrix(rows, cols)
+            .qr()
+            .q()
+            .columns(0, cols)
+            .into_owned()
     }
 
     /// `U diag(s) V^T` with the given singular values.
@@ -44,8 +48,14 @@ fn assert_penrose(a: &DMatrix<f64>, p: &DMatrix<f64>, tol: f64) {
     assert!(rel_err(&(p * a * p), p) < tol, "A+ A A+ != A+");
     let ap = a * p;
     let pa = p * a;
-    assert!((&ap - ap.transpose()).norm() < tol * ap.norm(), "A A+ not symmetric");
-    assert!((&pa - pa.transpose()).norm() < tol * pa.norm(), "A+ A not symmetric");
+    assert!(
+        (&ap - ap.transpose()).norm() < tol * ap.norm(),
+        "A A+ not symmetric"
+    );
+    assert!(
+        (&pa - pa.transpose()).norm() < tol * pa.norm(),
+        "A+ A not symmetric"
+    );
 }
 
 const SHAPES: [(usize, usize); 12] = [
@@ -75,7 +85,10 @@ fn singular_values_and_cond_match_the_constructed_ones() {
         let a = rng.with_singular_values(rows, cols, &s);
         let svd = Svd::new("a", (&a).into(), false).unwrap();
         for (got, want) in svd.singular_values().iter().zip(&s) {
-            assert!((got - want).abs() < 1e-13 * s[0], "{rows}x{cols}: {got} vs {want}");
+            assert!(
+                (got - want).abs() < 1e-13 * s[0],
+                "{rows}x{cols}: {got} vs {want}"
+            );
         }
         let want_cond = s[0] / s[k - 1];
         assert!((svd.cond() - want_cond).abs() < 1e-11 * want_cond);
@@ -101,7 +114,11 @@ fn fixed_and_general_paths_agree() {
         let a = rng.matrix(rows, cols);
         let small = Svd::new("a", (&a).into(), true).unwrap();
         let general = general::GeneralSvd::new("a", (&a).into(), true).unwrap();
-        for (x, y) in small.singular_values().iter().zip(general.singular_values()) {
+        for (x, y) in small
+            .singular_values()
+            .iter()
+            .zip(general.singular_values())
+        {
             assert!((x - y).abs() < 1e-13 * general.singular_values()[0]);
         }
         let mut out = vec![0.0; rows * cols];
@@ -122,6 +139,25 @@ fn zero_padded_rows_change_neither_singular_values_nor_pinv() {
     let p_pad = pinv("a", (&padded).into(), None).unwrap();
     assert!(rel_err(&p_pad.columns(0, 7).into_owned(), &p_core) < 1e-13);
     assert_eq!(p_pad.columns(7, 9).amax(), 0.0);
+}
+
+#[test]
+fn extreme_magnitudes_keep_their_accuracy() {
+    // a rank-1 matrix of equal entries: pinv = ones^T / (c rows cols), s = c sqrt(rows cols)
+    for c in [8.9e-217, 3.0e-150, 2.0e150] {
+        for (rows, cols) in [(7, 8), (16, 6), (40, 3)] {
+            let a = DMatrix::from_element(rows, cols, c);
+            let svd = Svd::new("a", (&a).into(), true).unwrap();
+            let s0 = c * ((rows * cols) as f64).sqrt();
+            assert!(
+                (svd.singular_values()[0] / s0 - 1.0).abs() < 1e-13,
+                "{c} {rows}x{cols}"
+            );
+            let want = DMatrix::from_element(cols, rows, 1.0 / (rows * cols) as f64);
+            let scaled = svd.pinv(None).unwrap() * c; // norms of the raw pinv would overflow
+            assert!(rel_err(&scaled, &want) < 1e-12, "{c} {rows}x{cols}");
+        }
+    }
 }
 
 #[test]
@@ -150,20 +186,33 @@ fn rtol_cuts_relative_to_the_largest_singular_value() {
     for (rtol, kept) in [(0.0, 6), (1e-6, 5), (2e-3, 3), (0.99, 1)] {
         let p = svd.pinv(Some(rtol)).unwrap();
         let ap = &a * &p; // projector of rank `kept`
-        assert!((ap.trace() - kept as f64).abs() < 1e-6, "rtol {rtol}: trace {}", ap.trace());
+        assert!(
+            (ap.trace() - kept as f64).abs() < 1e-6,
+            "rtol {rtol}: trace {}",
+            ap.trace()
+        );
     }
     assert!(matches!(svd.pinv(Some(-1.0)), Err(CoreError::Value { .. })));
-    assert!(matches!(svd.pinv(Some(f64::NAN)), Err(CoreError::Value { .. })));
+    assert!(matches!(
+        svd.pinv(Some(f64::NAN)),
+        Err(CoreError::Value { .. })
+    ));
 }
 
 #[test]
 fn bad_matrices_are_refused_naming_the_argument() {
     let empty = DMatrix::<f64>::zeros(0, 3);
     let err = cond("a", (&empty).into()).unwrap_err();
-    assert!(matches!(&err, CoreError::Shape { what, .. } if what == "a"), "{err}");
+    assert!(
+        matches!(&err, CoreError::Shape { what, .. } if what == "a"),
+        "{err}"
+    );
     let mut nan = DMatrix::<f64>::zeros(4, 4);
     nan[(1, 2)] = f64::NAN;
-    assert_eq!(pinv("m", (&nan).into(), None).unwrap_err(), CoreError::non_finite("m"));
+    assert_eq!(
+        pinv("m", (&nan).into(), None).unwrap_err(),
+        CoreError::non_finite("m")
+    );
     let svd = Svd::new("a", (&DMatrix::<f64>::identity(3, 3)).into(), false).unwrap();
     assert!(svd.pinv(None).is_err(), "pinv needs the vectors");
 }
@@ -209,9 +258,16 @@ fn jacobian_refuses_bad_motions() {
     let mut rng = Rng(19);
     let (ds, dr) = (rng.matrix(16, 4), rng.matrix(6, 4));
     let err = estimate_jacobian((&ds).into(), (&dr).into()).unwrap_err();
-    assert!(matches!(&err, CoreError::Value { what, .. } if what == "dr"), "{err}");
-    let err = estimate_jacobian((&rng.matrix(16, 7)).into(), (&rng.matrix(3, 8)).into()).unwrap_err();
-    assert!(matches!(&err, CoreError::Shape { what, .. } if what == "dr"), "{err}");
+    assert!(
+        matches!(&err, CoreError::Value { what, .. } if what == "dr"),
+        "{err}"
+    );
+    let err =
+        estimate_jacobian((&rng.matrix(16, 7)).into(), (&rng.matrix(3, 8)).into()).unwrap_err();
+    assert!(
+        matches!(&err, CoreError::Shape { what, .. } if what == "dr"),
+        "{err}"
+    );
     let mut bad = rng.matrix(16, 8);
     bad[(0, 0)] = f64::INFINITY;
     let err = estimate_jacobian((&bad).into(), (&rng.matrix(3, 8)).into()).unwrap_err();
@@ -237,8 +293,60 @@ fn broyden_update_meets_the_secant_condition() {
         assert!((&updated * &ortho - &l * &ortho).norm() < 1e-13);
     }
     let zero = [0.0; 5];
-    assert!(matches!(broyden_update((&l).into(), &ds, &zero, 1.0), Err(CoreError::Value { what, .. }) if what == "dr"));
-    assert!(matches!(broyden_update((&l).into(), &ds[..15], &dr, 1.0), Err(CoreError::Shape { what, .. }) if what == "ds"));
-    assert!(matches!(broyden_update((&l).into(), &ds, &dr[..4], 1.0), Err(CoreError::Shape { what, .. }) if what == "dr"));
-    assert!(matches!(broyden_update((&l).into(), &ds, &dr, 2.0), Err(CoreError::Value { what, .. }) if what == "alpha"));
+    assert!(
+        matches!(broyden_update((&l).into(), &ds, &zero, 1.0), Err(CoreError::Value { what, .. }) if what == "dr")
+    );
+    assert!(
+        matches!(broyden_update((&l).into(), &ds[..15], &dr, 1.0), Err(CoreError::Shape { what, .. }) if what == "ds")
+    );
+    assert!(
+        matches!(broyden_update((&l).into(), &ds, &dr[..4], 1.0), Err(CoreError::Shape { what, .. }) if what == "dr")
+    );
+    assert!(
+        matches!(broyden_update((&l).into(), &ds, &dr, 2.0), Err(CoreError::Value { what, .. }) if what == "alpha")
+    );
+}
+#[test]
+fn matrices_that_defeat_nalgebras_svd_are_decomposed_correctly() {
+    // nalgebra issue #1172: ones(5, 3) and this full-rank 3 x 3 give wrong singular values there
+    let ones = DMatrix::from_element(5, 3, 1.0);
+    let s = singular_values("a", (&ones).into()).unwrap();
+    assert!((s[0] - 15f64.sqrt()).abs() < 1e-14 && s[1] < 1e-15, "{s:?}");
+    let full = DMatrix::from_row_slice(3, 3, &[1.0, 2.0, 2.0, 2.0, -1.0, -1.0, 2.0, 1.0, -1.0]);
+    let svd = Svd::new("a", (&full).into(), true).unwrap();
+    let sum2: f64 = svd.singular_values().iter().map(|v| v * v).sum();
+    assert!((sum2 - 21.0).abs() < 1e-12, "{sum2}");
+    assert_penrose(&full, &svd.pinv(None).unwrap(), 1e-13);
+    assert!(rel_err(&svd.pinv(None).unwrap(), &full.try_inverse().unwrap()) < 1e-14);
+}
+#[test]
+fn row_major_views_work_everywhere() {
+    // numpy's C order reaches the core as views with a row stride; results must equal those of
+    // the same matrices held column-major
+    let mut rng = Rng(29);
+    fn view_of(data: &[f64], rows: usize, cols: usize) -> MatrixRef<'_> {
+        MatrixRef::from_slice_with_strides_generic(data, Dyn(rows), Dyn(cols), Dyn(cols), Dyn(1))
+    }
+    let (ds, dr) = (rng.matrix(16, 10), rng.matrix(5, 10));
+    let (ds_rm, dr_rm): (Vec<f64>, Vec<f64>) = (
+        ds.transpose().iter().copied().collect(),
+        dr.transpose().iter().copied().collect(),
+    );
+    let est = estimate_jacobian(view_of(&ds_rm, 16, 10), view_of(&dr_rm, 5, 10)).unwrap();
+    let want = estimate_jacobian((&ds).into(), (&dr).into()).unwrap();
+    assert!(rel_err(&est.matrix, &want.matrix) < 1e-14);
+    let big = rng.matrix(30, 20);
+    let big_rm: Vec<f64> = big.transpose().iter().copied().collect();
+    let p = pinv("a", view_of(&big_rm, 30, 20), None).unwrap();
+    assert!(rel_err(&p, &pinv("a", (&big).into(), None).unwrap()) < 1e-14);
+    let l_rm: Vec<f64> = ds.transpose().iter().copied().collect();
+    let dsv: Vec<f64> = (0..16).map(|_| rng.next()).collect();
+    let drv: Vec<f64> = (0..10).map(|_| rng.next()).collect();
+    let updated = broyden_update(view_of(&l_rm, 16, 10), &dsv, &drv, 1.0).unwrap();
+    assert!(
+        rel_err(
+            &updated,
+            &broyden_update((&ds).into(), &dsv, &drv, 1.0).unwrap()
+        ) < 1e-14
+    );
 }
