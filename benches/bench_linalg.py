@@ -6,10 +6,9 @@ Run: python -m pytest benches/bench_linalg.py --benchmark-enable --benchmark-onl
 """
 
 import cv2
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 RNG = np.random.default_rng(2024)
 J16x6 = RNG.standard_normal((16, 6))

@@ -5,10 +5,9 @@ import tomllib
 from pathlib import Path
 
 import cv2
+import microvis_rs as mv
 import numpy as np
 import pytest
-
-import microvis_rs as mv
 
 SENSOR_PX = (2448, 2048)  # paper.toml [optics] sensor_px (width, height)
 NOISE_PX = 0.05
@@ -167,23 +166,23 @@ def test_estimate_refuses_bad_point_sets(src, dst, arg, text):
 
 
 def test_estimate_refuses_non_numeric_points():
-    with pytest.raises(TypeError, match="^dst: "):
+    with pytest.raises(TypeError, match=r"^dst: "):
         mv.estimate_homography(SQUARE, [["a", "b"]] * 5)
 
 
 def test_apply_refuses_singular_h_points_at_infinity_and_bad_shapes():
     singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]])
     for fn in (mv.apply_homography, mv.apply_homography_inverse):
-        with pytest.raises(ValueError, match="^h: .*singular"):
+        with pytest.raises(ValueError, match=r"^h: .*singular"):
             fn(singular, SQUARE)
-        with pytest.raises(ValueError, match="^h: .*3 x 3"):
+        with pytest.raises(ValueError, match=r"^h: .*3 x 3"):
             fn(np.eye(4), SQUARE)
-        with pytest.raises(ValueError, match="^h: .*NaN"):
+        with pytest.raises(ValueError, match=r"^h: .*NaN"):
             fn(np.full((3, 3), np.nan), SQUARE)
-        with pytest.raises(ValueError, match="^points: .*n x 2"):
+        with pytest.raises(ValueError, match=r"^points: .*n x 2"):
             fn(np.eye(3), np.ones((4, 3)))
-        with pytest.raises(TypeError, match="^h: "):
+        with pytest.raises(TypeError, match=r"^h: "):
             fn("identity", SQUARE)
     perspective = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, -1.0]])  # w = x - 1
-    with pytest.raises(ValueError, match="^points: point 1 .* infinity"):
+    with pytest.raises(ValueError, match=r"^points: point 1 .* infinity"):
         mv.apply_homography(perspective, SQUARE)

@@ -4,13 +4,12 @@ import math
 import tomllib
 from pathlib import Path
 
+import microvis_rs as mv
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-
-import microvis_rs as mv
 
 SHAPES = [
     (1, 1),
@@ -239,7 +238,7 @@ def test_jacobian_refuses_bad_motions(ds, dr, arg, text):
 
 
 def test_jacobian_refuses_non_numeric_input():
-    with pytest.raises(TypeError, match="^dr: "):
+    with pytest.raises(TypeError, match=r"^dr: "):
         mv.estimate_jacobian(np.ones((4, 3)), [["x"] * 3] * 2)
 
 
@@ -268,23 +267,23 @@ def test_published_jacobians_are_ill_conditioned():
 
 def test_broyden_update_matches_the_formula_and_the_secant_condition():
     rng = np.random.default_rng(21)
-    l, ds, dr = rng.standard_normal((16, 6)), rng.standard_normal(16), rng.standard_normal(6)
+    jac, ds, dr = rng.standard_normal((16, 6)), rng.standard_normal(16), rng.standard_normal(6)
     for alpha in (1.0, 0.3, 1.7):
-        updated = mv.broyden_update(l, ds, dr, alpha=alpha)
-        want = l + alpha * np.outer(ds - l @ dr, dr) / (dr @ dr)
+        updated = mv.broyden_update(jac, ds, dr, alpha=alpha)
+        want = jac + alpha * np.outer(ds - jac @ dr, dr) / (dr @ dr)
         np.testing.assert_allclose(updated, want, rtol=1e-12, atol=1e-13)
-        np.testing.assert_allclose(ds - updated @ dr, (1 - alpha) * (ds - l @ dr), atol=1e-12)
-    np.testing.assert_array_equal(mv.broyden_update(l, ds, dr), mv.broyden_update(l, ds, dr, 1.0))
+        np.testing.assert_allclose(ds - updated @ dr, (1 - alpha) * (ds - jac @ dr), atol=1e-12)
+    np.testing.assert_array_equal(mv.broyden_update(jac, ds, dr), mv.broyden_update(jac, ds, dr, 1.0))
 
 
 def test_broyden_updates_converge_to_a_fixed_jacobian():
     rng = np.random.default_rng(22)
     l_true = rng.standard_normal((16, 3))
-    l = l_true + 0.3 * rng.standard_normal((16, 3))
+    jac = l_true + 0.3 * rng.standard_normal((16, 3))
     for _ in range(60):
         dr = rng.standard_normal(3)
-        l = mv.broyden_update(l, l_true @ dr, dr)
-    assert np.abs(l - l_true).max() < 1e-6
+        jac = mv.broyden_update(jac, l_true @ dr, dr)
+    assert np.abs(jac - l_true).max() < 1e-6
 
 
 @pytest.mark.parametrize(

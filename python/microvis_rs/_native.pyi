@@ -6,6 +6,23 @@ from typing import final
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "BUILD_PROFILE",
+    "FeatureNotFound",
+    "Homography",
+    "JacobianEstimate",
+    "__version__",
+    "apply_homography",
+    "apply_homography_inverse",
+    "broyden_update",
+    "cond",
+    "estimate_homography",
+    "estimate_jacobian",
+    "pinv",
+    "pinv_cond",
+    "singular_values",
+]
+
 __version__: str
 BUILD_PROFILE: str
 
@@ -33,7 +50,7 @@ class JacobianEstimate:
     def singular_values(self) -> _Float1D: ...
     def __iter__(self) -> Iterator[_Float2D | float | int]: ...
     def __len__(self) -> int: ...
-    def __getitem__(self, index: int) -> _Float2D | float | int: ...
+    def __getitem__(self, index: int, /) -> _Float2D | float | int: ...
 
 def estimate_jacobian(ds: npt.ArrayLike, dr: npt.ArrayLike) -> JacobianEstimate: ...
 def broyden_update(

@@ -290,7 +290,7 @@ pub fn estimate_homography(src: MatrixRef<'_>, dst: MatrixRef<'_>) -> CoreResult
 
     let h_dlt = dlt(&src_n, &dst_n)?;
     let dlt_cond = Svd::new("H", (&h_dlt).into(), false)?.cond();
-    if !(dlt_cond < DLT_MAX_COND) {
+    if dlt_cond >= DLT_MAX_COND {
         return Err(CoreError::value(
             "src",
             "degenerate configuration: no non-singular homography maps src onto dst \

@@ -60,6 +60,8 @@ pub struct Svd {
     inner: Backend,
 }
 
+// The small variant is large on purpose: it keeps the 16 x 6 path on the stack, allocation-free.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 enum Backend {
     Small(Svd16),

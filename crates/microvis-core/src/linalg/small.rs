@@ -127,11 +127,18 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
     if amax > 0.0 {
         w.iter_mut().flatten().for_each(|x| *x /= amax);
     }
+    // Householder QR first (A = Q R): Jacobi then works on the k x k factor R, whose columns are
+    // k long instead of p, and U = Q U_R. This cuts the 16 x 6 decomposition about threefold.
+    let mut reflectors = [[0.0_f64; MAX_ROWS]; MAX_COLS];
+    if p > k {
+        householder_qr(&mut w, &mut reflectors, p, k);
+    }
+    let rows = k.min(p); // length of the columns Jacobi works on
     let mut v = [[0.0_f64; MAX_COLS]; MAX_COLS];
     for (j, col) in v.iter_mut().enumerate().take(k) {
         col[j] = 1.0;
     }
-    let tolerance = p as f64 * f64::EPSILON;
+    let tolerance = rows as f64 * f64::EPSILON;
     // A column whose norm is below rounding of the whole matrix is noise: rotating it against a
     // large column only re-creates the same noise and never converges (LAPACK's dgesvj treats
     // such columns as zero too). Its singular value is then known to eps * |A|_F, as numpy's is,
@@ -144,24 +151,30 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
         for i in 0..k {
             for j in i + 1..k {
                 let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
-                for r in 0..p {
-                    alpha += w[i][r] * w[i][r];
-                    beta += w[j][r] * w[j][r];
-                    gamma += w[i][r] * w[j][r];
+                for (x, y) in w[i][..rows].iter().zip(&w[j][..rows]) {
+                    alpha += x * x;
+                    beta += y * y;
+                    gamma += x * y;
                 }
                 // Orthogonal to rounding (also when a column is zero). The tolerance grows with
                 // the column length, as in LAPACK's dgesvj: the rounding of a dot product does.
-                if alpha.min(beta) <= negligible
-                    || gamma.abs() <= tolerance * alpha.sqrt() * beta.sqrt()
+                // (alpha * beta cannot underflow: both exceed eps^2 |A|_F^2 with |A| scaled to 1)
+                if alpha.min(beta) <= negligible || gamma.abs() <= tolerance * (alpha * beta).sqrt()
                 {
                     continue;
                 }
                 rotated = true;
                 let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (zeta.abs() + zeta.hypot(1.0));
-                let c = 1.0 / t.hypot(1.0);
+                // tan of the rotation angle, the smaller root; sqrt rather than hypot, which is
+                // several times slower and would dominate the 16 x 6 decomposition
+                let t = if zeta.abs() < 1e100 {
+                    zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt())
+                } else {
+                    0.5 / zeta
+                };
+                let c = 1.0 / (1.0 + t * t).sqrt();
                 let s = c * t;
-                rotate(&mut w, i, j, c, s, p);
+                rotate(&mut w, i, j, c, s, rows);
                 if vectors {
                     rotate(&mut v, i, j, c, s, k);
                 }
@@ -178,7 +191,7 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
     // Singular values are the column norms; sort descending, carrying the vectors along.
     let mut norms = [0.0_f64; MAX_COLS];
     for (norm, col) in norms.iter_mut().zip(&w).take(k) {
-        *norm = col[..p].iter().map(|x| x * x).sum::<f64>().sqrt();
+        *norm = col[..rows].iter().map(|x| x * x).sum::<f64>().sqrt();
     }
     let mut order = [0, 1, 2, 3, 4, 5];
     order[..k].sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
@@ -192,8 +205,15 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
             } else {
                 0.0
             };
-            for r in 0..p {
-                u_out[(r, l)] = w[src][r] * inv;
+            let mut u_col = [0.0_f64; MAX_ROWS];
+            for (u, x) in u_col.iter_mut().zip(&w[src][..rows]) {
+                *u = x * inv;
+            }
+            if p > k {
+                apply_q(&reflectors, &mut u_col, p, k);
+            }
+            for (r, u) in u_col.iter().enumerate().take(p) {
+                u_out[(r, l)] = *u;
             }
             for r in 0..k {
                 v_out[(r, l)] = v[src][r];
@@ -207,6 +227,50 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
     true
 }
 
+/// In-place Householder QR of the `p x k` columns `w`: leaves R in the top `k x k` and stores
+/// the unit reflector of step `j` in `reflectors[j][j..p]` (zero when the column was zero).
+fn householder_qr(
+    w: &mut [[f64; MAX_ROWS]; MAX_COLS],
+    reflectors: &mut [[f64; MAX_ROWS]; MAX_COLS],
+    p: usize,
+    k: usize,
+) {
+    for j in 0..k {
+        let norm = w[j][j..p].iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            continue;
+        }
+        let alpha = if w[j][j] > 0.0 { -norm } else { norm };
+        let v = &mut reflectors[j];
+        v[j..p].copy_from_slice(&w[j][j..p]);
+        v[j] -= alpha;
+        let v_norm = v[j..p].iter().map(|x| x * x).sum::<f64>().sqrt();
+        v[j..p].iter_mut().for_each(|x| *x /= v_norm);
+        let v = &reflectors[j];
+        w[j][j] = alpha;
+        w[j][j + 1..p].fill(0.0);
+        for col in w.iter_mut().take(k).skip(j + 1) {
+            let d: f64 = v[j..p].iter().zip(&col[j..p]).map(|(a, b)| a * b).sum();
+            col[j..p]
+                .iter_mut()
+                .zip(&v[j..p])
+                .for_each(|(x, vi)| *x -= 2.0 * d * vi);
+        }
+    }
+}
+
+/// `x <- Q x` for the Q of [`householder_qr`] (reflectors applied last to first).
+fn apply_q(reflectors: &[[f64; MAX_ROWS]; MAX_COLS], x: &mut [f64; MAX_ROWS], p: usize, k: usize) {
+    for j in (0..k).rev() {
+        let v = &reflectors[j];
+        let d: f64 = v[j..p].iter().zip(&x[j..p]).map(|(a, b)| a * b).sum();
+        x[j..p]
+            .iter_mut()
+            .zip(&v[j..p])
+            .for_each(|(xi, vi)| *xi -= 2.0 * d * vi);
+    }
+}
+
 /// Applies the plane rotation `(c, s)` to columns `i` and `j` (first `len` entries).
 fn rotate<const N: usize>(
     cols: &mut [[f64; N]; MAX_COLS],
@@ -216,9 +280,8 @@ fn rotate<const N: usize>(
     s: f64,
     len: usize,
 ) {
-    for r in 0..len {
-        let (x, y) = (cols[i][r], cols[j][r]);
-        cols[i][r] = c * x - s * y;
-        cols[j][r] = s * x + c * y;
+    let (left, right) = cols.split_at_mut(j); // i < j
+    for (x, y) in left[i][..len].iter_mut().zip(&mut right[0][..len]) {
+        (*x, *y) = (c * *x - s * *y, s * *x + c * *y);
     }
 }

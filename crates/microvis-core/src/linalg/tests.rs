@@ -218,6 +218,7 @@ fn bad_matrices_are_refused_naming_the_argument() {
 }
 
 #[test]
+#[allow(clippy::approx_constant)] // published figures (-0.3180 is not 1/pi)
 fn published_jacobians_are_ill_conditioned() {
     // paper.toml [jacobian] eq27_5dof; its comment quotes s ~ [463, 0.99, 0.26, 0.21, 0.0094]
     #[rustfmt::skip]
