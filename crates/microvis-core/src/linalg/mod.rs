@@ -2,8 +2,11 @@
 //! exploratory Jacobian estimate `L = dS dR^+` (paper eq. 13), its Broyden update, and planar
 //! homographies for PBVC.
 //!
-//! Every matrix up to 16 x 6 (or its transpose) takes an allocation-free nalgebra `SMatrix` path
-//! ([`Svd16`]); larger ones go through faer, sequentially.
+//! Every matrix up to 16 x 6 (or its transpose) takes an allocation-free path on the stack
+//! ([`Svd16`]: Householder QR, then one-sided Jacobi); larger ones go through faer, sequentially.
+//! nalgebra's SVD is not used: in 0.35 it returns wrong singular values for some inputs when
+//! vectors are requested (nalgebra issue #1172), and its gemm on row-strided views indexes out of
+//! bounds, so views from numpy are copied before any nalgebra product.
 
 mod general;
 pub mod homography;

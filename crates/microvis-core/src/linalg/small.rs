@@ -128,7 +128,7 @@ fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) 
         w.iter_mut().flatten().for_each(|x| *x /= amax);
     }
     // Householder QR first (A = Q R): Jacobi then works on the k x k factor R, whose columns are
-    // k long instead of p, and U = Q U_R. This cuts the 16 x 6 decomposition about threefold.
+    // k long instead of p, and U = Q U_R.
     let mut reflectors = [[0.0_f64; MAX_ROWS]; MAX_COLS];
     if p > k {
         householder_qr(&mut w, &mut reflectors, p, k);
