@@ -17,7 +17,9 @@ __all__ = [
     "FeatureNotFound",
     "FeatureTracker",
     "Features",
+    "Homography",
     "IncrementalPI",
+    "JacobianEstimate",
     "Line",
     "PeriodicThread",
     "SideView",
@@ -25,7 +27,13 @@ __all__ = [
     "Tick",
     "Ticker",
     "__version__",
+    "apply_homography",
+    "apply_homography_inverse",
+    "broyden_update",
+    "cond",
     "detect_edges",
+    "estimate_homography",
+    "estimate_jacobian",
     "fit_ellipse",
     "fit_ellipse_points",
     "fit_line_points",
@@ -33,10 +41,14 @@ __all__ = [
     "fit_sphere",
     "focus_measure",
     "measure_features",
+    "pinv",
+    "pinv_cond",
     "render_ellipse_image",
     "render_polygon_image",
     "render_shapes",
+    "singular_values",
 ]
+
 __version__: str
 BUILD_PROFILE: str
 
@@ -452,3 +464,27 @@ def render_shapes(
     bits: int = 8,
     float_output: bool = False,
 ) -> npt.NDArray[Any]: ...
+# ---- linalg: pinv / cond, Jacobian estimation, homographies ----
+_Float2D = npt.NDArray[np.float64]
+_Float1D = npt.NDArray[np.float64]
+def pinv(a: npt.ArrayLike, rtol: float | None = None) -> _Float2D: ...
+def cond(a: npt.ArrayLike) -> float: ...
+def pinv_cond(a: npt.ArrayLike, rtol: float | None = None) -> tuple[_Float2D, float]: ...
+def singular_values(a: npt.ArrayLike) -> _Float1D: ...
+class JacobianEstimate:
+    def matrix(self) -> _Float2D: ...
+    def cond(self) -> float: ...
+    def rank(self) -> int: ...
+    def singular_values(self) -> _Float1D: ...
+    def __iter__(self) -> Iterator[_Float2D | float | int]: ...
+    def __getitem__(self, index: int, /) -> _Float2D | float | int: ...
+def estimate_jacobian(ds: npt.ArrayLike, dr: npt.ArrayLike) -> JacobianEstimate: ...
+def broyden_update(
+    l: npt.ArrayLike, ds: npt.ArrayLike, dr: npt.ArrayLike, alpha: float = 1.0
+) -> _Float2D: ...
+class Homography:
+    def max_px(self) -> float: ...
+    def iterations(self) -> int: ...
+def estimate_homography(src: npt.ArrayLike, dst: npt.ArrayLike) -> Homography: ...
+def apply_homography(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...
+def apply_homography_inverse(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...

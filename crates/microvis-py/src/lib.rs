@@ -7,6 +7,7 @@ mod control;
 mod convert;
 mod errors;
 mod features;
+mod linalg;
 mod render;
 mod side_view;
 
@@ -19,5 +20,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     side_view::register(m)?;
     control::register(m)?;
     render::register(m)?;
+    linalg::register(m)?;
     Ok(())
 }
