@@ -1,0 +1,219 @@
+"""PI gains: the paper's presets and automatic tuning from the identified model.
+
+Tuning (look-and-move, one relative move per measurement). With an identified Jacobian the servo
+decouples the DOFs: each sees the pose error ``e(k) = r* - r(k)`` and the plant ``r(k+1) = r(k) +
+gamma du(k - d)``, where ``gamma`` is the true/estimated gain ratio (1 for an exact model) and ``d``
+the measurement delay in moves. The incremental PI law (eq. 15) ``du(k) = Kp (e(k) - e(k-1)) + Ki
+e(k)`` gives the closed loop
+
+    z^(d+2) - z^(d+1) + gamma (Kp + Ki) z - gamma Kp = 0        (d = 0: z^2 - (1 - gamma K) z - gamma Kp)
+
+A pure integral gain g (Kp = 0, d = 0) gives e(k+1) = (1 - gamma g) e(k): deadbeat for g = 1 with an
+exact model. :func:`tune_gains` picks (Kp, Ki) that minimise the worst spectral radius over gamma in
+[1 - model_error, 1 + model_error] (a grid search, then a finer one around the best point). Without
+delay the optimum is Kp = 0, Ki = 2 / ((1 - eps) + (1 + eps)) = 1: radius eps, so +/-10 % model error
+still divides the error by 10 per step (1.3 mm -> 1.3 um in 3 steps). With a delay the
+proportional zero matters and the search finds it. The paper's gains (Ziegler-Nichols by hand), e.g.
+Kp = 0.08, Ki = 0.56, give poles 0.515 and -0.155: 8 steps from 1.3 mm to 10 um, as reported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import StopCondition
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Diagonal PI gains, one per DOF, in the order of ``dofs``."""
+
+    dofs: tuple[str, ...]
+    kp: tuple[float, ...]
+    ki: tuple[float, ...]
+    source: str = "custom"
+
+    def __post_init__(self) -> None:
+        if not (len(self.dofs) == len(self.kp) == len(self.ki)):
+            raise ValueError(
+                f"Gains: dofs, kp and ki must have equal lengths, got {self.dofs}, {self.kp}, {self.ki}"
+            )
+        if not all(np.isfinite(self.kp)) or not all(np.isfinite(self.ki)):
+            raise ValueError(f"Gains: expected finite gains, got kp={self.kp}, ki={self.ki}")
+
+
+@dataclass(frozen=True)
+class PaperExperiment:
+    name: str
+    scheme: str
+    dofs: tuple[str, ...]
+    start: tuple[float, ...]
+    goal: tuple[float, ...]
+    gains_kp_ki: tuple[tuple[float, float], ...]
+    stop: StopCondition
+    reported_steps: int | None
+    disturbances: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def gains(self) -> Gains:
+        kp, ki = zip(*self.gains_kp_ki, strict=True)
+        return Gains(self.dofs, tuple(kp), tuple(ki), source=f"paper:{self.name}")
+
+
+_T3, _T5 = ("tx", "ty", "tz"), ("tx", "ty", "tz", "rx", "rz")
+_START = (0.7, 0.3, 0.1, 0.0, 0.0, 0.0)
+_GOAL3, _GOAL5 = (-0.6, -0.1, 0.3, 0.0, 0.0, 0.0), (-0.6, -0.1, 0.3, 0.3, 0.0, -0.6)
+_PBVC3 = ((0.08, 0.6), (0.06, 0.7), (0.08, 0.6))
+# Transcribed from the paper, section IV (shared/reference/paper.toml; a test checks they agree).
+PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
+    e.name: e
+    for e in (
+        PaperExperiment(
+            "ibvc-3dof",
+            "ibvc",
+            _T3,
+            _START,
+            _GOAL3,
+            ((0.08, 0.56), (0.08, 0.52), (0.06, 0.42)),
+            StopCondition(10.0),
+            8,
+        ),
+        PaperExperiment("pbvc-3dof", "pbvc", _T3, _START, _GOAL3, _PBVC3, StopCondition(10.0), 10),
+        PaperExperiment(
+            "ibvc-5dof",
+            "ibvc",
+            _T5,
+            _START,
+            _GOAL5,
+            ((0.05, 0.6), (0.06, 0.7), (0.05, 0.8), (0.06, 0.8), (0.07, 0.45)),
+            StopCondition(15.0, 0.02),
+            10,
+        ),
+        PaperExperiment(
+            "pbvc-5dof",
+            "pbvc",
+            _T5,
+            _START,
+            _GOAL5,
+            ((0.08, 0.43), (0.06, 0.67), (0.08, 0.52), (0.04, 0.45), (0.08, 0.33)),
+            StopCondition(15.0, 0.02),
+            12,
+        ),
+        PaperExperiment(
+            "pbvc-3dof-disturbance",
+            "pbvc",
+            _T3,
+            _START,
+            _GOAL3,
+            _PBVC3,
+            StopCondition(10.0),
+            None,
+            disturbances=((-0.306, -0.250, 0.449, 0.0, 0.0, 0.0), (-0.847, 0.046, 0.154, 0.0, 0.0, 0.0)),
+        ),
+    )
+}
+
+
+def paper_gains(experiment: str) -> Gains:
+    """The paper's PI gains for one of its experiments (names as in paper.toml)."""
+    if experiment not in PAPER_EXPERIMENTS:
+        raise ValueError(f"experiment: expected one of {sorted(PAPER_EXPERIMENTS)}, got {experiment!r}")
+    return PAPER_EXPERIMENTS[experiment].gains
+
+
+def _companions(kp: np.ndarray, ki: np.ndarray, gamma: np.ndarray, delay: int) -> np.ndarray:
+    """Companion matrices (..., d+2, d+2) of the closed-loop polynomials, for one batched eigvals."""
+    kp, ki, gamma = np.broadcast_arrays(
+        np.asarray(kp, float), np.asarray(ki, float), np.asarray(gamma, float)
+    )
+    n = delay + 2
+    c = np.zeros((*kp.shape, n, n))
+    c[..., 0, 0] = 1.0
+    c[..., 0, n - 2] -= gamma * (kp + ki)
+    c[..., 0, n - 1] += gamma * kp
+    c[..., np.arange(1, n), np.arange(n - 1)] = 1.0
+    return c
+
+
+def closed_loop_poles(kp: float, ki: float, *, gamma: float = 1.0, delay: int = 0) -> np.ndarray:
+    """Roots of ``z^(d+2) - z^(d+1) + gamma (kp + ki) z - gamma kp`` (see the module docstring)."""
+    if delay < 0:
+        raise ValueError(f"delay: expected a number of moves >= 0, got {delay}")
+    return np.linalg.eigvals(_companions(np.asarray(kp), np.asarray(ki), np.asarray(gamma), delay))
+
+
+def _worst_radius(kp: np.ndarray, ki: np.ndarray, model_error: float, delay: int) -> np.ndarray:
+    gammas = np.linspace(1.0 - model_error, 1.0 + model_error, 9) if model_error > 0 else np.array([1.0])
+    poles = np.linalg.eigvals(_companions(kp[..., None], ki[..., None], gammas, delay))
+    return np.abs(poles).max(axis=(-1, -2))
+
+
+def spectral_radius(kp: float, ki: float, *, model_error: float = 0.0, delay: int = 0) -> float:
+    """Worst pole magnitude over ``gamma`` in ``[1 - model_error, 1 + model_error]``."""
+    return float(_worst_radius(np.asarray(kp, float), np.asarray(ki, float), model_error, delay))
+
+
+def simulate_error(
+    kp: float, ki: float, e0: float, steps: int, *, gamma: float = 1.0, delay: int = 0
+) -> np.ndarray:
+    """Scalar error sequence ``e(0..steps)`` of the decoupled loop (no clamp, no noise)."""
+    e = [e0]
+    du: list[float] = []
+    previous = 0.0
+    for _ in range(steps):
+        du.append(kp * (e[-1] - previous) + ki * e[-1])
+        previous = e[-1]
+        applied = du[-1 - delay] if len(du) > delay else 0.0
+        e.append(e[-1] - gamma * applied)
+    return np.array(e)
+
+
+def steps_to_converge(
+    kp: float,
+    ki: float,
+    e0: float,
+    tolerance: float,
+    *,
+    gamma: float = 1.0,
+    delay: int = 0,
+    max_steps: int = 200,
+) -> int | None:
+    """Moves until ``|e| < tolerance`` (the stop condition is checked before each move)."""
+    for k, e in enumerate(simulate_error(kp, ki, e0, max_steps, gamma=gamma, delay=delay)):
+        if abs(e) < tolerance:
+            return k
+    return None
+
+
+def _tune_one(model_error: float, delay: int) -> tuple[float, float, float]:
+    kp_grid, ki_grid = np.linspace(-0.4, 0.8, 61), np.linspace(0.05, 1.6, 63)
+    for width in (0.04, 0.004, 0.0004):
+        kp, ki = np.meshgrid(kp_grid, ki_grid, indexing="ij")
+        radius = _worst_radius(kp, ki, model_error, delay)
+        best = np.unravel_index(np.argmin(radius), radius.shape)
+        kp0, ki0, r0 = float(kp[best]), float(ki[best]), float(radius[best])
+        kp_grid = np.linspace(kp0 - width, kp0 + width, 21)
+        ki_grid = np.linspace(max(ki0 - width, 1e-3), ki0 + width, 21)
+    return round(kp0, 4) + 0.0, round(ki0, 4), r0
+
+
+def tune_gains(
+    dofs: Sequence[str], *, model_error: float | Sequence[float] = 0.1, delay: int = 0
+) -> tuple[Gains, np.ndarray]:
+    """Gains minimising the worst-case spectral radius per DOF; returns ``(gains, radii)``.
+
+    ``model_error`` (relative, per DOF or one for all) is the Jacobian's uncertainty, e.g. from the
+    exploration residuals (:attr:`~microvis_rs.servo.ibvc.JacobianModel.relative_error`) with margin.
+    """
+    dofs = tuple(dofs)
+    errors = np.broadcast_to(np.asarray(model_error, float), (len(dofs),))
+    if np.any(errors < 0) or np.any(errors >= 1) or not np.all(np.isfinite(errors)):
+        raise ValueError(f"model_error: expected values in [0, 1), got {errors.tolist()}")
+    solved = {eps: _tune_one(eps, delay) for eps in {float(e) for e in errors}}
+    results = [solved[float(eps)] for eps in errors]
+    kp, ki, radii = zip(*results, strict=True)
+    label = f"tuned:model_error={errors.max():g},delay={delay}"
+    return Gains(dofs, tuple(kp), tuple(ki), source=label), np.array(radii)

@@ -1,0 +1,133 @@
+"""Per-step history of a servo run: dataclass records in memory, and JSON lines on disk.
+
+The file starts with one ``{"kind": "header", ...}`` line (scheme, DOFs, gains, goal, software
+version), then one ``{"kind": "step", ...}`` line per control step, flushed as it is written, and
+ends with ``{"kind": "end", "status": ..., "reason": ...}``. A run that is killed part-way leaves
+every completed step readable; :func:`read_history` ignores a torn last line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .. import __version__
+
+
+@dataclass
+class StepRecord:
+    """One control step. Errors and commands follow ``dofs``; poses are ``[tx..rz]`` (mm, deg).
+
+    ``error``: the controller's input (IBVC: the predicted pose error L^+ (s* - s); PBVC: the
+    reconstructed pose error), goal minus current; ``command``: the clamped relative move sent
+    (zeros on the step that met the stop condition); ``truth_error``: in simulation, the true pose
+    minus the goal pose, else None.
+    """
+
+    step: int
+    time_s: float
+    features: list[float]
+    feature_error: list[float]
+    error: list[float]
+    command: list[float]
+    position: list[float]
+    cond: float | None = None
+    truth: list[float] | None = None
+    truth_error: list[float] | None = None
+    measure_s: float = 0.0
+    compute_s: float = 0.0
+    move_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no inf/nan
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+class History:
+    """Step records of one run, streamed to ``path`` (JSON lines) when given."""
+
+    def __init__(self, path: str | Path | None = None, header: Mapping[str, Any] | None = None) -> None:
+        self.records: list[StepRecord] = []
+        self.header: dict[str, Any] = {"software_version": __version__, **(header or {})}
+        self.end: dict[str, Any] | None = None
+        self.path = Path(path) if path is not None else None
+        self._file: IO[str] | None = None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = self.path.open("w", encoding="utf-8")
+            self._write({"kind": "header", **self.header})
+
+    def _write(self, obj: Mapping[str, Any]) -> None:
+        if self._file is not None:
+            self._file.write(json.dumps(_jsonable(obj), allow_nan=False) + "\n")
+            self._file.flush()
+
+    def append(self, record: StepRecord) -> None:
+        self.records.append(record)
+        self._write({"kind": "step", **dataclasses.asdict(record)})
+
+    def event(self, kind: str, **fields: Any) -> None:
+        """A line that is not a step (e.g. exploration, a Broyden rollback)."""
+        self._write({"kind": kind, **fields})
+
+    def finish(self, status: str, reason: str, **fields: Any) -> None:
+        self.end = {"status": status, "reason": reason, **fields}
+        self._write({"kind": "end", **self.end})
+        self.close()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __iter__(self) -> Iterator[StepRecord]:
+        return iter(self.records)
+
+    def column(self, name: str) -> np.ndarray:
+        """One field over all steps, as an array (e.g. ``history.column("truth_error")``)."""
+        return np.array([getattr(r, name) for r in self.records], dtype=float)
+
+
+_STEP_FIELDS = {f.name for f in dataclasses.fields(StepRecord)}
+
+
+def read_history(path: str | Path) -> History:
+    """Read a JSON-lines log back (also one that was cut short: a torn last line is skipped)."""
+    history = History()
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    for number, line in enumerate(lines, 1):
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break  # the write that was interrupted
+            raise ValueError(f"{path}:{number}: not a JSON line") from None
+        kind = obj.pop("kind", None)
+        if kind == "header":
+            history.header = obj
+        elif kind == "step":
+            history.records.append(StepRecord(**{k: v for k, v in obj.items() if k in _STEP_FIELDS}))
+        elif kind == "end":
+            history.end = obj
+    return history

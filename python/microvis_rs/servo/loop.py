@@ -1,0 +1,208 @@
+"""The control task both schemes share: measure, estimate the pose error, PI step, clamp, move.
+
+Sign convention: the controller's input ``e`` is the pose change still to make, goal minus current
+(IBVC: ``e = L^+ (s* - s)``, since ``s(r + dr) ~ s(r) + L dr``; PBVC: the reconstructed goal pose
+minus the reconstructed current pose). With positive gains the move ``du = PI(e)`` goes towards the
+goal. Stop conditions are checked on ``e`` before each move (what a real rig can see); in
+simulation the log also carries the true pose error.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from .. import _native
+from ..errors import SafetyError
+from .gains import Gains
+from .log import History, StepRecord
+from .model import POSE_KEYS, GoalOutsideWorkspace, Measurement, StopCondition, pose_vector
+from .rig import Rig, workspace_violation
+
+
+class ErrorSource(Protocol):
+    """What a scheme supplies to the loop."""
+
+    dofs: tuple[str, ...]
+
+    def error(self, measurement: Measurement) -> tuple[np.ndarray, dict[str, Any]]:
+        """Goal minus current pose estimate (``dofs`` order) and extra log fields: ``feature_error``
+        (list) and ``cond`` (float or None)."""
+        ...
+
+    def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
+        """Learn from one move (e.g. Broyden); returns an event message to log, if any."""
+        ...
+
+
+@dataclass
+class ServoResult:
+    """``status``: ``"converged"``, ``"halted"`` (a bad situation; ``reason`` says which) or
+    ``"max-steps"``. ``steps``: relative moves made. Errors follow ``dofs``."""
+
+    status: str
+    reason: str
+    steps: int
+    dofs: tuple[str, ...]
+    history: History
+    final_error: np.ndarray | None = None
+    final_truth_error: np.ndarray | None = None
+    message: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """``limit``: per-DOF clamp of each move (mm or deg; one value for translations and one for
+    rotations, or a mapping per DOF); ``divergence_steps``: halt after this many consecutive steps of
+    growing error; ``period_s``: the Ticker's pacing of the steps."""
+
+    max_steps: int = 30
+    limit_mm: float = 1.0
+    limit_deg: float = 1.0
+    period_s: float = 0.001
+    divergence_steps: int = 3
+
+    def limits(self, dofs: Sequence[str]) -> np.ndarray:
+        return np.array([self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs])
+
+
+def check_goal(
+    goal: Sequence[float] | Mapping[str, float], workspace: Mapping[str, tuple[float, float]] | None
+) -> None:
+    problem = workspace_violation(workspace, pose_vector(goal, "goal"))
+    if problem is not None:
+        raise GoalOutsideWorkspace(f"goal pose refused before any move: {problem}")
+
+
+def run_servo(
+    rig: Rig,
+    source: ErrorSource,
+    gains: Gains,
+    stop: StopCondition,
+    *,
+    settings: LoopSettings | None = None,
+    goal_pose: Sequence[float] | None = None,
+    workspace: Mapping[str, tuple[float, float]] | None = None,
+    log_path: str | Path | None = None,
+    header: Mapping[str, Any] | None = None,
+    history: History | None = None,
+) -> ServoResult:
+    """Drive ``rig`` until ``stop`` holds on the estimated error, a bad situation halts it, or
+    ``settings.max_steps`` moves were made. The hexapod is halted on every exit but convergence;
+    the log is complete in every case (also when an exception propagates)."""
+    settings = settings or LoopSettings()
+    dofs = source.dofs
+    if tuple(gains.dofs) != tuple(dofs):
+        raise ValueError(f"gains: expected gains for {dofs}, got them for {gains.dofs}")
+    index = [POSE_KEYS.index(d) for d in dofs]
+    goal = None if goal_pose is None else pose_vector(goal_pose, "goal_pose")
+    if history is None:
+        history = History(
+            log_path,
+            {
+                "dofs": list(dofs),
+                "kp": list(gains.kp),
+                "ki": list(gains.ki),
+                "gains": gains.source,
+                "stop": vars(stop),
+                **(header or {}),
+            },
+        )
+    pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), settings.limits(dofs).tolist())
+    tolerances = stop.tolerances(dofs)
+    growing, previous_size = 0, np.inf
+    previous: Measurement | None = None
+    last_du = np.zeros(len(dofs))
+    started = time.monotonic()
+    moves = 0
+
+    def finish(
+        status: str, reason: str, message: str, e: np.ndarray | None, truth: np.ndarray | None
+    ) -> ServoResult:
+        if status != "converged":
+            rig.halt()
+        history.finish(status, reason, message=message, steps=moves)
+        return ServoResult(status, reason, moves, dofs, history, e, truth, message)
+
+    truth_error: np.ndarray | None = None
+    e: np.ndarray | None = None
+    try:
+        # Own step counter: with overrun="skip" the Ticker's grid index jumps over missed deadlines.
+        for k, _tick in enumerate(_native.Ticker(settings.period_s)):
+            t0 = time.monotonic()
+            try:
+                measurement = rig.measure()
+            except _native.FeatureNotFound as exc:
+                return finish("halted", "feature-lost", f"step {k}: {exc}", e, truth_error)
+            t1 = time.monotonic()
+            if previous is not None:
+                event = source.update(previous, measurement, last_du)
+                if event:
+                    history.event("model", step=k, message=event)
+            e, info = source.error(measurement)
+            position = pose_vector(rig.position(), "rig position")
+            truth = measurement.truth
+            truth_error = None if truth is None or goal is None else (truth - goal)[index]
+            converged = stop.met(e, dofs)
+            du = np.zeros(len(dofs)) if converged or k == settings.max_steps else pi.step(e)
+            t2 = time.monotonic()
+            record = StepRecord(
+                step=k,
+                time_s=t0 - started,
+                features=measurement.s.tolist(),
+                feature_error=list(info.get("feature_error", [])),
+                error=e.tolist(),
+                command=du.tolist(),
+                position=position.tolist(),
+                cond=info.get("cond"),
+                truth=None if truth is None else truth.tolist(),
+                truth_error=None if truth_error is None else truth_error.tolist(),
+                measure_s=t1 - t0,
+                compute_s=t2 - t1,
+            )
+            if converged:
+                history.append(record)
+                return finish("converged", "stop-condition", f"converged after {moves} moves", e, truth_error)
+            if k == settings.max_steps:
+                history.append(record)
+                return finish("max-steps", "max-steps", f"not converged after {moves} moves", e, truth_error)
+            size = float(np.max(np.abs(e) / tolerances))
+            growing = growing + 1 if size > previous_size else 0
+            previous_size = size
+            if growing >= settings.divergence_steps:
+                history.append(record)
+                return finish(
+                    "halted", "diverging", f"error grew for {growing} consecutive steps", e, truth_error
+                )
+            target = position.copy()
+            target[index] += du
+            problem = workspace_violation(workspace, target)
+            if problem is not None:
+                history.append(record)
+                return finish(
+                    "halted", "outside-workspace", f"step {k}: move refused, {problem}", e, truth_error
+                )
+            try:
+                rig.move_relative({d: float(v) for d, v in zip(dofs, du, strict=True)})
+            except SafetyError as exc:
+                history.append(record)
+                return finish("halted", "safety", f"step {k}: {exc}", e, truth_error)
+            moves += 1
+            record.move_s = time.monotonic() - t2
+            history.append(record)
+            previous, last_du = measurement, du
+    except BaseException as exc:
+        rig.halt()
+        history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
+        raise
+    raise AssertionError("unreachable: the loop returns at max_steps")  # pragma: no cover

@@ -1,0 +1,98 @@
+"""The plant the schemes drive: the same servo code runs on a simulated rig and on a real one.
+
+A :class:`Rig` measures the 16 features and moves the hexapod by relative steps. Poses and moves use
+the pose keys ``tx..rz`` (mm, degrees); :class:`HexapodRig` maps them onto the GCS axes ``X..W``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from .model import GCS_AXES, POSE_KEYS, Measurement, pose_vector
+
+
+@runtime_checkable
+class Rig(Protocol):
+    def measure(self) -> Measurement:
+        """Features of the current images; raises ``microvis_rs.FeatureNotFound`` when one is lost."""
+        ...
+
+    def move_relative(self, du: Mapping[str, float]) -> None:
+        """Relative move (GCS ``MVR``) by ``du`` (pose keys, mm and degrees); returns when on target."""
+        ...
+
+    def position(self) -> dict[str, float]:
+        """The hexapod's reported pose, pose keys -> mm/degrees."""
+        ...
+
+    def halt(self) -> None: ...
+
+
+def pose_dict(pose: Sequence[float] | np.ndarray) -> dict[str, float]:
+    return {k: float(v) for k, v in zip(POSE_KEYS, pose, strict=True)}
+
+
+def workspace_violation(workspace: Mapping[str, tuple[float, float]] | None, pose: np.ndarray) -> str | None:
+    """A message naming the first axis of ``pose`` outside ``workspace`` (pose keys -> (lo, hi))."""
+    if not workspace:
+        return None
+    for key, (lo, hi) in workspace.items():
+        value = pose[POSE_KEYS.index(key)]
+        if not lo <= value <= hi:
+            return f"{key} = {value:.6g} is outside [{lo:.6g}, {hi:.6g}]"
+    return None
+
+
+class HexapodRig:
+    """A real (or emulated) rig: a hexapod from ``microvis_rs.io.open_hexapod`` plus the three
+    cameras and a feature-measurement function.
+
+    ``measure_images(img1, img2, img3) -> Features`` is e.g. a ``microvis_rs.FeatureTracker``'s
+    ``update``; its result must have ``s``, ``std``, ``ellipse1``/``ellipse2`` (``xc``, ``yc``) and
+    ``side.edges`` (the two end-edge centres, 2 x 2 px). ``workspace`` (pose keys -> (lo, hi)) is
+    checked before each move in addition to the hexapod's own safety limits.
+    """
+
+    def __init__(
+        self,
+        hexapod: Any,
+        cameras: Sequence[Any],
+        measure_images: Callable[[np.ndarray, np.ndarray, np.ndarray], Any],
+        *,
+        frame_timeout_s: float = 1.0,
+        workspace: Mapping[str, tuple[float, float]] | None = None,
+    ) -> None:
+        if len(cameras) != 3:
+            raise ValueError(f"cameras: expected the three microscopes (m1, m2, m3), got {len(cameras)}")
+        self.hexapod = hexapod
+        self.cameras = list(cameras)
+        self.measure_images = measure_images
+        self.frame_timeout_s = frame_timeout_s
+        self.workspace = dict(workspace) if workspace else None
+
+    def measure(self) -> Measurement:
+        frames = [camera.grab(self.frame_timeout_s) for camera in self.cameras]
+        features = self.measure_images(*(frame.image for frame in frames))
+        e1, e2 = features.ellipse1, features.ellipse2
+        return Measurement(
+            s=np.asarray(features.s, dtype=float),
+            std=np.asarray(features.std, dtype=float),
+            ellipse_centres=np.array([[e1.xc, e1.yc], [e2.xc, e2.yc]]),
+            edge_centres=np.asarray(features.side.edges, dtype=float).reshape(2, 2),
+            timestamp=max(frame.timestamp for frame in frames),
+        )
+
+    def move_relative(self, du: Mapping[str, float]) -> None:
+        self.hexapod.move_relative({GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in du.items()})
+
+    def move_absolute(self, pose: Mapping[str, float]) -> None:
+        self.hexapod.move_absolute({GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in pose.items()})
+
+    def position(self) -> dict[str, float]:
+        return pose_dict(pose_vector(self.hexapod.position(), "hexapod position"))
+
+    def halt(self) -> None:
+        self.hexapod.halt()
