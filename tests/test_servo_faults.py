@@ -1,0 +1,116 @@
+"""Bad situations: the loop halts the hexapod, says why, and leaves the log intact."""
+
+import numpy as np
+import pytest
+from microvis_rs.servo import (
+    IBVC,
+    PAPER_EXPERIMENTS,
+    GoalOutsideWorkspace,
+    LoopSettings,
+    check_goal,
+    identify,
+    read_history,
+    teach,
+    tune_gains,
+)
+from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from servo_standins import linalg  # noqa: F401 (fixture)
+
+pytestmark = pytest.mark.usefixtures("linalg")
+EX = PAPER_EXPERIMENTS["ibvc-3dof"]
+
+
+def _prepared(**rig_options):
+    rig = SyntheticRig(CylinderPlant(), EX.goal, seed=11, **rig_options)
+    goal = teach(rig)
+    model = identify(rig, EX.dofs, EX.stop)
+    rig.move_absolute(EX.start)
+    return rig, IBVC(model, goal)
+
+
+def _log_kinds(path):
+    import json
+
+    return [json.loads(line)["kind"] for line in path.read_text().splitlines()]
+
+
+def test_feature_lost_mid_run(tmp_path):
+    rig, scheme = _prepared()
+    rig.lose_feature_after = rig.measurements + 3
+    log = tmp_path / "steps.jsonl"
+    result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, log_path=log)
+    assert (result.status, result.reason) == ("halted", "feature-lost")
+    assert "microscope 3" in result.message and rig.halts == 1
+    assert result.steps == 3 and len(result.history) == 3
+    history = read_history(log)
+    assert [r.step for r in history.records] == [0, 1, 2]
+    assert history.end["reason"] == "feature-lost" and history.end["steps"] == 3
+    assert history.records[0].truth_error is not None
+
+
+def test_divergence_from_a_sign_error_halts(tmp_path):
+    rig, scheme = _prepared()
+    rig.actuator_scale[:] = -1.0  # the hexapod moves the other way than the model says
+    result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, log_path=tmp_path / "s.jsonl")
+    assert (result.status, result.reason) == ("halted", "diverging") and rig.halts == 1
+    sizes = [np.max(np.abs(r.error)) for r in result.history]
+    assert all(b > a for a, b in zip(sizes[-4:], sizes[-3:], strict=False))
+    assert _log_kinds(tmp_path / "s.jsonl")[-1] == "end"
+
+
+def test_goal_outside_the_workspace_is_refused_before_moving():
+    workspace = {"tx": (-0.5, 0.5)}
+    rig = SyntheticRig(CylinderPlant(), EX.start)
+    with pytest.raises(GoalOutsideWorkspace, match=r"tx = -0\.6"):
+        check_goal(EX.goal, workspace)
+    assert rig.moves == []
+
+
+def test_a_move_leaving_the_workspace_halts():
+    rig, scheme = _prepared()
+    result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, workspace={"tx": (-0.4, 1.0)})
+    assert (result.status, result.reason) == ("halted", "outside-workspace") and rig.halts == 1
+    assert "tx" in result.message
+    assert rig.pose[0] >= -0.4, "the refused move was not sent"
+
+
+def test_a_safety_refusal_of_the_rig_halts():
+    rig, scheme = _prepared()
+    rig.workspace = {"tz": (0.0, 0.2)}
+    result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal)
+    assert (result.status, result.reason) == ("halted", "safety") and rig.halts == 1
+    assert "move refused" in result.message
+
+
+def test_an_interrupt_halts_logs_and_propagates(tmp_path):
+    rig, scheme = _prepared()
+    calls = {"n": 0}
+    measure = rig.measure
+
+    def interrupted():
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return measure()
+
+    rig.measure = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, log_path=tmp_path / "s.jsonl")
+    assert rig.halts == 1
+    history = read_history(tmp_path / "s.jsonl")
+    assert len(history.records) == 2 and history.end["status"] == "aborted"
+
+
+def test_max_steps_without_convergence_halts():
+    rig, scheme = _prepared()
+    gains, _ = tune_gains(EX.dofs)
+    slow = type(gains)(gains.dofs, (0.0,) * 3, (0.05,) * 3)
+    result = scheme.run(rig, slow, EX.stop, goal_pose=EX.goal, settings=LoopSettings(max_steps=4))
+    assert (result.status, result.steps, rig.halts) == ("max-steps", 4, 1)
+    assert len(result.history) == 5 and result.history.records[-1].command == [0.0, 0.0, 0.0]
+
+
+def test_mismatched_gains_are_refused():
+    rig, scheme = _prepared()
+    with pytest.raises(ValueError, match="gains"):
+        scheme.run(rig, PAPER_EXPERIMENTS["ibvc-5dof"].gains, EX.stop)

@@ -1,0 +1,76 @@
+"""PBVC on the synthetic cylinder plant: paper and tuned gains, disturbances, calibration error."""
+
+import numpy as np
+import pytest
+from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
+from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from servo_fixtures import calibrated
+from servo_standins import linalg  # noqa: F401 (fixture)
+
+pytestmark = pytest.mark.usefixtures("linalg")
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return CylinderPlant()
+
+
+@pytest.mark.parametrize("name", ["pbvc-3dof", "pbvc-5dof"])
+def test_paper_gains_converge(plant, name):
+    ex = PAPER_EXPERIMENTS[name]
+    rig = SyntheticRig(plant, ex.goal, seed=7)
+    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    rig.move_absolute(ex.start)
+    result = scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal)
+    assert result.converged
+    assert abs(result.steps - ex.reported_steps) <= 3
+    # Stopped on the reconstructed error; the true one is within 1.5 tolerances.
+    assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
+
+
+@pytest.mark.parametrize("dofs", ["3dof", "5dof"])
+def test_tuned_gains_reach_three_micrometres_in_five_steps(plant, dofs):
+    ex = PAPER_EXPERIMENTS[f"pbvc-{dofs}"]
+    stop = StopCondition(3.0, 0.02)
+    rig = SyntheticRig(plant, ex.goal, seed=8)
+    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    gains, _ = tune_gains(scheme.dofs, model_error=0.1)
+    rig.move_absolute(ex.start)
+    result = scheme.run(rig, gains, stop, goal_pose=ex.goal)
+    assert result.converged and result.steps <= 5
+    translations = np.array([d.startswith("t") for d in scheme.dofs])
+    assert np.all(np.abs(result.final_truth_error[translations]) <= 0.003)
+    assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.02)
+
+
+def test_converges_again_after_each_disturbance(plant):
+    ex = PAPER_EXPERIMENTS["pbvc-3dof-disturbance"]
+    rig = SyntheticRig(plant, ex.goal, seed=9)
+    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    rig.move_absolute(ex.start)
+    assert scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal).converged
+    for push in ex.disturbances:
+        rig.disturb(push)
+        result = scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal)
+        assert result.converged and result.steps >= 3
+        assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
+
+
+def test_five_percent_calibration_error_still_converges(plant):
+    ex = PAPER_EXPERIMENTS["pbvc-5dof"]
+    rig = SyntheticRig(plant, ex.goal, seed=10)
+    calibration = calibrated(plant)
+    for cam in calibration.cameras.values():
+        cam.homography[:2, :2] *= 1.05  # every pixel scale off by 5 %
+    scheme = PBVC(calibration, teach(rig, samples=4), ex.dofs)
+    gains, _ = tune_gains(scheme.dofs, model_error=0.1)
+    rig.move_absolute(ex.start)
+    result = scheme.run(rig, gains, ex.stop, goal_pose=ex.goal)
+    assert result.converged and result.steps <= 6
+    assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
+
+
+def test_rotation_about_the_cylinder_axis_is_refused(plant):
+    rig = SyntheticRig(plant)
+    with pytest.raises(ValueError, match="ry"):
+        PBVC(calibrated(plant), teach(rig), "6dof")
