@@ -38,6 +38,7 @@ FEATURE_NAMES = (
 )
 # Features that are angles: their differences are wrapped into [-pi, pi] (paper eq. 7).
 ANGLE_FEATURES = frozenset({"theta1", "theta2", "alpha1", "alpha2"})
+_ANGLE_INDEX = np.array([i for i, name in enumerate(FEATURE_NAMES) if name in ANGLE_FEATURES])
 
 
 class ServoError(RuntimeError):
@@ -134,9 +135,7 @@ class Measurement:
 def feature_difference(s: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """``s - reference`` with the angle features wrapped into [-pi, pi] (eq. 7)."""
     d = np.asarray(s, dtype=float) - np.asarray(reference, dtype=float)
-    for i, name in enumerate(FEATURE_NAMES):
-        if name in ANGLE_FEATURES:
-            d[i] = math.remainder(d[i], 2.0 * math.pi)
+    d[_ANGLE_INDEX] = np.remainder(d[_ANGLE_INDEX] + math.pi, 2.0 * math.pi) - math.pi
     return d
 
 
