@@ -8,5 +8,6 @@
 pub mod control;
 pub mod error;
 pub mod image;
+pub mod render;
 
 pub use error::{CoreError, CoreResult};
