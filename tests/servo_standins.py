@@ -65,10 +65,11 @@ STAND_INS = {
 }
 
 
-@pytest.fixture
-def linalg(monkeypatch):
-    """Install the stand-ins for the native names that are not built yet."""
-    for name, function in STAND_INS.items():
-        if not hasattr(microvis_rs, name):
-            monkeypatch.setattr(microvis_rs, name, function, raising=False)
-    return microvis_rs
+@pytest.fixture(scope="module")
+def linalg():
+    """Install the stand-ins for the native names that are not built yet (for one test module)."""
+    with pytest.MonkeyPatch.context() as patch:
+        for name, function in STAND_INS.items():
+            if not hasattr(microvis_rs, name):
+                patch.setattr(microvis_rs, name, function, raising=False)
+        yield microvis_rs

@@ -147,6 +147,7 @@ class PeriodicThread:
     def period_s(self) -> float: ...
     @property
     def capacity(self) -> int: ...
+
 # ---- render: exact pixel-area test images (crates/microvis-py/src/render.rs) ----
 # Pixel (r, c) covers [c-0.5, c+0.5] x [r-0.5, r+0.5]. Value before blur:
 # outside + (inside - outside) * exact covered area fraction. Blur: Gaussian of blur_sigma px,

@@ -51,11 +51,16 @@ class CalibrationFileError(ValueError):
     """A calibration file is invalid; the message starts with the offending key."""
 
 
-def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares ``[A, B, C]`` with ``A x + B y + C z = 1`` and the rms point-plane distance (mm).
+def fit_plane(points: np.ndarray, reference: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Least-squares ``[A, B, C]`` with ``A x + B y + C z = 1`` for ``x, y, z`` measured from
+    ``reference`` (default: the robot origin, as in the paper), and the rms point-plane distance (mm).
 
-    The plane must not pass through the robot origin (then no such A, B, C exist)."""
+    The form cannot hold a plane through ``reference``; the calibration therefore measures from a
+    point 1 mm behind the plane along the viewing axis (a plane of best focus through the hexapod's
+    home would otherwise be unrepresentable)."""
     points = np.asarray(points, float)
+    if reference is not None:
+        points = points - np.asarray(reference, float)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) < 3:
         raise ValueError(f"points: expected an (n >= 3, 3) array, got shape {points.shape}")
     abc, _, rank, _ = np.linalg.lstsq(points, np.ones(len(points)), rcond=None)
@@ -84,7 +89,8 @@ class CameraCalibration:
     """One microscope: its clear imaging plane, plane frame and homography (plane mm -> px)."""
 
     name: str
-    plane: np.ndarray  # [A, B, C]
+    plane: np.ndarray  # [A, B, C], coordinates measured from plane_reference
+    plane_reference: np.ndarray  # robot frame, mm
     theta_deg: float
     origin: np.ndarray  # robot frame, mm (the first calibration point)
     axes: np.ndarray  # 2 x 3, the plane's x_w and y_w directions
@@ -122,7 +128,8 @@ def calibrate_camera(
     if len(points) < 4:
         raise CalibrationError(f"{name}: a homography needs at least 4 points, got {len(points)}")
     nominal_view, nominal_axes = NOMINAL_FRAMES[name]
-    abc, plane_rms = fit_plane(points)
+    reference = points.mean(axis=0) - nominal_view
+    abc, plane_rms = fit_plane(points, reference)
     if plane_rms > max_plane_mm:
         raise CalibrationError(
             f"{name}: best-focus points are {plane_rms * 1e3:.1f} um rms off their plane "
@@ -131,7 +138,7 @@ def calibrate_camera(
     normal = abc / np.linalg.norm(abc)
     normal = normal if normal @ nominal_view >= 0 else -normal
     axes = nominal_axes @ _minimal_rotation(nominal_view, normal).T
-    origin = points[0] - ((points[0] @ abc - 1.0) / (abc @ abc)) * abc  # onto the fitted plane
+    origin = points[0] - (((points[0] - reference) @ abc - 1.0) / (abc @ abc)) * abc  # onto the plane
     plane_xy = (points - origin) @ axes.T
     fitted = microvis_rs.estimate_homography(plane_xy, pixels)
     h = np.asarray(fitted.matrix, float)
@@ -141,6 +148,7 @@ def calibrate_camera(
     return CameraCalibration(
         name,
         abc,
+        reference,
         plane_angle_deg(abc, nominal_view),
         origin,
         axes,
@@ -241,6 +249,7 @@ class Calibration:
         cameras = {
             name: {
                 "plane_abc": c.plane.tolist(),
+                "plane_reference_mm": c.plane_reference.tolist(),
                 "theta_deg": c.theta_deg,
                 "origin_mm": c.origin.tolist(),
                 "axes": c.axes.tolist(),
@@ -284,7 +293,14 @@ class Calibration:
         raw = data.get("cameras")
         if not isinstance(raw, dict) or sorted(raw) != ["m1", "m2", "m3"]:
             raise fail("cameras", "expected the three microscopes m1, m2, m3")
-        shapes = {"plane_abc": (3,), "origin_mm": (3,), "axes": (2, 3), "view": (3,), "homography": (3, 3)}
+        shapes = {
+            "plane_abc": (3,),
+            "plane_reference_mm": (3,),
+            "origin_mm": (3,),
+            "axes": (2, 3),
+            "view": (3,),
+            "homography": (3, 3),
+        }
         cameras = {}
         for name, entry in raw.items():
             if not isinstance(entry, dict):
@@ -327,6 +343,7 @@ class Calibration:
             cameras[name] = CameraCalibration(
                 name,
                 arrays["plane_abc"],
+                arrays["plane_reference_mm"],
                 float(scalars["theta_deg"]),
                 arrays["origin_mm"],
                 axes,

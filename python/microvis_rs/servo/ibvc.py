@@ -22,7 +22,7 @@ import microvis_rs
 
 from .gains import Gains
 from .log import History
-from .loop import LoopSettings, ServoResult, run_servo
+from .loop import LoopSettings, ServoResult, measure_mean, run_servo
 from .model import (
     ANGLE_FEATURES,
     FEATURE_NAMES,
@@ -42,20 +42,7 @@ DEFAULT_BOUNDS = {"tx": 0.3, "ty": 0.15, "tz": 0.3, "rx": 0.3, "ry": 0.3, "rz": 
 
 def teach(rig: Rig, samples: int = 1) -> Measurement:
     """Teach-by-showing: the features at the current pose (the mean of ``samples`` measurements)."""
-    if samples < 1:
-        raise ValueError(f"samples: expected >= 1, got {samples}")
-    measurements = [rig.measure() for _ in range(samples)]
-    if samples == 1:
-        return measurements[0]
-    first = measurements[0]
-    return Measurement(
-        s=first.s + np.mean([feature_difference(m.s, first.s) for m in measurements], axis=0),
-        std=np.mean([m.std for m in measurements], axis=0) / np.sqrt(samples),
-        ellipse_centres=np.mean([m.ellipse_centres for m in measurements], axis=0),
-        edge_centres=np.mean([m.edge_centres for m in measurements], axis=0),
-        truth=first.truth,
-        timestamp=measurements[-1].timestamp,
-    )
+    return measure_mean(rig, samples)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,14 @@ from .. import _native
 from ..errors import SafetyError
 from .gains import Gains
 from .log import History, StepRecord
-from .model import POSE_KEYS, GoalOutsideWorkspace, Measurement, StopCondition, pose_vector
+from .model import (
+    POSE_KEYS,
+    GoalOutsideWorkspace,
+    Measurement,
+    StopCondition,
+    feature_difference,
+    pose_vector,
+)
 from .rig import Rig, workspace_violation
 
 
@@ -63,17 +70,38 @@ class ServoResult:
 @dataclass(frozen=True)
 class LoopSettings:
     """``limit``: per-DOF clamp of each move (mm or deg; one value for translations and one for
-    rotations, or a mapping per DOF); ``divergence_steps``: halt after this many consecutive steps of
-    growing error; ``period_s``: the Ticker's pacing of the steps."""
+    rotations); ``divergence_steps``: halt after this many consecutive steps of growing error;
+    ``period_s``: the Ticker's pacing of the steps; ``samples_per_step``: measurements averaged at
+    standstill before each step (noise on the estimated error falls as 1/sqrt(samples))."""
 
     max_steps: int = 30
     limit_mm: float = 1.0
     limit_deg: float = 1.0
     period_s: float = 0.001
     divergence_steps: int = 3
+    samples_per_step: int = 1
 
     def limits(self, dofs: Sequence[str]) -> np.ndarray:
         return np.array([self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs])
+
+
+def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
+    """The mean of ``samples`` measurements at standstill (angle features averaged as wrapped
+    differences from the first); its stds are divided by sqrt(samples)."""
+    if samples < 1:
+        raise ValueError(f"samples: expected >= 1, got {samples}")
+    first = rig.measure()
+    if samples == 1:
+        return first
+    measurements = [first, *(rig.measure() for _ in range(samples - 1))]
+    return Measurement(
+        s=first.s + np.mean([feature_difference(m.s, first.s) for m in measurements], axis=0),
+        std=np.mean([m.std for m in measurements], axis=0) / np.sqrt(samples),
+        ellipse_centres=np.mean([m.ellipse_centres for m in measurements], axis=0),
+        edge_centres=np.mean([m.edge_centres for m in measurements], axis=0),
+        truth=first.truth,
+        timestamp=measurements[-1].timestamp,
+    )
 
 
 def check_goal(
@@ -121,6 +149,7 @@ def run_servo(
     pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), settings.limits(dofs).tolist())
     tolerances = stop.tolerances(dofs)
     growing, previous_size = 0, np.inf
+    samples = settings.samples_per_step
     previous: Measurement | None = None
     last_du = np.zeros(len(dofs))
     started = time.monotonic()
@@ -141,7 +170,7 @@ def run_servo(
         for k, _tick in enumerate(_native.Ticker(settings.period_s)):
             t0 = time.monotonic()
             try:
-                measurement = rig.measure()
+                measurement = measure_mean(rig, samples)
             except _native.FeatureNotFound as exc:
                 return finish("halted", "feature-lost", f"step {k}: {exc}", e, truth_error)
             t1 = time.monotonic()

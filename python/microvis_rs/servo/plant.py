@@ -4,6 +4,7 @@
   the hexapod's pivot, three orthographic microscopes whose clear imaging planes are tilted slightly
   from the robot axes and map to pixels through the paper's homographies (eq. 26). It yields the 16
   features of eq. 11, the ellipse and end-edge centres PBVC needs, and their standard deviations.
+- :class:`ScenePlant`: the renderer's scene geometry (ground-truth features, no images).
 - :class:`LinearPlant`: ``s = s0 + L pose``, exact for step-count tests.
 - :class:`SyntheticRig`: a :class:`~microvis_rs.servo.rig.Rig` around either plant, with feature
   noise, a measurement delay, an actuator deadband and scale error, feature loss and a workspace.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +52,30 @@ def _homography_jacobian(h: np.ndarray, xy: np.ndarray) -> np.ndarray:
     w = h[2, 0] * xy[0] + h[2, 1] * xy[1] + h[2, 2]
     image = (h[:2, :2] @ xy + h[:2, 2]) / w
     return (h[:2, :2] - np.outer(image, h[2, :2])) / w
+
+
+def feature_std(s: np.ndarray, edges: np.ndarray, centre_std_px: float, edge_std_px: float) -> np.ndarray:
+    """A noise model of the 16 features: ellipse centres and axes and line offsets to
+    ``centre_std_px``; an ellipse orientation to ``2 c / (a - b)`` (undefined for a circle); a line
+    angle to ``c sqrt(12) / length`` (a line fit over the silhouette's length); ``x0, y0`` to
+    ``edge_std_px / sqrt(2)`` (the mean of two irregular end edges)."""
+    c = centre_std_px
+    theta = [min(math.pi, 2.0 * c / max(s[i + 2] - s[i + 3], 1e-9)) for i in (0, 5)]
+    alpha = c * math.sqrt(12.0) / max(float(np.linalg.norm(edges[1] - edges[0])), 1e-9)
+    x0 = edge_std_px / math.sqrt(2.0)
+    return np.array([c, c, c, c, theta[0], c, c, c, c, theta[1], c, alpha, c, alpha, x0, x0])
+
+
+def measurement_from_features(
+    s: np.ndarray, edges: np.ndarray, truth: np.ndarray, centre_std_px: float, edge_std_px: float
+) -> Measurement:
+    return Measurement(
+        s=s,
+        std=feature_std(s, edges, centre_std_px, edge_std_px),
+        ellipse_centres=s[[0, 1, 5, 6]].reshape(2, 2),
+        edge_centres=edges,
+        truth=truth,
+    )
 
 
 @dataclass(frozen=True)
@@ -133,7 +159,7 @@ class CylinderPlant:
         half = 0.5 * self.length_mm * axis
         return centre - half, centre + half, axis
 
-    def _ellipse(self, cam: Microscope, p: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float]:
+    def _ellipse(self, cam: Microscope, p: np.ndarray, axis: np.ndarray) -> np.ndarray:
         u1 = np.cross(axis, _X)
         u1 /= np.linalg.norm(u1)
         u2 = np.cross(axis, u1)
@@ -144,11 +170,9 @@ class CylinderPlant:
             theta - math.pi if theta > math.pi / 2 else theta + math.pi if theta <= -math.pi / 2 else theta
         )
         centre = cam.pixel(p)
-        # The orientation of a near-circle is undefined: its std grows as the axes approach each other.
-        theta_std = min(math.pi, 2.0 * self.centre_std_px / max(sv[0] - sv[1], 1e-9))
-        return np.array([centre[0], centre[1], sv[0], sv[1], theta]), theta_std
+        return np.array([centre[0], centre[1], sv[0], sv[1], theta])
 
-    def _silhouettes(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, float]:
+    def _silhouettes(self, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
         cam = self.microscopes["m2"]
         q1, q2 = cam.chart(p1), cam.chart(p2)
         direction = (q2 - q1) / np.linalg.norm(q2 - q1)
@@ -164,27 +188,34 @@ class CylinderPlant:
                 rho, n = -rho, -n
             lines.append((rho, math.atan2(n[1], n[0])))
         lines.sort()
-        length_px = float(np.linalg.norm(map_homography(cam.h, q2) - map_homography(cam.h, q1)))
-        return np.array([lines[0][0], lines[0][1], lines[1][0], lines[1][1]]), length_px
+        return np.array([lines[0][0], lines[0][1], lines[1][0], lines[1][1]])
 
     def measure(self, pose: Sequence[float] | np.ndarray) -> Measurement:
         pose = pose_vector(pose)
         p1, p2, axis = self.end_centres(pose)
-        e1, th1_std = self._ellipse(self.microscopes["m1"], p1, axis)
-        e2, th2_std = self._ellipse(self.microscopes["m3"], p2, axis)
-        lines, length_px = self._silhouettes(p1, p2)
+        e1 = self._ellipse(self.microscopes["m1"], p1, axis)
+        e2 = self._ellipse(self.microscopes["m3"], p2, axis)
         m2 = self.microscopes["m2"]
         edges = np.array([m2.pixel(p1), m2.pixel(p2)])
-        c, e = self.centre_std_px, self.edge_std_px
-        # A line fitted to n ~ length points with noise c: rho to ~c, alpha to ~c * sqrt(12) / length.
-        alpha_std = c * math.sqrt(12.0) / length_px
-        s = np.concatenate([e1, e2, lines, edges.mean(axis=0)])
-        centre_std = e / math.sqrt(2.0)  # x0, y0: the mean of the two end edges
-        std = np.array(
-            [c, c, c, c, th1_std, c, c, c, c, th2_std, c, alpha_std, c, alpha_std, centre_std, centre_std]
-        )
-        return Measurement(
-            s=s, std=std, ellipse_centres=s[[0, 1, 5, 6]].reshape(2, 2), edge_centres=edges, truth=pose
+        s = np.concatenate([e1, e2, self._silhouettes(p1, p2), edges.mean(axis=0)])
+        return measurement_from_features(s, edges, pose, self.centre_std_px, self.edge_std_px)
+
+
+@dataclass
+class ScenePlant:
+    """The render branch's scene (``microvis_rs.simulation.scene.Scene``) as a plant: its exact
+    ground-truth features, without rendering or feature extraction (noise is added by the rig)."""
+
+    scene: Any
+    centre_std_px: float = 0.05
+    edge_std_px: float = 0.3
+
+    def measure(self, pose: Sequence[float] | np.ndarray) -> Measurement:
+        pose = pose_vector(pose)
+        truth = self.scene.ground_truth(pose)
+        edges = np.asarray(truth["edge_centres"], float)
+        return measurement_from_features(
+            np.asarray(truth["features"], float), edges, pose, self.centre_std_px, self.edge_std_px
         )
 
 
@@ -220,7 +251,7 @@ class SyntheticRig:
 
     def __init__(
         self,
-        plant: CylinderPlant | LinearPlant | Callable[[np.ndarray], Measurement],
+        plant: CylinderPlant | ScenePlant | LinearPlant | Callable[[np.ndarray], Measurement],
         pose: Sequence[float] = (0.0,) * 6,
         *,
         noise: float = 1.0,

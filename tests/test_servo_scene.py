@@ -1,0 +1,102 @@
+"""Both schemes on the renderer's scene geometry (``microvis_rs.simulation.scene``): its exact
+ground-truth features plus noise, and its sphere for the clear-plane calibration. An independent
+model of the rig (30 mm rod, untilted planes, its own plane axes), so the schemes are not tuned to
+the synthetic plant they were developed on. Images and feature extraction are not involved."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from microvis_rs.calibration import SweepPlan, calibrate_with_sphere
+from microvis_rs.servo import (
+    IBVC,
+    PAPER_EXPERIMENTS,
+    PBVC,
+    LoopSettings,
+    StopCondition,
+    identify,
+    teach,
+    tune_gains,
+)
+from microvis_rs.servo.plant import ScenePlant, SyntheticRig
+from servo_standins import linalg  # noqa: F401 (fixture)
+
+scene_module = pytest.importorskip("microvis_rs.simulation.scene")
+pytestmark = pytest.mark.usefixtures("linalg")
+STOP = StopCondition(3.0, 0.02)
+# With the scene's 30 mm rod a rotation error of 0.005 deg moves the platform by 2.6 um: averaging
+# four measurements per step keeps the rotation noise (and so the translation error) inside 3 um.
+AVERAGED = LoopSettings(samples_per_step=4)
+
+
+class SphereOnScene:
+    """The scene's calibration sphere on the hexapod: an 'image' is the sphere's outline centre
+    and a focus score falling with the scene's defocus blur."""
+
+    def __init__(self):
+        self.scene = scene_module.Scene(target="sphere")
+        self.pose = np.zeros(6)
+        self.halts = 0
+
+    def move_absolute(self, pose):
+        for key, value in pose.items():
+            self.pose[("tx", "ty", "tz").index(key)] = value
+
+    def position(self):
+        return dict(zip(("tx", "ty", "tz"), self.pose[:3], strict=True))
+
+    def halt(self):
+        self.halts += 1
+
+    def grab(self, camera):
+        index = int(camera[1])
+        centre = self.scene.ground_truth(self.pose)["sphere_ellipses"][index][:2]
+        return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
+
+
+@pytest.fixture(scope="module")
+def scene_calibration(linalg):  # noqa: F811 (the stand-ins must be in place first)
+    home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
+    rig = SphereOnScene()
+    plan = SweepPlan(lateral_mm=0.4, lateral_n=3, depth_n=9)
+    return calibrate_with_sphere(
+        rig, dict.fromkeys(("m1", "m2", "m3"), home), plan=plan,
+        focus=lambda img: img.focus, locate=lambda img: img.pixel, rig_name="scene",
+    )  # fmt: skip
+
+
+def test_the_scene_calibration_finds_untilted_planes(scene_calibration):
+    for cam in scene_calibration.cameras.values():
+        assert cam.theta_deg < 0.05 and cam.rms_px < 0.05
+        assert abs(cam.origin @ cam.view) < 1e-3  # the focal planes pass through the home centre
+
+
+@pytest.mark.parametrize("dofs", ["3dof", "5dof"])
+def test_ibvc_tuned_on_the_scene(dofs):
+    ex = PAPER_EXPERIMENTS[f"ibvc-{dofs}"]
+    rig = SyntheticRig(ScenePlant(scene_module.Scene()), ex.goal, seed=13)
+    goal = teach(rig, samples=8)
+    model = identify(rig, dofs, STOP)
+    gains, _ = tune_gains(model.dofs)
+    rig.move_absolute(ex.start)
+    result = IBVC(model, goal).run(rig, gains, STOP, goal_pose=ex.goal, settings=AVERAGED)
+    assert result.converged and result.steps <= 5
+    translations = np.array([d.startswith("t") for d in model.dofs])
+    assert np.all(np.abs(result.final_truth_error[translations]) <= 0.003)
+    assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.02)
+
+
+@pytest.mark.parametrize("dofs", ["3dof", "5dof"])
+def test_pbvc_tuned_on_the_scene(scene_calibration, dofs):
+    ex = PAPER_EXPERIMENTS[f"pbvc-{dofs}"]
+    rig = SyntheticRig(ScenePlant(scene_module.Scene()), ex.goal, seed=14)
+    scheme = PBVC(scene_calibration, teach(rig, samples=8), dofs)
+    gains, _ = tune_gains(scheme.dofs)
+    rig.move_absolute(ex.start)
+    result = scheme.run(rig, gains, STOP, goal_pose=ex.goal, settings=AVERAGED)
+    assert result.converged and result.steps <= 5
+    translations = np.array([d.startswith("t") for d in scheme.dofs])
+    assert np.all(np.abs(result.final_truth_error[translations]) <= 0.003)
+    assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.02)
+    assert math.isfinite(result.history.records[-1].error[0])
