@@ -48,13 +48,16 @@ def teach(rig: Rig, samples: int = 1) -> Measurement:
 @dataclass(frozen=True)
 class ExplorationPlan:
     """Central-difference exploration: for each DOF and amplitude a, move +a, measure, move -2a,
-    measure, move +a back. Round r uses the amplitudes times ``growth**r``, capped at ``bounds``."""
+    measure, move +a back. Round r uses the amplitudes times ``growth**r``, capped at ``bounds``.
+    ``samples``: measurements averaged at each stop; use the loop's ``samples_per_step``, since the
+    gate judges observability against the noise of one (averaged) step."""
 
     translation_mm: tuple[float, ...] = (0.02, 0.05)
     rotation_deg: tuple[float, ...] = (0.05, 0.1)
     bounds: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
     growth: float = 2.0
     max_rounds: int = 3
+    samples: int = 1
 
     def amplitudes(self, dof: str, round_index: int) -> list[float]:
         base = self.rotation_deg if is_rotation(dof) else self.translation_mm
@@ -73,13 +76,13 @@ class Exploration:
 def explore(rig: Rig, dofs: Sequence[str], plan: ExplorationPlan, round_index: int = 0) -> Exploration:
     """Exploratory motions about the current pose (the rig ends where it started)."""
     dofs = resolve_dofs(dofs)
-    ds, dr, stds = [], [], [rig.measure().std]
+    ds, dr, stds = [], [], [measure_mean(rig, plan.samples).std]
     for j, dof in enumerate(dofs):
         for a in plan.amplitudes(dof, round_index):
             rig.move_relative({dof: a})
-            plus = rig.measure()
+            plus = measure_mean(rig, plan.samples)
             rig.move_relative({dof: -2 * a})
-            minus = rig.measure()
+            minus = measure_mean(rig, plan.samples)
             rig.move_relative({dof: a})
             ds.append(feature_difference(plus.s, minus.s))
             column = np.zeros(len(dofs))
