@@ -146,7 +146,11 @@ def run_servo(
                 **(header or {}),
             },
         )
-    pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), settings.limits(dofs).tolist())
+    limits = settings.limits(dofs)
+    rig_steps = getattr(rig, "max_step", None)  # the rig's own per-move safety limit, if it has one
+    if rig_steps:
+        limits = np.minimum(limits, [rig_steps[d] for d in dofs])
+    pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), limits.tolist())
     tolerances = stop.tolerances(dofs)
     growing, previous_size = 0, np.inf
     samples = settings.samples_per_step

@@ -52,8 +52,11 @@ class HexapodRig:
 
     ``measure_images(img1, img2, img3) -> Features`` is e.g. a ``microvis_rs.FeatureTracker``'s
     ``update``; its result must have ``s``, ``std``, ``ellipse1``/``ellipse2`` (``xc``, ``yc``) and
-    ``side.edges`` (the two end-edge centres, 2 x 2 px). ``workspace`` (pose keys -> (lo, hi)) is
-    checked before each move in addition to the hexapod's own safety limits.
+    ``side.edges`` (the two end-edge centres, 2 x 2 px). ``workspace`` (pose keys -> (lo, hi);
+    default: the hexapod's soft workspace ``limits.workspace``) is checked before each move, and
+    :attr:`max_step` (from ``limits.max_step_mm/deg``) caps the servo's clamp, so that the loop halts
+    cleanly instead of having a move refused. ``truth`` (simulation only, e.g. the emulator's
+    ``true_pose``) fills :attr:`Measurement.truth` for the logs.
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class HexapodRig:
         *,
         frame_timeout_s: float = 1.0,
         workspace: Mapping[str, tuple[float, float]] | None = None,
+        truth: Callable[[], Sequence[float]] | None = None,
     ) -> None:
         if len(cameras) != 3:
             raise ValueError(f"cameras: expected the three microscopes (m1, m2, m3), got {len(cameras)}")
@@ -71,7 +75,16 @@ class HexapodRig:
         self.cameras = list(cameras)
         self.measure_images = measure_images
         self.frame_timeout_s = frame_timeout_s
+        self.truth = truth
+        limits = getattr(hexapod, "limits", None)
+        if workspace is None and limits is not None:
+            workspace = {POSE_KEYS[GCS_AXES.index(a)]: (lo, hi) for a, (lo, hi) in limits.workspace.items()}
         self.workspace = dict(workspace) if workspace else None
+        self.max_step: dict[str, float] | None = None
+        if limits is not None:
+            self.max_step = {
+                k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
+            }
 
     def measure(self) -> Measurement:
         frames = [camera.grab(self.frame_timeout_s) for camera in self.cameras]
@@ -82,6 +95,7 @@ class HexapodRig:
             std=np.asarray(features.std, dtype=float),
             ellipse_centres=np.array([[e1.xc, e1.yc], [e2.xc, e2.yc]]),
             edge_centres=np.asarray(features.side.edges, dtype=float).reshape(2, 2),
+            truth=None if self.truth is None else pose_vector(self.truth(), "truth"),
             timestamp=max(frame.timestamp for frame in frames),
         )
 
