@@ -10,11 +10,13 @@ e(k)`` gives the closed loop
 
 A pure integral gain g (Kp = 0, d = 0) gives e(k+1) = (1 - gamma g) e(k): deadbeat for g = 1 with an
 exact model. :func:`tune_gains` picks (Kp, Ki) that minimise the worst spectral radius over gamma in
-[1 - model_error, 1 + model_error] (a grid search, then a finer one around the best point). Without
-delay the optimum is Kp = 0, Ki = 2 / ((1 - eps) + (1 + eps)) = 1: radius eps, so +/-10 % model error
-still divides the error by 10 per step (1.3 mm -> 1.3 um in 3 steps). With a delay the
-proportional zero matters and the search finds it. The paper's gains (Ziegler-Nichols by hand), e.g.
-Kp = 0.08, Ki = 0.56, give poles 0.515 and -0.155: 8 steps from 1.3 mm to 10 um, as reported.
+[1 - model_error, 1 + model_error] (a grid search, refined twice around the best point). Without
+delay a pure integral gain Ki = 2 / ((1 - eps) + (1 + eps)) = 1 already gives radius eps; the search
+finds slightly better, Kp ~ -0.003, Ki ~ 0.997: a complex pole pair of radius ~0.06 over the whole
++/-10 % range, so the error shrinks ~16x per move (1.3 mm -> 3 um in 3 moves, 2 when the model is
+exact). With a delay the proportional zero matters (Ki = 1 alone is then unstable) and the search
+finds it. The paper's gains (Ziegler-Nichols by hand), e.g. Kp = 0.08, Ki = 0.56, give poles 0.515
+and -0.155: 7 moves from 1.3 mm to 10 um (the paper reports 8).
 """
 
 from __future__ import annotations
