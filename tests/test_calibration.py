@@ -183,3 +183,17 @@ def test_a_sweep_that_misses_the_plane_halts_and_raises():
     with pytest.raises(CalibrationError, match="end of the sweep"):
         calibrate_with_sphere(rig, far, focus=lambda img: img.focus, locate=lambda img: img.pixel)
     assert rig.halts == 1
+
+
+def test_a_sweep_whose_homography_does_not_fit_halts_and_raises():
+    plant = CylinderPlant()
+    rig = SphereOnHexapod(plant)
+    rng = np.random.default_rng(1)
+    centres = {
+        n: dict(zip(("tx", "ty", "tz"), cam.origin, strict=True)) for n, cam in plant.microscopes.items()
+    }
+    with pytest.raises(CalibrationError, match=r"m1: homography residual .* px rms > 1 px"):
+        calibrate_with_sphere(
+            rig, centres, focus=lambda img: img.focus, locate=lambda img: img.pixel + rng.normal(0, 5.0, 2)
+        )
+    assert rig.halts == 1
