@@ -1,6 +1,6 @@
 """Type stubs of the Rust extension (checked against the built module by mypy's stubtest)."""
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import TracebackType
 from typing import Any, Literal, final
 
@@ -10,20 +10,280 @@ import numpy.typing as npt
 # PyO3 records every added name in the module's __all__; stubtest compares it with this list.
 __all__ = [
     "BUILD_PROFILE",
+    "FEATURE_NAMES",
+    "FOCUS_METHODS",
+    "Ellipse",
+    "EllipseTracker",
     "FeatureNotFound",
+    "FeatureTracker",
+    "Features",
+    "Homography",
     "IncrementalPI",
+    "JacobianEstimate",
+    "Line",
     "PeriodicThread",
+    "SideView",
+    "Sphere",
     "Tick",
     "Ticker",
     "__version__",
+    "apply_homography",
+    "apply_homography_inverse",
+    "broyden_update",
+    "cond",
+    "detect_edges",
+    "estimate_homography",
+    "estimate_jacobian",
+    "fit_ellipse",
+    "fit_ellipse_points",
+    "fit_line_points",
+    "fit_side_view",
+    "fit_sphere",
+    "focus_measure",
+    "measure_features",
+    "pinv",
+    "pinv_cond",
     "render_ellipse_image",
     "render_polygon_image",
     "render_shapes",
+    "singular_values",
 ]
+
 __version__: str
 BUILD_PROFILE: str
 
 class FeatureNotFound(RuntimeError): ...
+
+# --- side view, lines, focus (crates/microvis-py/src/side_view.rs) ---
+FOCUS_METHODS: list[str]
+
+@final
+class Line:
+    def __new__(cls, rho: float, alpha: float) -> Line: ...
+    @property
+    def rho(self) -> float: ...
+    @property
+    def alpha(self) -> float: ...
+    @property
+    def std(self) -> tuple[float, float]: ...
+    @property
+    def cov(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def inliers(self) -> int: ...
+    @property
+    def rms_px(self) -> float: ...
+    @property
+    def span(self) -> tuple[tuple[float, float], tuple[float, float]] | None: ...
+    @property
+    def normal(self) -> tuple[float, float]: ...
+    @property
+    def direction(self) -> tuple[float, float]: ...
+    def distance(self, x: float, y: float) -> float: ...
+    def intersection(self, other: Line) -> tuple[float, float] | None: ...
+
+@final
+class SideView:
+    @property
+    def lines(self) -> tuple[Line, Line]: ...
+    @property
+    def edges(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def edges_std(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def bulge(self) -> float: ...
+    @property
+    def edge_points(self) -> tuple[int, int]: ...
+    @property
+    def x0(self) -> float: ...
+    @property
+    def y0(self) -> float: ...
+    @property
+    def std_center(self) -> tuple[float, float]: ...
+    @property
+    def s(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def std(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def polarity(self) -> str: ...
+    @property
+    def blur(self) -> float: ...
+    @property
+    def contrast(self) -> float: ...
+    @property
+    def tracked(self) -> bool: ...
+
+def fit_line_points(points: npt.ArrayLike, *, robust: bool = False) -> Line: ...
+def fit_side_view(
+    image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    polarity: str | None = None,
+    blur_sigma: float | None = None,
+    previous: SideView | None = None,
+    range_px: float = 4.0,
+) -> SideView: ...
+def focus_measure(
+    image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    method: str = "tenengrad",
+) -> float: ...
+
+# --- 16-feature vector of eq. 11 (crates/microvis-py/src/side_view.rs) ---
+FEATURE_NAMES: list[str]
+
+@final
+class Features:
+    @property
+    def s(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def std(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def ellipse1(self) -> Ellipse: ...
+    @property
+    def ellipse2(self) -> Ellipse: ...
+    @property
+    def side(self) -> SideView: ...
+    @property
+    def reacquired(self) -> tuple[bool, bool, bool]: ...
+    def __getitem__(self, name: str, /) -> float: ...
+    def __len__(self) -> int: ...
+
+@final
+class FeatureTracker:
+    def __new__(
+        cls,
+        *,
+        roi1: tuple[int, int, int, int] | None = None,
+        roi2: tuple[int, int, int, int] | None = None,
+        roi3: tuple[int, int, int, int] | None = None,
+        polarity1: str | None = None,
+        polarity2: str | None = None,
+        polarity3: str | None = None,
+        blur_sigma: float | None = None,
+        range_px: float = 4.0,
+        parallel: bool = True,
+    ) -> FeatureTracker: ...
+    def update(
+        self,
+        img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    ) -> Features: ...
+    def reset(self) -> None: ...
+    @property
+    def last(self) -> Features | None: ...
+
+def measure_features(
+    img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    *,
+    previous: Features | None = None,
+    roi1: tuple[int, int, int, int] | None = None,
+    roi2: tuple[int, int, int, int] | None = None,
+    roi3: tuple[int, int, int, int] | None = None,
+    polarity1: str | None = None,
+    polarity2: str | None = None,
+    polarity3: str | None = None,
+    blur_sigma: float | None = None,
+    range_px: float = 4.0,
+    parallel: bool = True,
+) -> Features: ...
+
+# --- end-face ellipses, sphere, edges (crates/microvis-py/src/features.rs) ---
+
+@final
+class Ellipse:
+    def __new__(cls, xc: float, yc: float, a: float, b: float, theta: float) -> Ellipse: ...
+    @staticmethod
+    def from_opencv(rect: tuple[tuple[float, float], tuple[float, float], float]) -> Ellipse: ...
+    @property
+    def xc(self) -> float: ...
+    @property
+    def yc(self) -> float: ...
+    @property
+    def a(self) -> float: ...
+    @property
+    def b(self) -> float: ...
+    @property
+    def theta(self) -> float: ...
+    @property
+    def std(self) -> tuple[float, float, float, float, float]: ...
+    @property
+    def cov(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def inliers(self) -> int: ...
+    @property
+    def rms_px(self) -> float: ...
+    def to_tuple(self) -> tuple[float, float, float, float, float]: ...
+    def to_opencv(self) -> tuple[tuple[float, float], tuple[float, float], float]: ...
+    def __iter__(self) -> Iterator[float]: ...
+    def __len__(self) -> int: ...
+    def __eq__(self, other: object, /) -> bool: ...
+    def __hash__(self) -> int: ...
+
+@final
+class Sphere:
+    @property
+    def xc(self) -> float: ...
+    @property
+    def yc(self) -> float: ...
+    @property
+    def radius(self) -> float: ...
+    @property
+    def std(self) -> tuple[float, float, float]: ...
+    @property
+    def inliers(self) -> int: ...
+    @property
+    def rms_px(self) -> float: ...
+    def to_tuple(self) -> tuple[float, float, float]: ...
+
+@final
+class EllipseTracker:
+    def __new__(
+        cls,
+        roi: tuple[int, int, int, int] | None = None,
+        *,
+        polarity: str | None = None,
+        blur_sigma: float | None = None,
+        range_px: float = 4.0,
+        site_spacing: float = 1.5,
+    ) -> EllipseTracker: ...
+    def update(self, image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]) -> Ellipse: ...
+    def reset(self) -> None: ...
+    @property
+    def ellipse(self) -> tuple[float, float, float, float, float] | None: ...
+    @property
+    def reacquired(self) -> bool: ...
+
+def fit_ellipse(
+    image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    polarity: str | None = None,
+    blur_sigma: float | None = None,
+    site_spacing: float = 1.0,
+) -> Ellipse: ...
+def fit_ellipse_points(points: npt.ArrayLike, *, robust: bool = True) -> Ellipse: ...
+def fit_sphere(
+    image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    polarity: str | None = None,
+    blur_sigma: float | None = None,
+) -> Sphere: ...
+def detect_edges(
+    image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    sigma: float = 1.5,
+    low: float = 5.0,
+    high: float = 15.0,
+    min_chain: int = 10,
+) -> npt.NDArray[np.float64]: ...
 
 # --- control: PI law and loop clocks -------------------------------------------------------------
 
@@ -204,3 +464,27 @@ def render_shapes(
     bits: int = 8,
     float_output: bool = False,
 ) -> npt.NDArray[Any]: ...
+# ---- linalg: pinv / cond, Jacobian estimation, homographies ----
+_Float2D = npt.NDArray[np.float64]
+_Float1D = npt.NDArray[np.float64]
+def pinv(a: npt.ArrayLike, rtol: float | None = None) -> _Float2D: ...
+def cond(a: npt.ArrayLike) -> float: ...
+def pinv_cond(a: npt.ArrayLike, rtol: float | None = None) -> tuple[_Float2D, float]: ...
+def singular_values(a: npt.ArrayLike) -> _Float1D: ...
+class JacobianEstimate:
+    def matrix(self) -> _Float2D: ...
+    def cond(self) -> float: ...
+    def rank(self) -> int: ...
+    def singular_values(self) -> _Float1D: ...
+    def __iter__(self) -> Iterator[_Float2D | float | int]: ...
+    def __getitem__(self, index: int, /) -> _Float2D | float | int: ...
+def estimate_jacobian(ds: npt.ArrayLike, dr: npt.ArrayLike) -> JacobianEstimate: ...
+def broyden_update(
+    l: npt.ArrayLike, ds: npt.ArrayLike, dr: npt.ArrayLike, alpha: float = 1.0
+) -> _Float2D: ...
+class Homography:
+    def max_px(self) -> float: ...
+    def iterations(self) -> int: ...
+def estimate_homography(src: npt.ArrayLike, dst: npt.ArrayLike) -> Homography: ...
+def apply_homography(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...
+def apply_homography_inverse(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...

@@ -7,7 +7,9 @@
 
 pub mod control;
 pub mod error;
+pub mod features;
 pub mod image;
+pub mod linalg;
 pub mod render;
 
 pub use error::{CoreError, CoreResult};

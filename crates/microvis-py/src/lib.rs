@@ -6,14 +6,20 @@ use pyo3::prelude::*;
 mod control;
 mod convert;
 mod errors;
+mod features;
+mod linalg;
 mod render;
+mod side_view;
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("BUILD_PROFILE", env!("MICROVIS_PROFILE"))?;
     errors::register(m)?;
+    features::register(m)?;
+    side_view::register(m)?;
     control::register(m)?;
     render::register(m)?;
+    linalg::register(m)?;
     Ok(())
 }
