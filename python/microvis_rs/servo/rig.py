@@ -56,7 +56,8 @@ class HexapodRig:
     default: the hexapod's soft workspace ``limits.workspace``) is checked before each move, and
     :attr:`max_step` (from ``limits.max_step_mm/deg``) caps the servo's clamp, so that the loop halts
     cleanly instead of having a move refused. ``truth`` (simulation only, e.g. the emulator's
-    ``true_pose``) fills :attr:`Measurement.truth` for the logs.
+    ``true_pose``) fills :attr:`Measurement.truth` for the logs. ``reset`` (e.g. a
+    ``FeatureTracker``'s ``reset``) is called after each absolute move: a jump invalidates tracking.
     """
 
     def __init__(
@@ -68,6 +69,7 @@ class HexapodRig:
         frame_timeout_s: float = 1.0,
         workspace: Mapping[str, tuple[float, float]] | None = None,
         truth: Callable[[], Sequence[float]] | None = None,
+        reset: Callable[[], None] | None = None,
     ) -> None:
         if len(cameras) != 3:
             raise ValueError(f"cameras: expected the three microscopes (m1, m2, m3), got {len(cameras)}")
@@ -76,6 +78,7 @@ class HexapodRig:
         self.measure_images = measure_images
         self.frame_timeout_s = frame_timeout_s
         self.truth = truth
+        self.reset = reset
         limits = getattr(hexapod, "limits", None)
         if workspace is None and limits is not None:
             workspace = {POSE_KEYS[GCS_AXES.index(a)]: (lo, hi) for a, (lo, hi) in limits.workspace.items()}
@@ -104,6 +107,8 @@ class HexapodRig:
 
     def move_absolute(self, pose: Mapping[str, float]) -> None:
         self.hexapod.move_absolute({GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in pose.items()})
+        if self.reset is not None:
+            self.reset()
 
     def position(self) -> dict[str, float]:
         return pose_dict(pose_vector(self.hexapod.position(), "hexapod position"))

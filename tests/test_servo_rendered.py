@@ -1,0 +1,69 @@
+"""End to end on the simulated rig: the GCS hexapod emulator (``open_hexapod("sim://")``), three
+rendered microscopes (``SimCamera``) and the sub-pixel features (``FeatureTracker``), driven by IBVC
+and PBVC through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude, a few steps.
+
+The scene's rim irregularity is switched off: with the default (2 um) the end-face ellipse fit
+refuses the rims (``FeatureNotFound: no elliptical rim``), an issue between the renderer and the
+features, not the servo."""
+
+import numpy as np
+import pytest
+from microvis_rs.servo import (
+    IBVC,
+    PAPER_EXPERIMENTS,
+    ExplorationPlan,
+    HexapodRig,
+    StopCondition,
+    identify,
+    teach,
+    tune_gains,
+)
+
+microvis_rs = pytest.importorskip("microvis_rs")
+if not hasattr(microvis_rs, "FeatureTracker"):
+    pytest.skip("the features are not built", allow_module_level=True)
+pytest.importorskip("pipython")
+from microvis_rs.io import open_hexapod  # noqa: E402
+from microvis_rs.io.safety import SafetyLimits  # noqa: E402
+from microvis_rs.simulation.cameras import SimCamera  # noqa: E402
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
+from microvis_rs.simulation.scene import Scene  # noqa: E402
+
+EX = PAPER_EXPERIMENTS["ibvc-3dof"]
+STOP = StopCondition(5.0)
+
+
+@pytest.fixture
+def rig():
+    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=4)
+    hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
+    scene = Scene(rim_irregularity_mm=0.0)
+    true_pose = hexapod.emulator.true_pose
+    cameras = [SimCamera(scene, i, true_pose, seed=i) for i in (1, 2, 3)]
+    tracker = microvis_rs.FeatureTracker()
+    yield HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+    hexapod.close()
+
+
+def _go(rig, pose):
+    rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))
+
+
+def test_ibvc_3dof_on_the_rendered_rig(rig, tmp_path):
+    _go(rig, EX.goal)
+    goal = teach(rig, samples=2)
+    model = identify(rig, EX.dofs, STOP, plan=ExplorationPlan(translation_mm=(0.05,)))
+    gains, _ = tune_gains(model.dofs)
+    _go(rig, EX.start)
+    result = IBVC(model, goal).run(rig, gains, STOP, goal_pose=EX.goal, log_path=tmp_path / "ibvc.jsonl")
+    assert result.converged, result.message
+    assert result.steps <= 5
+    # Ground truth includes the hexapod's repeatability error (2, 2, 0.5 um).
+    assert np.all(np.abs(result.final_truth_error) < 0.008), result.final_truth_error
+
+
+def test_rendered_features_agree_with_the_scene_truth(rig):
+    _go(rig, EX.start)
+    m = rig.measure()
+    truth = Scene(rim_irregularity_mm=0.0).ground_truth(m.truth)["features"]
+    assert np.max(np.abs(m.s[:4] - truth[:4])) < 0.05
