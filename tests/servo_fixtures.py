@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
-from microvis_rs.calibration import calibrate_from_points
+from microvis_rs.calibration import SweepPlan, calibrate_from_points, calibrate_with_sphere
 from microvis_rs.servo.plant import CylinderPlant
 
 # Eq. 27 of the paper (5-DOF IBVC), rows in the order of eq. 11, columns tx ty tz rx rz.
@@ -46,6 +48,44 @@ def plane_observations(plant: CylinderPlant, n: int = 12, seed: int = 0, noise_p
         pixels = np.array([cam.pixel(p) for p in points]) + rng.normal(0.0, noise_px, (n, 2))
         observations[name] = (points, pixels)
     return observations
+
+
+class SphereOnScene:
+    """The render scene's calibration sphere on the hexapod: an 'image' is the sphere's outline
+    centre and a focus score falling with the scene's defocus blur (exact, no rendering)."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.pose = np.zeros(6)
+        self.halts = 0
+
+    def move_absolute(self, pose):
+        for key, value in pose.items():
+            self.pose[("tx", "ty", "tz").index(key)] = value
+
+    def position(self):
+        return dict(zip(("tx", "ty", "tz"), self.pose[:3], strict=True))
+
+    def halt(self):
+        self.halts += 1
+
+    def grab(self, camera):
+        index = int(camera[1])
+        centre = self.scene.ground_truth(self.pose)["sphere_ellipses"][index][:2]
+        return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
+
+
+def scene_sphere_calibration(sphere_scene):
+    """The clear-plane calibration of the render scene's rig, from its sphere (ground truth)."""
+    home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
+    return calibrate_with_sphere(
+        SphereOnScene(sphere_scene),
+        dict.fromkeys(("m1", "m2", "m3"), home),
+        plan=SweepPlan(lateral_mm=0.4, lateral_n=3, depth_n=9),
+        focus=lambda img: img.focus,
+        locate=lambda img: img.pixel,
+        rig_name="scene",
+    )
 
 
 def calibrated(plant: CylinderPlant, **kwargs):

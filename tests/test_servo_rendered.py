@@ -1,6 +1,6 @@
 """End to end on the simulated rig: the GCS hexapod emulator (``open_hexapod("sim://")``), three
 rendered microscopes (``SimCamera``) and the sub-pixel features (``FeatureTracker``), driven by IBVC
-and PBVC through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude, a few steps.
+through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude, a few steps.
 
 The scene's rim irregularity is switched off: with the default (2 um) the end-face ellipse fit
 refuses the rims (``FeatureNotFound: no elliptical rim``), an issue between the renderer and the

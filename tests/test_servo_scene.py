@@ -4,11 +4,9 @@ model of the rig (30 mm rod, untilted planes, its own plane axes), so the scheme
 the synthetic plant they were developed on. Images and feature extraction are not involved."""
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from microvis_rs.calibration import SweepPlan, calibrate_with_sphere
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
@@ -20,6 +18,7 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.plant import ScenePlant, SyntheticRig
+from servo_fixtures import scene_sphere_calibration
 from servo_standins import linalg  # noqa: F401 (fixture)
 
 scene_module = pytest.importorskip("microvis_rs.simulation.scene")
@@ -30,40 +29,9 @@ STOP = StopCondition(3.0, 0.02)
 AVERAGED = LoopSettings(samples_per_step=4)
 
 
-class SphereOnScene:
-    """The scene's calibration sphere on the hexapod: an 'image' is the sphere's outline centre
-    and a focus score falling with the scene's defocus blur."""
-
-    def __init__(self):
-        self.scene = scene_module.Scene(target="sphere")
-        self.pose = np.zeros(6)
-        self.halts = 0
-
-    def move_absolute(self, pose):
-        for key, value in pose.items():
-            self.pose[("tx", "ty", "tz").index(key)] = value
-
-    def position(self):
-        return dict(zip(("tx", "ty", "tz"), self.pose[:3], strict=True))
-
-    def halt(self):
-        self.halts += 1
-
-    def grab(self, camera):
-        index = int(camera[1])
-        centre = self.scene.ground_truth(self.pose)["sphere_ellipses"][index][:2]
-        return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
-
-
 @pytest.fixture(scope="module")
 def scene_calibration(linalg):  # noqa: F811 (the stand-ins must be in place first)
-    home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
-    rig = SphereOnScene()
-    plan = SweepPlan(lateral_mm=0.4, lateral_n=3, depth_n=9)
-    return calibrate_with_sphere(
-        rig, dict.fromkeys(("m1", "m2", "m3"), home), plan=plan,
-        focus=lambda img: img.focus, locate=lambda img: img.pixel, rig_name="scene",
-    )  # fmt: skip
+    return scene_sphere_calibration(scene_module.Scene(target="sphere"))
 
 
 def test_the_scene_calibration_finds_untilted_planes(scene_calibration):
