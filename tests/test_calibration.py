@@ -23,9 +23,6 @@ from microvis_rs.calibration import (
 from microvis_rs.calibration.planes import NOMINAL_FRAMES
 from microvis_rs.servo.plant import CylinderPlant, rotation_matrix
 from servo_fixtures import calibrated, plane_observations
-from servo_standins import linalg  # noqa: F401 (fixture)
-
-pytestmark = pytest.mark.usefixtures("linalg")
 
 
 def test_plane_fit_and_angle_of_eq_20():

@@ -14,9 +14,7 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
-from servo_standins import linalg  # noqa: F401 (fixture)
 
-pytestmark = pytest.mark.usefixtures("linalg")
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 
 

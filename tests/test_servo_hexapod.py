@@ -17,14 +17,12 @@ from microvis_rs.servo import (
 )
 from microvis_rs.servo.plant import CylinderPlant
 from servo_fixtures import calibrated
-from servo_standins import linalg  # noqa: F401 (fixture)
 
 io = pytest.importorskip("microvis_rs.io")
 pytest.importorskip("pipython")
 from microvis_rs.io.safety import SafetyLimits  # noqa: E402
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
 
-pytestmark = pytest.mark.usefixtures("linalg")
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]
 
 

@@ -18,9 +18,6 @@ from microvis_rs.servo import (
 )
 from microvis_rs.servo.plant import CylinderPlant, LinearPlant, SyntheticRig
 from servo_fixtures import EQ25, EQ27, plant_jacobian
-from servo_standins import linalg  # noqa: F401 (fixture)
-
-pytestmark = pytest.mark.usefixtures("linalg")
 
 
 def _columns(dofs):

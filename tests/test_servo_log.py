@@ -6,9 +6,6 @@ import numpy as np
 import pytest
 from microvis_rs.servo import IBVC, PAPER_EXPERIMENTS, History, StepRecord, identify, read_history, teach
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
-from servo_standins import linalg  # noqa: F401 (fixture)
-
-pytestmark = pytest.mark.usefixtures("linalg")
 
 
 def _record(step, **extra):

@@ -5,9 +5,6 @@ import pytest
 from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
 from servo_fixtures import calibrated
-from servo_standins import linalg  # noqa: F401 (fixture)
-
-pytestmark = pytest.mark.usefixtures("linalg")
 
 
 @pytest.fixture(scope="module")

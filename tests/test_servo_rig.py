@@ -20,9 +20,6 @@ from microvis_rs.servo import (
     teach,
 )
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
-from servo_standins import linalg  # noqa: F401 (fixture)
-
-pytestmark = pytest.mark.usefixtures("linalg")
 
 
 class FakeHexapod:

@@ -19,10 +19,8 @@ from microvis_rs.servo import (
 )
 from microvis_rs.servo.plant import ScenePlant, SyntheticRig
 from servo_fixtures import scene_sphere_calibration
-from servo_standins import linalg  # noqa: F401 (fixture)
 
 scene_module = pytest.importorskip("microvis_rs.simulation.scene")
-pytestmark = pytest.mark.usefixtures("linalg")
 STOP = StopCondition(3.0, 0.02)
 # With the scene's 30 mm rod a rotation error of 0.005 deg moves the platform by 2.6 um: averaging
 # four measurements per step keeps the rotation noise (and so the translation error) inside 3 um.
@@ -30,7 +28,7 @@ AVERAGED = LoopSettings(samples_per_step=4)
 
 
 @pytest.fixture(scope="module")
-def scene_calibration(linalg):  # noqa: F811 (the stand-ins must be in place first)
+def scene_calibration(linalg):
     return scene_sphere_calibration(scene_module.Scene(target="sphere"))
 
 
