@@ -28,7 +28,7 @@ AVERAGED = LoopSettings(samples_per_step=4)
 
 
 @pytest.fixture(scope="module")
-def scene_calibration(linalg):
+def scene_calibration():
     return scene_sphere_calibration(scene_module.Scene(target="sphere"))
 
 
