@@ -2,9 +2,9 @@
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
 //! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
 
+use crate::convert::{AnyView, ImageArg, detached, roi_arg};
 use crate::convert::{matrix_f64, matrix_to_numpy};
 use crate::errors::to_pyerr;
-use crate::side_view::{AnyView, ImageArg, detached, roi_arg};
 use microvis_core::CoreError;
 use microvis_core::features::edges::{EdgeParams, detect};
 use microvis_core::features::ellipse::{CircleFit, Ellipse, EllipseFit, FitOptions, fit_points};

@@ -1,8 +1,8 @@
 //! Bindings of the side-view measurements: `Line`, `fit_line_points`, `SideView`,
 //! `fit_side_view`, `focus_measure`, the 16-feature vector (`Features`, `measure_features`,
-//! `FeatureTracker`), plus the image-argument conversion every image function shares.
+//! `FeatureTracker`).
 
-use crate::convert::matrix_f64;
+use crate::convert::{AnyView, ImageArg, detached, matrix_f64, roi_arg};
 use crate::errors::to_pyerr;
 use crate::features::PyEllipse;
 use microvis_core::features::ellipse_track::{EllipseParams, roi_view};
@@ -19,144 +19,10 @@ use microvis_core::features::vector::{
 use microvis_core::image::{ImageView, Pixel};
 use microvis_core::{CoreError, CoreResult};
 use numpy::ndarray::arr2;
-use numpy::{
-    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArray2,
-    PyUntypedArray, PyUntypedArrayMethods,
-};
-use pyo3::exceptions::{PyKeyError, PyTypeError, PyValueError};
+use numpy::{IntoPyArray, PyArray1, PyArray2};
+use pyo3::exceptions::PyKeyError;
 use pyo3::prelude::*;
 use std::sync::Mutex;
-
-/// A borrowed 2-D uint8 or uint16 image argument.
-pub enum ImageArg<'py> {
-    U8(PyReadonlyArray2<'py, u8>),
-    U16(PyReadonlyArray2<'py, u16>),
-}
-
-/// A view of an [`ImageArg`] the core can read (Send, so it crosses `py.detach`).
-pub use microvis_core::features::vector::AnyImage as AnyView;
-
-/// Pixel storage for a view: in place when rows are unit-strided, else a contiguous copy.
-pub enum Pixels<'a> {
-    U8(ViewData<'a, u8>),
-    U16(ViewData<'a, u16>),
-}
-
-pub struct ViewData<'a, T: Clone> {
-    data: std::borrow::Cow<'a, [T]>,
-    width: usize,
-    height: usize,
-    row_stride: usize,
-}
-
-impl<'py> ImageArg<'py> {
-    /// Checks type, dtype (TypeError) and dimensionality (ValueError) of `obj`.
-    pub fn extract(what: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
-        let py = obj.py();
-        let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
-            PyTypeError::new_err(format!(
-                "{what}: expected a 2-D numpy array of uint8 or uint16, got {}",
-                obj.get_type().name().map_or("?".into(), |n| n.to_string())
-            ))
-        })?;
-        let dtype = arr.dtype();
-        let is_u8 = dtype.is_equiv_to(&numpy::dtype::<u8>(py));
-        let is_u16 = dtype.is_equiv_to(&numpy::dtype::<u16>(py));
-        if !is_u8 && !is_u16 {
-            return Err(PyTypeError::new_err(format!(
-                "{what}: expected dtype uint8 or uint16, got {}",
-                dtype.str()?
-            )));
-        }
-        if arr.ndim() != 2 {
-            return Err(PyValueError::new_err(format!(
-                "{what}: expected a 2-D (height, width) mono image, got shape {:?}",
-                arr.shape()
-            )));
-        }
-        Ok(if is_u8 {
-            ImageArg::U8(obj.extract()?)
-        } else {
-            ImageArg::U16(obj.extract()?)
-        })
-    }
-
-    pub fn pixels(&self) -> Pixels<'_> {
-        match self {
-            ImageArg::U8(a) => Pixels::U8(view_data(a)),
-            ImageArg::U16(a) => Pixels::U16(view_data(a)),
-        }
-    }
-}
-
-fn view_data<'a, T: Element + Copy>(arr: &'a PyReadonlyArray2<'_, T>) -> ViewData<'a, T> {
-    let a = arr.as_array();
-    let (height, width) = a.dim();
-    let strides = a.strides();
-    if height > 0 && width > 0 && strides[1] == 1 && strides[0] >= width as isize {
-        let row_stride = strides[0] as usize;
-        let len = (height - 1) * row_stride + width;
-        // SAFETY: the array is borrowed read-only for 'a; rows of `width` unit-strided elements
-        // start `row_stride` apart, so the first `len` elements from the base lie in its buffer.
-        let data = unsafe { std::slice::from_raw_parts(a.as_ptr(), len) };
-        ViewData {
-            data: std::borrow::Cow::Borrowed(data),
-            width,
-            height,
-            row_stride,
-        }
-    } else {
-        ViewData {
-            data: std::borrow::Cow::Owned(a.iter().copied().collect()),
-            width,
-            height,
-            row_stride: width,
-        }
-    }
-}
-
-impl<T: Pixel> ViewData<'_, T> {
-    fn view(&self) -> CoreResult<ImageView<'_, T>> {
-        ImageView::new(&self.data, self.width, self.height, self.row_stride)
-    }
-}
-
-impl Pixels<'_> {
-    pub fn view(&self) -> CoreResult<AnyView<'_>> {
-        Ok(match self {
-            Pixels::U8(d) => AnyView::U8(d.view()?),
-            Pixels::U16(d) => AnyView::U16(d.view()?),
-        })
-    }
-}
-
-/// A validated `roi` argument: columns `[x, x + width)`, rows `[y, y + height)`.
-#[derive(Clone, Copy)]
-pub struct Roi {
-    pub x: usize,
-    pub y: usize,
-    pub width: usize,
-    pub height: usize,
-}
-
-/// `roi` as `(x, y, width, height)` in pixels, or None.
-pub fn roi_arg(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<Roi>> {
-    roi.map(|(x, y, width, height)| {
-        if x < 0 || y < 0 || width <= 0 || height <= 0 {
-            return Err(PyValueError::new_err(format!(
-                "roi: expected (x, y, width, height) with x, y >= 0 and a positive size, got \
-                 ({x}, {y}, {width}, {height})"
-            )));
-        }
-        Ok(Roi {
-            x: x as usize,
-            y: y as usize,
-            width: width as usize,
-            height: height as usize,
-        })
-    })
-    .transpose()
-}
 
 fn polarity_name(p: Polarity) -> &'static str {
     match p {
@@ -373,17 +239,6 @@ impl PySideView {
             if self.0.tracked { "True" } else { "False" }
         )
     }
-}
-
-/// Runs `f` on the image's view with the GIL released.
-pub fn detached<R: Send>(
-    py: Python<'_>,
-    image: &ImageArg<'_>,
-    f: impl Fn(&AnyView<'_>) -> CoreResult<R> + Send + Sync,
-) -> PyResult<R> {
-    let pixels = image.pixels();
-    let view = pixels.view().map_err(to_pyerr)?;
-    py.detach(|| f(&view)).map_err(to_pyerr)
 }
 
 pub fn side_view_options(
