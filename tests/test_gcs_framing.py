@@ -8,7 +8,7 @@ import time
 
 import pytest
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
-from microvis_rs.simulation.hexapod_emulator import HexapodEmulator
+from microvis_rs.simulation.hexapod_emulator import _OUTGOING_LIMIT, HexapodEmulator
 
 FAST = {
     "controller": {"reference_time_s": 0.0},
@@ -226,12 +226,23 @@ def test_log_records_commands_and_replies(emulator, raw) -> None:
     assert entries == [("#7", "\u00b1\n"), ("ERR?", "0\n")]
 
 
+def _tcp_wmem_max() -> int:
+    try:
+        with open("/proc/sys/net/ipv4/tcp_wmem") as f:
+            return int(f.read().split()[2])
+    except (OSError, IndexError, ValueError):
+        return 4 << 20  # Linux's usual default
+
+
 def test_a_client_that_does_not_read_is_throttled_not_dropped(emulator) -> None:
     with socket.socket() as sock:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32768)  # no receive-buffer autotuning
         sock.connect(emulator.address)
         reply = query(sock, b"POS?\n")
-        count = 30000  # about 2.8 MB of replies: more than the kernel and the emulator buffer
+        # More replies than the emulator's buffer plus the largest send buffer the kernel may grow
+        # the emulator's socket to (tcp_wmem max) plus our receive buffer, with margin.
+        buffered = _OUTGOING_LIMIT + _tcp_wmem_max() + 2 * 32768
+        count = int(1.5 * buffered / len(reply)) + 1
         sock.sendall(b"POS?\n" * count)
         time.sleep(0.3)
         assert emulator.command_count < count  # it stopped reading while its replies were unread

@@ -253,13 +253,9 @@ def test_velocity_is_set_and_checked(connect: Connect) -> None:
     hexapod.set_velocity(before)
 
 
-def test_a_real_ctrl_c_during_a_move_halts(connect: Connect, emulator: object) -> None:
-    import signal
-    import threading
-
+def test_a_real_ctrl_c_during_a_move_halts(connect: Connect, emulator: object, send_ctrl_c) -> None:
     hexapod = connect()
-    timer = threading.Timer(0.2, signal.pthread_kill, (threading.main_thread().ident, signal.SIGINT))
-    timer.start()
+    timer = send_ctrl_c(0.2)
     with pytest.raises(KeyboardInterrupt):
         hexapod.move_absolute({"Y": 1.5})  # ~1.5 s at the emulator's speed
     timer.join()

@@ -5,7 +5,6 @@ Timing is asserted with generous bounds only (CI VMs are noisy); the percentiles
 
 import itertools
 import math
-import signal
 import subprocess
 import sys
 import threading
@@ -133,15 +132,8 @@ def test_wrong_period_type_is_a_type_error():
         Ticker("fast")
 
 
-def _interrupt_main_thread_after(delay_s):
-    main = threading.main_thread().ident
-    timer = threading.Timer(delay_s, signal.pthread_kill, (main, signal.SIGINT))
-    timer.start()
-    return timer
-
-
 @pytest.mark.parametrize("wait", ["ticker", "periodic_recv"])
-def test_ctrl_c_interrupts_a_long_wait(wait):
+def test_ctrl_c_interrupts_a_long_wait(wait, send_ctrl_c):
     if wait == "ticker":
         loop = Ticker(30.0)
         next(loop)  # tick 0 is immediate; the next one is 30 s away
@@ -150,7 +142,7 @@ def test_ctrl_c_interrupts_a_long_wait(wait):
         loop = PeriodicThread(30.0)
         loop.recv(1.0)
         blocking = loop.recv
-    timer = _interrupt_main_thread_after(0.2)
+    timer = send_ctrl_c(0.2)
     started = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         blocking()
