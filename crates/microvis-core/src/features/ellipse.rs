@@ -11,7 +11,17 @@
 //!
 //! **Robust weights.** Tukey's biweight on the orthogonal residuals, scaled by the MAD with a
 //! floor (sub-pixel edge points scatter by ~0.02-0.1 px; a smaller floor would let a perfect fit
-//! reject good points).
+//! reject good points), then, once that has converged, plain least squares over the points
+//! inside Tukey's cut-off: a machined rim deviates smoothly from the ellipse (0.6 px RMS for a
+//! 2 um irregularity at 322 px/mm), and graded weights that follow those deviations pull the
+//! centre by a large fraction of them (0.35 px measured); 0/1 weights keep it unbiased while
+//! still rejecting outliers (beyond a wider cut-off, see `TRIM_C`).
+//!
+//! **Divergence guards.** Each Gauss-Newton step is bounded per parameter (a near-circle's axis
+//! angle is almost unobservable and its raw step grows like 1/(a - b)), and a geometric fit
+//! whose result is not consistent with its start (centre or axes moved by more than the size,
+//! residual a sizeable fraction of the minor axis) is retried from Taubin's solution of the same
+//! points, then refused with an error that says what diverged.
 
 use crate::error::{CoreError, CoreResult};
 use nalgebra::{Matrix5, SMatrix, SVector, Vector5};
@@ -19,10 +29,19 @@ use std::cell::Cell;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const TUKEY_C: f64 = 4.685;
+/// Cut-off of the 0/1 phase, robust sigmas: wider than Tukey's so that the deepest dents of a
+/// smooth rim irregularity (2.9 sigma for the scene's rim) stay in, gross outliers still out.
+const TRIM_C: f64 = 7.0;
 const MIN_ROBUST_SCALE_PX: f64 = 0.02;
 const MAX_ITERATIONS: usize = 30;
 /// Converged when no parameter moves more than this (px or rad): far below any accuracy.
 const STEP_TOLERANCE: f64 = 1e-5;
+/// Largest inlier RMS residual of a geometric fit, as a fraction of the minor semi-axis: beyond
+/// it the points are not an ellipse (or the fit ran away), whatever the caller accepts.
+const MAX_RMS_FRACTION_OF_B: f64 = 0.1;
+/// Damping of the axis angle, px^2 per point: a point's residual moves by ~(a - b) per radian,
+/// so the angle of a near-circle (a - b ~ 0.1 px) oscillates undamped; negligible for a - b > 1.
+const THETA_DAMPING_PX2: f64 = 0.05 * 0.05;
 
 /// An ellipse in the project convention (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -223,12 +242,18 @@ fn conic_to_ellipse(q: [f64; 6]) -> Option<Ellipse> {
 /// Weighted Gauss-Newton with Tukey IRLS over `P` parameters. `residual(params, i)` returns the
 /// residual of point `i` and its gradient. Returns the parameters, the covariance, the inlier
 /// count and the inlier RMS.
+/// `max_step(params)` bounds each parameter's step (the step is clamped component-wise);
+/// `damping[k]` (per unit weight) is added to the normal equations' diagonal while iterating
+/// (Levenberg's damping of a nearly unobservable parameter; it does not move the solution).
+#[allow(clippy::too_many_arguments)]
 fn robust_gauss_newton<const P: usize>(
     mut params: SVector<f64, P>,
     n: usize,
     robust: bool,
     variance_inflation: f64,
+    damping: SVector<f64, P>,
     residual: impl Fn(&SVector<f64, P>, usize) -> (f64, SVector<f64, P>),
+    max_step: impl Fn(&SVector<f64, P>) -> SVector<f64, P>,
 ) -> CoreResult<(SVector<f64, P>, SMatrix<f64, P, P>, usize, f64)> {
     let mut weights = vec![1.0; n];
     let mut abs_res = vec![0.0; n];
@@ -244,7 +269,10 @@ fn robust_gauss_newton<const P: usize>(
     // final step is below STEP_TOLERANCE, so re-evaluating would change nothing).
     let mut h = SMatrix::<f64, P, P>::zeros();
     let (mut sw, mut swr2, mut inliers, mut sr2) = (0.0, 0.0, 0usize, 0.0);
-    for iteration in 0..MAX_ITERATIONS {
+    // Tukey's graded weights first, then 0/1 weights inside the cut-off (module documentation).
+    let mut trimmed = false;
+    let mut phase_start = 0;
+    for iteration in 0..2 * MAX_ITERATIONS {
         for (i, row) in rows.iter_mut().enumerate() {
             *row = residual(&params, i);
         }
@@ -254,9 +282,13 @@ fn robust_gauss_newton<const P: usize>(
                 *a = row.0.abs();
             }
             let mad = *abs_res.select_nth_unstable_by(n / 2, f64::total_cmp).1;
-            let c = TUKEY_C * (1.4826 * mad).max(MIN_ROBUST_SCALE_PX);
+            let sigma = (1.4826 * mad).max(MIN_ROBUST_SCALE_PX);
             for (w, row) in weights.iter_mut().zip(&rows) {
-                *w = tukey(row.0, c);
+                *w = if trimmed {
+                    f64::from(u8::from(row.0.abs() < TRIM_C * sigma))
+                } else {
+                    tukey(row.0, TUKEY_C * sigma)
+                };
             }
         }
         h = SMatrix::<f64, P, P>::zeros();
@@ -280,18 +312,30 @@ fn robust_gauss_newton<const P: usize>(
         if inliers <= P {
             break;
         }
-        let step = h
+        let mut damped = h;
+        for k in 0..P {
+            damped[(k, k)] += damping[k] * sw;
+        }
+        let mut step = damped
             .cholesky()
             .ok_or_else(|| {
                 CoreError::NotConverged("ellipse fit: singular normal equations".into())
             })?
             .solve(&(-g));
+        let bound = max_step(&params);
+        for (s, &m) in step.iter_mut().zip(bound.iter()) {
+            *s = s.clamp(-m, m);
+        }
         params += step;
         if !params.iter().all(|v| v.is_finite()) {
             return Err(CoreError::NotConverged("ellipse fit diverged".into()));
         }
-        if iteration > 0 && step.iter().all(|s| s.abs() < STEP_TOLERANCE) {
-            break;
+        let converged = step.iter().all(|s| s.abs() < STEP_TOLERANCE);
+        if iteration > phase_start && converged || iteration + 1 - phase_start >= MAX_ITERATIONS {
+            if !robust || trimmed {
+                break;
+            }
+            (trimmed, phase_start) = (true, iteration + 1);
         }
     }
     if inliers <= P {
@@ -408,22 +452,79 @@ pub fn fit_geometric(
     options: &FitOptions,
 ) -> CoreResult<EllipseFit> {
     check_points(points, 6)?;
-    let p0 = Vector5::from(initial.to_array());
+    let first = refine(points, anomalies, initial, options);
+    match first {
+        Ok(fit) => Ok(fit),
+        Err(why) => {
+            // Retry once from Taubin's solution of the same points (unless that is the start).
+            let Ok(algebraic) = fit_algebraic(points) else {
+                return Err(why);
+            };
+            if algebraic == *initial {
+                return Err(why);
+            }
+            refine(points, None, &algebraic, options).map_err(|again| {
+                CoreError::NotConverged(format!("{why}; from the algebraic solution: {again}"))
+            })
+        }
+    }
+}
+
+/// One geometric refinement from `initial`, checked for divergence (module documentation).
+fn refine(
+    points: &[[f64; 2]],
+    anomalies: Option<&[f64]>,
+    initial: &Ellipse,
+    options: &FitOptions,
+) -> CoreResult<EllipseFit> {
     let anomalies: Vec<Cell<f64>> = match anomalies {
         Some(t) if t.len() == points.len() => t.iter().map(|&v| Cell::new(v)).collect(),
         _ => vec![Cell::new(f64::NAN); points.len()],
     };
     let (p, cov, inliers, rms) = robust_gauss_newton(
-        p0,
+        Vector5::from(initial.to_array()),
         points.len(),
         options.robust,
         options.variance_inflation,
+        Vector5::new(0.0, 0.0, 0.0, 0.0, THETA_DAMPING_PX2),
         |p, i| ellipse_residual(p, points[i], options.bias_variance, &anomalies[i]),
+        |p| {
+            // A quarter of the current size per step, a tenth of a radian for the angle.
+            let size = 0.25 * p[2].abs().min(p[3].abs()).max(1.0);
+            Vector5::new(size, size, size, size, 0.1)
+        },
     )?;
-    if !(p[2].abs() > 0.0 && p[3].abs() > 0.0) {
-        return Err(degenerate());
+    let fit = finish(p, cov, inliers, rms)?;
+    check_consistent(&fit, initial)?;
+    Ok(fit)
+}
+
+/// Refuses a refinement that ran away from its start (see the module documentation).
+fn check_consistent(fit: &EllipseFit, initial: &Ellipse) -> CoreResult<()> {
+    let (e, size) = (&fit.ellipse, initial.a.max(1.0));
+    let moved = (e.xc - initial.xc).hypot(e.yc - initial.yc);
+    let diverged = if moved > size {
+        Some(format!("the centre moved {moved:.3} px from its start"))
+    } else if !(0.5..=2.0).contains(&(e.a / initial.a)) || !(0.5..=2.0).contains(&(e.b / initial.b))
+    {
+        Some(format!(
+            "the semi-axes went from ({:.3}, {:.3}) to ({:.3}, {:.3}) px",
+            initial.a, initial.b, e.a, e.b
+        ))
+    } else if fit.rms_px.is_nan() || fit.rms_px > MAX_RMS_FRACTION_OF_B * e.b {
+        Some(format!(
+            "RMS residual {:.3} px for a minor semi-axis of {:.3} px",
+            fit.rms_px, e.b
+        ))
+    } else {
+        None
+    };
+    match diverged {
+        Some(what) => Err(CoreError::NotConverged(format!(
+            "geometric ellipse fit diverged: {what}"
+        ))),
+        None => Ok(()),
     }
-    finish(p, cov, inliers, rms)
 }
 
 /// Taubin's fit refined geometrically: the fit of given points.
@@ -466,16 +567,31 @@ pub fn fit_circle(
         points.len(),
         options.robust,
         options.variance_inflation,
+        SVector::<f64, 3>::zeros(),
         |p, i| {
             let (dx, dy) = (points[i][0] - p[0], points[i][1] - p[1]);
             let d = (dx * dx + dy * dy).sqrt().max(1e-300);
             let r = d - p[2] + 0.5 * options.bias_variance / p[2];
             (r, SVector::<f64, 3>::new(-dx / d, -dy / d, -1.0))
         },
+        |p| SVector::<f64, 3>::repeat(0.25 * p[2].abs().max(1.0)),
     )?;
     // The parameters are finite (checked in the iterations).
     if p[2] <= 0.0 {
         return Err(degenerate());
+    }
+    let moved = (p[0] - initial[0]).hypot(p[1] - initial[1]);
+    let start = initial[2].abs().max(1.0);
+    if moved > start
+        || !(0.5..=2.0).contains(&(p[2] / start))
+        || rms_px.is_nan()
+        || rms_px > MAX_RMS_FRACTION_OF_B * p[2]
+    {
+        return Err(CoreError::NotConverged(format!(
+            "geometric circle fit diverged: from centre ({:.3}, {:.3}) radius {:.3} px to \
+             ({:.3}, {:.3}) radius {:.3} px, RMS residual {rms_px:.3} px",
+            initial[0], initial[1], initial[2], p[0], p[1], p[2]
+        )));
     }
     Ok(CircleFit {
         xc: p[0],
@@ -572,6 +688,47 @@ mod tests {
         let truth = Ellipse::new(1.0, 2.0, 9.0, 4.0, 0.5).unwrap();
         let five = fit_points(&sample(&truth, 5, 0.0, 6.0), &FitOptions::default()).unwrap();
         assert!((five.ellipse.a - 9.0).abs() < 1e-9 && five.std[0].is_nan());
+    }
+
+    #[test]
+    fn smooth_rim_irregularity_does_not_move_the_centre() {
+        // A near-circle (a - b = 0.1 px) whose rim deviates by harmonics 3 and 5 (1.3 px RMS):
+        // graded robust weights would follow the deviations and pull the centre.
+        let pts: Vec<[f64; 2]> = (0..1000)
+            .map(|k| {
+                let t = 2.0 * PI * k as f64 / 1000.0;
+                let r = 160.0 + 0.05 * (2.0 * t).cos() + 1.5 * (3.0 * t).cos() + (5.0 * t).sin();
+                [500.0 + r * t.cos(), 400.0 + r * t.sin()]
+            })
+            .collect();
+        let fit = fit_points(&pts, &FitOptions::default()).unwrap();
+        let e = fit.ellipse;
+        assert!(
+            (e.xc - 500.0).abs() < 1e-3 && (e.yc - 400.0).abs() < 1e-3,
+            "{e:?}"
+        );
+        assert!(((e.a * e.b).sqrt() - 160.0).abs() < 1e-2, "{e:?}");
+        assert_eq!(fit.inliers, 1000);
+    }
+
+    #[test]
+    fn a_runaway_refinement_falls_back_to_the_algebraic_solution() {
+        let truth = Ellipse::new(50.0, 60.0, 30.0, 20.0, 0.3).unwrap();
+        let pts = sample(&truth, 200, 0.0, 2.0 * PI);
+        let far = Ellipse::new(900.0, -700.0, 3.0, 2.0, 0.0).unwrap();
+        let fit = fit_geometric(&pts, None, &far, &FitOptions::default()).unwrap();
+        assert!((fit.ellipse.xc - 50.0).abs() < 1e-6 && (fit.ellipse.a - 30.0).abs() < 1e-6);
+        // Points that are no ellipse: refused, saying so, never an absurd residual.
+        let zigzag: Vec<[f64; 2]> = (0..60)
+            .map(|k| [k as f64, if k % 2 == 0 { 0.0 } else { 40.0 }])
+            .collect();
+        match fit_geometric(&zigzag, None, &far, &FitOptions::default()) {
+            Ok(f) => assert!(f.rms_px <= MAX_RMS_FRACTION_OF_B * f.ellipse.b, "{f:?}"),
+            Err(e) => assert!(
+                matches!(e, CoreError::NotConverged(_) | CoreError::Value { .. }),
+                "{e}"
+            ),
+        }
     }
 
     #[test]

@@ -45,7 +45,7 @@ impl Default for EllipseParams {
             blur_sigma: None,
             site_spacing: 1.0,
             min_inlier_fraction: 0.5,
-            max_rms_px: 0.5,
+            max_rms_px: 1.5,
         }
     }
 }
