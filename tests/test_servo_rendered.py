@@ -1,16 +1,14 @@
 """End to end on the simulated rig: the GCS hexapod emulator (``open_hexapod("sim://")``), three
 rendered microscopes (``SimCamera``) and the sub-pixel features (``FeatureTracker``), driven by IBVC
-through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude, a few steps.
-
-The scene's rim irregularity is switched off: with the default (2 um) the end-face ellipse fit
-refuses the rims (``FeatureNotFound: no elliptical rim``), an issue between the renderer and the
-features, not the servo."""
+through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude (IBVC) or the scene's
+sphere calibration (PBVC), a few steps. The scene keeps its default 2 um rim irregularity."""
 
 import numpy as np
 import pytest
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
+    PBVC,
     ExplorationPlan,
     HexapodRig,
     StopCondition,
@@ -28,6 +26,7 @@ from microvis_rs.io.safety import SafetyLimits  # noqa: E402
 from microvis_rs.simulation.cameras import SimCamera  # noqa: E402
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
 from microvis_rs.simulation.scene import Scene  # noqa: E402
+from servo_fixtures import scene_sphere_calibration  # noqa: E402
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
@@ -37,7 +36,7 @@ STOP = StopCondition(5.0)
 def rig():
     config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=4)
     hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
-    scene = Scene(rim_irregularity_mm=0.0)
+    scene = Scene()
     true_pose = hexapod.emulator.true_pose
     cameras = [SimCamera(scene, i, true_pose, seed=i) for i in (1, 2, 3)]
     tracker = microvis_rs.FeatureTracker()
@@ -62,8 +61,22 @@ def test_ibvc_3dof_on_the_rendered_rig(rig, tmp_path):
     assert np.all(np.abs(result.final_truth_error) < 0.008), result.final_truth_error
 
 
+def test_pbvc_3dof_on_the_rendered_rig(rig):
+    ex = PAPER_EXPERIMENTS["pbvc-3dof"]
+    calibration = scene_sphere_calibration(Scene(target="sphere"))
+    _go(rig, ex.goal)
+    scheme = PBVC(calibration, teach(rig, samples=2), ex.dofs)
+    gains, _ = tune_gains(scheme.dofs, model_error=0.1)
+    _go(rig, ex.start)
+    result = scheme.run(rig, gains, STOP, goal_pose=ex.goal)
+    assert result.converged, result.message
+    assert result.steps <= 5
+    # Ground truth includes the hexapod's repeatability error (2, 2, 0.5 um).
+    assert np.all(np.abs(result.final_truth_error) < 0.008), result.final_truth_error
+
+
 def test_rendered_features_agree_with_the_scene_truth(rig):
     _go(rig, EX.start)
     m = rig.measure()
-    truth = Scene(rim_irregularity_mm=0.0).ground_truth(m.truth)["features"]
+    truth = Scene().ground_truth(m.truth)["features"]
     assert np.max(np.abs(m.s[:4] - truth[:4])) < 0.05
