@@ -36,6 +36,8 @@ const MIN_ROBUST_SCALE_PX: f64 = 0.02;
 const MAX_ITERATIONS: usize = 30;
 /// Converged when no parameter moves more than this (px or rad): far below any accuracy.
 const STEP_TOLERANCE: f64 = 1e-5;
+/// Step below which the Tukey phase hands over to the 0/1 phase, px or rad.
+const TUKEY_PHASE_TOLERANCE: f64 = 1e-2;
 /// Largest inlier RMS residual of a geometric fit, as a fraction of the minor semi-axis: beyond
 /// it the points are not an ellipse (or the fit ran away), whatever the caller accepts.
 const MAX_RMS_FRACTION_OF_B: f64 = 0.1;
@@ -330,8 +332,14 @@ fn robust_gauss_newton<const P: usize>(
         if !params.iter().all(|v| v.is_finite()) {
             return Err(CoreError::NotConverged("ellipse fit diverged".into()));
         }
-        let converged = step.iter().all(|s| s.abs() < STEP_TOLERANCE);
-        if iteration > phase_start && converged || iteration + 1 - phase_start >= MAX_ITERATIONS {
+        let largest = step.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+        let phase_done = if trimmed || !robust {
+            largest < STEP_TOLERANCE
+        } else {
+            // Tukey's phase only has to bring the points near their final residuals.
+            iteration > 0 && largest < TUKEY_PHASE_TOLERANCE
+        };
+        if phase_done || iteration + 1 - phase_start >= MAX_ITERATIONS {
             if !robust || trimmed {
                 break;
             }
@@ -463,8 +471,16 @@ pub fn fit_geometric(
             if algebraic == *initial {
                 return Err(why);
             }
+            let reason = |e: CoreError| match e {
+                CoreError::NotConverged(msg) => msg,
+                other => other.to_string(),
+            };
             refine(points, None, &algebraic, options).map_err(|again| {
-                CoreError::NotConverged(format!("{why}; from the algebraic solution: {again}"))
+                CoreError::NotConverged(format!(
+                    "{}; from the algebraic solution: {}",
+                    reason(why),
+                    reason(again)
+                ))
             })
         }
     }

@@ -45,6 +45,8 @@ impl Default for EllipseParams {
             blur_sigma: None,
             site_spacing: 1.0,
             min_inlier_fraction: 0.5,
+            // A machined rim is only approximately an ellipse: the scene's 2 um irregularity
+            // alone leaves 0.64-0.75 px RMS at 322 px/mm; a lost band scatters by several px.
             max_rms_px: 1.5,
         }
     }
