@@ -37,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", metavar="FILE", help="TOML file: travel, velocity, noise, pivot, seed, faults"
     )
     sim.set_defaults(func=_hexapod_sim)
+    from .experiments.commands import add_subcommands
+
+    add_subcommands(sub)
     return parser
 
 

@@ -1,0 +1,180 @@
+"""Experiment configuration (TOML): the demo's settings, validated before anything moves.
+
+Every key is optional; the defaults reproduce the paper. A bad file raises :class:`ExperimentConfigError`
+naming the key, e.g. ``[experiment.ibvc-3dof].kp: expected 3 numbers (one per DOF), got [0.1]``.
+
+```toml
+[run]                       # applies to every run
+plant = "rendered"          # "rendered" (images + features + GCS emulator) or "scene" (exact features)
+seed = 0
+teach_samples = 4           # measurements averaged when teaching the goal
+samples_per_step = 2        # measurements averaged before each control step
+exploration_samples = 2     # measurements averaged at each exploratory stop
+max_steps = 30
+tuned_model_error = 0.1     # relative Jacobian uncertainty the tuned gains must tolerate, [0, 1)
+
+[quick]                     # overrides [run] under --quick (same keys but plant and seed)
+samples_per_step = 1
+
+[experiment.ibvc-3dof]      # per paper experiment (names of paper.toml)
+kp = [0.08, 0.08, 0.06]     # paper gains, one per DOF
+ki = [0.56, 0.52, 0.42]
+stop_translation_um = 10.0
+stop_rotation_deg = 0.02
+enabled = true
+```
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from ..errors import RigConfigError
+from ..io.rig import _Section
+from ..servo import PAPER_EXPERIMENTS, Gains, StopCondition
+from ..servo.gains import PaperExperiment
+
+PLANTS = ("rendered", "scene")
+
+
+class ExperimentConfigError(RigConfigError):
+    """An experiment configuration is invalid; the message starts with the offending key."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    plant: str = "rendered"
+    seed: int = 0
+    teach_samples: int = 4
+    samples_per_step: int = 2
+    exploration_samples: int = 2
+    max_steps: int = 30
+    tuned_model_error: float = 0.1
+
+
+QUICK_DEFAULTS = {"teach_samples": 2, "samples_per_step": 1, "exploration_samples": 1, "max_steps": 20}
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    run: RunSettings = field(default_factory=RunSettings)
+    experiments: dict[str, PaperExperiment] = field(default_factory=lambda: dict(PAPER_EXPERIMENTS))
+    enabled: tuple[str, ...] = tuple(PAPER_EXPERIMENTS)
+    raw: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def _int(section: _Section, key: str, default: int, lo: int, hi: int) -> int:
+    value = section.get(key, int, default, what=f"an integer in [{lo}, {hi}]")
+    if not lo <= value <= hi:
+        raise ExperimentConfigError(f"{section.key(key)}: expected an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSettings:
+    values: dict[str, Any] = {}
+    if not quick:
+        plant = section.get("plant", str, base.plant, what=f"one of {list(PLANTS)}")
+        if plant not in PLANTS:
+            raise ExperimentConfigError(f"{section.key('plant')}: expected one of {list(PLANTS)}, got {plant!r}")
+        values["plant"] = plant
+        values["seed"] = _int(section, "seed", base.seed, 0, 2**31 - 1)
+    for key in ("teach_samples", "samples_per_step", "exploration_samples"):
+        values[key] = _int(section, key, getattr(base, key), 1, 64)
+    values["max_steps"] = _int(section, "max_steps", base.max_steps, 1, 1000)
+    error = section.get("tuned_model_error", (int, float), base.tuned_model_error, what="a number in [0, 1)")
+    if not (math.isfinite(error) and 0 <= error < 1):
+        raise ExperimentConfigError(
+            f"{section.key('tuned_model_error')}: expected a number in [0, 1), got {error!r}"
+        )
+    values["tuned_model_error"] = float(error)
+    section.done()
+    return replace(base, **values)
+
+
+def _gain_list(section: _Section, key: str, default: tuple[float, ...]) -> tuple[float, ...]:
+    n = len(default)
+    what = f"{n} numbers (one per DOF)"
+    value = section.get(key, list, None, what=what)
+    if value is None:
+        return default
+    if len(value) != n or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    ):
+        raise ExperimentConfigError(f"{section.key(key)}: expected {what}, got {value!r}")
+    if any(v < 0 or v > 2 for v in value):
+        raise ExperimentConfigError(f"{section.key(key)}: expected gains in [0, 2], got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _experiment(section: _Section, ex: PaperExperiment) -> tuple[PaperExperiment, bool]:
+    paper = ex.gains
+    kp = _gain_list(section, "kp", paper.kp)
+    ki = _gain_list(section, "ki", paper.ki)
+    stop = {}
+    for key, default, hi in (
+        ("stop_translation_um", ex.stop.translation_um, 1000.0),
+        ("stop_rotation_deg", ex.stop.rotation_deg, 3.0),
+    ):
+        value = section.get(key, (int, float), default, what=f"a number in (0, {hi:g}]")
+        if not (math.isfinite(value) and 0 < value <= hi):
+            raise ExperimentConfigError(f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}")
+        stop[key.removeprefix("stop_")] = float(value)
+    enabled = section.get("enabled", bool, True, what="true or false")
+    section.done()
+    updated = replace(
+        ex, gains_kp_ki=tuple(zip(kp, ki, strict=True)), stop=StopCondition(**stop)
+    )
+    return updated, enabled
+
+
+def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = False) -> ExperimentConfig:
+    """Validate a parsed configuration; raise :class:`ExperimentConfigError` naming the first bad key."""
+    try:
+        root = _Section(data, "")
+        run = _run_settings(_Section(root.get("run", dict, {}, what="a [run] table"), "[run]"), RunSettings(), quick=False)
+        quick_table = _Section(root.get("quick", dict, {}, what="a [quick] table"), "[quick]")
+        quick_run = _run_settings(quick_table, replace(run, **QUICK_DEFAULTS), quick=True)
+        if quick:
+            run = quick_run
+        experiments = dict(PAPER_EXPERIMENTS)
+        enabled = list(PAPER_EXPERIMENTS)
+        table = root.get("experiment", dict, {}, what="an [experiment.NAME] table per experiment")
+        for name, value in table.items():
+            if name not in PAPER_EXPERIMENTS:
+                raise ExperimentConfigError(
+                    f"[experiment.{name}]: unknown experiment; expected one of {sorted(PAPER_EXPERIMENTS)}"
+                )
+            experiments[name], on = _experiment(_Section(value, f"[experiment.{name}]"), experiments[name])
+            if not on:
+                enabled.remove(name)
+        root.seen.add("experiment")
+        root.done()
+    except ExperimentConfigError as exc:
+        raise ExperimentConfigError(f"{exc} (in {source})") from None
+    except RigConfigError as exc:
+        raise ExperimentConfigError(f"{exc} (in {source})") from None
+    return ExperimentConfig(run, experiments, tuple(enabled), data)
+
+
+def load_config(path: str | Path | None = None, *, quick: bool = False) -> ExperimentConfig:
+    """Read and validate a configuration file; ``None`` gives the defaults (the paper's)."""
+    if path is None:
+        return parse_config({}, "<defaults>", quick=quick)
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ExperimentConfigError(f"cannot read configuration {source!r}: {exc.strerror}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ExperimentConfigError(f"{source}: not valid TOML: {exc}") from exc
+    return parse_config(data, source, quick=quick)
+
+
+def experiment_gains(ex: PaperExperiment) -> Gains:
+    return ex.gains

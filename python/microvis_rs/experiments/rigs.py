@@ -1,0 +1,173 @@
+"""The rigs the experiments drive: the rendered simulated rig, the scene plant, or real hardware.
+
+- ``rendered``: the GCS emulator through ``open_hexapod`` (pipython over TCP), the three microscopes
+  rendered by ``SimCamera`` at the emulator's true pose, features by ``FeatureTracker``.
+- ``scene``: the scene's exact features at a simulated pose plus noise (``SyntheticRig`` around
+  ``ScenePlant``): no images, no GCS, fast.
+- a rig file whose hexapod is not ``sim://``: the real devices (no ground truth).
+
+Each gives a servo :class:`~microvis_rs.servo.Rig`, absolute moves, the disturbance push, and a
+sphere rig for the clear-plane calibration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+import microvis_rs
+
+from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
+from ..io.rig import Rig as RigSpec
+from ..servo import HexapodRig
+from ..servo.model import GCS_AXES, POSE_KEYS
+from ..servo.plant import ScenePlant, SyntheticRig
+from ..servo.rig import pose_dict
+
+_T = ("tx", "ty", "tz")
+
+
+def _workspace(spec: RigSpec) -> dict[str, tuple[float, float]]:
+    return {POSE_KEYS[GCS_AXES.index(a)]: lim for a, lim in spec.safety.workspace.items()}
+
+
+class _SceneSphere:
+    """The scene's calibration sphere on a simulated pose: an 'image' is the sphere's exact centre
+    and a focus score falling with the defocus blur (no rendering)."""
+
+    def __init__(self, scene: Any) -> None:
+        self.scene = scene
+        self.pose = np.zeros(6)
+
+    def move_absolute(self, pose: Mapping[str, float]) -> None:
+        for key, value in pose.items():
+            self.pose[POSE_KEYS.index(key)] = value
+
+    def position(self) -> dict[str, float]:
+        return dict(zip(_T, self.pose[:3].tolist(), strict=True))
+
+    def halt(self) -> None:
+        pass
+
+    def grab(self, camera: str) -> Any:
+        index = int(camera[1])
+        centre = self.scene.ground_truth(self.pose)["sphere_ellipses"][index][:2]
+        return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
+
+
+class _RenderedSphere:
+    """The calibration sphere on the emulated hexapod, imaged by rendered microscopes."""
+
+    def __init__(self, rig: HexapodRig, cameras: Mapping[str, Any]) -> None:
+        self.rig, self.cameras = rig, cameras
+
+    def move_absolute(self, pose: Mapping[str, float]) -> None:
+        self.rig.move_absolute(pose)
+
+    def position(self) -> dict[str, float]:
+        return {k: v for k, v in self.rig.position().items() if k in _T}
+
+    def halt(self) -> None:
+        self.rig.halt()
+
+    def grab(self, camera: str) -> Any:
+        return self.cameras[camera].grab(1.0).image
+
+
+@dataclass
+class ExperimentRig:
+    """A servo rig plus what the experiments need around it."""
+
+    rig: Any
+    plant: str  # "rendered", "scene" or "hardware"
+    scene: Any = None
+    hexapod: Any = None
+    sphere_cameras: Mapping[str, Any] | None = None
+
+    @property
+    def simulated(self) -> bool:
+        return self.plant != "hardware"
+
+    def move_to(self, pose: Sequence[float]) -> None:
+        self.rig.move_absolute(pose_dict(pose))
+
+    def disturb(self, pose: Sequence[float]) -> None:
+        """Push the target to ``pose`` (the paper's disturbance; on the emulated hexapod an
+        absolute move, which also resets the feature tracker as a real push would lose it)."""
+        if isinstance(self.rig, SyntheticRig):
+            self.rig.disturb(pose)
+        else:
+            self.move_to(pose)
+
+    def calibrate(self, plan: SweepPlan) -> Calibration:
+        """Clear-plane calibration with the sphere (paper III.A) about the home pose."""
+        home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
+        centres = dict.fromkeys(("m1", "m2", "m3"), home)
+        if self.plant == "scene":
+            return calibrate_with_sphere(
+                _SceneSphere(self.scene.__class__(target="sphere")),
+                centres,
+                plan=plan,
+                focus=lambda img: img.focus,
+                locate=lambda img: img.pixel,
+                rig_name="sim-scene",
+            )
+        if self.sphere_cameras is None:
+            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
+        return calibrate_with_sphere(
+            _RenderedSphere(self.rig, self.sphere_cameras), centres, plan=plan, rig_name="sim-rendered"
+        )
+
+    def close(self) -> None:
+        if self.sphere_cameras:
+            for camera in self.sphere_cameras.values():
+                camera.close()
+        if self.hexapod is not None:
+            self.hexapod.close()
+
+
+def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentRig:
+    """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig."""
+    from ..simulation.scene import Scene
+
+    if not spec.hexapod_address.startswith("sim://"):
+        hexapod = spec.open_hexapod()
+        try:
+            cameras = spec.open_cameras()
+            tracker = microvis_rs.FeatureTracker()
+            rig = HexapodRig(
+                hexapod,
+                [cameras[n] for n in ("m1", "m2", "m3")],
+                tracker.update,
+                frame_timeout_s=spec.frame_timeout_s,
+                reset=tracker.reset,
+            )
+        except BaseException:
+            hexapod.close()
+            raise
+        return ExperimentRig(rig, "hardware", hexapod=hexapod)
+    # The emulated rig has no rim irregularity: with it the ellipse fit refuses rendered rims (a
+    # known issue of the renderer and the features, see tests/test_servo_rendered.py).
+    scene = Scene(rim_irregularity_mm=0.0)
+    if plant == "scene":
+        synthetic = SyntheticRig(ScenePlant(scene), seed=seed, workspace=_workspace(spec) or None)
+        synthetic.max_step = {  # type: ignore[attr-defined]
+            k: spec.safety.max_step_deg if k.startswith("r") else spec.safety.max_step_mm for k in POSE_KEYS
+        }
+        return ExperimentRig(synthetic, "scene", scene=scene)
+    from ..simulation.cameras import SimCamera
+    from ..simulation.hexapod_emulator import HexapodConfig
+
+    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=seed)
+    hexapod = spec.open_hexapod(emulator_config=config)
+    true_pose = hexapod.emulator.true_pose
+    cameras = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
+    sphere = Scene(target="sphere")
+    sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
+    tracker = microvis_rs.FeatureTracker()
+    rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+    return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)

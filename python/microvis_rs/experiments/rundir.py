@@ -1,0 +1,115 @@
+"""A run directory, written so that a run killed at any point can still be reported.
+
+Layout: ``run.json`` (configuration, rig, software version; rewritten whole, atomically, when the
+calibration lands), ``calibration.json``, ``jacobian-3dof.json`` / ``jacobian-5dof.json``,
+``logs/NAME.GAINS.SEGMENT.jsonl`` (the servo's JSON-lines step logs, flushed per step),
+``results.jsonl`` (one line per finished experiment, flushed), and at the end ``summary.json``,
+``report.md`` and ``figures/*.png`` (rebuilt from the above by ``microvis report DIR``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from .._native import BUILD_PROFILE
+from ..servo.log import _jsonable
+
+RUN_FORMAT = "microvis-run"
+
+
+def _write_atomic(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+class RunDirectory:
+    def __init__(self, path: str | Path, info: Mapping[str, Any]) -> None:
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        (self.path / "logs").mkdir(exist_ok=True)
+        self.info: dict[str, Any] = {
+            "format": RUN_FORMAT,
+            "software_version": __version__,
+            "native_build": BUILD_PROFILE,
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **info,
+        }
+        _write_atomic(self.path / "run.json", self.info)
+        self._results = (self.path / "results.jsonl").open("a", encoding="utf-8")
+
+    def note_calibration(self, path: Path, calibration: Any, seconds: float) -> None:
+        self.info["calibration"] = {
+            "file": path.name,
+            "wall_time_s": round(seconds, 3),
+            "provenance": calibration.provenance,
+            "cameras": {
+                name: {"theta_deg": cam.theta_deg, "rms_px": cam.rms_px}
+                for name, cam in calibration.cameras.items()
+            },
+        }
+        _write_atomic(self.path / "run.json", self.info)
+
+    def save_jacobian(self, label: str, model: Any) -> None:
+        _write_atomic(
+            self.path / f"jacobian-{label}.json",
+            {
+                "dofs": model.dofs,
+                "matrix": model.matrix,
+                "selected": model.selected_names,
+                "cond_normalised": model.cond,
+                "singular_values_normalised": model.singular_values,
+                "relative_error": model.relative_error,
+                "rounds": model.rounds,
+            },
+        )
+
+    def step_log(self, name: str, gains: str, segment: int) -> Path:
+        return self.path / "logs" / f"{name}.{gains}.{segment}.jsonl"
+
+    def append_result(self, record: Mapping[str, Any]) -> None:
+        self._results.write(json.dumps(_jsonable(record), allow_nan=False) + "\n")
+        self._results.flush()
+
+    def finish(self, **fields: Any) -> None:
+        self.info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        self.info.update(fields)
+        _write_atomic(self.path / "run.json", self.info)
+        self._results.close()
+
+
+def read_json_lines(path: Path) -> list[dict[str, Any]]:
+    """Lines of a JSON-lines file; a torn last line (an interrupted write) is skipped."""
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    out = []
+    for number, line in enumerate(lines, 1):
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break
+            raise ValueError(f"{path}:{number}: not a JSON line") from None
+    return out
+
+
+def read_run(path: str | Path) -> dict[str, Any]:
+    run = Path(path) / "run.json"
+    try:
+        info = json.loads(run.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FileNotFoundError(f"{path}: not a run directory (no readable run.json: {exc.strerror})") from exc
+    if info.get("format") != RUN_FORMAT:
+        raise ValueError(f"{run}: not a microvis run (format {info.get('format')!r})")
+    return info

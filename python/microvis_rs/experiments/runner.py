@@ -1,0 +1,243 @@
+"""The demo and its phases: calibrate (sphere, PBVC planes), explore (IBVC Jacobians), servo the
+paper's experiments with the paper's and with tuned gains. Everything lands in a run directory
+(:mod:`.rundir`) as it happens, so an interrupted run can still be reported.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..calibration import Calibration, SweepPlan
+from ..servo import (
+    IBVC,
+    PBVC,
+    ExplorationPlan,
+    Gains,
+    JacobianModel,
+    LoopSettings,
+    Measurement,
+    ServoError,
+    StopCondition,
+    identify,
+    teach,
+    tune_gains,
+)
+from ..servo.gains import PaperExperiment
+from ..servo.log import History
+from .config import ExperimentConfig
+from .rigs import ExperimentRig
+from .rundir import RunDirectory
+
+GAIN_SETS = ("paper", "tuned")
+
+
+def progress(message: str) -> None:
+    print(f"[microvis] {message}", file=sys.stderr, flush=True)
+
+
+def sweep_plan(quick: bool) -> SweepPlan:
+    return SweepPlan(lateral_mm=0.3, lateral_n=2 if quick else 3, depth_n=7 if quick else 9)
+
+
+def exploration_plan(samples: int) -> ExplorationPlan:
+    # One amplitude per DOF per round: the scene's features are smooth, a second amplitude adds time.
+    return ExplorationPlan(translation_mm=(0.05,), rotation_deg=(0.1,), samples=samples)
+
+
+@dataclass
+class Session:
+    """What the phases share: the rig, the run directory, the configuration, learnt models."""
+
+    rig: ExperimentRig
+    run: RunDirectory
+    config: ExperimentConfig
+    quick: bool
+    calibration: Calibration | None = None
+
+    def __post_init__(self) -> None:
+        self.goals: dict[tuple[float, ...], Measurement] = {}
+        self.models: dict[tuple[str, ...], JacobianModel] = {}
+        # A phase that failed is not retried for every experiment that needs it.
+        self.failures: dict[str, ServoError] = {}
+
+    @property
+    def settings(self) -> LoopSettings:
+        r = self.config.run
+        return LoopSettings(max_steps=r.max_steps, samples_per_step=r.samples_per_step)
+
+    def goal(self, pose: Sequence[float]) -> Measurement:
+        """Teach-by-showing at ``pose`` (once per goal pose)."""
+        key = tuple(pose)
+        if key not in self.goals:
+            self.rig.move_to(pose)
+            self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
+        return self.goals[key]
+
+    # -- phases -------------------------------------------------------------------------
+    def calibrate(self) -> Calibration:
+        started = time.monotonic()
+        try:
+            self.calibration = self.rig.calibrate(sweep_plan(self.quick))
+        except Exception as exc:
+            self.failures["calibration"] = ServoError("calibration-failed", f"{type(exc).__name__}: {exc}")
+            raise
+        path = self.run.path / "calibration.json"
+        self.calibration.save(path)
+        self.run.note_calibration(path, self.calibration, time.monotonic() - started)
+        return self.calibration
+
+    def explore(self, ex: PaperExperiment) -> JacobianModel:
+        """Identify the Jacobian for ``ex``'s DOFs at its goal (once per DOF set)."""
+        label = f"{len(ex.dofs)}dof"
+        if f"explore-{label}" in self.failures:
+            raise self.failures[f"explore-{label}"]
+        if ex.dofs not in self.models:
+            self.goal(ex.goal)
+            history = History(self.run.path / "logs" / f"explore-{label}.jsonl", {"phase": "explore", "dofs": ex.dofs})
+            try:
+                model = identify(
+                    self.rig.rig,
+                    ex.dofs,
+                    ex.stop,
+                    plan=exploration_plan(self.config.run.exploration_samples),
+                    history=history,
+                )
+            except Exception as exc:
+                failure = exc if isinstance(exc, ServoError) else ServoError(type(exc).__name__, str(exc))
+                self.failures[f"explore-{label}"] = failure
+                history.finish("rejected", failure.reason, message=str(exc))
+                raise failure from exc
+            history.finish("accepted", "gate-passed", cond=model.cond)
+            self.run.save_jacobian(label, model)
+            self.models[ex.dofs] = model
+        return self.models[ex.dofs]
+
+    def gains(self, ex: PaperExperiment, which: str) -> Gains:
+        if which == "paper":
+            return ex.gains
+        error = self.config.run.tuned_model_error
+        if ex.scheme == "ibvc" and ex.dofs in self.models:
+            # The exploration's own residual, with a factor 2 margin, if larger than the default.
+            measured = float(np.max(self.models[ex.dofs].relative_error)) * 2.0
+            error = min(max(error, measured), 0.5)
+        return tune_gains(ex.dofs, model_error=error)[0]
+
+    def scheme(self, ex: PaperExperiment) -> IBVC | PBVC:
+        goal = self.goal(ex.goal)
+        if ex.scheme == "ibvc":
+            return IBVC(self.explore(ex), goal)
+        if self.calibration is None:
+            failed = self.failures.get("calibration")
+            raise failed or ServoError("not-calibrated", "PBVC needs the clear-plane calibration")
+        return PBVC(self.calibration, goal, ex.dofs)
+
+    def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
+        """One experiment with one gain set; never raises for a failure of the experiment itself."""
+        started = time.monotonic()
+        record: dict[str, Any] = {
+            "name": ex.name,
+            "scheme": ex.scheme,
+            "gains": which,
+            "dofs": list(ex.dofs),
+            "plant": self.rig.plant,
+            "goal": list(ex.goal),
+            "stop": {"translation_um": ex.stop.translation_um, "rotation_deg": ex.stop.rotation_deg},
+        }
+        segments = [ex.start, *ex.disturbances]
+        logs: list[str] = []
+        try:
+            scheme = self.scheme(ex)
+            gains = self.gains(ex, which)
+            record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
+            result = None
+            for i, start in enumerate(segments):
+                if i == 0:
+                    self.rig.move_to(start)
+                else:
+                    self.rig.disturb(start)
+                log = self.run.step_log(ex.name, which, i)
+                logs.append(log.name)
+                result = scheme.run(
+                    self.rig.rig,
+                    gains,
+                    ex.stop,
+                    settings=self.settings,
+                    goal_pose=ex.goal,
+                    log_path=log,
+                    header={
+                        "experiment": ex.name,
+                        "gain_set": which,
+                        "segment": i,
+                        "start": list(start),
+                        "goal": list(ex.goal),
+                    },
+                )
+                if not result.converged:
+                    break
+            assert result is not None
+            record.update(
+                converged=result.converged and len(logs) == len(segments),
+                status=result.status,
+                reason=result.reason,
+                message=result.message,
+                steps=result.steps,
+                segments=len(logs),
+            )
+            record.update(final_errors(result.history, ex.goal))
+        except Exception as exc:  # noqa: BLE001 -- a failed experiment is a result, the run goes on
+            record.update(
+                converged=False,
+                status="failed",
+                reason=getattr(exc, "reason", type(exc).__name__),
+                message=str(exc),
+                steps=None,
+                final_error_um=[None] * 3,
+                final_error_deg=[None] * 3,
+            )
+        record["logs"] = logs
+        record["wall_time_s"] = round(time.monotonic() - started, 3)
+        self.run.append_result(record)
+        return record
+
+
+def final_errors(history: Any, goal: Sequence[float]) -> dict[str, list[float | None]]:
+    """Signed ground truth of the last step: pose minus goal, translations in um, rotations in deg."""
+    truth = next((r.truth for r in reversed(history.records) if r.truth is not None), None)
+    if truth is None:
+        return {"final_error_um": [None] * 3, "final_error_deg": [None] * 3}
+    error = np.asarray(truth, float) - np.asarray(goal, float)
+    return {
+        "final_error_um": [round(float(v) * 1e3, 3) for v in error[:3]],
+        "final_error_deg": [round(float(v), 5) for v in error[3:]],
+    }
+
+
+def run_experiments(
+    session: Session,
+    names: Sequence[str],
+    gain_sets: Sequence[str] = GAIN_SETS,
+    report: Callable[[str], None] = progress,
+) -> list[dict[str, Any]]:
+    results = []
+    for name in names:
+        ex = session.config.experiments[name]
+        for which in gain_sets:
+            record = session.servo(ex, which)
+            state = "converged" if record["converged"] else f"NOT converged ({record['reason']})"
+            report(
+                f"{name} ({which} gains): {state}, {record['steps']} steps, "
+                f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
+            )
+            results.append(record)
+    return results
+
+
+def default_out(command: str) -> Path:
+    return Path(f"microvis-{command}-{time.strftime('%Y%m%d-%H%M%S')}")
