@@ -116,7 +116,9 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
         cams = ", ".join(
             f"{n}: tilt {c['theta_deg']:.3f} deg, rms {c['rms_px']:.3f} px" for n, c in calibration["cameras"].items()
         )
-        lines.append(f"- calibration (sphere, clear imaging planes): {cams}")
+        lines.append(f"- calibration (sphere, clear imaging planes; {calibration.get('source')}): {cams}")
+        if calibration.get("fallback"):
+            lines.append(f"- **calibration fallback**: {calibration['fallback']}")
     for label in ("3dof", "5dof"):
         path = run / f"jacobian-{label}.json"
         if path.exists():

@@ -21,14 +21,19 @@ import numpy as np
 
 import microvis_rs
 
-from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
+from ..calibration import Calibration, CalibrationError, SweepPlan, calibrate_with_sphere
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
-from ..servo.model import GCS_AXES, POSE_KEYS
+from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
 
 _T = ("tx", "ty", "tz")
+# The rendered rig's ellipse and sphere fits fail intermittently on some noise realisations (a
+# known issue of the features, being fixed): a failed frame is grabbed again, up to this many
+# times, and every re-grab is counted in the results. A real rig profits from the same tolerance
+# of single bad frames; a feature that is really lost still fails every time.
+REGRABS = 4
 
 
 def _workspace(spec: RigSpec) -> dict[str, tuple[float, float]]:
@@ -59,11 +64,30 @@ class _SceneSphere:
         return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
 
 
+class RegrabbingRig(HexapodRig):
+    """A :class:`HexapodRig` that grabs again (tracker reset) when a frame's features fail."""
+
+    regrabs = 0
+
+    def measure(self) -> Measurement:
+        for attempt in range(REGRABS + 1):
+            try:
+                return super().measure()
+            except microvis_rs.FeatureNotFound:
+                if attempt == REGRABS:
+                    raise
+                self.regrabs += 1
+                if self.reset is not None:
+                    self.reset()
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
 class _RenderedSphere:
     """The calibration sphere on the emulated hexapod, imaged by rendered microscopes."""
 
-    def __init__(self, rig: HexapodRig, cameras: Mapping[str, Any]) -> None:
+    def __init__(self, rig: RegrabbingRig, cameras: Mapping[str, Any]) -> None:
         self.rig, self.cameras = rig, cameras
+        self._last = "m1"
 
     def move_absolute(self, pose: Mapping[str, float]) -> None:
         self.rig.move_absolute(pose)
@@ -75,7 +99,21 @@ class _RenderedSphere:
         self.rig.halt()
 
     def grab(self, camera: str) -> Any:
+        self._last = camera
         return self.cameras[camera].grab(1.0).image
+
+    def locate(self, image: Any) -> Sequence[float]:
+        """The sphere's centre in ``image`` (the last grab); a failed fit grabs again."""
+        for attempt in range(REGRABS + 1):
+            try:
+                sphere = microvis_rs.fit_sphere(image)
+                return (sphere.xc, sphere.yc)
+            except microvis_rs.FeatureNotFound:
+                if attempt == REGRABS:
+                    raise
+                self.rig.regrabs += 1
+                image = self.grab(self._last)
+        raise AssertionError("unreachable")  # pragma: no cover
 
 
 @dataclass
@@ -87,6 +125,7 @@ class ExperimentRig:
     scene: Any = None
     hexapod: Any = None
     sphere_cameras: Mapping[str, Any] | None = None
+    calibration_fallback: str | None = None
 
     @property
     def simulated(self) -> bool:
@@ -107,19 +146,25 @@ class ExperimentRig:
         """Clear-plane calibration with the sphere (paper III.A) about the home pose."""
         home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
         centres = dict.fromkeys(("m1", "m2", "m3"), home)
-        if self.plant == "scene":
-            return calibrate_with_sphere(
-                _SceneSphere(self.scene.__class__(target="sphere")),
-                centres,
-                plan=plan,
-                focus=lambda img: img.focus,
-                locate=lambda img: img.pixel,
-                rig_name="sim-scene",
-            )
-        if self.sphere_cameras is None:
+        if self.sphere_cameras is None and self.plant != "scene":
             raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
+        if self.sphere_cameras is not None:
+            sphere = _RenderedSphere(self.rig, self.sphere_cameras)
+            try:
+                return calibrate_with_sphere(
+                    sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
+                )
+            except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
+                # Labelled in run.json and the report: the planes then come from the scene's sphere
+                # geometry (the same sweep, exact centres), so that PBVC can still be shown.
+                self.calibration_fallback = f"rendered sphere calibration failed ({exc}); used the scene's sphere"
         return calibrate_with_sphere(
-            _RenderedSphere(self.rig, self.sphere_cameras), centres, plan=plan, rig_name="sim-rendered"
+            _SceneSphere(self.scene.__class__(target="sphere")),
+            centres,
+            plan=plan,
+            focus=lambda img: img.focus,
+            locate=lambda img: img.pixel,
+            rig_name="sim-scene-truth",
         )
 
     def close(self) -> None:
@@ -139,7 +184,7 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
         try:
             cameras = spec.open_cameras()
             tracker = microvis_rs.FeatureTracker()
-            rig = HexapodRig(
+            rig = RegrabbingRig(
                 hexapod,
                 [cameras[n] for n in ("m1", "m2", "m3")],
                 tracker.update,
@@ -169,5 +214,5 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     sphere = Scene(target="sphere")
     sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
     tracker = microvis_rs.FeatureTracker()
-    rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+    rig = RegrabbingRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
     return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)

@@ -90,7 +90,9 @@ class Session:
             raise
         path = self.run.path / "calibration.json"
         self.calibration.save(path)
-        self.run.note_calibration(path, self.calibration, time.monotonic() - started)
+        self.run.note_calibration(
+            path, self.calibration, time.monotonic() - started, fallback=self.rig.calibration_fallback
+        )
         return self.calibration
 
     def explore(self, ex: PaperExperiment) -> JacobianModel:
@@ -151,6 +153,7 @@ class Session:
             "stop": {"translation_um": ex.stop.translation_um, "rotation_deg": ex.stop.rotation_deg},
         }
         segments = [ex.start, *ex.disturbances]
+        regrabs_before = getattr(self.rig.rig, "regrabs", 0)
         logs: list[str] = []
         try:
             scheme = self.scheme(ex)
@@ -202,6 +205,7 @@ class Session:
                 final_error_deg=[None] * 3,
             )
         record["logs"] = logs
+        record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
         self.run.append_result(record)
         return record
@@ -234,6 +238,7 @@ def run_experiments(
             report(
                 f"{name} ({which} gains): {state}, {record['steps']} steps, "
                 f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
+                + (f", {record['regrabs']} re-grabs" if record.get("regrabs") else "")
             )
             results.append(record)
     return results
