@@ -21,8 +21,8 @@ from ..servo import PAPER_EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
-from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
 from .rundir import RunDirectory
+from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 EXIT_CODES = (
@@ -33,10 +33,14 @@ EXIT_CODES = (
 
 
 def _common(parser: argparse.ArgumentParser, *, plant: bool = True) -> None:
-    parser.add_argument("--out", metavar="DIR", type=Path, help="run directory (default: ./microvis-CMD-TIME)")
+    parser.add_argument(
+        "--out", metavar="DIR", type=Path, help="run directory (default: ./microvis-CMD-TIME)"
+    )
     parser.add_argument("--rig", metavar="FILE", help="rig file (TOML; default: the simulated rig)")
     parser.add_argument(
-        "--config", metavar="FILE", help="experiment configuration (TOML: gains, stop tolerances, quick settings)"
+        "--config",
+        metavar="FILE",
+        help="experiment configuration (TOML: gains, stop tolerances, quick settings)",
     )
     parser.add_argument("--quick", action="store_true", help="fewer samples and steps (same experiments)")
     if plant:
@@ -62,7 +66,9 @@ def add_subcommands(sub: Any) -> None:
     _common(calibrate)
     explore = add("explore", "estimate and gate the image Jacobian by exploratory motions (IBVC)", _explore)
     _common(explore)
-    explore.add_argument("--dofs", choices=("3dof", "5dof", "both"), default="both", help="DOF set(s) to explore")
+    explore.add_argument(
+        "--dofs", choices=("3dof", "5dof", "both"), default="both", help="DOF set(s) to explore"
+    )
     servo = add("servo", "run servo experiments of one scheme", _servo)
     _common(servo)
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), required=True, help="control scheme")
@@ -72,8 +78,12 @@ def add_subcommands(sub: Any) -> None:
         help="one paper experiment (default: all of the scheme)",
     )
     servo.add_argument("--gains", choices=(*GAIN_SETS, "both"), default="both", help="gain set(s)")
-    servo.add_argument("--calibration", metavar="FILE", help="PBVC: a calibration.json to use instead of calibrating")
-    report = add("report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report)
+    servo.add_argument(
+        "--calibration", metavar="FILE", help="PBVC: a calibration.json to use instead of calibrating"
+    )
+    report = add(
+        "report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report
+    )
     report.add_argument("run", metavar="DIR", type=Path, help="run directory")
     report.add_argument("--no-figures", action="store_true", help="summary and report only")
 
@@ -92,7 +102,11 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
 
 
 def _session(
-    args: argparse.Namespace, command: str, experiments: Sequence[str], gain_sets: Sequence[str], body: Callable[[Session], int]
+    args: argparse.Namespace,
+    command: str,
+    experiments: Sequence[str],
+    gain_sets: Sequence[str],
+    body: Callable[[Session], int],
 ) -> int:
     try:
         config, rig_spec, plant = _prepare(args, command)
@@ -130,14 +144,14 @@ def _session(
     except KeyboardInterrupt:
         progress("interrupted")
         code, status = EXIT_INTERRUPTED, "interrupted"
-    except Exception as exc:  # noqa: BLE001 -- a device error ends the run, the logs stay readable
+    except Exception as exc:
         progress(f"error: {type(exc).__name__}: {exc}")
         status = f"error: {type(exc).__name__}: {exc}"
     finally:
         run.finish(status=status, wall_time_s=round(time.monotonic() - started, 3))
+    summary = rebuild(out)
+    progress(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
     if experiments:
-        summary = rebuild(out)
-        progress(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
         if code == EXIT_OK and not all_converged(summary):
             code = EXIT_FAILED
     progress(f"{command}: done in {time.monotonic() - started:.1f} s (exit code {code})")
@@ -149,10 +163,12 @@ def _calibrate_phase(session: Session) -> bool:
     progress("calibrating the clear imaging planes with the sphere ...")
     try:
         calibration = session.calibrate()
-    except Exception as exc:  # noqa: BLE001 -- reported, PBVC experiments then fail with this reason
+    except Exception as exc:
         progress(f"calibration failed: {type(exc).__name__}: {exc}")
         return False
-    tilts = ", ".join(f"{n} {c.theta_deg:.3f} deg / {c.rms_px:.3f} px" for n, c in calibration.cameras.items())
+    tilts = ", ".join(
+        f"{n} {c.theta_deg:.3f} deg / {c.rms_px:.3f} px" for n, c in calibration.cameras.items()
+    )
     progress(f"calibrated in {time.monotonic() - t0:.1f} s: {tilts}")
     if session.rig.calibration_fallback:
         progress(f"NOTE: {session.rig.calibration_fallback}")
@@ -167,7 +183,7 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
         progress(f"exploring the {len(ex.dofs)}-DOF Jacobian at the goal of {name} ...")
         try:
             model = session.explore(ex)
-        except Exception as exc:  # noqa: BLE001 -- reported, IBVC experiments then fail with this reason
+        except Exception as exc:
             progress(f"exploration refused: {exc}")
             ok = False
             continue
@@ -183,7 +199,9 @@ def _demo(args: argparse.Namespace) -> int:
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
-        _explore_phase(session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.run.info["experiments"]])
+        _explore_phase(
+            session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.run.info["experiments"]]
+        )
         run_experiments(session, session.run.info["experiments"])
         return EXIT_OK
 
@@ -202,7 +220,10 @@ def _explore(args: argparse.Namespace) -> int:
 def _servo(args: argparse.Namespace) -> int:
     if args.experiment is not None:
         if PAPER_EXPERIMENTS[args.experiment].scheme != args.scheme:
-            print(f"microvis servo: --experiment {args.experiment} is not a {args.scheme} experiment", file=sys.stderr)
+            print(
+                f"microvis servo: --experiment {args.experiment} is not a {args.scheme} experiment",
+                file=sys.stderr,
+            )
             return EXIT_USAGE
         names = [args.experiment]
     else:

@@ -13,8 +13,8 @@ exploration_samples = 2     # measurements averaged at each exploratory stop
 max_steps = 30
 tuned_model_error = 0.1     # relative Jacobian uncertainty the tuned gains must tolerate, [0, 1)
 
-[quick]                     # overrides [run] under --quick (same keys but plant and seed)
-samples_per_step = 1
+[quick]                     # under --quick: these, else [run]'s, else the quick defaults
+samples_per_step = 1        # (teach 2, samples_per_step 1, exploration 1, max_steps 20)
 
 [experiment.ibvc-3dof]      # per paper experiment (names of paper.toml)
 kp = [0.08, 0.08, 0.06]     # paper gains, one per DOF
@@ -35,7 +35,7 @@ from typing import Any
 
 from ..errors import RigConfigError
 from ..io.rig import _Section
-from ..servo import PAPER_EXPERIMENTS, Gains, StopCondition
+from ..servo import PAPER_EXPERIMENTS, StopCondition
 from ..servo.gains import PaperExperiment
 
 PLANTS = ("rendered", "scene")
@@ -79,7 +79,9 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
     if not quick:
         plant = section.get("plant", str, base.plant, what=f"one of {list(PLANTS)}")
         if plant not in PLANTS:
-            raise ExperimentConfigError(f"{section.key('plant')}: expected one of {list(PLANTS)}, got {plant!r}")
+            raise ExperimentConfigError(
+                f"{section.key('plant')}: expected one of {list(PLANTS)}, got {plant!r}"
+            )
         values["plant"] = plant
         values["seed"] = _int(section, "seed", base.seed, 0, 2**31 - 1)
     for key in ("teach_samples", "samples_per_step", "exploration_samples"):
@@ -121,13 +123,13 @@ def _experiment(section: _Section, ex: PaperExperiment) -> tuple[PaperExperiment
     ):
         value = section.get(key, (int, float), default, what=f"a number in (0, {hi:g}]")
         if not (math.isfinite(value) and 0 < value <= hi):
-            raise ExperimentConfigError(f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}")
+            raise ExperimentConfigError(
+                f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}"
+            )
         stop[key.removeprefix("stop_")] = float(value)
     enabled = section.get("enabled", bool, True, what="true or false")
     section.done()
-    updated = replace(
-        ex, gains_kp_ki=tuple(zip(kp, ki, strict=True)), stop=StopCondition(**stop)
-    )
+    updated = replace(ex, gains_kp_ki=tuple(zip(kp, ki, strict=True)), stop=StopCondition(**stop))
     return updated, enabled
 
 
@@ -135,9 +137,14 @@ def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = 
     """Validate a parsed configuration; raise :class:`ExperimentConfigError` naming the first bad key."""
     try:
         root = _Section(data, "")
-        run = _run_settings(_Section(root.get("run", dict, {}, what="a [run] table"), "[run]"), RunSettings(), quick=False)
+        run = _run_settings(
+            _Section(root.get("run", dict, {}, what="a [run] table"), "[run]"), RunSettings(), quick=False
+        )
         quick_table = _Section(root.get("quick", dict, {}, what="a [quick] table"), "[quick]")
-        quick_run = _run_settings(quick_table, replace(run, **QUICK_DEFAULTS), quick=True)
+        # Under --quick: [quick], else what [run] sets, else the quick defaults.
+        run_keys = data.get("run", {})
+        quick_base = replace(run, **{k: v for k, v in QUICK_DEFAULTS.items() if k not in run_keys})
+        quick_run = _run_settings(quick_table, quick_base, quick=True)
         if quick:
             run = quick_run
         experiments = dict(PAPER_EXPERIMENTS)
@@ -174,7 +181,3 @@ def load_config(path: str | Path | None = None, *, quick: bool = False) -> Exper
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentConfigError(f"{source}: not valid TOML: {exc}") from exc
     return parse_config(data, source, quick=quick)
-
-
-def experiment_gains(ex: PaperExperiment) -> Gains:
-    return ex.gains

@@ -15,11 +15,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ..servo.log import StepRecord  # noqa: E402
-from .report import _segments  # noqa: E402
+from ..servo.log import StepRecord
+from .report import _segments
 
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -133,11 +133,12 @@ def comparison_figure(run: Path, summary: Mapping[str, Any], out: Path) -> bool:
             style = "-" if entry["gains"] == "paper" else "--"
             ax.plot(norm, style, marker="o", label=f"{entry['scheme'].upper()} ({entry['gains']})")
             drawn = True
-        ax.set_yscale("log")
         ax.set_title(f"{dof}: |translation error| per step")
         ax.set_xlabel("step")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8)
+        if ax.lines:
+            ax.set_yscale("log")
+            ax.legend(fontsize=8)
     axes[0].set_ylabel("um")
     fig.tight_layout()
     if drawn:

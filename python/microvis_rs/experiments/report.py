@@ -4,7 +4,6 @@ for a run that was interrupted: an experiment without a result line is summarise
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,9 @@ SUMMARY_KEYS = ("name", "scheme", "gains", "dofs", "converged", "steps", "final_
 
 
 def _segments(run: Path, name: str, gains: str) -> list[History]:
-    paths = sorted((run / "logs").glob(f"{name}.{gains}.*.jsonl"), key=lambda p: int(p.stem.rsplit(".", 1)[1]))
+    paths = sorted(
+        (run / "logs").glob(f"{name}.{gains}.*.jsonl"), key=lambda p: int(p.stem.rsplit(".", 1)[1])
+    )
     return [read_history(p) for p in paths]
 
 
@@ -114,7 +115,8 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     calibration = info.get("calibration")
     if calibration:
         cams = ", ".join(
-            f"{n}: tilt {c['theta_deg']:.3f} deg, rms {c['rms_px']:.3f} px" for n, c in calibration["cameras"].items()
+            f"{n}: tilt {c['theta_deg']:.3f} deg, rms {c['rms_px']:.3f} px"
+            for n, c in calibration["cameras"].items()
         )
         lines.append(f"- calibration (sphere, clear imaging planes; {calibration.get('source')}): {cams}")
         if calibration.get("fallback"):
@@ -149,7 +151,10 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     failures = [e for e in summary["experiments"] if not e["converged"]]
     if failures:
         lines += ["", "## Not converged", ""]
-        lines += [f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message', e.get('reason'))}" for e in failures]
+        lines += [
+            f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message', e.get('reason'))}"
+            for e in failures
+        ]
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{Path(f).stem}]({f})" for f in figures]
@@ -175,7 +180,3 @@ def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:
 def all_converged(summary: Mapping[str, Any]) -> bool:
     entries = summary["experiments"]
     return bool(entries) and all(e["converged"] for e in entries)
-
-
-def finite(values: Sequence[Any]) -> bool:
-    return all(isinstance(v, int | float) and math.isfinite(v) for v in values)

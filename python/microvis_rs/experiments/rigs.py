@@ -157,7 +157,9 @@ class ExperimentRig:
             except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
                 # Labelled in run.json and the report: the planes then come from the scene's sphere
                 # geometry (the same sweep, exact centres), so that PBVC can still be shown.
-                self.calibration_fallback = f"rendered sphere calibration failed ({exc}); used the scene's sphere"
+                self.calibration_fallback = (
+                    f"rendered sphere calibration failed ({exc}); used the scene's sphere"
+                )
         return calibrate_with_sphere(
             _SceneSphere(self.scene.__class__(target="sphere")),
             centres,

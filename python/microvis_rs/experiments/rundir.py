@@ -111,7 +111,9 @@ def read_run(path: str | Path) -> dict[str, Any]:
     try:
         info = json.loads(run.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise FileNotFoundError(f"{path}: not a run directory (no readable run.json: {exc.strerror})") from exc
+        raise FileNotFoundError(
+            f"{path}: not a run directory (no readable run.json: {exc.strerror})"
+        ) from exc
     if info.get("format") != RUN_FORMAT:
         raise ValueError(f"{run}: not a microvis run (format {info.get('format')!r})")
     return info

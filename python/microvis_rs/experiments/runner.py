@@ -24,7 +24,6 @@ from ..servo import (
     LoopSettings,
     Measurement,
     ServoError,
-    StopCondition,
     identify,
     teach,
     tune_gains,
@@ -102,7 +101,9 @@ class Session:
             raise self.failures[f"explore-{label}"]
         if ex.dofs not in self.models:
             self.goal(ex.goal)
-            history = History(self.run.path / "logs" / f"explore-{label}.jsonl", {"phase": "explore", "dofs": ex.dofs})
+            history = History(
+                self.run.path / "logs" / f"explore-{label}.jsonl", {"phase": "explore", "dofs": ex.dofs}
+            )
             try:
                 model = identify(
                     self.rig.rig,
@@ -194,7 +195,7 @@ class Session:
                 segments=len(logs),
             )
             record.update(final_errors(result.history, ex.goal))
-        except Exception as exc:  # noqa: BLE001 -- a failed experiment is a result, the run goes on
+        except Exception as exc:
             record.update(
                 converged=False,
                 status="failed",

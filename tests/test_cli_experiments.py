@@ -1,0 +1,121 @@
+"""The experiment subcommands' contracts: --help, exit codes, and configurations rejected with the
+key named before anything moves (no run directory is even created)."""
+
+import pytest
+from microvis_rs.cli import main
+from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.servo import PAPER_EXPERIMENTS
+
+SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "report", "hexapod-sim", "info")
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_help_of_every_subcommand(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert f"microvis {command}" in text
+    if command not in ("hexapod-sim", "info"):
+        assert "exit codes: 0 success" in text
+
+
+def test_demo_help_names_its_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    text = capsys.readouterr().out
+    for option in ("--out", "--quick", "--rig", "--plant", "--config", "rendered", "scene"):
+        assert option in text
+
+
+@pytest.mark.parametrize(
+    ("toml", "key", "what"),
+    [
+        ("[run]\nplnt = 'scene'\n", "[run].plnt", "unknown key"),
+        ("[run]\nplant = 'real'\n", "[run].plant", "expected one of"),
+        ("[run]\nsamples_per_step = 'two'\n", "[run].samples_per_step", "expected an integer"),
+        ("[run]\nsamples_per_step = 0\n", "[run].samples_per_step", "in [1, 64]"),
+        ("[run]\ntuned_model_error = 1.5\n", "[run].tuned_model_error", "in [0, 1)"),
+        ("[quick]\nplant = 'scene'\n", "[quick].plant", "unknown key"),
+        ("[experiment.ibvc-3dof]\nkp = [0.1]\n", "[experiment.ibvc-3dof].kp", "expected 3 numbers"),
+        ("[experiment.ibvc-3dof]\nki = [0.5, -0.1, 0.4]\n", "[experiment.ibvc-3dof].ki", "in [0, 2]"),
+        (
+            "[experiment.pbvc-5dof]\nstop_rotation_deg = 0\n",
+            "[experiment.pbvc-5dof].stop_rotation_deg",
+            "(0, 3]",
+        ),
+        ("[experiment.ibvc-9dof]\n", "[experiment.ibvc-9dof]", "unknown experiment"),
+        ("[experiment.ibvc-3dof]\nenabled = 1\n", "[experiment.ibvc-3dof].enabled", "true or false"),
+        ("run = 3\n", "[run]", "expected a [run] table"),
+        ("[runn]\n", "[runn]", "unknown key"),
+    ],
+)
+def test_bad_configurations_name_the_key(tmp_path, capsys, toml, key, what):
+    path = tmp_path / "bad.toml"
+    path.write_text(toml)
+    with pytest.raises(ExperimentConfigError) as exc:
+        load_config(path)
+    assert str(exc.value).startswith(key) and what in str(exc.value), str(exc.value)
+    out = tmp_path / "run"
+    assert main(["demo", "--config", str(path), "--out", str(out)]) == 2
+    assert key in capsys.readouterr().err
+    assert not out.exists(), "nothing may start before the configuration is valid"
+
+
+def test_configuration_overrides_and_quick_settings(tmp_path):
+    config = parse_config(
+        {
+            "run": {"plant": "scene", "max_steps": 12},
+            "quick": {"samples_per_step": 3},
+            "experiment": {
+                "ibvc-3dof": {"kp": [0.1, 0.1, 0.1], "stop_translation_um": 5},
+                "pbvc-5dof": {"enabled": False},
+            },
+        },
+        quick=True,
+    )
+    assert config.run.plant == "scene" and config.run.max_steps == 12 and config.run.samples_per_step == 3
+    ex = config.experiments["ibvc-3dof"]
+    assert ex.gains.kp == (0.1, 0.1, 0.1) and ex.gains.ki == PAPER_EXPERIMENTS["ibvc-3dof"].gains.ki
+    assert ex.stop.translation_um == 5.0
+    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 4
+    assert (
+        load_config(None).run.samples_per_step == 2
+        and load_config(None, quick=True).run.samples_per_step == 1
+    )
+
+
+def test_exit_codes_for_usage_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["servo"])  # --scheme is required
+    assert exit_info.value.code == 2
+    assert main(["servo", "--scheme", "ibvc", "--experiment", "pbvc-3dof", "--out", str(tmp_path / "x")]) == 2
+    assert "not a ibvc experiment" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    bad_rig = tmp_path / "rig.toml"
+    bad_rig.write_text("[hexapod]\naddress = 'sim://'\nspeed = 3\n")
+    assert main(["calibrate", "--rig", str(bad_rig), "--out", str(tmp_path / "y")]) == 2
+    assert "[hexapod].speed: unknown key" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_calibrate_and_explore_write_run_directories(tmp_path):
+    assert main(["calibrate", "--plant", "scene", "--quick", "--out", str(tmp_path / "cal")]) == 0
+    assert (tmp_path / "cal" / "calibration.json").exists() and (tmp_path / "cal" / "run.json").exists()
+    assert (
+        main(["explore", "--plant", "scene", "--quick", "--dofs", "3dof", "--out", str(tmp_path / "exp")])
+        == 0
+    )
+    assert (tmp_path / "exp" / "jacobian-3dof.json").exists()
+    assert not (tmp_path / "exp" / "jacobian-5dof.json").exists()
+    assert (tmp_path / "exp" / "figures" / "jacobian.png").exists() and (
+        tmp_path / "exp" / "report.md"
+    ).exists()
+    calibration = str(tmp_path / "cal" / "calibration.json")
+    out = tmp_path / "servo"
+    servo = ["servo", "--scheme", "pbvc", "--experiment", "pbvc-3dof", "--gains", "tuned", "--plant", "scene"]
+    code = main([*servo, "--quick", "--calibration", calibration, "--out", str(out)])
+    assert code == 0
+    assert not (out / "calibration.json").exists(), "the given calibration is used, not a new one"
+    assert (out / "summary.json").exists()
