@@ -236,6 +236,8 @@ def run_experiments(
         for which in gain_sets:
             record = session.servo(ex, which)
             state = "converged" if record["converged"] else f"NOT converged ({record['reason']})"
+            if record["status"] == "failed":
+                state += f": {record['message']}"
             report(
                 f"{name} ({which} gains): {state}, {record['steps']} steps, "
                 f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
