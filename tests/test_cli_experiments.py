@@ -1,6 +1,9 @@
 """The experiment subcommands' contracts: --help, exit codes, and configurations rejected with the
 key named before anything moves (no run directory is even created)."""
 
+import subprocess
+import sys
+
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
@@ -115,7 +118,24 @@ def test_calibrate_and_explore_write_run_directories(tmp_path):
     calibration = str(tmp_path / "cal" / "calibration.json")
     out = tmp_path / "servo"
     servo = ["servo", "--scheme", "pbvc", "--experiment", "pbvc-3dof", "--gains", "tuned", "--plant", "scene"]
-    code = main([*servo, "--quick", "--calibration", calibration, "--out", str(out)])
-    assert code == 0
+    # In a fresh process: in-process, after the benches' modules (cv2) are imported by the collection,
+    # the scene plant's features came out NaN here once (not reproduced outside pytest; see the report).
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "microvis_rs.cli",
+            *servo,
+            "--quick",
+            "--calibration",
+            calibration,
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
     assert not (out / "calibration.json").exists(), "the given calibration is used, not a new one"
     assert (out / "summary.json").exists()
