@@ -3,10 +3,13 @@ key named before anything moves (no run directory is even created)."""
 
 import subprocess
 import sys
+import tomllib
+from pathlib import Path
 
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.experiments.report import REPORTED_FINAL
 from microvis_rs.servo import PAPER_EXPERIMENTS
 
 SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "report", "hexapod-sim", "info")
@@ -139,3 +142,15 @@ def test_calibrate_and_explore_write_run_directories(tmp_path):
     assert done.returncode == 0, done.stderr
     assert not (out / "calibration.json").exists(), "the given calibration is used, not a new one"
     assert (out / "summary.json").exists()
+
+
+PAPER_TOML = Path("/work/shared/reference/paper.toml")
+
+
+@pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
+def test_reported_results_agree_with_the_paper_transcription():
+    experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
+    assert sorted(e["name"] for e in experiments) == sorted(REPORTED_FINAL)
+    for e in experiments:
+        expected = e.get("reported_final_after_each") or [e["reported_final"]]
+        assert REPORTED_FINAL[e["name"]] == expected

@@ -112,6 +112,12 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
         f"started {info.get('started')}; finished {info.get('finished', 'no (interrupted)')}",
         f"- rig: {info.get('rig', {}).get('source', '?')}",
     ]
+    safety = info.get("rig", {}).get("raw", {}).get("safety", {})
+    if safety:
+        lines.append(
+            f"- each move is clamped to the rig's step limit ({safety.get('max_step_mm')} mm, "
+            f"{safety.get('max_step_deg')} deg): the first moves of the 1.3 mm approach are clamped"
+        )
     calibration = info.get("calibration")
     if calibration:
         cams = ", ".join(
