@@ -64,6 +64,27 @@ def test_pbvc_geometry_reconstructs_a_known_pose():
     np.testing.assert_allclose(rotation_error_deg(axis, axis), 0.0, atol=1e-12)
 
 
+def test_pbvc_pairs_end_edges_with_end_faces_when_the_axis_is_along_y():
+    """Regression: with the axis along Y every end-face viewing line meets both end-edge lines, so
+    the smallest gap cannot tell the edges apart; with 0.2 px of edge noise it paired them wrongly
+    (axis flipped by 180 deg, ~0.25 mm error along Y on the rendered plant). Each end face must take
+    the edge nearest its own microscope."""
+    # Tilts as small as the rendered rig's (a 1 deg tilt would separate the pairings by itself).
+    plant = CylinderPlant(tilts_deg={"m1": (0.0, 0.0, 0.02), "m2": (0.0, 0.0, 0.0), "m3": (0.0, 0.01, 0.0)})
+    calibration = calibrated(plant)
+    rng = np.random.default_rng(3)
+    pose = np.array([0.1, -0.2, 0.05, 0.0, 0.0, 0.0])
+    m = plant.measure(pose)
+    p1, p2, axis = plant.end_centres(pose)
+    for _ in range(10):
+        edges = m.edge_centres + rng.normal(0.0, 0.2, (2, 2))
+        for order in (slice(None), slice(None, None, -1)):
+            target = calibration.reconstruct(m.ellipse_centres, edges[order])
+            np.testing.assert_allclose(target.p1, p1, atol=3e-3)
+            np.testing.assert_allclose(target.p2, p2, atol=3e-3)
+            assert np.linalg.norm(rotation_error_deg(target.axis, axis)) < 0.1
+
+
 def test_a_calibration_that_does_not_fit_is_refused():
     plant = CylinderPlant()
     points, pixels = plane_observations(plant, noise_px=3.0)["m1"]

@@ -225,24 +225,26 @@ class Calibration:
         edge_std_px: float = 0.3,
     ) -> TargetPose:
         """P1, P2 from the end-face ellipse centres (microscopes 1, 3) and the two end-edge centres
-        (microscope 2, in either order: each end face takes the edge whose viewing line passes
-        closest to its own). The stds weight the views (see :func:`closest_point`)."""
+        (microscope 2, in either order). Each end face takes the end edge nearest its own microscope
+        along that microscope's viewing direction: the viewing lines cannot tell them apart, since
+        with the axis along Y both end faces' lines meet both edges' lines. The stds weight the
+        views (see :func:`closest_point`)."""
         m1, m2, m3 = self.cameras["m1"], self.cameras["m2"], self.cameras["m3"]
-        ends = [(m1, m1.to_robot(ellipse_centres[0])[0]), (m3, m3.to_robot(ellipse_centres[1])[0])]
         edges = m2.to_robot(np.asarray(edge_centres, float))
+        # m1 sees the end face first along m1.view, m3 the one first along m3.view.
+        nearer_m1 = float(np.dot(edges[0] - edges[1], m1.view - m3.view)) <= 0.0
+        ends = [
+            (m1, m1.to_robot(ellipse_centres[0])[0], edges[0 if nearer_m1 else 1]),
+            (m3, m3.to_robot(ellipse_centres[1])[0], edges[1 if nearer_m1 else 0]),
+        ]
         w_edge = (_px_per_mm(m2.homography) / edge_std_px) ** 2
-        best: tuple[float, list[np.ndarray], float] | None = None
-        for order in ((0, 1), (1, 0)):
-            points, gaps = [], []
-            for (cam, q), j in zip(ends, order, strict=True):
-                w_end = (_px_per_mm(cam.homography) / ellipse_std_px) ** 2
-                point, gap = closest_point([(q, cam.view, w_end), (edges[j], m2.view, w_edge)])
-                points.append(point)
-                gaps.append(gap)
-            if best is None or sum(gaps) < best[0]:
-                best = (sum(gaps), points, max(gaps))
-        assert best is not None
-        return TargetPose(best[1][0], best[1][1], best[2])
+        points, gaps = [], []
+        for cam, q, edge in ends:
+            w_end = (_px_per_mm(cam.homography) / ellipse_std_px) ** 2
+            point, gap = closest_point([(q, cam.view, w_end), (edge, m2.view, w_edge)])
+            points.append(point)
+            gaps.append(gap)
+        return TargetPose(points[0], points[1], max(gaps))
 
     # ---------------------------------------------------------------- files
     def save(self, path: str | Path) -> None:
