@@ -319,17 +319,17 @@ class Calibration:
                 if value.shape != shape or not np.all(np.isfinite(value)):
                     raise fail(f"cameras.{name}.{key}", f"expected finite numbers of shape {shape}")
                 arrays[key] = value
-            scalars = {}
+            scalars: dict[str, float] = {}
             for key in ("theta_deg", "rms_px", "plane_rms_mm", "points"):
-                value = entry.get(key)
+                number = entry.get(key)
                 if (
-                    isinstance(value, bool)
-                    or not isinstance(value, int | float)
-                    or not math.isfinite(value)
-                    or value < 0
+                    isinstance(number, bool)
+                    or not isinstance(number, int | float)
+                    or not math.isfinite(number)
+                    or number < 0
                 ):
-                    raise fail(f"cameras.{name}.{key}", f"expected a finite number >= 0, got {value!r}")
-                scalars[key] = value
+                    raise fail(f"cameras.{name}.{key}", f"expected a finite number >= 0, got {number!r}")
+                scalars[key] = number
             view, axes, h = arrays["view"], arrays["axes"], arrays["homography"]
             if abs(np.linalg.norm(view) - 1) > 1e-6 or not np.allclose(axes @ axes.T, np.eye(2), atol=1e-6):
                 raise fail(f"cameras.{name}.axes", "expected orthonormal axes and a unit view")
@@ -376,5 +376,8 @@ def calibrate_from_points(
     missing = sorted({"m1", "m2", "m3"} - set(observations))
     if missing:
         raise ValueError(f"observations: missing microscopes {missing}")
-    cameras = {name: calibrate_camera(name, *observations[name], **limits) for name in ("m1", "m2", "m3")}
+    cameras = {
+        name: calibrate_camera(name, observations[name][0], observations[name][1], **limits)
+        for name in ("m1", "m2", "m3")
+    }
     return Calibration(cameras, provenance(rig, cameras))

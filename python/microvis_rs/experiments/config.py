@@ -143,7 +143,8 @@ def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = 
         quick_table = _Section(root.get("quick", dict, {}, what="a [quick] table"), "[quick]")
         # Under --quick: [quick], else what [run] sets, else the quick defaults.
         run_keys = data.get("run", {})
-        quick_base = replace(run, **{k: v for k, v in QUICK_DEFAULTS.items() if k not in run_keys})
+        quick_overrides: dict[str, Any] = {k: v for k, v in QUICK_DEFAULTS.items() if k not in run_keys}
+        quick_base = replace(run, **quick_overrides)
         quick_run = _run_settings(quick_table, quick_base, quick=True)
         if quick:
             run = quick_run

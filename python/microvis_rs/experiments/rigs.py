@@ -212,9 +212,9 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=seed)
     hexapod = spec.open_hexapod(emulator_config=config)
     true_pose = hexapod.emulator.true_pose
-    cameras = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
+    views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
     sphere = Scene(target="sphere")
     sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
     tracker = microvis_rs.FeatureTracker()
-    rig = RegrabbingRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+    rig = RegrabbingRig(hexapod, views, tracker.update, truth=true_pose, reset=tracker.reset)
     return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)

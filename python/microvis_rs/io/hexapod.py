@@ -51,6 +51,10 @@ def _is_link_failure(exc: BaseException) -> bool:
 class Hexapod:
     """One owner of one controller connection; methods are thread-safe (one command at a time)."""
 
+    #: The in-process emulator behind a ``sim://`` address (its ``true_pose`` feeds simulated
+    #: cameras); None for a real controller.
+    emulator: Any = None
+
     def __init__(
         self,
         connect: Connector,
@@ -513,7 +517,7 @@ def open_hexapod(
         except BaseException:
             emulator.stop()
             raise
-        hexapod.emulator = emulator  # type: ignore[attr-defined]
+        hexapod.emulator = emulator
         return hexapod
     if scheme == "gcs+tcp":
         if not parts.hostname:

@@ -189,7 +189,8 @@ def jacobian_from_exploration(
     residual = weighted[selected] - ln @ dr_n
     relative_error = np.array(
         [
-            np.linalg.norm(residual[:, c]) / max(np.linalg.norm(weighted[selected][:, c]), 1e-300)
+            float(np.linalg.norm(residual[:, c]))
+            / max(float(np.linalg.norm(weighted[selected][:, c])), 1e-300)
             for c in range(dr_n.shape[1])
         ]
     )
