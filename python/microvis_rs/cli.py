@@ -18,7 +18,7 @@ def _info(_args: argparse.Namespace) -> int:
 def _hexapod_sim(args: argparse.Namespace) -> int:
     from .simulation.hexapod_emulator import serve_forever
 
-    return serve_forever(args.host, args.port, args.config)
+    return serve_forever(args.host, args.port, args.config, args.pose_port)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     sim.add_argument("--port", type=int, default=50000, help="TCP port; 0 picks a free one (default: 50000)")
     sim.add_argument(
-        "--config", metavar="FILE", help="TOML file: travel, velocity, noise, pivot, seed, faults"
+        "--config", metavar="FILE", help="TOML file: travel, velocity, noise, pivot, seed, faults, scene"
+    )
+    sim.add_argument(
+        "--pose-port",
+        type=int,
+        metavar="PORT",
+        help="also publish the platform's true pose and the [scene] on 127.0.0.1:PORT for sim cameras "
+        "in other processes (camera address sim://N?pose=tcp://127.0.0.1:PORT); 0 picks a free one",
     )
     sim.set_defaults(func=_hexapod_sim)
     from .experiments.commands import add_subcommands

@@ -5,10 +5,12 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from ..io.frames import Frame
+from .pose_channel import PoseSample
 from .scene import Scene
 
 
@@ -16,7 +18,10 @@ class SimCamera:
     """A camera of the simulated rig.
 
     ``pose_source()`` returns the platform's true pose ``[tx, ty, tz, rx, ry, rz]`` (mm, deg),
-    e.g. ``HexapodEmulator.true_pose``; the camera knows nothing else about the hexapod.
+    e.g. ``HexapodEmulator.true_pose``, or a :class:`~.pose_channel.PoseSample` (e.g.
+    ``HexapodEmulator.pose_sample`` or ``PoseClient.sample`` for an emulator in another process),
+    whose pivot then replaces the scene's and whose time goes to ``meta["pose_time"]``; the camera
+    knows nothing else about the hexapod.
 
     Fault injection: each grab is dropped with probability ``drop_rate`` (the grab then waits
     ``timeout_s`` and raises ``TimeoutError``, like a real camera whose frame never arrives);
@@ -30,7 +35,7 @@ class SimCamera:
         self,
         scene: Scene,
         index: int,
-        pose_source: Callable[[], Sequence[float]],
+        pose_source: Callable[[], Sequence[float] | PoseSample],
         *,
         seed: int = 0,
         drop_rate: float = 0.0,
@@ -81,18 +86,23 @@ class SimCamera:
             raise TimeoutError(f"{self.address}: no frame within {timeout_s} s (dropped frame {frame_index})")
         if self.delay_s > 0:
             time.sleep(self.delay_s)
-        pose = np.asarray(self._pose_source(), dtype=float).reshape(6) + jitter
+        sample = self._pose_source()
+        scene, meta = self.scene, {}
+        if isinstance(sample, PoseSample):
+            if sample.pivot != scene.pivot:
+                scene = replace(scene, pivot=sample.pivot)
+            meta["pose_time"] = sample.time
+            sample = sample.pose
+        pose = np.asarray(sample, dtype=float).reshape(6) + jitter
         t0 = time.perf_counter()
-        image = self.scene.render(
-            self.index, pose, seed=self._seed * 1_000_003 + frame_index, noise=self.noise
-        )
+        image = scene.render(self.index, pose, seed=self._seed * 1_000_003 + frame_index, noise=self.noise)
         render_s = time.perf_counter() - t0
         return Frame(
             image=image,
             timestamp=time.monotonic(),
             index=frame_index,
             camera=self.address,
-            meta={"pose": pose, "render_s": render_s},
+            meta={"pose": pose, "render_s": render_s, **meta},
         )
 
     def close(self) -> None:

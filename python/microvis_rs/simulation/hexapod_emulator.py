@@ -27,6 +27,14 @@ Behaviour, and the choices made where PI's documentation is not at hand:
   unknown axis 15, a line longer than ``max_line_length`` error 3. A query that fails sends no
   reply. ``SPI`` needs U = V = W = 0 (else error 9); ``VLS`` is refused while moving (error 53)
   or outside (0, ``max_velocity_mm_s``] (error 8).
+- ``TRA? {axis direction}``: per requested axis, the farthest position reachable from the
+  current position (``POS?``) along the direction vector (unlisted axes: component 0), within
+  ``TMN?``/``TMX?`` and the coupled rotation limit; in request order. The values are rounded to
+  the printed resolution, or truncated toward zero where rounding would leave the travel, so a
+  ``MOV`` to them is always accepted. A zero direction vector is error 17.
+- :meth:`HexapodEmulator.push` moves the target by hand (the paper's disturbance): the true pose
+  changes, ``POS?`` does not. :meth:`HexapodEmulator.pose_sample` is what the simulated cameras
+  render from, in this process or, through :mod:`.pose_channel`, in another one.
 - Connections: up to ``max_clients`` at once (default 1); later ones wait in the listen backlog
   until a slot frees, so clients in sequence work.
 """
@@ -63,6 +71,8 @@ from .gcs_protocol import (
     parse_number,
     parse_pairs,
 )
+from .pose_channel import PoseSample
+from .scene import parse_scene_table
 
 AXES = ("X", "Y", "Z", "U", "V", "W")
 PIVOT_COORDINATES = ("R", "S", "T")
@@ -94,6 +104,7 @@ _HELP = (
     ("SVO?", "[{<AxisID>}] Get Servo Mode"),
     ("TMN?", "[{<AxisID>}] Get Minimum Commandable Position"),
     ("TMX?", "[{<AxisID>}] Get Maximum Commandable Position"),
+    ("TRA?", "{<AxisID> <Component>} Get Maximum Travel In Direction"),
     ("VER?", "Get Versions Of Firmware And Drivers"),
     ("VLS", "<SystemVelocity> Set System Velocity"),
     ("VLS?", "Get System Velocity"),
@@ -152,6 +163,10 @@ class HexapodConfig:
         drop_probability = 0.0
         drop_next = 0
         disconnect_after_commands = 0
+        [scene]                   # what the simulated cameras render (see scene.SCENE_KEYS),
+        width = 2448              # published on the pose channel for cameras in other processes
+        lighting = ["front", "back", "front"]
+        noise = true
     """
 
     travel_min: tuple[float, ...] = (-20.0, -20.0, -6.5, -10.0, -10.0, -30.0)
@@ -173,6 +188,7 @@ class HexapodConfig:
     max_clients: int = 1
     max_line_length: int = 512
     faults: FaultSettings = field(default_factory=FaultSettings)
+    scene: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("travel_min", "travel_max", "repeatability", "min_increment", "initial_pose"):
@@ -209,6 +225,8 @@ class HexapodConfig:
                 raise ValueError(f"{name} must be a non-empty printable string without commas, got {value!r}")
         if not isinstance(self.faults, FaultSettings):
             raise TypeError(f"faults must be a FaultSettings, got {type(self.faults).__name__}")
+        parse_scene_table(self.scene)  # validated here, so a bad [scene] stops the emulator at start-up
+        object.__setattr__(self, "scene", dict(self.scene))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> HexapodConfig:
@@ -219,13 +237,18 @@ class HexapodConfig:
             if section == "seed":  # the only top-level key
                 values["seed"] = content
                 continue
+            if section == "scene":  # checked as a whole by parse_scene_table
+                values["scene"] = content
+                continue
             keys = CONFIG_KEYS.get(section)
             if keys is None and not isinstance(content, Mapping):
                 raise ValueError(
                     f"unknown top-level config key {section!r}; only 'seed' and tables are allowed"
                 )
             if keys is None:
-                raise ValueError(f"unknown config section [{section}]; expected one of {sorted(CONFIG_KEYS)}")
+                raise ValueError(
+                    f"unknown config section [{section}]; expected one of {sorted([*CONFIG_KEYS, 'scene'])}"
+                )
             if not isinstance(content, Mapping):
                 raise TypeError(f"config section [{section}] must be a table")
             for key, value in content.items():
@@ -326,6 +349,31 @@ def _within_travel(config: HexapodConfig, pose: Sequence[float]) -> bool:
     return load <= 1.0 + 1e-12
 
 
+def max_travel(config: HexapodConfig, start: Sequence[float], direction: Sequence[float]) -> list[float]:
+    """The farthest pose ``start + t * direction`` (t >= 0) inside the travel (``TRA?``)."""
+    reach = math.inf
+    for value, step, low, high in zip(start, direction, config.travel_min, config.travel_max, strict=True):
+        if step:
+            reach = min(reach, max(0.0, ((high if step > 0 else low) - value) / step))
+
+    def along(t: float) -> list[float]:
+        return [value + t * step for value, step in zip(start, direction, strict=True)]
+
+    if not _within_travel(config, along(reach)):
+        # the coupled rotation load is convex along a line: bisect its boundary, keeping the inside end
+        inside, outside = 0.0, reach
+        for _ in range(80):
+            middle = 0.5 * (inside + outside)
+            inside, outside = (middle, outside) if _within_travel(config, along(middle)) else (inside, middle)
+        reach = inside
+    return along(reach)
+
+
+def _toward_zero(value: float) -> float:
+    """Truncate to the printed resolution (1e-6) toward zero: inside any range that contains 0."""
+    return math.trunc(value * 1e6) / 1e6
+
+
 class _Segment(NamedTuple):
     """A straight move from ``start`` to ``end`` (encoder poses) between ``t0`` and ``t1``; the
     repeatability error goes from ``error_start`` to ``error_end`` along the way."""
@@ -370,6 +418,7 @@ class HexapodController:
         self._target = list(config.initial_pose)
         self._velocity = config.velocity_mm_s
         self._pivot = list(config.pivot)
+        self._push = [0.0] * 6
         self._servo = False
         self._referenced = False
         self._referencing = False
@@ -399,6 +448,7 @@ class HexapodController:
             "SVO?": lambda args, now: self._per_axis(args, lambda _i: "1" if self._servo else "0"),
             "TMN?": lambda args, now: self._per_axis(args, lambda i: format_number(config.travel_min[i])),
             "TMX?": lambda args, now: self._per_axis(args, lambda i: format_number(config.travel_max[i])),
+            "TRA?": self._q_travel,
             "VER?": lambda args, now: self._no_args(args, self._version_lines()),
             "VLS": self._set_velocity,
             "VLS?": lambda args, now: self._no_args(args, [format_number(self._velocity)]),
@@ -428,9 +478,23 @@ class HexapodController:
                 return None
 
     def true_pose(self) -> list[float]:
+        return list(self.pose_sample().pose)
+
+    def pose_sample(self) -> PoseSample:
+        """The true pose (encoder pose + repeatability error + push) and the pivot, at one instant."""
         with self._lock:
-            pose, error = self._segment.sample(self._clock())
-        return [p + e for p, e in zip(pose, error, strict=True)]
+            now = self._clock()
+            pose, error = self._segment.sample(now)
+            true = tuple(p + e + d for p, e, d in zip(pose, error, self._push, strict=True))
+            return PoseSample(now, true, (self._pivot[0], self._pivot[1], self._pivot[2]))
+
+    def push(self, delta: Sequence[float]) -> list[float]:
+        """Move the target by ``delta`` (a pose increment) behind the controller's back; returns the
+        total push. It stays until pushed back: the controller's own positions never include it."""
+        step = _check_vector("delta", delta, 6)
+        with self._lock:
+            self._push = [total + d for total, d in zip(self._push, step, strict=True)]
+            return list(self._push)
 
     def encoder_pose(self) -> list[float]:
         with self._lock:
@@ -526,6 +590,19 @@ class HexapodController:
     def _q_pivot(self, args: list[str], now: float) -> list[str]:
         names = parse_names(args, PIVOT_COORDINATES)
         return [f"{name}={format_number(self._pivot[PIVOT_COORDINATES.index(name)])}" for name in names]
+
+    def _q_travel(self, args: list[str], now: float) -> list[str]:
+        pairs = parse_pairs(args, AXES)
+        direction = [0.0] * 6
+        for axis, text in pairs:
+            direction[AXES.index(axis)] = parse_number(text)
+        if not any(direction):
+            raise GcsCommandError(GcsErrorCode.PARAM_OUT_OF_RANGE, "the direction vector is zero")
+        reach = max_travel(self.config, self._segment.sample(now)[0], direction)
+        printed = [round(value, 6) for value in reach]
+        if not _within_travel(self.config, printed):
+            printed = [_toward_zero(value) for value in reach]
+        return [f"{axis}={format_number(printed[AXES.index(axis)])}" for axis, _ in pairs]
 
     def _q_virtual_move(self, args: list[str], now: float) -> list[str]:
         target = self._target_pose(args, relative=False)
@@ -782,9 +859,23 @@ class HexapodEmulator:
     # --- views for tests and the simulated cameras ---
 
     def true_pose(self) -> list[float]:
-        """The platform's true pose [tx, ty, tz, rx, ry, rz] (mm, deg) now, repeatability error
-        and motion in progress included."""
+        """The platform's true pose [tx, ty, tz, rx, ry, rz] (mm, deg) now, repeatability error,
+        motion in progress and pushes included."""
         return self.controller.true_pose()
+
+    def pose_sample(self) -> PoseSample:
+        """Monotonic time, true pose and pivot sampled together: what the simulated cameras render."""
+        return self.controller.pose_sample()
+
+    def push(self, delta: Sequence[float]) -> list[float]:
+        """Push the target by ``delta`` = [dX, dY, dZ] mm + [dU, dV, dW] deg (the paper's disturbance
+        by hand): the true pose and every camera see it, ``POS?`` does not. Returns the total push."""
+        return self.controller.push(delta)
+
+    @property
+    def scene_table(self) -> dict[str, Any]:
+        """The config's validated ``[scene]`` table (published on the pose channel)."""
+        return dict(self.config.scene)
 
     def commanded_pose(self) -> list[float]:
         """The last commanded target (what ``MOV?`` reports)."""
@@ -971,25 +1062,40 @@ def _coerce_config(config: HexapodConfig | Mapping[str, Any] | str | Path | None
     )
 
 
-def serve_forever(host: str = "127.0.0.1", port: int = 50000, config_path: str | None = None) -> int:
-    """The ``microvis hexapod-sim`` command: serve until SIGINT or SIGTERM; 0 on a clean stop."""
+def serve_forever(
+    host: str = "127.0.0.1",
+    port: int = 50000,
+    config_path: str | None = None,
+    pose_port: int | None = None,
+) -> int:
+    """The ``microvis hexapod-sim`` command: serve until SIGINT or SIGTERM; 0 on a clean stop.
+
+    ``pose_port``: also serve the true-pose channel (:mod:`.pose_channel`) on ``127.0.0.1:pose_port``
+    (0 = a free port) for simulated cameras in other processes."""
+    from .pose_channel import PoseServer
+
     try:
         emulator = HexapodEmulator(config_path)
     except (OSError, ValueError, TypeError) as exc:  # TOML syntax errors are ValueErrors
         print(f"microvis hexapod-sim: bad config {config_path}: {exc}", file=sys.stderr)
         return 2
+    pose_server = PoseServer(emulator)
     try:
         bound_host, bound_port = emulator.start(host, port)
+        pose_address = None if pose_port is None else pose_server.start(pose_port)
     except ValueError as exc:
+        emulator.stop()
         print(f"microvis hexapod-sim: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
+        failed = f"{port} on {host}" if emulator.address is None else f"{pose_port} on 127.0.0.1"
+        emulator.stop()
         reason = (
             "is already in use"
             if exc.errno == errno.EADDRINUSE
             else f"cannot be bound: {exc.strerror or exc}"
         )
-        print(f"microvis hexapod-sim: port {port} on {host} {reason}", file=sys.stderr)
+        print(f"microvis hexapod-sim: port {failed} {reason}", file=sys.stderr)
         return 1
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -998,10 +1104,13 @@ def serve_forever(host: str = "127.0.0.1", port: int = 50000, config_path: str |
             f"hexapod emulator ({emulator.config.model}, GCS 2.0) listening on {bound_host}:{bound_port}",
             flush=True,
         )
+        if pose_address is not None:
+            print(f"true-pose channel listening on {pose_address[0]}:{pose_address[1]}", flush=True)
         while not stop.wait(1.0):
             pass
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        pose_server.stop()
         emulator.stop()
     return 0

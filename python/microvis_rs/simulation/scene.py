@@ -40,6 +40,7 @@ mean.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -362,6 +363,81 @@ class Scene:
             bits=self.bits,
             float_output=float_output,
         )
+
+
+# The [scene] table of ``microvis hexapod-sim --config FILE``: key -> (what it must be, check). The
+# emulator process validates it and publishes it on its pose channel, so that cameras in another
+# process render the same scene (see ``pose_channel``). ``noise`` and ``seed`` are camera options.
+def _number(minimum: float, *, positive: bool = False) -> Any:
+    def check(value: Any) -> bool:
+        return (
+            isinstance(value, int | float)
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and (value > minimum if positive else value >= minimum)
+        )
+
+    return check
+
+
+def _integer(minimum: int) -> Any:
+    return lambda value: isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+SCENE_KEYS: dict[str, tuple[str, Any]] = {
+    "target": ("'cylinder' or 'sphere'", lambda v: v in ("cylinder", "sphere")),
+    "width": ("an integer >= 16 (pixels)", _integer(16)),
+    "height": ("an integer >= 16 (pixels)", _integer(16)),
+    "bits": ("8, 12 or 16", lambda v: v in (8, 12, 16) and not isinstance(v, bool)),
+    "cylinder_diameter_mm": ("a positive number", _number(0.0, positive=True)),
+    "cylinder_length_mm": ("a positive number", _number(0.0, positive=True)),
+    "sphere_diameter_mm": ("a positive number", _number(0.0, positive=True)),
+    "rod_diameter_mm": ("a positive number", _number(0.0, positive=True)),
+    "rim_irregularity_mm": ("a number >= 0", _number(0.0)),
+    "rim_seed": ("an integer >= 0", _integer(0)),
+    "target_centre": (
+        "[x, y, z] finite numbers (mm)",
+        lambda v: isinstance(v, list | tuple) and len(v) == 3 and all(_number(-math.inf)(x) for x in v),
+    ),
+    "lighting": (
+        "three of 'front' / 'back' (microscopes 1, 2, 3)",
+        lambda v: isinstance(v, list | tuple) and len(v) == 3 and all(x in ("front", "back") for x in v),
+    ),
+    "dark_level": ("a number >= 0 (8-bit grey levels)", _number(0.0)),
+    "bright_level": ("a number >= 0 (8-bit grey levels)", _number(0.0)),
+    "shot_gain": ("a number >= 0", _number(0.0)),
+    "read_noise": ("a number >= 0", _number(0.0)),
+    "noise": ("true or false", lambda v: isinstance(v, bool)),
+    "seed": ("an integer >= 0", _integer(0)),
+}
+_CAMERA_KEYS = ("noise", "seed")
+
+
+def parse_scene_table(table: Any) -> tuple[Scene, dict[str, Any]]:
+    """The ``[scene]`` table (every key optional, see :data:`SCENE_KEYS`) -> (the :class:`Scene`,
+    the camera options ``noise`` and ``seed`` that were given). Errors name the key:
+    ``[scene].bits: expected 8, 12 or 16, got 10``."""
+    if not isinstance(table, Mapping):
+        raise TypeError(f"[scene]: expected a table, got {type(table).__name__}")
+    fields: dict[str, Any] = {}
+    camera: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in SCENE_KEYS:
+            raise ValueError(f"[scene].{key}: unknown key; expected one of {sorted(SCENE_KEYS)}")
+        what, check = SCENE_KEYS[key]
+        if not check(value):
+            raise ValueError(f"[scene].{key}: expected {what}, got {value!r}")
+        if key in _CAMERA_KEYS:
+            camera[key] = value
+        elif key == "target_centre":
+            fields[key] = tuple(float(x) for x in value)
+        elif key == "lighting":
+            fields["microscopes"] = tuple(
+                replace(mic, lighting=light) for mic, light in zip(_default_microscopes(), value, strict=True)
+            )
+        else:
+            fields[key] = value
+    return Scene(**fields), camera
 
 
 def conic_to_ellipse(conic: np.ndarray) -> np.ndarray:

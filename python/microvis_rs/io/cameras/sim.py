@@ -3,9 +3,22 @@
 
 Rendering a 2448 x 2048 frame costs real CPU, so this camera renders on demand: one frame per grab,
 at the true pose of that moment (the three cameras of ``grab_all`` render in parallel, one grabber
-thread each). Options: ``scene`` (default ``Scene()``, the paper's rig), ``pose_source`` (default: the
-platform at rest, ``[0] * 6``; pass ``HexapodEmulator.true_pose`` to close the loop) and any other
-``SimCamera`` option (``seed``, ``drop_rate``, ``delay_s``, ``vibration``, ``noise``).
+thread each).
+
+Where the pose comes from:
+
+* ``sim://N`` in the emulator's process: options ``scene`` (default ``Scene()``, the paper's rig) and
+  ``pose_source`` (default: the platform at rest, ``[0] * 6``; pass ``HexapodEmulator.true_pose`` or
+  ``HexapodEmulator.pose_sample`` to close the loop);
+* ``sim://N?pose=tcp://HOST:PORT`` in another process: the emulator's true-pose channel
+  (``microvis hexapod-sim --pose-port PORT``, see ``microvis_rs.simulation.pose_channel``), asked at
+  every grab; the scene (target, lighting, noise, seed) is the emulator's ``[scene]``, fetched once
+  when the camera opens, so both processes agree. ``timeout_ms`` (default 1000) bounds each request.
+  Nothing listening: :class:`CameraNotFoundError`; no reply in time or a lost connection during a
+  run: the grab raises :class:`CameraError` naming the address (and the frame watchdog halts).
+
+Address options (``&``-separated) also set ``seed``, ``noise``, ``drop_rate`` and ``delay_s``; keyword
+options (any ``SimCamera`` option) override them.
 """
 
 from __future__ import annotations
@@ -14,7 +27,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from ...errors import CameraError, CameraNotFoundError
-from ..camera import Camera
+from ..camera import Camera, parse_bool, parse_options
 from ..frames import Frame
 
 
@@ -22,40 +35,98 @@ def _at_rest() -> Sequence[float]:
     return [0.0] * 6
 
 
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise ValueError("expected a number >= 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise ValueError("expected a positive integer")
+    return value
+
+
+ADDRESS_OPTIONS: dict[str, Callable[[str], Any]] = {
+    "pose": str,
+    "timeout_ms": _positive_int,
+    "seed": int,
+    "noise": parse_bool,
+    "drop_rate": _non_negative,
+    "delay_s": _non_negative,
+}
+
+
 class SimulatedCamera(Camera):
     on_demand = True
 
-    def __init__(
-        self,
-        address: str,
-        rest: str,
-        *,
-        scene: Any = None,
-        pose_source: Callable[[], Sequence[float]] = _at_rest,
-        **options: Any,
-    ) -> None:
+    def __init__(self, address: str, rest: str, **options: Any) -> None:
         super().__init__(address)
-        if not rest.isdigit() or int(rest) not in (1, 2, 3):
+        number, _, query = rest.partition("?")
+        if not number.isdigit() or int(number) not in (1, 2, 3):
             raise CameraNotFoundError(
                 f"{address}: the simulated rig has microscopes sim://1, sim://2 and sim://3"
             )
         try:
+            from ...simulation import pose_channel
             from ...simulation.cameras import SimCamera
+            from ...simulation.scene import Scene, parse_scene_table
         except ImportError as exc:
             raise CameraError(f"{address}: the simulated cameras are not available ({exc})") from exc
-        if scene is None:
-            from ...simulation.scene import Scene
-
-            scene = Scene()
-        self.index = int(rest)
-        self._camera = SimCamera(scene, self.index, pose_source, **options)
+        self.index = int(number)
+        self._channel_errors: tuple[type[Exception], ...] = (pose_channel.PoseChannelError,)
+        settings = {**parse_options(query, ADDRESS_OPTIONS, address), **options}
+        remote, timeout_ms = settings.pop("pose", None), settings.pop("timeout_ms", None)
+        self._client: Any = None
+        if remote is None:
+            if timeout_ms is not None:
+                raise ValueError(f"camera address {address!r}: timeout_ms needs a pose=tcp://... channel")
+            scene = settings.pop("scene", None) or Scene()
+            pose_source = settings.pop("pose_source", _at_rest)
+            self._camera = SimCamera(scene, self.index, pose_source, **settings)
+        else:
+            for clash in ("scene", "pose_source"):
+                if clash in settings:
+                    raise ValueError(
+                        f"camera address {address!r}: {clash} comes from the emulator's pose channel; "
+                        f"do not pass {clash}="
+                    )
+            try:
+                pose_channel.parse_pose_address(remote)
+            except ValueError as exc:
+                raise ValueError(f"camera address {address!r}: option pose={remote!r}: {exc}") from None
+            self._client = self._connect(pose_channel, remote, (timeout_ms or 1000) / 1000)
+            try:
+                try:
+                    scene, camera_options = parse_scene_table(self._client.scene_table())
+                except pose_channel.PoseChannelError as exc:
+                    raise CameraError(f"{address}: {exc}") from exc
+                except (TypeError, ValueError) as exc:
+                    raise CameraError(f"{address}: the emulator's scene is not usable: {exc}") from exc
+                settings = {**camera_options, **settings}
+                self._camera = SimCamera(scene, self.index, self._client.sample, **settings)
+            except BaseException:
+                self._client.close()
+                raise
         self._start_grabber()
+
+    def _connect(self, pose_channel: Any, remote: str, timeout_s: float) -> Any:
+        try:
+            return pose_channel.PoseClient(remote, timeout_s)
+        except pose_channel.PoseServerUnreachable as exc:
+            raise CameraNotFoundError(f"{self.address}: {exc}") from exc
 
     def _read(self, timeout_s: float) -> Frame | None:
         try:
             return self._camera.grab(timeout_s)
         except TimeoutError:
             return None  # a dropped frame (fault injection): the grabber asks again
+        except self._channel_errors as exc:
+            raise CameraError(f"{self.address}: {exc}") from exc
 
     def _release(self) -> None:
         self._camera.close()
+        if self._client is not None:
+            self._client.close()

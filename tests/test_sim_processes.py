@@ -1,0 +1,372 @@
+"""Simulated cameras in another process than the hexapod emulator: ``microvis hexapod-sim
+--pose-port`` publishes the true pose, ``sim://N?pose=tcp://HOST:PORT`` renders from it."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Iterator
+from importlib import resources
+
+import microvis_rs
+import numpy as np
+import pytest
+from microvis_rs.errors import CameraError, CameraNotFoundError
+from microvis_rs.io import grab_all, open_camera, open_hexapod, parse_rig
+from microvis_rs.simulation.gcs_client import connect
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
+from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
+from microvis_rs.simulation.scene import Scene, parse_scene_table
+from pipython import pitools
+
+# A smaller sensor renders faster; seeing it in the frames proves the cameras took the emulator's scene.
+SCENE = {"width": 1224, "height": 1024, "noise": False, "rim_irregularity_mm": 0.0}
+EMULATOR_TOML = """
+[controller]
+reference_time_s = 0.0
+max_clients = 2  # the tests' pipython device and the rig's hexapod at once
+[motion]
+velocity_mm_s = 20.0
+max_velocity_mm_s = 20.0
+[scene]
+width = 1224
+height = 1024
+noise = false
+rim_irregularity_mm = 0.0
+"""
+REPEATABILITY = HexapodConfig().repeatability
+POLL = {"polldelay": 0.005}
+CENTRE_PX = 0.05
+
+
+class EmulatorProcess:
+    def __init__(self, process: subprocess.Popen[str], gcs: tuple[str, int], pose: tuple[str, int]) -> None:
+        self.process, self.gcs, self.pose = process, gcs, pose
+
+    @property
+    def pose_url(self) -> str:
+        return f"tcp://{self.pose[0]}:{self.pose[1]}"
+
+
+def listening_address(line: str) -> tuple[str, int]:
+    host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
+    return host, int(port)
+
+
+def run_cli(*args: str) -> subprocess.Popen[str]:
+    command = [sys.executable, "-m", "microvis_rs.cli", "hexapod-sim", *args]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="module")
+def emulator_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
+    config = tmp_path_factory.mktemp("sim") / "emulator.toml"
+    config.write_text(EMULATOR_TOML)
+    process = run_cli("--port", "0", "--pose-port", "0", "--config", str(config))
+    try:
+        assert process.stdout is not None
+        gcs_line, pose_line = process.stdout.readline(), process.stdout.readline()
+        assert "listening on" in gcs_line and pose_line.startswith("true-pose channel listening on")
+        yield EmulatorProcess(process, listening_address(gcs_line), listening_address(pose_line))
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=5) == 0
+    finally:
+        process.kill()
+        process.communicate()
+
+
+@pytest.fixture(scope="module")
+def device(emulator_process: EmulatorProcess) -> Iterator[object]:
+    with connect(*emulator_process.gcs) as dev:
+        pitools.startup(dev, servostates=True, refmodes="FRF", **POLL)
+        yield dev
+
+
+def move(dev: object, target: dict[str, float]) -> np.ndarray:
+    dev.MOV(target)  # type: ignore[attr-defined]
+    pitools.waitontarget(dev, **POLL)
+    answer = dev.qPOS()  # type: ignore[attr-defined]
+    return np.array([answer[a] for a in "XYZUVW"])
+
+
+def end_face_centre_error(scene: Scene, image: np.ndarray, pose: object) -> float:
+    truth = scene.ground_truth(pose)["ellipse1"]
+    fit = microvis_rs.fit_ellipse(image)
+    return float(np.hypot(fit.xc - truth[0], fit.yc - truth[1]))
+
+
+def test_a_camera_in_another_process_renders_the_true_pose(emulator_process, device) -> None:
+    scene, _ = parse_scene_table(SCENE)
+    with open_camera(f"sim://1?pose={emulator_process.pose_url}") as camera:
+        encoder = move(device, {"X": 0.1, "Z": -0.05})
+        before = time.monotonic()
+        frame = camera.grab(2.0)
+        after = time.monotonic()
+    assert frame.image.shape == (1024, 1224)  # the emulator's [scene], not the default sensor
+    assert before <= frame.meta["pose_time"] <= frame.timestamp <= after  # one machine, one clock
+    pose = frame.meta["pose"]
+    # The true pose: POS? plus the repeatability error the controller cannot see.
+    assert np.all(np.abs(pose - encoder) <= np.array(REPEATABILITY) + 1e-9)
+    assert not np.allclose(pose, encoder, rtol=0, atol=1e-9)
+    assert end_face_centre_error(scene, frame.image, pose) < CENTRE_PX
+    moved = scene.ground_truth(pose)["ellipse1"][:2] - scene.ground_truth(np.zeros(6))["ellipse1"][:2]
+    assert np.hypot(*moved) > 30  # 0.1 mm at ~320 px/mm: the target really moved in the image
+
+
+def test_a_push_reaches_the_other_process_but_not_pos(emulator_process, device) -> None:
+    scene, _ = parse_scene_table(SCENE)
+    encoder = move(device, {"X": 0.0, "Z": 0.0})
+    with (
+        open_camera(f"sim://1?pose={emulator_process.pose_url}") as camera,
+        PoseClient(emulator_process.pose_url) as hand,
+    ):
+        rest = camera.grab(2.0).meta["pose"]
+        assert hand.push([0.05, 0, 0.02, 0, 0, 0]) == pytest.approx([0.05, 0, 0.02, 0, 0, 0])
+        try:
+            frame = camera.grab(2.0)
+            answer = device.qPOS()
+        finally:
+            hand.push([-0.05, 0, -0.02, 0, 0, 0])
+    assert frame.meta["pose"] - rest == pytest.approx([0.05, 0, 0.02, 0, 0, 0], abs=1e-12)
+    assert [answer[a] for a in "XYZUVW"] == pytest.approx(encoder, abs=1e-12)  # the controller cannot tell
+    assert end_face_centre_error(scene, frame.image, frame.meta["pose"]) < CENTRE_PX
+
+
+def shipped_rig_on(emulator_process: EmulatorProcess) -> object:
+    """``rigs/sim-processes.toml`` with its fixed ports replaced by the test emulator's."""
+    text = resources.files("microvis_rs").joinpath("rigs/sim-processes.toml").read_text(encoding="utf-8")
+    text = text.replace("127.0.0.1:50000", "{}:{}".format(*emulator_process.gcs))
+    text = text.replace("tcp://127.0.0.1:50001", emulator_process.pose_url)
+    return parse_rig(tomllib.loads(text), "sim-processes.toml (test ports)")
+
+
+def test_the_shipped_separate_process_rig_works_end_to_end(emulator_process, device) -> None:
+    rig = shipped_rig_on(emulator_process)
+    with rig.open_hexapod() as hexapod:  # type: ignore[attr-defined]
+        cameras = rig.open_cameras()  # type: ignore[attr-defined]
+        try:
+            with hexapod.watch(list(cameras.values()), rig.frame_timeout_s):  # type: ignore[attr-defined]
+                hexapod.move_absolute({"X": 0.0, "Y": 0.0, "Z": 0.0})
+                hexapod.move_relative({"X": 0.1, "Y": -0.05})
+                frames = grab_all(list(cameras.values()), timeout_s=2.0)
+                position = hexapod.position()
+            assert hexapod.faulted is None
+        finally:
+            for camera in cameras.values():
+                camera.close()
+    encoder = np.array([position[a] for a in "XYZUVW"])
+    for frame in frames:
+        assert frame.image.shape == (1024, 1224)
+        assert np.all(np.abs(frame.meta["pose"] - encoder) <= np.array(REPEATABILITY) + 1e-9)
+    assert frames.spread_s < 1.0
+
+
+# --- bad input and failures ---
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_no_pose_server_is_camera_not_found_naming_the_address() -> None:
+    address = f"sim://2?pose=tcp://127.0.0.1:{free_port()}"
+    with pytest.raises(CameraNotFoundError, match=r"sim://2\?pose=tcp://127\.0\.0\.1:\d+: no pose server"):
+        open_camera(address)
+
+
+@pytest.mark.parametrize(
+    ("address", "match"),
+    [
+        ("sim://1?pose=udp://127.0.0.1:5", "expected tcp://HOST:PORT"),
+        ("sim://1?pose=tcp://127.0.0.1", "expected tcp://HOST:PORT"),
+        ("sim://1?pose=tcp://127.0.0.1:port", "expected tcp://HOST:PORT"),
+        ("sim://1?timeout_ms=100", "timeout_ms needs a pose"),
+        ("sim://1?pose=tcp://127.0.0.1:9&timeout_ms=0", "timeout_ms"),
+        ("sim://1?colour=1", "unknown option 'colour'"),
+    ],
+)
+def test_bad_sim_addresses_are_value_errors(address, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        open_camera(address)
+
+
+def test_scene_and_pose_source_cannot_override_the_channel() -> None:
+    with pytest.raises(ValueError, match="scene comes from the emulator's pose channel"):
+        open_camera(f"sim://1?pose=tcp://127.0.0.1:{free_port()}", scene=object())
+
+
+class SilentServer:
+    """Accepts connections and answers only ``answers`` (in order), then stays silent."""
+
+    def __init__(self, answers: list[bytes]) -> None:
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.answers, self.connections = answers, list[socket.socket]()
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    @property
+    def url(self) -> str:
+        return f"tcp://127.0.0.1:{self.listener.getsockname()[1]}"
+
+    def _serve(self) -> None:
+        try:
+            sock, _ = self.listener.accept()
+        except OSError:
+            return
+        self.connections.append(sock)
+        for answer in self.answers:
+            sock.recv(4096)
+            sock.sendall(answer)
+
+    def close(self) -> None:
+        self.listener.close()
+        for sock in self.connections:
+            sock.close()
+
+
+def test_a_pose_server_that_does_not_answer_times_out_at_open() -> None:
+    server = SilentServer([])
+    try:
+        match = r"sim://3\?pose=.*: pose server .*no reply to SCENE\? within 0\.2 s"
+        with pytest.raises(CameraError, match=match):
+            open_camera(f"sim://3?pose={server.url}&timeout_ms=200")
+    finally:
+        server.close()
+
+
+def test_a_pose_timeout_during_a_run_is_a_camera_error() -> None:
+    server = SilentServer([b'SCENE {"width": 64, "height": 64}\n'])
+    try:
+        with open_camera(f"sim://1?pose={server.url}&timeout_ms=200") as camera:
+            with pytest.raises(CameraError, match=r"sim://1\?pose=.*no reply to POSE\? within 0\.2 s"):
+                camera.grab(2.0)
+    finally:
+        server.close()
+
+
+def test_a_wrong_reply_is_a_camera_error() -> None:
+    server = SilentServer([b"GCS 2.0\n"])
+    try:
+        with pytest.raises(CameraError, match=r"SCENE\? was answered 'GCS 2\.0'"):
+            open_camera(f"sim://1?pose={server.url}")
+    finally:
+        server.close()
+
+
+def test_a_lost_pose_channel_fails_the_grab_and_the_watchdog_halts() -> None:
+    config = HexapodConfig(reference_time_s=0.0, scene={"width": 320, "height": 256, "noise": False})
+    with open_hexapod("sim://", emulator_config=config) as hexapod:
+        server = PoseServer(hexapod.emulator)
+        host, port = server.start()
+        camera = open_camera(f"sim://2?pose=tcp://{host}:{port}")
+        try:
+            with hexapod.watch([camera], 0.3):
+                deadline = time.monotonic() + 0.5
+                while time.monotonic() < deadline:  # a servo loop: frames keep the watchdog fed
+                    camera.grab(1.0)
+                assert hexapod.faulted is None
+                server.stop()
+                with pytest.raises(CameraError, match=r"sim://2\?pose=.*connection lost"):
+                    camera.grab(1.0)
+                deadline = time.monotonic() + 2.0
+                while hexapod.faulted is None and time.monotonic() < deadline:
+                    time.sleep(0.02)
+            assert hexapod.faulted is not None and "no frame from sim://2?pose=" in hexapod.faulted
+        finally:
+            camera.close()
+            server.stop()
+
+
+# --- the channel on the wire ---
+
+
+@pytest.fixture
+def channel() -> Iterator[tuple[HexapodEmulator, socket.socket]]:
+    emulator = HexapodEmulator({"scene": {"target": "sphere", "seed": 4}})
+    with emulator, PoseServer(emulator) as server:
+        assert server.address is not None
+        with socket.create_connection(server.address, timeout=2.0) as sock:
+            yield emulator, sock
+
+
+def read_lines(sock: socket.socket, count: int) -> list[bytes]:
+    buffer = b""
+    while buffer.count(b"\n") < count:
+        chunk = sock.recv(4096)
+        if not chunk:
+            break
+        buffer += chunk
+    return buffer.split(b"\n")[:-1]
+
+
+def test_pose_replies_carry_time_true_pose_and_pivot(channel) -> None:
+    emulator, sock = channel
+    emulator.push([0.001, 0, 0, 0, 0, 0.5])
+    before = time.monotonic()
+    sock.sendall(b"POSE?\n")
+    words = read_lines(sock, 1)[0].split()
+    assert words[0] == b"POSE" and len(words) == 11
+    values = [float(w) for w in words[1:]]
+    assert before <= values[0] <= time.monotonic()
+    assert values[1:7] == [0.001, 0, 0, 0, 0, 0.5] and values[7:] == [0, 0, 0]
+
+
+def test_requests_sharing_a_segment_are_answered_in_order(channel) -> None:
+    _emulator, sock = channel
+    sock.sendall(b"SCENE?\r\nPUSH 0 0 0 0 0 0\nPUSH 1 2\nWHAT\n")
+    scene, push, short, unknown = read_lines(sock, 4)
+    assert scene == b'SCENE {"target":"sphere","seed":4}'
+    assert push == b"PUSH 0.0 0.0 0.0 0.0 0.0 0.0"
+    assert short.startswith(b"ERR PUSH: expected 6 finite numbers") and unknown.startswith(b"ERR unknown")
+
+
+def test_an_overlong_request_is_refused_and_closed(channel) -> None:
+    _emulator, sock = channel
+    sock.sendall(b"x" * 2000)
+    assert read_lines(sock, 1)[0].startswith(b"ERR request longer than")
+    assert sock.recv(16) == b""
+
+
+def test_push_is_checked_and_additive() -> None:
+    emulator = HexapodEmulator()
+    assert emulator.push([0.1, 0, 0, 0, 0, 0]) == [0.1, 0, 0, 0, 0, 0]
+    assert emulator.push([0.1, 0, 0, 0, 0, 1]) == pytest.approx([0.2, 0, 0, 0, 0, 1])
+    assert emulator.true_pose() == pytest.approx([0.2, 0, 0, 0, 0, 1])
+    assert emulator.controller.encoder_pose() == [0.0] * 6
+    with pytest.raises(ValueError, match="delta must have 6 entries"):
+        emulator.push([1.0])
+    with pytest.raises(ValueError, match="delta entries must be finite"):
+        emulator.push([float("nan")] * 6)
+
+
+@pytest.mark.parametrize(
+    ("scene", "match"),
+    [
+        ({"bits": 10}, r"\[scene\].bits: expected 8, 12 or 16, got 10"),
+        ({"lighting": ["front", "side", "front"]}, r"\[scene\].lighting"),
+        ({"colour": 1}, r"\[scene\].colour: unknown key"),
+        ({"noise": 1}, r"\[scene\].noise: expected true or false"),
+    ],
+)
+def test_a_bad_scene_table_stops_the_emulator_config(scene, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        HexapodConfig.from_mapping({"scene": scene})
+
+
+def test_scene_lighting_and_camera_options_from_the_table() -> None:
+    scene, camera = parse_scene_table({"lighting": ["back", "back", "front"], "bits": 12, "seed": 2})
+    assert [m.lighting for m in scene.microscopes] == ["back", "back", "front"] and scene.bits == 12
+    assert camera == {"seed": 2}
+
+
+def test_cli_reports_a_pose_port_in_use(emulator_process) -> None:
+    process = run_cli("--port", "0", "--pose-port", str(emulator_process.pose[1]))
+    _out, err = process.communicate(timeout=10)
+    assert process.returncode == 1
+    assert f"port {emulator_process.pose[1]} on 127.0.0.1 is already in use" in err
