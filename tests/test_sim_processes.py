@@ -11,6 +11,7 @@ import threading
 import time
 import tomllib
 from collections.abc import Iterator
+from dataclasses import replace
 from importlib import resources
 
 import microvis_rs
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 from microvis_rs.errors import CameraError, CameraNotFoundError
 from microvis_rs.io import grab_all, open_camera, open_hexapod, parse_rig
+from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
 from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
@@ -343,6 +345,18 @@ def test_push_is_checked_and_additive() -> None:
         emulator.push([1.0])
     with pytest.raises(ValueError, match="delta entries must be finite"):
         emulator.push([float("nan")] * 6)
+
+
+def test_the_published_pivot_is_the_one_rendered() -> None:
+    emulator = HexapodEmulator()
+    emulator.controller.execute("SPI R 0 S 0 T 30")  # the pivot at the target's centre
+    sample = emulator.pose_sample()
+    assert sample.pivot == (0.0, 0.0, 30.0)
+    tilted = sample._replace(pose=(0.0, 0.0, 0.0, 0.0, 0.3, 0.0))
+    scene = Scene(width=640, height=512, rim_irregularity_mm=0.0)
+    image = SimCamera(scene, 1, lambda: tilted, noise=False).grab().image
+    assert end_face_centre_error(replace(scene, pivot=(0.0, 0.0, 30.0)), image, tilted.pose) < CENTRE_PX
+    assert end_face_centre_error(scene, image, tilted.pose) > 20  # about the origin it would swing away
 
 
 @pytest.mark.parametrize(

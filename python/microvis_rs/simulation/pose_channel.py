@@ -37,6 +37,7 @@ from typing import Any, NamedTuple, Protocol
 from urllib.parse import urlsplit
 
 MAX_REQUEST = 1024
+SEND_TIMEOUT_S = 1.0
 PUSH_AXES = 6
 
 
@@ -162,6 +163,7 @@ class PoseServer:
                         except BlockingIOError:
                             continue
                         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                        sock.settimeout(SEND_TIMEOUT_S)
                         client = _Client(sock)
                         clients.append(client)
                         selector.register(sock, selectors.EVENT_READ, client)
@@ -192,7 +194,8 @@ class PoseServer:
         if not keep:
             replies.append(f"ERR request longer than {MAX_REQUEST} bytes")
         try:
-            # replies are short and the client waits for each one: a blocking send cannot stall here
+            # replies are short and clients wait for each one; one that stops reading is dropped
+            # after SEND_TIMEOUT_S rather than holding the thread
             client.sock.sendall("".join(reply + "\n" for reply in replies).encode("ascii"))
         except OSError:
             return False
