@@ -343,7 +343,8 @@ SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
 def open_camera(address: str, **options: Any) -> Camera:
     """Open a camera by address (see CONVENTIONS "Device addresses"); grabbing starts at once.
 
-    ``sim://N`` (simulated microscope N; ``options`` go to the simulator), ``genicam://PATH.cti?serial=S``,
+    ``sim://N`` (simulated microscope N; ``options`` go to the simulator; ``sim://N?pose=tcp://HOST:PORT``
+    renders from an emulator in another process), ``genicam://PATH.cti?serial=S``,
     ``aravis://DEVICE-ID``, ``opencv://INDEX-OR-PATH``, ``file://FOLDER-OR-GLOB[?loop=1&fps=F]``.
     """
     if not isinstance(address, str):

@@ -71,7 +71,7 @@ from .gcs_protocol import (
     parse_number,
     parse_pairs,
 )
-from .pose_channel import PoseSample
+from .pose_channel import PoseSample, PoseServer
 from .scene import parse_scene_table
 
 AXES = ("X", "Y", "Z", "U", "V", "W")
@@ -1072,8 +1072,6 @@ def serve_forever(
 
     ``pose_port``: also serve the true-pose channel (:mod:`.pose_channel`) on ``127.0.0.1:pose_port``
     (0 = a free port) for simulated cameras in other processes."""
-    from .pose_channel import PoseServer
-
     try:
         emulator = HexapodEmulator(config_path)
     except (OSError, ValueError, TypeError) as exc:  # TOML syntax errors are ValueErrors
