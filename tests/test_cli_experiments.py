@@ -84,7 +84,7 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
     ex = config.experiments["ibvc-3dof"]
     assert ex.gains.kp == (0.1, 0.1, 0.1) and ex.gains.ki == PAPER_EXPERIMENTS["ibvc-3dof"].gains.ki
     assert ex.stop.translation_um == 5.0
-    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 4
+    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 5
     assert (
         load_config(None).run.samples_per_step == 2
         and load_config(None, quick=True).run.samples_per_step == 1
@@ -150,7 +150,9 @@ PAPER_TOML = Path("/work/shared/reference/paper.toml")
 @pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
 def test_reported_results_agree_with_the_paper_transcription():
     experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
-    assert sorted(e["name"] for e in experiments) == sorted(REPORTED_FINAL)
+    # Ours also has the IBVC disturbance run, which the paper did but did not print.
+    assert sorted(e["name"] for e in experiments) == sorted(set(REPORTED_FINAL) - {"ibvc-3dof-disturbance"})
+    assert REPORTED_FINAL["ibvc-3dof-disturbance"] == []
     for e in experiments:
         expected = e.get("reported_final_after_each") or [e["reported_final"]]
         assert REPORTED_FINAL[e["name"]] == expected

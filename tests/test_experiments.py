@@ -13,14 +13,14 @@ import sys
 import time
 
 import pytest
-from microvis_rs.servo import PAPER_EXPERIMENTS
+from microvis_rs.servo import EXPERIMENTS
 
 pytest.importorskip("matplotlib")
 if not hasattr(pytest.importorskip("microvis_rs"), "FeatureTracker"):
     pytest.skip("the features are not built", allow_module_level=True)
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
-NAMES = list(PAPER_EXPERIMENTS)
+NAMES = list(EXPERIMENTS)
 
 
 def _microvis(*args, timeout=120):
@@ -28,13 +28,15 @@ def _microvis(*args, timeout=120):
 
 
 def _check_entry_schema(entry):
-    assert entry["name"] in PAPER_EXPERIMENTS
-    ex = PAPER_EXPERIMENTS[entry["name"]]
+    assert entry["name"] in EXPERIMENTS
+    ex = EXPERIMENTS[entry["name"]]
     assert entry["scheme"] == ex.scheme
     assert entry["gains"] in ("paper", "tuned")
     assert entry["dofs"] == list(ex.dofs)
     assert isinstance(entry["converged"], bool)
     assert entry["steps"] is None or (isinstance(entry["steps"], int) and entry["steps"] >= 0)
+    if entry["converged"]:
+        assert entry["iterations"] == entry["steps"] + 1
     assert len(entry["final_error_um"]) == 3 and len(entry["final_error_deg"]) == 3
     for v in [*entry["final_error_um"], *entry["final_error_deg"]]:
         assert v is None or (isinstance(v, float | int) and math.isfinite(v))
@@ -59,7 +61,7 @@ def test_quick_demo_converges_with_both_gain_sets(quick_demo):
     )
     for e in entries:
         _check_entry_schema(e)
-        ex = PAPER_EXPERIMENTS[e["name"]]
+        ex = EXPERIMENTS[e["name"]]
         assert e["converged"], e
         assert 1 <= e["steps"] <= 20
         # The stop condition holds on the estimated error; the truth adds its noise (< tolerance / 2).
@@ -67,9 +69,19 @@ def test_quick_demo_converges_with_both_gain_sets(quick_demo):
         if "rx" in ex.dofs:
             assert abs(e["final_error_deg"][0]) < 1.5 * ex.stop.rotation_deg
             assert abs(e["final_error_deg"][2]) < 1.5 * ex.stop.rotation_deg
-    tuned = {e["name"]: e["steps"] for e in entries if e["gains"] == "tuned"}
-    paper = {e["name"]: e["steps"] for e in entries if e["gains"] == "paper"}
-    assert all(tuned[n] <= paper[n] for n in NAMES if n != "pbvc-3dof-disturbance"), (tuned, paper)
+    tuned = {e["name"]: e for e in entries if e["gains"] == "tuned"}
+    paper = {e["name"]: e for e in entries if e["gains"] == "paper"}
+    for e in paper.values():
+        if e["reported_steps"] is not None:  # the paper counts control iterations
+            assert abs(e["iterations"] - e["reported_steps"]) <= 2, e
+    for name, e in tuned.items():
+        assert e["stop"] == {"translation_um": 2.5, "rotation_deg": 0.004}
+        # The goal's 3 um and 0.005 deg, against the pose the goal was taught at.
+        assert max(abs(v) for v in e["final_error_taught_um"]) <= 3.0, e
+        if "rx" in e["dofs"]:
+            assert max(abs(e["final_error_taught_deg"][i]) for i in (0, 2)) <= 0.005, e
+        if not name.endswith("disturbance"):
+            assert e["iterations"] <= 5 and e["iterations"] <= paper[name]["iterations"], (e, paper[name])
 
 
 def test_quick_demo_writes_logs_figures_and_report(quick_demo):
@@ -83,17 +95,18 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
         assert jac["cond_normalised"] < 1e3
     lines = (out / "logs" / "ibvc-3dof.paper.0.jsonl").read_text().splitlines()
     assert json.loads(lines[0])["kind"] == "header" and json.loads(lines[-1])["kind"] == "end"
-    # Two pushes after the first convergence: three logged segments.
-    assert len(list((out / "logs").glob("pbvc-3dof-disturbance.paper.*.jsonl"))) == 3
+    # Two pushes after the first convergence: three logged segments, for both schemes.
+    for scheme in ("pbvc", "ibvc"):
+        assert len(list((out / "logs").glob(f"{scheme}-3dof-disturbance.paper.*.jsonl"))) == 3
     figures = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert {"jacobian.png", "ibvc-vs-pbvc.png", "ibvc-3dof.paper.png"} <= set(figures)
-    assert len(figures) == 12 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
+    assert len(figures) == 14 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
     report = (out / "report.md").read_text()
     assert "plant: **scene**" in report
     # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8).
     assert report.count("| pbvc-5dof |") == 2 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in report
     row = next(line for line in report.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
-    assert row.split("|")[5].strip() == "8"
+    assert row.split("|")[6].strip() == "8"
     assert done.stdout == "" and "[microvis] ibvc-3dof (paper gains): converged" in done.stderr
 
 
@@ -122,7 +135,7 @@ def test_a_killed_run_leaves_readable_logs_and_report_rebuilds(tmp_path):
     assert done.returncode == 1, done.stderr  # not all experiments converged (most never ran)
     summary = json.loads((out / "summary.json").read_text())
     entries = {(e["name"], e["gains"]): e for e in summary["experiments"]}
-    assert ("ibvc-3dof", "paper") in entries and len(entries) < 10
+    assert ("ibvc-3dof", "paper") in entries and len(entries) < 12
     for e in entries.values():
         _check_entry_schema(e)
     assert (out / "figures" / "ibvc-3dof.paper.png").exists()

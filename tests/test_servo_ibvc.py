@@ -2,8 +2,10 @@
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.rigs import SCENE_NOISE_PX
 from microvis_rs.servo import (
     DOF_MASKS,
+    EXPERIMENTS,
     IBVC,
     PAPER_EXPERIMENTS,
     POSE_KEYS,
@@ -42,16 +44,19 @@ def test_paper_gains_on_a_linear_plant_take_the_predicted_steps(name):
         for kp, ki, e, t in zip(ex.gains.kp, ex.gains.ki, e0, tol, strict=True)
     )
     assert result.converged and result.reason == "stop-condition"
-    assert result.steps == predicted
-    assert abs(result.steps - ex.reported_steps) <= 3
+    assert result.steps == predicted and result.iterations == predicted + 1
+    # The paper counts control iterations (initial error to the first one inside the tolerance).
+    assert abs(result.iterations - ex.reported_steps) <= 2
     assert np.all(np.abs(result.final_truth_error) < tol)
 
 
 @pytest.mark.parametrize("dofs", ["3dof", "5dof"])
 def test_tuned_gains_on_the_noisy_cylinder_plant(dofs):
     ex = PAPER_EXPERIMENTS[f"ibvc-{dofs}"]
-    stop = StopCondition(3.0, 0.02)
-    rig = SyntheticRig(CylinderPlant(), ex.goal, seed=3)
+    stop = StopCondition(2.5, 0.004)  # the goal's 3 um / 0.005 deg less the estimate's noise
+    # The rendered features' noise (with margin, as the scene plant has): 0.05 px would make a
+    # 0.004 deg step invisible, and the gate would rightly refuse the 5-DOF Jacobian.
+    rig = SyntheticRig(CylinderPlant(**SCENE_NOISE_PX), ex.goal, seed=3)
     goal = teach(rig, samples=4)
     model = identify(rig, dofs, stop)
     assert model.cond < 100
@@ -60,12 +65,12 @@ def test_tuned_gains_on_the_noisy_cylinder_plant(dofs):
     gains, _ = tune_gains(model.dofs, model_error=0.1)
     rig.move_absolute(ex.start)
     result = IBVC(model, goal).run(rig, gains, stop, goal_pose=ex.goal)
-    assert result.converged and result.steps <= 5
+    assert result.converged and result.iterations <= 5
     truth = result.final_truth_error
     translations = [d.startswith("t") for d in model.dofs]
     assert np.all(np.abs(truth[translations]) <= 0.003)
     rotations = ~np.array(translations)
-    assert np.all(np.abs(truth[rotations]) <= 0.02)
+    assert np.all(np.abs(truth[rotations]) <= 0.005)
     assert result.history.records[-1].cond == pytest.approx(model.cond)
 
 
@@ -150,3 +155,19 @@ def test_a_dof_that_stays_invisible_is_refused_and_nothing_moves_after():
     np.testing.assert_allclose(rig.pose, 0.0, atol=1e-12)
     moves = len(rig.moves)
     assert moves == 3 * sum(len(ExplorationPlan().amplitudes(d, 0)) * 3 for d in DOF_MASKS["5dof"])
+
+
+def test_converges_again_after_each_disturbance():
+    """The paper's two pushes (section IV.D, run there with PBVC; "similar" IBVC runs not printed)."""
+    ex = EXPERIMENTS["ibvc-3dof-disturbance"]
+    assert ex.scheme == "ibvc" and ex.disturbances == EXPERIMENTS["pbvc-3dof-disturbance"].disturbances
+    rig = SyntheticRig(CylinderPlant(), ex.goal, seed=11)
+    goal = teach(rig, samples=4)
+    scheme = IBVC(identify(rig, ex.dofs, ex.stop), goal)
+    rig.move_absolute(ex.start)
+    assert scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal).converged
+    for push in ex.disturbances:
+        rig.disturb(push)
+        result = scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal)
+        assert result.converged and result.steps >= 3
+        assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))

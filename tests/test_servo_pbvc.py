@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.rigs import SCENE_NOISE_PX
 from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
 from servo_fixtures import calibrated
@@ -20,7 +21,8 @@ def test_paper_gains_converge(plant, name):
     rig.move_absolute(ex.start)
     result = scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal)
     assert result.converged
-    assert abs(result.steps - ex.reported_steps) <= 3
+    assert result.iterations == result.steps + 1
+    assert abs(result.iterations - ex.reported_steps) <= 2  # the paper counts control iterations
     # Stopped on the reconstructed error; the true one is within 1.5 tolerances.
     assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
 
@@ -28,16 +30,17 @@ def test_paper_gains_converge(plant, name):
 @pytest.mark.parametrize("dofs", ["3dof", "5dof"])
 def test_tuned_gains_reach_three_micrometres_in_five_steps(plant, dofs):
     ex = PAPER_EXPERIMENTS[f"pbvc-{dofs}"]
-    stop = StopCondition(3.0, 0.02)
+    stop = StopCondition(2.5, 0.004)  # the goal's 3 um / 0.005 deg less the estimate's noise
+    plant = CylinderPlant(**SCENE_NOISE_PX)  # the rendered features' noise, with margin
     rig = SyntheticRig(plant, ex.goal, seed=8)
     scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
     gains, _ = tune_gains(scheme.dofs, model_error=0.1)
     rig.move_absolute(ex.start)
     result = scheme.run(rig, gains, stop, goal_pose=ex.goal)
-    assert result.converged and result.steps <= 5
+    assert result.converged and result.iterations <= 5
     translations = np.array([d.startswith("t") for d in scheme.dofs])
     assert np.all(np.abs(result.final_truth_error[translations]) <= 0.003)
-    assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.02)
+    assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.005)
 
 
 def test_converges_again_after_each_disturbance(plant):

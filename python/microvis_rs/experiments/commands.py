@@ -17,7 +17,7 @@ from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
 from ..errors import RigConfigError
-from ..servo import PAPER_EXPERIMENTS
+from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
@@ -74,7 +74,7 @@ def add_subcommands(sub: Any) -> None:
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), required=True, help="control scheme")
     servo.add_argument(
         "--experiment",
-        choices=sorted(PAPER_EXPERIMENTS),
+        choices=sorted(EXPERIMENTS),
         help="one paper experiment (default: all of the scheme)",
     )
     servo.add_argument("--gains", choices=(*GAIN_SETS, "both"), default="both", help="gain set(s)")
@@ -195,7 +195,7 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    names = list(PAPER_EXPERIMENTS)
+    names = list(EXPERIMENTS)
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
@@ -219,7 +219,7 @@ def _explore(args: argparse.Namespace) -> int:
 
 def _servo(args: argparse.Namespace) -> int:
     if args.experiment is not None:
-        if PAPER_EXPERIMENTS[args.experiment].scheme != args.scheme:
+        if EXPERIMENTS[args.experiment].scheme != args.scheme:
             print(
                 f"microvis servo: --experiment {args.experiment} is not a {args.scheme} experiment",
                 file=sys.stderr,
@@ -227,7 +227,7 @@ def _servo(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         names = [args.experiment]
     else:
-        names = [n for n, e in PAPER_EXPERIMENTS.items() if e.scheme == args.scheme]
+        names = [n for n, e in EXPERIMENTS.items() if e.scheme == args.scheme]
     gain_sets = GAIN_SETS if args.gains == "both" else (args.gains,)
 
     def body(session: Session) -> int:

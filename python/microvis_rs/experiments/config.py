@@ -12,6 +12,8 @@ samples_per_step = 2        # measurements averaged before each control step
 exploration_samples = 2     # measurements averaged at each exploratory stop
 max_steps = 30
 tuned_model_error = 0.1     # relative Jacobian uncertainty the tuned gains must tolerate, [0, 1)
+tuned_stop_translation_um = 2.5  # the tuned gains' stop condition (the paper's gains keep the
+tuned_stop_rotation_deg = 0.004  # paper's): the goal's 3 um / 0.005 deg less the estimate's noise
 
 [quick]                     # under --quick: these, else [run]'s, else the quick defaults
 samples_per_step = 1        # (teach 2, samples_per_step 1, exploration 1, max_steps 20)
@@ -35,7 +37,7 @@ from typing import Any
 
 from ..errors import RigConfigError
 from ..io.rig import _Section
-from ..servo import PAPER_EXPERIMENTS, StopCondition
+from ..servo import EXPERIMENTS, StopCondition
 from ..servo.gains import PaperExperiment
 
 PLANTS = ("rendered", "scene")
@@ -54,6 +56,12 @@ class RunSettings:
     exploration_samples: int = 2
     max_steps: int = 30
     tuned_model_error: float = 0.1
+    tuned_stop_translation_um: float = 2.5
+    tuned_stop_rotation_deg: float = 0.004
+
+    @property
+    def tuned_stop(self) -> StopCondition:
+        return StopCondition(self.tuned_stop_translation_um, self.tuned_stop_rotation_deg)
 
 
 QUICK_DEFAULTS = {"teach_samples": 2, "samples_per_step": 1, "exploration_samples": 1, "max_steps": 20}
@@ -62,8 +70,8 @@ QUICK_DEFAULTS = {"teach_samples": 2, "samples_per_step": 1, "exploration_sample
 @dataclass(frozen=True)
 class ExperimentConfig:
     run: RunSettings = field(default_factory=RunSettings)
-    experiments: dict[str, PaperExperiment] = field(default_factory=lambda: dict(PAPER_EXPERIMENTS))
-    enabled: tuple[str, ...] = tuple(PAPER_EXPERIMENTS)
+    experiments: dict[str, PaperExperiment] = field(default_factory=lambda: dict(EXPERIMENTS))
+    enabled: tuple[str, ...] = tuple(EXPERIMENTS)
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
@@ -93,6 +101,13 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
             f"{section.key('tuned_model_error')}: expected a number in [0, 1), got {error!r}"
         )
     values["tuned_model_error"] = float(error)
+    for key, hi in (("tuned_stop_translation_um", 1000.0), ("tuned_stop_rotation_deg", 3.0)):
+        value = section.get(key, (int, float), getattr(base, key), what=f"a number in (0, {hi:g}]")
+        if not (math.isfinite(value) and 0 < value <= hi):
+            raise ExperimentConfigError(
+                f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}"
+            )
+        values[key] = float(value)
     section.done()
     return replace(base, **values)
 
@@ -148,13 +163,13 @@ def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = 
         quick_run = _run_settings(quick_table, quick_base, quick=True)
         if quick:
             run = quick_run
-        experiments = dict(PAPER_EXPERIMENTS)
-        enabled = list(PAPER_EXPERIMENTS)
+        experiments = dict(EXPERIMENTS)
+        enabled = list(EXPERIMENTS)
         table = root.get("experiment", dict, {}, what="an [experiment.NAME] table per experiment")
         for name, value in table.items():
-            if name not in PAPER_EXPERIMENTS:
+            if name not in EXPERIMENTS:
                 raise ExperimentConfigError(
-                    f"[experiment.{name}]: unknown experiment; expected one of {sorted(PAPER_EXPERIMENTS)}"
+                    f"[experiment.{name}]: unknown experiment; expected one of {sorted(EXPERIMENTS)}"
                 )
             experiments[name], on = _experiment(_Section(value, f"[experiment.{name}]"), experiments[name])
             if not on:

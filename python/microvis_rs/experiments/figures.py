@@ -47,7 +47,7 @@ def experiment_figure(run: Path, entry: Mapping[str, Any], out: Path) -> bool:
     fig.suptitle(
         f"{entry['name']} ({entry['gains']} gains): "
         + ("converged" if entry["converged"] else f"not converged ({entry.get('reason')})")
-        + f", {entry['steps']} steps"
+        + f", {entry['steps']} moves, {entry.get('iterations')} iterations"
     )
     steps = np.arange(len(records))
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..servo import PAPER_EXPERIMENTS
+from ..servo import EXPERIMENTS
 from ..servo.log import History, _jsonable, read_history
 from .rundir import read_json_lines, read_run
 
@@ -22,8 +22,19 @@ REPORTED_FINAL: dict[str, list[list[float]]] = {
     "ibvc-5dof": [[-0.591, -0.095, 0.29, 0.294, 0.0, -0.602]],
     "pbvc-5dof": [[-0.592, -0.095, 0.292, 0.286, 0.0, -0.588]],
     "pbvc-3dof-disturbance": [[-0.592, -0.107, 0.309], [-0.605, -0.099, 0.292]],
+    "ibvc-3dof-disturbance": [],  # run by the paper, not printed
 }
-SUMMARY_KEYS = ("name", "scheme", "gains", "dofs", "converged", "steps", "final_error_um", "final_error_deg")
+SUMMARY_KEYS = (
+    "name",
+    "scheme",
+    "gains",
+    "dofs",
+    "converged",
+    "steps",
+    "iterations",
+    "final_error_um",
+    "final_error_deg",
+)
 
 
 def _segments(run: Path, name: str, gains: str) -> list[History]:
@@ -38,7 +49,7 @@ def _from_log(run: Path, name: str, gains: str, plant: str) -> dict[str, Any] | 
     segments = _segments(run, name, gains)
     if not segments:
         return None
-    ex = PAPER_EXPERIMENTS[name]
+    ex = EXPERIMENTS[name]
     last = segments[-1]
     records = last.records
     truth = next((r.truth for r in reversed(records) if r.truth is not None), None)
@@ -56,6 +67,7 @@ def _from_log(run: Path, name: str, gains: str, plant: str) -> dict[str, Any] | 
         "status": "interrupted" if last.end is None else end["status"],
         "reason": end["reason"],
         "steps": int(end.get("steps", moves)),
+        "iterations": int(end.get("iterations", len(records))),
         "final_error_um": [None] * 3 if error is None else [round(float(v) * 1e3, 3) for v in error[:3]],
         "final_error_deg": [None] * 3 if error is None else [round(float(v), 5) for v in error[3:]],
         "wall_time_s": round(records[-1].time_s, 3) if records else 0.0,
@@ -69,12 +81,12 @@ def build_summary(run: str | Path) -> dict[str, Any]:
     plant = info.get("plant", "unknown")
     done = {(r["name"], r["gains"]): r for r in read_json_lines(run / "results.jsonl")}
     experiments = []
-    for name in info.get("experiments", list(PAPER_EXPERIMENTS)):
+    for name in info.get("experiments", list(EXPERIMENTS)):
         for gains in info.get("gain_sets", ["paper", "tuned"]):
             entry = done.get((name, gains)) or _from_log(run, name, gains, plant)
             if entry is None:
                 continue
-            ex = PAPER_EXPERIMENTS[name]
+            ex = EXPERIMENTS[name]
             entry = {**entry, "reported_steps": ex.reported_steps, "reported_final": REPORTED_FINAL[name]}
             experiments.append(entry)
     return {"plant": plant, "quick": info.get("quick", False), "experiments": experiments}
@@ -86,11 +98,15 @@ def _fmt(values: Sequence[float | None] | None, digits: int = 1) -> str:
     return "[" + ", ".join(f"{v:+.{digits}f}" for v in values) + "]"
 
 
+def _count(value: int | None) -> str:
+    return "-" if value is None else str(value)
+
+
 def _final_pose(entry: Mapping[str, Any]) -> list[float] | None:
     um, deg = entry.get("final_error_um"), entry.get("final_error_deg")
     if not um or not deg or any(v is None for v in [*um, *deg]):
         return None
-    goal = np.asarray(PAPER_EXPERIMENTS[entry["name"]].goal, float)
+    goal = np.asarray(EXPERIMENTS[entry["name"]].goal, float)
     pose = goal + np.concatenate([np.asarray(um) * 1e-3, deg])
     keep = 3 if len(entry["dofs"]) == 3 else 6
     return pose[:keep].tolist()
@@ -116,7 +132,8 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     if safety:
         lines.append(
             f"- each move is clamped to the rig's step limit ({safety.get('max_step_mm')} mm, "
-            f"{safety.get('max_step_deg')} deg): the first moves of the 1.3 mm approach are clamped"
+            f"{safety.get('max_step_deg')} deg) and along Y to the 0.43 mm depth of field of "
+            "microscopes 1 and 3"
         )
     calibration = info.get("calibration")
     if calibration:
@@ -138,20 +155,26 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
             )
     lines += [
         "",
-        "Errors are signed ground truth (simulated final pose minus goal); for the disturbance experiment,"
-        " steps and errors after the last push. Paper: steps and final pose as reported in section IV.",
+        "Errors are signed ground truth: the simulated final pose minus the commanded goal (as the paper"
+        " compares), and minus the true pose at which the goal was taught (teach-by-showing's goal; the"
+        " two differ by the hexapod's repeatability, +/-2 um). Moves: relative moves made; iterations:"
+        " control iterations up to the one that met the stop condition (moves + 1), which is what the"
+        " paper counts as steps. For the disturbance experiments, after the last push. Paper: steps"
+        " and final pose as reported in section IV.",
         "",
-        "| experiment | gains | converged | steps | paper steps | final error (um) | final error (deg) "
-        "| final pose (mm, deg) | paper final pose | time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| experiment | gains | converged | moves | iterations | paper steps | final error (um) "
+        "| final error (deg) | vs taught (um) | vs taught (deg) | final pose (mm, deg) | paper final pose "
+        "| time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in summary["experiments"]:
         state = "yes" if e["converged"] else f"no ({e.get('reason', '?')})"
-        paper_final = " then ".join(_fmt(p, 3) for p in e["reported_final"])
+        paper_final = " then ".join(_fmt(p, 3) for p in e["reported_final"]) or "-"
         lines.append(
-            f"| {e['name']} | {e['gains']} | {state} | {e['steps'] if e['steps'] is not None else '-'} "
-            f"| {e['reported_steps'] if e['reported_steps'] is not None else '-'} "
+            f"| {e['name']} | {e['gains']} | {state} | {_count(e['steps'])} | {_count(e.get('iterations'))} "
+            f"| {_count(e['reported_steps'])} "
             f"| {_fmt(e['final_error_um'])} | {_fmt(e['final_error_deg'], 4)} "
+            f"| {_fmt(e.get('final_error_taught_um'))} | {_fmt(e.get('final_error_taught_deg'), 4)} "
             f"| {_fmt(_final_pose(e), 3)} | {paper_final} | {e.get('wall_time_s', 0):.1f} |"
         )
     failures = [e for e in summary["experiments"] if not e["converged"]]

@@ -34,6 +34,10 @@ _T = ("tx", "ty", "tz")
 # times, and every re-grab is counted in the results. A real rig profits from the same tolerance
 # of single bad frames; a feature that is really lost still fails every time.
 REGRABS = 4
+# The scene plant's feature noise (1 sigma): 4-5 times what the rendered plant's features scatter
+# by at the 5-DOF goal (20 frames: ellipse centres and axes 0.0025-0.0037 px, end-edge centres
+# 0.005-0.008 px), so that the fast plant is not kinder than the rendered one.
+SCENE_NOISE_PX = {"centre_std_px": 0.012, "edge_std_px": 0.03}
 
 
 def _workspace(spec: RigSpec) -> dict[str, tuple[float, float]]:
@@ -201,7 +205,9 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     # known issue of the renderer and the features, see tests/test_servo_rendered.py).
     scene = Scene(rim_irregularity_mm=0.0)
     if plant == "scene":
-        synthetic = SyntheticRig(ScenePlant(scene), seed=seed, workspace=_workspace(spec) or None)
+        synthetic = SyntheticRig(
+            ScenePlant(scene, **SCENE_NOISE_PX), seed=seed, workspace=_workspace(spec) or None
+        )
         synthetic.max_step = {  # type: ignore[attr-defined]
             k: spec.safety.max_step_deg if k.startswith("r") else spec.safety.max_step_mm for k in POSE_KEYS
         }

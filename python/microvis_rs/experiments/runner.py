@@ -24,6 +24,7 @@ from ..servo import (
     LoopSettings,
     Measurement,
     ServoError,
+    StopCondition,
     identify,
     teach,
     tune_gains,
@@ -35,6 +36,10 @@ from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
 GAIN_SETS = ("paper", "tuned")
+# A single move along a microscope's optical axis stays within its depth of field (paper IV.A:
+# microscopes 1 and 3 look along Y, 0.43 mm; microscope 2 along Z, 1.73 mm), tighter than the
+# rig's per-move limit for these axes; the experiments' own moves along Y are at most 0.4 mm.
+DEPTH_OF_FIELD_STEP_MM = {"ty": 0.43, "tz": 1.73}
 
 
 def progress(message: str) -> None:
@@ -69,7 +74,13 @@ class Session:
     @property
     def settings(self) -> LoopSettings:
         r = self.config.run
-        return LoopSettings(max_steps=r.max_steps, samples_per_step=r.samples_per_step)
+        return LoopSettings(
+            max_steps=r.max_steps, samples_per_step=r.samples_per_step, dof_limits=DEPTH_OF_FIELD_STEP_MM
+        )
+
+    def stop(self, ex: PaperExperiment, which: str) -> StopCondition:
+        """The paper's stop condition for its gains; the tuned gains aim at the tighter goal."""
+        return ex.stop if which == "paper" else self.config.run.tuned_stop
 
     def goal(self, pose: Sequence[float]) -> Measurement:
         """Teach-by-showing at ``pose`` (once per goal pose)."""
@@ -151,8 +162,9 @@ class Session:
             "dofs": list(ex.dofs),
             "plant": self.rig.plant,
             "goal": list(ex.goal),
-            "stop": {"translation_um": ex.stop.translation_um, "rotation_deg": ex.stop.rotation_deg},
         }
+        stop = self.stop(ex, which)
+        record["stop"] = {"translation_um": stop.translation_um, "rotation_deg": stop.rotation_deg}
         segments = [ex.start, *ex.disturbances]
         regrabs_before = getattr(self.rig.rig, "regrabs", 0)
         logs: list[str] = []
@@ -171,7 +183,7 @@ class Session:
                 result = scheme.run(
                     self.rig.rig,
                     gains,
-                    ex.stop,
+                    stop,
                     settings=self.settings,
                     goal_pose=ex.goal,
                     log_path=log,
@@ -192,9 +204,15 @@ class Session:
                 reason=result.reason,
                 message=result.message,
                 steps=result.steps,
+                iterations=result.iterations,
                 segments=len(logs),
             )
             record.update(final_errors(result.history, ex.goal))
+            taught = self.goal(ex.goal).truth
+            if taught is not None:
+                taught_errors = final_errors(result.history, taught)
+                record["final_error_taught_um"] = taught_errors["final_error_um"]
+                record["final_error_taught_deg"] = taught_errors["final_error_deg"]
         except Exception as exc:
             record.update(
                 converged=False,
@@ -202,6 +220,7 @@ class Session:
                 reason=getattr(exc, "reason", type(exc).__name__),
                 message=str(exc),
                 steps=None,
+                iterations=None,
                 final_error_um=[None] * 3,
                 final_error_deg=[None] * 3,
             )
@@ -239,7 +258,8 @@ def run_experiments(
             if record["status"] == "failed":
                 state += f": {record['message']}"
             report(
-                f"{name} ({which} gains): {state}, {record['steps']} steps, "
+                f"{name} ({which} gains): {state}, {record['steps']} moves "
+                f"({record.get('iterations')} iterations), "
                 f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
                 + (f", {record['regrabs']} re-grabs" if record.get("regrabs") else "")
             )

@@ -9,6 +9,7 @@ Typical use (the same code on the simulated rig and a real one)::
 """
 
 from .gains import (
+    EXPERIMENTS,
     PAPER_EXPERIMENTS,
     Gains,
     PaperExperiment,
@@ -45,6 +46,7 @@ from .rig import HexapodRig, Rig
 
 __all__ = [
     "DOF_MASKS",
+    "EXPERIMENTS",
     "FEATURE_NAMES",
     "IBVC",
     "PAPER_EXPERIMENTS",

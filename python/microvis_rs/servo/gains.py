@@ -22,7 +22,7 @@ and -0.155: 7 moves from 1.3 mm to 10 um (the paper reports 8).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -119,11 +119,27 @@ PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
 }
 
 
+# The paper ran the disturbance experiment with IBVC as well ("similar experiments based on the
+# IBVC scheme were also carried out", section IV.D) without printing it: the same start, goal and
+# pushes, with the IBVC 3-DOF gains and stop condition.
+_DISTURBANCE = PAPER_EXPERIMENTS["pbvc-3dof-disturbance"]
+EXPERIMENTS: dict[str, PaperExperiment] = {
+    **PAPER_EXPERIMENTS,
+    "ibvc-3dof-disturbance": replace(
+        _DISTURBANCE,
+        name="ibvc-3dof-disturbance",
+        scheme="ibvc",
+        gains_kp_ki=PAPER_EXPERIMENTS["ibvc-3dof"].gains_kp_ki,
+        stop=PAPER_EXPERIMENTS["ibvc-3dof"].stop,
+    ),
+}
+
+
 def paper_gains(experiment: str) -> Gains:
     """The paper's PI gains for one of its experiments (names as in paper.toml)."""
-    if experiment not in PAPER_EXPERIMENTS:
-        raise ValueError(f"experiment: expected one of {sorted(PAPER_EXPERIMENTS)}, got {experiment!r}")
-    return PAPER_EXPERIMENTS[experiment].gains
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"experiment: expected one of {sorted(EXPERIMENTS)}, got {experiment!r}")
+    return EXPERIMENTS[experiment].gains
 
 
 def _companions(kp: np.ndarray, ki: np.ndarray, gamma: np.ndarray, delay: int) -> np.ndarray:

@@ -50,7 +50,10 @@ class ErrorSource(Protocol):
 @dataclass
 class ServoResult:
     """``status``: ``"converged"``, ``"halted"`` (a bad situation; ``reason`` says which) or
-    ``"max-steps"``. ``steps``: relative moves made. Errors follow ``dofs``."""
+    ``"max-steps"``. ``steps``: relative moves made. ``iterations``: control iterations (measure,
+    check the stop condition, compute) completed, the last one included: ``steps + 1`` on
+    convergence. The paper's "steps" are these iterations (the points of its error plots, from the
+    initial error to the first one inside the stop tolerance). Errors follow ``dofs``."""
 
     status: str
     reason: str
@@ -61,6 +64,7 @@ class ServoResult:
     final_truth_error: np.ndarray | None = None
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    iterations: int = 0
 
     @property
     def converged(self) -> bool:
@@ -72,7 +76,9 @@ class LoopSettings:
     """``limit``: per-DOF clamp of each move (mm or deg; one value for translations and one for
     rotations); ``divergence_steps``: halt after this many consecutive steps of growing error;
     ``period_s``: the Ticker's pacing of the steps; ``samples_per_step``: measurements averaged at
-    standstill before each step (noise on the estimated error falls as 1/sqrt(samples))."""
+    standstill before each step (noise on the estimated error falls as 1/sqrt(samples));
+    ``dof_limits``: tighter clamps for single DOFs (pose keys -> mm or deg), e.g. a translation along
+    a microscope's optical axis kept within its depth of field."""
 
     max_steps: int = 30
     limit_mm: float = 1.0
@@ -80,9 +86,11 @@ class LoopSettings:
     period_s: float = 0.001
     divergence_steps: int = 3
     samples_per_step: int = 1
+    dof_limits: Mapping[str, float] = field(default_factory=dict)
 
     def limits(self, dofs: Sequence[str]) -> np.ndarray:
-        return np.array([self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs])
+        default = [self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs]
+        return np.array([min(v, self.dof_limits.get(d, v)) for d, v in zip(dofs, default, strict=True)])
 
 
 def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
@@ -157,15 +165,15 @@ def run_servo(
     previous: Measurement | None = None
     last_du = np.zeros(len(dofs))
     started = time.monotonic()
-    moves = 0
+    moves = iterations = 0
 
     def finish(
         status: str, reason: str, message: str, e: np.ndarray | None, truth: np.ndarray | None
     ) -> ServoResult:
         if status != "converged":
             rig.halt()
-        history.finish(status, reason, message=message, steps=moves)
-        return ServoResult(status, reason, moves, dofs, history, e, truth, message)
+        history.finish(status, reason, message=message, steps=moves, iterations=iterations)
+        return ServoResult(status, reason, moves, dofs, history, e, truth, message, iterations=iterations)
 
     truth_error: np.ndarray | None = None
     e: np.ndarray | None = None
@@ -203,6 +211,7 @@ def run_servo(
                 measure_s=t1 - t0,
                 compute_s=t2 - t1,
             )
+            iterations += 1
             if converged:
                 history.append(record)
                 return finish("converged", "stop-condition", f"converged after {moves} moves", e, truth_error)
