@@ -1,11 +1,16 @@
 """Bad situations: the loop halts the hexapod, says why, and leaves the log intact."""
 
+import json
+
 import numpy as np
 import pytest
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
+    GateSettings,
     GoalOutsideWorkspace,
+    History,
+    JacobianRejected,
     LoopSettings,
     check_goal,
     identify,
@@ -13,7 +18,7 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.servo.plant import CylinderPlant, LinearPlant, SyntheticRig
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 
@@ -27,8 +32,6 @@ def _prepared(**rig_options):
 
 
 def _log_kinds(path):
-    import json
-
     return [json.loads(line)["kind"] for line in path.read_text().splitlines()]
 
 
@@ -112,3 +115,38 @@ def test_mismatched_gains_are_refused():
     rig, scheme = _prepared()
     with pytest.raises(ValueError, match="gains"):
         scheme.run(rig, PAPER_EXPERIMENTS["ibvc-5dof"].gains, EX.stop)
+
+
+def test_a_jacobian_refused_by_the_gate_halts_says_why_and_logs_each_round(tmp_path):
+    """A DOF that no exploration amplitude makes visible: singular L, refused after every round."""
+    rig = SyntheticRig(LinearPlant(np.zeros((16, 6))), noise=0.0)
+    log = tmp_path / "explore.jsonl"
+    history = History(log, {"phase": "explore"})
+    with pytest.raises(JacobianRejected, match="after 3 exploration rounds") as info:
+        identify(rig, EX.dofs, EX.stop, history=history)
+    assert info.value.reason == "ill-conditioned-jacobian" and rig.halts == 1
+    history.close()
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    rounds = [e for e in events if e["kind"] == "exploration"]
+    assert [e["round"] for e in rounds] == [0, 1, 2] and not any(e["accepted"] for e in rounds)
+    assert all("no feature is both precise and observable" in e["message"] for e in rounds)
+    np.testing.assert_allclose(rig.pose, 0.0, atol=1e-12)
+
+
+def test_a_broyden_update_that_fails_the_gate_is_rolled_back_and_logged(tmp_path):
+    rig, scheme = _prepared()
+    model = scheme.model
+    # A gate a little tighter than the identified matrix's own condition (a Jacobian that has
+    # drifted to the gate's edge): an update that does not improve it is refused.
+    model.gate = GateSettings(max_cond=model.cond * 0.999)
+    ibvc = IBVC(model, scheme.goal, broyden_alpha=1.0)
+    before = model.matrix.copy()
+    log = tmp_path / "s.jsonl"
+    result = ibvc.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, log_path=log)
+    assert result.converged, result.message
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    rolled = [e for e in events if e["kind"] == "model"]
+    prefix = "rolled back: ill-conditioned-jacobian: Broyden update: cond"
+    assert rolled and all(e["message"].startswith(prefix) for e in rolled)
+    if len(rolled) == result.steps:  # one update per move: all refused, the model is untouched
+        np.testing.assert_array_equal(model.matrix, before)

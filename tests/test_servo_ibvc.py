@@ -74,12 +74,16 @@ def test_tuned_gains_on_the_noisy_cylinder_plant(dofs):
     assert result.history.records[-1].cond == pytest.approx(model.cond)
 
 
-def test_ten_percent_jacobian_error_and_broyden_still_converge():
+@pytest.mark.parametrize("error", ["x0.9", "x1.1", "elements"])
+def test_ten_percent_jacobian_error_and_broyden_still_converge(error):
     ex = PAPER_EXPERIMENTS["ibvc-5dof"]
     rig = SyntheticRig(CylinderPlant(), ex.goal, seed=4)
     goal = teach(rig, samples=4)
     model = identify(rig, ex.dofs, ex.stop)
-    model.matrix *= 1.1
+    if error == "elements":  # each element off by up to 10 %
+        model.matrix *= 1.0 + np.random.default_rng(13).uniform(-0.1, 0.1, model.matrix.shape)
+    else:
+        model.matrix *= float(error[1:])
     gains, _ = tune_gains(model.dofs, model_error=0.1)
     for alpha in (None, 0.5):
         rig.move_absolute(ex.start)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from microvis_rs.experiments.rigs import SCENE_NOISE_PX
 from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.servo.plant import CylinderPlant, SyntheticRig, rotation_matrix
 from servo_fixtures import calibrated
 
 
@@ -56,12 +56,24 @@ def test_converges_again_after_each_disturbance(plant):
         assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
 
 
-def test_five_percent_calibration_error_still_converges(plant):
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+@pytest.mark.parametrize("error", ["x0.95", "x1.05", "planes"])
+def test_five_percent_calibration_error_still_converges(plant, error):
     ex = PAPER_EXPERIMENTS["pbvc-5dof"]
     rig = SyntheticRig(plant, ex.goal, seed=10)
     calibration = calibrated(plant)
+    rng = np.random.default_rng(12)
     for cam in calibration.cameras.values():
-        cam.homography[:2, :2] *= 1.05  # every pixel scale off by 5 %
+        if error == "planes":  # each homography element off by up to 5 %, each plane tilted by 0.05 rad
+            cam.homography[:2] *= 1.0 + rng.uniform(-0.05, 0.05, (2, 3))
+            tilt = rotation_matrix(*np.degrees(0.05 * _unit(rng.normal(size=3))))
+            cam.view[:] = tilt @ cam.view
+            cam.axes[:] = cam.axes @ tilt.T
+        else:  # every pixel scale off by 5 %
+            cam.homography[:2, :2] *= float(error[1:])
     scheme = PBVC(calibration, teach(rig, samples=4), ex.dofs)
     gains, _ = tune_gains(scheme.dofs, model_error=0.1)
     rig.move_absolute(ex.start)

@@ -81,6 +81,15 @@ def add_subcommands(sub: Any) -> None:
     servo.add_argument(
         "--calibration", metavar="FILE", help="PBVC: a calibration.json to use instead of calibrating"
     )
+    sweep = add(
+        "sweep",
+        "robustness: random start poses inside the depth of field (both schemes, 5 DOF, tuned gains), "
+        "and sensitivity to calibration and Jacobian errors",
+        _sweep,
+    )
+    _common(sweep)
+    sweep.add_argument("--poses", type=int, default=50, help="number of random start poses (default: 50)")
+    sweep.add_argument("--seed", type=int, default=0, help="seed of the start poses (default: 0)")
     report = add(
         "report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report
     )
@@ -237,6 +246,24 @@ def _servo(args: argparse.Namespace) -> int:
         return EXIT_OK
 
     return _session(args, "servo", names, gain_sets, body)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from .sweep import SWEEP_EXPERIMENTS, run_sweep
+
+    if args.poses < 1:
+        print(f"microvis sweep: --poses: expected at least 1, got {args.poses}", file=sys.stderr)
+        return EXIT_USAGE
+
+    def body(session: Session) -> int:
+        if not _calibrate_phase(session):
+            return EXIT_FAILED
+        if not _explore_phase(session, [n for n in SWEEP_EXPERIMENTS if n.startswith("ibvc")]):
+            return EXIT_FAILED
+        rows = run_sweep(session, args.poses, args.seed)
+        return EXIT_OK if all(r["success"] for r in rows) else EXIT_FAILED
+
+    return _session(args, "sweep", [], [], body)
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -168,6 +168,46 @@ def jacobian_figure(run: Path, out: Path) -> bool:
     return True
 
 
+def sweep_figure(run: Path, out: Path) -> bool:
+    """The robustness sweep: absolute final error per axis and run, and the iterations, per scheme."""
+    from .sweep import GOAL_DEG, GOAL_UM, read_sweep
+
+    rows = [r for r in read_sweep(run) if r["kind"] == "sweep" and r.get("error_taught_um") is not None]
+    if not rows:
+        return False
+    names = sorted({r["name"] for r in rows})
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for n, name in enumerate(names):
+        runs = [r for r in rows if r["name"] == name]
+        um = np.abs(np.array([r["error_taught_um"] for r in runs], float))
+        deg = np.abs(np.array([r["error_taught_deg"] for r in runs], float))[:, [0, 2]]
+        offset = (n - (len(names) - 1) / 2) * 0.3
+        for ax, values in ((axes[0], um), (axes[1], deg)):
+            for j in range(values.shape[1]):
+                x = np.full(len(values), j + offset) + np.linspace(-0.08, 0.08, len(values))
+                ax.plot(x, values[:, j], ".", color=_COLOURS[n], label=name if j == 0 else None)
+        iterations = [r["iterations"] for r in runs]
+        bins = np.arange(0.5, max(iterations) + 1.5)
+        axes[2].hist(iterations, bins=bins, alpha=0.6, color=_COLOURS[n], label=name)
+    for ax, goal, ticks, unit in (
+        (axes[0], GOAL_UM, ["tx", "ty", "tz"], "um"),
+        (axes[1], GOAL_DEG, ["rx", "rz"], "deg"),
+    ):
+        ax.axhline(goal, color="k", lw=0.8, ls="--", label=f"goal {goal:g} {unit}")
+        ax.set_xticks(range(len(ticks)), ticks)
+        ax.set_ylabel(f"|final error| vs taught pose ({unit})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[2].set_xlabel("iterations")
+    axes[2].set_ylabel("runs")
+    axes[2].legend(fontsize=8)
+    fig.suptitle(f"robustness sweep: {len(rows) // max(len(names), 1)} random start poses per scheme")
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return True
+
+
 def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
     """Write the run's figures; returns their paths relative to the run directory."""
     run = Path(run)
@@ -182,4 +222,6 @@ def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
         made.append("figures/ibvc-vs-pbvc.png")
     if jacobian_figure(run, folder / "jacobian.png"):
         made.append("figures/jacobian.png")
+    if sweep_figure(run, folder / "sweep.png"):
+        made.append("figures/sweep.png")
     return made

@@ -184,6 +184,9 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
             f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message', e.get('reason'))}"
             for e in failures
         ]
+    from .sweep import read_sweep, sweep_report_lines
+
+    lines += sweep_report_lines(read_sweep(run))
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{Path(f).stem}]({f})" for f in figures]
