@@ -27,16 +27,21 @@ class PBVC:
         if "ry" in self.dofs:
             raise ValueError("dofs: ry (rotation about the cylinder's own axis) is unobservable for PBVC")
         self.calibration = calibration
+        # The views' weights are fixed at the goal's noise: with weights that follow each frame's
+        # noise estimate, the reconstruction would be a different function of the features at
+        # every step, and any disagreement between the views' calibrations (about 1 um on the
+        # rendered rig) would show as a pose change (seen: 0.005 deg about Z at the goal).
+        std = goal.std
+        self._weights = {
+            "ellipse_std_px": float(max(std[0], std[1], std[5], std[6])),
+            "edge_std_px": float(std[14] * np.sqrt(2.0)),  # x0 is the mean of the two edges
+        }
         self.goal = self.reconstruct(goal)
         self._index = [POSE_KEYS.index(d) for d in self.dofs]
 
     def reconstruct(self, measurement: Measurement) -> TargetPose:
-        std = measurement.std
         return self.calibration.reconstruct(
-            measurement.ellipse_centres,
-            measurement.edge_centres,
-            ellipse_std_px=float(max(std[0], std[1], std[5], std[6])),
-            edge_std_px=float(std[14] * np.sqrt(2.0)),  # x0 is the mean of the two edges
+            measurement.ellipse_centres, measurement.edge_centres, **self._weights
         )
 
     def pose_error(self, current: TargetPose) -> np.ndarray:
