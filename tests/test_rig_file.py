@@ -21,7 +21,7 @@ def test_default_is_the_simulated_rig() -> None:
     rig = load_rig()
     assert rig.hexapod_address == "sim://"
     assert [c.address for c in rig.cameras.values()] == ["sim://1", "sim://2", "sim://3"]
-    assert rig.safety.max_step_mm == 0.2
+    assert rig.safety.max_step_mm == 1.0 and rig.safety.max_step_deg == 0.5  # see the file's comment
     assert rig.safety.workspace["U"] == (-3.0, 3.0)
     assert rig.frame_timeout_s == 1.0
 
