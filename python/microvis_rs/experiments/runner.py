@@ -231,7 +231,7 @@ class Session:
         return record
 
 
-def final_errors(history: Any, goal: Sequence[float]) -> dict[str, list[float | None]]:
+def final_errors(history: Any, goal: Sequence[float] | np.ndarray) -> dict[str, list[float | None]]:
     """Signed ground truth of the last step: pose minus goal, translations in um, rotations in deg."""
     truth = next((r.truth for r in reversed(history.records) if r.truth is not None), None)
     if truth is None:

@@ -76,13 +76,14 @@ class _Writer:
         self.file = (session.run.path / SWEEP_FILE).open("a", encoding="utf-8")
 
     def run(
-        self, kind: str, label: str, ex_name: str, scheme: IBVC | PBVC, start: Sequence[float]
+        self, kind: str, label: str, ex_name: str, scheme: IBVC | PBVC, start: Sequence[float] | np.ndarray
     ) -> dict[str, Any]:
         s = self.session
+        start = [float(v) for v in start]
         ex = s.config.experiments[ex_name]
         gains, stop = s.gains(ex, "tuned"), s.stop(ex, "tuned")
         row: dict[str, Any] = {"kind": kind, "case": label, "name": ex_name, "scheme": ex.scheme}
-        row.update(dofs=list(ex.dofs), start=[round(float(v), 6) for v in start])
+        row.update(dofs=list(ex.dofs), start=[round(v, 6) for v in start])
         started = time.monotonic()
         try:
             s.rig.move_to(start)
@@ -127,7 +128,7 @@ def sensitivity_schemes(session: Session, seed: int) -> Iterable[tuple[str, str,
     ex = session.config.experiments["ibvc-5dof"]
     model = session.explore(ex)
     rng = np.random.default_rng(seed)
-    perturbations = [(f"jacobian-x{s:g}", s) for s in JACOBIAN_SCALES]
+    perturbations: list[tuple[str, float | np.ndarray]] = [(f"jacobian-x{s:g}", s) for s in JACOBIAN_SCALES]
     perturbations.append(
         ("jacobian-elements-10pct", 1.0 + rng.uniform(-1.0, 1.0, model.matrix.shape) * JACOBIAN_ELEMENT_ERROR)
     )
