@@ -42,6 +42,8 @@ def test_demo_help_names_its_options(capsys):
         ("[run]\nsamples_per_step = 'two'\n", "[run].samples_per_step", "expected an integer"),
         ("[run]\nsamples_per_step = 0\n", "[run].samples_per_step", "in [1, 64]"),
         ("[run]\ntuned_model_error = 1.5\n", "[run].tuned_model_error", "in [0, 1)"),
+        ("[run]\ntuned_stop_rotation_deg = 0\n", "[run].tuned_stop_rotation_deg", "(0, 3]"),
+        ("[run]\ntuned_stop_translation_um = 'x'\n", "[run].tuned_stop_translation_um", "(0, 1000]"),
         ("[quick]\nplant = 'scene'\n", "[quick].plant", "unknown key"),
         ("[experiment.ibvc-3dof]\nkp = [0.1]\n", "[experiment.ibvc-3dof].kp", "expected 3 numbers"),
         ("[experiment.ibvc-3dof]\nki = [0.5, -0.1, 0.4]\n", "[experiment.ibvc-3dof].ki", "in [0, 2]"),
@@ -84,6 +86,7 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
     ex = config.experiments["ibvc-3dof"]
     assert ex.gains.kp == (0.1, 0.1, 0.1) and ex.gains.ki == PAPER_EXPERIMENTS["ibvc-3dof"].gains.ki
     assert ex.stop.translation_um == 5.0
+    assert config.run.tuned_stop.translation_um == 2.5 and config.run.tuned_stop.rotation_deg == 0.004
     assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 5
     assert (
         load_config(None).run.samples_per_step == 2

@@ -42,7 +42,7 @@ def test_feature_lost_mid_run(tmp_path):
     result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, log_path=log)
     assert (result.status, result.reason) == ("halted", "feature-lost")
     assert "microscope 3" in result.message and rig.halts == 1
-    assert result.steps == 3 and len(result.history) == 3
+    assert result.steps == 3 and len(result.history) == 3 and result.iterations == 3
     history = read_history(log)
     assert [r.step for r in history.records] == [0, 1, 2]
     assert history.end["reason"] == "feature-lost" and history.end["steps"] == 3
@@ -107,7 +107,7 @@ def test_max_steps_without_convergence_halts():
     gains, _ = tune_gains(EX.dofs)
     slow = type(gains)(gains.dofs, (0.0,) * 3, (0.05,) * 3)
     result = scheme.run(rig, slow, EX.stop, goal_pose=EX.goal, settings=LoopSettings(max_steps=4))
-    assert (result.status, result.steps, rig.halts) == ("max-steps", 4, 1)
+    assert (result.status, result.steps, result.iterations, rig.halts) == ("max-steps", 4, 5, 1)
     assert len(result.history) == 5 and result.history.records[-1].command == [0.0, 0.0, 0.0]
 
 
@@ -150,3 +150,14 @@ def test_a_broyden_update_that_fails_the_gate_is_rolled_back_and_logged(tmp_path
     assert rolled and all(e["message"].startswith(prefix) for e in rolled)
     if len(rolled) == result.steps:  # one update per move: all refused, the model is untouched
         np.testing.assert_array_equal(model.matrix, before)
+
+
+def test_a_dof_limit_clamps_that_dof_only():
+    """E.g. a move along microscopes 1 and 3's optical axis kept within their depth of field."""
+    rig, scheme = _prepared()
+    settings = LoopSettings(dof_limits={"ty": 0.05})
+    assert settings.limits(EX.dofs).tolist() == [1.0, 0.05, 1.0]
+    result = scheme.run(rig, EX.gains, EX.stop, goal_pose=EX.goal, settings=settings)
+    assert result.converged
+    commands = np.array([r.command for r in result.history.records])
+    assert np.max(np.abs(commands[:, 1])) == pytest.approx(0.05) and np.max(np.abs(commands[:, 0])) > 0.5
