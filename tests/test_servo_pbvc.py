@@ -1,5 +1,7 @@
 """PBVC on the synthetic cylinder plant: paper and tuned gains, disturbances, calibration error."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from microvis_rs.experiments.rigs import SCENE_NOISE_PX
@@ -86,3 +88,14 @@ def test_rotation_about_the_cylinder_axis_is_refused(plant):
     rig = SyntheticRig(plant)
     with pytest.raises(ValueError, match="ry"):
         PBVC(calibrated(plant), teach(rig), "6dof")
+
+
+def test_the_reconstruction_does_not_follow_each_frames_noise_estimate(plant):
+    """The views are weighted by the goal's noise for the whole run: a frame that reports other
+    stds (as rendered frames do, by up to 10x) is reconstructed by the same function."""
+    rig = SyntheticRig(plant, PAPER_EXPERIMENTS["pbvc-5dof"].goal, seed=14)
+    goal = teach(rig, samples=4)
+    scheme = PBVC(calibrated(plant), goal, "5dof")
+    m = rig.measure()
+    noisier = dataclasses.replace(m, std=m.std * np.where(np.arange(16) < 10, 10.0, 1.0))
+    np.testing.assert_array_equal(scheme.error(noisier)[0], scheme.error(m)[0])

@@ -37,8 +37,8 @@ from .rundir import RunDirectory
 
 GAIN_SETS = ("paper", "tuned")
 # A single move along a microscope's optical axis stays within its depth of field (paper IV.A:
-# microscopes 1 and 3 look along Y, 0.43 mm; microscope 2 along Z, 1.73 mm), tighter than the
-# rig's per-move limit for these axes; the experiments' own moves along Y are at most 0.4 mm.
+# microscopes 1 and 3 look along Y, 0.43 mm; microscope 2 along Z, 1.73 mm): along Y tighter
+# than the simulated rig's 1 mm per move. The paper's own moves along Y are at most 0.4 mm.
 DEPTH_OF_FIELD_STEP_MM = {"ty": 0.43, "tz": 1.73}
 
 
