@@ -12,7 +12,7 @@ from microvis_rs.experiments.config import ExperimentConfigError, load_config, p
 from microvis_rs.experiments.report import REPORTED_FINAL
 from microvis_rs.servo import PAPER_EXPERIMENTS
 
-SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "report", "hexapod-sim", "info")
+SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "sweep", "report", "hexapod-sim", "info")
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)

@@ -256,6 +256,9 @@ def _sweep(args: argparse.Namespace) -> int:
         return EXIT_USAGE
 
     def body(session: Session) -> int:
+        if session.rig.scene is None:  # before anything moves
+            progress("sweep: simulation only (start poses are drawn inside the simulated depth of field)")
+            return EXIT_USAGE
         if not _calibrate_phase(session):
             return EXIT_FAILED
         if not _explore_phase(session, [n for n in SWEEP_EXPERIMENTS if n.startswith("ibvc")]):
