@@ -12,7 +12,7 @@ from microvis_rs.experiments.config import ExperimentConfigError, load_config, p
 from microvis_rs.experiments.report import REPORTED_FINAL
 from microvis_rs.servo import PAPER_EXPERIMENTS
 
-SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "report", "hexapod-sim", "info")
+SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "sweep", "report", "hexapod-sim", "info")
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)
@@ -42,6 +42,8 @@ def test_demo_help_names_its_options(capsys):
         ("[run]\nsamples_per_step = 'two'\n", "[run].samples_per_step", "expected an integer"),
         ("[run]\nsamples_per_step = 0\n", "[run].samples_per_step", "in [1, 64]"),
         ("[run]\ntuned_model_error = 1.5\n", "[run].tuned_model_error", "in [0, 1)"),
+        ("[run]\ntuned_stop_rotation_deg = 0\n", "[run].tuned_stop_rotation_deg", "(0, 3]"),
+        ("[run]\ntuned_stop_translation_um = 'x'\n", "[run].tuned_stop_translation_um", "(0, 1000]"),
         ("[quick]\nplant = 'scene'\n", "[quick].plant", "unknown key"),
         ("[experiment.ibvc-3dof]\nkp = [0.1]\n", "[experiment.ibvc-3dof].kp", "expected 3 numbers"),
         ("[experiment.ibvc-3dof]\nki = [0.5, -0.1, 0.4]\n", "[experiment.ibvc-3dof].ki", "in [0, 2]"),
@@ -84,7 +86,8 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
     ex = config.experiments["ibvc-3dof"]
     assert ex.gains.kp == (0.1, 0.1, 0.1) and ex.gains.ki == PAPER_EXPERIMENTS["ibvc-3dof"].gains.ki
     assert ex.stop.translation_um == 5.0
-    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 4
+    assert config.run.tuned_stop.translation_um == 2.5 and config.run.tuned_stop.rotation_deg == 0.004
+    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 5
     assert (
         load_config(None).run.samples_per_step == 2
         and load_config(None, quick=True).run.samples_per_step == 1
@@ -150,7 +153,9 @@ PAPER_TOML = Path("/work/shared/reference/paper.toml")
 @pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
 def test_reported_results_agree_with_the_paper_transcription():
     experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
-    assert sorted(e["name"] for e in experiments) == sorted(REPORTED_FINAL)
+    # Ours also has the IBVC disturbance run, which the paper did but did not print.
+    assert sorted(e["name"] for e in experiments) == sorted(set(REPORTED_FINAL) - {"ibvc-3dof-disturbance"})
+    assert REPORTED_FINAL["ibvc-3dof-disturbance"] == []
     for e in experiments:
         expected = e.get("reported_final_after_each") or [e["reported_final"]]
         assert REPORTED_FINAL[e["name"]] == expected

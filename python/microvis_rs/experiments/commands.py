@@ -17,7 +17,7 @@ from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
 from ..errors import RigConfigError
-from ..servo import PAPER_EXPERIMENTS
+from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
@@ -74,13 +74,22 @@ def add_subcommands(sub: Any) -> None:
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), required=True, help="control scheme")
     servo.add_argument(
         "--experiment",
-        choices=sorted(PAPER_EXPERIMENTS),
+        choices=sorted(EXPERIMENTS),
         help="one paper experiment (default: all of the scheme)",
     )
     servo.add_argument("--gains", choices=(*GAIN_SETS, "both"), default="both", help="gain set(s)")
     servo.add_argument(
         "--calibration", metavar="FILE", help="PBVC: a calibration.json to use instead of calibrating"
     )
+    sweep = add(
+        "sweep",
+        "robustness: random start poses inside the depth of field (both schemes, 5 DOF, tuned gains), "
+        "and sensitivity to calibration and Jacobian errors",
+        _sweep,
+    )
+    _common(sweep)
+    sweep.add_argument("--poses", type=int, default=50, help="number of random start poses (default: 50)")
+    sweep.add_argument("--seed", type=int, default=0, help="seed of the start poses (default: 0)")
     report = add(
         "report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report
     )
@@ -195,7 +204,7 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    names = list(PAPER_EXPERIMENTS)
+    names = list(EXPERIMENTS)
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
@@ -219,7 +228,7 @@ def _explore(args: argparse.Namespace) -> int:
 
 def _servo(args: argparse.Namespace) -> int:
     if args.experiment is not None:
-        if PAPER_EXPERIMENTS[args.experiment].scheme != args.scheme:
+        if EXPERIMENTS[args.experiment].scheme != args.scheme:
             print(
                 f"microvis servo: --experiment {args.experiment} is not a {args.scheme} experiment",
                 file=sys.stderr,
@@ -227,7 +236,7 @@ def _servo(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         names = [args.experiment]
     else:
-        names = [n for n, e in PAPER_EXPERIMENTS.items() if e.scheme == args.scheme]
+        names = [n for n, e in EXPERIMENTS.items() if e.scheme == args.scheme]
     gain_sets = GAIN_SETS if args.gains == "both" else (args.gains,)
 
     def body(session: Session) -> int:
@@ -237,6 +246,27 @@ def _servo(args: argparse.Namespace) -> int:
         return EXIT_OK
 
     return _session(args, "servo", names, gain_sets, body)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from .sweep import SWEEP_EXPERIMENTS, run_sweep
+
+    if args.poses < 1:
+        print(f"microvis sweep: --poses: expected at least 1, got {args.poses}", file=sys.stderr)
+        return EXIT_USAGE
+
+    def body(session: Session) -> int:
+        if session.rig.scene is None:  # before anything moves
+            progress("sweep: simulation only (start poses are drawn inside the simulated depth of field)")
+            return EXIT_USAGE
+        if not _calibrate_phase(session):
+            return EXIT_FAILED
+        if not _explore_phase(session, [n for n in SWEEP_EXPERIMENTS if n.startswith("ibvc")]):
+            return EXIT_FAILED
+        rows = run_sweep(session, args.poses, args.seed)
+        return EXIT_OK if all(r["success"] for r in rows) else EXIT_FAILED
+
+    return _session(args, "sweep", [], [], body)
 
 
 def _report(args: argparse.Namespace) -> int:
