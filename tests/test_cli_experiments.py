@@ -1,11 +1,14 @@
 """The experiment subcommands' contracts: --help, exit codes, and configurations rejected with the
 key named before anything moves (no run directory is even created)."""
 
+import json
+import socket
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
 
+import microvis_rs
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
@@ -159,3 +162,17 @@ def test_reported_results_agree_with_the_paper_transcription():
     for e in experiments:
         expected = e.get("reported_final_after_each") or [e["reported_final"]]
         assert REPORTED_FINAL[e["name"]] == expected
+
+
+def test_a_controller_rig_is_labelled_hardware_and_unreachable_is_a_device_error(tmp_path, capsys):
+    with socket.socket() as probe:  # a loopback port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    shipped = Path(microvis_rs.__file__).parent / "rigs" / "sim-processes.toml"
+    rig = tmp_path / "rig.toml"
+    rig.write_text(shipped.read_text().replace("127.0.0.1:50000", f"127.0.0.1:{port}"))
+    out = tmp_path / "run"
+    args = ["servo", "--scheme", "ibvc", "--experiment", "ibvc-3dof", "--rig", str(rig), "--out", str(out)]
+    assert main(args) == 3
+    assert "(plant: hardware)" in capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["plant"] == "hardware"

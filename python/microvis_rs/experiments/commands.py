@@ -107,7 +107,8 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     config = load_config(args.config, quick=args.quick)
     rig = load_rig(args.rig)
     plant = getattr(args, "plant", None) or config.run.plant
-    return config, rig, plant
+    # A rig file that points at a real controller runs the hardware path whatever --plant says.
+    return config, rig, plant if rig.hexapod_address.startswith("sim://") else "hardware"
 
 
 def _session(
@@ -130,7 +131,7 @@ def _session(
         {
             "command": command,
             "argv": sys.argv[1:],
-            "plant": plant if rig_spec.hexapod_address.startswith("sim://") else "hardware",
+            "plant": plant,
             "quick": bool(args.quick),
             "experiments": list(experiments),
             "gain_sets": list(gain_sets),

@@ -201,8 +201,9 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
             hexapod.close()
             raise
         return ExperimentRig(rig, "hardware", hexapod=hexapod)
-    # The emulated rig has no rim irregularity: with it the ellipse fit refuses rendered rims (a
-    # known issue of the renderer and the features, see tests/test_servo_rendered.py).
+    # The experiments' rig has a perfectly round rim. With the scene's default 2 um irregularity all
+    # demo runs still converge (tests/test_servo_rendered.py runs with it), but the 5-DOF IBVC sweep
+    # drops to 11/12 poses within the tuned goal (`microvis sweep --poses 12`; cause not analysed).
     scene = Scene(rim_irregularity_mm=0.0)
     if plant == "scene":
         synthetic = SyntheticRig(
