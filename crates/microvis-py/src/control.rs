@@ -13,7 +13,7 @@ use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt, PyList, PyTuple};
 
-use crate::convert::vector_f64;
+use crate::convert::{in_place_readable, vector_f64};
 use crate::errors::to_pyerr;
 
 /// Spin before each deadline: covers the usual wake-up latency of a CFS thread on a VM.
@@ -31,6 +31,7 @@ fn with_f64_slice<R>(
     // try_readonly: an array borrowed for writing (`step_into(x, x)`) is read as a copy below.
     if let Ok(array) = e.cast::<PyArray1<f64>>()
         && let Ok(view) = array.try_readonly()
+        && in_place_readable(&view)
         && let Ok(slice) = view.as_slice()
     {
         return f(slice);
@@ -120,6 +121,11 @@ impl PyIncrementalPi {
 
     /// One step writing du(k) into ``out`` (a contiguous float64 array of the controller's length).
     fn step_into(&mut self, e: &Bound<'_, PyAny>, out: &Bound<'_, PyArray1<f64>>) -> PyResult<()> {
+        if !in_place_readable(out) {
+            return Err(PyValueError::new_err(
+                "out: expected an aligned contiguous float64 array",
+            ));
+        }
         let mut out = out
             .try_readwrite()
             .map_err(|err| PyValueError::new_err(format!("out: cannot be written ({err})")))?;

@@ -6,17 +6,20 @@ use crate::errors::to_pyerr;
 use microvis_core::CoreResult;
 use microvis_core::image::{ImageView, Pixel};
 use nalgebra::DMatrix;
+use numpy::ndarray::Dimension;
 use numpy::{
-    Element, PyArray2, PyArrayDescrMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
-    PyUntypedArrayMethods, ToPyArray,
+    Element, PyArray, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1,
+    PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods, ToPyArray,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 /// A float64 matrix from any 2-D array-like of real numbers; NaN and infinity are refused.
 pub fn matrix_f64(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<DMatrix<f64>> {
-    // Fast path: a float64 ndarray is read in place (any strides).
-    let m = if let Ok(view) = obj.extract::<PyReadonlyArray2<'_, f64>>() {
+    // Fast path: a float64 ndarray is read in place (any strides in whole elements).
+    let m = if let Ok(view) = obj.extract::<PyReadonlyArray2<'_, f64>>()
+        && in_place_readable(&view)
+    {
         let a = view.as_array();
         DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[[i, j]])
     } else {
@@ -30,7 +33,9 @@ pub fn matrix_f64(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<DMatrix<f64>> 
 
 /// A float64 vector from any 1-D array-like of real numbers; NaN and infinity are refused.
 pub fn vector_f64(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
-    let values: Vec<f64> = if let Ok(view) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
+    let values: Vec<f64> = if let Ok(view) = obj.extract::<PyReadonlyArray1<'_, f64>>()
+        && in_place_readable(&view)
+    {
         view.as_array().iter().copied().collect()
     } else {
         let view: PyReadonlyArray1<'_, f64> = real_array(what, obj, 1)?.extract()?;
@@ -38,6 +43,16 @@ pub fn vector_f64(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
     };
     ensure_finite(what, &values)?;
     Ok(values)
+}
+
+/// Whether `array` can be read in place: an aligned data pointer and strides in whole elements.
+/// numpy allows neither to hold (a field of a packed structured array, a buffer at a byte offset);
+/// rust-numpy's views divide the byte strides by the item size, so they would read such an array at
+/// the wrong addresses. Anything else is read from a copy.
+pub fn in_place_readable<T: Element, D: Dimension>(array: &Bound<'_, PyArray<T, D>>) -> bool {
+    let size = std::mem::size_of::<T>() as isize;
+    (array.data() as usize).is_multiple_of(std::mem::align_of::<T>())
+        && array.strides().iter().all(|stride| stride % size == 0)
 }
 
 /// `obj` as a float64 numpy array of `ndim` dimensions: TypeError for what is not a real numeric
@@ -127,9 +142,9 @@ impl<'py> ImageArg<'py> {
             )));
         }
         Ok(if is_u8 {
-            ImageArg::U8(obj.extract()?)
+            ImageArg::U8(readable_image(obj)?)
         } else {
-            ImageArg::U16(obj.extract()?)
+            ImageArg::U16(readable_image(obj)?)
         })
     }
 
@@ -138,6 +153,16 @@ impl<'py> ImageArg<'py> {
             ImageArg::U8(a) => Pixels::U8(view_data(a)),
             ImageArg::U16(a) => Pixels::U16(view_data(a)),
         }
+    }
+}
+
+/// `obj` borrowed read-only, or a copy of it when it cannot be read in place.
+fn readable_image<'py, T: Element>(obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray2<'py, T>> {
+    let array: PyReadonlyArray2<'py, T> = obj.extract()?;
+    if in_place_readable(&array) {
+        Ok(array)
+    } else {
+        obj.call_method0("copy")?.extract()
     }
 }
 

@@ -16,14 +16,19 @@ use pyo3::exceptions::PyIndexError;
 use pyo3::prelude::*;
 use pyo3::types::{PyIterator, PyTuple};
 
-use crate::convert::{matrix_f64, matrix_to_numpy, vector_f64};
+use crate::convert::{in_place_readable, matrix_f64, matrix_to_numpy, vector_f64};
 use crate::errors::to_pyerr;
 
 /// Point sets at least this long are mapped with the GIL released.
 const DETACH_MIN_POINTS: usize = 4096;
 
-/// A matrix argument: a float64 ndarray read in place (any positive strides), or a converted copy
-/// of anything else (other dtypes, lists, negative strides).
+/// A matrix argument: a float64 ndarray read in place (aligned, positive strides in whole
+/// elements), or a converted copy of anything else (other dtypes, lists, zero or negative strides).
+///
+/// Zero strides are copied because nalgebra's strided iterator (behind the finiteness check,
+/// sums and norms) mis-steps through a zero row stride: it skips the first element and reads the
+/// one past the view. `np.atleast_2d(row)` is such a `(1, 2)` array with strides `(0, 8)`, so the
+/// check read whatever followed the row in memory and intermittently refused finite points as NaN.
 enum MatrixArg<'py> {
     Numpy(PyReadonlyArray2<'py, f64>),
     Owned(DMatrix<f64>),
@@ -32,6 +37,8 @@ enum MatrixArg<'py> {
 impl<'py> MatrixArg<'py> {
     fn new(what: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
         if let Ok(array) = obj.extract::<PyReadonlyArray2<'py, f64>>()
+            && in_place_readable(&array)
+            && array.strides().iter().all(|&stride| stride > 0)
             && array.try_as_matrix::<Dyn, Dyn, Dyn, Dyn>().is_some()
         {
             return Ok(MatrixArg::Numpy(array));

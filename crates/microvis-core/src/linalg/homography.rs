@@ -55,16 +55,29 @@ pub fn homography_matrix(what: &str, a: MatrixRef<'_>) -> CoreResult<Matrix3<f64
     }
 }
 
+/// The number of points in an `n x 2` point set, refusing an empty one or a non-finite point
+/// (named with its index and value, so that a refused set can be traced to where it came from).
 fn check_points(what: &str, points: MatrixRef<'_>) -> CoreResult<usize> {
-    check_matrix(what, points)?;
-    if points.ncols() != 2 {
+    let (rows, cols) = points.shape();
+    if rows == 0 || cols != 2 {
         return Err(CoreError::shape(
             what,
-            "an n x 2 array of (x, y) points",
-            format!("{} x {}", points.nrows(), points.ncols()),
+            "a non-empty n x 2 array of (x, y) points",
+            format!("{rows} x {cols}"),
         ));
     }
-    Ok(points.nrows())
+    let not_finite = |i: usize| !(points[(i, 0)].is_finite() && points[(i, 1)].is_finite());
+    if let Some(i) = (0..rows).find(|&i| not_finite(i)) {
+        return Err(CoreError::value(
+            what,
+            format!(
+                "contains NaN or infinity: point {i} of {rows} is ({}, {})",
+                points[(i, 0)],
+                points[(i, 1)]
+            ),
+        ));
+    }
+    Ok(rows)
 }
 
 /// Maps `(x, y)` through `h`; `None` when the point goes to infinity (w is zero up to rounding).
