@@ -17,7 +17,7 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-from microvis_rs.servo.plant import ScenePlant, SyntheticRig
+from microvis_rs.servo.plant import PAPER_HOMOGRAPHIES, CylinderPlant, ScenePlant, SyntheticRig
 from servo_fixtures import scene_sphere_calibration
 
 scene_module = pytest.importorskip("microvis_rs.simulation.scene")
@@ -66,3 +66,11 @@ def test_pbvc_tuned_on_the_scene(scene_calibration, dofs):
     assert np.all(np.abs(result.final_truth_error[translations]) <= 0.003)
     assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.02)
     assert math.isfinite(result.history.records[-1].error[0])
+
+
+def test_each_plant_owns_its_homographies():
+    first, second = CylinderPlant(), CylinderPlant()
+    first.microscopes["m1"].h[0, 0] *= 1.05  # a calibration-error study edits one plant in place
+    assert second.microscopes["m1"].h[0, 0] == PAPER_HOMOGRAPHIES["m1"][0, 0] == 322.014
+    with pytest.raises(ValueError, match="read-only"):
+        PAPER_HOMOGRAPHIES["m1"][0, 0] = 0.0

@@ -30,6 +30,8 @@ PAPER_HOMOGRAPHIES = {
     "m2": np.array([[198.598, 2.351, 1665.285], [1.278, -199.560, 1376.913], [-0.0006, -0.0002, 1.0]]),
     "m3": np.array([[284.812, -5.353, 654.692], [-6.033, -287.255, 1565.978], [-0.006, 0.0001, 1.0]]),
 }
+for _h in PAPER_HOMOGRAPHIES.values():
+    _h.flags.writeable = False  # shared by every plant: each plant works on its own copy
 _X, _Y, _Z = np.eye(3)
 
 
@@ -146,7 +148,7 @@ class CylinderPlant:
         }
         self.microscopes = {
             name: tilted_microscope(
-                view, axes, self.tilts_deg[name], origin, np.asarray(self.homographies[name])
+                view, axes, self.tilts_deg[name], origin, np.array(self.homographies[name], float)
             )
             for name, (view, axes, origin) in nominal.items()
         }
