@@ -8,10 +8,14 @@
 //!   the oscillation of diagonal interpolation), a Gaussian (log-parabola) peak, then hysteresis:
 //!   8-connected chains kept when one of their pixels reaches the high threshold.
 //! - [`probe`]: one 1-D profile along a given normal (tracking bands, ViSP's "moving edges" idea
-//!   with sub-pixel peaks). Cubic interpolation along the exact normal, a derivative-of-Gaussian
-//!   along the profile only (so the smoothing adds no curvature bias: that comes from the
-//!   optical blur alone), the strongest peak of the expected polarity, a log-parabola refinement.
-//!   It allocates nothing: the scratch buffer is the caller's.
+//!   with sub-pixel peaks). Bilinear interpolation along the exact normal, a derivative-of-Gaussian
+//!   along the profile only (so the smoothing adds no curvature bias), the strongest peak of the
+//!   expected polarity, a log-parabola refinement. It allocates nothing: the scratch buffer is
+//!   the caller's. Bilinear rather than cubic interpolation halves the probe's time (tracking
+//!   mode's budget) at the same accuracy once the optical blur is >= 0.7 px (measured on the
+//!   accuracy tests' images); it smooths by a phase-dependent variance of 1/6 px^2 on average,
+//!   which the measured peak width and the curvature bias then include alike
+//!   ([`INTERPOLATION_VARIANCE`]).
 //!
 //! Coordinates: pixel `(row r, column c)` has its centre at `x = c, y = r` of the view.
 
@@ -257,6 +261,11 @@ fn peak_offset(a: f32, b: f32, c: f32) -> (f64, f64) {
     ((0.5 * num / den).clamp(-0.5, 0.5), den)
 }
 
+/// Mean variance, px^2, by which [`probe`]'s bilinear interpolation smooths the image: `f (1 - f)`
+/// per axis at sub-pixel phase `f`, 1/6 averaged over the phases (a blur that, like the optical
+/// one, both widens the derivative peaks and shifts curved edges inward).
+pub const INTERPOLATION_VARIANCE: f64 = 1.0 / 6.0;
+
 /// Pre-computed filter of [`probe`]: derivative-of-Gaussian taps along the profile.
 #[derive(Clone, Debug)]
 pub struct ProbeKernel {
@@ -299,8 +308,8 @@ impl ProbeKernel {
     fn radius(&self) -> usize {
         self.taps.len() / 2
     }
-    /// Whether the profile through `(x, y)` along `(nx, ny)` lies inside the image, with the
-    /// cubic interpolation's footprint.
+    /// Whether the profile through `(x, y)` along `(nx, ny)` lies inside the image, with a
+    /// pixel to spare around the interpolation's footprint.
     pub fn fits<T: Pixel>(&self, img: &ImageView<'_, T>, x: f64, y: f64, nx: f64, ny: f64) -> bool {
         let reach = (self.profile_len() / 2) as f64;
         let (w, h) = (img.width() as f64, img.height() as f64);
@@ -322,21 +331,9 @@ pub struct ProbeEdge {
     pub offset: f64,
     /// Derivative along the normal at the peak, grey levels per px (signed).
     pub strength: f32,
-    /// Squared width of the derivative peak, px^2: blur^2 + pixel box (1/12) + kernel sigma^2.
+    /// Squared width of the derivative peak, px^2: blur^2 + pixel box (1/12) + kernel sigma^2
+    /// + the interpolation's smoothing ([`INTERPOLATION_VARIANCE`] on average).
     pub width2: f64,
-}
-
-/// Keys' cubic convolution weights (a = -0.5) for fractional position `f` in [0, 1).
-#[inline]
-fn cubic_weights(f: f32) -> [f32; 4] {
-    let f2 = f * f;
-    let f3 = f2 * f;
-    [
-        -0.5 * f3 + f2 - 0.5 * f,
-        1.5 * f3 - 2.5 * f2 + 1.0,
-        -1.5 * f3 + 2.0 * f2 + 0.5 * f,
-        0.5 * f3 - 0.5 * f2,
-    ]
 }
 
 /// The edge on the line through `(x, y)` along the unit normal `(nx, ny)`: the strongest
@@ -368,28 +365,22 @@ pub fn probe<T: Pixel>(
         let (px, py) = (x + t * nx, y + t * ny);
         // `fits` keeps px, py >= 1, so truncation is the floor (and avoids a libm call).
         let (cx, cy) = (px as usize, py as usize);
-        let wx = cubic_weights((px - cx as f64) as f32);
-        let wy = cubic_weights((py - cy as f64) as f32);
-        let (c0, r0) = (cx - 1, cy - 1);
-        let mut acc = 0f32;
-        for (dr, wyr) in wy.iter().enumerate() {
-            let row = &img.row(r0 + dr)[c0..c0 + 4];
-            let v = row[0].to_f32() * wx[0]
-                + row[1].to_f32() * wx[1]
-                + row[2].to_f32() * wx[2]
-                + row[3].to_f32() * wx[3];
-            acc += wyr * v;
-        }
-        *s = acc;
+        let (fx, fy) = ((px - cx as f64) as f32, (py - cy as f64) as f32);
+        let (above, below) = (&img.row(cy)[cx..cx + 2], &img.row(cy + 1)[cx..cx + 2]);
+        let top = above[0].to_f32() + fx * (above[1].to_f32() - above[0].to_f32());
+        let bottom = below[0].to_f32() + fx * (below[1].to_f32() - below[0].to_f32());
+        *s = top + fy * (bottom - top);
     }
-    // Derivative at profile index i (t = i - reach), for |t| <= half_range + 1.
+    // Derivative at profile index i (t = i - reach), for |t| <= half_range + 1. The taps are
+    // odd (taps[radius + j] = -taps[radius - j]), so only half of them are multiplied.
     let radius = kernel.radius();
+    let half_taps = &kernel.taps[radius + 1..];
     let deriv = |i: usize| -> f32 {
-        kernel
-            .taps
+        half_taps
             .iter()
-            .zip(&scratch[i - radius..=i + radius])
-            .map(|(k, v)| k * v)
+            .zip(&scratch[i + 1..=i + radius])
+            .zip(scratch[i - radius..i].iter().rev())
+            .map(|((k, after), before)| k * (after - before))
             .sum()
     };
     let sign = if polarity > 0.0 {

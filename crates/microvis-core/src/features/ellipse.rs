@@ -91,14 +91,27 @@ impl Ellipse {
 
     /// The point at eccentric anomaly `t` and the outward unit normal there.
     pub fn point_normal(&self, t: f64) -> ([f64; 2], [f64; 2]) {
-        let (st, ct) = t.sin_cos();
-        let (s, c) = self.theta.sin_cos();
+        let (p, n, _) = self.point_normal_speed(t.sin_cos(), self.theta.sin_cos());
+        (p, n)
+    }
+
+    /// As [`Self::point_normal`] from the anomaly's `(sin, cos)` and the axis angle's
+    /// `theta.sin_cos()` (loops over the contour compute the latter once), with the arc length
+    /// per unit anomaly, `|d point / dt|`.
+    #[inline]
+    pub fn point_normal_speed(
+        &self,
+        (st, ct): (f64, f64),
+        (s, c): (f64, f64),
+    ) -> ([f64; 2], [f64; 2], f64) {
         let (u, v) = (self.a * ct, self.b * st);
+        // The unnormalised normal is the tangent turned by 90 degrees: its length is the speed.
         let (nu, nv) = (self.b * ct, self.a * st);
-        let norm = (nu * nu + nv * nv).sqrt();
+        let speed = (nu * nu + nv * nv).sqrt();
         (
             [self.xc + c * u - s * v, self.yc + s * u + c * v],
-            [(c * nu - s * nv) / norm, (s * nu + c * nv) / norm],
+            [(c * nu - s * nv) / speed, (s * nu + c * nv) / speed],
+            speed,
         )
     }
 
@@ -241,6 +254,14 @@ fn conic_to_ellipse(q: [f64; 6]) -> Option<Ellipse> {
     Ellipse::new(xc, yc, r1.sqrt(), r2.sqrt(), phi).ok()
 }
 
+/// Reusable buffers of [`robust_gauss_newton`] (one entry per point).
+#[derive(Debug, Default)]
+struct GaussNewtonScratch<const P: usize> {
+    weights: Vec<f64>,
+    abs_res: Vec<f64>,
+    rows: Vec<(f64, SVector<f64, P>)>,
+}
+
 /// Weighted Gauss-Newton with Tukey IRLS over `P` parameters. `residual(params, i)` returns the
 /// residual of point `i` and its gradient. Returns the parameters, the covariance, the inlier
 /// count and the inlier RMS.
@@ -256,10 +277,19 @@ fn robust_gauss_newton<const P: usize>(
     damping: SVector<f64, P>,
     residual: impl Fn(&SVector<f64, P>, usize) -> (f64, SVector<f64, P>),
     max_step: impl Fn(&SVector<f64, P>) -> SVector<f64, P>,
+    scratch: &mut GaussNewtonScratch<P>,
 ) -> CoreResult<(SVector<f64, P>, SMatrix<f64, P, P>, usize, f64)> {
-    let mut weights = vec![1.0; n];
-    let mut abs_res = vec![0.0; n];
-    let mut rows = vec![(0.0, SVector::<f64, P>::zeros()); n];
+    let GaussNewtonScratch {
+        weights,
+        abs_res,
+        rows,
+    } = scratch;
+    weights.clear();
+    weights.resize(n, 1.0);
+    abs_res.clear();
+    abs_res.resize(n, 0.0);
+    rows.clear();
+    rows.resize(n, (0.0, SVector::<f64, P>::zeros()));
     let tukey = |r: f64, c: f64| {
         if r.abs() < c {
             (1.0 - (r / c).powi(2)).powi(2)
@@ -280,12 +310,12 @@ fn robust_gauss_newton<const P: usize>(
         }
         // Robust scale from the current residuals (MAD, floored).
         if robust {
-            for (a, row) in abs_res.iter_mut().zip(&rows) {
+            for (a, row) in abs_res.iter_mut().zip(rows.iter()) {
                 *a = row.0.abs();
             }
             let mad = *abs_res.select_nth_unstable_by(n / 2, f64::total_cmp).1;
             let sigma = (1.4826 * mad).max(MIN_ROBUST_SCALE_PX);
-            for (w, row) in weights.iter_mut().zip(&rows) {
+            for (w, row) in weights.iter_mut().zip(rows.iter()) {
                 *w = if trimmed {
                     f64::from(u8::from(row.0.abs() < TRIM_C * sigma))
                 } else {
@@ -296,9 +326,10 @@ fn robust_gauss_newton<const P: usize>(
         h = SMatrix::<f64, P, P>::zeros();
         let mut g = SVector::<f64, P>::zeros();
         (sw, swr2, inliers, sr2) = (0.0, 0.0, 0, 0.0);
-        for (&w, (r, j)) in weights.iter().zip(&rows) {
+        for (&w, (r, j)) in weights.iter().zip(rows.iter()) {
             if w > 0.0 {
-                h += w * j * j.transpose();
+                // Lower triangle only (symmetric): half the multiplications of j j^T.
+                h.syger(w, j, j, 1.0);
                 g += (w * r) * j;
                 sw += w;
                 swr2 += w * r * r;
@@ -306,6 +337,7 @@ fn robust_gauss_newton<const P: usize>(
                 sr2 += r * r;
             }
         }
+        h.fill_upper_triangle_with_lower_triangle();
         // A tiny ridge keeps a circle's undetermined angle from making H singular.
         let ridge = 1e-12 * h.trace().max(1e-300);
         for k in 0..P {
@@ -336,8 +368,9 @@ fn robust_gauss_newton<const P: usize>(
         let phase_done = if trimmed || !robust {
             largest < STEP_TOLERANCE
         } else {
-            // Tukey's phase only has to bring the points near their final residuals.
-            iteration > 0 && largest < TUKEY_PHASE_TOLERANCE
+            // Tukey's phase only has to bring the points near their final residuals (a start
+            // that close already, e.g. a tracked prediction, needs a single step).
+            largest < TUKEY_PHASE_TOLERANCE
         };
         if phase_done || iteration + 1 - phase_start >= MAX_ITERATIONS {
             if !robust || trimmed {
@@ -360,17 +393,51 @@ fn robust_gauss_newton<const P: usize>(
     Ok((params, cov, inliers, (sr2 / inliers as f64).sqrt()))
 }
 
+/// A foot point's eccentric anomaly with its sine and cosine (NaN: not known yet).
+#[derive(Clone, Copy, Debug)]
+struct Foot {
+    t: f64,
+    st: f64,
+    ct: f64,
+}
+
+impl Foot {
+    const UNKNOWN: Foot = Foot {
+        t: f64::NAN,
+        st: f64::NAN,
+        ct: f64::NAN,
+    };
+
+    fn at(t: f64) -> Self {
+        let (st, ct) = t.sin_cos();
+        Self { t, st, ct }
+    }
+}
+
+/// Reusable buffers of a geometric ellipse fit ([`fit_geometric_reusing`]): a tracker keeps one
+/// so that its steps allocate nothing once the buffers have grown to the number of points.
+#[derive(Debug, Default)]
+pub struct FitScratch {
+    /// Each point's foot point, carried from one iteration to the next.
+    feet: Vec<Cell<Foot>>,
+    solver: GaussNewtonScratch<5>,
+}
+
 /// Foot point of `(u, v)` (ellipse frame) on the ellipse of semi-axes `a, b`: the eccentric
 /// anomaly, by Newton's method on the orthogonality condition from `guess` (the previous
-/// iteration's anomaly) or, when that is NaN, from the radial guess.
-fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: f64) -> (f64, f64, f64) {
-    let mut t = if guess.is_finite() {
+/// iteration's foot point, whose sine and cosine are reused) or, when that is unknown, from the
+/// radial guess.
+fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
+    let Foot {
+        mut t,
+        mut st,
+        mut ct,
+    } = if guess.t.is_finite() {
         guess
     } else {
-        (a * v).atan2(b * u)
+        Foot::at((a * v).atan2(b * u))
     };
     let d = a * a - b * b;
-    let (mut st, mut ct) = t.sin_cos();
     for _ in 0..8 {
         let f = d * st * ct - u * a * st + v * b * ct;
         let df = d * (ct * ct - st * st) - u * a * ct - v * b * st;
@@ -391,7 +458,7 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: f64) -> (f64, f64, f64) {
             (st, ct) = t.sin_cos();
         }
     }
-    (t, st, ct)
+    Foot { t, st, ct }
 }
 
 /// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
@@ -400,14 +467,15 @@ fn ellipse_residual(
     p: &Vector5<f64>,
     q: [f64; 2],
     bias_variance: f64,
-    anomaly: &Cell<f64>,
+    foot: &Cell<Foot>,
 ) -> (f64, Vector5<f64>) {
     let (xc, yc, a, b, th) = (p[0], p[1], p[2].abs(), p[3].abs(), p[4]);
     let (s, c) = th.sin_cos();
     let (dx, dy) = (q[0] - xc, q[1] - yc);
     let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
-    let (t, st, ct) = foot_anomaly(a, b, u, v, anomaly.get());
-    anomaly.set(t);
+    let found = foot_anomaly(a, b, u, v, foot.get());
+    foot.set(found);
+    let (st, ct) = (found.st, found.ct);
     let (eu, ev) = (a * ct, b * st);
     let (mut nu, mut nv) = (b * ct, a * st);
     let norm = (nu * nu + nv * nv).sqrt();
@@ -459,8 +527,25 @@ pub fn fit_geometric(
     initial: &Ellipse,
     options: &FitOptions,
 ) -> CoreResult<EllipseFit> {
+    fit_geometric_reusing(
+        points,
+        anomalies,
+        initial,
+        options,
+        &mut FitScratch::default(),
+    )
+}
+
+/// [`fit_geometric`] with caller-owned buffers (no allocation once they have grown).
+pub fn fit_geometric_reusing(
+    points: &[[f64; 2]],
+    anomalies: Option<&[f64]>,
+    initial: &Ellipse,
+    options: &FitOptions,
+    scratch: &mut FitScratch,
+) -> CoreResult<EllipseFit> {
     check_points(points, 6)?;
-    let first = refine(points, anomalies, initial, options);
+    let first = refine(points, anomalies, initial, options, scratch);
     match first {
         Ok(fit) => Ok(fit),
         Err(why) => {
@@ -475,7 +560,7 @@ pub fn fit_geometric(
                 CoreError::NotConverged(msg) => msg,
                 other => other.to_string(),
             };
-            refine(points, None, &algebraic, options).map_err(|again| {
+            refine(points, None, &algebraic, options, scratch).map_err(|again| {
                 CoreError::NotConverged(format!(
                     "{}; from the algebraic solution: {}",
                     reason(why),
@@ -492,23 +577,29 @@ fn refine(
     anomalies: Option<&[f64]>,
     initial: &Ellipse,
     options: &FitOptions,
+    scratch: &mut FitScratch,
 ) -> CoreResult<EllipseFit> {
-    let anomalies: Vec<Cell<f64>> = match anomalies {
-        Some(t) if t.len() == points.len() => t.iter().map(|&v| Cell::new(v)).collect(),
-        _ => vec![Cell::new(f64::NAN); points.len()],
-    };
+    let FitScratch { feet, solver } = scratch;
+    feet.clear();
+    match anomalies {
+        Some(t) if t.len() == points.len() => {
+            feet.extend(t.iter().map(|&v| Cell::new(Foot::at(v))))
+        }
+        _ => feet.resize(points.len(), Cell::new(Foot::UNKNOWN)),
+    }
     let (p, cov, inliers, rms) = robust_gauss_newton(
         Vector5::from(initial.to_array()),
         points.len(),
         options.robust,
         options.variance_inflation,
         Vector5::new(0.0, 0.0, 0.0, 0.0, THETA_DAMPING_PX2),
-        |p, i| ellipse_residual(p, points[i], options.bias_variance, &anomalies[i]),
+        |p, i| ellipse_residual(p, points[i], options.bias_variance, &feet[i]),
         |p| {
             // A quarter of the current size per step, a tenth of a radian for the angle.
             let size = 0.25 * p[2].abs().min(p[3].abs()).max(1.0);
             Vector5::new(size, size, size, size, 0.1)
         },
+        solver,
     )?;
     let fit = finish(p, cov, inliers, rms)?;
     check_consistent(&fit, initial)?;
@@ -591,6 +682,7 @@ pub fn fit_circle(
             (r, SVector::<f64, 3>::new(-dx / d, -dy / d, -1.0))
         },
         |p| SVector::<f64, 3>::repeat(0.25 * p[2].abs().max(1.0)),
+        &mut GaussNewtonScratch::default(),
     )?;
     // The parameters are finite (checked in the iterations).
     if p[2] <= 0.0 {

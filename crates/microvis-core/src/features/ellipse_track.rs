@@ -12,14 +12,14 @@
 //!   allocates nothing proportional to the frame, only to the number of sites.
 //!
 //! Blur: the width of the derivative peaks along the normals is `sigma_e^2 + sigma_s^2`
-//! (`sigma_e^2` = optical blur^2 + 1/12 of the pixel box, `sigma_s` the probe kernel; the cubic
-//! interpolation adds nothing to second order), so `sigma_e^2`, the curvature-bias variance, is
-//! measured on the image itself unless the caller gives the blur.
+//! (`sigma_e^2` = optical blur^2 + 1/12 of the pixel box + the probe's interpolation smoothing,
+//! [`INTERPOLATION_VARIANCE`]; `sigma_s` the probe kernel), so `sigma_e^2`, the curvature-bias
+//! variance, is measured on the image itself unless the caller gives the blur.
 
 use crate::error::{CoreError, CoreResult};
-use crate::features::edges::{ProbeKernel, probe};
+use crate::features::edges::{INTERPOLATION_VARIANCE, ProbeKernel, probe};
 use crate::features::ellipse::{
-    CircleFit, Ellipse, EllipseFit, FitOptions, fit_circle, fit_geometric,
+    CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
 use crate::image::{ImageView, Pixel};
@@ -110,6 +110,7 @@ struct Band {
     width2: Vec<f64>,
     strength: Vec<f32>,
     scratch: Vec<f32>,
+    fit: FitScratch,
 }
 
 /// Counts of one band pass.
@@ -133,8 +134,8 @@ const PROBE_VARIANCE_INFLATION: f64 = 1.45;
 const MAX_TRACK_SITES: f64 = 700.0;
 /// Arc length between the sites of the wide (seeding) pass, px.
 const WIDE_SITE_SPACING: f64 = 3.0;
-/// Pixel box variance, px^2.
-const PIXEL_BOX_VARIANCE: f64 = 1.0 / 12.0;
+/// `sigma_e^2` of an edge without optical blur, px^2: the pixel box and the interpolation.
+const UNBLURRED_VARIANCE: f64 = 1.0 / 12.0 + INTERPOLATION_VARIANCE;
 
 #[allow(clippy::too_many_arguments)]
 fn measure_band<T: Pixel>(
@@ -153,8 +154,9 @@ fn measure_band<T: Pixel>(
     let (mut sites, mut outside) = (0, 0);
     let mut t = 0.0;
     let two_pi = 2.0 * std::f64::consts::PI;
+    let rotation = predicted.theta.sin_cos();
     while t < two_pi {
-        let (p, n) = predicted.point_normal(t);
+        let (p, n, speed) = predicted.point_normal_speed(t.sin_cos(), rotation);
         sites += 1;
         if !kernel.fits(img, p[0], p[1], n[0], n[1]) {
             outside += 1;
@@ -174,9 +176,6 @@ fn measure_band<T: Pixel>(
             band.width2.push(e.width2);
             band.strength.push(e.strength);
         }
-        // |d point / dt| = |normal before normalisation|: the arc length per unit anomaly.
-        let (st, ct) = t.sin_cos();
-        let speed = ((predicted.a * st).powi(2) + (predicted.b * ct).powi(2)).sqrt();
         t += spacing / speed.max(1e-9);
     }
     BandCounts { sites, outside }
@@ -197,7 +196,7 @@ fn median_abs_f32(values: &mut [f32]) -> f32 {
 
 /// The smoothing sigma matched to a blur variance (>= 1 px: finer kernels lock to pixels).
 fn kernel_sigma(bias_variance: f64) -> f64 {
-    (bias_variance - PIXEL_BOX_VARIANCE)
+    (bias_variance - UNBLURRED_VARIANCE)
         .max(0.0)
         .sqrt()
         .clamp(1.0, 4.0)
@@ -240,19 +239,25 @@ fn band_fit<T: Pixel>(
     }
     let bias_variance = match bias_variance {
         Some(v) => v,
-        None => (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(PIXEL_BOX_VARIANCE),
+        None => (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE),
     };
     let options = FitOptions {
         bias_variance,
         robust: true,
         variance_inflation: PROBE_VARIANCE_INFLATION,
     };
-    let fit =
-        fit_geometric(&band.points, Some(&band.anomalies), predicted, &options).map_err(|e| {
-            CoreError::FeatureNotFound(format!(
-                "no elliptical rim: the edge points do not fit ({e})"
-            ))
-        })?;
+    let fit = fit_geometric_reusing(
+        &band.points,
+        Some(&band.anomalies),
+        predicted,
+        &options,
+        &mut band.fit,
+    )
+    .map_err(|e| {
+        CoreError::FeatureNotFound(format!(
+            "no elliptical rim: the edge points do not fit ({e})"
+        ))
+    })?;
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
         return Err(CoreError::FeatureNotFound(format!(
             "no elliptical rim: {} of {} sites fit, RMS residual {:.3} px",
@@ -294,7 +299,7 @@ fn measure_full<T: Pixel>(
 ) -> CoreResult<EllipseMeasurement> {
     params.validate()?;
     let blob = locate(view, params.polarity)?;
-    let given_variance = params.blur_sigma.map(|s| s * s + PIXEL_BOX_VARIANCE);
+    let given_variance = params.blur_sigma.map(|s| s * s + UNBLURRED_VARIANCE);
     // Wide pass: the coarse ellipse is good to about a decimation step.
     let sigma1 = given_variance.map_or(1.5, kernel_sigma);
     let wide = ProbeKernel::new(sigma1, 1.5 * blob.step as f64 + 3.0)?;
@@ -316,7 +321,7 @@ fn measure_full<T: Pixel>(
     )?;
     // Narrow pass around the refined contour, smoothing matched to the blur.
     let variance = given_variance.unwrap_or_else(|| {
-        (median_f64(&mut band.width2) - sigma1 * sigma1).max(PIXEL_BOX_VARIANCE)
+        (median_f64(&mut band.width2) - sigma1 * sigma1).max(UNBLURRED_VARIANCE)
     });
     let narrow = ProbeKernel::new(kernel_sigma(variance), DEFAULT_TRACK_RANGE)?;
     let mut result = first;

@@ -19,6 +19,9 @@ const TUKEY_C: f64 = 4.685;
 /// floor would let a perfect fit reject good points.
 const MIN_ROBUST_SCALE_PX: f64 = 1e-3;
 const IRLS_MAX_ITERATIONS: usize = 30;
+/// Converged when `rho` moved less than this (px, with `alpha` counted as 1000 px x rad): the
+/// iteration contracts by 4-5x per step, so what remains is < 1e-6 px, far below any accuracy.
+const IRLS_TOLERANCE: f64 = 2e-6;
 
 /// A fitted or given straight line, canonicalised (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -150,11 +153,13 @@ pub fn fit_line_weighted(
     let mut fit = weighted_tls(points, weights)?;
     if robust {
         let mut residuals = vec![0.0; points.len()];
+        let mut for_median = vec![0.0; points.len()];
         for _ in 0..IRLS_MAX_ITERATIONS {
             for (r, p) in residuals.iter_mut().zip(points) {
                 *r = fit.distance(p[0], p[1]).abs();
             }
-            let scale = (1.4826 * median(&mut residuals.clone())).max(MIN_ROBUST_SCALE_PX);
+            for_median.copy_from_slice(&residuals);
+            let scale = (1.4826 * median(&mut for_median)).max(MIN_ROBUST_SCALE_PX);
             let cutoff = TUKEY_C * scale;
             for (w, r) in weights.iter_mut().zip(&residuals) {
                 let u = r / cutoff;
@@ -164,7 +169,7 @@ pub fn fit_line_weighted(
             let moved =
                 (next.rho - fit.rho).abs() + (wrap_angle(next.alpha - fit.alpha)).abs() * 1e3;
             fit = next;
-            if moved < 1e-8 {
+            if moved < IRLS_TOLERANCE {
                 break;
             }
         }

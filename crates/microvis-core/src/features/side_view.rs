@@ -172,6 +172,8 @@ const MAX_LINE_ANGLE_RAD: f64 = 0.05;
 
 /// The centroid iteration stops once a step is below this (far below the noise of one point).
 const CENTROID_TOLERANCE_PX: f64 = 1e-5;
+/// A Newton step below this leaves an error of about its square (quadratic convergence).
+const NEWTON_FINAL_STEP_PX: f64 = 1e-3;
 const MAX_CENTROID_ITERATIONS: usize = 6;
 
 /// `x.floor()` as an integer, without the libm call (x is a pixel coordinate, far from overflow).
@@ -261,8 +263,8 @@ fn axis_direction(line: &Line) -> [f64; 2] {
 struct Window {
     radius: f64,
     inv_radius: f64,
-    /// Share of the offset that one centroid step leaves (for a Gaussian profile): the step is
-    /// divided by `1 - kappa` to converge in a few iterations.
+    /// Share of the offset that one centroid step leaves (for a Gaussian profile): `1 - kappa`
+    /// is the expected slope of the centroid offset against the window position.
     kappa: f64,
 }
 
@@ -276,11 +278,17 @@ impl Window {
         }
     }
 
+    /// The weight at `x` and its derivative.
     #[inline]
-    fn weight(&self, x: f64) -> f64 {
+    fn weight_slope(&self, x: f64) -> (f64, f64) {
         let q = x * self.inv_radius;
         let s = 1.0 - q * q;
-        if s > 0.0 { s * s * s } else { 0.0 }
+        if s > 0.0 {
+            let s2 = s * s;
+            (s2 * s, -6.0 * q * s2 * self.inv_radius)
+        } else {
+            (0.0, 0.0)
+        }
     }
 
     /// The sigma of the profile from its windowed second moment (Gaussian approximation).
@@ -385,27 +393,44 @@ impl Profile {
         if step_of(pos) < min_step {
             return None;
         }
+        // Newton's method on the windowed centroid's offset from the window centre (the same
+        // fixed point as plain centroid iteration, reached in ~3 steps instead of 6+).
         let (mut m1, mut m2, mut wsum) = (0.0, 0.0, 0.0);
         for _ in 0..MAX_CENTROID_ITERATIONS {
             let (a, b) = span(pos);
             (m1, m2, wsum) = (0.0, 0.0, 0.0);
+            // Derivatives of m1 and wsum with respect to pos (x = sample - pos).
+            let (mut dm1, mut dwsum) = (0.0, 0.0);
             let mut x = origin + a as f64 - pos;
             for d in &self.diffs[a..=b] {
-                let wd = window.weight(x) * d;
+                let (w, slope) = window.weight_slope(x);
+                let (wd, sd) = (w * d, slope * d);
                 wsum += wd;
                 m1 += wd * x;
                 m2 += wd * x * x;
+                dwsum -= sd;
+                dm1 -= sd * x + wd;
                 x += 1.0;
             }
             if wsum <= 0.0 {
                 return None;
             }
-            let shift = m1 / wsum / (1.0 - window.kappa);
+            let offset = m1 / wsum;
+            let slope = (dm1 - offset * dwsum) / wsum;
+            // Where the slope is implausible (far from the Gaussian profile's), a plain step.
+            let expected = 1.0 - window.kappa;
+            let newton = (-slope / expected - 1.0).abs() < 0.5;
+            let shift = if newton {
+                -offset / slope
+            } else {
+                offset / expected
+            };
             pos += shift;
             if (pos - predicted).abs() > search + 1.0 {
                 return None;
             }
-            if shift.abs() < CENTROID_TOLERANCE_PX {
+            if shift.abs() < CENTROID_TOLERANCE_PX || (newton && shift.abs() < NEWTON_FINAL_STEP_PX)
+            {
                 break;
             }
         }
@@ -675,7 +700,7 @@ fn measure_ends<T: Pixel>(
     }
     let shape = |v: f64| (1.0 - (v / w).powi(2)).max(0.0).sqrt();
     let (lo, hi) = frame.range(fixed_axis);
-    // (end, v, outward offset from the predicted end) per edge point.
+    // (end, shape(v), outward offset from the predicted end) per edge point.
     let mut samples: Vec<(usize, f64, f64)> = Vec::with_capacity(4 * w as usize + 4);
     let mut counts = [0usize; 2];
     let step = (2.0 * v_max / MAX_END_SITES as f64).ceil().max(1.0) as usize;
@@ -709,7 +734,7 @@ fn measure_ends<T: Pixel>(
                 p[fixed_axis] = q as f64;
                 let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
                 let v = dx * n[0] + dy * n[1];
-                samples.push((k, v, out * (dx * u[0] + dy * u[1] - t_end)));
+                samples.push((k, shape(v), out * (dx * u[0] + dy * u[1] - t_end)));
                 *count += 1;
             }
         }
@@ -722,7 +747,7 @@ fn measure_ends<T: Pixel>(
             )));
         }
     }
-    let fit = fit_end_curves(&samples, &shape);
+    let fit = fit_end_curves(&samples);
     // Across the axis a centre inherits the mid-line's uncertainty at that point.
     let var_line = |l: &Line, p: [f64; 2]| {
         let lever = -p[0] * l.alpha.sin() + p[1] * l.alpha.cos();
@@ -758,10 +783,11 @@ struct EndCurveFit {
 }
 
 /// Robust (Tukey IRLS, MAD scale) linear least squares for `(c0, c1, b)` in
-/// `e = c_k + b shape(v)`.
-fn fit_end_curves(samples: &[(usize, f64, f64)], shape: &impl Fn(f64) -> f64) -> EndCurveFit {
+/// `e = c_k + b shape(v)`, from `(k, shape(v), e)` samples.
+fn fit_end_curves(samples: &[(usize, f64, f64)]) -> EndCurveFit {
     let mut weights = vec![1.0; samples.len()];
     let mut residuals = vec![0.0; samples.len()];
+    let mut abs = vec![0.0; samples.len()];
     let mut result = EndCurveFit {
         centres: [0.0; 2],
         bulge: 0.0,
@@ -772,10 +798,10 @@ fn fit_end_curves(samples: &[(usize, f64, f64)], shape: &impl Fn(f64) -> f64) ->
     for iteration in 0..10 {
         let mut normal = Matrix3::<f64>::zeros();
         let mut rhs = Vector3::<f64>::zeros();
-        for (&(k, v, e), &w) in samples.iter().zip(&weights) {
+        for (&(k, shape, e), &w) in samples.iter().zip(&weights) {
             let mut a = Vector3::zeros();
             a[k] = 1.0;
-            a[2] = shape(v);
+            a[2] = shape;
             normal += w * a * a.transpose();
             rhs += w * e * a;
         }
@@ -786,8 +812,8 @@ fn fit_end_curves(samples: &[(usize, f64, f64)], shape: &impl Fn(f64) -> f64) ->
         };
         let x = inv * rhs;
         let (mut ss, mut sw, mut counts) = (0.0, 0.0, [0usize; 2]);
-        for ((&(k, v, e), &w), r) in samples.iter().zip(&weights).zip(residuals.iter_mut()) {
-            *r = e - x[k] - x[2] * shape(v);
+        for ((&(k, shape, e), &w), r) in samples.iter().zip(&weights).zip(residuals.iter_mut()) {
+            *r = e - x[k] - x[2] * shape;
             if w > 0.0 {
                 ss += w * *r * *r;
                 sw += w;
@@ -808,7 +834,9 @@ fn fit_end_curves(samples: &[(usize, f64, f64)], shape: &impl Fn(f64) -> f64) ->
         if converged {
             break;
         }
-        let mut abs: Vec<f64> = residuals.iter().map(|r| r.abs()).collect();
+        for (a, r) in abs.iter_mut().zip(&residuals) {
+            *a = r.abs();
+        }
         let mid = abs.len() / 2;
         let scale = 1.4826 * *abs.select_nth_unstable_by(mid, f64::total_cmp).1;
         let cutoff = 4.685 * scale.max(1e-3);
