@@ -127,11 +127,29 @@ pub fn fit_line_points(points: &[[f64; 2]], robust: bool) -> CoreResult<Line> {
 }
 
 /// As [`fit_line_points`], with `weights` as initial weights (>= 0); on return they hold the
-/// final robust weights. Reuse the buffer to fit without allocating.
+/// final robust weights.
 pub fn fit_line_weighted(
     points: &[[f64; 2]],
     weights: &mut [f64],
     robust: bool,
+) -> CoreResult<Line> {
+    fit_line_reusing(points, weights, robust, &mut LineScratch::default())
+}
+
+/// Reusable buffers of the robust line fit ([`fit_line_reusing`]).
+#[derive(Debug, Default)]
+pub struct LineScratch {
+    residuals: Vec<f64>,
+    for_median: Vec<f64>,
+}
+
+/// [`fit_line_weighted`] with caller-owned buffers: with them (and `weights`) reused, it
+/// allocates nothing once they have grown to the number of points.
+pub fn fit_line_reusing(
+    points: &[[f64; 2]],
+    weights: &mut [f64],
+    robust: bool,
+    scratch: &mut LineScratch,
 ) -> CoreResult<Line> {
     if weights.len() != points.len() {
         return Err(CoreError::shape(
@@ -152,16 +170,22 @@ pub fn fit_line_weighted(
     }
     let mut fit = weighted_tls(points, weights)?;
     if robust {
-        let mut residuals = vec![0.0; points.len()];
-        let mut for_median = vec![0.0; points.len()];
+        let LineScratch {
+            residuals,
+            for_median,
+        } = scratch;
+        residuals.clear();
+        residuals.resize(points.len(), 0.0);
+        for_median.clear();
+        for_median.resize(points.len(), 0.0);
         for _ in 0..IRLS_MAX_ITERATIONS {
             for (r, p) in residuals.iter_mut().zip(points) {
                 *r = fit.distance(p[0], p[1]).abs();
             }
-            for_median.copy_from_slice(&residuals);
-            let scale = (1.4826 * median(&mut for_median)).max(MIN_ROBUST_SCALE_PX);
+            for_median.copy_from_slice(residuals);
+            let scale = (1.4826 * median(for_median)).max(MIN_ROBUST_SCALE_PX);
             let cutoff = TUKEY_C * scale;
-            for (w, r) in weights.iter_mut().zip(&residuals) {
+            for (w, r) in weights.iter_mut().zip(residuals.iter()) {
                 let u = r / cutoff;
                 *w = if u < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
             }

@@ -28,7 +28,7 @@
 
 use crate::error::{CoreError, CoreResult};
 use crate::features::ellipse_track::roi_view;
-use crate::features::line::{Line, fit_line_weighted, wrap_angle};
+use crate::features::line::{Line, LineScratch, fit_line_reusing, wrap_angle};
 use crate::features::locate::Polarity;
 use crate::image::{ImageView, Pixel};
 use nalgebra::{Matrix3, Vector3};
@@ -101,6 +101,37 @@ pub fn fit_side_view<T: Pixel>(
     options: &SideViewOptions,
     previous: Option<&SideView>,
 ) -> CoreResult<SideView> {
+    fit_side_view_reusing(
+        image,
+        roi,
+        options,
+        previous,
+        &mut SideViewScratch::default(),
+    )
+}
+
+/// Reusable buffers of the side-view measurement ([`fit_side_view_reusing`]).
+#[derive(Debug, Default)]
+pub struct SideViewScratch {
+    profile: Profile,
+    /// One silhouette line's edge points and robust weights.
+    points: Vec<[f64; 2]>,
+    weights: Vec<f64>,
+    line: LineScratch,
+    /// The end edges' `(end, shape(v), offset)` samples and their fit's buffers.
+    samples: Vec<(usize, f64, f64)>,
+    end_fit: EndFitScratch,
+}
+
+/// [`fit_side_view`] with caller-owned buffers: tracking then allocates nothing once they have
+/// grown (a full-frame search still allocates its coarse pass).
+pub fn fit_side_view_reusing<T: Pixel>(
+    image: &ImageView<'_, T>,
+    roi: Option<[usize; 4]>,
+    options: &SideViewOptions,
+    previous: Option<&SideView>,
+    scratch: &mut SideViewScratch,
+) -> CoreResult<SideView> {
     if let Some(blur) = options.blur_sigma
         && !(blur.is_finite() && (0.0..=20.0).contains(&blur))
     {
@@ -129,16 +160,20 @@ pub fn fit_side_view<T: Pixel>(
         if let Some(b) = options.blur_sigma {
             predicted.sigma_g = profile_sigma(b);
         }
-        if let Ok(mut found) = measure(&frame, &predicted, options.range_px, false) {
+        if let Ok(mut found) = measure(&frame, &predicted, options.range_px, false, scratch) {
             found.tracked = true;
             return Ok(found);
         }
     }
-    detect(&frame, options)
+    detect(&frame, options, scratch)
 }
 
 /// Full-frame detection: coarse silhouette from grey-level moments, then two refinement passes.
-fn detect<T: Pixel>(frame: &Frame<'_, T>, options: &SideViewOptions) -> CoreResult<SideView> {
+fn detect<T: Pixel>(
+    frame: &Frame<'_, T>,
+    options: &SideViewOptions,
+    scratch: &mut SideViewScratch,
+) -> CoreResult<SideView> {
     let coarse = coarse_silhouette(frame, options.polarity)?;
     let mut geometry = coarse.geometry;
     geometry.sigma_g = options.blur_sigma.map_or(DEFAULT_SIGMA_G, profile_sigma);
@@ -147,12 +182,13 @@ fn detect<T: Pixel>(frame: &Frame<'_, T>, options: &SideViewOptions) -> CoreResu
         &geometry,
         coarse.search_px,
         options.blur_sigma.is_none(),
+        scratch,
     )?;
     let mut geometry = Geometry::from_side_view(&first);
     if options.blur_sigma.is_none() {
         geometry.sigma_g = profile_sigma(first.blur);
     }
-    measure(frame, &geometry, REFINE_SEARCH_PX, false)
+    measure(frame, &geometry, REFINE_SEARCH_PX, false, scratch)
 }
 
 /// Profile sigma guessed before the blur is known: wide enough for defocus up to ~4 px.
@@ -310,6 +346,7 @@ struct ProfileEdge {
 }
 
 /// A reusable profile buffer: sign-corrected first differences at positions `start + i + 0.5`.
+#[derive(Debug, Default)]
 struct Profile {
     diffs: Vec<f64>,
 }
@@ -449,47 +486,46 @@ fn measure<T: Pixel>(
     geometry: &Geometry,
     search: f64,
     estimate_blur: bool,
+    scratch: &mut SideViewScratch,
 ) -> CoreResult<SideView> {
     let window = Window::for_sigma(geometry.sigma_g);
     let min_step = 0.4 * geometry.contrast;
-    let mut profile = Profile {
-        diffs: Vec::with_capacity((2.0 * (search + window.radius) + 8.0) as usize),
-    };
     let u = axis_direction(&geometry.lines[0]);
     // Column/row profiles of a line within ~3 sigma of an end edge see the end's blur too.
     let margin = geometry.bulge + 3.0 * geometry.sigma_g + 1.5;
     let t_range = (geometry.ends[0] + margin, geometry.ends[1] - margin);
     let mut blur_moments = (0.0, 0.0);
     let mut steps = (0.0, 0usize);
-    let mut lines = Vec::with_capacity(2);
-    let mut failures = Vec::new();
-    for line in &geometry.lines {
-        match measure_line(
+    let measured = geometry.lines.map(|line| {
+        measure_line(
             frame,
-            line,
+            &line,
             geometry,
             u,
             t_range,
             search,
             &window,
             min_step,
-            &mut profile,
+            scratch,
             &mut blur_moments,
             &mut steps,
-        ) {
-            Ok(l) => lines.push(l),
-            Err(msg) => failures.push(msg),
+        )
+    });
+    let mut lines = match measured {
+        [Ok(a), Ok(b)] => [a, b],
+        _ => {
+            let found = measured.iter().filter(|m| m.is_ok()).count();
+            let failures: Vec<&str> = measured
+                .iter()
+                .filter_map(|m| m.as_ref().err().map(String::as_str))
+                .collect();
+            return Err(CoreError::FeatureNotFound(format!(
+                "side view: found {found} silhouette line{}, need 2 ({})",
+                if found == 1 { "" } else { "s" },
+                failures.join("; ")
+            )));
         }
-    }
-    if lines.len() < 2 {
-        return Err(CoreError::FeatureNotFound(format!(
-            "side view: found {} silhouette line{}, need 2 ({})",
-            lines.len(),
-            if lines.len() == 1 { "" } else { "s" },
-            failures.join("; ")
-        )));
-    }
-    let mut lines = [lines[0], lines[1]];
+    };
     if lines[1].rho < lines[0].rho {
         lines.swap(0, 1);
     }
@@ -554,7 +590,7 @@ fn measure<T: Pixel>(
         search,
         &window,
         min_step,
-        &mut profile,
+        scratch,
     )?;
     let edges = ends.edges;
     Ok(SideView {
@@ -582,10 +618,17 @@ fn measure_line<T: Pixel>(
     search: f64,
     window: &Window,
     min_step: f64,
-    profile: &mut Profile,
+    scratch: &mut SideViewScratch,
     blur_moments: &mut (f64, f64),
     steps: &mut (f64, usize),
 ) -> Result<Line, String> {
+    let SideViewScratch {
+        profile,
+        points,
+        weights,
+        line: line_scratch,
+        ..
+    } = scratch;
     let [nx, ny] = line.normal();
     // Profiles run along the pixel axis closest to the line's normal.
     let axis = if ny.abs() >= nx.abs() { 1 } else { 0 };
@@ -613,7 +656,7 @@ fn measure_line<T: Pixel>(
     // Evenly thinned to at most MAX_LINE_SITES sites (long lines are far inside the goal).
     let span = (q_last - q_first + 1).max(0) as usize;
     let step = span.div_ceil(MAX_LINE_SITES).max(1);
-    let mut points = Vec::with_capacity(span / step + 1);
+    points.clear();
     let mut sites = 0usize;
     for q in (q_first..=q_last).step_by(step) {
         let along = (line.rho - q as f64 * n_fixed) / n_along;
@@ -647,8 +690,9 @@ fn measure_line<T: Pixel>(
             line.rho
         ));
     }
-    let mut weights = vec![1.0; points.len()];
-    let fit = fit_line_weighted(&points, &mut weights, true).map_err(|e| e.to_string())?;
+    weights.clear();
+    weights.resize(points.len(), 1.0);
+    let fit = fit_line_reusing(points, weights, true, line_scratch).map_err(|e| e.to_string())?;
     if (fit.inliers as f64) < MIN_SITE_SHARE * points.len() as f64 {
         return Err(format!(
             "only {} of {} edge points on a line near rho={:.1}",
@@ -684,8 +728,14 @@ fn measure_ends<T: Pixel>(
     search: f64,
     window: &Window,
     min_step: f64,
-    profile: &mut Profile,
+    scratch: &mut SideViewScratch,
 ) -> CoreResult<Ends> {
+    let SideViewScratch {
+        profile,
+        samples,
+        end_fit,
+        ..
+    } = scratch;
     let (u, n, c, w) = (mid.u, mid.n, mid.centre, mid.half_width);
     // Profiles run along the pixel axis closest to the cylinder axis.
     let axis = if u[0].abs() >= u[1].abs() { 0 } else { 1 };
@@ -701,7 +751,7 @@ fn measure_ends<T: Pixel>(
     let shape = |v: f64| (1.0 - (v / w).powi(2)).max(0.0).sqrt();
     let (lo, hi) = frame.range(fixed_axis);
     // (end, shape(v), outward offset from the predicted end) per edge point.
-    let mut samples: Vec<(usize, f64, f64)> = Vec::with_capacity(4 * w as usize + 4);
+    samples.clear();
     let mut counts = [0usize; 2];
     let step = (2.0 * v_max / MAX_END_SITES as f64).ceil().max(1.0) as usize;
     for (k, count) in counts.iter_mut().enumerate() {
@@ -747,7 +797,7 @@ fn measure_ends<T: Pixel>(
             )));
         }
     }
-    let fit = fit_end_curves(&samples);
+    let fit = fit_end_curves(samples, end_fit);
     // Across the axis a centre inherits the mid-line's uncertainty at that point.
     let var_line = |l: &Line, p: [f64; 2]| {
         let lever = -p[0] * l.alpha.sin() + p[1] * l.alpha.cos();
@@ -774,6 +824,14 @@ fn measure_ends<T: Pixel>(
     })
 }
 
+/// Per-sample buffers of [`fit_end_curves`].
+#[derive(Debug, Default)]
+struct EndFitScratch {
+    weights: Vec<f64>,
+    residuals: Vec<f64>,
+    abs: Vec<f64>,
+}
+
 struct EndCurveFit {
     centres: [f64; 2],
     bulge: f64,
@@ -784,10 +842,16 @@ struct EndCurveFit {
 
 /// Robust (Tukey IRLS, MAD scale) linear least squares for `(c0, c1, b)` in
 /// `e = c_k + b shape(v)`, from `(k, shape(v), e)` samples.
-fn fit_end_curves(samples: &[(usize, f64, f64)]) -> EndCurveFit {
-    let mut weights = vec![1.0; samples.len()];
-    let mut residuals = vec![0.0; samples.len()];
-    let mut abs = vec![0.0; samples.len()];
+fn fit_end_curves(samples: &[(usize, f64, f64)], scratch: &mut EndFitScratch) -> EndCurveFit {
+    let EndFitScratch {
+        weights,
+        residuals,
+        abs,
+    } = scratch;
+    for buffer in [&mut *weights, &mut *residuals, &mut *abs] {
+        buffer.clear();
+        buffer.resize(samples.len(), 1.0);
+    }
     let mut result = EndCurveFit {
         centres: [0.0; 2],
         bulge: 0.0,
@@ -798,7 +862,7 @@ fn fit_end_curves(samples: &[(usize, f64, f64)]) -> EndCurveFit {
     for iteration in 0..10 {
         let mut normal = Matrix3::<f64>::zeros();
         let mut rhs = Vector3::<f64>::zeros();
-        for (&(k, shape, e), &w) in samples.iter().zip(&weights) {
+        for (&(k, shape, e), &w) in samples.iter().zip(weights.iter()) {
             let mut a = Vector3::zeros();
             a[k] = 1.0;
             a[2] = shape;
@@ -812,7 +876,9 @@ fn fit_end_curves(samples: &[(usize, f64, f64)]) -> EndCurveFit {
         };
         let x = inv * rhs;
         let (mut ss, mut sw, mut counts) = (0.0, 0.0, [0usize; 2]);
-        for ((&(k, shape, e), &w), r) in samples.iter().zip(&weights).zip(residuals.iter_mut()) {
+        for ((&(k, shape, e), &w), r) in
+            samples.iter().zip(weights.iter()).zip(residuals.iter_mut())
+        {
             *r = e - x[k] - x[2] * shape;
             if w > 0.0 {
                 ss += w * *r * *r;
@@ -834,13 +900,13 @@ fn fit_end_curves(samples: &[(usize, f64, f64)]) -> EndCurveFit {
         if converged {
             break;
         }
-        for (a, r) in abs.iter_mut().zip(&residuals) {
+        for (a, r) in abs.iter_mut().zip(residuals.iter()) {
             *a = r.abs();
         }
         let mid = abs.len() / 2;
         let scale = 1.4826 * *abs.select_nth_unstable_by(mid, f64::total_cmp).1;
         let cutoff = 4.685 * scale.max(1e-3);
-        for (w, r) in weights.iter_mut().zip(&residuals) {
+        for (w, r) in weights.iter_mut().zip(residuals.iter()) {
             let q = r / cutoff;
             *w = if q.abs() < 1.0 {
                 (1.0 - q * q).powi(2)

@@ -10,7 +10,9 @@
 
 use crate::error::{CoreError, CoreResult};
 use crate::features::ellipse_track::{EllipseMeasurement, EllipseParams, EllipseTracker};
-use crate::features::side_view::{SideView, SideViewOptions, fit_side_view};
+use crate::features::side_view::{
+    SideView, SideViewOptions, SideViewScratch, fit_side_view_reusing,
+};
 use crate::image::ImageView;
 
 pub const FEATURE_NAMES: [&str; 16] = [
@@ -146,6 +148,7 @@ pub struct FeatureTracker {
     side_options: SideViewOptions,
     side_roi: Option<[usize; 4]>,
     side: Option<SideView>,
+    side_scratch: SideViewScratch,
     parallel: bool,
 }
 
@@ -164,6 +167,7 @@ impl FeatureTracker {
             side_options: options.side,
             side_roi: options.rois[1],
             side: None,
+            side_scratch: SideViewScratch::default(),
             parallel: options.parallel,
         })
     }
@@ -189,10 +193,10 @@ impl FeatureTracker {
     pub fn update(&mut self, images: [&AnyImage<'_>; 3]) -> CoreResult<Features> {
         let [t1, t3] = &mut self.ellipses;
         let previous = self.side.as_ref();
-        let (options, roi) = (&self.side_options, self.side_roi);
-        let measure_side = || match images[1] {
-            AnyImage::U8(v) => fit_side_view(v, roi, options, previous),
-            AnyImage::U16(v) => fit_side_view(v, roi, options, previous),
+        let (options, roi, scratch) = (&self.side_options, self.side_roi, &mut self.side_scratch);
+        let mut measure_side = || match images[1] {
+            AnyImage::U8(v) => fit_side_view_reusing(v, roi, options, previous, scratch),
+            AnyImage::U16(v) => fit_side_view_reusing(v, roi, options, previous, scratch),
         };
         let (e1, side, e3) = if self.parallel {
             std::thread::scope(|scope| {
