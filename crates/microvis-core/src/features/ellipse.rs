@@ -17,15 +17,21 @@
 //! centre by a large fraction of them (0.35 px measured); 0/1 weights keep it unbiased while
 //! still rejecting outliers (beyond a wider cut-off, see `TRIM_C`).
 //!
-//! **Divergence guards.** Each Gauss-Newton step is bounded per parameter (a near-circle's axis
-//! angle is almost unobservable and its raw step grows like 1/(a - b)), and a geometric fit
+//! **Parameters of the refinement.** Gauss-Newton runs on `(xc, yc, m, c, s)`: the mean
+//! semi-axis `m = (a + b) / 2` and the second harmonic `(c, s) = (a - b) / 2 (cos 2 theta,
+//! sin 2 theta)`. Unlike `(a, b, theta)` these stay regular at a circle: near one the axis angle
+//! is almost unobservable, and steps in `(a - b, theta)` flipped the sign of `a - b` from one
+//! iteration to the next without converging (an irregular rim with `a - b = 1 px` came out with
+//! `a - b = 0.16 px`, the angle 46 degrees off and a higher residual than the truth's).
+//!
+//! **Divergence guards.** Each Gauss-Newton step is bounded per parameter, and a geometric fit
 //! whose result is not consistent with its start (centre or axes moved by more than the size,
 //! residual a sizeable fraction of the minor axis) is retried from Taubin's solution of the same
 //! points, then refused with an error that says what diverged.
 
 use crate::error::{CoreError, CoreResult};
 use nalgebra::{Matrix5, SMatrix, SVector, Vector5};
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const TUKEY_C: f64 = 4.685;
@@ -41,9 +47,9 @@ const TUKEY_PHASE_TOLERANCE: f64 = 1e-2;
 /// Largest inlier RMS residual of a geometric fit, as a fraction of the minor semi-axis: beyond
 /// it the points are not an ellipse (or the fit ran away), whatever the caller accepts.
 const MAX_RMS_FRACTION_OF_B: f64 = 0.1;
-/// Damping of the axis angle, px^2 per point: a point's residual moves by ~(a - b) per radian,
-/// so the angle of a near-circle (a - b ~ 0.1 px) oscillates undamped; negligible for a - b > 1.
-const THETA_DAMPING_PX2: f64 = 0.05 * 0.05;
+/// Smallest `(a - b) / 2` the refinement's chain rule divides by, px: below it the direction of
+/// the (then negligible) second harmonic is taken along `c`.
+const MIN_HALF_DIFFERENCE_PX: f64 = 1e-9;
 
 /// An ellipse in the project convention (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -393,24 +399,41 @@ fn robust_gauss_newton<const P: usize>(
     Ok((params, cov, inliers, (sr2 / inliers as f64).sqrt()))
 }
 
-/// A foot point's eccentric anomaly with its sine and cosine (NaN: not known yet).
+/// A foot point's eccentric anomaly with its sine and cosine (NaN: not known yet), and the axis
+/// angle of the ellipse frame it is measured in.
 #[derive(Clone, Copy, Debug)]
 struct Foot {
     t: f64,
     st: f64,
     ct: f64,
+    theta: f64,
 }
+
+/// Axis-angle change below which a foot point is reused as it is (Newton absorbs the error).
+const FOOT_REUSE_RAD: f64 = 1e-3;
 
 impl Foot {
     const UNKNOWN: Foot = Foot {
         t: f64::NAN,
         st: f64::NAN,
         ct: f64::NAN,
+        theta: f64::NAN,
     };
 
-    fn at(t: f64) -> Self {
+    fn at(t: f64, theta: f64) -> Self {
         let (st, ct) = t.sin_cos();
-        Self { t, st, ct }
+        Self { t, st, ct, theta }
+    }
+
+    /// The guess for a frame of axis angle `theta`: the same direction in the image (a
+    /// near-circle's axis angle may turn by up to 90 degrees between iterations).
+    fn in_frame(self, theta: f64) -> Self {
+        let turn = theta - self.theta;
+        if turn.abs() < FOOT_REUSE_RAD {
+            self
+        } else {
+            Self::at(self.t - turn, theta)
+        }
     }
 }
 
@@ -432,10 +455,11 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
         mut t,
         mut st,
         mut ct,
+        theta,
     } = if guess.t.is_finite() {
         guess
     } else {
-        Foot::at((a * v).atan2(b * u))
+        Foot::at((a * v).atan2(b * u), guess.theta)
     };
     let d = a * a - b * b;
     for _ in 0..8 {
@@ -458,7 +482,7 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
             (st, ct) = t.sin_cos();
         }
     }
-    Foot { t, st, ct }
+    Foot { t, st, ct, theta }
 }
 
 /// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
@@ -473,7 +497,7 @@ fn ellipse_residual(
     let (s, c) = th.sin_cos();
     let (dx, dy) = (q[0] - xc, q[1] - yc);
     let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
-    let found = foot_anomaly(a, b, u, v, foot.get());
+    let found = foot_anomaly(a, b, u, v, foot.get().in_frame(th));
     foot.set(found);
     let (st, ct) = (found.st, found.ct);
     let (eu, ev) = (a * ct, b * st);
@@ -583,27 +607,107 @@ fn refine(
     feet.clear();
     match anomalies {
         Some(t) if t.len() == points.len() => {
-            feet.extend(t.iter().map(|&v| Cell::new(Foot::at(v))))
+            feet.extend(t.iter().map(|&v| Cell::new(Foot::at(v, initial.theta))))
         }
         _ => feet.resize(points.len(), Cell::new(Foot::UNKNOWN)),
     }
-    let (p, cov, inliers, rms) = robust_gauss_newton(
-        Vector5::from(initial.to_array()),
+    let start = to_harmonic(initial);
+    let last = RefCell::new((start, HarmonicMap::new(&start)));
+    let (h, cov_h, inliers, rms) = robust_gauss_newton(
+        start,
         points.len(),
         options.robust,
         options.variance_inflation,
-        Vector5::new(0.0, 0.0, 0.0, 0.0, THETA_DAMPING_PX2),
-        |p, i| ellipse_residual(p, points[i], options.bias_variance, &feet[i]),
-        |p| {
-            // A quarter of the current size per step, a tenth of a radian for the angle.
-            let size = 0.25 * p[2].abs().min(p[3].abs()).max(1.0);
-            Vector5::new(size, size, size, size, 0.1)
+        Vector5::zeros(),
+        |h, i| {
+            // The conversion (an atan2 and a hypot) once per iteration, not per point.
+            let mut map = last.borrow_mut();
+            if map.0 != *h {
+                *map = (*h, HarmonicMap::new(h));
+            }
+            let (r, grad) = ellipse_residual(&map.1.p, points[i], options.bias_variance, &feet[i]);
+            (r, map.1.pull_back(&grad))
+        },
+        |h| {
+            // A quarter of the current minor semi-axis per step.
+            let minor = h[2] - h[3].hypot(h[4]);
+            Vector5::repeat(0.25 * minor.abs().max(1.0))
         },
         solver,
     )?;
-    let fit = finish(p, cov, inliers, rms)?;
+    let map = HarmonicMap::new(&h);
+    let jacobian = map.jacobian();
+    let fit = finish(map.p, jacobian * cov_h * jacobian.transpose(), inliers, rms)?;
     check_consistent(&fit, initial)?;
     Ok(fit)
+}
+
+/// `(xc, yc, m, c, s)` of an ellipse (module documentation).
+fn to_harmonic(e: &Ellipse) -> Vector5<f64> {
+    let half_difference = 0.5 * (e.a - e.b);
+    let (s2, c2) = (2.0 * e.theta).sin_cos();
+    Vector5::new(
+        e.xc,
+        e.yc,
+        0.5 * (e.a + e.b),
+        half_difference * c2,
+        half_difference * s2,
+    )
+}
+
+/// `p = (xc, yc, a, b, theta)` of `(xc, yc, m, c, s)` and the non-trivial derivatives:
+/// `d(a, -b)/d(c, s) = (dc, ds)`, `d theta/d(c, s) = (tc, ts)`.
+#[derive(Clone, Copy, Debug)]
+struct HarmonicMap {
+    p: Vector5<f64>,
+    dc: f64,
+    ds: f64,
+    tc: f64,
+    ts: f64,
+}
+
+impl HarmonicMap {
+    fn new(h: &Vector5<f64>) -> Self {
+        let (m, mut c, s) = (h[2], h[3], h[4]);
+        if c.hypot(s) < MIN_HALF_DIFFERENCE_PX {
+            c = MIN_HALF_DIFFERENCE_PX;
+        }
+        let d = c.hypot(s);
+        Self {
+            p: Vector5::new(h[0], h[1], m + d, m - d, 0.5 * s.atan2(c)),
+            dc: c / d,
+            ds: s / d,
+            tc: -0.5 * s / (d * d),
+            ts: 0.5 * c / (d * d),
+        }
+    }
+
+    /// `d p / d h`.
+    fn jacobian(&self) -> Matrix5<f64> {
+        let (dc, ds, tc, ts) = (self.dc, self.ds, self.tc, self.ts);
+        #[rustfmt::skip]
+        let jacobian = Matrix5::new(
+            1.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 1.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 1.0, dc, ds,
+            0.0, 0.0, 1.0, -dc, -ds,
+            0.0, 0.0, 0.0, tc, ts,
+        );
+        jacobian
+    }
+
+    /// A gradient with respect to `p` as one with respect to `h` (the Jacobian's transpose).
+    #[inline]
+    fn pull_back(&self, g: &Vector5<f64>) -> Vector5<f64> {
+        let spread = g[2] - g[3];
+        Vector5::new(
+            g[0],
+            g[1],
+            g[2] + g[3],
+            spread * self.dc + g[4] * self.tc,
+            spread * self.ds + g[4] * self.ts,
+        )
+    }
 }
 
 /// Refuses a refinement that ran away from its start (see the module documentation).
