@@ -31,7 +31,7 @@
 
 use crate::error::{CoreError, CoreResult};
 use nalgebra::{Matrix5, SMatrix, SVector, Vector5};
-use std::cell::{Cell, RefCell};
+use std::cell::Cell;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const TUKEY_C: f64 = 4.685;
@@ -268,20 +268,22 @@ struct GaussNewtonScratch<const P: usize> {
     rows: Vec<(f64, SVector<f64, P>)>,
 }
 
-/// Weighted Gauss-Newton with Tukey IRLS over `P` parameters. `residual(params, i)` returns the
-/// residual of point `i` and its gradient. Returns the parameters, the covariance, the inlier
+/// Weighted Gauss-Newton with Tukey IRLS over `P` parameters. `prepare(params)` runs once per
+/// iteration (what all points share); `residual(prepared, i)` returns the residual of point `i`
+/// and its gradient. Returns the parameters, the covariance, the inlier
 /// count and the inlier RMS.
 /// `max_step(params)` bounds each parameter's step (the step is clamped component-wise);
 /// `damping[k]` (per unit weight) is added to the normal equations' diagonal while iterating
 /// (Levenberg's damping of a nearly unobservable parameter; it does not move the solution).
 #[allow(clippy::too_many_arguments)]
-fn robust_gauss_newton<const P: usize>(
+fn robust_gauss_newton<const P: usize, C>(
     mut params: SVector<f64, P>,
     n: usize,
     robust: bool,
     variance_inflation: f64,
     damping: SVector<f64, P>,
-    residual: impl Fn(&SVector<f64, P>, usize) -> (f64, SVector<f64, P>),
+    prepare: impl Fn(&SVector<f64, P>) -> C,
+    residual: impl Fn(&C, usize) -> (f64, SVector<f64, P>),
     max_step: impl Fn(&SVector<f64, P>) -> SVector<f64, P>,
     scratch: &mut GaussNewtonScratch<P>,
 ) -> CoreResult<(SVector<f64, P>, SMatrix<f64, P, P>, usize, f64)> {
@@ -311,8 +313,9 @@ fn robust_gauss_newton<const P: usize>(
     let mut trimmed = false;
     let mut phase_start = 0;
     for iteration in 0..2 * MAX_ITERATIONS {
+        let prepared = prepare(&params);
         for (i, row) in rows.iter_mut().enumerate() {
-            *row = residual(&params, i);
+            *row = residual(&prepared, i);
         }
         // Robust scale from the current residuals (MAD, floored).
         if robust {
@@ -486,15 +489,15 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
 }
 
 /// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
-/// its gradient with respect to `(xc, yc, a, b, theta)`.
+/// its gradient with respect to `(xc, yc, a, b, theta)`; `(s, c)` = `theta.sin_cos()`.
 fn ellipse_residual(
     p: &Vector5<f64>,
+    (s, c): (f64, f64),
     q: [f64; 2],
     bias_variance: f64,
     foot: &Cell<Foot>,
 ) -> (f64, Vector5<f64>) {
     let (xc, yc, a, b, th) = (p[0], p[1], p[2].abs(), p[3].abs(), p[4]);
-    let (s, c) = th.sin_cos();
     let (dx, dy) = (q[0] - xc, q[1] - yc);
     let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
     let found = foot_anomaly(a, b, u, v, foot.get().in_frame(th));
@@ -611,22 +614,22 @@ fn refine(
         }
         _ => feet.resize(points.len(), Cell::new(Foot::UNKNOWN)),
     }
-    let start = to_harmonic(initial);
-    let last = RefCell::new((start, HarmonicMap::new(&start)));
     let (h, cov_h, inliers, rms) = robust_gauss_newton(
-        start,
+        to_harmonic(initial),
         points.len(),
         options.robust,
         options.variance_inflation,
         Vector5::zeros(),
-        |h, i| {
-            // The conversion (an atan2 and a hypot) once per iteration, not per point.
-            let mut map = last.borrow_mut();
-            if map.0 != *h {
-                *map = (*h, HarmonicMap::new(h));
-            }
-            let (r, grad) = ellipse_residual(&map.1.p, points[i], options.bias_variance, &feet[i]);
-            (r, map.1.pull_back(&grad))
+        HarmonicMap::new,
+        |map, i| {
+            let (r, grad) = ellipse_residual(
+                &map.p,
+                map.rotation,
+                points[i],
+                options.bias_variance,
+                &feet[i],
+            );
+            (r, map.pull_back(&grad))
         },
         |h| {
             // A quarter of the current minor semi-axis per step.
@@ -660,6 +663,8 @@ fn to_harmonic(e: &Ellipse) -> Vector5<f64> {
 #[derive(Clone, Copy, Debug)]
 struct HarmonicMap {
     p: Vector5<f64>,
+    /// `theta.sin_cos()`, shared by all points.
+    rotation: (f64, f64),
     dc: f64,
     ds: f64,
     tc: f64,
@@ -673,8 +678,10 @@ impl HarmonicMap {
             c = MIN_HALF_DIFFERENCE_PX;
         }
         let d = c.hypot(s);
+        let theta = 0.5 * s.atan2(c);
         Self {
-            p: Vector5::new(h[0], h[1], m + d, m - d, 0.5 * s.atan2(c)),
+            p: Vector5::new(h[0], h[1], m + d, m - d, theta),
+            rotation: theta.sin_cos(),
             dc: c / d,
             ds: s / d,
             tc: -0.5 * s / (d * d),
@@ -779,6 +786,7 @@ pub fn fit_circle(
         options.robust,
         options.variance_inflation,
         SVector::<f64, 3>::zeros(),
+        |p| *p,
         |p, i| {
             let (dx, dy) = (points[i][0] - p[0], points[i][1] - p[1]);
             let d = (dx * dx + dy * dy).sqrt().max(1e-300);

@@ -125,11 +125,12 @@ const MIN_STRENGTH_FRACTION: f32 = 0.3;
 const DEFAULT_TRACK_RANGE: f64 = 4.0;
 /// Fraction of the sites whose profile may leave the image before the target counts as cut.
 const MAX_OUTSIDE_FRACTION: f64 = 0.05;
-/// The probe points are correlated over about one site spacing by the cubic interpolation and
-/// the derivative kernel: the plain least-squares covariance is ~0.83x the observed centre
-/// scatter on rendered images (tests/test_ellipse_accuracy.py checks the ratio).
+/// The probe points are correlated over about one site spacing by the interpolation and the
+/// derivative kernel: the plain least-squares covariance is ~0.9x the observed centre scatter on
+/// rendered images (0.93x with the bilinear probe, 0.83x with the former cubic one), so this
+/// keeps the reported std slightly conservative (tests/test_ellipse_accuracy.py checks the ratio).
 const PROBE_VARIANCE_INFLATION: f64 = 1.45;
-/// Most sites per view in tracking mode: bounds the time per view (~0.7 us per site) for large
+/// Most sites per view in tracking mode: bounds the time per view (~0.4 us per site) for large
 /// ellipses (their centre precision then stays about that of a 150 px ellipse at 1.5 px spacing).
 const MAX_TRACK_SITES: f64 = 700.0;
 /// Arc length between the sites of the wide (seeding) pass, px.
