@@ -19,6 +19,9 @@ const TUKEY_C: f64 = 4.685;
 /// floor would let a perfect fit reject good points.
 const MIN_ROBUST_SCALE_PX: f64 = 1e-3;
 const IRLS_MAX_ITERATIONS: usize = 30;
+/// Converged when `rho` moved less than this (px, with `alpha` counted as 1000 px x rad): the
+/// iteration contracts by 4-5x per step, so what remains is < 1e-6 px, far below any accuracy.
+const IRLS_TOLERANCE: f64 = 2e-6;
 
 /// A fitted or given straight line, canonicalised (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -124,11 +127,29 @@ pub fn fit_line_points(points: &[[f64; 2]], robust: bool) -> CoreResult<Line> {
 }
 
 /// As [`fit_line_points`], with `weights` as initial weights (>= 0); on return they hold the
-/// final robust weights. Reuse the buffer to fit without allocating.
+/// final robust weights.
 pub fn fit_line_weighted(
     points: &[[f64; 2]],
     weights: &mut [f64],
     robust: bool,
+) -> CoreResult<Line> {
+    fit_line_reusing(points, weights, robust, &mut LineScratch::default())
+}
+
+/// Reusable buffers of the robust line fit ([`fit_line_reusing`]).
+#[derive(Debug, Default)]
+pub struct LineScratch {
+    residuals: Vec<f64>,
+    for_median: Vec<f64>,
+}
+
+/// [`fit_line_weighted`] with caller-owned buffers: with them (and `weights`) reused, it
+/// allocates nothing once they have grown to the number of points.
+pub fn fit_line_reusing(
+    points: &[[f64; 2]],
+    weights: &mut [f64],
+    robust: bool,
+    scratch: &mut LineScratch,
 ) -> CoreResult<Line> {
     if weights.len() != points.len() {
         return Err(CoreError::shape(
@@ -149,14 +170,22 @@ pub fn fit_line_weighted(
     }
     let mut fit = weighted_tls(points, weights)?;
     if robust {
-        let mut residuals = vec![0.0; points.len()];
+        let LineScratch {
+            residuals,
+            for_median,
+        } = scratch;
+        residuals.clear();
+        residuals.resize(points.len(), 0.0);
+        for_median.clear();
+        for_median.resize(points.len(), 0.0);
         for _ in 0..IRLS_MAX_ITERATIONS {
             for (r, p) in residuals.iter_mut().zip(points) {
                 *r = fit.distance(p[0], p[1]).abs();
             }
-            let scale = (1.4826 * median(&mut residuals.clone())).max(MIN_ROBUST_SCALE_PX);
+            for_median.copy_from_slice(residuals);
+            let scale = (1.4826 * median(for_median)).max(MIN_ROBUST_SCALE_PX);
             let cutoff = TUKEY_C * scale;
-            for (w, r) in weights.iter_mut().zip(&residuals) {
+            for (w, r) in weights.iter_mut().zip(residuals.iter()) {
                 let u = r / cutoff;
                 *w = if u < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
             }
@@ -164,7 +193,7 @@ pub fn fit_line_weighted(
             let moved =
                 (next.rho - fit.rho).abs() + (wrap_angle(next.alpha - fit.alpha)).abs() * 1e3;
             fit = next;
-            if moved < 1e-8 {
+            if moved < IRLS_TOLERANCE {
                 break;
             }
         }
