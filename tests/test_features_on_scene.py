@@ -9,9 +9,9 @@ Bounds (measured maxima over these poses in brackets):
 - ellipse and sphere centres 0.02 px [0.008, 0.010]; radius sqrt(a b) 0.02 px [0.004, 0.007].
   The rim irregularity (harmonics 3..8, 0.64 px RMS at 322 px/mm) does not move the centre or the
   mean radius of a least-squares fit; it is why the residual RMS is ~0.6-0.75 px, not ~0.05.
-- a and b separately 0.6 px [0.45]: the end faces are near-circles (a - b ~ 0.1 px), so the split of
-  the mean radius into a and b (and theta) is set by the small second harmonic the blurred
-  irregular rim leaves in the edge points; theta is not compared (undefined for a circle).
+- a and b separately 0.03 px [0.0096]: the end faces are near-circles (a - b ~ 1 px), fitted on the
+  mean radius and the second harmonic's Cartesian components, which stay regular at a circle; theta
+  is not compared (ill-defined for a near-circle).
 - side-view lines rho 0.06 px [0.041], alpha 1e-4 rad [3e-5], end-edge centre 0.02 px [0.011].
 """
 
@@ -32,7 +32,7 @@ GRID = itertools.product((-0.7, 0.0, 0.7), (-0.15, 0.15), (-0.1, 0.3))
 POSES += [(tx, ty, tz, 0.0, 0.0, 0.0) for tx, ty, tz in GRID]
 CENTRE_PX = 0.02
 RADIUS_PX = 0.02
-AXIS_PX = 0.6
+AXIS_PX = 0.03
 MAX_RMS_PX = 1.0  # the rim irregularity alone gives 0.64 px
 CYLINDER = Scene()
 SPHERE = Scene(target="sphere")
