@@ -42,6 +42,9 @@ const MIN_ROBUST_SCALE_PX: f64 = 0.02;
 const MAX_ITERATIONS: usize = 30;
 /// Converged when no parameter moves more than this (px or rad): far below any accuracy.
 const STEP_TOLERANCE: f64 = 1e-5;
+/// Largest last step accepted from a fit stopped by the iteration cap, px or rad: a fifth of the
+/// centre's accuracy goal; a fit still moving more than this is oscillating, not converging.
+const MAX_UNSETTLED_STEP: f64 = 1e-3;
 /// Step below which the Tukey phase hands over to the 0/1 phase, px or rad.
 const TUKEY_PHASE_TOLERANCE: f64 = 1e-2;
 /// Largest inlier RMS residual of a geometric fit, as a fraction of the minor semi-axis: beyond
@@ -312,6 +315,8 @@ fn robust_gauss_newton<const P: usize, C>(
     // Tukey's graded weights first, then 0/1 weights inside the cut-off (module documentation).
     let mut trimmed = false;
     let mut phase_start = 0;
+    // The final phase's last step: a fit stopped by the iteration cap while still moving is refused.
+    let mut unsettled = 0.0f64;
     for iteration in 0..2 * MAX_ITERATIONS {
         let prepared = prepare(&params);
         for (i, row) in rows.iter_mut().enumerate() {
@@ -383,6 +388,7 @@ fn robust_gauss_newton<const P: usize, C>(
         };
         if phase_done || iteration + 1 - phase_start >= MAX_ITERATIONS {
             if !robust || trimmed {
+                unsettled = if phase_done { 0.0 } else { largest };
                 break;
             }
             (trimmed, phase_start) = (true, iteration + 1);
@@ -393,6 +399,11 @@ fn robust_gauss_newton<const P: usize, C>(
             "points",
             format!("only {inliers} points support the fit, need more than {P}"),
         ));
+    }
+    if unsettled > MAX_UNSETTLED_STEP {
+        return Err(CoreError::NotConverged(format!(
+            "ellipse fit still moving by {unsettled:.2e} (px or rad) after {MAX_ITERATIONS} iterations"
+        )));
     }
     let s2 = swr2 / (sw * (inliers - P) as f64 / inliers as f64);
     let cov = h
