@@ -3,7 +3,8 @@
 //! homographies for PBVC.
 //!
 //! Every matrix up to 16 x 6 (or its transpose) takes an allocation-free path on the stack
-//! ([`Svd16`]: Householder QR, then one-sided Jacobi); larger ones go through faer, sequentially.
+//! ([`Svd16`]: pivoted Householder QR, then one-sided Jacobi on the rows of R); larger ones go
+//! through faer, sequentially.
 //! nalgebra's SVD is not used: in 0.35 it returns wrong singular values for some inputs when
 //! vectors are requested (nalgebra issue #1172), and its gemm on row-strided views indexes out of
 //! bounds, so views from numpy are copied before any nalgebra product.
@@ -74,11 +75,12 @@ enum Backend {
 impl Svd {
     /// Decomposes `a` (validated: non-empty, finite); `vectors` also computes what `pinv` needs.
     pub fn new(what: &str, a: MatrixRef<'_>, vectors: bool) -> CoreResult<Self> {
-        check_matrix(what, a)?;
         let (rows, cols) = a.shape();
+        // The small path checks finiteness on its own copy, without a second pass over the view.
         let inner = if Svd16::fits(rows, cols) {
             Backend::Small(Svd16::new(what, a, vectors)?)
         } else {
+            check_matrix(what, a)?;
             Backend::General(GeneralSvd::new(what, a, vectors)?)
         };
         Ok(Svd { rows, cols, inner })

@@ -1,13 +1,18 @@
 //! Allocation-free SVD of matrices up to 16 x 6 (the servo's Jacobians), on the stack.
 //!
-//! A wide matrix is decomposed through its transpose, so the factored form is always tall
-//! (`p` rows >= `k` columns). The decomposition is one-sided Jacobi (Hestenes; convergence test of
-//! Demmel and Veselic): orthogonalise the columns by plane rotations until every pair is
-//! orthogonal to rounding. It is accurate to high relative precision and robust on rank-deficient
-//! input. (nalgebra 0.35's `SVD` is not used: with singular vectors requested it returns wrong
-//! singular values for some inputs, e.g. any 5 x 3 matrix of ones; nalgebra issue #1172.)
-
-use nalgebra::SMatrix;
+//! A wide matrix is decomposed through its transpose, so the factored form `T` is always tall
+//! (`p` rows >= `k` columns). The decomposition is the preconditioned one-sided Jacobi SVD of
+//! Drmač and Veselić: Householder QR with column pivoting, `T P = Q R`, then one-sided Jacobi
+//! (Hestenes; convergence test of Demmel and Veselić) orthogonalises the columns of `R^T`, i.e.
+//! the rows of `R`, by plane rotations until every pair is orthogonal to rounding. The pivoted `R`
+//! is graded, so its rows are much closer to orthogonal than the columns of `T`: graded and
+//! ill-conditioned inputs converge in about half the sweeps. The result is accurate to high
+//! relative precision and robust on rank-deficient input. (nalgebra 0.35's `SVD` is not used:
+//! with singular vectors requested it returns wrong singular values for some inputs, e.g. any
+//! 5 x 3 matrix of ones; nalgebra issue #1172.)
+//!
+//! Every array has its fixed maximal size with zeros beyond the used part, so the inner loops have
+//! constant trip counts (unrolled, vectorised) and the zeros leave every product unchanged.
 
 use super::MatrixRef;
 use crate::error::{CoreError, CoreResult};
@@ -17,9 +22,38 @@ pub const MAX_ROWS: usize = 16;
 /// Columns of the padded tall form.
 pub const MAX_COLS: usize = 6;
 
-/// Sweep budget: Jacobi converges quadratically, 16 x 6 matrices take 5 to 10 sweeps; the bound
-/// only keeps a pathological input from stalling the control loop.
+/// Sweep budget: with the pivoted QR first, 16 x 6 matrices take 3 to 6 sweeps; the bound only
+/// keeps a pathological input from stalling the control loop.
 const MAX_SWEEPS: usize = 60;
+
+/// A column of the tall form (zero below row `p`).
+type Tall = [f64; MAX_ROWS];
+/// A column of the `k x k` factor (zero below row `k`).
+type Short = [f64; MAX_COLS];
+
+/// The pairs of one Jacobi sweep: the row-cyclic order (0,1), (0,2), ..., (4,5) rearranged by
+/// anti-diagonals (i + j). Every column meets its partners in the same order, only rotations of
+/// disjoint pairs trade places, and those commute exactly: the arithmetic is the row-cyclic one,
+/// bit for bit, but neighbouring pairs such as (0,5), (1,4), (2,3) are independent and the CPU
+/// overlaps their rotations (15 % faster on 16 x 6). A round-robin order, all of whose rounds are
+/// independent, needs up to 60 % more sweeps on the graded R of the pivoted QR.
+const PAIRS: [(usize, usize); 15] = [
+    (0, 1),
+    (0, 2),
+    (0, 3),
+    (1, 2),
+    (0, 4),
+    (1, 3),
+    (0, 5),
+    (1, 4),
+    (2, 3),
+    (1, 5),
+    (2, 4),
+    (2, 5),
+    (3, 4),
+    (3, 5),
+    (4, 5),
+];
 
 /// SVD of a matrix with `max(rows, cols) <= 16` and `min(rows, cols) <= 6`, held on the stack.
 #[derive(Clone, Copy, Debug)]
@@ -29,11 +63,47 @@ pub struct Svd16 {
     /// The factors are of the transpose (the matrix was wide).
     transposed: bool,
     /// Singular values, descending; the first `min(rows, cols)` are used.
-    s: [f64; MAX_COLS],
-    /// Left factor of the tall form (`p x k`, zero-padded), when vectors were computed.
-    u: Option<SMatrix<f64, MAX_ROWS, MAX_COLS>>,
-    /// Right factor of the tall form (`k x k`), when vectors were computed.
-    v: Option<SMatrix<f64, MAX_COLS, MAX_COLS>>,
+    s: Short,
+    /// Whether `factors` holds the singular vectors (`pinv` needs them).
+    vectors: bool,
+    factors: Factors,
+}
+
+/// `T P = Q R` and `R = Y S Z^T`, so `T = (Q Y) S (P Z)^T` and `pinv(T) = P Z S^+ Y^T Q^T`. The
+/// triplets of R stay in the Jacobi's column order (pinv sums over all of them).
+#[derive(Clone, Copy, Debug)]
+struct Factors {
+    /// Householder vectors `u_j` (zero above row `j`) with `H_j = I - beta_j u_j u_j^T` and
+    /// `Q = H_0 H_1 ... H_{k-1}` (a zero `u_j` is the identity).
+    reflectors: [Tall; MAX_COLS],
+    beta: Short,
+    /// Column `j` of `T P` is column `perm[j]` of `T`.
+    perm: [usize; MAX_COLS],
+    /// Singular value of each triplet, and the columns of `Y` and `Z`.
+    sigma: Short,
+    y: [Short; MAX_COLS],
+    z: [Short; MAX_COLS],
+}
+
+impl Factors {
+    const START: Factors = Factors {
+        reflectors: [[0.0; MAX_ROWS]; MAX_COLS],
+        beta: [0.0; MAX_COLS],
+        perm: [0, 1, 2, 3, 4, 5],
+        sigma: [0.0; MAX_COLS],
+        y: identity(),
+        z: [[0.0; MAX_COLS]; MAX_COLS],
+    };
+}
+
+const fn identity() -> [Short; MAX_COLS] {
+    let mut m = [[0.0; MAX_COLS]; MAX_COLS];
+    let mut i = 0;
+    while i < MAX_COLS {
+        m[i][i] = 1.0;
+        i += 1;
+    }
+    m
 }
 
 impl Svd16 {
@@ -42,8 +112,8 @@ impl Svd16 {
         rows.max(cols) <= MAX_ROWS && rows.min(cols) <= MAX_COLS && rows.min(cols) > 0
     }
 
-    /// Decomposes `a` (finite, shape checked by [`Svd16::fits`]); `vectors` also computes the
-    /// singular vectors needed by [`Svd16::pinv_into`].
+    /// Decomposes `a` (shape checked by [`Svd16::fits`]; NaN and infinity are refused, naming
+    /// `what`); `vectors` also computes the factors needed by [`Svd16::pinv_into`].
     pub fn new(what: &str, a: MatrixRef<'_>, vectors: bool) -> CoreResult<Self> {
         let (rows, cols) = a.shape();
         if !Self::fits(rows, cols) {
@@ -54,23 +124,68 @@ impl Svd16 {
             ));
         }
         let transposed = cols > rows;
-        let entry = |i: usize, j: usize| if transposed { a[(j, i)] } else { a[(i, j)] };
-        let mut out = Svd16 {
+        let k = rows.min(cols);
+        // Column j of T is column j of A, or row j of a wide A.
+        let mut t = [[0.0_f64; MAX_ROWS]; MAX_COLS];
+        if transposed {
+            for (col, row) in t.iter_mut().zip(a.row_iter()) {
+                col.iter_mut().zip(row.iter()).for_each(|(x, v)| *x = *v);
+            }
+        } else {
+            for (col, column) in t.iter_mut().zip(a.column_iter()) {
+                col.iter_mut().zip(column.iter()).for_each(|(x, v)| *x = *v);
+            }
+        }
+        // Checked on the copy: the padding is zero, so the loops have constant length.
+        if !t.iter().flatten().all(|x| x.is_finite()) {
+            return Err(CoreError::non_finite(what));
+        }
+        let amax = t.iter().flatten().fold(0.0_f64, |m, x| m.max(x.abs()));
+        // Scaled by a power of two (exact) to a largest entry in [1, 2): no square over- or
+        // underflows for any representable input.
+        let exponent = binary_exponent(amax);
+        let scale = power_of_two(-exponent);
+        t.iter_mut().flatten().for_each(|x| *x *= scale);
+        let frobenius2: f64 = t.iter().map(|col| dot(col, col)).sum();
+
+        // Built in place: the factors are too large to move around cheaply.
+        let mut svd = Svd16 {
             rows,
             cols,
             transposed,
             s: [0.0; MAX_COLS],
-            u: None,
-            v: None,
+            vectors,
+            factors: Factors::START,
         };
-        let converged = jacobi(&entry, vectors, &mut out);
-        if converged {
-            Ok(out)
-        } else {
-            Err(CoreError::NotConverged(format!(
-                "SVD of {what} ({rows} x {cols}) within {MAX_SWEEPS} sweeps"
-            )))
+        let f = &mut svd.factors;
+        pivoted_qr(&mut t, k, f);
+        // Rows of R as columns: x_i[c] = R[i][c] (R is zero below its diagonal and beyond k).
+        let mut x = [[0.0_f64; MAX_COLS]; MAX_COLS];
+        for (i, col) in x.iter_mut().enumerate() {
+            for (c, v) in col.iter_mut().enumerate() {
+                *v = t[c][i];
+            }
         }
+        let Some(norm2) = jacobi(&mut x, vectors.then_some(&mut f.y), k, frobenius2) else {
+            return Err(CoreError::NotConverged(format!(
+                "SVD of {what} ({rows} x {cols}) within {MAX_SWEEPS} sweeps"
+            )));
+        };
+        // Singular values are the column norms; Z is the normalised columns.
+        let unscale = power_of_two(exponent);
+        for l in 0..k {
+            let sigma = norm2[l].sqrt();
+            f.sigma[l] = sigma * unscale;
+            if vectors {
+                let inv = if sigma > 0.0 { 1.0 / sigma } else { 0.0 };
+                for (z, v) in f.z[l].iter_mut().zip(&x[l]) {
+                    *z = v * inv;
+                }
+            }
+        }
+        svd.s = svd.factors.sigma;
+        svd.s[..k].sort_by(|a, b| b.total_cmp(a));
+        Ok(svd)
     }
 
     /// The `min(rows, cols)` singular values, descending.
@@ -79,209 +194,216 @@ impl Svd16 {
     }
 
     pub fn has_vectors(&self) -> bool {
-        self.u.is_some()
+        self.vectors
     }
 
     /// Writes the pseudo-inverse (`cols x rows`, row-major) into `out`, keeping the singular values
     /// strictly above `cutoff` (absolute). Needs the vectors; `out.len()` must be `rows * cols`.
     pub(super) fn pinv_into(&self, cutoff: f64, out: &mut [f64]) {
-        let (u, v) = match (&self.u, &self.v) {
-            (Some(u), Some(v)) => (u, v),
-            _ => unreachable!("Svd::pinv_into checks has_vectors first"),
-        };
+        debug_assert!(self.vectors, "Svd::pinv_into checks has_vectors first");
+        let f = &self.factors;
         let (p, k) = (self.rows.max(self.cols), self.rows.min(self.cols));
-        // pinv(T) = V S^+ U^T is k x p; for a wide matrix pinv(A) = pinv(T)^T is p x k.
         let mut inv_s = [0.0; MAX_COLS];
-        for (inv, &s) in inv_s.iter_mut().zip(&self.s[..k]) {
+        for (inv, &s) in inv_s.iter_mut().zip(&f.sigma[..k]) {
             *inv = if s > cutoff { 1.0 / s } else { 0.0 };
         }
-        for r in 0..k {
-            for c in 0..p {
-                let mut sum = 0.0;
-                for l in 0..k {
-                    sum += v[(r, l)] * inv_s[l] * u[(c, l)];
+        // pinv(T) = P (Z S^+ Y^T) [I 0] Q^T: row r of M = Z S^+ Y^T, padded with zeros and sent
+        // through Q, is row perm[r] of pinv(T) (k x p). A wide matrix's pinv is pinv(T)^T.
+        let mut rows = [[0.0_f64; MAX_ROWS]; MAX_COLS];
+        for (r, row) in rows.iter_mut().enumerate().take(k) {
+            for (l, &inv) in inv_s.iter().enumerate().take(k) {
+                let coefficient = f.z[l][r] * inv;
+                for (m, yc) in row.iter_mut().zip(&f.y[l]) {
+                    *m += coefficient * yc;
                 }
-                if self.transposed {
-                    out[c * k + r] = sum;
-                } else {
-                    out[r * p + c] = sum;
+            }
+        }
+        // One reflector at a time over all rows: the rows are independent, so the CPU overlaps
+        // them (row by row, each reflection would wait for the previous one).
+        for j in (0..k).rev() {
+            for row in rows.iter_mut().take(k) {
+                reflect(&f.reflectors[j], f.beta[j], row);
+            }
+        }
+        for (row, &target) in rows.iter().zip(&f.perm).take(k) {
+            if self.transposed {
+                for (c, &value) in row.iter().enumerate().take(p) {
+                    out[c * k + target] = value;
                 }
+            } else {
+                out[target * p..(target + 1) * p].copy_from_slice(&row[..p]);
             }
         }
     }
 }
 
-/// One-sided Jacobi on the tall form (`p x k`); false if it did not converge in the budget.
-fn jacobi(entry: &impl Fn(usize, usize) -> f64, vectors: bool, out: &mut Svd16) -> bool {
-    let (p, k) = (out.rows.max(out.cols), out.rows.min(out.cols));
-    // Columns of the working matrix, scaled to a largest entry of 1 so no square over- or
-    // underflows for any representable input.
-    let mut w = [[0.0_f64; MAX_ROWS]; MAX_COLS];
-    let mut amax = 0.0_f64;
-    for (j, col) in w.iter_mut().enumerate().take(k) {
-        for (i, x) in col.iter_mut().enumerate().take(p) {
-            *x = entry(i, j);
-            amax = amax.max(x.abs());
+/// `e` with `2^e <= amax < 2^(e+1)`, clamped so that `2^-e` and `2^e` are normal numbers.
+fn binary_exponent(amax: f64) -> i32 {
+    let biased = ((amax.to_bits() >> 52) & 0x7ff) as i32;
+    (biased - 1023).clamp(-1000, 1000)
+}
+
+/// `2^n` exactly, for `n` in -1022..=1023.
+fn power_of_two(n: i32) -> f64 {
+    f64::from_bits(((1023 + n) as u64) << 52)
+}
+
+/// In-place Householder QR with column pivoting of the `k` columns `t`: leaves R in the top
+/// `k x k` (zero below), the reflectors and the column permutation in `f`. Each step takes the
+/// remaining column of largest norm, so R is graded and rank-revealing.
+fn pivoted_qr(t: &mut [Tall; MAX_COLS], k: usize, f: &mut Factors) {
+    // Squared norms of the columns below the rows done so far, downdated after each step; they
+    // only choose the pivot (a stale one costs preconditioning, never accuracy), so a value
+    // that lost most of its digits to cancellation is simply recomputed.
+    let mut remaining = [0.0_f64; MAX_COLS];
+    for (n2, col) in remaining.iter_mut().zip(t.iter()).take(k) {
+        *n2 = dot(col, col);
+    }
+    let mut full = remaining;
+    for j in 0..k {
+        let mut best = j;
+        for c in j + 1..k {
+            if remaining[c] > remaining[best] {
+                best = c;
+            }
+        }
+        t.swap(j, best);
+        f.perm.swap(j, best);
+        remaining.swap(j, best);
+        full.swap(j, best);
+        let (done, rest) = t.split_at_mut(j + 1);
+        let column = &mut done[j];
+        // u = x - alpha e_j with x = the column below row j (masks, not slices: constant-length
+        // loops). u.col = x.col - alpha col[j], so the dot products need not wait for the norm.
+        let u = &mut f.reflectors[j];
+        for (i, (ui, xi)) in u.iter_mut().zip(column.iter()).enumerate() {
+            *ui = if i >= j { *xi } else { 0.0 };
+        }
+        let norm2 = dot(u, u);
+        if norm2 == 0.0 {
+            continue; // nothing on or below the diagonal: H_j = I (u = 0)
+        }
+        let mut products = [0.0_f64; MAX_COLS];
+        for (d, col) in products.iter_mut().zip(rest.iter()) {
+            *d = dot(u, col);
+        }
+        let x0 = column[j];
+        let norm = norm2.sqrt();
+        let alpha = if x0 > 0.0 { -norm } else { norm };
+        u[j] -= alpha;
+        // |u|^2 = 2 norm (norm + |x0|), so H = I - 2 u u^T / |u|^2
+        let beta = 1.0 / (norm * (norm + x0.abs()));
+        f.beta[j] = beta;
+        for (i, xi) in column.iter_mut().enumerate() {
+            *xi = if i > j { 0.0 } else { *xi };
+        }
+        column[j] = alpha;
+        for (c, (col, d)) in rest.iter_mut().zip(products).enumerate().take(k - j - 1) {
+            let factor = beta * (d - alpha * col[j]);
+            col.iter_mut()
+                .zip(u.iter())
+                .for_each(|(x, ui)| *x -= factor * ui);
+            let c = c + j + 1;
+            remaining[c] -= col[j] * col[j];
+            if remaining[c] <= f64::EPSILON.sqrt() * full[c] {
+                remaining[c] = col.iter().skip(j + 1).map(|x| x * x).sum();
+                full[c] = remaining[c];
+            }
         }
     }
-    if amax > 0.0 {
-        w.iter_mut().flatten().for_each(|x| *x /= amax);
+}
+
+/// `x <- (I - beta u u^T) x`.
+#[inline(always)]
+fn reflect(u: &Tall, beta: f64, x: &mut Tall) {
+    let d = beta * dot(u, x);
+    x.iter_mut().zip(u).for_each(|(xi, ui)| *xi -= d * ui);
+}
+
+/// Dot product with four partial sums (the compiler may not reassociate a single one).
+#[inline(always)]
+fn dot<const N: usize>(x: &[f64; N], y: &[f64; N]) -> f64 {
+    let mut acc = [0.0_f64; 4];
+    for (i, (a, b)) in x.iter().zip(y).enumerate() {
+        acc[i % 4] += a * b;
     }
-    // Householder QR first (A = Q R): Jacobi then works on the k x k factor R, whose columns are
-    // k long instead of p, and U = Q U_R.
-    let mut reflectors = [[0.0_f64; MAX_ROWS]; MAX_COLS];
-    if p > k {
-        householder_qr(&mut w, &mut reflectors, p, k);
-    }
-    let rows = k.min(p); // length of the columns Jacobi works on
-    let mut v = [[0.0_f64; MAX_COLS]; MAX_COLS];
-    for (j, col) in v.iter_mut().enumerate().take(k) {
-        col[j] = 1.0;
-    }
-    let tolerance = rows as f64 * f64::EPSILON;
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+/// One-sided Jacobi on the `k` columns `x`, accumulating the rotations in `y` when given. Returns
+/// the squared column norms, or None if it did not converge in the budget.
+fn jacobi(
+    x: &mut [Short; MAX_COLS],
+    mut y: Option<&mut [Short; MAX_COLS]>,
+    k: usize,
+    frobenius2: f64,
+) -> Option<Short> {
+    // Orthogonal to rounding when |cos| <= k eps; the tolerance grows with the column length, as
+    // in LAPACK's dgesvj: the rounding of a dot product does.
+    let tolerance2 = (k as f64 * f64::EPSILON).powi(2);
     // A column whose norm is below rounding of the whole matrix is noise: rotating it against a
     // large column only re-creates the same noise and never converges (LAPACK's dgesvj treats
     // such columns as zero too). Its singular value is then known to eps * |A|_F, as numpy's is,
     // and it lies below pinv's default cutoff (1e-15 s_max >= eps |A|_F for k <= 6).
-    let frobenius2: f64 = w.iter().flatten().map(|x| x * x).sum();
     let negligible = f64::EPSILON * f64::EPSILON * frobenius2;
-    let mut converged = false;
+    let mut norm2 = [0.0_f64; MAX_COLS];
     for _ in 0..MAX_SWEEPS {
+        // Exact norms at the start of each sweep; within it they are carried through the
+        // rotations (Demmel-Veselić update), which saves two of the three dot products per pair.
+        for (n2, col) in norm2.iter_mut().zip(x.iter()).take(k) {
+            *n2 = dot(col, col);
+        }
         let mut rotated = false;
-        for i in 0..k {
-            for j in i + 1..k {
-                let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
-                for (x, y) in w[i][..rows].iter().zip(&w[j][..rows]) {
-                    alpha += x * x;
-                    beta += y * y;
-                    gamma += x * y;
-                }
-                // Orthogonal to rounding (also when a column is zero). The tolerance grows with
-                // the column length, as in LAPACK's dgesvj: the rounding of a dot product does.
-                // (alpha * beta cannot underflow: both exceed eps^2 |A|_F^2 with |A| scaled to 1)
-                if alpha.min(beta) <= negligible || gamma.abs() <= tolerance * (alpha * beta).sqrt()
-                {
-                    continue;
-                }
-                rotated = true;
-                let zeta = (beta - alpha) / (2.0 * gamma);
-                // tan of the rotation angle, the smaller root; sqrt rather than hypot, which is
-                // several times slower and would dominate the 16 x 6 decomposition
-                let t = if zeta.abs() < 1e100 {
-                    zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt())
-                } else {
-                    0.5 / zeta
-                };
-                let c = 1.0 / (1.0 + t * t).sqrt();
-                let s = c * t;
-                rotate(&mut w, i, j, c, s, rows);
-                if vectors {
-                    rotate(&mut v, i, j, c, s, k);
-                }
+        for &(i, j) in &PAIRS {
+            if j >= k {
+                continue;
+            }
+            let (alpha, beta) = (norm2[i], norm2[j]);
+            let gamma = dot(&x[i], &x[j]);
+            // (alpha * beta cannot underflow: both exceed eps^2 |A|_F^2 with |A| scaled to >= 1)
+            if alpha.min(beta) <= negligible || gamma * gamma <= tolerance2 * alpha * beta {
+                continue;
+            }
+            rotated = true;
+            // tan of the rotation angle, the smaller root of t^2 + 2 zeta t - 1 = 0 with
+            // zeta = half / gamma, written without that quotient (no overflow for tiny gamma).
+            // sqrt rather than hypot, several times slower: with entries below 2 and gamma above
+            // eps^3, no square over- or underflows.
+            let half = 0.5 * (beta - alpha);
+            let signed_gamma = if half < 0.0 { -gamma } else { gamma };
+            let h = (half * half + gamma * gamma).sqrt();
+            let denominator = half.abs() + h; // t = signed_gamma / denominator
+            // 1 + t^2 = 2 h denominator / denominator^2: c and s without computing t first, one
+            // division fewer on the path from one rotation to the next
+            let r = 1.0 / (2.0 * h * denominator).sqrt();
+            let (c, s) = (denominator * r, signed_gamma * r);
+            rotate(x, i, j, c, s);
+            if let Some(y) = y.as_deref_mut() {
+                rotate(y, i, j, c, s);
+            }
+            let shift = signed_gamma * gamma / denominator; // t gamma
+            norm2[i] = alpha - shift;
+            norm2[j] = beta + shift;
+            // The shrinking norm loses relative accuracy to cancellation: recompute it when it
+            // fell by more than a factor 8 (the other one grew).
+            let (shrunk, before) = if shift > 0.0 { (i, alpha) } else { (j, beta) };
+            if norm2[shrunk] < 0.125 * before {
+                norm2[shrunk] = dot(&x[shrunk], &x[shrunk]);
             }
         }
         if !rotated {
-            converged = true;
-            break;
+            return Some(norm2);
         }
     }
-    if !converged {
-        return false;
-    }
-    // Singular values are the column norms; sort descending, carrying the vectors along.
-    let mut norms = [0.0_f64; MAX_COLS];
-    for (norm, col) in norms.iter_mut().zip(&w).take(k) {
-        *norm = col[..rows].iter().map(|x| x * x).sum::<f64>().sqrt();
-    }
-    let mut order = [0, 1, 2, 3, 4, 5];
-    order[..k].sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
-    let mut u_out = SMatrix::<f64, MAX_ROWS, MAX_COLS>::zeros();
-    let mut v_out = SMatrix::<f64, MAX_COLS, MAX_COLS>::zeros();
-    for (l, &src) in order[..k].iter().enumerate() {
-        out.s[l] = norms[src] * amax;
-        if vectors {
-            let inv = if norms[src] > 0.0 {
-                1.0 / norms[src]
-            } else {
-                0.0
-            };
-            let mut u_col = [0.0_f64; MAX_ROWS];
-            for (u, x) in u_col.iter_mut().zip(&w[src][..rows]) {
-                *u = x * inv;
-            }
-            if p > k {
-                apply_q(&reflectors, &mut u_col, p, k);
-            }
-            for (r, u) in u_col.iter().enumerate().take(p) {
-                u_out[(r, l)] = *u;
-            }
-            for r in 0..k {
-                v_out[(r, l)] = v[src][r];
-            }
-        }
-    }
-    if vectors {
-        out.u = Some(u_out);
-        out.v = Some(v_out);
-    }
-    true
+    None
 }
 
-/// In-place Householder QR of the `p x k` columns `w`: leaves R in the top `k x k` and stores
-/// the unit reflector of step `j` in `reflectors[j][j..p]` (zero when the column was zero).
-fn householder_qr(
-    w: &mut [[f64; MAX_ROWS]; MAX_COLS],
-    reflectors: &mut [[f64; MAX_ROWS]; MAX_COLS],
-    p: usize,
-    k: usize,
-) {
-    for j in 0..k {
-        let norm = w[j][j..p].iter().map(|x| x * x).sum::<f64>().sqrt();
-        if norm == 0.0 {
-            continue;
-        }
-        let alpha = if w[j][j] > 0.0 { -norm } else { norm };
-        let v = &mut reflectors[j];
-        v[j..p].copy_from_slice(&w[j][j..p]);
-        v[j] -= alpha;
-        let v_norm = v[j..p].iter().map(|x| x * x).sum::<f64>().sqrt();
-        v[j..p].iter_mut().for_each(|x| *x /= v_norm);
-        let v = &reflectors[j];
-        w[j][j] = alpha;
-        w[j][j + 1..p].fill(0.0);
-        for col in w.iter_mut().take(k).skip(j + 1) {
-            let d: f64 = v[j..p].iter().zip(&col[j..p]).map(|(a, b)| a * b).sum();
-            col[j..p]
-                .iter_mut()
-                .zip(&v[j..p])
-                .for_each(|(x, vi)| *x -= 2.0 * d * vi);
-        }
-    }
-}
-
-/// `x <- Q x` for the Q of [`householder_qr`] (reflectors applied last to first).
-fn apply_q(reflectors: &[[f64; MAX_ROWS]; MAX_COLS], x: &mut [f64; MAX_ROWS], p: usize, k: usize) {
-    for j in (0..k).rev() {
-        let v = &reflectors[j];
-        let d: f64 = v[j..p].iter().zip(&x[j..p]).map(|(a, b)| a * b).sum();
-        x[j..p]
-            .iter_mut()
-            .zip(&v[j..p])
-            .for_each(|(xi, vi)| *xi -= 2.0 * d * vi);
-    }
-}
-
-/// Applies the plane rotation `(c, s)` to columns `i` and `j` (first `len` entries).
-fn rotate<const N: usize>(
-    cols: &mut [[f64; N]; MAX_COLS],
-    i: usize,
-    j: usize,
-    c: f64,
-    s: f64,
-    len: usize,
-) {
-    let (left, right) = cols.split_at_mut(j); // i < j
-    for (x, y) in left[i][..len].iter_mut().zip(&mut right[0][..len]) {
-        (*x, *y) = (c * *x - s * *y, s * *x + c * *y);
+/// Applies the plane rotation `(c, s)` to columns `i < j`: `x_i <- c x_i - s x_j`,
+/// `x_j <- s x_i + c x_j`.
+#[inline(always)]
+fn rotate(cols: &mut [Short; MAX_COLS], i: usize, j: usize, c: f64, s: f64) {
+    let (left, right) = cols.split_at_mut(j);
+    for (a, b) in left[i].iter_mut().zip(&mut right[0]) {
+        (*a, *b) = (c * *a - s * *b, s * *a + c * *b);
     }
 }

@@ -179,6 +179,57 @@ fn rank_deficient_input_is_treated_as_numpy_does() {
 }
 
 #[test]
+fn rank_one_and_single_column_matrices() {
+    let mut rng = Rng(31);
+    for (rows, cols) in [(16, 6), (6, 16), (16, 1), (1, 16), (1, 1), (3, 2)] {
+        let (u, v) = (rng.matrix(rows, 1), rng.matrix(cols, 1));
+        let a = &u * v.transpose();
+        let svd = Svd::new("a", (&a).into(), true).unwrap();
+        let s0 = u.norm() * v.norm();
+        assert!((svd.singular_values()[0] / s0 - 1.0).abs() < 1e-14);
+        assert_eq!(svd.rank(None), 1);
+        if rows.min(cols) > 1 {
+            assert!(svd.cond() >= 1e15, "{rows}x{cols}: cond {}", svd.cond());
+        } else {
+            assert_eq!(svd.cond(), 1.0);
+        }
+        // pinv(u v^T) = v u^T / (|u|^2 |v|^2)
+        let want = &v * u.transpose() / (s0 * s0);
+        let got = svd.pinv(None).unwrap();
+        assert!(rel_err(&got, &want) < 1e-14, "{rows}x{cols}");
+    }
+}
+
+#[test]
+fn columns_of_very_different_scale_keep_their_relative_accuracy() {
+    // A = Q D with orthonormal Q: the singular values are d (to the rounding of Q) and
+    // pinv(A) = D^-1 Q^T, whose rows differ in scale as d does. Pivoted QR + Jacobi on the rows of
+    // R resolve even the smallest to high relative accuracy; equal d (cond 1) is the case where
+    // every pair of columns has the same norm.
+    let mut rng = Rng(37);
+    for d in [[1e6, 1.0, 1e-6, 1e3, 1e-3, 1e-7], [1.0; 6]] {
+        let q = rng.orthonormal(16, 6);
+        let a = &q * DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&d));
+        let want_pinv = DMatrix::from_fn(6, 16, |r, c| q[(c, r)] / d[r]);
+        let mut sorted = d;
+        sorted.sort_by(|x, y| y.total_cmp(x));
+        for wide in [false, true] {
+            let m = if wide { a.transpose() } else { a.clone() };
+            let svd = Svd::new("a", (&m).into(), true).unwrap();
+            for (got, want) in svd.singular_values().iter().zip(sorted) {
+                assert!((got / want - 1.0).abs() < 1e-13, "{got} vs {want}");
+            }
+            let p = svd.pinv(None).unwrap();
+            let p = if wide { p.transpose() } else { p };
+            for r in 0..6 {
+                let err = (p.row(r) - want_pinv.row(r)).norm() / want_pinv.row(r).norm();
+                assert!(err < 1e-12, "d = {d:?}, wide {wide}: row {r} error {err:e}");
+            }
+        }
+    }
+}
+
+#[test]
 fn rtol_cuts_relative_to_the_largest_singular_value() {
     let mut rng = Rng(13);
     let a = rng.with_singular_values(16, 6, &[1.0, 0.5, 0.1, 1e-3, 1e-5, 1e-7]);
