@@ -75,7 +75,8 @@ def _run_python(n):
 
 def _timer_slack_ns():
     try:
-        with open("/proc/thread-self/timerslack_ns") as f:
+        # per task, but only exposed for the thread-group leader: the main thread, which runs this
+        with open("/proc/self/timerslack_ns") as f:
             return int(f.read())
     except OSError:
         return -1

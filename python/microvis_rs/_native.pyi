@@ -336,12 +336,15 @@ class Ticker:
     The grid starts at the first wait (tick 0 returns at once). Iterating yields the grid index k;
     ``wait()`` returns the full Tick; ``last`` is the latest one. Waits release the GIL: a coarse
     clock_nanosleep(TIMER_ABSTIME) in slices of <= 50 ms (Ctrl-C is checked in between) until
-    ``deadline - spin_s`` (default 100e-6), then a spin. Overruns: "skip" (default) drops missed
-    deadlines and waits for the next future grid point (indices jump; each dropped deadline counts
-    as one overrun); "catch_up" returns at once for each missed deadline (each counts as one).
-    ``count`` bounds the iteration. One thread at a time. The first wait on a thread sets that
-    thread's timer slack to 1 ns (prctl PR_SET_TIMERSLACK; it persists for the thread). Under heavy
-    CPU contention a shorter ``spin_s`` (20-50 us) gets preempted less often.
+    ``deadline - spin_s`` (default 200e-6: the tail of a VM's wake-up latency; a fifth of a core at
+    1 kHz), then a spin. Overruns: "skip" (default) drops missed deadlines and waits for the next
+    future grid point (indices jump; each dropped deadline counts as one overrun); "catch_up"
+    returns at once for each missed deadline (each counts as one). ``count`` bounds the iteration.
+    One thread at a time. The first wait on a thread (and the first with another ``spin_s``) tunes
+    that thread, lastingly: timer slack 1 ns (prctl PR_SET_TIMERSLACK), and an EEVDF slice of
+    ``spin_s`` + 50 us (sched_setattr sched_runtime; Linux >= 6.12, policy and nice kept, ignored
+    by older kernels and for SCHED_FIFO threads), so that on a busy CPU the woken thread preempts
+    at once instead of waiting up to a scheduler tick.
     """
 
     def __new__(
@@ -375,6 +378,7 @@ class PeriodicThread:
     tick is dropped and counted (``dropped``). Read with ``recv(timeout_s)``, ``drain()`` or
     iteration (ends when the loop has finished and all ticks were read). ``priority`` requests
     SCHED_FIFO (1..99) at thread start; if refused, a RuntimeWarning is issued and it runs normally.
+    The loop thread gets the same timer slack and EEVDF slice as a Ticker's waiting thread.
     ``stop()``/``close()``/``with`` end the loop within one 50 ms wait slice; starts on construction.
     """
 

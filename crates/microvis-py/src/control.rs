@@ -16,8 +16,10 @@ use pyo3::types::{PyDict, PyFloat, PyInt, PyList, PyTuple};
 use crate::convert::vector_f64;
 use crate::errors::to_pyerr;
 
-/// Spin before each deadline: covers the usual wake-up latency of a CFS thread on a VM.
-const DEFAULT_SPIN_S: f64 = 100e-6;
+/// Spin before each deadline: covers the wake-up latency of clock_nanosleep on a VM, whose tail
+/// reaches ~200 us (with a 100 us spin the Ticker's p99 lateness was 105-121 us on a quiet
+/// 2-vCPU VM). Costs a fifth of a core at 1 kHz; `spin_s` trades it back.
+const DEFAULT_SPIN_S: f64 = 200e-6;
 const DEFAULT_CAPACITY: i64 = 4096;
 
 /// Runs `f` on the float64 values of `e`: in place for a contiguous 1-D float64 ndarray, from a
@@ -246,7 +248,8 @@ fn loop_args(
 
 /// Fixed-rate clock: iterating waits for the next absolute deadline and yields its grid index.
 /// Waits release the GIL and check for Ctrl-C every <= 50 ms; the waiting thread's timer slack
-/// is set to 1 ns on its first wait (a lasting per-thread setting).
+/// and scheduler slice are tuned on its first wait (lasting per-thread settings, see
+/// `Clock::prepare_thread`).
 #[pyclass(name = "Ticker", module = "microvis_rs")]
 pub struct PyTicker {
     clock: LoopClock<MonotonicClock>,

@@ -285,6 +285,30 @@ mod tests {
         );
     }
 
+    /// The loop thread's (policy, nice, slice), read on the thread itself.
+    fn loop_thread_sched() -> (u32, i32, u64) {
+        let (tx, rx) = mpsc::channel();
+        let mut config = config(1_000_000, Some(1), 4);
+        config.spin_ns = 200_000;
+        let _t = PeriodicThread::spawn(config, move |_| {
+            tx.send(super::super::ticker::thread_sched()).unwrap();
+            true
+        })
+        .unwrap();
+        rx.recv_timeout(Duration::from_secs(2)).unwrap()
+    }
+
+    #[test]
+    fn loop_thread_asks_for_a_slice_of_its_spin_and_keeps_its_policy() {
+        let (policy, nice, slice) = loop_thread_sched();
+        assert_eq!(policy, libc::SCHED_OTHER as u32);
+        // SAFETY: getpriority has no memory arguments; 0 is the calling thread's process.
+        let our_nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        assert_eq!(nice, our_nice, "the nice value is inherited, not reset");
+        // Linux >= 6.12 reports the requested slice (spin + 50 us); older kernels ignore it.
+        assert!(slice == 250_000 || slice == 0, "slice {slice} ns");
+    }
+
     #[test]
     fn refuses_bad_capacity_and_priority() {
         let err = PeriodicThread::spawn(config(1_000_000, None, 0), |_| true).unwrap_err();

@@ -1,6 +1,8 @@
 //! The fixed-rate loop clock: absolute deadlines `start + k * period` on CLOCK_MONOTONIC (no drift),
 //! a coarse `clock_nanosleep(TIMER_ABSTIME)` to `deadline - spin` followed by a short spin, an
-//! overrun policy, and lateness statistics kept without allocating per tick.
+//! overrun policy, and lateness statistics kept without allocating per tick. The waiting thread
+//! asks for 1 ns timer slack and a short scheduler slice ([`Clock::prepare_thread`]), so that
+//! it wakes on time and, on a busy CPU, gets it at once.
 //!
 //! The wait is split into bounded slices ([`LoopClock::wait_slice`]) so that a caller can check for
 //! Ctrl-C or a stop request between slices; planning ([`LoopClock::begin`]) has no side effect, so
@@ -183,6 +185,9 @@ pub trait Clock: Sync {
     fn now_ns(&self) -> i64;
     /// Sleeps until `deadline_ns`; false when woken early by a signal.
     fn sleep_until_ns(&self, deadline_ns: i64) -> bool;
+    /// Tunes the calling thread for waits that end in a spin of `spin_ns` (called before every
+    /// wait; the real clock does the work once per thread and spin).
+    fn prepare_thread(&self, _spin_ns: i64) {}
 }
 
 /// CLOCK_MONOTONIC (the clock of Python's `time.monotonic()` and `time.perf_counter()` on Linux).
@@ -201,7 +206,6 @@ impl Clock for MonotonicClock {
     }
 
     fn sleep_until_ns(&self, deadline_ns: i64) -> bool {
-        use_fine_timer_slack();
         let ts = libc::timespec {
             tv_sec: deadline_ns.div_euclid(1_000_000_000),
             tv_nsec: deadline_ns.rem_euclid(1_000_000_000),
@@ -217,21 +221,58 @@ impl Clock for MonotonicClock {
         };
         rc != libc::EINTR
     }
+
+    fn prepare_thread(&self, spin_ns: i64) {
+        PREPARED_FOR_SPIN.with(|prepared| {
+            if prepared.get() != Some(spin_ns) {
+                // SAFETY: PR_SET_TIMERSLACK takes one integer argument and only affects this
+                // thread. Timer slack is per thread (default 50 us, by which clock_nanosleep
+                // may wake late): 1 ns.
+                unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+                request_short_slice(spin_ns);
+                prepared.set(Some(spin_ns));
+            }
+        });
+    }
 }
 
 thread_local! {
-    static FINE_SLACK: Cell<bool> = const { Cell::new(false) };
+    /// The spin this thread's timer slack and slice were set for.
+    static PREPARED_FOR_SPIN: Cell<Option<i64>> = const { Cell::new(None) };
 }
 
-/// Timer slack is per thread (default 50 us): set it to 1 ns once on each thread that sleeps.
-fn use_fine_timer_slack() {
-    FINE_SLACK.with(|done| {
-        if !done.get() {
-            // SAFETY: PR_SET_TIMERSLACK takes one integer argument and only affects this thread.
-            unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
-            done.set(true);
-        }
-    });
+/// What a loop thread runs per tick besides its spin, for the slice request.
+const BODY_MARGIN_NS: u64 = 50_000;
+
+/// Asks the scheduler for an EEVDF slice (`sched_attr::sched_runtime`) of about what the waiting
+/// thread runs per tick: the spin plus a margin. Since Linux 6.12 a task with a shorter slice than
+/// the running one preempts it on wake-up, and is not preempted by longer-slice tasks waking
+/// during its spin; with the default slice a woken loop thread on a busy CPU can wait for the
+/// next scheduler tick (4 ms at HZ=250). The kernel clamps the request to 0.1-100 ms; older
+/// kernels ignore it for SCHED_OTHER. Policy and nice value are kept; a thread that is not
+/// SCHED_OTHER (e.g. SCHED_FIFO) is left alone. A refusal leaves the thread as it was.
+fn request_short_slice(spin_ns: i64) {
+    let size = std::mem::size_of::<libc::sched_attr>() as u32;
+    let mut attr = libc::sched_attr {
+        size,
+        sched_policy: 0,
+        sched_flags: 0,
+        sched_nice: 0,
+        sched_priority: 0,
+        sched_runtime: 0,
+        sched_deadline: 0,
+        sched_period: 0,
+    };
+    // SAFETY: attr is a writable sched_attr of `size` bytes; pid 0 is the calling thread.
+    let got = unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut attr, size, 0) };
+    if got != 0 || attr.sched_policy != libc::SCHED_OTHER as u32 {
+        return;
+    }
+    attr.size = size;
+    attr.sched_runtime = spin_ns.max(0) as u64 + BODY_MARGIN_NS;
+    // SAFETY: attr is a valid sched_attr of `size` bytes read back from this thread; only the
+    // slice changed.
+    unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &attr, 0) };
 }
 
 /// Lateness histogram: exact below 128 ns, then 64 buckets per octave (<= 1.6 % relative width),
@@ -454,6 +495,7 @@ impl<C: Clock> LoopClock<C> {
     /// Waits towards `plan`'s deadline for at most `max_slice_ns` of coarse sleep; true when the
     /// deadline has been reached (after the final spin), false to let the caller check signals.
     pub fn wait_slice(&self, plan: &Plan, max_slice_ns: i64) -> bool {
+        self.clock.prepare_thread(self.spin_ns);
         let coarse_until = plan.deadline_ns - self.spin_ns;
         let now = self.clock.now_ns();
         if now < coarse_until {
@@ -505,6 +547,26 @@ impl<C: Clock> LoopClock<C> {
         self.schedule.reset();
         self.stats.reset();
     }
+}
+
+/// The calling thread's (policy, nice, slice in ns), for tests.
+#[cfg(test)]
+pub(crate) fn thread_sched() -> (u32, i32, u64) {
+    let size = std::mem::size_of::<libc::sched_attr>() as u32;
+    let mut attr = libc::sched_attr {
+        size,
+        sched_policy: 0,
+        sched_flags: 0,
+        sched_nice: 0,
+        sched_priority: 0,
+        sched_runtime: 0,
+        sched_deadline: 0,
+        sched_period: 0,
+    };
+    // SAFETY: attr is a writable sched_attr of `size` bytes; pid 0 is the calling thread.
+    let got = unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut attr, size, 0) };
+    assert_eq!(got, 0, "sched_getattr: {}", std::io::Error::last_os_error());
+    (attr.sched_policy, attr.sched_nice, attr.sched_runtime)
 }
 
 #[cfg(test)]
@@ -731,6 +793,33 @@ mod tests {
                 .to_string()
                 .contains("catch_up")
         );
+    }
+
+    #[test]
+    fn waiting_threads_get_fine_timer_slack_and_a_slice_of_their_spin() {
+        std::thread::spawn(|| {
+            let (policy, nice, _) = thread_sched();
+            // SAFETY: PR_GET_TIMERSLACK takes no further arguments and reads this thread's value.
+            let slack = || unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+            for spin_ns in [100_000, 300_000] {
+                MonotonicClock.prepare_thread(spin_ns);
+                assert_eq!(slack(), 1);
+                let (policy_after, nice_after, slice) = thread_sched();
+                assert_eq!(
+                    (policy_after, nice_after),
+                    (policy, nice),
+                    "policy and nice kept"
+                );
+                // Linux >= 6.12 reports the requested slice (spin + 50 us); older ones ignore it.
+                let want = spin_ns as u64 + BODY_MARGIN_NS;
+                assert!(
+                    slice == want || slice == 0,
+                    "slice {slice} ns for spin {spin_ns}"
+                );
+            }
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
