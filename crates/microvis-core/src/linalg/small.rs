@@ -141,12 +141,15 @@ impl Svd16 {
             return Err(CoreError::non_finite(what));
         }
         let amax = t.iter().flatten().fold(0.0_f64, |m, x| m.max(x.abs()));
-        // Scaled by a power of two (exact) to a largest entry in [1, 2): no square over- or
-        // underflows for any representable input.
+        // Scaled by a power of two (exact) to a largest entry in [1, 2): no square overflows, and
+        // what underflows lies far below `negligible`.
         let exponent = binary_exponent(amax);
         let scale = power_of_two(-exponent);
         t.iter_mut().flatten().for_each(|x| *x *= scale);
         let frobenius2: f64 = t.iter().map(|col| dot(col, col)).sum();
+        // Rounding level of the whole matrix (squared): a column or row below it is noise, and
+        // setting it to zero perturbs A by no more than the rounding of its entries does.
+        let negligible = f64::EPSILON * f64::EPSILON * frobenius2;
 
         // Built in place: the factors are too large to move around cheaply.
         let mut svd = Svd16 {
@@ -158,7 +161,7 @@ impl Svd16 {
             factors: Factors::START,
         };
         let f = &mut svd.factors;
-        pivoted_qr(&mut t, k, f);
+        pivoted_qr(&mut t, k, negligible, f);
         // Rows of R as columns: x_i[c] = R[i][c] (R is zero below its diagonal and beyond k).
         let mut x = [[0.0_f64; MAX_COLS]; MAX_COLS];
         for (i, col) in x.iter_mut().enumerate() {
@@ -166,7 +169,7 @@ impl Svd16 {
                 *v = t[c][i];
             }
         }
-        let Some(norm2) = jacobi(&mut x, vectors.then_some(&mut f.y), k, frobenius2) else {
+        let Some(norm2) = jacobi(&mut x, vectors.then_some(&mut f.y), k, negligible) else {
             return Err(CoreError::NotConverged(format!(
                 "SVD of {what} ({rows} x {cols}) within {MAX_SWEEPS} sweeps"
             )));
@@ -250,8 +253,10 @@ fn power_of_two(n: i32) -> f64 {
 
 /// In-place Householder QR with column pivoting of the `k` columns `t`: leaves R in the top
 /// `k x k` (zero below), the reflectors and the column permutation in `f`. Each step takes the
-/// remaining column of largest norm, so R is graded and rank-revealing.
-fn pivoted_qr(t: &mut [Tall; MAX_COLS], k: usize, f: &mut Factors) {
+/// remaining column of largest norm, so R is graded and rank-revealing. A column whose part on and
+/// below the diagonal has a squared norm <= `negligible` is left as it is on the diagonal and
+/// zeroed below (`H_j = I`): its reflector would need `1 / norm^2`, which can overflow.
+fn pivoted_qr(t: &mut [Tall; MAX_COLS], k: usize, negligible: f64, f: &mut Factors) {
     // Squared norms of the columns below the rows done so far, downdated after each step; they
     // only choose the pivot (a stale one costs preconditioning, never accuracy), so a value
     // that lost most of its digits to cancellation is simply recomputed.
@@ -280,8 +285,12 @@ fn pivoted_qr(t: &mut [Tall; MAX_COLS], k: usize, f: &mut Factors) {
             *ui = if i >= j { *xi } else { 0.0 };
         }
         let norm2 = dot(u, u);
-        if norm2 == 0.0 {
-            continue; // nothing on or below the diagonal: H_j = I (u = 0)
+        if norm2 <= negligible {
+            u.fill(0.0);
+            for (i, xi) in column.iter_mut().enumerate() {
+                *xi = if i > j { 0.0 } else { *xi };
+            }
+            continue;
         }
         let mut products = [0.0_f64; MAX_COLS];
         for (d, col) in products.iter_mut().zip(rest.iter()) {
@@ -336,16 +345,15 @@ fn jacobi(
     x: &mut [Short; MAX_COLS],
     mut y: Option<&mut [Short; MAX_COLS]>,
     k: usize,
-    frobenius2: f64,
+    negligible: f64,
 ) -> Option<Short> {
     // Orthogonal to rounding when |cos| <= k eps; the tolerance grows with the column length, as
     // in LAPACK's dgesvj: the rounding of a dot product does.
     let tolerance2 = (k as f64 * f64::EPSILON).powi(2);
-    // A column whose norm is below rounding of the whole matrix is noise: rotating it against a
-    // large column only re-creates the same noise and never converges (LAPACK's dgesvj treats
-    // such columns as zero too). Its singular value is then known to eps * |A|_F, as numpy's is,
-    // and it lies below pinv's default cutoff (1e-15 s_max >= eps |A|_F for k <= 6).
-    let negligible = f64::EPSILON * f64::EPSILON * frobenius2;
+    // A column whose squared norm is `negligible` is noise: rotating it against a large column
+    // only re-creates the same noise and never converges (LAPACK's dgesvj treats such columns as
+    // zero too). Its singular value is then known to eps * |A|_F, as numpy's is, and it lies
+    // below pinv's default cutoff (1e-15 s_max >= eps |A|_F for k <= 6).
     let mut norm2 = [0.0_f64; MAX_COLS];
     for _ in 0..MAX_SWEEPS {
         // Exact norms at the start of each sweep; within it they are carried through the

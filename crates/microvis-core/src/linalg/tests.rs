@@ -230,6 +230,24 @@ fn columns_of_very_different_scale_keep_their_relative_accuracy() {
 }
 
 #[test]
+fn entries_far_below_rounding_of_the_matrix_are_noise_not_nan() {
+    // found by hypothesis: squares of 1e-152 next to 512 underflow, and a Householder reflector
+    // built from them overflowed (NaN pinv, or a Jacobi that never converged)
+    let tiny = 1.37155424e-152;
+    for n in [2, 3, 6] {
+        let mut a = DMatrix::from_element(n, n, tiny);
+        a[(0, 0)] = 512.0;
+        let svd = Svd::new("a", (&a).into(), true).unwrap();
+        assert_eq!(svd.singular_values()[0], 512.0);
+        assert!(svd.cond() >= 1e15, "cond {}", svd.cond());
+        let p = svd.pinv(None).unwrap();
+        assert!(p.iter().all(|v| v.is_finite()));
+        assert!((p[(0, 0)] - 1.0 / 512.0).abs() < 1e-18 && p.amax() == p[(0, 0)].abs());
+        assert_penrose(&a, &p, 1e-12);
+    }
+}
+
+#[test]
 fn rtol_cuts_relative_to_the_largest_singular_value() {
     let mut rng = Rng(13);
     let a = rng.with_singular_values(16, 6, &[1.0, 0.5, 0.1, 1e-3, 1e-5, 1e-7]);
