@@ -201,10 +201,7 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
             hexapod.close()
             raise
         return ExperimentRig(rig, "hardware", hexapod=hexapod)
-    # The experiments' rig has a perfectly round rim. With the scene's default 2 um irregularity all
-    # demo runs still converge (tests/test_servo_rendered.py runs with it), but the 5-DOF IBVC sweep
-    # drops to 11/12 poses within the tuned goal (`microvis sweep --poses 12`; cause not analysed).
-    scene = Scene(rim_irregularity_mm=0.0)
+    scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
     if plant == "scene":
         synthetic = SyntheticRig(
             ScenePlant(scene, **SCENE_NOISE_PX), seed=seed, workspace=_workspace(spec) or None
