@@ -76,10 +76,13 @@ def experiment_figure(run: Path, entry: Mapping[str, Any], out: Path) -> bool:
     for j, label in enumerate(labels):
         ax.plot(np.arange(len(err)), err[:, j], marker="o", label=label)
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_title("true pose error (pose - goal)")
     ax.set_xlabel("step")
-    ax.set_yscale("symlog", linthresh=10.0)
-    ax.legend(fontsize=7)
+    if labels:
+        ax.set_title("true pose error (pose - goal)")
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.legend(fontsize=7)
+    else:  # a real rig: no ground truth
+        ax.set_title("true pose error: not known on hardware")
     ax.grid(alpha=0.3)
 
     ax = fig.add_subplot(2, 3, 3, projection="3d")
