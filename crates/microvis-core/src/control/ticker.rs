@@ -252,6 +252,20 @@ const BODY_MARGIN_NS: u64 = 50_000;
 /// kernels ignore it for SCHED_OTHER. Policy and nice value are kept; a thread that is not
 /// SCHED_OTHER (e.g. SCHED_FIFO) is left alone. A refusal leaves the thread as it was.
 fn request_short_slice(spin_ns: i64) {
+    let Ok(mut attr) = thread_sched_attr() else {
+        return;
+    };
+    if attr.sched_policy != libc::SCHED_OTHER as u32 {
+        return;
+    }
+    attr.sched_runtime = spin_ns.max(0) as u64 + BODY_MARGIN_NS;
+    // SAFETY: attr is a valid sched_attr of `attr.size` bytes read back from this thread; only the
+    // slice changed.
+    unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &attr, 0) };
+}
+
+/// The calling thread's scheduling attributes (`sched_getattr`).
+fn thread_sched_attr() -> std::io::Result<libc::sched_attr> {
     let size = std::mem::size_of::<libc::sched_attr>() as u32;
     let mut attr = libc::sched_attr {
         size,
@@ -265,14 +279,11 @@ fn request_short_slice(spin_ns: i64) {
     };
     // SAFETY: attr is a writable sched_attr of `size` bytes; pid 0 is the calling thread.
     let got = unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut attr, size, 0) };
-    if got != 0 || attr.sched_policy != libc::SCHED_OTHER as u32 {
-        return;
+    if got != 0 {
+        return Err(std::io::Error::last_os_error());
     }
-    attr.size = size;
-    attr.sched_runtime = spin_ns.max(0) as u64 + BODY_MARGIN_NS;
-    // SAFETY: attr is a valid sched_attr of `size` bytes read back from this thread; only the
-    // slice changed.
-    unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &attr, 0) };
+    attr.size = size; // the kernel writes back the size it knows
+    Ok(attr)
 }
 
 /// Lateness histogram: exact below 128 ns, then 64 buckets per octave (<= 1.6 % relative width),
@@ -552,20 +563,7 @@ impl<C: Clock> LoopClock<C> {
 /// The calling thread's (policy, nice, slice in ns), for tests.
 #[cfg(test)]
 pub(crate) fn thread_sched() -> (u32, i32, u64) {
-    let size = std::mem::size_of::<libc::sched_attr>() as u32;
-    let mut attr = libc::sched_attr {
-        size,
-        sched_policy: 0,
-        sched_flags: 0,
-        sched_nice: 0,
-        sched_priority: 0,
-        sched_runtime: 0,
-        sched_deadline: 0,
-        sched_period: 0,
-    };
-    // SAFETY: attr is a writable sched_attr of `size` bytes; pid 0 is the calling thread.
-    let got = unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut attr, size, 0) };
-    assert_eq!(got, 0, "sched_getattr: {}", std::io::Error::last_os_error());
+    let attr = thread_sched_attr().expect("sched_getattr");
     (attr.sched_policy, attr.sched_nice, attr.sched_runtime)
 }
 
