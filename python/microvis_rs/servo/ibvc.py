@@ -20,9 +20,8 @@ import numpy as np
 
 import microvis_rs
 
-from .gains import Gains
 from .log import History
-from .loop import LoopSettings, ServoResult, measure_mean, run_servo
+from .loop import Scheme, measure_mean
 from .model import (
     ANGLE_FEATURES,
     FEATURE_NAMES,
@@ -267,7 +266,7 @@ def identify(
     raise JacobianRejected(f"after {plan.max_rounds} exploration rounds: {last}")
 
 
-class IBVC:
+class IBVC(Scheme):
     """The IBVC error source: ``e = G (s* - s)``, with an optional Broyden update of ``L`` after each
     move (``broyden_alpha``; an update that fails the gate is rolled back and logged)."""
 
@@ -301,21 +300,11 @@ class IBVC:
         self._g = m.control_matrix
         return None
 
-    def run(
-        self,
-        rig: Rig,
-        gains: Gains,
-        stop: StopCondition,
-        *,
-        settings: LoopSettings | None = None,
-        **kwargs: Any,
-    ) -> ServoResult:
-        header = {
+    def log_header(self) -> dict[str, Any]:
+        return {
             "scheme": "ibvc",
             "cond": self.model.cond,
             "selected": self.model.selected_names,
             "jacobian": self.model.matrix,
             "goal_features": self.goal.s,
-            **kwargs.pop("header", {}),
         }
-        return run_servo(rig, self, gains, stop, settings=settings, header=header, **kwargs)

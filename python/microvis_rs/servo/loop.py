@@ -10,6 +10,7 @@ simulation the log also carries the true pose error.
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +46,35 @@ class ErrorSource(Protocol):
     def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
         """Learn from one move (e.g. Broyden); returns an event message to log, if any."""
         ...
+
+
+class Scheme(ABC):
+    """Base of the servo schemes (IBVC, PBVC): an :class:`ErrorSource` that runs itself through
+    :func:`run_servo`, with its own fields at the head of the step log."""
+
+    dofs: tuple[str, ...]
+
+    @abstractmethod
+    def error(self, measurement: Measurement) -> tuple[np.ndarray, dict[str, Any]]: ...
+
+    @abstractmethod
+    def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None: ...
+
+    @abstractmethod
+    def log_header(self) -> dict[str, Any]:
+        """The scheme's fields for the step log's header (model, goal, calibration)."""
+
+    def run(
+        self,
+        rig: Rig,
+        gains: Gains,
+        stop: StopCondition,
+        *,
+        settings: LoopSettings | None = None,
+        **kwargs: Any,
+    ) -> ServoResult:
+        header = {**self.log_header(), **kwargs.pop("header", {})}
+        return run_servo(rig, self, gains, stop, settings=settings, header=header, **kwargs)
 
 
 @dataclass

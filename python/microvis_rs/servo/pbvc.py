@@ -15,13 +15,11 @@ from typing import Any
 import numpy as np
 
 from ..calibration.planes import Calibration, TargetPose, rotation_error_deg
-from .gains import Gains
-from .loop import LoopSettings, ServoResult, run_servo
-from .model import POSE_KEYS, Measurement, StopCondition, resolve_dofs
-from .rig import Rig
+from .loop import Scheme
+from .model import POSE_KEYS, Measurement, resolve_dofs
 
 
-class PBVC:
+class PBVC(Scheme):
     def __init__(self, calibration: Calibration, goal: Measurement, dofs: Sequence[str] | str) -> None:
         self.dofs = resolve_dofs(dofs)
         if "ry" in self.dofs:
@@ -58,20 +56,10 @@ class PBVC:
     def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
         return None
 
-    def run(
-        self,
-        rig: Rig,
-        gains: Gains,
-        stop: StopCondition,
-        *,
-        settings: LoopSettings | None = None,
-        **kwargs: Any,
-    ) -> ServoResult:
-        header = {
+    def log_header(self) -> dict[str, Any]:
+        return {
             "scheme": "pbvc",
             "goal_position_mm": self.goal.position,
             "goal_axis": self.goal.axis,
             "calibration": self.calibration.provenance,
-            **kwargs.pop("header", {}),
         }
-        return run_servo(rig, self, gains, stop, settings=settings, header=header, **kwargs)
