@@ -71,6 +71,7 @@ from .gcs_protocol import (
     parse_number,
     parse_pairs,
 )
+from .loopback import LoopbackServer
 from .pose_channel import PoseSample, PoseServer
 from .scene import parse_scene_table
 
@@ -774,7 +775,7 @@ class _Connection:
     events: int = selectors.EVENT_READ
 
 
-class HexapodEmulator:
+class HexapodEmulator(LoopbackServer):
     """A C-887 behind a TCP socket, served by one background thread.
 
     ``config``: a :class:`HexapodConfig`, a mapping in the TOML layout, a path to a TOML file, or
@@ -784,6 +785,7 @@ class HexapodEmulator:
     def __init__(
         self, config: HexapodConfig | Mapping[str, Any] | str | Path | None = None, *, seed: int | None = None
     ) -> None:
+        super().__init__()
         self.config = _coerce_config(config)
         if seed is not None:
             _check_count("seed", seed)
@@ -793,16 +795,10 @@ class HexapodEmulator:
         self._log: deque[LogEntry] = deque(maxlen=LOG_LENGTH)
         self._log_lock = threading.Lock()
         self._state_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._listener: socket.socket | None = None
-        self._wake_receive: socket.socket | None = None
-        self._wake_send: socket.socket | None = None
-        self._stopping = False
         self._disconnect_requested = False
         self._connections: list[_Connection] = []
         self._next_number = 1
         self._command_count = 0
-        self.address: tuple[str, int] | None = None
 
     # --- lifecycle ---
 
@@ -813,48 +809,7 @@ class HexapodEmulator:
         _check_count("port", port)
         if port > 65535:
             raise ValueError(f"port must be in [0, 65535], got {port}")
-        if self._thread is not None:
-            raise RuntimeError("the emulator is already running")
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        listener = socket.socket(family, socket.SOCK_STREAM)
-        try:
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            listener.bind((host, port))
-            listener.listen(8)
-        except OSError:
-            listener.close()
-            raise
-        listener.setblocking(False)
-        self._listener = listener
-        self._wake_receive, self._wake_send = socket.socketpair()
-        self._wake_receive.setblocking(False)
-        self._stopping = False
-        self.address = listener.getsockname()[:2]
-        self._thread = threading.Thread(target=self._serve, name="hexapod-emulator", daemon=True)
-        self._thread.start()
-        return self.address
-
-    def stop(self) -> None:
-        """Close every connection and the listener; idempotent."""
-        thread = self._thread
-        if thread is None:
-            return
-        self._stopping = True
-        self._wake()
-        thread.join()
-        self._thread = None
-        for sock in (self._listener, self._wake_receive, self._wake_send):
-            if sock is not None:
-                sock.close()
-        self._listener = self._wake_receive = self._wake_send = None
-
-    def __enter__(self) -> HexapodEmulator:
-        if self._thread is None:
-            self.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop()
+        return self._listen(host, port, what="emulator", thread_name="hexapod-emulator")
 
     # --- views for tests and the simulated cameras ---
 
@@ -910,13 +865,6 @@ class HexapodEmulator:
 
     # --- server thread ---
 
-    def _wake(self) -> None:
-        if self._wake_send is not None:
-            try:
-                self._wake_send.send(b"!")
-            except OSError:
-                pass  # wake buffer full: the thread is being woken anyway
-
     def _serve(self) -> None:
         assert self._listener is not None and self._wake_receive is not None
         selector = selectors.DefaultSelector()
@@ -951,14 +899,6 @@ class HexapodEmulator:
             for connection in list(self._connections):
                 self._close(selector, connection)
             selector.close()
-
-    def _drain_wake(self) -> None:
-        assert self._wake_receive is not None
-        try:
-            while self._wake_receive.recv(4096):
-                pass
-        except BlockingIOError:
-            pass
 
     def _next_timeout(self) -> float | None:
         due = [c.delayed[0][0] for c in self._connections if c.delayed]

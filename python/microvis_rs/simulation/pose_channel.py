@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 from urllib.parse import urlsplit
 
+from .loopback import LoopbackServer
+
 MAX_REQUEST = 1024
 SEND_TIMEOUT_S = 1.0
 PUSH_AXES = 6
@@ -90,63 +92,19 @@ class _Client:
     incoming: bytearray = field(default_factory=bytearray)
 
 
-class PoseServer:
+class PoseServer(LoopbackServer):
     """Serves the pose channel of ``emulator`` from one background thread (``selectors``)."""
 
     def __init__(self, emulator: Emulated) -> None:
+        super().__init__()
         self._emulator = emulator
         self._scene_line = "SCENE " + json.dumps(emulator.scene_table, separators=(",", ":"))
-        self._thread: threading.Thread | None = None
-        self._listener: socket.socket | None = None
-        self._wake_receive: socket.socket | None = None
-        self._wake_send: socket.socket | None = None
-        self._stopping = False
-        self.address: tuple[str, int] | None = None
 
     def start(self, port: int = 0) -> tuple[str, int]:
         """Bind ``127.0.0.1:port`` (0 = a free port) and serve; returns the bound address."""
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port: expected an integer in [0, 65535], got {port!r}")
-        if self._thread is not None:
-            raise RuntimeError("the pose channel is already running")
-        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            listener.bind(("127.0.0.1", port))
-            listener.listen(8)
-        except OSError:
-            listener.close()
-            raise
-        listener.setblocking(False)
-        self._listener = listener
-        self._wake_receive, self._wake_send = socket.socketpair()
-        self._stopping = False
-        self.address = listener.getsockname()[:2]
-        self._thread = threading.Thread(target=self._serve, name="pose-channel", daemon=True)
-        self._thread.start()
-        return self.address
-
-    def stop(self) -> None:
-        """Close every connection and the listener; idempotent."""
-        if self._thread is None:
-            return
-        self._stopping = True
-        assert self._wake_send is not None
-        self._wake_send.send(b"!")
-        self._thread.join()
-        self._thread = None
-        for sock in (self._listener, self._wake_receive, self._wake_send):
-            if sock is not None:
-                sock.close()
-        self._listener = self._wake_receive = self._wake_send = None
-
-    def __enter__(self) -> PoseServer:
-        if self._thread is None:
-            self.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop()
+        return self._listen("127.0.0.1", port, what="pose channel", thread_name="pose-channel")
 
     def _serve(self) -> None:
         assert self._listener is not None and self._wake_receive is not None
