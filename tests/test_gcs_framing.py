@@ -10,6 +10,7 @@ import pytest
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
 from microvis_rs.simulation.hexapod_emulator import _OUTGOING_LIMIT, HexapodEmulator
 
+# The emulator tests' controller: referenced at once, fast motion (shared by test_hexapod_emulator*.py).
 FAST = {
     "controller": {"reference_time_s": 0.0},
     "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},

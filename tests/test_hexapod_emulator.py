@@ -20,11 +20,8 @@ from microvis_rs.simulation.hexapod_emulator import (
     HexapodEmulator,
 )
 from pipython import GCSError, gcserror, pitools
+from test_gcs_framing import FAST
 
-FAST = {
-    "controller": {"reference_time_s": 0.0},
-    "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},
-}
 POLL = {"polldelay": 0.005}
 REPEATABILITY = HexapodConfig().repeatability
 

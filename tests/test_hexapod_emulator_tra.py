@@ -9,12 +9,7 @@ import pytest
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator, max_travel
 from pipython import pitools
-from test_gcs_framing import assert_silent, query, reference
-
-FAST = {
-    "controller": {"reference_time_s": 0.0},
-    "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},
-}
+from test_gcs_framing import FAST, assert_silent, query, reference
 
 
 @pytest.fixture
