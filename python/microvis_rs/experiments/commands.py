@@ -90,6 +90,25 @@ def add_subcommands(sub: Any) -> None:
     _common(sweep)
     sweep.add_argument("--poses", type=int, default=50, help="number of random start poses (default: 50)")
     sweep.add_argument("--seed", type=int, default=0, help="seed of the start poses (default: 0)")
+    sweep.add_argument(
+        "--workers", type=int, help="local worker processes (default: the core count; 1: this process)"
+    )
+    sweep.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run each run as a task on this Dask scheduler (needs the [cluster] extra)",
+    )
+    sweep.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="cross the starts with these levels of a factor (repeatable; also [sweep.vary] in --config): "
+        "noise, calibration_scale, jacobian_scale, jacobian_error",
+    )
+    sweep.add_argument(
+        "--resume", metavar="DIR", type=Path, help="complete the interrupted sweep in DIR (its own settings)"
+    )
     report = add(
         "report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report
     )
@@ -117,6 +136,7 @@ def _session(
     experiments: Sequence[str],
     gain_sets: Sequence[str],
     body: Callable[[Session], int],
+    info: dict[str, Any] | None = None,
 ) -> int:
     try:
         config, rig_spec, plant = _prepare(args, command)
@@ -137,6 +157,7 @@ def _session(
             "gain_sets": list(gain_sets),
             "config": {"source": args.config or "<defaults>", "raw": config.raw, "run": vars(config.run)},
             "rig": {"source": rig_spec.source, "raw": rig_spec.raw},
+            **(info or {}),
         },
     )
     progress(f"{command}: run directory {out} (plant: {plant})")
@@ -250,24 +271,54 @@ def _servo(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import SWEEP_EXPERIMENTS, run_sweep
+    from ..io.rig import load_rig
+    from .parallel import ClusterUnavailable, check_cluster, default_workers
+    from .sweep import SWEEP_EXPERIMENTS, check_plant, config_grid, parse_vary, resumed_arguments, run_sweep
 
-    if args.poses < 1:
-        print(f"microvis sweep: --poses: expected at least 1, got {args.poses}", file=sys.stderr)
+    try:
+        if args.resume is not None:
+            args = resumed_arguments(args)
+        if args.poses < 1:
+            raise ValueError(f"--poses: expected at least 1, got {args.poses}")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        grid = config_grid(load_config(args.config, quick=args.quick).raw)
+        grid.update(parse_vary(args.vary))
+        if args.scheduler is not None:
+            check_cluster()
+        rig_spec = load_rig(args.rig)
+    except (RigConfigError, ClusterUnavailable, ValueError, OSError) as exc:
+        print(f"microvis sweep: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    workers = args.workers or default_workers()
+    settings = {"poses": args.poses, "seed": args.seed, "vary": {k: list(v) for k, v in grid.items()}}
+    settings.update(resumed=getattr(args, "resumed", 0), context=getattr(args, "context", None))
 
     def body(session: Session) -> int:
         if session.rig.scene is None:  # before anything moves
             progress("sweep: simulation only (start poses are drawn inside the simulated depth of field)")
             return EXIT_USAGE
-        if not _calibrate_phase(session):
-            return EXIT_FAILED
-        if not _explore_phase(session, [n for n in SWEEP_EXPERIMENTS if n.startswith("ibvc")]):
-            return EXIT_FAILED
-        rows = run_sweep(session, args.poses, args.seed)
+        try:
+            check_plant(grid, session.rig.plant)
+        except ValueError as exc:
+            progress(f"sweep: {exc}")
+            return EXIT_USAGE
+        calibrated = _calibrate_phase(session)
+        _explore_phase(session, [n for n in SWEEP_EXPERIMENTS if n.startswith("ibvc")])
+        rows = run_sweep(
+            session,
+            rig_spec,
+            args.poses,
+            args.seed,
+            grid,
+            calibrated=calibrated,
+            workers=workers,
+            scheduler=args.scheduler,
+            resume=settings["resumed"] > 0,
+        )
         return EXIT_OK if all(r["success"] for r in rows) else EXIT_FAILED
 
-    return _session(args, "sweep", [], [], body)
+    return _session(args, "sweep", [], [], body, info={"sweep": settings})
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -175,6 +175,7 @@ def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = 
             if not on:
                 enabled.remove(name)
         root.seen.add("experiment")
+        root.seen.add("sweep")  # [sweep.vary]: checked by the sweep (experiments/sweep.py, config_grid)
         root.done()
     except ExperimentConfigError as exc:
         raise ExperimentConfigError(f"{exc} (in {source})") from None

@@ -62,6 +62,11 @@ class RunDirectory:
         }
         _write_atomic(self.path / "run.json", self.info)
 
+    def note(self, key: str, value: Any) -> None:
+        """Record ``key`` in run.json at once (what a resumed run must check against)."""
+        self.info[key] = value
+        _write_atomic(self.path / "run.json", self.info)
+
     def save_jacobian(self, label: str, model: Any) -> None:
         _write_atomic(
             self.path / f"jacobian-{label}.json",
