@@ -273,11 +273,23 @@ def _servo(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from ..io.rig import load_rig
     from .parallel import ClusterUnavailable, check_cluster, default_workers
-    from .sweep import SWEEP_EXPERIMENTS, check_plant, config_grid, parse_vary, resumed_arguments, run_sweep
+    from .sweep import (
+        SWEEP_EXPERIMENTS,
+        SWEEP_FILE,
+        check_plant,
+        config_grid,
+        parse_vary,
+        resumed_arguments,
+        run_sweep,
+    )
 
     try:
         if args.resume is not None:
             args = resumed_arguments(args)
+        elif args.out is not None and (args.out / SWEEP_FILE).exists():
+            raise ValueError(
+                f"--out {args.out}: already holds a sweep (complete it with --resume {args.out})"
+            )
         if args.poses < 1:
             raise ValueError(f"--poses: expected at least 1, got {args.poses}")
         if args.workers is not None and args.workers < 1:

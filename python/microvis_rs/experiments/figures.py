@@ -211,6 +211,60 @@ def sweep_figure(run: Path, out: Path) -> bool:
     return True
 
 
+def sweep_factors_figure(run: Path, out: Path) -> bool:
+    """The sweep's success rate per factor level, failures per class, and the distributions of the
+    final error and (when the rig reports it) of the time to position, per scheme."""
+    from .sweep import FAILURE_CLASSES, GOAL_UM, classify, factor_levels, read_sweep, time_to_position
+
+    rows = [r for r in read_sweep(run) if r["kind"] == "sweep"]
+    if not rows:
+        return False
+    names = sorted({r["name"] for r in rows})
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.5))
+    levels = [(f, v, cells) for f, by in factor_levels(rows).items() for v, cells in sorted(by.items())]
+    width = 0.8 / len(names)
+    for n, name in enumerate(names):
+        runs = [r for r in rows if r["name"] == name]
+        x = np.arange(len(levels)) + (n - (len(names) - 1) / 2) * width
+        rates = [100 * c[name][0] / c[name][1] if name in c else np.nan for _, _, c in levels]
+        axes[0].bar(x, rates, width, color=_COLOURS[n], label=name)
+        counts = [sum(classify(r) == c for r in runs) for c in FAILURE_CLASSES]
+        axes[1].bar(np.arange(len(FAILURE_CLASSES)) + (n - (len(names) - 1) / 2) * width, counts, width,
+                    color=_COLOURS[n], label=name)  # fmt: skip
+        errors = [max(abs(v) for v in r["error_taught_um"]) for r in runs if r.get("converged")]
+        if errors:
+            axes[2].hist(errors, bins=30, alpha=0.6, color=_COLOURS[n], label=name)
+        times = [t for t in (time_to_position(r) for r in runs) if t is not None]
+        if times:
+            axes[3].hist(times, bins=30, alpha=0.6, color=_COLOURS[n], label=name)
+    axes[0].set_xticks(
+        range(len(levels)), [f"{f}={v:g}" for f, v, _ in levels] or [], rotation=30, ha="right"
+    )
+    axes[0].set_ylabel("success rate (%)")
+    axes[0].set_title("success per factor level" if levels else "no factor varied")
+    axes[1].set_xticks(range(len(FAILURE_CLASSES)), FAILURE_CLASSES, rotation=30, ha="right")
+    axes[1].set_ylabel("runs")
+    axes[1].set_title("failures by class")
+    axes[2].axvline(GOAL_UM, color="k", lw=0.8, ls="--", label=f"goal {GOAL_UM:g} um")
+    axes[2].set_xlabel("max |final translation error| vs taught pose (um), converged runs")
+    axes[2].set_ylabel("runs")
+    axes[3].set_xlabel("time to position (s)")
+    axes[3].set_ylabel("runs")
+    if not any(time_to_position(r) is not None for r in rows):
+        axes[3].text(
+            0.5, 0.5, "no time_to_position_s in these runs", ha="center", transform=axes[3].transAxes
+        )
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.suptitle(f"robustness sweep: {len(rows)} runs")
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return True
+
+
 def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
     """Write the run's figures; returns their paths relative to the run directory."""
     run = Path(run)
@@ -227,4 +281,6 @@ def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
         made.append("figures/jacobian.png")
     if sweep_figure(run, folder / "sweep.png"):
         made.append("figures/sweep.png")
+    if sweep_factors_figure(run, folder / "sweep-factors.png"):
+        made.append("figures/sweep-factors.png")
     return made

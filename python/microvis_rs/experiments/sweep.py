@@ -619,15 +619,19 @@ def resumed_arguments(args: Any) -> Any:
     ):
         raise ValueError(f"--resume {args.resume}: its configuration or rig file changed since it started")
     vary = [f"{k}={','.join(str(v) for v in levels)}" for k, levels in sweep["vary"].items()]
-    return argparse.Namespace(
-        **{**vars(args), "out": args.resume, "config": config, "rig": rig, "quick": info["quick"]},
-        plant=info["plant"],
-        poses=sweep["poses"],
-        seed=sweep["seed"],
-        vary=vary,
-        resumed=sweep.get("resumed", 0) + 1,
-        context=sweep.get("context"),
-    )
+    resumed = {
+        "out": args.resume,
+        "config": config,
+        "rig": rig,
+        "quick": info["quick"],
+        "plant": info["plant"],
+        "poses": sweep["poses"],
+        "seed": sweep["seed"],
+        "vary": vary,
+        "resumed": sweep.get("resumed", 0) + 1,
+        "context": sweep.get("context"),
+    }
+    return argparse.Namespace(**{**vars(args), **resumed})
 
 
 def run_sweep(
