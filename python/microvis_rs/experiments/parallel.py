@@ -23,7 +23,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TextIO
@@ -57,7 +57,7 @@ def execute(
     *,
     workers: int = 1,
     scheduler: str | None = None,
-) -> Iterator[Outcome]:
+) -> Generator[Outcome, None, None]:
     if scheduler is not None:
         return _dask(function, context, tasks, scheduler)
     if workers < 1:
@@ -84,7 +84,7 @@ def _call(task: Any) -> dict[str, Any]:
 
 def _local(
     function: Callable[[Any, Any], dict[str, Any]], context: Any, tasks: Sequence[Any], workers: int
-) -> Iterator[Outcome]:
+) -> Generator[Outcome, None, None]:
     pending = collections.deque(tasks)
     attempts: collections.Counter[int] = collections.Counter()
     spawn = multiprocessing.get_context("spawn")
@@ -127,7 +127,7 @@ def _local(
 
 def _dask(
     function: Callable[[Any, Any], dict[str, Any]], context: Any, tasks: Sequence[Any], scheduler: str
-) -> Iterator[Outcome]:
+) -> Generator[Outcome, None, None]:
     check_cluster()
     from distributed import Client, as_completed
 
@@ -155,9 +155,8 @@ def _dask(
             if future.status == "finished":
                 yield task, future.result(), attempts[task.index]
                 continue
-            exc = future.exception()
             if attempts[task.index] > RETRIES:
-                yield task, exc, attempts[task.index]
+                yield task, future.exception(), attempts[task.index]
             else:
                 running.add(submit(task))
     finally:

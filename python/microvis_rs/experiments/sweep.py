@@ -217,9 +217,11 @@ def build_tasks(
                 case = ".".join([f"{i:03d}", *(f"{f}={v:g}" for f, v in factors)])
                 pose = tuple(round(float(v), 6) for v in start)
                 tasks.append(SweepTask(len(tasks), "sweep", case, name, pose, factors, (e, i)))
-    for k, (case, name, factors) in enumerate(SENSITIVITY):
-        start = tuple(float(v) for v in config.experiments[name].start)
-        tasks.append(SweepTask(len(tasks), "sensitivity", case, name, start, tuple(factors.items()), (9, k)))
+    for k, (label, name, errors) in enumerate(SENSITIVITY):
+        paper_start = tuple(float(v) for v in config.experiments[name].start)
+        tasks.append(
+            SweepTask(len(tasks), "sensitivity", label, name, paper_start, tuple(errors.items()), (9, k))
+        )
     return tasks
 
 
@@ -682,7 +684,8 @@ def run_sweep(
     bar = Progress(len(tasks), len(done), sum(not r["success"] for r in rows))
     file = SweepFile(session.run.path / SWEEP_FILE)
     try:
-        with closing(execute(run_task, context, remaining, workers=workers, scheduler=scheduler)) as outcomes:
+        outcomes = execute(run_task, context, remaining, workers=workers, scheduler=scheduler)
+        with closing(outcomes):  # an interrupt stops the workers before the file closes
             for task, outcome, attempts in outcomes:
                 row = outcome if isinstance(outcome, dict) else lost_row(context, task, outcome, attempts)
                 row["execution"]["attempts"] = attempts
