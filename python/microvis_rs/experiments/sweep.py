@@ -681,6 +681,7 @@ def run_sweep(
     where = f"Dask scheduler {scheduler}" if scheduler else f"{workers} worker process(es)"
     report(f"sweep: {len(remaining)} of {len(tasks)} runs to do ({len(done)} done) on {where}")
     rows = list(done.values())
+    started = time.monotonic()
     bar = Progress(len(tasks), len(done), sum(not r["success"] for r in rows))
     file = SweepFile(session.run.path / SWEEP_FILE)
     try:
@@ -696,6 +697,10 @@ def run_sweep(
         bar.close()
         file.close()
     rows.sort(key=lambda r: r["index"])
+    seconds = time.monotonic() - started
+    throughput = {"runs": len(remaining), "seconds": round(seconds, 3), "where": where}
+    throughput["runs_per_minute"] = round(60 * len(remaining) / seconds, 1) if seconds > 0 else None
+    session.run.note("sweep", {**session.run.info["sweep"], "throughput": throughput})
     for name in SWEEP_EXPERIMENTS:
         done_rows = [r for r in rows if r["kind"] == "sweep" and r["name"] == name]
         report(f"sweep {name}: {sum(r['success'] for r in done_rows)}/{len(done_rows)} within the goal")

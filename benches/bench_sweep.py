@@ -1,0 +1,133 @@
+"""Sweep throughput (issue 15): runs per minute of the same seeded sweep serially, in 2 local worker
+processes and on 1 and 2 local Dask workers, in one run; the context (calibration, Jacobian, goals)
+is learnt once, outside the timing, so only the runs are timed (worker start-up included).
+
+Run: python -m pytest benches/bench_sweep.py --benchmark-enable --benchmark-only -s
+The long sweeps (1,000 starts x both schemes on the scene plant, 200 starts on the rendered plant,
+each within 10 minutes on 2 workers) are marked slow: python -m pytest benches/bench_sweep.py -m slow -s
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+from microvis_rs.experiments.config import load_config
+from microvis_rs.experiments.parallel import execute
+from microvis_rs.experiments.rigs import open_experiment_rig
+from microvis_rs.experiments.rundir import RunDirectory
+from microvis_rs.experiments.runner import Session
+from microvis_rs.experiments.sweep import (
+    SWEEP_EXPERIMENTS,
+    build_tasks,
+    prepare_context,
+    random_starts,
+    run_task,
+)
+from microvis_rs.io.rig import load_rig
+
+SPEED_UP_GOAL = 1.7
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, request):
+    """(context, tasks) of a scene-plant sweep: 200 starts (405 runs) when measuring, 3 as a smoke test."""
+    poses = 3 if request.config.getoption("benchmark_disable") else 200
+    spec, config = load_rig(None), load_config(None, quick=True)
+    rig = open_experiment_rig(spec, "scene", seed=config.run.seed)
+    run = RunDirectory(tmp_path_factory.mktemp("bench"), {"command": "bench"})
+    try:
+        session = Session(rig, run, config, True)
+        session.calibrate()
+        for name in SWEEP_EXPERIMENTS:
+            if name.startswith("ibvc"):
+                session.explore(config.experiments[name])
+        context = prepare_context(session, spec, calibrated=True)
+        starts = random_starts(rig.scene, poses, 0, rig.rig.workspace)
+    finally:
+        rig.close()
+        run.finish(status="finished")
+    return context, build_tasks(starts, {}, config)
+
+
+def _rows(context, tasks, **where):
+    return sorted((row for _, row, _ in execute(run_task, context, tasks, **where)), key=lambda r: r["index"])
+
+
+def _rate(tasks, seconds):
+    return 60 * len(tasks) / seconds
+
+
+def test_throughput_serial_against_two_workers(benchmark, sweep):
+    context, tasks = sweep
+    t0 = time.perf_counter()
+    serial = _rows(context, tasks, workers=1)
+    serial_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    parallel = benchmark.pedantic(_rows, args=(context, tasks), kwargs={"workers": 2}, rounds=1, iterations=1)
+    parallel_s = time.perf_counter() - t0
+    assert [r["success"] for r in parallel] == [r["success"] for r in serial]
+    speed_up = serial_s / parallel_s
+    print(
+        f"\n{len(tasks)} runs: serial {_rate(tasks, serial_s):.0f} runs/min, --workers 2 "
+        f"{_rate(tasks, parallel_s):.0f} runs/min, x{speed_up:.2f} (load {os.getloadavg()[0]:.1f})"
+    )
+    if not benchmark.disabled:
+        assert speed_up >= SPEED_UP_GOAL
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_throughput_on_local_dask_workers(benchmark, sweep, workers):
+    distributed = pytest.importorskip("distributed")
+    context, tasks = sweep
+    with distributed.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        t0 = time.perf_counter()
+        benchmark.pedantic(
+            _rows,
+            args=(context, tasks),
+            kwargs={"scheduler": cluster.scheduler_address},
+            rounds=1,
+            iterations=1,
+        )
+        seconds = time.perf_counter() - t0
+    print(f"\n{len(tasks)} runs on {workers} Dask worker(s): {_rate(tasks, seconds):.0f} runs/min")
+
+
+def _cli_sweep(tmp_path, *args):
+    out = tmp_path / "sweep"
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "microvis_rs.cli",
+            "sweep",
+            "--quick",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    seconds = time.perf_counter() - t0
+    print(f"\nmicrovis sweep {' '.join(args)}: exit {done.returncode}, {seconds:.0f} s wall")
+    print("\n".join(line for line in done.stderr.splitlines() if " within the goal" in line))
+    assert done.returncode in (0, 1), done.stderr
+    return seconds
+
+
+@pytest.mark.slow
+def test_a_thousand_starts_on_the_scene_plant_within_ten_minutes(tmp_path):
+    assert _cli_sweep(tmp_path, "--plant", "scene", "--poses", "1000") <= 600
+
+
+@pytest.mark.slow
+def test_two_hundred_starts_on_the_rendered_plant_within_ten_minutes(tmp_path):
+    assert _cli_sweep(tmp_path, "--plant", "rendered", "--poses", "200") <= 600
