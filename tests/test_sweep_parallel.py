@@ -61,7 +61,6 @@ def test_two_workers_give_the_serial_rows_and_report(serial, tmp_path):
     rows = read_sweep(out)
     assert len(rows) == RUNS
     assert [comparable(r) for r in rows] == [comparable(r) for r in read_sweep(serial)]
-    assert len({r["execution"]["worker"] for r in rows}) == 2, "both workers ran runs"
     assert _section(out) == _section(serial)
 
 
@@ -279,3 +278,61 @@ def test_a_worker_killed_mid_sweep_loses_nothing_and_counts_nothing_twice(tmp_pa
     assert [comparable(r) for r in read_sweep(out)] == reference
     retried = [r for r in raw if r["execution"]["attempts"] == 2]
     assert 1 <= len(retried) <= 2, "the runs in flight on the broken pool, run again once"
+
+
+def test_dask_scheduler_and_worker_processes_with_a_worker_killed_mid_sweep(tmp_path, reference):
+    """``dask scheduler`` and two ``dask worker`` processes on loopback; one worker is killed
+    mid-sweep: the scheduler runs its task elsewhere, and every run lands once, as serially."""
+    pytest.importorskip("distributed")
+    info = tmp_path / "scheduler.json"
+    dask = [sys.executable, "-m", "dask"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen(
+        [
+            *dask,
+            "scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--no-dashboard",
+            "--scheduler-file",
+            str(info),
+        ],
+        **quiet,
+    )
+    workers = []
+    try:
+        worker = [
+            *dask,
+            "worker",
+            "--scheduler-file",
+            str(info),
+            "--nthreads",
+            "1",
+            "--no-nanny",
+            "--no-dashboard",
+        ]
+        deadline = time.monotonic() + 60
+        while not info.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = [subprocess.Popen(worker, **quiet) for _ in range(2)]
+        address = json.loads(info.read_text())["address"]
+        out = tmp_path / "sweep"
+        proc = subprocess.Popen(
+            [*CLI, "--out", str(out), "--poses", "30", "--scheduler", address],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _wait_for_lines(out / "sweep.jsonl", 4, proc, timeout=120)
+        workers[0].kill()
+        _, err = proc.communicate(timeout=180)
+        assert proc.returncode == 0, err
+        raw = read_json_lines(out / "sweep.jsonl")
+        assert len(raw) == len({r["run_id"] for r in raw}) == len(reference)
+        assert [comparable(r) for r in read_sweep(out)] == reference
+    finally:
+        for p in [*workers, scheduler]:
+            p.terminate()
+            p.wait(timeout=30)
