@@ -95,28 +95,35 @@ def _local(
         inflight: dict[Future[dict[str, Any]], Any] = {}
         broken = False
         finished = False
+
+        def refill(pool: ProcessPoolExecutor = pool, inflight: dict[Future[Any], Any] = inflight) -> None:
+            # At most one run per worker in flight: a broken pool then retries only those.
+            while pending and len(inflight) < workers:
+                task = pending.popleft()
+                attempts[task.index] += 1
+                inflight[pool.submit(_call, task)] = task
+
         try:
             while pending or inflight:
-                # At most one run per worker in flight: a broken pool then retries only those.
-                while pending and not broken and len(inflight) < workers:
-                    task = pending.popleft()
-                    attempts[task.index] += 1
-                    inflight[pool.submit(_call, task)] = task
+                if not broken:
+                    refill()
                 if not inflight:
                     break
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                ready: list[Outcome] = []
                 for future in done:
                     task = inflight.pop(future)
                     try:
-                        row = future.result()
+                        ready.append((task, future.result(), attempts[task.index]))
                     except BrokenProcessPool as exc:
                         broken = True
                         if attempts[task.index] > RETRIES:
-                            yield task, exc, attempts[task.index]
+                            ready.append((task, exc, attempts[task.index]))
                         else:
                             pending.appendleft(task)
-                    else:
-                        yield task, row, attempts[task.index]
+                if not broken:  # before handing the rows on: no worker waits while they are written
+                    refill()
+                yield from ready
             finished = True
         finally:
             pool.shutdown(wait=finished, cancel_futures=True)
