@@ -195,6 +195,20 @@ def test_plain_progress_lines_off_a_terminal():
     assert lines[1].startswith("[microvis] sweep: 3/4 runs, 2 failed, ")
 
 
+def test_a_progress_bar_on_a_terminal():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Terminal()
+    progress = Progress(5, done=1, failed=0, stream=stream)
+    for success in (True, False, True, True):
+        progress.update(success)
+    progress.close()
+    assert "5/5 [" in stream.getvalue() and "failed=1]" in stream.getvalue()
+    assert "|##########|" in stream.getvalue()
+
+
 def _start(out, poses, workers):
     return subprocess.Popen(
         [*CLI, "--out", str(out), "--poses", str(poses), "--workers", str(workers)],
