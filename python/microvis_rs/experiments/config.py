@@ -24,6 +24,9 @@ ki = [0.56, 0.52, 0.42]
 stop_translation_um = 10.0
 stop_rotation_deg = 0.02
 enabled = true
+
+[sweep.vary]                # microvis sweep: cross the start poses with these factor levels
+noise = [1.0, 2.0]          # (experiments/sweep.py FACTORS; --vary NAME=V1,V2 overrides a factor)
 ```
 """
 
