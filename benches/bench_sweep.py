@@ -7,6 +7,7 @@ The long sweeps (1,000 starts x both schemes on the scene plant, 200 starts on t
 each within 10 minutes on 2 workers) are marked slow: python -m pytest benches/bench_sweep.py -m slow -s
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -120,6 +121,12 @@ def _cli_sweep(tmp_path, *args):
     print(f"\nmicrovis sweep {' '.join(args)}: exit {done.returncode}, {seconds:.0f} s wall")
     print("\n".join(line for line in done.stderr.splitlines() if " within the goal" in line))
     assert done.returncode in (0, 1), done.stderr
+    print(json.loads((out / "run.json").read_text())["sweep"]["throughput"])
+    report = (out / "report.md").read_text()
+    failures = report[report.index("Failures by class") : report.index("Sensitivity")]
+    print(
+        "\n".join(line for line in failures.splitlines() if line.startswith("| ") and "| 0 | 0 |" not in line)
+    )
     return seconds
 
 
