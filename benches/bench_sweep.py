@@ -34,7 +34,7 @@ SPEED_UP_GOAL = 1.7
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory, request):
     """(context, tasks) of a scene-plant sweep: 200 starts (405 runs) when measuring, 3 as a smoke test."""
-    poses = 3 if request.config.getoption("benchmark_disable") else 200
+    poses = 200 if request.config.getoption("benchmark_enable") else 3
     spec, config = load_rig(None), load_config(None, quick=True)
     rig = open_experiment_rig(spec, "scene", seed=config.run.seed)
     run = RunDirectory(tmp_path_factory.mktemp("bench"), {"command": "bench"})
