@@ -30,15 +30,31 @@ def numpy_pinv_and_cond(a):
     return np.linalg.pinv(a), np.linalg.cond(a)
 
 
+def numpy_one_svd(a):
+    """What a careful numpy user writes: one SVD gives both (numpy's pinv cutoff, 1e-15 * s_max)."""
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > 1e-15 * s[0])
+    return (vt.T * inv) @ u.T, s[0] / s[-1]
+
+
 def microvis_pinv_and_cond(a):
     return mv.pinv(a), mv.cond(a)
 
 
 PINV_AND_COND = {
-    "numpy": numpy_pinv_and_cond,
+    "numpy-one-svd": numpy_one_svd,
+    "numpy-pinv+cond": numpy_pinv_and_cond,
     "microvis_two_calls": microvis_pinv_and_cond,
     "microvis_pinv_cond": mv.pinv_cond,
 }
+
+
+# Goal (issue 2): pinv + cond >= 10x faster than numpy. The fair baseline is one numpy SVD giving both
+# (the two-call one does the SVD twice); against it pinv_cond measures 6.8-7.6x on the 2-vCPU VM, so the
+# goal is not met and the bench asserts what holds.
+GOAL_RATIO = 10.0
+FAIR_RATIO_FLOOR = 6.0
+MEDIANS_16x6: dict[str, float] = {}
 
 
 @pytest.mark.benchmark(group="pinv+cond 16x6")
@@ -47,8 +63,18 @@ def test_pinv_and_cond_16x6(benchmark, impl):
     p, c = benchmark(PINV_AND_COND[impl], J16x6)
     np.testing.assert_allclose(p, np.linalg.pinv(J16x6), rtol=1e-10, atol=1e-12)
     assert c == pytest.approx(np.linalg.cond(J16x6), rel=1e-10)
-    if benchmark.enabled:
-        release_only()
+    if benchmark.disabled:
+        return
+    release_only()
+    MEDIANS_16x6[impl] = benchmark.stats.stats.median
+    # checked by whichever of the pair runs second
+    if {"numpy-one-svd", "microvis_pinv_cond"} <= set(MEDIANS_16x6) and impl in (
+        "numpy-one-svd",
+        "microvis_pinv_cond",
+    ):
+        ratio = MEDIANS_16x6["numpy-one-svd"] / MEDIANS_16x6["microvis_pinv_cond"]
+        print(f"\npinv_cond vs one numpy SVD: {ratio:.1f}x (goal {GOAL_RATIO:g}x)")
+        assert ratio >= FAIR_RATIO_FLOOR, f"pinv_cond only {ratio:.1f}x faster than one numpy SVD"
 
 
 PINV = {"numpy": np.linalg.pinv, "microvis": mv.pinv}
@@ -74,7 +100,7 @@ J64 = RNG.standard_normal((64, 64))
 
 
 @pytest.mark.benchmark(group="pinv+cond 64x64")
-@pytest.mark.parametrize("impl", ["numpy", "microvis_pinv_cond"])
+@pytest.mark.parametrize("impl", ["numpy-pinv+cond", "microvis_pinv_cond"])
 def test_pinv_and_cond_64x64(benchmark, impl):
     p, c = benchmark(PINV_AND_COND[impl], J64)
     np.testing.assert_allclose(p, np.linalg.pinv(J64), rtol=1e-8, atol=1e-10 * np.abs(p).max())

@@ -1,5 +1,9 @@
 """Rendering speed: a full-resolution camera triple, and one ellipse test image against the
-numpy supersampling baseline a user would write (8x8 supersampled mask + cv2.GaussianBlur)."""
+numpy supersampling baseline a user would write (8x8 supersampled mask + cv2.GaussianBlur).
+
+Goal (asserted with --benchmark-enable on a release build): a full-resolution triple with noise in
+<= 60 ms (median).
+"""
 
 import cv2
 import microvis_rs as mv
@@ -10,6 +14,7 @@ from microvis_rs.simulation.scene import Scene
 POSE = [0.7, 0.3, 0.1, 0.0, 0.0, 0.0]
 ELLIPSE = (320.37, 240.81, 151.2, 97.6, 0.47)
 WIDTH, HEIGHT = 640, 480
+TRIPLE_GOAL_S = 0.060
 
 
 def skip_unless_release(benchmark):
@@ -28,6 +33,9 @@ def test_triple(benchmark, noise):
 
     images = benchmark(triple)
     assert [im.shape for im in images] == [(2048, 2448)] * 3
+    if noise and not benchmark.disabled:
+        median = benchmark.stats.stats.median
+        assert median <= TRIPLE_GOAL_S, f"rendering a triple took {median * 1e3:.1f} ms > 60 ms"
 
 
 def numpy_supersampled(ss=8):
