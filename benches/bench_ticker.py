@@ -3,13 +3,18 @@ absolute deadlines, all in the same run.
 
 Goal (issue 2): p99 lateness <= 100 us and at most a third of the Python loop's, zero drift.
 Every loop skips missed deadlines (the Ticker's default policy), so a stall of the machine counts as
-one late tick, not as a run of catch-up ticks. Lateness is measured the same way for the two
-Python-driven loops: ``time.perf_counter()`` right after the wait returns, minus the deadline
-``start + k * period`` (perf_counter is CLOCK_MONOTONIC on Linux, the Ticker's clock). The
-PeriodicThread's lateness is its own telemetry (it runs no Python); the "-fifo" variant requests
-SCHED_FIFO priority 50 (granted to root or with CAP_SYS_NICE, else it warns and runs normally).
+one late tick, not as a run of catch-up ticks. Every row is timed the same way, from outside the
+loop: ``time.perf_counter()`` in the Python code that the tick hands control to (right after the
+wait returns; for the PeriodicThread, right after its tick arrives through the channel), minus the
+deadline ``start + k * period`` with ``start`` the deadline of tick 0 (perf_counter is
+CLOCK_MONOTONIC on Linux, the loops' clock). Drift, the same for every row: the median lateness of
+the last ``DRIFT_WINDOW`` ticks minus that of the first (a loop that slips off its grid shows it;
+one late wake-up does not). The "-fifo" variant requests SCHED_FIFO priority 50 for the
+PeriodicThread (granted to root or with CAP_SYS_NICE, else it warns and runs normally).
 Run: python -m pytest benches/bench_ticker.py --benchmark-enable --benchmark-only -s
 (5 s per loop; with --benchmark-disable, as in the normal suite, each loop runs 0.2 s.)
+Asserted with --benchmark-enable on a release build: the p99 goal, and drift <= 50 us after
+5000 ticks for our loops.
 """
 
 import math
@@ -21,10 +26,14 @@ import numpy as np
 import pytest
 
 PERIOD_S = 0.001
+DRIFT_WINDOW = 500
+DRIFT_GOAL_S = 50e-6
 RESULTS: dict[str, dict[str, float]] = {}
 
 
-def _summary(lateness, drift_s, overruns):
+def _summary(lateness, overruns):
+    window = min(DRIFT_WINDOW, len(lateness) // 4)
+    drift_s = np.median(lateness[-window:]) - np.median(lateness[:window])
     return {
         "overruns": int(overruns),
         "p50_s": float(np.percentile(lateness, 50)),
@@ -45,8 +54,7 @@ def _run_ticker(n):
         if start is None:
             start = ticker.last.deadline_s
         lateness[i] = now - (start + k * PERIOD_S)
-    stats = ticker.stats()
-    return _summary(lateness, stats["drift_s"], stats["overruns"])
+    return _summary(lateness, ticker.stats()["overruns"])
 
 
 def _run_python(n):
@@ -68,7 +76,7 @@ def _run_python(n):
         now = clock()
         lateness[i] = now - deadline
         k += 1
-    summary = _summary(lateness, now - (start + (k - 1) * PERIOD_S), overruns)
+    summary = _summary(lateness, overruns)
     summary["timer_slack_ns"] = _timer_slack_ns()
     return summary
 
@@ -86,12 +94,19 @@ def _run_periodic_thread(n, priority=None):
     with warnings.catch_warnings(record=True) as refused:
         warnings.simplefilter("always")
         loop = microvis_rs.PeriodicThread(PERIOD_S, count=n, capacity=n, priority=priority)
+    lateness = np.empty(n)
+    clock = time.perf_counter
     with loop:
-        ticks = list(loop)
+        start = None
+        for i, tick in enumerate(loop):
+            now = clock()
+            if start is None:
+                start = tick.deadline_s
+            lateness[i] = now - (start + tick.index * PERIOD_S)
         stats = loop.stats()
-    lateness = np.array([t.lateness_s for t in ticks])
-    summary = _summary(lateness, stats["drift_s"], stats["overruns"])
+    summary = _summary(lateness[: i + 1], stats["overruns"])
     summary["dropped"] = stats["dropped"]
+    summary["own_telemetry_p99_s"] = stats["p99_s"]  # the thread's wake-up, before the channel
     if priority is not None:
         summary["sched_fifo"] = bool(loop.realtime)
         for w in refused:
@@ -120,13 +135,16 @@ def test_loop_lateness(benchmark, impl):
     assert result["ticks"] == n
     if "dropped" in result:
         assert result["dropped"] == 0
-    assert result["drift_s"] < 0.05, "absolute deadlines: drift stays bounded"
+    assert abs(result["drift_s"]) < 0.05, "absolute deadlines: drift stays bounded"
     benchmark.extra_info.update(result)
     RESULTS[impl] = result
     print(
         f"\n{impl}: p50 {result['p50_s'] * 1e6:.1f} us, p99 {result['p99_s'] * 1e6:.1f} us, "
         f"max {result['max_s'] * 1e6:.1f} us, drift {result['drift_s'] * 1e6:.1f} us over {n} ticks"
     )
+    if not benchmark.disabled and impl != "python-sleep":
+        drift = abs(result["drift_s"])
+        assert drift <= DRIFT_GOAL_S, f"{impl}: drift {drift * 1e6:.1f} us after {n} ticks > 50 us"
     # The goal compares two loops of this run: checked by whichever of the two runs second.
     pair = {"microvis-ticker", "python-sleep"}
     if not benchmark.disabled and impl in pair and pair <= set(RESULTS):
