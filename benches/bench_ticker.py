@@ -7,9 +7,10 @@ one late tick, not as a run of catch-up ticks. Every row is timed the same way, 
 loop: ``time.perf_counter()`` in the Python code that the tick hands control to (right after the
 wait returns; for the PeriodicThread, right after its tick arrives through the channel), minus the
 deadline ``start + k * period`` with ``start`` the deadline of tick 0 (perf_counter is
-CLOCK_MONOTONIC on Linux, the loops' clock). Drift, the same for every row: the median lateness of
-the last ``DRIFT_WINDOW`` ticks minus that of the first (a loop that slips off its grid shows it;
-one late wake-up does not). The "-fifo" variant requests SCHED_FIFO priority 50 for the
+CLOCK_MONOTONIC on Linux, the loops' clock). Drift, the same for every row: the least lateness of
+the last ``DRIFT_WINDOW`` ticks minus that of the first. The lower envelope is where the loop sits
+on its grid: scheduling delays only ever add to it, so a loop that slips off its grid shows, and a
+busy machine's late wake-ups do not. The "-fifo" variant requests SCHED_FIFO priority 50 for the
 PeriodicThread (granted to root or with CAP_SYS_NICE, else it warns and runs normally).
 Run: python -m pytest benches/bench_ticker.py --benchmark-enable --benchmark-only -s
 (5 s per loop; with --benchmark-disable, as in the normal suite, each loop runs 0.2 s.)
@@ -26,14 +27,14 @@ import numpy as np
 import pytest
 
 PERIOD_S = 0.001
-DRIFT_WINDOW = 500
+DRIFT_WINDOW = 1000
 DRIFT_GOAL_S = 50e-6
 RESULTS: dict[str, dict[str, float]] = {}
 
 
 def _summary(lateness, overruns):
     window = min(DRIFT_WINDOW, len(lateness) // 4)
-    drift_s = np.median(lateness[-window:]) - np.median(lateness[:window])
+    drift_s = np.min(lateness[-window:]) - np.min(lateness[:window])
     return {
         "overruns": int(overruns),
         "p50_s": float(np.percentile(lateness, 50)),
