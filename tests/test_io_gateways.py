@@ -184,7 +184,14 @@ def test_missing_serial_port_is_a_clear_error() -> None:
         ("tcp://1.2.3.4:50000", "unknown scheme 'tcp'"),
         ("gcs+tcp://", "expected gcs\\+tcp://HOST:PORT"),
         ("gcs+serial://", "expected gcs\\+serial://DEVICE\\?baud=N"),
-        ("gcs+usb://123", "expected gcs\\+usb://SERIAL\\?pid=0xPID"),
+        ("gcs+usb://", "expected gcs\\+usb://SERIAL\\[\\?pid=0xPID\\]"),
+        ("gcs+usb://123?pid=abc", "pid='abc': expected an integer in \\[1, 65535\\]"),
+        ("gcs+tcp://192.0.2.10:50000;rm -rf /", "contains spaces or control characters"),
+        ("gcs+tcp://192.0.2.10:50000;rm", "port in \\[1, 65535\\]"),
+        ("gcs+tcp://192.0.2.10:99999", "port in \\[1, 65535\\]"),
+        ("gcs+tcp://192.0.2.10:50000?timeout_ms=abc", "timeout_ms='abc': expected an integer"),
+        ("gcs+tcp://user@192.0.2.10:50000", "expected gcs\\+tcp://HOST:PORT"),
+        ("gcs+tcp://192.0.2.10:50000/path", "expected gcs\\+tcp://HOST:PORT"),
         ("gcs+tcp://127.0.0.1:1?speed=9", "unknown option\\(s\\) \\['speed'\\]"),
         ("sim://?colour=red", "unknown option\\(s\\) \\['colour'\\]"),
     ],
@@ -194,3 +201,42 @@ def test_bad_hexapod_addresses(address: str, match: str) -> None:
 
     with pytest.raises(ValueError, match=match):
         open_hexapod(address)
+
+
+def test_hexapod_addresses_are_parsed_without_opening_anything() -> None:
+    from microvis_rs.io.hexapod import PI_USB_VENDOR_ID, parse_hexapod_address
+
+    tcp = parse_hexapod_address("gcs+tcp://192.0.2.10?timeout_ms=500")
+    assert (tcp.scheme, tcp.host, tcp.port, tcp.timeout_ms) == ("tcp", "192.0.2.10", 50000, 500)
+    assert parse_hexapod_address("gcs+tcp://[::1]:50001").host == "::1"
+    # The documented form, without ?pid=: the product id comes from the PI device with that serial.
+    usb = parse_hexapod_address("gcs+usb://119012345")
+    assert (usb.scheme, usb.serial_number, usb.pid) == ("usb", "119012345", None)
+    assert parse_hexapod_address("gcs+usb://119012345?pid=0x1008").pid == 0x1008
+    assert PI_USB_VENDOR_ID == 0x1A72
+    serial = parse_hexapod_address("gcs+serial:///dev/ttyUSB0?baud=57600")
+    assert (serial.device, serial.baud) == ("/dev/ttyUSB0", 57600)
+    assert parse_hexapod_address("sim://?seed=3").seed == 3
+
+
+def test_usb_without_pid_takes_the_pid_of_the_device_with_that_serial(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from microvis_rs.errors import CannotConnectError
+    from microvis_rs.io.hexapod import _usb_connector
+    from pipython.pidevice.interfaces import piusb
+
+    listed = [{"SerialNumber": "0815", "PID": "0x1234"}, {"SerialNumber": "119012345", "PID": "0x1008"}]
+    connected: list[tuple[str, int, int]] = []
+    monkeypatch.setattr(piusb.PIUSB, "enumerate", staticmethod(lambda vid=0x1A72, pid=None: listed))
+
+    def refuse(self: object, serial: str, pid: int, vid: int) -> None:
+        connected.append((serial, pid, vid))
+        raise OSError("no such device here")
+
+    monkeypatch.setattr(piusb.PIUSB, "connect", refuse)
+    with pytest.raises(OSError, match="no such device"):
+        _usb_connector("119012345", None)()
+    assert connected == [("119012345", 0x1008, 0x1A72)]
+    with pytest.raises(CannotConnectError, match="no PI USB device with that serial number"):
+        _usb_connector("999", None)()

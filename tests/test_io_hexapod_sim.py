@@ -86,7 +86,8 @@ def test_moves_and_positions(connect: Callable[..., Hexapod], emulator: object) 
     assert true[0] == pytest.approx(0.6, abs=0.01) and true[5] == pytest.approx(
         hexapod.target()["W"], abs=0.01
     )
-    assert motion_on_wire(hexapod)[-2:] == ["MOV X 0.5 Z -0.25\n", "MVR X 0.1 W 0.2\n"]
+    # The relative move is sent as the checked absolute target (base: MOV?).
+    assert motion_on_wire(hexapod)[-2:] == ["MOV X 0.5 Z -0.25\n", "MOV X 0.6 W 0.2\n"]
     hexapod.move_absolute(dict.fromkeys("XYZUVW", 0.0))
 
 

@@ -35,7 +35,8 @@ def test_startup_switches_servo_on_references_and_records_info() -> None:
     controller = FakeController(referenced=False)
     hexapod = Hexapod(controller.connect, address="fake://")
     sent = [w[0] for w in controller.wire]
-    assert sent.index("SVO") < sent.index("FRF") < sent.index("TMN?")
+    # Limits are read and checked before the servo goes on and the reference move.
+    assert sent.index("TMN?") < sent.index("SVO") < sent.index("FRF")
     info = hexapod.info()
     assert info["idn"].startswith("(c)2026 Physik Instrumente")
     assert info["pivot"] == {"R": 0.0, "S": 0.0, "T": 10.0}
@@ -59,7 +60,8 @@ def test_moves_reach_the_wire_and_position_uses_gcs_names() -> None:
     hexapod, controller = open_fake()
     hexapod.move_absolute({"tx": 1.5, "W": 2.0})
     hexapod.move_relative({"X": 0.25, "rz": -0.5})
-    assert motion_sent(controller) == [("MOV", {"X": 1.5, "W": 2.0}), ("MVR", {"X": 0.25, "W": -0.5})]
+    # A relative move is sent as its checked absolute target.
+    assert motion_sent(controller) == [("MOV", {"X": 1.5, "W": 2.0}), ("MOV", {"X": 1.75, "W": 1.5})]
     pos = hexapod.position()
     assert list(pos) == ["X", "Y", "Z", "U", "V", "W"]
     assert pos["X"] == pytest.approx(1.75) and pos["W"] == pytest.approx(1.5)
@@ -116,7 +118,7 @@ def test_an_exception_in_a_motion_block_halts_and_latches() -> None:
     assert "ZeroDivisionError" in str(hexapod.faulted)
     with pytest.raises(FaultLatchedError, match="call enable"):
         hexapod.move_relative({"X": 0.1})
-    assert [w[0] for w in motion_sent(controller)] == ["MVR"] * 3
+    assert [w[0] for w in motion_sent(controller)] == ["MOV"] * 3
     hexapod.enable()
     hexapod.move_relative({"X": 0.1})
     assert hexapod.position()["X"] == pytest.approx(0.4)
@@ -196,14 +198,14 @@ def test_link_lost_while_idle_is_recovered_transparently() -> None:
 def test_link_lost_while_idle_is_recovered_before_a_move() -> None:
     hexapod, controller = open_fake()
     controller.drop_link()
-    hexapod.move_relative({"X": 0.1})  # the VMO? query finds the link down and reconnects
+    hexapod.move_relative({"X": 0.1})  # the MOV? query finds the link down and reconnects
     assert hexapod.reconnects == 1
-    assert motion_sent(controller) == [("MVR", {"X": 0.1})]
+    assert motion_sent(controller) == [("MOV", {"X": 0.1})]
 
 
 def test_link_lost_on_a_motion_command_is_not_retried() -> None:
     hexapod, controller = open_fake()
-    controller.drop_on = "MVR"
+    controller.drop_on = "MOV"  # a relative move is sent as its absolute target
     with pytest.raises(ConnectionLostError):
         hexapod.move_relative({"X": 0.1})
     assert motion_sent(controller) == []  # never re-sent blindly
@@ -257,7 +259,7 @@ def test_coupled_workspace_is_checked_with_vmo_before_moving() -> None:
         "VMO?",
         {**dict.fromkeys("XYZW", 0.0), "U": 8.0, "V": 0.5},
     )
-    assert [w[0] for w in motion_sent(controller)] == ["MOV", "MVR"]
+    assert [w[0] for w in motion_sent(controller)] == ["MOV", "MOV"]
     assert hexapod.faulted is None
 
 

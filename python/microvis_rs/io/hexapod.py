@@ -15,15 +15,23 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
-from ..errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError, SafetyError
-from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command
+from ..errors import (
+    CannotConnectError,
+    ConnectionLostError,
+    FaultLatchedError,
+    MotionTimeoutError,
+    SafetyError,
+)
+from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +88,6 @@ class Hexapod:
         self._on_close = on_close
         self._lock = threading.RLock()
         self._dev: Any = None
-        self._target: dict[str, float] | None = None  # last commanded target (what MVR adds to)
         self._moving = False
         self._fault: str | None = None
         self._closed = False
@@ -90,7 +97,10 @@ class Hexapod:
         self._check_vmo = check_vmo  # one more round trip per move (VMO?), for the coupled workspace
         self._has_vmo = False
         try:
-            self._dev = self._connect()
+            try:
+                self._dev = self._connect()
+            except Exception as exc:
+                raise CannotConnectError(f"cannot connect to {address or 'the hexapod'}: {exc}") from exc
             self._startup()
         except BaseException:
             self.close()
@@ -110,21 +120,35 @@ class Hexapod:
         missing = [a for a in AXES if a not in axes]
         if missing:
             raise SafetyError(f"controller {idn!r} lacks hexapod axes {missing} (SAI? gave {axes})")
+        # Everything is checked before the servo goes on or anything moves.
+        tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
+        self.limits = self._requested_limits.within(tmn, tmx)
+        referenced = all(dev.qFRF(list(AXES)).values())
+        if not referenced:
+            if not self._reference:
+                raise SafetyError("the hexapod is not referenced and reference=False; refusing to drive it")
+            # FRF ends at the zero position of every axis (the C-887's reference point).
+            outside = [
+                f"{a} [{lo}, {hi}] {unit_of(a)}"
+                for a, (lo, hi) in self.limits.workspace.items()
+                if not lo <= 0.0 <= hi
+            ]
+            if outside:
+                raise SafetyError(
+                    "the hexapod is not referenced and referencing (FRF) ends at 0 on every axis, outside "
+                    f"the soft workspace of {', '.join(outside)}; refusing to reference (reference it by "
+                    "hand, or make the soft workspace contain 0)"
+                )
         servo = dev.qSVO(list(AXES))
         if not all(servo.values()):
             dev.SVO(list(AXES), [True] * len(AXES))
-        referenced = dev.qFRF(list(AXES))
-        if not all(referenced.values()):
-            if not self._reference:
-                raise SafetyError("the hexapod is not referenced and reference=False; refusing to drive it")
+        if not referenced:
             self._event("startup", "referencing (FRF)")
             dev.FRF(list(AXES))
             self._wait_referenced()
         has_vmo = getattr(dev, "HasqVMO", None)
         supported = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
         self._has_vmo = self._check_vmo and supported
-        tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
-        self.limits = self._requested_limits.within(tmn, tmx)
         velocity = self._optional("qVLS", lambda: float(dev.qVLS()))
         if (
             self.limits.max_velocity is not None
@@ -150,7 +174,6 @@ class Hexapod:
             "velocity": self._optional("qVLS", lambda: float(dev.qVLS())),
             "pipython": getattr(sys.modules.get("pipython"), "__version__", None),
         }
-        self._target = {a: float(v) for a, v in dev.qMOV(list(AXES)).items()}
         self._event("startup", f"connected to {idn}")
 
     def _optional(self, command: str, read: Callable[[], Any]) -> Any:
@@ -187,7 +210,6 @@ class Hexapod:
             try:
                 self._dev = self._connect()
                 referenced = self._dev.qFRF(list(AXES))
-                self._target = {a: float(v) for a, v in self._dev.qMOV(list(AXES)).items()}
             except Exception as exc:
                 last = exc
                 self._drop_link()
@@ -223,7 +245,6 @@ class Hexapod:
                     self._event("link-lost", f"{name}: {exc}")
                     self._drop_link()
                     if self._moving or not query or not retry:
-                        self._target = None
                         if self._moving:
                             self._latch(f"link lost during a move ({exc})")
                         raise ConnectionLostError(f"{self.address}: link lost during {name}: {exc}") from exc
@@ -274,7 +295,6 @@ class Hexapod:
             if self._dev is None:
                 self._reconnect()
             self._moving = False
-            self._target = None
             self._fault = None
             if not all(self._call("qFRF", list(AXES)).values()):
                 self._latch("the hexapod is not referenced")
@@ -315,31 +335,31 @@ class Hexapod:
         self._require_enabled()
         self.limits.check_target(command)
         with self._lock:
-            self._check_reachable({**self._commanded(), **command})
-            self._move("MOV", command, command, wait, timeout_s)
+            # Axes left out keep the controller's target (MOV?, not a cache: see move_relative).
+            base = command if len(command) == len(AXES) else {**self.target(), **command}
+            self._check_reachable(base)
+            self._move("MOV", command, wait, timeout_s)
 
     def move_relative(
         self, delta: Mapping[str, float], *, wait: bool = True, timeout_s: float | None = None
     ) -> None:
-        """Move by ``delta`` from the last commanded target (GCS ``MVR``).
+        """Move by ``delta`` from the controller's current target (``MOV?``).
 
-        Refused with :class:`SafetyError` naming the axis if a component exceeds the per-step limit
-        or the resulting target leaves the soft workspace; never clipped.
+        The base is read from the controller on every call, not cached: another client, a joystick or
+        a macro may have moved the platform. The checked absolute target is then sent (``MOV``), so
+        what was checked is what the controller gets. Refused with :class:`SafetyError` naming the
+        axis if a component exceeds the per-step limit or the resulting target leaves the soft
+        workspace; never clipped.
         """
         command = normalize_command(delta, "move_relative")
         self._require_enabled()
         self.limits.check_step(command)
         with self._lock:
-            base = self._commanded()
+            base = self.target()
             new_target = {a: base[a] + d for a, d in command.items()}
             self.limits.check_target(new_target)
             self._check_reachable({**base, **new_target})
-            self._move("MVR", command, new_target, wait, timeout_s)
-
-    def _commanded(self) -> dict[str, float]:
-        if self._target is None:
-            self._target = self.target()
-        return self._target
+            self._move("MOV", new_target, wait, timeout_s)
 
     def _check_reachable(self, target: dict[str, float]) -> None:
         if self._has_vmo and not self._call("qVMO", target):
@@ -348,27 +368,15 @@ class Hexapod:
                 f"target ({pose}) is outside the controller's coupled workspace (VMO? answered 0)"
             )
 
-    def _move(
-        self,
-        name: str,
-        command: dict[str, float],
-        new_target: dict[str, float],
-        wait: bool,
-        timeout_s: float | None,
-    ) -> None:
+    def _move(self, name: str, command: dict[str, float], wait: bool, timeout_s: float | None) -> None:
         with self._lock:
             self._require_enabled()
             self._moving = True
             try:
                 self._call(name, command, query=False)
             except BaseException as exc:
-                self._target = None
                 self.fault(f"{name} failed: {type(exc).__name__}: {exc}")
                 raise
-            if self._target is not None:
-                self._target = {**self._target, **new_target}
-            elif len(new_target) == len(AXES):
-                self._target = new_target
         if wait:
             self.wait_on_target(list(command), timeout_s)
 
@@ -400,7 +408,6 @@ class Hexapod:
         """Stop all axes smoothly (GCS ``HLT``; the error 10 it sets is expected and masked)."""
         with self._lock:
             self._moving = False
-            self._target = None
             if self._closed:
                 return
             for retry in (True, False):
@@ -476,6 +483,117 @@ def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
     return lambda: _pipython_device(SocketGateway(host, port, timeout_ms=timeout_ms))
 
 
+PI_USB_VENDOR_ID = 0x1A72
+_HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\]")
+ADDRESS_FORMS = "gcs+tcp://HOST:PORT, gcs+serial://DEVICE?baud=N, gcs+usb://SERIAL[?pid=0xPID] or sim://"
+
+
+@dataclass(frozen=True)
+class HexapodAddress:
+    """A checked hexapod address (nothing opened): ``scheme`` is tcp, serial, usb or sim."""
+
+    text: str
+    scheme: str
+    host: str = ""
+    port: int = 50000
+    device: str = ""
+    baud: int = 115200
+    serial_number: str = ""
+    pid: int | None = None
+    seed: int | None = None
+    timeout_ms: int = 7000
+
+
+def _int_option(address: str, query: dict[str, str], key: str, lo: int, hi: int, default: Any) -> Any:
+    if key not in query:
+        return default
+    text = query.pop(key)
+    try:
+        value = int(text, 0)
+    except ValueError:
+        value = None
+    if value is None or not lo <= value <= hi:
+        raise ValueError(f"address {address!r}: {key}={text!r}: expected an integer in [{lo}, {hi}]")
+    return value
+
+
+def parse_hexapod_address(address: str) -> HexapodAddress:
+    """Check a hexapod address completely (scheme, host, port, options) without opening anything.
+
+    ``gcs+usb://SERIAL`` without ``?pid=``: the C-887's USB product id is not published (its manual
+    lists TCP/IP and RS-232), so the product id is taken from the PI device (USB vendor 0x1A72) whose
+    serial number is SERIAL when connecting.
+    """
+    if not isinstance(address, str):
+        raise TypeError(f"address: expected a str, got {type(address).__name__}")
+    if not address.isprintable() or any(c.isspace() for c in address):
+        raise ValueError(
+            f"address {address!r}: contains spaces or control characters; expected {ADDRESS_FORMS}"
+        )
+    parts = urlsplit(address)
+    if parts.fragment:
+        raise ValueError(f"address {address!r}: unexpected '#...'; expected {ADDRESS_FORMS}")
+    raw_query = parse_qs(parts.query, keep_blank_values=True)
+    query = {k: v[-1] for k, v in raw_query.items()}
+    timeout_ms = _int_option(address, query, "timeout_ms", 1, 600_000, 7000)
+    scheme = parts.scheme
+    found: HexapodAddress
+    if scheme == "sim":
+        if parts.netloc or parts.path not in ("", "/"):
+            raise ValueError(f"address {address!r}: expected sim:// or sim://?seed=N")
+        seed = _int_option(address, query, "seed", 0, 2**32 - 1, None)
+        found = HexapodAddress(address, "sim", seed=seed, timeout_ms=timeout_ms)
+    elif scheme == "gcs+tcp":
+        netloc = parts.netloc
+        host, sep, port_text = netloc.rpartition(":")
+        if not sep or netloc.endswith("]"):
+            host, port_text = netloc, ""
+        port = int(port_text) if port_text.isdigit() else (50000 if not port_text else 0)
+        if not _HOST.fullmatch(host) or parts.path not in ("", "/") or not 1 <= port <= 65535:
+            raise ValueError(
+                f"address {address!r}: expected gcs+tcp://HOST:PORT with a host name or IP address "
+                "and a port in [1, 65535] (C-887 default 50000)"
+            )
+        found = HexapodAddress(address, "tcp", host=host.strip("[]"), port=port, timeout_ms=timeout_ms)
+    elif scheme == "gcs+serial":
+        device = parts.netloc + parts.path
+        if not device:
+            raise ValueError(f"address {address!r}: expected gcs+serial://DEVICE?baud=N")
+        baud = _int_option(address, query, "baud", 50, 4_000_000, 115200)
+        found = HexapodAddress(address, "serial", device=device, baud=baud, timeout_ms=timeout_ms)
+    elif scheme == "gcs+usb":
+        if not parts.netloc or parts.path not in ("", "/"):
+            raise ValueError(f"address {address!r}: expected gcs+usb://SERIAL[?pid=0xPID]")
+        pid = _int_option(address, query, "pid", 1, 0xFFFF, None)
+        found = HexapodAddress(address, "usb", serial_number=parts.netloc, pid=pid, timeout_ms=timeout_ms)
+    else:
+        raise ValueError(f"address {address!r}: unknown scheme {scheme!r}; expected {ADDRESS_FORMS}")
+    if query:
+        raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
+    return found
+
+
+def _usb_connector(serial_number: str, pid: int | None) -> Connector:
+    def connect() -> Any:
+        from pipython.pidevice.interfaces.piusb import PIUSB
+
+        product = pid
+        if product is None:
+            listed = PIUSB.enumerate(PI_USB_VENDOR_ID)
+            matches = [int(d["PID"], 16) for d in listed if d.get("SerialNumber") == serial_number]
+            if not matches:
+                serials = [d.get("SerialNumber") for d in listed]
+                raise CannotConnectError(
+                    f"gcs+usb://{serial_number}: no PI USB device with that serial number (found {serials})"
+                )
+            product = matches[0]
+        gateway = PIUSB()
+        gateway.connect(serial_number, product, PI_USB_VENDOR_ID)
+        return _pipython_device(gateway)
+
+    return connect
+
+
 def open_hexapod(
     address: str = "sim://",
     *,
@@ -485,30 +603,23 @@ def open_hexapod(
 ) -> Hexapod:
     """Open, start up (servo on, reference if needed) and return a :class:`Hexapod`.
 
-    Addresses: ``gcs+tcp://HOST:PORT`` (C-887 default port 50000), ``gcs+serial://DEVICE?baud=N``,
-    ``gcs+usb://SERIAL?pid=0xPID``, ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``).
-    Optional query ``timeout_ms=`` (GCS read timeout). ``emulator_config`` goes to the emulator of
-    ``sim://`` (its ``HexapodEmulator(config)``); ``options`` go to :class:`Hexapod`.
+    Addresses (see :func:`parse_hexapod_address`): ``gcs+tcp://HOST:PORT`` (C-887 default port
+    50000), ``gcs+serial://DEVICE?baud=N``, ``gcs+usb://SERIAL[?pid=0xPID]``, ``sim://`` (an
+    in-process emulator on loopback; ``sim://?seed=N``). Optional query ``timeout_ms=`` (GCS read
+    timeout). ``emulator_config`` goes to the emulator of ``sim://`` (its ``HexapodEmulator(config)``);
+    ``options`` go to :class:`Hexapod`.
     """
-    if not isinstance(address, str):
-        raise TypeError(f"address: expected a str, got {type(address).__name__}")
-    parts = urlsplit(address)
-    query = {k: v[-1] for k, v in parse_qs(parts.query).items()}
-    timeout_ms = int(query.pop("timeout_ms", 7000))
-    scheme = parts.scheme
-    if scheme == "sim":
-        seed = int(query.pop("seed")) if "seed" in query else None
-        if query:
-            raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
+    spec = parse_hexapod_address(address)
+    if spec.scheme == "sim":
         try:
             from ..simulation.hexapod_emulator import HexapodEmulator
         except ImportError as exc:
             raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        emulator = HexapodEmulator(emulator_config, seed=seed)
+        emulator = HexapodEmulator(emulator_config, seed=spec.seed)
         host, port = emulator.start(host="127.0.0.1", port=0)
         try:
             hexapod = Hexapod(
-                _tcp_connector(host, port, timeout_ms),
+                _tcp_connector(host, port, spec.timeout_ms),
                 address=address,
                 limits=limits,
                 on_close=emulator.stop,
@@ -519,37 +630,14 @@ def open_hexapod(
             raise
         hexapod.emulator = emulator
         return hexapod
-    if scheme == "gcs+tcp":
-        if not parts.hostname:
-            raise ValueError(f"address {address!r}: expected gcs+tcp://HOST:PORT")
-        connector = _tcp_connector(parts.hostname, parts.port or 50000, timeout_ms)
-    elif scheme == "gcs+serial":
-        device = parts.netloc + parts.path
-        if not device:
-            raise ValueError(f"address {address!r}: expected gcs+serial://DEVICE?baud=N")
-        baud = int(query.pop("baud", 115200))
+    if spec.scheme == "tcp":
+        connector = _tcp_connector(spec.host, spec.port, spec.timeout_ms)
+    elif spec.scheme == "serial":
         from .gateways import SerialGateway
 
         def connector() -> Any:
-            return _pipython_device(SerialGateway(device, baud, timeout_ms=timeout_ms))
-
-    elif scheme == "gcs+usb":
-        if not parts.netloc or "pid" not in query:
-            raise ValueError(f"address {address!r}: expected gcs+usb://SERIAL?pid=0xPID")
-        serial_number, pid = parts.netloc, int(query.pop("pid"), 0)
-
-        def connector() -> Any:
-            from pipython.pidevice.interfaces.piusb import PIUSB
-
-            gateway = PIUSB()
-            gateway.connect(serial_number, pid)
-            return _pipython_device(gateway)
+            return _pipython_device(SerialGateway(spec.device, spec.baud, timeout_ms=spec.timeout_ms))
 
     else:
-        raise ValueError(
-            f"address {address!r}: unknown scheme {scheme!r}; "
-            "expected gcs+tcp://, gcs+serial://, gcs+usb:// or sim://"
-        )
-    if query:
-        raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
+        connector = _usb_connector(spec.serial_number, spec.pid)
     return Hexapod(connector, address=address, limits=limits, **options)
