@@ -98,17 +98,21 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
 
 
 def test_exit_codes_for_usage_errors(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["servo"])  # --scheme is required
-    assert exit_info.value.code == 2
+    assert main(["servo"]) == 2  # a scheme, or an experiment that implies it
+    assert "give --scheme ibvc|pbvc or --experiment NAME" in capsys.readouterr().err
     assert main(["servo", "--scheme", "ibvc", "--experiment", "pbvc-3dof", "--out", str(tmp_path / "x")]) == 2
-    assert "not a ibvc experiment" in capsys.readouterr().err
+    assert "--experiment pbvc-3dof is a pbvc experiment, not ibvc" in capsys.readouterr().err
+    assert main(["servo", "--scheme", "pbvc", "--experiment", "ibvc-3dof", "--out", str(tmp_path / "x")]) == 2
+    assert "--experiment ibvc-3dof is an ibvc experiment, not pbvc" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "not a run directory" in capsys.readouterr().err
     bad_rig = tmp_path / "rig.toml"
     bad_rig.write_text("[hexapod]\naddress = 'sim://'\nspeed = 3\n")
     assert main(["calibrate", "--rig", str(bad_rig), "--out", str(tmp_path / "y")]) == 2
-    assert "[hexapod].speed: unknown key" in capsys.readouterr().err
+    assert (
+        "`[hexapod].speed`: unknown key; expected one of ['address', 'reference', 'velocity']"
+        in capsys.readouterr().err
+    )
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 

@@ -69,7 +69,7 @@ def test_file_replay_errors(tmp_path: Path) -> None:
     with pytest.raises(CameraNotFoundError, match="no PNG/TIFF images match"):
         open_camera(f"file://{tmp_path}")
     write_sequence(tmp_path, np.uint8, 1, ".png")
-    with pytest.raises(ValueError, match="fps must be >= 0"):
+    with pytest.raises(ValueError, match=r"option fps=.-1.: expected a number in \[0, 1000\]"):
         open_camera(f"file://{tmp_path}?fps=-1")
 
 

@@ -78,31 +78,43 @@ def edit(path: tuple[str, ...], value: Any) -> dict[str, Any]:
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        (("safety", "max_step_mm"), -1, r"\[safety\]\.max_step_mm: expected a positive number, got -1"),
+        (
+            ("safety", "max_step_mm"),
+            -1,
+            r"\[safety\]\.max_step_mm: expected a number in \[0.0001, 5\] mm, got -1",
+        ),
         (
             ("safety", "max_step_deg"),
             "0.1",
-            r"\[safety\]\.max_step_deg: expected a positive number, got '0.1'",
+            r"\[safety\]\.max_step_deg: expected a number in \[0.0001, 10\] deg, got '0.1'",
         ),
         (("safety", "max_step_mm"), KeyError, r"\[safety\]\.max_step_mm: missing"),
         (
             ("safety", "frame_timeout_s"),
             float("nan"),
-            r"\[safety\]\.frame_timeout_s: expected a positive number",
+            r"\[safety\]\.frame_timeout_s: expected a number in \[0.05, 60\] s, got nan",
         ),
-        (("safety", "max_stp_mm"), 1.0, r"\[safety\]\.max_stp_mm: unknown key"),
+        (
+            ("safety", "max_stp_mm"),
+            1.0,
+            r"`\[safety\]\.max_stp_mm`: unknown key; did you mean `max_step_mm`\?",
+        ),
         (("safety", "workspace", "X"), [1, -1], r"\[safety.workspace\]\.X: expected \[min, max\]"),
-        (("safety", "workspace", "Q"), [0, 1], r"\[safety.workspace\]\.Q: unknown key"),
+        (("safety", "workspace", "Q"), [0, 1], r"`\[safety.workspace\]\.Q`: unknown key; expected one of"),
         (("hexapod", "address"), 5, r"\[hexapod\]\.address: expected an address"),
         (("hexapod", "reference"), "yes", r"\[hexapod\]\.reference: expected true or false"),
-        (("hexapod", "velocity"), True, r"\[hexapod\]\.velocity: expected a positive number, got True"),
+        (("hexapod", "velocity"), True, r"\[hexapod\]\.velocity: expected a number in .* mm/s, got True"),
         (("cameras", "m2"), KeyError, r"\[cameras\]\.m2: missing"),
-        (("cameras", "m4"), {"address": "sim://1"}, r"\[cameras\]\.m4: unknown key"),
+        (("cameras", "m4"), {"address": "sim://1"}, r"`\[cameras\]\.m4`: unknown key"),
         (("cameras", "m1", "roi"), [0, 0, 10], r"\[cameras.m1\]\.roi: expected \[x, y, width, height\]"),
-        (("cameras", "m1", "exposure_us"), 0, r"\[cameras.m1\]\.exposure_us: expected a positive number"),
-        (("target", "diameter_mm"), -0.1, r"\[target\]\.diameter_mm: expected a positive number"),
+        (
+            ("cameras", "m1", "exposure_us"),
+            0,
+            r"\[cameras.m1\]\.exposure_us: expected a number in \[1, 1e\+07\] us",
+        ),
+        (("target", "diameter_mm"), -0.1, r"\[target\]\.diameter_mm: expected a number in \[0.001, 100\] mm"),
         (("target",), KeyError, r"\[target\]: missing"),
-        (("extra",), {}, r"\[extra\]: unknown key"),
+        (("extra",), {}, r"`\[extra\]`: unknown key"),
     ],
 )
 def test_bad_rig_files_name_the_key(path: tuple[str, ...], value: Any, message: str) -> None:
@@ -129,3 +141,80 @@ def test_validation_happens_before_anything_opens(monkeypatch: pytest.MonkeyPatc
     with pytest.raises(RigConfigError):
         parse_rig(data).open_hexapod()
     assert opened == []
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        (
+            ("safety", "max_step_mm"),
+            1e9,
+            r"max_step_mm: expected a number in \[0.0001, 5\] mm, got 1000000000.0",
+        ),
+        (
+            ("safety", "max_step_mm"),
+            5e-324,
+            r"max_step_mm: expected a number in \[0.0001, 5\] mm, got 5e-324",
+        ),
+        (("safety", "frame_timeout_s"), 1e-300, r"frame_timeout_s: expected a number in \[0.05, 60\] s"),
+        (("hexapod", "velocity"), 1e9, r"\[hexapod\]\.velocity: expected a number in \[0.0001, 10\] mm/s"),
+        (
+            ("cameras", "m1", "gain_db"),
+            float("inf"),
+            r"gain_db: expected a number in \[-50, 50\] dB, got inf",
+        ),
+        (("cameras", "m1", "roi"), [0, 0, 100, 100], r"\[cameras.m1\]\.roi: a sim:// camera has no roi"),
+        (("cameras", "m2", "address"), "sim://4", r"\[cameras.m2\]\.address: sim://4: the simulated rig has"),
+        (("cameras", "m2", "address"), "usb://2", r"\[cameras.m2\]\.address: .*unknown scheme 'usb'"),
+        (
+            ("cameras", "m3", "address"),
+            "sim://3?drop_rate=nan",
+            r"drop_rate='nan': expected a number in \[0, 1\]",
+        ),
+        (("cameras", "m3", "address"), "genicam://", r"expected genicam://PATH.cti"),
+        (("hexapod", "address"), "gcs+tcp://192.0.2.1:50000;rm -rf /", r"\[hexapod\]\.address: .*spaces"),
+        (
+            ("hexapod", "address"),
+            "gcs+tcp://192.0.2.1:99999",
+            r"\[hexapod\]\.address: .*port in \[1, 65535\]",
+        ),
+        (
+            ("hexapod", "address"),
+            "gcs+tcp://192.0.2.1?timeout_ms=abc",
+            r"timeout_ms='abc': expected an integer",
+        ),
+    ],
+)
+def test_absurd_values_and_hostile_addresses_are_refused_at_load(
+    path: tuple[str, ...], value: Any, message: str
+) -> None:
+    with pytest.raises(RigConfigError, match=message):
+        parse_rig(edit(path, value), "bad.toml")
+
+
+def test_max_velocity_below_velocity_is_refused() -> None:
+    data = edit(("hexapod", "velocity"), 2.0)
+    data["safety"]["max_velocity"] = 1.0
+    with pytest.raises(RigConfigError, match=r"velocity: 2.0 mm/s exceeds \[safety\]\.max_velocity = 1.0"):
+        parse_rig(data)
+
+
+def test_an_unknown_key_is_named_before_the_missing_key_it_displaced() -> None:
+    data = sim_rig()
+    data["safety"]["max_stepmm"] = data["safety"].pop("max_step_mm")
+    with pytest.raises(
+        RigConfigError, match=r"^`\[safety\]\.max_stepmm`: unknown key; did you mean `max_step_mm`\?"
+    ):
+        parse_rig(data)
+
+
+def test_nested_and_non_utf8_files_are_one_line_errors(tmp_path: Path) -> None:
+    nested = tmp_path / "nested.toml"
+    nested.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(RigConfigError, match="nested too deeply") as caught:
+        load_rig(nested)
+    assert "\n" not in str(caught.value) and caught.value.__cause__ is None
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes("# r\xe9glage\n".encode("latin-1"))
+    with pytest.raises(RigConfigError, match=f"rig file '{latin}' is not UTF-8 text"):
+        load_rig(latin)

@@ -28,7 +28,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"microvis_rs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    info = sub.add_parser("info", help="print the version and the native build profile")
+    info = sub.add_parser(
+        "info",
+        help="print the version and the native build profile",
+        description="Print the package version and the native module's build profile (release or debug).",
+    )
     info.set_defaults(func=_info)
     sim = sub.add_parser("hexapod-sim", help="emulate a PI C-887 hexapod controller (GCS 2.0 over TCP)")
     sim.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")

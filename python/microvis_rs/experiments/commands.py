@@ -9,6 +9,9 @@ nothing moved); 3 a device or run error stopped the run (e.g. the hexapod link w
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -16,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
-from ..errors import RigConfigError
+from ..errors import ConnectionLostError, FaultLatchedError, RigConfigError, SafetyError
 from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .report import all_converged, rebuild
@@ -32,17 +35,24 @@ EXIT_CODES = (
 )
 
 
-def _common(parser: argparse.ArgumentParser, *, plant: bool = True) -> None:
+def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments: bool = True) -> None:
+    parser.add_argument("--out", metavar="DIR", type=Path, help="run directory (default: runs/CMD-TIME)")
     parser.add_argument(
-        "--out", metavar="DIR", type=Path, help="run directory (default: ./microvis-CMD-TIME)"
+        "--overwrite", action="store_true", help="replace an existing run directory given by --out"
     )
     parser.add_argument("--rig", metavar="FILE", help="rig file (TOML; default: the simulated rig)")
     parser.add_argument(
         "--config",
         metavar="FILE",
-        help="experiment configuration (TOML: gains, stop tolerances, quick settings)",
+        help="experiment configuration (TOML: gains, stop tolerances, quick settings)"
+        if experiments
+        else "experiment configuration (TOML; its [run] seed and plant apply)",
     )
-    parser.add_argument("--quick", action="store_true", help="fewer samples and steps (same experiments)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer samples and steps (same experiments)" if experiments else "a coarser sweep (faster)",
+    )
     if plant:
         parser.add_argument(
             "--plant",
@@ -63,7 +73,7 @@ def add_subcommands(sub: Any) -> None:
     )
     _common(demo)
     calibrate = add("calibrate", "calibrate the clear imaging planes with the sphere (PBVC)", _calibrate)
-    _common(calibrate)
+    _common(calibrate, experiments=False)
     explore = add("explore", "estimate and gate the image Jacobian by exploratory motions (IBVC)", _explore)
     _common(explore)
     explore.add_argument(
@@ -71,7 +81,7 @@ def add_subcommands(sub: Any) -> None:
     )
     servo = add("servo", "run servo experiments of one scheme", _servo)
     _common(servo)
-    servo.add_argument("--scheme", choices=("ibvc", "pbvc"), required=True, help="control scheme")
+    servo.add_argument("--scheme", choices=("ibvc", "pbvc"), help="control scheme (implied by --experiment)")
     servo.add_argument(
         "--experiment",
         choices=sorted(EXPERIMENTS),
@@ -111,6 +121,51 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     return config, rig, plant if rig.hexapod_address.startswith("sim://") else "hardware"
 
 
+def _load_calibration(args: argparse.Namespace, command: str, plant: str) -> Calibration | None:
+    path = getattr(args, "calibration", None)
+    if path is None:
+        if command == "servo" and args.scheme == "pbvc" and plant == "hardware":
+            raise _UsageError(
+                "PBVC on hardware needs a calibration: run `microvis calibrate --rig FILE` with the sphere "
+                "mounted, then pass --calibration FILE"
+            )
+        return None
+    try:
+        return Calibration.load(path)
+    except (CalibrationFileError, OSError, ValueError) as exc:
+        raise _UsageError(f"--calibration {path}: {exc}") from exc
+
+
+def _run_directory(args: argparse.Namespace, command: str) -> Path:
+    """The run directory: --out, else a new one under runs/. An existing non-empty --out is refused
+    unless --overwrite (and then only a microvis run directory is replaced)."""
+    out: Path = args.out or default_out(command)
+    if out.exists() and not out.is_dir():
+        raise OSError(errno.ENOTDIR, "exists and is not a directory", str(out))
+    if out.is_dir() and any(out.iterdir()):
+        if not args.overwrite:
+            raise _UsageError(f"--out {out}: exists and is not empty; pass --overwrite to replace it")
+        if not (out / "run.json").is_file():
+            raise _UsageError(f"--out {out}: not a microvis run directory (no run.json); not replacing it")
+        shutil.rmtree(out)
+    return out
+
+
+def _halt_quietly(rig: Any, reason: str) -> None:
+    """Halt and latch the hexapod where the link still allows it."""
+    hexapod = getattr(rig, "hexapod", None)
+    if hexapod is not None:
+        with contextlib.suppress(Exception):
+            hexapod.fault(reason)
+
+
+def _watchdog(rig: Any, frame_timeout_s: float) -> contextlib.AbstractContextManager[Any]:
+    """The frame watchdog on a hardware rig: a camera that stalls halts and latches the hexapod."""
+    if rig.plant != "hardware":
+        return contextlib.nullcontext()
+    return rig.hexapod.watch(rig.rig.cameras, frame_timeout_s)
+
+
 def _session(
     args: argparse.Namespace,
     command: str,
@@ -120,46 +175,80 @@ def _session(
 ) -> int:
     try:
         config, rig_spec, plant = _prepare(args, command)
-        calibration = Calibration.load(args.calibration) if getattr(args, "calibration", None) else None
-    except (RigConfigError, CalibrationFileError, ValueError, OSError) as exc:
+        calibration = _load_calibration(args, command, plant)
+        out = _run_directory(args, command)
+    except (RigConfigError, _UsageError, ValueError) as exc:
         print(f"microvis {command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:
+        print(f"microvis {command}: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     experiments = [e for e in experiments if e in config.enabled]
-    out = args.out or default_out(command)
-    run = RunDirectory(
-        out,
-        {
-            "command": command,
-            "argv": sys.argv[1:],
-            "plant": plant,
-            "quick": bool(args.quick),
-            "experiments": list(experiments),
-            "gain_sets": list(gain_sets),
-            "config": {"source": args.config or "<defaults>", "raw": config.raw, "run": vars(config.run)},
-            "rig": {"source": rig_spec.source, "raw": rig_spec.raw},
-        },
-    )
+    try:
+        run = RunDirectory(
+            out,
+            {
+                "command": command,
+                "argv": sys.argv[1:],
+                "plant": plant,
+                "quick": bool(args.quick),
+                "experiments": list(experiments),
+                "gain_sets": list(gain_sets),
+                "config": {"source": args.config or "<defaults>", "raw": config.raw, "run": vars(config.run)},
+                "rig": {"source": rig_spec.source, "raw": rig_spec.raw},
+            },
+        )
+    except OSError as exc:
+        print(f"microvis {command}: cannot write the run directory: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     progress(f"{command}: run directory {out} (plant: {plant})")
     started = time.monotonic()
-    code = EXIT_ERROR
-    status = "error"
+    code, status, fields = EXIT_ERROR, "error", {}
     try:
-        rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
         try:
-            session = Session(rig, run, config, bool(args.quick), calibration)
-            code = body(session)
-            status = "finished"
+            rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
+        except SafetyError as exc:
+            if isinstance(exc, FaultLatchedError | ConnectionLostError):
+                raise
+            code = EXIT_USAGE  # the rig file asks for what the controller refuses; nothing moved
+            raise
+        try:
+            with _watchdog(rig, rig_spec.frame_timeout_s):
+                session = Session(rig, run, config, bool(args.quick), calibration)
+                code = body(session)
+                status = "finished"
+        except BaseException as exc:
+            _halt_quietly(rig, f"{type(exc).__name__}: {exc}")
+            raise
         finally:
+            fault = getattr(rig.hexapod, "faulted", None)
+            if fault is not None:
+                fields["hexapod_fault"] = fault
             rig.close()
     except KeyboardInterrupt:
         progress("interrupted")
         code, status = EXIT_INTERRUPTED, "interrupted"
     except Exception as exc:
-        progress(f"error: {type(exc).__name__}: {exc}")
-        status = f"error: {type(exc).__name__}: {exc}"
+        reason = _os_error(exc) if isinstance(exc, OSError) else str(exc)
+        progress(f"error: {type(exc).__name__}: {reason}")
+        status = f"error: {type(exc).__name__}: {reason}"
+        fields["error"] = {
+            "type": type(exc).__name__,
+            "message": reason,
+            "notes": getattr(exc, "__notes__", []),
+        }
+        code = EXIT_USAGE if code == EXIT_USAGE else EXIT_ERROR
     finally:
-        run.finish(status=status, wall_time_s=round(time.monotonic() - started, 3))
-    summary = rebuild(out)
+        try:
+            run.finish(status=status, wall_time_s=round(time.monotonic() - started, 3), **fields)
+        except OSError as exc:
+            progress(f"cannot write run.json: {_os_error(exc)}")
+            code = EXIT_ERROR if code in (EXIT_OK, EXIT_FAILED) else code
+    try:
+        summary = rebuild(out)
+    except OSError as exc:
+        progress(f"cannot write the report in {out}: {_os_error(exc)}")
+        return EXIT_ERROR if code in (EXIT_OK, EXIT_FAILED) else code
     progress(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
     if experiments:
         if code == EXIT_OK and not all_converged(summary):
@@ -168,12 +257,20 @@ def _session(
     return code
 
 
+def _os_error(exc: OSError) -> str:
+    """One line: what failed and where (``Permission denied: 'out/run.json'``)."""
+    where = f": {exc.filename!r}" if exc.filename else ""
+    return f"{exc.strerror or exc}{where}"
+
+
 def _calibrate_phase(session: Session) -> bool:
     t0 = time.monotonic()
     progress("calibrating the clear imaging planes with the sphere ...")
     try:
         calibration = session.calibrate()
     except Exception as exc:
+        if session.device_failed(exc):
+            raise
         progress(f"calibration failed: {type(exc).__name__}: {exc}")
         return False
     tilts = ", ".join(
@@ -194,6 +291,8 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
         try:
             model = session.explore(ex)
         except Exception as exc:
+            if session.device_failed(exc):
+                raise
             progress(f"exploration refused: {exc}")
             ok = False
             continue
@@ -229,13 +328,20 @@ def _explore(args: argparse.Namespace) -> int:
 
 def _servo(args: argparse.Namespace) -> int:
     if args.experiment is not None:
-        if EXPERIMENTS[args.experiment].scheme != args.scheme:
+        implied = EXPERIMENTS[args.experiment].scheme
+        if args.scheme not in (None, implied):
+            article = "an" if implied[0] in "aeiou" else "a"
             print(
-                f"microvis servo: --experiment {args.experiment} is not a {args.scheme} experiment",
+                f"microvis servo: --experiment {args.experiment} is {article} {implied} experiment, "
+                f"not {args.scheme}",
                 file=sys.stderr,
             )
             return EXIT_USAGE
+        args.scheme = implied
         names = [args.experiment]
+    elif args.scheme is None:
+        print("microvis servo: give --scheme ibvc|pbvc or --experiment NAME", file=sys.stderr)
+        return EXIT_USAGE
     else:
         names = [n for n, e in EXPERIMENTS.items() if e.scheme == args.scheme]
     gain_sets = GAIN_SETS if args.gains == "both" else (args.gains,)
@@ -276,5 +382,12 @@ def _report(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"microvis report: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:
+        print(
+            f"microvis report: cannot write the report in {args.run}: {_os_error(exc)} "
+            "(copy the run directory somewhere writable and run `microvis report` there)",
+            file=sys.stderr,
+        )
+        return EXIT_ERROR
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
     return EXIT_OK if all_converged(summary) else EXIT_FAILED

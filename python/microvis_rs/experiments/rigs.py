@@ -174,6 +174,9 @@ class ExperimentRig:
         )
 
     def close(self) -> None:
+        if self.plant == "hardware":
+            for camera in self.rig.cameras:
+                camera.close()
         if self.sphere_cameras:
             for camera in self.sphere_cameras.values():
                 camera.close()
@@ -186,9 +189,14 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     from ..simulation.scene import Scene
 
     if not spec.hexapod_address.startswith("sim://"):
-        hexapod = spec.open_hexapod()
+        cameras = spec.open_cameras()  # checked before the hexapod is switched on
         try:
-            cameras = spec.open_cameras()
+            hexapod = spec.open_hexapod()
+        except BaseException:
+            for camera in cameras.values():
+                camera.close()
+            raise
+        try:
             tracker = microvis_rs.FeatureTracker()
             rig = RegrabbingRig(
                 hexapod,
@@ -199,6 +207,8 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
             )
         except BaseException:
             hexapod.close()
+            for camera in cameras.values():
+                camera.close()
             raise
         return ExperimentRig(rig, "hardware", hexapod=hexapod)
     scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim

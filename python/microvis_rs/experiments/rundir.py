@@ -9,6 +9,8 @@ calibration lands), ``calibration.json``, ``jacobian-3dof.json`` / ``jacobian-5d
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import platform
@@ -25,10 +27,34 @@ from ..servo.log import _jsonable
 RUN_FORMAT = "microvis-run"
 
 
-def _write_atomic(path: Path, data: Any) -> None:
+# run.json keeps this much trailing blank space (valid JSON), so that its final status can still be
+# written in place when the disk is full and the atomic rewrite cannot create its temporary file.
+RUN_JSON_RESERVE = 4096
+
+
+def _write_atomic(path: Path, data: Any, *, reserve: int = 0) -> None:
+    """Write a temporary file and rename it over ``path``; a failed write leaves no ``.tmp`` behind."""
+    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n" + " " * reserve
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        with tmp.open("w", encoding="utf-8") as file:
+            file.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def _write_in_place(path: Path, data: Any) -> None:
+    """Overwrite ``path`` within its present size (no new disk blocks), blank-padded; ValueError if
+    the text does not fit."""
+    text = (json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n").encode("utf-8")
+    size = path.stat().st_size
+    if len(text) > size:
+        raise ValueError(f"{path}: {len(text)} bytes do not fit in the {size} reserved")
+    with path.open("r+b") as file:
+        file.write(text + b" " * (size - len(text)))
 
 
 class RunDirectory:
@@ -45,7 +71,7 @@ class RunDirectory:
             "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             **info,
         }
-        _write_atomic(self.path / "run.json", self.info)
+        self._write_info()
         self._results = (self.path / "results.jsonl").open("a", encoding="utf-8")
 
     def note_calibration(self, path: Path, calibration: Any, seconds: float, fallback: str | None) -> None:
@@ -60,7 +86,18 @@ class RunDirectory:
                 for name, cam in calibration.cameras.items()
             },
         }
-        _write_atomic(self.path / "run.json", self.info)
+        self._write_info()
+
+    def _write_info(self) -> None:
+        try:
+            _write_atomic(self.path / "run.json", self.info, reserve=RUN_JSON_RESERVE)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or not (self.path / "run.json").exists():
+                raise
+            try:
+                _write_in_place(self.path / "run.json", self.info)
+            except (OSError, ValueError):
+                raise exc from None
 
     def save_jacobian(self, label: str, model: Any) -> None:
         _write_atomic(
@@ -86,8 +123,11 @@ class RunDirectory:
     def finish(self, **fields: Any) -> None:
         self.info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         self.info.update(fields)
-        _write_atomic(self.path / "run.json", self.info)
-        self._results.close()
+        try:
+            self._write_info()
+        finally:
+            with contextlib.suppress(OSError):  # a full disk fails the flush of the last line too
+                self._results.close()
 
 
 def read_json_lines(path: Path) -> list[dict[str, Any]]:

@@ -5,6 +5,7 @@ paper's experiments with the paper's and with tuned gains. Everything lands in a
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..calibration import Calibration, SweepPlan
+from ..errors import ends_the_run
 from ..servo import (
     IBVC,
     PBVC,
@@ -90,13 +92,21 @@ class Session:
             self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
         return self.goals[key]
 
+    def device_failed(self, exc: BaseException) -> bool:
+        """``exc`` is a device or I/O failure, or it left the hexapod latched: the run must end."""
+        hexapod = self.rig.hexapod
+        return ends_the_run(exc) or (hexapod is not None and getattr(hexapod, "faulted", None) is not None)
+
     # -- phases -------------------------------------------------------------------------
     def calibrate(self) -> Calibration:
         started = time.monotonic()
         try:
             self.calibration = self.rig.calibrate(sweep_plan(self.quick))
         except Exception as exc:
-            self.failures["calibration"] = ServoError("calibration-failed", f"{type(exc).__name__}: {exc}")
+            if not ends_the_run(exc):
+                self.failures["calibration"] = ServoError(
+                    "calibration-failed", f"{type(exc).__name__}: {exc}"
+                )
             raise
         path = self.run.path / "calibration.json"
         self.calibration.save(path)
@@ -124,6 +134,10 @@ class Session:
                     history=history,
                 )
             except Exception as exc:
+                if ends_the_run(exc):
+                    with contextlib.suppress(OSError):  # the log ends if the disk lets it
+                        history.finish("aborted", type(exc).__name__, message=str(exc))
+                    raise
                 failure = exc if isinstance(exc, ServoError) else ServoError(type(exc).__name__, str(exc))
                 self.failures[f"explore-{label}"] = failure
                 history.finish("rejected", failure.reason, message=str(exc))
@@ -214,6 +228,8 @@ class Session:
                 record["final_error_taught_um"] = taught_errors["final_error_um"]
                 record["final_error_taught_deg"] = taught_errors["final_error_deg"]
         except Exception as exc:
+            if self.device_failed(exc):
+                raise  # a lost device ends the run (no further experiment drives the rig)
             record.update(
                 converged=False,
                 status="failed",
@@ -268,4 +284,5 @@ def run_experiments(
 
 
 def default_out(command: str) -> Path:
-    return Path(f"microvis-{command}-{time.strftime('%Y%m%d-%H%M%S')}")
+    """Runs without --out go under ``runs/`` (ignored by git), never loose in the working directory."""
+    return Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -24,7 +24,7 @@ from urllib.parse import parse_qs
 
 import numpy as np
 
-from ..errors import CameraError
+from ..errors import CameraError, CameraNotFoundError
 from .frames import Frame
 
 FrameListener = Callable[[Frame], object]
@@ -90,6 +90,7 @@ class Camera:
         self._ended = False
         self._error: BaseException | None = None
         self._listeners: list[FrameListener] = []
+        self._idle_listeners: list[Callable[[], object]] = []
         self._stop = threading.Event()
         self._wanted = threading.Event()
         self._thread: threading.Thread | None = None
@@ -117,6 +118,8 @@ class Camera:
                         self._cond.wait(0.1)
             if self.on_demand:
                 if not self._wanted.wait(0.1):
+                    for idle in list(self._idle_listeners):
+                        idle()  # nothing asked for: not a stall
                     continue
                 self._wanted.clear()
             try:
@@ -155,6 +158,14 @@ class Camera:
 
     def remove_frame_listener(self, listener: FrameListener) -> None:
         self._listeners.remove(listener)
+
+    def add_idle_listener(self, listener: Callable[[], object]) -> None:
+        """On-demand cameras (sim) deliver frames only when asked: call ``listener()`` about every
+        0.1 s while no frame is asked for, so that a watchdog counts only unanswered requests."""
+        self._idle_listeners.append(listener)
+
+    def remove_idle_listener(self, listener: Callable[[], object]) -> None:
+        self._idle_listeners.remove(listener)
 
     # ------------------------------------------------------------------ grabbing
     def _mark(self) -> int:
@@ -338,6 +349,89 @@ def grab_all(cameras: Sequence[Camera], timeout_s: float = 1.0) -> FrameSet:
 
 
 SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
+# Which backends have exposure, gain and ROI (the others raise CameraError when they are set).
+FEATURES = {"genicam": ("exposure_us", "gain_db", "roi"), "aravis": ("exposure_us", "gain_db", "roi")}
+
+
+def _bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        value = kind(text)
+        if not lo <= value <= hi:  # also refuses nan
+            raise ValueError(f"expected a number in [{lo:g}, {hi:g}]")
+        return value
+
+    return parse
+
+
+SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
+    "pose": str,
+    "timeout_ms": _bounded(1, 60_000, int),
+    "seed": _bounded(0, 2**32 - 1, int),
+    "noise": parse_bool,
+    "drop_rate": _bounded(0.0, 1.0),
+    "delay_s": _bounded(0.0, 10.0),
+}
+GENICAM_OPTIONS: dict[str, Callable[[str], Any]] = {"serial": str, "pixel_format": str}
+FILE_OPTIONS: dict[str, Callable[[str], Any]] = {"loop": parse_bool, "fps": _bounded(0.0, 1000.0)}
+
+
+def split_file_query(rest: str) -> tuple[str, str]:
+    """``FOLDER-OR-GLOB[?loop=1&fps=F]``: '?' is also a glob wildcard, so only a trailing query of
+    known keys is one."""
+    head, sep, tail = rest.rpartition("?")
+    if sep and tail and all(part.split("=")[0] in FILE_OPTIONS for part in tail.split("&")):
+        return head, tail
+    return rest, ""
+
+
+def check_camera_address(address: str) -> str:
+    """Check an address completely (scheme, required parts, options) without opening anything;
+    returns the scheme. ValueError naming what is wrong."""
+    if not isinstance(address, str):
+        raise TypeError(f"address: expected a str, got {type(address).__name__}")
+    scheme, sep, rest = address.partition("://")
+    if not sep or scheme not in SCHEMES:
+        raise ValueError(
+            f"camera address {address!r}: unknown scheme {scheme if sep else address!r}; "
+            f"expected one of {', '.join(s + '://' for s in SCHEMES)}"
+        )
+    if scheme == "sim":
+        sim_number(address, rest)
+        options = parse_options(rest.partition("?")[2], SIM_OPTIONS, address)
+        if "pose" in options:
+            from ..simulation.pose_channel import parse_pose_address
+
+            try:
+                parse_pose_address(options["pose"])
+            except ValueError as exc:
+                pose = options["pose"]
+                raise ValueError(f"camera address {address!r}: option pose={pose!r}: {exc}") from None
+        elif "timeout_ms" in options:
+            raise ValueError(f"camera address {address!r}: timeout_ms needs a pose=tcp://... channel")
+    elif scheme == "genicam":
+        cti, _, query = rest.partition("?")
+        parse_options(query, GENICAM_OPTIONS, address)
+        if not cti.endswith(".cti"):
+            raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
+    elif scheme == "file":
+        spec, query = split_file_query(rest)
+        parse_options(query, FILE_OPTIONS, address)
+        if not spec:
+            raise ValueError(f"camera address {address!r}: expected file://FOLDER-OR-GLOB")
+    elif not rest:
+        form = "aravis://DEVICE-ID" if scheme == "aravis" else "opencv://INDEX or opencv://PATH"
+        raise ValueError(f"camera address {address!r}: expected {form}")
+    return scheme
+
+
+def sim_number(address: str, rest: str) -> int:
+    """The microscope number N of ``sim://N[?...]`` (1, 2 or 3)."""
+    number = rest.partition("?")[0]
+    if not number.isdigit() or int(number) not in (1, 2, 3):
+        raise CameraNotFoundError(
+            f"{address}: the simulated rig has microscopes sim://1, sim://2 and sim://3"
+        )
+    return int(number)
 
 
 def open_camera(address: str, **options: Any) -> Camera:
@@ -347,14 +441,8 @@ def open_camera(address: str, **options: Any) -> Camera:
     renders from an emulator in another process), ``genicam://PATH.cti?serial=S``,
     ``aravis://DEVICE-ID``, ``opencv://INDEX-OR-PATH``, ``file://FOLDER-OR-GLOB[?loop=1&fps=F]``.
     """
-    if not isinstance(address, str):
-        raise TypeError(f"address: expected a str, got {type(address).__name__}")
-    scheme, sep, rest = address.partition("://")
-    if not sep or scheme not in SCHEMES:
-        raise ValueError(
-            f"camera address {address!r}: unknown scheme {scheme if sep else address!r}; "
-            f"expected one of {', '.join(s + '://' for s in SCHEMES)}"
-        )
+    scheme = check_camera_address(address)
+    rest = address.partition("://")[2]
     if scheme == "file":
         from .cameras.replay import FileCamera
 

@@ -8,16 +8,18 @@ number, got -1``. ``load_rig()`` without a path loads the simulated rig shipped 
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..errors import RigConfigError
-from .camera import Camera, open_camera
-from .hexapod import Hexapod, open_hexapod
+from ..errors import CameraError, RigConfigError
+from .camera import FEATURES, Camera, check_camera_address, open_camera
+from .hexapod import Hexapod, open_hexapod, parse_hexapod_address
 from .safety import AXES, SafetyLimits
 
 CAMERA_NAMES = ("m1", "m2", "m3")
@@ -82,16 +84,42 @@ class Rig:
         return opened
 
 
-class _Section:
-    """Typed reads from one TOML table; leftover keys are reported as unknown."""
+# Accepted ranges (units of the rig file): wide enough for any M-810/C-887 rig, narrow enough to
+# refuse a typo (1e9, 5e-324) before it reaches the controller.
+RANGES = {
+    "velocity": (1e-4, 10.0, "mm/s"),  # the M-810 moves at most a few mm/s
+    "max_velocity": (1e-4, 10.0, "mm/s"),
+    "max_step_mm": (1e-4, 5.0, "mm"),  # 0.1 um (the hexapod's resolution) .. a quarter of its travel
+    "max_step_deg": (1e-4, 10.0, "deg"),
+    "frame_timeout_s": (0.05, 60.0, "s"),
+    "move_timeout_s": (0.1, 3600.0, "s"),
+    "exposure_us": (1.0, 1e7, "us"),
+    "gain_db": (-50.0, 50.0, "dB"),
+    "diameter_mm": (1e-3, 100.0, "mm"),
+    "length_mm": (1e-3, 100.0, "mm"),
+}
 
-    def __init__(self, data: Any, name: str) -> None:
+
+class _Section:
+    """Typed reads from one TOML table. ``keys``: the valid keys, so that an unknown key (a typo) is
+    named, with the nearest valid one, before any "missing" message for the key it displaced."""
+
+    def __init__(self, data: Any, name: str, keys: Iterable[str] | None = None) -> None:
         if not isinstance(data, dict):
-            raise RigConfigError(f"{name}: expected a table, got {type(data).__name__}")
+            raise RigConfigError(f"{name or 'the file'}: expected a table, got {type(data).__name__}")
         self.data, self.name, self.seen = data, name, set[str]()
+        if keys is not None:
+            self._refuse_unknown(set(keys))
 
     def key(self, key: str) -> str:
         return f"{self.name}.{key}" if self.name else f"[{key}]"
+
+    def _refuse_unknown(self, valid: set[str]) -> None:
+        unknown = sorted(set(self.data) - valid)
+        if unknown:
+            near = difflib.get_close_matches(unknown[0], sorted(valid), n=1)
+            hint = f"; did you mean `{near[0]}`?" if near else f"; expected one of {sorted(valid)}"
+            raise RigConfigError(f"`{self.key(unknown[0])}`: unknown key{hint}")
 
     def get(self, key: str, kind: type | tuple[type, ...], default: Any = ..., *, what: str) -> Any:
         self.seen.add(key)
@@ -106,15 +134,20 @@ class _Section:
             raise RigConfigError(f"{self.key(key)}: expected {what}, got {value!r}")
         return value
 
-    def positive(self, key: str, default: Any = ...) -> Any:
-        value = self.get(key, (int, float), default, what="a positive number")
-        if value is not None and value is not default and not (math.isfinite(value) and value > 0):
-            raise RigConfigError(f"{self.key(key)}: expected a positive number, got {value!r}")
-        return None if value is None else float(value)
+    def number(self, key: str, default: Any = ...) -> Any:
+        """A number inside ``RANGES[key]`` (nan and inf refused), or ``default``."""
+        lo, hi, unit = RANGES[key]
+        what = f"a number in [{lo:g}, {hi:g}] {unit}"
+        value = self.get(key, (int, float), default, what=what)
+        if value is None or value is default:
+            return value
+        if not lo <= value <= hi:
+            raise RigConfigError(f"{self.key(key)}: expected {what}, got {value!r}")
+        return float(value)
 
-    def table(self, key: str, default: Any = ...) -> _Section | None:
+    def table(self, key: str, default: Any = ..., keys: Iterable[str] | None = None) -> _Section | None:
         value = self.get(key, dict, default, what="a table")
-        return None if value is None else _Section(value, f"[{self.name.strip('[]')}.{key}]")
+        return None if value is None else _Section(value, f"[{self.name.strip('[]')}.{key}]", keys)
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.seen)
@@ -130,50 +163,84 @@ def parse_rig(data: dict[str, Any], source: str = "<dict>") -> Rig:
         raise RigConfigError(f"{exc} (in {source})") from None
 
 
+def _camera(spec: _Section, name: str) -> CameraSpec:
+    address = spec.get("address", str, what="a camera address such as 'sim://1'")
+    try:
+        scheme = check_camera_address(address)
+    except (ValueError, CameraError) as exc:
+        raise RigConfigError(f"{spec.key('address')}: {exc}") from None
+    roi = spec.get("roi", list, None, what="[x, y, width, height] integers")
+    if roi is not None and (
+        len(roi) != 4
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in roi)
+        or min(roi[:2]) < 0
+        or min(roi[2:]) <= 0
+    ):
+        raise RigConfigError(f"{spec.key('roi')}: expected [x, y, width, height] integers, got {roi!r}")
+    camera = CameraSpec(
+        address=address,
+        exposure_us=spec.number("exposure_us", None),
+        gain_db=spec.number("gain_db", None),
+        roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
+    )
+    for feature in ("exposure_us", "gain_db", "roi"):
+        if getattr(camera, feature) is not None and feature not in FEATURES.get(scheme, ()):
+            having = " and ".join(f"{s}://" for s in FEATURES)
+            raise RigConfigError(
+                f"{spec.key(feature)}: a {scheme}:// camera has no {feature}; only {having} cameras do"
+            )
+    return camera
+
+
 def _parse(data: dict[str, Any], source: str) -> Rig:
-    root = _Section(data, "")
+    root = _Section(data, "", ("hexapod", "cameras", "target", "safety"))
 
-    hexapod = _Section(root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]")
+    hexapod = _Section(
+        root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
+    )
     address = hexapod.get("address", str, what="an address such as 'sim://' or 'gcs+tcp://HOST:PORT'")
+    try:
+        parse_hexapod_address(address)
+    except ValueError as exc:
+        raise RigConfigError(f"{hexapod.key('address')}: {exc}") from None
     reference = hexapod.get("reference", bool, True, what="true or false")
-    velocity = hexapod.positive("velocity", None)
-    hexapod.done()
+    velocity = hexapod.number("velocity", None)
 
-    cameras_table = _Section(root.get("cameras", dict, what="a [cameras] table with m1, m2, m3"), "[cameras]")
+    cameras_table = _Section(
+        root.get("cameras", dict, what="a [cameras] table with m1, m2, m3"), "[cameras]", CAMERA_NAMES
+    )
     cameras: dict[str, CameraSpec] = {}
     for name in CAMERA_NAMES:
-        spec = _Section(cameras_table.get(name, dict, what=f"a [cameras.{name}] table"), f"[cameras.{name}]")
-        roi = spec.get("roi", list, None, what="[x, y, width, height] integers")
-        if roi is not None and (
-            len(roi) != 4
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in roi)
-            or min(roi[:2]) < 0
-            or min(roi[2:]) <= 0
-        ):
-            raise RigConfigError(f"{spec.key('roi')}: expected [x, y, width, height] integers, got {roi!r}")
-        gain = spec.get("gain_db", (int, float), None, what="a number (dB)")
-        cameras[name] = CameraSpec(
-            address=spec.get("address", str, what="a camera address such as 'sim://1'"),
-            exposure_us=spec.positive("exposure_us", None),
-            gain_db=None if gain is None else float(gain),
-            roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
+        table = cameras_table.get(name, dict, what=f"a [cameras.{name}] table")
+        spec = _Section(table, f"[cameras.{name}]", ("address", "exposure_us", "gain_db", "roi"))
+        cameras[name] = _camera(spec, name)
+
+    target = _Section(
+        root.get("target", dict, what="a [target] table"), "[target]", ("diameter_mm", "length_mm")
+    )
+    diameter = target.number("diameter_mm")
+    length = target.number("length_mm")
+
+    safety_keys = (
+        "max_step_mm",
+        "max_step_deg",
+        "frame_timeout_s",
+        "move_timeout_s",
+        "max_velocity",
+        "workspace",
+    )
+    safety = _Section(root.get("safety", dict, what="a [safety] table"), "[safety]", safety_keys)
+    max_step_mm = safety.number("max_step_mm")
+    max_step_deg = safety.number("max_step_deg")
+    frame_timeout_s = safety.number("frame_timeout_s", 1.0)
+    move_timeout_s = safety.number("move_timeout_s", 30.0)
+    max_velocity = safety.number("max_velocity", None)
+    if velocity is not None and max_velocity is not None and velocity > max_velocity:
+        raise RigConfigError(
+            f"{hexapod.key('velocity')}: {velocity} mm/s exceeds [safety].max_velocity = {max_velocity} mm/s"
         )
-        spec.done()
-    cameras_table.done()
-
-    target = _Section(root.get("target", dict, what="a [target] table"), "[target]")
-    diameter = target.positive("diameter_mm")
-    length = target.positive("length_mm")
-    target.done()
-
-    safety = _Section(root.get("safety", dict, what="a [safety] table"), "[safety]")
-    max_step_mm = safety.positive("max_step_mm")
-    max_step_deg = safety.positive("max_step_deg")
-    frame_timeout_s = safety.positive("frame_timeout_s", 1.0)
-    move_timeout_s = safety.positive("move_timeout_s", 30.0)
-    max_velocity = safety.positive("max_velocity", None)
     workspace: dict[str, tuple[float, float]] = {}
-    limits = safety.table("workspace", None)
+    limits = safety.table("workspace", None, AXES)
     if limits is not None:
         for axis in AXES:
             pair = limits.get(axis, list, None, what="[min, max] numbers with min < max")
@@ -189,9 +256,6 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
                     f"{limits.key(axis)}: expected [min, max] numbers with min < max, got {pair!r}"
                 )
             workspace[axis] = (float(pair[0]), float(pair[1]))
-        limits.done()
-    safety.done()
-    root.done()
     return Rig(
         hexapod_address=address,
         reference=reference,
@@ -206,19 +270,30 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
     )
 
 
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict; every failure (unreadable, not UTF-8, bad or absurdly nested TOML) is
+    one :class:`RigConfigError` line naming the file."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RigConfigError(f"cannot read {what} {source!r}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise RigConfigError(
+            f"{what} {source!r} is not UTF-8 text (byte {exc.start}: {exc.reason})"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigConfigError(f"{source}: not valid TOML: {exc}") from exc
+    except RecursionError:
+        raise RigConfigError(f"{source}: not valid TOML: tables or arrays nested too deeply") from None
+
+
 def load_rig(path: str | Path | None = None) -> Rig:
     """Read and validate a rig file; ``None`` loads the simulated rig shipped with the package."""
     if path is None:
         text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")
         source = "microvis_rs/rigs/sim.toml"
-    else:
-        source = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise RigConfigError(f"cannot read rig file {source!r}: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise RigConfigError(f"{source}: not valid TOML: {exc}") from exc
-    return parse_rig(data, source)
+        return parse_rig(tomllib.loads(text), source)
+    return parse_rig(read_toml(path, "rig file"), str(path))

@@ -202,7 +202,9 @@ def frame_watchdogs(
     cameras: Sequence[Any], timeout_s: float, on_expire: Callable[[str], object]
 ) -> Iterator[list[Watchdog]]:
     """One :class:`Watchdog` per camera, fed by its frames: ``on_expire(address)`` when *any* camera
-    delivers nothing for ``timeout_s`` (one watchdog fed by all three would miss a single stall)."""
+    delivers nothing for ``timeout_s`` (one watchdog fed by all three would miss a single stall).
+    An on-demand camera also feeds it while no frame is asked for: only a request left unanswered
+    for ``timeout_s`` is a stall."""
     watched: list[tuple[Any, Watchdog]] = []
     try:
         for camera in cameras:
@@ -210,9 +212,13 @@ def frame_watchdogs(
                 timeout_s, functools.partial(on_expire, camera.address), name=f"watchdog {camera.address}"
             )
             camera.add_frame_listener(dog.feed)
+            if hasattr(camera, "add_idle_listener"):
+                camera.add_idle_listener(dog.feed)
             watched.append((camera, dog.start()))
         yield [dog for _, dog in watched]
     finally:
         for camera, dog in watched:
             camera.remove_frame_listener(dog.feed)
+            if hasattr(camera, "remove_idle_listener"):
+                camera.remove_idle_listener(dog.feed)
             dog.stop()

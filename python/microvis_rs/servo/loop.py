@@ -200,9 +200,11 @@ def run_servo(
     def finish(
         status: str, reason: str, message: str, e: np.ndarray | None, truth: np.ndarray | None
     ) -> ServoResult:
-        if status != "converged":
-            rig.halt()
-        history.finish(status, reason, message=message, steps=moves, iterations=iterations)
+        try:
+            if status != "converged":
+                rig.halt()
+        finally:  # the log ends even when the halt fails (link gone)
+            history.finish(status, reason, message=message, steps=moves, iterations=iterations)
         return ServoResult(status, reason, moves, dofs, history, e, truth, message, iterations=iterations)
 
     truth_error: np.ndarray | None = None
@@ -274,7 +276,16 @@ def run_servo(
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:
-        rig.halt()
-        history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
+        # The original exception propagates; a failing halt or log end is attached to it as a note.
+        try:
+            rig.halt()
+        except Exception as halt_failure:
+            exc.add_note(f"halting the rig failed too: {type(halt_failure).__name__}: {halt_failure}")
+        finally:
+            if history.end is None:
+                try:
+                    history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
+                except OSError as log_failure:
+                    exc.add_note(f"ending the log failed too: {log_failure}")
         raise
     raise AssertionError("unreachable: the loop returns at max_steps")  # pragma: no cover

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import CameraNotFoundError
-from ..camera import Camera, parse_options
+from ..camera import GENICAM_OPTIONS, Camera, parse_options
 
 _harvesters: dict[str, tuple[Any, int]] = {}  # cti path -> (Harvester, acquirers alive)
 _harvesters_lock = threading.Lock()
@@ -61,7 +61,7 @@ class GenICamCamera(Camera):
     def __init__(self, address: str, rest: str) -> None:
         super().__init__(address)
         cti, _, query = rest.partition("?")
-        options = parse_options(query, {"serial": str, "pixel_format": str}, address)
+        options = parse_options(query, GENICAM_OPTIONS, address)
         if not cti.endswith(".cti"):
             raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
         if not os.path.isfile(cti):

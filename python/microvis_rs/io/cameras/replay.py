@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from ...errors import CameraNotFoundError
-from ..camera import Camera, EndOfSequence, parse_bool, parse_options
+from ..camera import FILE_OPTIONS, Camera, EndOfSequence, parse_options, split_file_query
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 
@@ -30,17 +30,11 @@ class FileCamera(Camera):
 
     def __init__(self, address: str, rest: str) -> None:
         super().__init__(address)
-        # '?' is also a glob wildcard: only a trailing "?key=..." with known keys is a query.
-        spec, query = rest, ""
-        head, sep, tail = rest.rpartition("?")
-        if sep and tail and all(part.split("=")[0] in ("loop", "fps") for part in tail.split("&")):
-            spec, query = head, tail
-        options = parse_options(query, {"loop": parse_bool, "fps": float}, address)
+        spec, query = split_file_query(rest)
+        options = parse_options(query, FILE_OPTIONS, address)
         self.paths = list_images(spec, address)
         self.loop = bool(options.get("loop", False))
         fps = options.get("fps", 0.0)
-        if fps < 0:
-            raise ValueError(f"camera address {address!r}: fps must be >= 0, got {fps}")
         self._period = 1.0 / fps if fps else 0.0
         self._next = 0
         self._due = time.monotonic()

@@ -23,11 +23,11 @@ options (any ``SimCamera`` option) override them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from ...errors import CameraError, CameraNotFoundError
-from ..camera import Camera, parse_bool, parse_options
+from ..camera import SIM_OPTIONS, Camera, parse_options, sim_number
 from ..frames import Frame
 
 
@@ -35,54 +35,24 @@ def _at_rest() -> Sequence[float]:
     return [0.0] * 6
 
 
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not value >= 0:
-        raise ValueError("expected a number >= 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise ValueError("expected a positive integer")
-    return value
-
-
-ADDRESS_OPTIONS: dict[str, Callable[[str], Any]] = {
-    "pose": str,
-    "timeout_ms": _positive_int,
-    "seed": int,
-    "noise": parse_bool,
-    "drop_rate": _non_negative,
-    "delay_s": _non_negative,
-}
-
-
 class SimulatedCamera(Camera):
     on_demand = True
 
     def __init__(self, address: str, rest: str, **options: Any) -> None:
         super().__init__(address)
-        number, _, query = rest.partition("?")
-        if not number.isdigit() or int(number) not in (1, 2, 3):
-            raise CameraNotFoundError(
-                f"{address}: the simulated rig has microscopes sim://1, sim://2 and sim://3"
-            )
+        self.index = sim_number(address, rest)
+        query = rest.partition("?")[2]
         try:
             from ...simulation import pose_channel
             from ...simulation.cameras import SimCamera
             from ...simulation.scene import Scene, parse_scene_table
         except ImportError as exc:
             raise CameraError(f"{address}: the simulated cameras are not available ({exc})") from exc
-        self.index = int(number)
         self._channel_errors: tuple[type[Exception], ...] = (pose_channel.PoseChannelError,)
-        settings = {**parse_options(query, ADDRESS_OPTIONS, address), **options}
+        settings = {**parse_options(query, SIM_OPTIONS, address), **options}
         remote, timeout_ms = settings.pop("pose", None), settings.pop("timeout_ms", None)
         self._client: Any = None
         if remote is None:
-            if timeout_ms is not None:
-                raise ValueError(f"camera address {address!r}: timeout_ms needs a pose=tcp://... channel")
             scene = settings.pop("scene", None) or Scene()
             pose_source = settings.pop("pose_source", _at_rest)
             self._camera = SimCamera(scene, self.index, pose_source, **settings)
@@ -93,10 +63,6 @@ class SimulatedCamera(Camera):
                         f"camera address {address!r}: {clash} comes from the emulator's pose channel; "
                         f"do not pass {clash}="
                     )
-            try:
-                pose_channel.parse_pose_address(remote)
-            except ValueError as exc:
-                raise ValueError(f"camera address {address!r}: option pose={remote!r}: {exc}") from None
             self._client = self._connect(pose_channel, remote, (timeout_ms or 1000) / 1000)
             try:
                 try:
