@@ -4,11 +4,14 @@ relative move is checked against where the controller is really going."""
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
-from microvis_rs.errors import CannotConnectError, SafetyError
-from microvis_rs.io import SafetyLimits
+from microvis_rs.errors import CannotConnectError, FaultLatchedError, SafetyError
+from microvis_rs.io import Camera, SafetyLimits
 from microvis_rs.io.hexapod import Hexapod, _tcp_connector
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
@@ -91,4 +94,42 @@ def test_a_relative_move_is_checked_against_the_target_another_client_set(emulat
         vmo = [e.command for e in emulator.log if e.command and e.command.startswith("VMO?")]
         assert vmo[-1].startswith("VMO? X 9.75")  # VMO? checks the same base
     finally:
+        hexapod.close()
+
+
+class _FreeRunningCamera(Camera):
+    """Delivers a frame every 20 ms until ``stall`` is set, then nothing (a hung driver)."""
+
+    def __init__(self) -> None:
+        super().__init__("fake://stalling")
+        self.stall = threading.Event()
+        self._start_grabber()
+
+    def _read(self, timeout_s: float) -> np.ndarray | None:
+        time.sleep(0.02)
+        return None if self.stall.is_set() else np.zeros((4, 4), np.uint8)
+
+
+@pytest.mark.parametrize("emulator", [{"velocity_mm_s": 1.0}], indirect=True)
+def test_a_camera_that_stalls_mid_move_halts_the_hexapod_within_frame_timeout(
+    emulator: HexapodEmulator,
+) -> None:
+    timeout_s = 0.3
+    hexapod = open_on(emulator, SafetyLimits(max_step_mm=5.0, workspace={"X": (-10.0, 10.0)}))
+    camera = _FreeRunningCamera()
+    try:
+        with hexapod.watch([camera], timeout_s):
+            time.sleep(2 * timeout_s)  # frames flowing: no fault
+            assert hexapod.faulted is None
+            hexapod.move_absolute({"X": 3.0}, wait=False)  # 3 s at 1 mm/s
+            time.sleep(0.2)
+            stalled = time.monotonic()
+            camera.stall.set()
+            with pytest.raises(FaultLatchedError, match=r"no frame from fake://stalling for 0.3 s"):
+                hexapod.wait_on_target()
+        halts = [e.time for e in emulator.log if e.command == "HLT"]
+        assert halts and stalled + timeout_s - 0.05 <= halts[0] <= stalled + timeout_s + 0.25
+        assert 0.1 < emulator.true_pose()[0] < 1.0  # stopped early, nowhere near X = 3
+    finally:
+        camera.close()
         hexapod.close()

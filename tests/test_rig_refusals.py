@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from microvis_rs.cli import main
@@ -124,3 +125,25 @@ def test_limits_only_the_controller_can_judge_are_checked_before_servo_on(
     assert "TMN? X Y Z U V W" in sent
     assert not [c for c in sent if c.split(" ")[0] in MOTION]
     assert hexapod.true_pose()[0] == pytest.approx(3.0, abs=0.01)  # FRF did not drive it to X = 0
+
+
+@pytest.mark.parametrize("command", ["servo", "calibrate", "explore", "demo"])
+def test_every_command_that_moves_hardware_arms_the_frame_watchdog(
+    command: str, emulator: tuple[HexapodEmulator, int, int], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from microvis_rs.experiments import commands
+
+    _, gcs, pose = emulator
+    armed: list[list[int]] = []
+
+    def phase(session: Any, *args: Any) -> bool:
+        armed.append([len(c._listeners) for c in session.rig.rig.cameras])
+        return True
+
+    for name in ("_calibrate_phase", "_explore_phase", "run_experiments"):
+        monkeypatch.setattr(commands, name, phase)
+    args = [command, "--rig", str(rig_file(tmp_path, gcs, pose)), "--out", str(tmp_path / "run")]
+    if command == "servo":
+        args += ["--experiment", "ibvc-3dof"]
+    assert main(args) in (0, 1)
+    assert armed and all(counts == [1, 1, 1] for counts in armed)  # one watchdog per microscope

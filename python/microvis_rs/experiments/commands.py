@@ -154,7 +154,8 @@ def _run_directory(args: argparse.Namespace, command: str) -> Path:
 def _halt_quietly(rig: Any, reason: str) -> None:
     """Halt and latch the hexapod where the link still allows it."""
     hexapod = getattr(rig, "hexapod", None)
-    if hexapod is not None:
+    # A lost link has had its reconnect attempts (and its halt) already: do not wait for them again.
+    if hexapod is not None and getattr(hexapod, "connected", False):
         with contextlib.suppress(Exception):
             hexapod.fault(reason)
 

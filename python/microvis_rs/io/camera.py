@@ -116,10 +116,10 @@ class Camera:
                 with self._cond:
                     while len(self._queue) >= self.queue_depth and not self._stop.is_set():
                         self._cond.wait(0.1)
+                        self._notify_idle()  # frames wait for the consumer: not a stall
             if self.on_demand:
                 if not self._wanted.wait(0.1):
-                    for idle in list(self._idle_listeners):
-                        idle()  # nothing asked for: not a stall
+                    self._notify_idle()  # nothing asked for: not a stall
                     continue
                 self._wanted.clear()
             try:
@@ -160,9 +160,14 @@ class Camera:
         self._listeners.remove(listener)
 
     def add_idle_listener(self, listener: Callable[[], object]) -> None:
-        """On-demand cameras (sim) deliver frames only when asked: call ``listener()`` about every
-        0.1 s while no frame is asked for, so that a watchdog counts only unanswered requests."""
+        """Call ``listener()`` about every 0.1 s while the camera waits for its consumer: an on-demand
+        camera (sim) with no frame asked for, a recorded sequence with its read-ahead queue full. A
+        watchdog fed by it counts only a camera that does not deliver what is asked for."""
         self._idle_listeners.append(listener)
+
+    def _notify_idle(self) -> None:
+        for listener in list(self._idle_listeners):
+            listener()
 
     def remove_idle_listener(self, listener: Callable[[], object]) -> None:
         self._idle_listeners.remove(listener)
