@@ -133,8 +133,8 @@ class Session:
                     plan=exploration_plan(self.config.run.exploration_samples),
                     history=history,
                 )
-            except Exception as exc:
-                if ends_the_run(exc):
+            except BaseException as exc:
+                if not isinstance(exc, Exception) or ends_the_run(exc):  # Ctrl-C, a lost device
                     with contextlib.suppress(OSError):  # the log ends if the disk lets it
                         history.finish("aborted", type(exc).__name__, message=str(exc))
                     raise

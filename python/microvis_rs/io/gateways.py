@@ -99,6 +99,18 @@ class SocketGateway(_GatewayBase):
     def __str__(self) -> str:
         return f"SocketGateway({self.host}:{self.port})"
 
+    def probe(self) -> None:
+        """Ask ``#7`` (controller ready, no side effect) and wait ``timeout_ms`` for its answer line:
+        a peer that accepts but never answers (a frozen controller) fails here in one timeout, not in
+        every query of pipython's connect handshake."""
+        self.send("\x07")
+        deadline = time.monotonic() + self._timeout_ms / 1000
+        answer = ""
+        while not answer.endswith("\n"):
+            if time.monotonic() > deadline:
+                raise self._lost(f"no answer to #7 within {self._timeout_ms} ms")
+            answer += self.read()
+
     def _lost(self, why: str) -> ConnectionLostError:
         self.close()
         return ConnectionLostError(f"link to {self.host}:{self.port} lost: {why}")

@@ -480,7 +480,16 @@ def _pipython_device(gateway: Any) -> Any:
 def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
     from .gateways import SocketGateway
 
-    return lambda: _pipython_device(SocketGateway(host, port, timeout_ms=timeout_ms))
+    def connect() -> Any:
+        gateway = SocketGateway(host, port, timeout_ms=timeout_ms)
+        try:
+            gateway.probe()
+        except BaseException:
+            gateway.close()
+            raise
+        return _pipython_device(gateway)
+
+    return connect
 
 
 PI_USB_VENDOR_ID = 0x1A72
