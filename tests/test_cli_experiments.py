@@ -26,7 +26,10 @@ def test_help_of_every_subcommand(command, capsys):
     text = capsys.readouterr().out
     assert f"microvis {command}" in text
     if command not in ("hexapod-sim", "info"):
-        assert "exit codes: 0 success" in text
+        expected = (
+            "exit codes: 0 the calibration fitted" if command == "calibrate" else "exit codes: 0 success"
+        )
+        assert expected in text
 
 
 def test_demo_help_names_its_options(capsys):
@@ -180,3 +183,13 @@ def test_a_controller_rig_is_labelled_hardware_and_unreachable_is_a_device_error
     assert main(args) == 3
     assert "(plant: hardware)" in capsys.readouterr().err
     assert json.loads((out / "run.json").read_text())["plant"] == "hardware"
+
+
+def test_info_has_a_description_and_calibrate_does_not_describe_experiments(capsys):
+    with pytest.raises(SystemExit):
+        main(["info", "--help"])
+    assert "Print the package version and the native module's build profile" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    text = capsys.readouterr().out
+    assert "experiment" not in text.replace("experiment configuration", "")

@@ -147,3 +147,19 @@ def test_every_command_that_moves_hardware_arms_the_frame_watchdog(
         args += ["--experiment", "ibvc-3dof"]
     assert main(args) in (0, 1)
     assert armed and all(counts == [1, 1, 1] for counts in armed)  # one watchdog per microscope
+
+
+def test_pbvc_on_hardware_without_a_calibration_says_what_to_do_once_and_sends_nothing(
+    emulator: tuple[HexapodEmulator, int, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    hexapod, gcs, pose = emulator
+    rig = str(rig_file(tmp_path, gcs, pose))
+    assert main(["servo", "--scheme", "pbvc", "--rig", rig, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.count("calibrat") == 3
+    assert "run `microvis calibrate --rig FILE` with the sphere mounted, then pass --calibration FILE" in err
+    missing = tmp_path / "missing.json"
+    args = ["servo", "--experiment", "pbvc-3dof", "--rig", rig, "--calibration", str(missing)]
+    assert main([*args, "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.startswith(f"microvis servo: --calibration {missing}: ")
+    assert hexapod.command_count == 0 and not (tmp_path / "run").exists()

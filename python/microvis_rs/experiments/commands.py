@@ -63,8 +63,10 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments:
 
 
 def add_subcommands(sub: Any) -> None:
-    def add(name: str, help_text: str, func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
-        parser = sub.add_parser(name, help=help_text, description=help_text, epilog=EXIT_CODES)
+    def add(
+        name: str, help_text: str, func: Callable[[argparse.Namespace], int], epilog: str = EXIT_CODES
+    ) -> argparse.ArgumentParser:
+        parser = sub.add_parser(name, help=help_text, description=help_text, epilog=epilog)
         parser.set_defaults(func=func)
         return parser
 
@@ -72,7 +74,13 @@ def add_subcommands(sub: Any) -> None:
         "demo", "calibrate, explore and run the paper's five experiments with paper and tuned gains", _demo
     )
     _common(demo)
-    calibrate = add("calibrate", "calibrate the clear imaging planes with the sphere (PBVC)", _calibrate)
+    calibrate = add(
+        "calibrate",
+        "calibrate the clear imaging planes with the sphere (PBVC)",
+        _calibrate,
+        "exit codes: 0 the calibration fitted, 1 it did not, 2 usage or configuration error (nothing "
+        "moved), 3 device or run error, 130 interrupted",
+    )
     _common(calibrate, experiments=False)
     explore = add("explore", "estimate and gate the image Jacobian by exploratory motions (IBVC)", _explore)
     _common(explore)
