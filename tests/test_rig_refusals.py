@@ -163,3 +163,20 @@ def test_pbvc_on_hardware_without_a_calibration_says_what_to_do_once_and_sends_n
     assert main([*args, "--out", str(tmp_path / "run")]) == 2
     assert capsys.readouterr().err.startswith(f"microvis servo: --calibration {missing}: ")
     assert hexapod.command_count == 0 and not (tmp_path / "run").exists()
+
+
+def test_the_cameras_are_opened_and_checked_before_the_hexapod(
+    emulator: tuple[HexapodEmulator, int, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    hexapod, gcs, pose = emulator
+    with socket.socket() as probe:  # a pose channel nobody serves
+        probe.bind(("127.0.0.1", 0))
+        nobody = probe.getsockname()[1]
+    rig = rig_file(tmp_path, gcs, pose, m2=f"sim://2?pose=tcp://127.0.0.1:{nobody}")
+    assert (
+        main(["servo", "--experiment", "ibvc-3dof", "--rig", str(rig), "--out", str(tmp_path / "run")]) == 3
+    )
+    assert "CameraNotFoundError" in capsys.readouterr().err
+    assert hexapod.command_count == 0  # the hexapod was never contacted

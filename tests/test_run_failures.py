@@ -167,3 +167,25 @@ def test_report_in_a_read_only_directory_says_so(
     err = capsys.readouterr().err
     assert "cannot write the report in" in err and "Read-only file system" in err
     assert "copy the run directory somewhere writable" in err and "Traceback" not in err
+
+
+def test_a_full_disk_during_a_run_is_one_line_and_exit_3(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from microvis_rs.servo import log
+
+    write = log.History._write
+
+    def full(self: Any, record: Any) -> None:  # the header fits, the first step does not
+        if record.get("kind") != "header":
+            raise OSError(errno.ENOSPC, "No space left on device", "logs/explore-3dof.jsonl")
+        write(self, record)
+
+    monkeypatch.setattr(log.History, "_write", full)
+    out = tmp_path / "run"
+    assert main(["servo", "--experiment", "ibvc-3dof", "--plant", "scene", "--quick", "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "[microvis] error: OSError: No space left on device: 'logs/explore-3dof.jsonl'\n" in err
+    assert "Traceback" not in err
+    assert read_run(out)["status"] == "error: OSError: No space left on device: 'logs/explore-3dof.jsonl'"
+    assert not (out / "results.jsonl").read_text()  # no experiment went on without its log

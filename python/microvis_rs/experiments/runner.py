@@ -135,8 +135,10 @@ class Session:
                 )
             except BaseException as exc:
                 if not isinstance(exc, Exception) or ends_the_run(exc):  # Ctrl-C, a lost device
-                    with contextlib.suppress(OSError):  # the log ends if the disk lets it
+                    try:
                         history.finish("aborted", type(exc).__name__, message=str(exc))
+                    except OSError:  # the log ends if the disk lets it; the file is closed anyway
+                        history.close()
                     raise
                 failure = exc if isinstance(exc, ServoError) else ServoError(type(exc).__name__, str(exc))
                 self.failures[f"explore-{label}"] = failure

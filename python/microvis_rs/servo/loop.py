@@ -286,6 +286,7 @@ def run_servo(
                 try:
                     history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
                 except OSError as log_failure:
+                    history.close()
                     exc.add_note(f"ending the log failed too: {log_failure}")
         raise
     raise AssertionError("unreachable: the loop returns at max_steps")  # pragma: no cover
