@@ -5,7 +5,6 @@ paper's experiments with the paper's and with tuned gains. Everything lands in a
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 from collections.abc import Callable, Sequence
