@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
-from ..errors import ConnectionLostError, FaultLatchedError, RigConfigError, SafetyError
+from ..errors import (
+    ConnectionLostError,
+    FaultLatchedError,
+    MotionTimeoutError,
+    RigConfigError,
+    SafetyError,
+)
 from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .report import all_converged, rebuild
@@ -217,7 +223,7 @@ def _session(
         try:
             rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
         except SafetyError as exc:
-            if isinstance(exc, FaultLatchedError | ConnectionLostError):
+            if isinstance(exc, FaultLatchedError | ConnectionLostError | MotionTimeoutError):
                 raise
             code = EXIT_USAGE  # the rig file asks for what the controller refuses; nothing moved
             raise
