@@ -1,4 +1,4 @@
-"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, report.
+"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, sweep, report, snapshot.
 
 Exit codes (scripts rely on them): 0 everything asked for succeeded (every experiment converged);
 1 something ran but did not succeed (an experiment did not converge, the calibration did not fit,
@@ -19,6 +19,7 @@ from ..calibration import Calibration, CalibrationFileError
 from ..errors import RigConfigError
 from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
+from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
 from .rundir import RunDirectory
@@ -52,6 +53,16 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True) -> None:
         )
 
 
+def _live(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--live",
+        metavar="FILE.rrd|URL",
+        help="also log each step (the three frames with the fitted features, feature and pose errors, "
+        "commands) to a Rerun recording FILE.rrd or a running viewer (rerun+http://HOST:PORT/proxy); "
+        'needs pip install "microvis-rs[viz]"',
+    )
+
+
 def add_subcommands(sub: Any) -> None:
     def add(name: str, help_text: str, func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
         parser = sub.add_parser(name, help=help_text, description=help_text, epilog=EXIT_CODES)
@@ -62,6 +73,7 @@ def add_subcommands(sub: Any) -> None:
         "demo", "calibrate, explore and run the paper's five experiments with paper and tuned gains", _demo
     )
     _common(demo)
+    _live(demo)
     calibrate = add("calibrate", "calibrate the clear imaging planes with the sphere (PBVC)", _calibrate)
     _common(calibrate)
     explore = add("explore", "estimate and gate the image Jacobian by exploratory motions (IBVC)", _explore)
@@ -71,6 +83,7 @@ def add_subcommands(sub: Any) -> None:
     )
     servo = add("servo", "run servo experiments of one scheme", _servo)
     _common(servo)
+    _live(servo)
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), required=True, help="control scheme")
     servo.add_argument(
         "--experiment",
@@ -88,6 +101,7 @@ def add_subcommands(sub: Any) -> None:
         _sweep,
     )
     _common(sweep)
+    _live(sweep)
     sweep.add_argument("--poses", type=int, default=50, help="number of random start poses (default: 50)")
     sweep.add_argument("--seed", type=int, default=0, help="seed of the start poses (default: 0)")
     report = add(
@@ -95,6 +109,16 @@ def add_subcommands(sub: Any) -> None:
     )
     report.add_argument("run", metavar="DIR", type=Path, help="run directory")
     report.add_argument("--no-figures", action="store_true", help="summary and report only")
+    snapshot = add(
+        "snapshot",
+        "grab one frame per microscope, fit the features, write the annotated frames and print the 16 "
+        "features with their std (nothing moves)",
+        _snapshot,
+    )
+    snapshot.add_argument("--rig", metavar="FILE", help="rig file (TOML; default: the simulated rig)")
+    snapshot.add_argument(
+        "--out", metavar="DIR", type=Path, help="where the frames go (default: ./microvis-snapshot-TIME)"
+    )
 
 
 class _UsageError(Exception):
@@ -121,7 +145,8 @@ def _session(
     try:
         config, rig_spec, plant = _prepare(args, command)
         calibration = Calibration.load(args.calibration) if getattr(args, "calibration", None) else None
-    except (RigConfigError, CalibrationFileError, ValueError, OSError) as exc:
+        live = LiveView(args.live) if getattr(args, "live", None) else None
+    except (RigConfigError, CalibrationFileError, LiveViewError, ValueError, OSError) as exc:
         print(f"microvis {command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     experiments = [e for e in experiments if e in config.enabled]
@@ -146,11 +171,16 @@ def _session(
     try:
         rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
         try:
-            session = Session(rig, run, config, bool(args.quick), calibration)
+            session = Session(rig, run, config, bool(args.quick), calibration, live)
+            if live is not None and rig.views is not None:
+                rig.views.on_capture = live.capture
             code = body(session)
             status = "finished"
         finally:
             rig.close()
+            if live is not None:
+                live.close()
+                progress(f"live view: {live.target}")
     except KeyboardInterrupt:
         progress("interrupted")
         code, status = EXIT_INTERRUPTED, "interrupted"
@@ -278,3 +308,27 @@ def _report(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
     return EXIT_OK if all_converged(summary) else EXIT_FAILED
+
+
+def _snapshot(args: argparse.Namespace) -> int:
+    from ..errors import CameraError
+    from ..io.rig import load_rig
+    from .snapshot import feature_lines, take_snapshot
+
+    try:
+        spec = load_rig(args.rig)
+    except (RigConfigError, ValueError, OSError) as exc:
+        print(f"microvis snapshot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out = args.out or default_out("snapshot")
+    try:
+        shot = take_snapshot(spec, out)
+    except (CameraError, OSError, TimeoutError) as exc:
+        print(f"microvis snapshot: cannot grab from the rig's cameras: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    for error in shot.errors:
+        print(f"microvis snapshot: {error}", file=sys.stderr)
+    if shot.features is not None:
+        print("\n".join(feature_lines(shot.features)))
+    print(f"annotated frames: {', '.join(str(f) for f in shot.files)}")
+    return EXIT_FAILED if shot.errors else EXIT_OK

@@ -190,9 +190,40 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{Path(f).stem}]({f})" for f in figures]
+    lines += view_lines(run, summary)
     path = run / "report.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def view_lines(run: Path, summary: Mapping[str, Any]) -> list[str]:
+    """The microscope views of each experiment (``views/``): its first and last frame triple."""
+    from .views import MICROSCOPES, SEES
+
+    rows = []
+    for e in summary["experiments"]:
+        for which in ("first", "last"):
+            names = [f"views/{e['name']}.{e['gains']}.{which}.{m}.png" for m in MICROSCOPES]
+            if any((run / n).exists() for n in names):
+                cells = " | ".join(
+                    f"![{which} {m}]({n})" if (run / n).exists() else "-"
+                    for m, n in zip(MICROSCOPES, names, strict=True)
+                )
+                rows.append(f"| {e['name']} ({e['gains']}) | {which} | {cells} |")
+    if not rows:
+        return []
+    return [
+        "",
+        "## Views",
+        "",
+        "The first and the last frame of each experiment as the servo measured them, with the fitted "
+        "features drawn: " + "; ".join(SEES.values()) + ". Dashed green: the tracking band about the "
+        "previous fit (none after a full-frame search).",
+        "",
+        "| experiment | frame | m1 | m2 | m3 |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:

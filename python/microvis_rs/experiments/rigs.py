@@ -27,6 +27,7 @@ from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
+from .views import ViewTap
 
 _T = ("tx", "ty", "tz")
 # The rendered rig's ellipse and sphere fits fail intermittently on some noise realisations (a
@@ -130,6 +131,7 @@ class ExperimentRig:
     hexapod: Any = None
     sphere_cameras: Mapping[str, Any] | None = None
     calibration_fallback: str | None = None
+    views: ViewTap | None = None  # the frames the servo measured (rigs with images)
 
     @property
     def simulated(self) -> bool:
@@ -190,17 +192,18 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
         try:
             cameras = spec.open_cameras()
             tracker = microvis_rs.FeatureTracker()
+            tap = ViewTap(tracker)
             rig = RegrabbingRig(
                 hexapod,
                 [cameras[n] for n in ("m1", "m2", "m3")],
-                tracker.update,
+                tap,
                 frame_timeout_s=spec.frame_timeout_s,
                 reset=tracker.reset,
             )
         except BaseException:
             hexapod.close()
             raise
-        return ExperimentRig(rig, "hardware", hexapod=hexapod)
+        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap)
     scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
     if plant == "scene":
         synthetic = SyntheticRig(
@@ -220,5 +223,8 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     sphere = Scene(target="sphere")
     sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
     tracker = microvis_rs.FeatureTracker()
-    rig = RegrabbingRig(hexapod, views, tracker.update, truth=true_pose, reset=tracker.reset)
-    return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)
+    tap = ViewTap(tracker)
+    rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset)
+    return ExperimentRig(
+        rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras, views=tap
+    )

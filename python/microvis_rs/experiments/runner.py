@@ -32,6 +32,7 @@ from ..servo import (
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from .config import ExperimentConfig
+from .live import LiveView
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -64,6 +65,7 @@ class Session:
     config: ExperimentConfig
     quick: bool
     calibration: Calibration | None = None
+    live: LiveView | None = None  # --live: a Rerun recording of every step
 
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
@@ -168,11 +170,16 @@ class Session:
         segments = [ex.start, *ex.disturbances]
         regrabs_before = getattr(self.rig.rig, "regrabs", 0)
         logs: list[str] = []
+        views = self.rig.views
         try:
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
             result = None
+            if views is not None:
+                views.start()
+            if self.live is not None:
+                self.live.start(f"{ex.name}.{which}", self.goal(ex.goal), ex.dofs)
             for i, start in enumerate(segments):
                 if i == 0:
                     self.rig.move_to(start)
@@ -187,6 +194,7 @@ class Session:
                     settings=self.settings,
                     goal_pose=ex.goal,
                     log_path=log,
+                    on_step=None if self.live is None else self.live.step,
                     header={
                         "experiment": ex.name,
                         "gain_set": which,
@@ -225,6 +233,8 @@ class Session:
                 final_error_deg=[None] * 3,
             )
         record["logs"] = logs
+        if views is not None:
+            record["views"] = views.save(self.run.path / "views", f"{ex.name}.{which}")
         record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
         self.run.append_result(record)

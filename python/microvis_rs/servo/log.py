@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -62,10 +62,17 @@ def _jsonable(value: Any) -> Any:
 
 
 class History:
-    """Step records of one run, streamed to ``path`` (JSON lines) when given."""
+    """Step records of one run, streamed to ``path`` (JSON lines) when given, and to ``on_step``
+    (e.g. a live view) as each is appended."""
 
-    def __init__(self, path: str | Path | None = None, header: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        header: Mapping[str, Any] | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
         self.records: list[StepRecord] = []
+        self.on_step = on_step
         self.header: dict[str, Any] = {"software_version": __version__, **(header or {})}
         self.end: dict[str, Any] | None = None
         self.path = Path(path) if path is not None else None
@@ -83,6 +90,8 @@ class History:
     def append(self, record: StepRecord) -> None:
         self.records.append(record)
         self._write({"kind": "step", **dataclasses.asdict(record)})
+        if self.on_step is not None:
+            self.on_step(record)
 
     def event(self, kind: str, **fields: Any) -> None:
         """A line that is not a step (e.g. exploration, a Broyden rollback)."""

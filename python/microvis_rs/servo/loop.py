@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -162,10 +162,12 @@ def run_servo(
     log_path: str | Path | None = None,
     header: Mapping[str, Any] | None = None,
     history: History | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
 ) -> ServoResult:
     """Drive ``rig`` until ``stop`` holds on the estimated error, a bad situation halts it, or
     ``settings.max_steps`` moves were made. The hexapod is halted on every exit but convergence;
-    the log is complete in every case (also when an exception propagates)."""
+    the log is complete in every case (also when an exception propagates). ``on_step`` gets each
+    step's record once it is logged (a new history only)."""
     settings = settings or LoopSettings()
     dofs = source.dofs
     if tuple(gains.dofs) != tuple(dofs):
@@ -183,6 +185,7 @@ def run_servo(
                 "stop": vars(stop),
                 **(header or {}),
             },
+            on_step=on_step,
         )
     limits = settings.limits(dofs)
     rig_steps = getattr(rig, "max_step", None)  # the rig's own per-move safety limit, if it has one
