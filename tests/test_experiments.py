@@ -102,11 +102,16 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
     assert {"jacobian.png", "ibvc-vs-pbvc.png", "ibvc-3dof.paper.png"} <= set(figures)
     assert len(figures) == 14 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
     report = (out / "report.md").read_text()
-    assert "plant: **scene**" in report
-    # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8).
-    assert report.count("| pbvc-5dof |") == 2 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in report
-    row = next(line for line in report.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
-    assert row.split("|")[6].strip() == "8"
+    assert report.startswith("# microvis demo report\n") and "plant: **simulated, scene**" in report
+    results, versus = report.split("## Results")[1].split("## Versus the paper")
+    row = next(line for line in results.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
+    assert len(row.split("|")) == 10  # 8 columns
+    # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8), with deviations.
+    assert versus.count("| pbvc-5dof |") == 2 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in versus
+    row = next(line for line in versus.splitlines() if line.startswith("| ibvc-3dof | paper |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    iterations, paper_steps, delta = int(cells[2]), int(cells[3]), int(cells[4])
+    assert paper_steps == 8 and delta == iterations - paper_steps
     assert done.stdout == "" and "[microvis] ibvc-3dof (paper gains): converged" in done.stderr
 
 
@@ -162,7 +167,8 @@ def test_one_rendered_experiment(tmp_path):
     (entry,) = summary["experiments"]
     _check_entry_schema(entry)
     assert (done.returncode == 0) == entry["converged"]
-    assert "plant: **rendered**" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert report.startswith("# microvis servo report\n") and "plant: **simulated, rendered**" in report
     if entry["converged"]:
         assert max(abs(v) for v in entry["final_error_um"]) < 15.0
     else:  # the known intermittent fit failure: recorded, not a crash

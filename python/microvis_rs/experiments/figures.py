@@ -17,25 +17,168 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.ticker import MaxNLocator
 
+from ..servo import EXPERIMENTS
 from ..servo.log import StepRecord
-from .report import _segments
+from ..servo.model import FEATURE_NAMES
+from .rundir import experiment_logs
 
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+_ROTATION_STYLE: dict[str, Any] = {"ls": "--", "marker": "s", "ms": 4}
+
+
+def _span(values: Any) -> str:
+    lo, hi = float(np.min(values)), float(np.max(values))
+    return f"{lo:.3g}" if np.isclose(lo, hi, rtol=1e-3, atol=1e-6) else f"{lo:.3g}..{hi:.3g}"
+
+
+def gains_text(kp: Any, ki: Any) -> str:
+    """The gains of the incremental PI law (eq. 15) and what they mean, in one line."""
+    kp, ki = np.asarray(kp, float), np.asarray(ki, float)
+    text = (
+        f"Kp = {_span(kp)}, Ki = {_span(ki)} in du = Kp (e(k) - e(k-1)) + Ki e(k): each move covers "
+        f"~{100 * float(np.mean(ki)):.0f} % of the remaining error"
+    )
+    if np.all(np.abs(ki - 1.0) < 0.05) and np.all(kp <= 0):
+        return text + (
+            " (deadbeat for an exact model), and the small negative Kp holds back part of the error's "
+            "last change, which damps a +/-10 % model error"
+        )
+    if np.all(kp > 0):
+        return text + ", and Kp adds the error's last change (a hand-tuned, slower approach)"
+    return text
 
 
 def _records(run: Path, name: str, gains: str) -> list[StepRecord]:
-    return [r for h in _segments(run, name, gains) for r in h.records]
+    return [r for h in experiment_logs(run, name, gains) for r in h.records]
 
 
-def _scaled_truth(records: list[StepRecord], dofs: list[str]) -> tuple[np.ndarray, list[str]]:
-    rows = [r.truth_error for r in records if r.truth_error is not None]
-    if not rows:
-        return np.empty((0, len(dofs))), []
-    err = np.array(rows, float)
-    scale = np.array([1.0 if d.startswith("r") else 1e3 for d in dofs])
-    labels = [f"{d} ({'deg' if d.startswith('r') else 'um'})" for d in dofs]
-    return err * scale, labels
+def _segment_starts(run: Path, name: str, gains: str) -> list[int]:
+    """The step index at which each disturbance segment starts (where a push happened)."""
+    lengths = [len(h.records) for h in experiment_logs(run, name, gains)]
+    return [int(v) for v in np.cumsum(lengths)[:-1]]
+
+
+def _integer_steps(ax: Axes) -> None:
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("step")
+
+
+def _legend_below(ax: Axes, handles: list[Any] | None = None, ncol: int = 3) -> None:
+    if handles is None:
+        handles, _ = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.16),
+            ncol=ncol,
+            fontsize=7,
+            frameon=False,
+        )
+
+
+def _pushes(ax: Axes, starts: list[int]) -> Any:
+    """Vertical lines where the target was pushed; returns the first (for a legend) or None."""
+    lines = [
+        ax.axvline(x - 0.5, color="m", lw=1.2, ls=":", label=None if k else "push")
+        for k, x in enumerate(starts)
+    ]
+    return lines[0] if lines else None
+
+
+def paper_final_error(entry: Mapping[str, Any]) -> list[tuple[int | None, np.ndarray]]:
+    """The paper's final pose minus the goal, in the experiment's DOF order (mm, deg), with the
+    step index at which the paper reports it (None: at the end of a segment after a push)."""
+    ex = EXPERIMENTS[entry["name"]]
+    keys = ("tx", "ty", "tz", "rx", "ry", "rz")
+    index = [keys.index(d) for d in entry["dofs"]]
+    goal = np.asarray(ex.goal, float)[index]
+    step = None if ex.reported_steps is None else ex.reported_steps - 1
+    out = []
+    for pose in entry.get("reported_final") or []:
+        full = np.zeros(6)
+        full[: len(pose)] = pose
+        out.append((step, full[index] - goal))
+    return out
+
+
+def pose_error_axes(
+    ax: Axes,
+    steps: np.ndarray,
+    error: np.ndarray,
+    dofs: list[str],
+    stop: Mapping[str, float] | None,
+    paper: list[tuple[int | None, np.ndarray]] = (),  # type: ignore[assignment]
+    pushes: list[int] = (),  # type: ignore[assignment]
+    segment_ends: list[int] = (),  # type: ignore[assignment]
+) -> None:
+    """Translations (um, left axis) and rotations (deg, right axis) of a pose error per step, with
+    the stop tolerance, the paper's final error where it gives one and the pushes."""
+    rotations = [j for j, d in enumerate(dofs) if d.startswith("r")]
+    translations = [j for j, d in enumerate(dofs) if not d.startswith("r")]
+    right = ax.twinx() if rotations else None
+    handles = []
+    for j in translations:
+        (line,) = ax.plot(
+            steps, error[:, j] * 1e3, marker="o", ms=4, color=_COLOURS[j], label=f"{dofs[j]} (um)"
+        )
+        handles.append(line)
+    ax.set_ylabel("translation (um)")
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.axhline(0.0, color="k", lw=0.5)
+    if stop:
+        tol = stop["translation_um"]
+        handles.append(ax.axhline(tol, color="k", lw=0.8, ls="-.", label=f"stop: +/-{tol:g} um"))
+        ax.axhline(-tol, color="k", lw=0.8, ls="-.")
+    if right is not None:
+        for j in rotations:
+            (line,) = right.plot(
+                steps, error[:, j], color=_COLOURS[j], label=f"{dofs[j]} (deg)", **_ROTATION_STYLE
+            )
+            handles.append(line)
+        right.set_ylabel("rotation (deg)")
+        right.set_yscale("symlog", linthresh=0.01)
+        if stop:
+            tol = stop["rotation_deg"]
+            handles.append(
+                right.axhline(tol, color="grey", lw=0.8, ls=(0, (1, 3)), label=f"stop: +/-{tol:g} deg")
+            )
+            right.axhline(-tol, color="grey", lw=0.8, ls=(0, (1, 3)))
+    # Without a step count the paper gives the final pose after each push's convergence.
+    ends = list(segment_ends)[-len(paper) :] if paper else []
+    for k, (step, value) in enumerate(paper):
+        x = step if step is not None else ends[k]
+        for j in range(len(dofs)):
+            target, scale = (right, 1.0) if j in rotations else (ax, 1e3)
+            assert target is not None
+            marker = target.plot(
+                x,
+                value[j] * scale,
+                marker="*",
+                ms=13,
+                color=_COLOURS[j],
+                mec="k",
+                ls="none",
+                label="paper's final pose" if (k == 0 and j == 0) else None,
+            )
+            if k == 0 and j == 0:
+                handles.append(marker[0])
+    push = _pushes(ax, list(pushes))
+    if push is not None:
+        handles.append(push)
+    _integer_steps(ax)
+    ax.grid(alpha=0.3)
+    _legend_below(ax, handles, ncol=4)
+
+
+def _stop(run: Path, entry: Mapping[str, Any]) -> Mapping[str, float] | None:
+    if entry.get("stop"):
+        return dict(entry["stop"])
+    logs = experiment_logs(run, entry["name"], entry["gains"])
+    return logs[0].header.get("stop") if logs else None
 
 
 def experiment_figure(run: Path, entry: Mapping[str, Any], out: Path) -> bool:
@@ -43,59 +186,68 @@ def experiment_figure(run: Path, entry: Mapping[str, Any], out: Path) -> bool:
     if not records:
         return False
     dofs = list(entry["dofs"])
-    fig = plt.figure(figsize=(15, 8.5))
-    fig.suptitle(
-        f"{entry['name']} ({entry['gains']} gains): "
-        + ("converged" if entry["converged"] else f"not converged ({entry.get('reason')})")
-        + f", {entry['steps']} moves, {entry.get('iterations')} iterations"
-    )
+    stop = _stop(run, entry)
+    pushes = _segment_starts(run, entry["name"], entry["gains"])
+    segment_ends = [x - 1 for x in pushes] + [len(records) - 1]
+    fig = plt.figure(figsize=(20, 10), layout="constrained")
+    state = "converged" if entry["converged"] else f"not converged ({entry.get('reason')})"
+    title = f"{entry['name']} ({entry['gains']} gains): {state}, {entry['steps']} moves"
+    title += f", {entry.get('iterations')} iterations"
+    if entry.get("kp") is not None:
+        title += f"\n{gains_text(entry['kp'], entry['ki'])}"
+    fig.suptitle(title)
     steps = np.arange(len(records))
+    tolerance = (
+        {"translation_um": stop["translation_um"], "rotation_deg": stop["rotation_deg"]} if stop else None
+    )
 
-    ax = fig.add_subplot(2, 3, 1)
-    if entry["scheme"] == "ibvc" and records[0].feature_error:
-        fe = np.array([r.feature_error for r in records], float)
-        from ..servo.model import FEATURE_NAMES
+    ax = fig.add_subplot(2, 4, 1)
+    estimated = -np.array([r.error for r in records], float)  # current - goal, like the true error
+    pose_error_axes(ax, steps, estimated, dofs, tolerance, pushes=pushes)
+    ax.set_title("estimated pose error, current - goal (what the stop condition sees)", fontsize=9)
 
+    ax = fig.add_subplot(2, 4, 2)
+    truth = [r.truth_error for r in records]
+    if all(t is not None for t in truth):
+        paper = paper_final_error(entry)
+        pose_error_axes(ax, steps, np.array(truth, float), dofs, tolerance, paper, pushes, segment_ends)
+        ax.set_title("true pose error, pose - goal", fontsize=9)
+    else:  # a real rig
+        ax.text(0.5, 0.5, "no ground truth on hardware:\nsee the estimated error", ha="center", va="center")
+        ax.set_axis_off()
+
+    ax = fig.add_subplot(2, 4, 3)
+    fe = np.array([r.feature_error for r in records], float) if records[0].feature_error else None
+    if fe is not None and fe.ndim == 2:
         for j in range(fe.shape[1]):
             if np.any(fe[:, j]):
-                ax.plot(steps, fe[:, j], marker=".", label=FEATURE_NAMES[j])
-        ax.set_title("feature errors s - s* (px, rad)")
+                ax.plot(
+                    steps, fe[:, j], marker=".", label=FEATURE_NAMES[j], color=_COLOURS[j % len(_COLOURS)]
+                )
+        ax.set_title("feature errors s - s* (px, rad)", fontsize=9)
         ax.set_yscale("symlog", linthresh=0.1)
+        _pushes(ax, pushes)
+        _integer_steps(ax)
+        ax.grid(alpha=0.3)
+        _legend_below(ax, ncol=6)
     else:
-        est = np.array([r.error for r in records], float)
-        scale = np.array([1.0 if d.startswith("r") else 1e3 for d in dofs])
-        for j, d in enumerate(dofs):
-            ax.plot(steps, est[:, j] * scale[j], marker=".", label=d)
-        ax.set_title("reconstructed pose error goal - current (um, deg)")
-    ax.set_xlabel("step")
-    ax.legend(fontsize=6, ncol=2)
-    ax.grid(alpha=0.3)
+        moved = np.array([r.command for r in records], float)
+        pose_error_axes(ax, steps, moved, dofs, None, pushes=pushes)
+        ax.set_title("commanded relative moves", fontsize=9)
 
-    ax = fig.add_subplot(2, 3, 2)
-    err, labels = _scaled_truth(records, dofs)
-    for j, label in enumerate(labels):
-        ax.plot(np.arange(len(err)), err[:, j], marker="o", label=label)
-    ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel("step")
-    if labels:
-        ax.set_title("true pose error (pose - goal)")
-        ax.set_yscale("symlog", linthresh=10.0)
-        ax.legend(fontsize=7)
-    else:  # a real rig: no ground truth
-        ax.set_title("true pose error: not known on hardware")
-    ax.grid(alpha=0.3)
-
-    ax = fig.add_subplot(2, 3, 3, projection="3d")
+    ax = fig.add_subplot(2, 4, 4, projection="3d")
     poses = np.array([r.truth if r.truth is not None else r.position for r in records], float)
     ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], marker="o", ms=3)
     ax.scatter(*poses[0, :3], color="g", label="start")
-    goal = entry.get("goal") or [np.nan] * 3
+    goal = entry.get("goal") or list(EXPERIMENTS[entry["name"]].goal)
     ax.scatter(*goal[:3], color="r", marker="*", s=80, label="goal")
     ax.set_xlabel("tx (mm)")
     ax.set_ylabel("ty (mm)")
     ax.set_zlabel("tz (mm)")
-    ax.set_title("robot trajectory")
-    ax.legend(fontsize=7)
+    ax.set_title(
+        "robot trajectory" + (" (true pose)" if records[0].truth is not None else " (POS?)"), fontsize=9
+    )
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0))
 
     s = np.array([r.features for r in records], float)
     views = (
@@ -103,28 +255,36 @@ def experiment_figure(run: Path, entry: Mapping[str, Any], out: Path) -> bool:
         ("microscope 2: end-edge centre (x0, y0)", 14, 15),
         ("microscope 3: end face 2 (x2, y2)", 5, 6),
     )
-    for k, (title, ix, iy) in enumerate(views):
-        ax = fig.add_subplot(2, 3, 4 + k)
+    for k, (name, ix, iy) in enumerate(views):
+        ax = fig.add_subplot(2, 4, 5 + k)
         ax.plot(s[:, ix], s[:, iy], marker=".", color=_COLOURS[k])
-        ax.scatter(s[0, ix], s[0, iy], color="g", zorder=3)
-        ax.scatter(s[-1, ix], s[-1, iy], color="r", marker="*", s=80, zorder=3)
+        ax.scatter(s[0, ix], s[0, iy], color="g", zorder=3, label="start")
+        ax.scatter(s[-1, ix], s[-1, iy], color="r", marker="*", s=80, zorder=3, label="end")
         ax.invert_yaxis()  # image y grows down
-        ax.set_title(title, fontsize=9)
+        ax.set_title(name, fontsize=9)
         ax.set_xlabel("x (px)")
         ax.set_ylabel("y (px)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=80)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax = fig.add_subplot(2, 4, 8)
+    if fe is not None and fe.ndim == 2:
+        moved = np.array([r.command for r in records], float)
+        pose_error_axes(ax, steps, moved, dofs, None, pushes=pushes)
+        ax.set_title("commanded relative moves", fontsize=9)
+    else:
+        ax.set_axis_off()
+    fig.savefig(out, dpi=70)
     plt.close(fig)
     return True
 
 
 def comparison_figure(run: Path, summary: Mapping[str, Any], out: Path) -> bool:
     """IBVC against PBVC: the true translation error norm per step, 3 and 5 DOF, both gain sets."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), sharey=True, layout="constrained")
     drawn = False
     for ax, dof in zip(axes, ("3dof", "5dof"), strict=True):
+        tolerances = set()
         for entry in summary["experiments"]:
             if entry["name"] not in (f"ibvc-{dof}", f"pbvc-{dof}"):
                 continue
@@ -135,15 +295,22 @@ def comparison_figure(run: Path, summary: Mapping[str, Any], out: Path) -> bool:
             norm = np.linalg.norm(np.array(rows, float), axis=1) * 1e3
             style = "-" if entry["gains"] == "paper" else "--"
             ax.plot(norm, style, marker="o", label=f"{entry['scheme'].upper()} ({entry['gains']})")
+            stop = _stop(run, entry)
+            if stop:
+                tolerances.add(float(stop["translation_um"]))
             drawn = True
+        for k, tol in enumerate(sorted(tolerances)):
+            # The stop condition bounds each axis; the norm of three axes at the bound is sqrt(3) x.
+            ax.axhline(
+                tol, color="k", lw=0.8, ls=("-." if k == 0 else ":"), label=f"stop: {tol:g} um per axis"
+            )
         ax.set_title(f"{dof}: |translation error| per step")
-        ax.set_xlabel("step")
+        _integer_steps(ax)
         ax.grid(alpha=0.3, which="both")
         if ax.lines:
             ax.set_yscale("log")
-            ax.legend(fontsize=8)
+            _legend_below(ax, ncol=3)
     axes[0].set_ylabel("um")
-    fig.tight_layout()
     if drawn:
         fig.savefig(out, dpi=80)
     plt.close(fig)

@@ -11,8 +11,10 @@ from typing import Any
 import numpy as np
 
 from ..servo import EXPERIMENTS
-from ..servo.log import History, _jsonable, read_history
-from .rundir import read_json_lines, read_run
+from ..servo.log import _jsonable
+from .figures import gains_text, make_figures, paper_final_error
+from .rundir import experiment_logs, read_json_lines, read_run
+from .runner import final_errors, final_estimate, format_vector
 
 # The paper's final poses (section IV; shared/reference/paper.toml), mm and degrees, in the
 # experiment's DOF order (5 DOF: tx ty tz rx ry rz as printed, ry unobservable and 0).
@@ -37,24 +39,15 @@ SUMMARY_KEYS = (
 )
 
 
-def _segments(run: Path, name: str, gains: str) -> list[History]:
-    paths = sorted(
-        (run / "logs").glob(f"{name}.{gains}.*.jsonl"), key=lambda p: int(p.stem.rsplit(".", 1)[1])
-    )
-    return [read_history(p) for p in paths]
-
-
 def _from_log(run: Path, name: str, gains: str, plant: str) -> dict[str, Any] | None:
     """A summary entry for an experiment that has logs but no result line (the run was cut)."""
-    segments = _segments(run, name, gains)
+    segments = experiment_logs(run, name, gains)
     if not segments:
         return None
     ex = EXPERIMENTS[name]
     last = segments[-1]
     records = last.records
-    truth = next((r.truth for r in reversed(records) if r.truth is not None), None)
-    goal = np.asarray(last.header.get("goal", ex.goal), float)
-    error = None if truth is None else np.asarray(truth, float) - goal
+    goal = last.header.get("goal", ex.goal)
     end = last.end or {"status": "interrupted", "reason": "no end line in the log (run interrupted)"}
     moves = sum(1 for r in records if any(r.command))
     return {
@@ -68,8 +61,8 @@ def _from_log(run: Path, name: str, gains: str, plant: str) -> dict[str, Any] | 
         "reason": end["reason"],
         "steps": int(end.get("steps", moves)),
         "iterations": int(end.get("iterations", len(records))),
-        "final_error_um": [None] * 3 if error is None else [round(float(v) * 1e3, 3) for v in error[:3]],
-        "final_error_deg": [None] * 3 if error is None else [round(float(v), 5) for v in error[3:]],
+        **final_errors(last, goal),
+        **final_estimate(last, ex.dofs),
         "wall_time_s": round(records[-1].time_s, 3) if records else 0.0,
         "logs": [f"{name}.{gains}.{i}.jsonl" for i in range(len(segments))],
     }
@@ -92,58 +85,190 @@ def build_summary(run: str | Path) -> dict[str, Any]:
     return {"plant": plant, "quick": info.get("quick", False), "experiments": experiments}
 
 
-def _fmt(values: Sequence[float | None] | None, digits: int = 1) -> str:
-    if values is None or any(v is None for v in values):
-        return "-"
-    return "[" + ", ".join(f"{v:+.{digits}f}" for v in values) + "]"
-
-
 def _count(value: int | None) -> str:
     return "-" if value is None else str(value)
 
 
+_KEEP = {3: [0, 1, 2], 5: [0, 1, 2, 3, 5]}  # the reported pose's axes per DOF count (ry is 0)
+
+
 def _final_pose(entry: Mapping[str, Any]) -> list[float] | None:
+    """The final pose (mm, deg) in the experiment's axes: the true one in simulation, else POS?."""
     um, deg = entry.get("final_error_um"), entry.get("final_error_deg")
-    if not um or not deg or any(v is None for v in [*um, *deg]):
-        return None
-    goal = np.asarray(EXPERIMENTS[entry["name"]].goal, float)
-    pose = goal + np.concatenate([np.asarray(um) * 1e-3, deg])
     keep = 3 if len(entry["dofs"]) == 3 else 6
-    return pose[:keep].tolist()
+    if um and deg and all(v is not None for v in [*um, *deg]):
+        goal = np.asarray(EXPERIMENTS[entry["name"]].goal, float)
+        return (goal + np.concatenate([np.asarray(um) * 1e-3, deg]))[:keep].tolist()
+    position = entry.get("final_position")
+    return None if position is None else list(position[:keep])
+
+
+def has_ground_truth(summary: Mapping[str, Any]) -> bool:
+    return any(v is not None for e in summary["experiments"] for v in e.get("final_error_um") or [])
+
+
+def plant_text(plant: str, info: Mapping[str, Any]) -> str:
+    if plant == "hardware":
+        address = info.get("rig", {}).get("raw", {}).get("hexapod", {}).get("address", "?")
+        return f"**hardware** (GCS at {address}; cameras as in the rig file)"
+    if plant == "rendered":
+        return "**simulated, rendered** (rendered images -> features -> GCS emulator)"
+    if plant == "scene":
+        return "**simulated, scene** (the scene's exact features plus noise, no images)"
+    return f"**{plant}**"
+
+
+def _time(entry: Mapping[str, Any], key: str) -> str:
+    value = entry.get(key)
+    return "-" if value is None else f"{value:.1f}"
+
+
+def results_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The narrow results table: did it converge, in how many iterations, how far off, how long."""
+    truth = has_ground_truth(summary)
+    entries = summary["experiments"]
+    time_key = "time_to_position_s" if any("time_to_position_s" in e for e in entries) else "wall_time_s"
+    time_label = "time to position (s)" if time_key == "time_to_position_s" else "wall time (s)"
+    error = "final error" if truth else "estimated final error"
+    lines = [
+        f"| experiment | gains | converged | iterations (moves) | {error} (um) | {error} (deg) "
+        f"| {'vs taught (um)' if truth else 'final pose POS? (mm, deg)'} | {time_label} |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for e in entries:
+        state = "yes" if e["converged"] else f"no ({e.get('reason', '?')})"
+        if truth:
+            um, deg, last = e["final_error_um"], e["final_error_deg"], e.get("final_error_taught_um")
+            last_text = format_vector(last)
+        else:
+            um, deg = e.get("estimated_error_um"), e.get("estimated_error_deg")
+            last_text = format_vector(e.get("final_position"), 4)
+        lines.append(
+            f"| {e['name']} | {e['gains']} | {state} | {_count(e.get('iterations'))} ({_count(e['steps'])}) "
+            f"| {format_vector(um)} | {format_vector(deg, 4)} | {last_text} | {_time(e, time_key)} |"
+        )
+    return lines
+
+
+def _deviation(entry: Mapping[str, Any]) -> np.ndarray | None:
+    """Our final pose minus the paper's last reported one (um for translations, deg for rotations)."""
+    ours, theirs = _final_pose(entry), (entry.get("reported_final") or [None])[-1]
+    if ours is None or theirs is None:
+        return None
+    d = np.asarray(ours, float) - np.asarray(theirs, float)
+    d[:3] *= 1e3
+    return d
+
+
+def _deviation_text(deviation: np.ndarray | None) -> str:
+    if deviation is None:
+        return "-"
+    um = format_vector(deviation[:3].tolist())
+    return um if len(deviation) == 3 else f"{um} um, {format_vector(deviation[3:].tolist(), 4)} deg"
+
+
+def paper_lines(summary: Mapping[str, Any]) -> list[str]:
+    """Each experiment against the paper: iterations - paper steps, final pose - paper's final pose,
+    and one line of comment per experiment where they differ."""
+    lines = [
+        "| experiment | gains | iterations | paper steps | iterations - paper | final pose (mm, deg) "
+        "| paper final pose | final - paper (um; deg) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    comments = []
+    for e in summary["experiments"]:
+        iterations, reported = e.get("iterations"), e.get("reported_steps")
+        delta = None if iterations is None or reported is None else iterations - reported
+        deviation = _deviation(e)
+        paper_final = " then ".join(format_vector(p, 3) for p in e.get("reported_final") or []) or "-"
+        lines.append(
+            f"| {e['name']} | {e['gains']} | {_count(iterations)} | {_count(reported)} "
+            f"| {'-' if delta is None else f'{delta:+d}'} | {format_vector(_final_pose(e), 3)} "
+            f"| {paper_final} "
+            f"| {_deviation_text(deviation)} |"
+        )
+        comment = _paper_comment(e, delta, deviation)
+        if comment:
+            comments.append(f"- {e['name']} ({e['gains']}): {comment}")
+    return lines + (["", *comments] if comments else [])
+
+
+def _paper_comment(e: Mapping[str, Any], delta: int | None, deviation: np.ndarray | None) -> str:
+    ex = EXPERIMENTS[e["name"]]
+    parts = []
+    if delta:
+        why = (
+            "the tuned gains (Ki ~ 1) move nearly the whole estimated error each time"
+            if e["gains"] == "tuned"
+            else "the paper's gains and stop condition on another plant (model error, noise)"
+        )
+        count = f"{abs(delta)} iteration{'s' if abs(delta) != 1 else ''}"
+        parts.append(f"{count} {'more' if delta > 0 else 'fewer'} than the paper: {why}")
+    if deviation is not None:
+        off_um = float(np.max(np.abs(deviation[:3])))
+        if off_um > ex.stop.translation_um:
+            paper_um = float(np.max(np.abs(paper_final_error(e)[-1][1][:3]))) * 1e3
+            parts.append(
+                f"the final pose is up to {off_um:.0f} um from the paper's, whose own final error is up to "
+                f"{paper_um:.0f} um (stop tolerance {ex.stop.translation_um:g} um)"
+            )
+    return "; ".join(parts)
+
+
+def gains_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The gains of each experiment, with what they mean (one line per distinct set)."""
+    groups: dict[str, list[str]] = {}
+    for e in summary["experiments"]:
+        if e.get("kp") is not None:
+            groups.setdefault(gains_text(e["kp"], e["ki"]), []).append(f"{e['name']} ({e['gains']})")
+    if not groups:
+        return []
+    return ["", "## Gains", ""] + [f"- {', '.join(names)}: {text}." for text, names in groups.items()]
+
+
+def calibration_lines(run: Path, info: Mapping[str, Any]) -> list[str]:
+    calibration = info.get("calibration")
+    if not calibration:
+        return []
+    lines = [
+        "",
+        "## Calibration",
+        "",
+        f"Sphere, clear imaging planes ({calibration.get('source')}; "
+        f"{calibration.get('wall_time_s', 0):.1f} s). "
+        "Tilt: the angle between the fitted plane of best focus and the nominal image plane (eq. 20).",
+        "",
+        "| microscope | tilt (deg) | homography rms (px) |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {n} | {c['theta_deg']:.3f} | {c['rms_px']:.3f} |" for n, c in calibration["cameras"].items()
+    ]
+    if calibration.get("fallback"):
+        lines += ["", f"**Calibration fallback**: {calibration['fallback']}"]
+    return lines
 
 
 def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[str]) -> Path:
     run = Path(run)
     info = read_run(run)
+    command = info.get("command", "demo")
+    truth = has_ground_truth(summary)
     lines = [
-        "# microvis demo report",
+        f"# microvis {command} report",
         "",
-        f"- plant: **{summary['plant']}** "
-        + (
-            "(rendered images -> features -> GCS emulator)"
-            if summary["plant"] == "rendered"
-            else "(the scene's exact features plus noise, no images)"
-        ),
+        f"- plant: {plant_text(summary['plant'], info)}",
         f"- quick: {summary['quick']}; software {info.get('software_version')} ({info.get('native_build')}); "
         f"started {info.get('started')}; finished {info.get('finished', 'no (interrupted)')}",
         f"- rig: {info.get('rig', {}).get('source', '?')}",
     ]
     safety = info.get("rig", {}).get("raw", {}).get("safety", {})
-    if safety:
+    if safety and summary["experiments"]:
         lines.append(
             f"- each move is clamped to the rig's step limit ({safety.get('max_step_mm')} mm, "
             f"{safety.get('max_step_deg')} deg) and along Y to the 0.43 mm depth of field of "
             "microscopes 1 and 3"
         )
-    calibration = info.get("calibration")
-    if calibration:
-        cams = ", ".join(
-            f"{n}: tilt {c['theta_deg']:.3f} deg, rms {c['rms_px']:.3f} px"
-            for n, c in calibration["cameras"].items()
-        )
-        lines.append(f"- calibration (sphere, clear imaging planes; {calibration.get('source')}): {cams}")
-        if calibration.get("fallback"):
-            lines.append(f"- **calibration fallback**: {calibration['fallback']}")
     for label in ("3dof", "5dof"):
         path = run / f"jacobian-{label}.json"
         if path.exists():
@@ -153,35 +278,41 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
                 f"- Jacobian {label}: cond(W L T) = {j['cond_normalised']:.3g}, singular values [{sv}], "
                 f"{len(j['selected'])} features"
             )
-    lines += [
-        "",
-        "Errors are signed ground truth: the simulated final pose minus the commanded goal (as the paper"
-        " compares), and minus the true pose at which the goal was taught (teach-by-showing's goal; the"
-        " two differ by the hexapod's repeatability, +/-2 um). Moves: relative moves made; iterations:"
-        " control iterations up to the one that met the stop condition (moves + 1), which is what the"
-        " paper counts as steps. For the disturbance experiments, after the last push. Paper: steps"
-        " and final pose as reported in section IV.",
-        "",
-        "| experiment | gains | converged | moves | iterations | paper steps | final error (um) "
-        "| final error (deg) | vs taught (um) | vs taught (deg) | final pose (mm, deg) | paper final pose "
-        "| time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for e in summary["experiments"]:
-        state = "yes" if e["converged"] else f"no ({e.get('reason', '?')})"
-        paper_final = " then ".join(_fmt(p, 3) for p in e["reported_final"]) or "-"
-        lines.append(
-            f"| {e['name']} | {e['gains']} | {state} | {_count(e['steps'])} | {_count(e.get('iterations'))} "
-            f"| {_count(e['reported_steps'])} "
-            f"| {_fmt(e['final_error_um'])} | {_fmt(e['final_error_deg'], 4)} "
-            f"| {_fmt(e.get('final_error_taught_um'))} | {_fmt(e.get('final_error_taught_deg'), 4)} "
-            f"| {_fmt(_final_pose(e), 3)} | {paper_final} | {e.get('wall_time_s', 0):.1f} |"
-        )
+    lines += calibration_lines(run, info)
+    if summary["experiments"]:
+        lines += ["", "## Results", ""]
+        if truth:
+            lines += [
+                "Errors are signed ground truth: the simulated final pose minus the commanded goal (as the"
+                " paper compares), and minus the true pose at which the goal was taught (teach-by-showing's"
+                " goal; the two differ by the hexapod's repeatability, +/-2 um).",
+                "",
+            ]
+        else:
+            lines += [
+                "No ground truth on this rig: the errors are the estimated pose error at the last step"
+                " (current minus goal, what the servo sees), and the final pose is the controller's `POS?`.",
+                "",
+            ]
+        lines += [
+            "Iterations: control iterations up to the one that met the stop condition (moves + 1), what the"
+            " paper counts as steps; for the disturbance experiments, after the last push.",
+            "",
+            *results_lines(summary),
+            "",
+            "## Versus the paper",
+            "",
+            "Paper: steps and final pose as reported in section IV (after each push for the disturbance"
+            " experiments; the last one is compared).",
+            "",
+            *paper_lines(summary),
+        ]
+        lines += gains_lines(summary)
     failures = [e for e in summary["experiments"] if not e["converged"]]
     if failures:
         lines += ["", "## Not converged", ""]
         lines += [
-            f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message', e.get('reason'))}"
+            f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message') or e.get('reason')}"
             for e in failures
         ]
     from .sweep import read_sweep, sweep_report_lines
@@ -228,8 +359,6 @@ def view_lines(run: Path, summary: Mapping[str, Any]) -> list[str]:
 
 def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:
     """Summary, figures and report of ``run`` from its logs; returns the summary."""
-    from .figures import make_figures
-
     run = Path(run)
     summary = build_summary(run)
     (run / "summary.json").write_text(

@@ -20,7 +20,7 @@ from typing import Any
 
 from .. import __version__
 from .._native import BUILD_PROFILE
-from ..servo.log import _jsonable
+from ..servo.log import History, _jsonable, read_history
 
 RUN_FORMAT = "microvis-run"
 
@@ -117,3 +117,12 @@ def read_run(path: str | Path) -> dict[str, Any]:
     if info.get("format") != RUN_FORMAT:
         raise ValueError(f"{run}: not a microvis run (format {info.get('format')!r})")
     return info
+
+
+def experiment_logs(run: str | Path, name: str, gains: str) -> list[History]:
+    """The step logs (``History``) of one experiment and gain set, one per segment, in order (the
+    start and each disturbance)."""
+    paths = sorted(
+        (Path(run) / "logs").glob(f"{name}.{gains}.*.jsonl"), key=lambda p: int(p.stem.rsplit(".", 1)[1])
+    )
+    return [read_history(p) for p in paths]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ from ..servo import (
 )
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
+from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
 from .rigs import ExperimentRig
@@ -216,6 +217,7 @@ class Session:
                 segments=len(logs),
             )
             record.update(final_errors(result.history, ex.goal))
+            record.update(final_estimate(result.history, ex.dofs))
             taught = self.goal(ex.goal).truth
             if taught is not None:
                 taught_errors = final_errors(result.history, taught)
@@ -253,6 +255,42 @@ def final_errors(history: Any, goal: Sequence[float] | np.ndarray) -> dict[str, 
     }
 
 
+def final_estimate(history: Any, dofs: Sequence[str]) -> dict[str, Any]:
+    """What the rig itself sees at the last step: the estimated pose error (current minus goal, um
+    and deg; None for an axis the experiment does not servo) and the controller's pose (POS?)."""
+    if not history.records:
+        return {}
+    last = history.records[-1]
+    estimate = dict(zip(dofs, (-np.asarray(last.error, float)).tolist(), strict=True))
+    return {
+        "estimated_error_um": [
+            None if k not in estimate else round(estimate[k] * 1e3, 3) for k in POSE_KEYS[:3]
+        ],
+        "estimated_error_deg": [None if k not in estimate else round(estimate[k], 5) for k in POSE_KEYS[3:]],
+        "final_position": [round(float(v), 6) for v in last.position],
+    }
+
+
+def format_vector(values: Sequence[float | None] | None, digits: int = 1) -> str:
+    """``[+1.0, -2.0, -]`` (a None entry as ``-``); ``-`` when there is no value at all."""
+    if not values or all(v is None for v in values):
+        return "-"
+    return "[" + ", ".join("-" if v is None else f"{v:+.{digits}f}" for v in values) + "]"
+
+
+def outcome_text(record: Mapping[str, Any]) -> str:
+    """The final error for a progress line: the true one in simulation, else what the rig sees."""
+    if any(v is not None for v in record.get("final_error_um") or []):
+        return f"error {format_vector(record['final_error_um'], 3)} um"
+    if record.get("estimated_error_um") is None:
+        return "no final error (no step was measured)"
+    return (
+        f"estimated error {format_vector(record['estimated_error_um'], 3)} um, "
+        f"{format_vector(record['estimated_error_deg'], 4)} deg (no ground truth), "
+        f"final POS? {format_vector(record['final_position'], 4)} mm/deg"
+    )
+
+
 def run_experiments(
     session: Session,
     names: Sequence[str],
@@ -268,9 +306,13 @@ def run_experiments(
             if record["status"] == "failed":
                 state += f": {record['message']}"
             report(
-                f"{name} ({which} gains): {state}, {record['steps']} moves "
-                f"({record.get('iterations')} iterations), "
-                f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
+                f"{name} ({which} gains): {state}, "
+                + (
+                    ""
+                    if record["steps"] is None
+                    else f"{record['steps']} moves ({record['iterations']} iterations), "
+                )
+                + f"{outcome_text(record)}, {record['wall_time_s']:.1f} s"
                 + (f", {record['regrabs']} re-grabs" if record.get("regrabs") else "")
             )
             results.append(record)
