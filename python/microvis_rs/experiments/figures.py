@@ -378,6 +378,70 @@ def sweep_figure(run: Path, out: Path) -> bool:
     return True
 
 
+def calibration_residuals(
+    camera: Any, points: np.ndarray, pixels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per calibration point (um): its distance from the fitted plane of best focus, and how far the
+    homography puts its image from it on the plane."""
+    abc = np.asarray(camera.plane, float)
+    relative = points - np.asarray(camera.plane_reference, float)
+    plane = (relative @ abc - 1.0) / np.linalg.norm(abc)
+    on_plane = points - np.outer(plane, abc / np.linalg.norm(abc))
+    mapped = camera.to_robot(pixels)
+    return plane * 1e3, np.linalg.norm(mapped - on_plane, axis=1) * 1e3
+
+
+def calibration_figure(run: Path, out: Path) -> bool:
+    """Per microscope: the sphere centres at best focus with the fitted plane (and its tilt), and
+    each point's residuals."""
+    from ..calibration import Calibration
+
+    points_file, calibration_file = run / "calibration-points.json", run / "calibration.json"
+    if not (points_file.exists() and calibration_file.exists()):
+        return False
+    calibration = Calibration.load(calibration_file)
+    observed = json.loads(points_file.read_text(encoding="utf-8"))
+    fig = plt.figure(figsize=(16, 9), layout="constrained")
+    fig.suptitle(
+        "clear-plane calibration with the sphere: best-focus sphere centres, fitted planes, residuals"
+    )
+    for k, name in enumerate(("m1", "m2", "m3")):
+        camera = calibration.cameras[name]
+        points = np.asarray(observed[name]["points_mm"], float)
+        pixels = np.asarray(observed[name]["pixels"], float)
+        ax = fig.add_subplot(2, 3, 1 + k, projection="3d")
+        ax.scatter(*points.T, color=_COLOURS[k], s=25, label="sphere centre at best focus")
+        abc, ref = np.asarray(camera.plane, float), np.asarray(camera.plane_reference, float)
+        depth = int(np.argmax(np.abs(abc)))  # solve the plane for its steepest axis
+        lateral = [j for j in range(3) if j != depth]
+        grid = np.meshgrid(*(np.linspace(points[:, j].min(), points[:, j].max(), 5) for j in lateral))
+        surface = [np.zeros_like(grid[0])] * 3
+        surface[lateral[0]], surface[lateral[1]] = grid
+        rest = sum(abc[j] * (surface[j] - ref[j]) for j in lateral)
+        surface[depth] = ref[depth] + (1.0 - rest) / abc[depth]
+        ax.plot_surface(*surface, alpha=0.25, color=_COLOURS[k])
+        ax.set_xlabel("tx (mm)")
+        ax.set_ylabel("ty (mm)")
+        ax.set_zlabel("tz (mm)")
+        ax.set_title(f"{name}: plane tilt {camera.theta_deg:.3f} deg ({len(points)} points)", fontsize=10)
+        ax.legend(fontsize=7, loc="upper left")
+        plane, mapped = calibration_residuals(camera, points, pixels)
+        ax = fig.add_subplot(2, 3, 4 + k)
+        index = np.arange(len(points))
+        ax.bar(index - 0.2, plane, width=0.4, label=f"off the plane (rms {camera.plane_rms_mm * 1e3:.2f} um)")
+        ax.bar(index + 0.2, mapped, width=0.4, label=f"homography on the plane ({camera.rms_px:.3f} px rms)")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("calibration point")
+        ax.set_ylabel("residual (um)")
+        ax.set_title(f"{name}: residual per point", fontsize=10)
+        ax.grid(alpha=0.3)
+        _legend_below(ax, ncol=1)
+    fig.savefig(out, dpi=70)
+    plt.close(fig)
+    return True
+
+
 def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
     """Write the run's figures; returns their paths relative to the run directory."""
     run = Path(run)
@@ -394,4 +458,6 @@ def make_figures(run: str | Path, summary: Mapping[str, Any]) -> list[str]:
         made.append("figures/jacobian.png")
     if sweep_figure(run, folder / "sweep.png"):
         made.append("figures/sweep.png")
+    if calibration_figure(run, folder / "calibration.png"):
+        made.append("figures/calibration.png")
     return made

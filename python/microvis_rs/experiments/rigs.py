@@ -121,6 +121,38 @@ class _RenderedSphere:
         raise AssertionError("unreachable")  # pragma: no cover
 
 
+class _Observed:
+    """A sphere rig that notes each calibration point as ``acquire_plane`` takes it: the pose of
+    the last absolute move (best focus) and the sphere centre located in the frame grabbed there."""
+
+    def __init__(self, rig: Any, locate: Any) -> None:
+        self.rig, self._locate = rig, locate
+        self.pose: dict[str, float] = {}
+        self.camera = ""
+        self.points: dict[str, dict[str, list[list[float]]]] = {}
+
+    def move_absolute(self, pose: Mapping[str, float]) -> None:
+        self.pose.update(pose)
+        self.rig.move_absolute(pose)
+
+    def position(self) -> dict[str, float]:
+        return dict(self.rig.position())
+
+    def halt(self) -> None:
+        self.rig.halt()
+
+    def grab(self, camera: str) -> Any:
+        self.camera = camera
+        return self.rig.grab(camera)
+
+    def locate(self, image: Any) -> Sequence[float]:
+        pixel = self._locate(image)
+        seen = self.points.setdefault(self.camera, {"points_mm": [], "pixels": []})
+        seen["points_mm"].append([float(self.pose[k]) for k in _T])
+        seen["pixels"].append([float(v) for v in pixel[:2]])
+        return pixel
+
+
 @dataclass
 class ExperimentRig:
     """A servo rig plus what the experiments need around it."""
@@ -132,6 +164,8 @@ class ExperimentRig:
     sphere_cameras: Mapping[str, Any] | None = None
     calibration_fallback: str | None = None
     views: ViewTap | None = None  # the frames the servo measured (rigs with images)
+    # The last calibration's sphere centres: camera -> {"points_mm": n x 3, "pixels": n x 2}.
+    calibration_points: dict[str, Any] | None = None
 
     @property
     def simulated(self) -> bool:
@@ -155,25 +189,31 @@ class ExperimentRig:
         if self.sphere_cameras is None and self.plant != "scene":
             raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
         if self.sphere_cameras is not None:
-            sphere = _RenderedSphere(self.rig, self.sphere_cameras)
+            rendered = _RenderedSphere(self.rig, self.sphere_cameras)
+            sphere = _Observed(rendered, rendered.locate)
             try:
-                return calibrate_with_sphere(
+                calibration = calibrate_with_sphere(
                     sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
                 )
+                self.calibration_points = sphere.points
+                return calibration
             except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
                 # Labelled in run.json and the report: the planes then come from the scene's sphere
                 # geometry (the same sweep, exact centres), so that PBVC can still be shown.
                 self.calibration_fallback = (
                     f"rendered sphere calibration failed ({exc}); used the scene's sphere"
                 )
-        return calibrate_with_sphere(
-            _SceneSphere(self.scene.__class__(target="sphere")),
+        scene_sphere = _Observed(_SceneSphere(self.scene.__class__(target="sphere")), lambda img: img.pixel)
+        calibration = calibrate_with_sphere(
+            scene_sphere,
             centres,
             plan=plan,
             focus=lambda img: img.focus,
-            locate=lambda img: img.pixel,
+            locate=scene_sphere.locate,
             rig_name="sim-scene-truth",
         )
+        self.calibration_points = scene_sphere.points
+        return calibration
 
     def close(self) -> None:
         if self.sphere_cameras:

@@ -5,6 +5,7 @@ paper's experiments with the paper's and with tuned gains. Everything lands in a
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -103,6 +104,10 @@ class Session:
             raise
         path = self.run.path / "calibration.json"
         self.calibration.save(path)
+        if self.rig.calibration_points:  # the sphere centres behind the planes, for the report
+            (self.run.path / "calibration-points.json").write_text(
+                json.dumps(self.rig.calibration_points, indent=1) + "\n", encoding="utf-8"
+            )
         self.run.note_calibration(
             path, self.calibration, time.monotonic() - started, fallback=self.rig.calibration_fallback
         )
