@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -186,7 +187,7 @@ def test_the_live_recording_has_every_step_of_every_entity(servo_run):
 
 
 def test_live_without_rerun_is_a_usage_error_before_anything_runs(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(__import__("sys").modules, "rerun", None)  # as if the [viz] extra were missing
+    monkeypatch.setitem(sys.modules, "rerun", None)  # as if the [viz] extra were missing
     out = tmp_path / "run"
     args = [
         "servo",

@@ -29,7 +29,7 @@ class Snapshot:
         return [v.error for v in self.views if v.error]
 
 
-def grab_triple(spec: Any, plant: str = "rendered") -> tuple[np.ndarray, ...]:
+def grab_triple(spec: Any) -> tuple[np.ndarray, ...]:
     """One image per microscope (m1, m2, m3) of the rig ``spec`` (a ``microvis_rs.io.Rig``)."""
     if spec.hexapod_address.startswith("sim://"):
         from .rigs import open_experiment_rig

@@ -10,6 +10,7 @@ servo used: nothing is grabbed or fitted again).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -244,7 +245,9 @@ class Capture:
             return views_of(self.images, self.features, self.previous)
         views = fit_each(self.images)
         if self.error and not any(v.error for v in views):
-            views[0].error = self.error  # failed as a tracked triple only
+            # Lost while tracking, found by a full-frame search: the message names the microscope.
+            named = re.search(r"microscope ([123])", self.error)
+            views[int(named.group(1)) - 1 if named else 0].error = self.error
         return views
 
 
