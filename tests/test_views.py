@@ -203,3 +203,11 @@ def test_live_without_rerun_is_a_usage_error_before_anything_runs(tmp_path, caps
     assert main(args) == 2
     assert 'needs rerun-sdk: pip install "microvis-rs[viz]"' in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_triple_lost_while_tracking_marks_the_microscope_its_message_names(images):
+    from microvis_rs.experiments.views import Capture
+
+    views = Capture(images, None, None, "microscope 2 (side view): lost in the tracking band").views()
+    assert [v.error for v in views] == [None, "microscope 2 (side view): lost in the tracking band", None]
+    assert all(v.fit is not None for v in views)  # the full-frame fits are still drawn

@@ -68,6 +68,7 @@ class LiveView:
         self.steps = 0
         self._framed = -1
         self._drawn: dict[str, set[str]] = {}
+        self.active = False  # inside an experiment (frames of teaching and exploration are not logged)
 
     def start(self, experiment: str, goal: Measurement, dofs: Sequence[str]) -> None:
         """A new experiment (``NAME.GAINS``) with its taught goal features and its DOFs."""
@@ -77,10 +78,15 @@ class LiveView:
         self.goal = np.asarray(goal.s, float)
         self.steps = 0
         self._framed = -1
+        self.active = True
+
+    def stop(self) -> None:
+        """The experiment ended: frames until the next :meth:`start` are not logged."""
+        self.active = False
 
     def capture(self, capture: Capture) -> None:
         """The frames of a measurement (the first one of each step is kept)."""
-        if self._framed == self.steps:
+        if not self.active or self._framed == self.steps:
             return
         self._framed = self.steps
         rr, rec = self.rr, self.recording

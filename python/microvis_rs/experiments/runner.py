@@ -242,6 +242,8 @@ class Session:
         record["logs"] = logs
         if views is not None:
             record["views"] = views.save(self.run.path / "views", f"{ex.name}.{which}")
+        if self.live is not None:
+            self.live.stop()
         record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
         self.run.append_result(record)

@@ -86,6 +86,8 @@ class _Writer:
         row.update(dofs=list(ex.dofs), start=[round(v, 6) for v in start])
         started = time.monotonic()
         try:
+            if s.live is not None:
+                s.live.start(f"sweep-{ex_name}.{kind}-{label}", s.goal(ex.goal), ex.dofs)
             s.rig.move_to(start)
             result = scheme.run(
                 s.rig.rig,
@@ -94,6 +96,7 @@ class _Writer:
                 settings=s.settings,
                 goal_pose=ex.goal,
                 log_path=s.run.path / "logs" / f"sweep.{ex_name}.{label}.jsonl",
+                on_step=None if s.live is None else s.live.step,
                 header={"experiment": ex_name, "sweep": kind, "case": label, "start": list(start)},
             )
             row.update(status=result.status, reason=result.reason, iterations=result.iterations)
@@ -106,6 +109,8 @@ class _Writer:
             )
         except Exception as exc:  # one bad run is a data point, not the end of the sweep
             row.update(status="failed", reason=type(exc).__name__, message=str(exc), converged=False)
+        if s.live is not None:
+            s.live.stop()
         row["success"] = _success(row)
         row["wall_time_s"] = round(time.monotonic() - started, 3)
         self.file.write(json.dumps(row, allow_nan=False) + "\n")
