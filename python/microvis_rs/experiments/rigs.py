@@ -27,7 +27,7 @@ from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
-from .views import ViewTap
+from .views import TRACK_RANGE_PX, ViewTap
 
 _T = ("tx", "ty", "tz")
 # The rendered rig's ellipse and sphere fits fail intermittently on some noise realisations (a
@@ -231,7 +231,7 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
         hexapod = spec.open_hexapod()
         try:
             cameras = spec.open_cameras()
-            tracker = microvis_rs.FeatureTracker()
+            tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
             tap = ViewTap(tracker)
             rig = RegrabbingRig(
                 hexapod,
@@ -262,7 +262,7 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
     sphere = Scene(target="sphere")
     sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
-    tracker = microvis_rs.FeatureTracker()
+    tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
     tap = ViewTap(tracker)
     rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset)
     return ExperimentRig(

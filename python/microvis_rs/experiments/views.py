@@ -28,7 +28,7 @@ SEES = {
     "m2": "microscope 2, along Z: side (lines, end edges)",
     "m3": "microscope 3, along Y: end face 2 (ellipse 2)",
 }
-# The trackers' band half-width (px): the search region around the previous fit.
+# The band half-width (px) about the previous fit that the rigs' FeatureTracker searches (range_px).
 TRACK_RANGE_PX = 4.0
 COLOURS = {"fit": "#ff3030", "axes": "#ffd000", "edges": "#30d0ff", "roi": "#40ff40"}
 
@@ -256,9 +256,8 @@ class ViewTap:
     :meth:`start` and :meth:`save` (references to the frames' own images; nothing is copied or
     fitted again). ``on_capture`` (e.g. the live view) is called with every capture."""
 
-    def __init__(self, tracker: Any, range_px: float = TRACK_RANGE_PX) -> None:
+    def __init__(self, tracker: Any) -> None:
         self.tracker = tracker
-        self.range_px = range_px
         self.first: Capture | None = None
         self.latest: Capture | None = None
         self.recording = False
