@@ -240,12 +240,12 @@ class Session:
                 final_error_deg=[None] * 3,
             )
         record["logs"] = logs
-        if views is not None:
-            record["views"] = views.save(self.run.path / "views", f"{ex.name}.{which}")
         if self.live is not None:
             self.live.stop()
         record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
+        if views is not None:  # after the wall time: drawing is not the experiment's
+            record["views"] = views.save(self.run.path / "views", f"{ex.name}.{which}")
         self.run.append_result(record)
         return record
 

@@ -204,7 +204,12 @@ def draw_view(view: View, path: str | Path, title: str = "") -> Path:
     ax = fig.add_subplot()
     white = 65535 if image.dtype == np.uint16 else 255
     ax.imshow(
-        image[y0:y1, x0:x1], cmap="gray", vmin=0, vmax=white, extent=(x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5)
+        image[y0:y1, x0:x1],
+        cmap="gray",
+        vmin=0,
+        vmax=white,
+        extent=(x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5),
+        interpolation="nearest",  # the crop is about the output size: resampling only costs time
     )
     labelled: set[str] = set()
     for shape in overlay(view.fit, view.previous):
