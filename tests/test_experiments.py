@@ -99,8 +99,8 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
     for scheme in ("pbvc", "ibvc"):
         assert len(list((out / "logs").glob(f"{scheme}-3dof-disturbance.paper.*.jsonl"))) == 3
     figures = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert {"jacobian.png", "ibvc-vs-pbvc.png", "ibvc-3dof.paper.png"} <= set(figures)
-    assert len(figures) == 14 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
+    assert {"jacobian.png", "ibvc-vs-pbvc.png", "ibvc-3dof.paper.png", "calibration.png"} <= set(figures)
+    assert len(figures) == 15 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
     report = (out / "report.md").read_text()
     assert report.startswith("# microvis demo report\n") and "plant: **simulated, scene**" in report
     results, versus = report.split("## Results")[1].split("## Versus the paper")
