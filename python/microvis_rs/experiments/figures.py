@@ -346,7 +346,7 @@ def sweep_figure(run: Path, out: Path) -> bool:
     if not rows:
         return False
     names = sorted({r["name"] for r in rows})
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5), layout="constrained")
     for n, name in enumerate(names):
         runs = [r for r in rows if r["name"] == name]
         um = np.abs(np.array([r["error_taught_um"] for r in runs], float))
@@ -367,12 +367,13 @@ def sweep_figure(run: Path, out: Path) -> bool:
         ax.set_xticks(range(len(ticks)), ticks)
         ax.set_ylabel(f"|final error| vs taught pose ({unit})")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend_below(ax, ncol=3)
     axes[2].set_xlabel("iterations")
     axes[2].set_ylabel("runs")
-    axes[2].legend(fontsize=8)
+    axes[2].xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[2].yaxis.set_major_locator(MaxNLocator(integer=True))
+    _legend_below(axes[2], ncol=2)
     fig.suptitle(f"robustness sweep: {len(rows) // max(len(names), 1)} random start poses per scheme")
-    fig.tight_layout()
     fig.savefig(out, dpi=80)
     plt.close(fig)
     return True
