@@ -3,7 +3,6 @@
 import time
 
 import pytest
-
 from microvis_rs.clock import WALL_CLOCK, RigClock, VirtualClock
 
 

@@ -1,4 +1,4 @@
-"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, report.
+"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, sweep, report, snapshot.
 
 Exit codes (scripts rely on them): 0 everything asked for succeeded (every experiment converged);
 1 something ran but did not succeed (an experiment did not converge, the calibration did not fit,
@@ -28,6 +28,7 @@ from ..errors import (
 )
 from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
+from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
 from .rundir import RunDirectory
@@ -68,6 +69,16 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments:
         )
 
 
+def _live(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--live",
+        metavar="FILE.rrd|URL",
+        help="also log each step (the three frames with the fitted features, feature and pose errors, "
+        "commands) to a Rerun recording FILE.rrd or a running viewer (rerun+http://HOST:PORT/proxy); "
+        'needs pip install "microvis-rs[viz]"',
+    )
+
+
 def add_subcommands(sub: Any) -> None:
     def add(
         name: str, help_text: str, func: Callable[[argparse.Namespace], int], epilog: str = EXIT_CODES
@@ -80,6 +91,7 @@ def add_subcommands(sub: Any) -> None:
         "demo", "calibrate, explore and run the paper's five experiments with paper and tuned gains", _demo
     )
     _common(demo)
+    _live(demo)
     calibrate = add(
         "calibrate",
         "calibrate the clear imaging planes with the sphere (PBVC)",
@@ -95,6 +107,7 @@ def add_subcommands(sub: Any) -> None:
     )
     servo = add("servo", "run servo experiments of one scheme", _servo)
     _common(servo)
+    _live(servo)
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), help="control scheme (implied by --experiment)")
     servo.add_argument(
         "--experiment",
@@ -112,6 +125,7 @@ def add_subcommands(sub: Any) -> None:
         _sweep,
     )
     _common(sweep)
+    _live(sweep)
     sweep.add_argument("--poses", type=int, default=50, help="number of random start poses (default: 50)")
     sweep.add_argument("--seed", type=int, default=0, help="seed of the start poses (default: 0)")
     report = add(
@@ -119,6 +133,16 @@ def add_subcommands(sub: Any) -> None:
     )
     report.add_argument("run", metavar="DIR", type=Path, help="run directory")
     report.add_argument("--no-figures", action="store_true", help="summary and report only")
+    snapshot = add(
+        "snapshot",
+        "grab one frame per microscope, fit the features, write the annotated frames and print the 16 "
+        "features with their std (nothing moves)",
+        _snapshot,
+    )
+    snapshot.add_argument("--rig", metavar="FILE", help="rig file (TOML; default: the simulated rig)")
+    snapshot.add_argument(
+        "--out", metavar="DIR", type=Path, help="where the frames go (default: ./microvis-snapshot-TIME)"
+    )
 
 
 class _UsageError(Exception):
@@ -192,7 +216,8 @@ def _session(
         config, rig_spec, plant = _prepare(args, command)
         calibration = _load_calibration(args, command, plant)
         out = _run_directory(args, command)
-    except (RigConfigError, _UsageError, ValueError) as exc:
+        live = LiveView(args.live) if getattr(args, "live", None) else None
+    except (RigConfigError, _UsageError, LiveViewError, ValueError) as exc:
         print(f"microvis {command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
@@ -229,7 +254,9 @@ def _session(
             raise
         try:
             with _watchdog(rig, rig_spec.frame_timeout_s):
-                session = Session(rig, run, config, bool(args.quick), calibration)
+                session = Session(rig, run, config, bool(args.quick), calibration, live)
+                if live is not None and rig.views is not None:
+                    rig.views.on_capture = live.capture
                 code = body(session)
                 status = "finished"
         except BaseException as exc:
@@ -240,6 +267,9 @@ def _session(
             if fault is not None:
                 fields["hexapod_fault"] = fault
             rig.close()
+            if live is not None:
+                live.close()
+                progress(f"live view: {live.target}")
     except KeyboardInterrupt:
         progress("interrupted")
         code, status = EXIT_INTERRUPTED, "interrupted"
@@ -406,3 +436,27 @@ def _report(args: argparse.Namespace) -> int:
         return EXIT_ERROR
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
     return EXIT_OK if all_converged(summary) else EXIT_FAILED
+
+
+def _snapshot(args: argparse.Namespace) -> int:
+    from ..errors import CameraError
+    from ..io.rig import load_rig
+    from .snapshot import feature_lines, take_snapshot
+
+    try:
+        spec = load_rig(args.rig)
+    except (RigConfigError, ValueError, OSError) as exc:
+        print(f"microvis snapshot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out = args.out or default_out("snapshot")
+    try:
+        shot = take_snapshot(spec, out)
+    except (CameraError, OSError, TimeoutError) as exc:
+        print(f"microvis snapshot: cannot grab from the rig's cameras: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    for error in shot.errors:
+        print(f"microvis snapshot: {error}", file=sys.stderr)
+    if shot.features is not None:
+        print("\n".join(feature_lines(shot.features)))
+    print(f"annotated frames: {', '.join(str(f) for f in shot.files)}")
+    return EXIT_FAILED if shot.errors else EXIT_OK
