@@ -15,10 +15,6 @@ import time
 import pytest
 from microvis_rs.servo import EXPERIMENTS
 
-pytest.importorskip("matplotlib")
-if not hasattr(pytest.importorskip("microvis_rs"), "FeatureTracker"):
-    pytest.skip("the features are not built", allow_module_level=True)
-
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 NAMES = list(EXPERIMENTS)
 

@@ -6,18 +6,15 @@ import os
 import shutil
 import socket
 import subprocess
-import sys
 import time
-import types
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from microvis_rs.errors import CameraError, CameraNotFoundError
 from microvis_rs.io import Camera, Frame, grab_all, open_camera
-
-cv2 = pytest.importorskip("cv2", reason="OpenCV is in the test extra")
 
 
 def check_frames(frames: list[Frame], shape: tuple[int, int], dtype: type, address: str) -> None:
@@ -202,33 +199,7 @@ def test_roi_validation() -> None:
 
 
 # ---------------------------------------------------------------------- sim
-def test_sim_backend_renders_one_frame_per_grab_at_the_current_pose(monkeypatch: pytest.MonkeyPatch) -> None:
-    try:
-        import microvis_rs.simulation.cameras  # noqa: F401
-    except ImportError:
-        # Until the simulator lands: a stand-in with the SimCamera interface the backend calls.
-        module = types.ModuleType("microvis_rs.simulation.cameras")
-        scene_module = types.ModuleType("microvis_rs.simulation.scene")
-
-        class Scene:
-            pass
-
-        class SimCamera:
-            def __init__(self, scene: object, index: int, pose_source: Callable[[], list[float]]) -> None:
-                self.index, self.pose_source, self.n = index, pose_source, 0
-
-            def grab(self, timeout_s: float = 1.0) -> Frame:
-                self.n += 1
-                image = np.full((2048, 2448), self.index, np.uint8)
-                return Frame(image, time.monotonic(), self.n, "", {"pose": list(self.pose_source())})
-
-            def close(self) -> None:
-                pass
-
-        module.SimCamera = SimCamera  # type: ignore[attr-defined]
-        scene_module.Scene = Scene  # type: ignore[attr-defined]
-        monkeypatch.setitem(sys.modules, "microvis_rs.simulation.cameras", module)
-        monkeypatch.setitem(sys.modules, "microvis_rs.simulation.scene", scene_module)
+def test_sim_backend_renders_one_frame_per_grab_at_the_current_pose() -> None:
     pose = [0.0] * 6
     cameras = [open_camera(f"sim://{i}", pose_source=lambda: list(pose)) for i in (1, 2, 3)]
     try:
@@ -250,8 +221,8 @@ def test_sim_backend_renders_one_frame_per_grab_at_the_current_pose(monkeypatch:
 
 # ---------------------------------------------------------------------- genicam (harvesters + viky.cti)
 def viky_cti() -> str:
-    genicam = pytest.importorskip("genicam", reason="genicam (in the cameras/test extras) bundles viky.cti")
-    pytest.importorskip("harvesters", reason="harvesters is in the cameras/test extras")
+    import genicam  # in the cameras and test extras, with harvesters
+
     path = os.path.join(os.path.dirname(genicam.__file__), "viky.cti")
     if not os.path.isfile(path):
         pytest.skip(f"this genicam build has no viky.cti ({path})")

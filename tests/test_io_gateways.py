@@ -8,9 +8,6 @@ import time
 from collections.abc import Iterator
 
 import pytest
-
-pytest.importorskip("pipython", reason="pipython (PI's GCS library) is a dependency of the hexapod layer")
-
 from microvis_rs.errors import ConnectionLostError
 from microvis_rs.io.gateways import SocketGateway
 from pipython import GCSDevice

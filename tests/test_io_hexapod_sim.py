@@ -8,28 +8,19 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
-
-pytest.importorskip("pipython", reason="pipython (PI's GCS library) is a dependency of the hexapod layer")
-emulator_module = pytest.importorskip(
-    "microvis_rs.simulation.hexapod_emulator", reason="the GCS hexapod emulator has not landed yet"
-)
-
-from microvis_rs import SafetyError  # noqa: E402
-from microvis_rs.errors import ConnectionLostError, FaultLatchedError  # noqa: E402
-from microvis_rs.io import Camera, Hexapod, SafetyLimits, Watchdog, open_hexapod  # noqa: E402
+from microvis_rs import SafetyError
+from microvis_rs.errors import ConnectionLostError, FaultLatchedError
+from microvis_rs.io import Camera, Hexapod, SafetyLimits, Watchdog, open_hexapod
+from microvis_rs.simulation import hexapod_emulator as emulator_module
 
 LIMITS = SafetyLimits(max_step_mm=0.5, max_step_deg=0.5, workspace={"X": (-2.0, 2.0), "Z": (-1.0, 1.0)})
 Connect = Callable[..., Hexapod]
 MOTION = ("MOV ", "MVR ", "VLS ", "SVO ", "FRF")
 
 
-def fast_config() -> object:
-    """Quick referencing where the emulator's config has that knob (tests open it many times)."""
-    config_class = getattr(emulator_module, "HexapodConfig", None)
-    try:
-        return config_class(reference_time_s=0.05) if config_class else None
-    except TypeError:
-        return None
+def fast_config() -> emulator_module.HexapodConfig:
+    """Quick referencing (the tests open the emulator many times)."""
+    return emulator_module.HexapodConfig(reference_time_s=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -192,13 +183,10 @@ def test_link_is_recovered_after_the_emulator_drops_it(
 
 
 def test_a_dropped_reply_resynchronises_by_reconnecting(
-    connect: Callable[..., Hexapod], emulator: object
+    connect: Callable[..., Hexapod], emulator: emulator_module.HexapodEmulator
 ) -> None:
-    faults = getattr(emulator, "faults", None)
-    if faults is None or not hasattr(faults, "drop_next"):
-        pytest.skip("this emulator has no reply-dropping fault")
     hexapod = connect()
-    faults.drop_next(1)
+    emulator.faults.drop_next(1)
     assert hexapod.position()["X"] == pytest.approx(0.0, abs=0.01)  # -7 timeout, reconnect, retry
     assert hexapod.reconnects == 1
 

@@ -7,9 +7,6 @@ import threading
 import time
 
 import pytest
-
-pytest.importorskip("pipython", reason="pipython (PI's GCS library) is a dependency of the hexapod layer")
-
 from io_fake_gcs import FakeController
 from microvis_rs import SafetyError
 from microvis_rs.errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError

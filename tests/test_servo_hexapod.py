@@ -5,6 +5,8 @@ measurement is the scene geometry at the emulator's true pose plus noise (no ima
 
 import numpy as np
 import pytest
+from microvis_rs import io
+from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
@@ -16,12 +18,8 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.plant import CylinderPlant
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from servo_fixtures import calibrated
-
-io = pytest.importorskip("microvis_rs.io")
-pytest.importorskip("pipython")
-from microvis_rs.io.safety import SafetyLimits  # noqa: E402
-from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
 
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]
 

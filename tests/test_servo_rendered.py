@@ -1,10 +1,17 @@
 """End to end on the simulated rig: the GCS hexapod emulator (``open_hexapod("sim://")``), three
 rendered microscopes (``SimCamera``) and the sub-pixel features (``FeatureTracker``), driven by IBVC
-through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude (IBVC) or the scene's
-sphere calibration (PBVC), a few steps. The scene keeps its default 2 um rim irregularity."""
+through :class:`HexapodRig`. Short: 3 DOF, one exploratory amplitude (IBVC) or a quick calibration
+from the rendered sphere's pixels (PBVC), a few steps. The scene keeps its default 2 um rim
+irregularity."""
 
+import microvis_rs
 import numpy as np
 import pytest
+from microvis_rs.experiments.rigs import open_experiment_rig
+from microvis_rs.experiments.runner import sweep_plan
+from microvis_rs.io import open_hexapod
+from microvis_rs.io.rig import load_rig
+from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
@@ -16,17 +23,9 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-
-microvis_rs = pytest.importorskip("microvis_rs")
-if not hasattr(microvis_rs, "FeatureTracker"):
-    pytest.skip("the features are not built", allow_module_level=True)
-pytest.importorskip("pipython")
-from microvis_rs.io import open_hexapod  # noqa: E402
-from microvis_rs.io.safety import SafetyLimits  # noqa: E402
-from microvis_rs.simulation.cameras import SimCamera  # noqa: E402
-from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
-from microvis_rs.simulation.scene import Scene  # noqa: E402
-from servo_fixtures import scene_sphere_calibration  # noqa: E402
+from microvis_rs.simulation.cameras import SimCamera
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.simulation.scene import Scene
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
@@ -61,14 +60,22 @@ def test_ibvc_3dof_on_the_rendered_rig(rig, tmp_path):
     assert np.all(np.abs(result.final_truth_error) < 0.008), result.final_truth_error
 
 
-def test_pbvc_3dof_on_the_rendered_rig(rig):
+def test_pbvc_3dof_on_the_rendered_rig_calibrated_from_pixels():
+    """PBVC with the quick clear-plane calibration measured on the rendered rig: the sphere imaged
+    by the three microscopes and fitted in its pixels, as on hardware."""
     ex = PAPER_EXPERIMENTS["pbvc-3dof"]
-    calibration = scene_sphere_calibration(Scene(target="sphere"))
-    _go(rig, ex.goal)
-    scheme = PBVC(calibration, teach(rig, samples=2), ex.dofs)
-    gains, _ = tune_gains(scheme.dofs, model_error=0.1)
-    _go(rig, ex.start)
-    result = scheme.run(rig, gains, STOP, goal_pose=ex.goal)
+    rig = open_experiment_rig(load_rig(None), "rendered", seed=4)
+    try:
+        calibration = rig.calibrate(sweep_plan(quick=True))
+        assert calibration.provenance["rig"] == "sim-rendered"
+        assert all(c.points == 9 and 0.0 < c.rms_px < 1.0 for c in calibration.cameras.values())
+        rig.move_to(ex.goal)
+        scheme = PBVC(calibration, teach(rig.rig, samples=2), ex.dofs)
+        gains, _ = tune_gains(scheme.dofs, model_error=0.1)
+        rig.move_to(ex.start)
+        result = scheme.run(rig.rig, gains, STOP, goal_pose=ex.goal)
+    finally:
+        rig.close()
     assert result.converged, result.message
     assert result.steps <= 5
     # Ground truth includes the hexapod's repeatability error (2, 2, 0.5 um).

@@ -18,9 +18,9 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.plant import PAPER_HOMOGRAPHIES, CylinderPlant, ScenePlant, SyntheticRig
+from microvis_rs.simulation import scene as scene_module
 from servo_fixtures import scene_sphere_calibration
 
-scene_module = pytest.importorskip("microvis_rs.simulation.scene")
 STOP = StopCondition(3.0, 0.02)
 # With the scene's 30 mm rod a rotation error of 0.005 deg moves the platform by 2.6 um: averaging
 # four measurements per step keeps the rotation noise (and so the translation error) inside 3 um.

@@ -1,5 +1,5 @@
 """The robustness sweep and the sensitivity runs (``microvis sweep``): the fast scene plant with 50
-poses, a few poses on the rendered plant, and (slow) the full sweep on the rendered plant."""
+poses, six poses on the rendered plant, and (slow) the full sweep on the rendered plant."""
 
 import json
 import subprocess
@@ -15,13 +15,8 @@ from microvis_rs.experiments.sweep import (
     random_starts,
     sweep_statistics,
 )
-from microvis_rs.servo import EXPERIMENTS, IBVC, PBVC, POSE_KEYS, ExplorationPlan, identify, teach, tune_gains
-
-microvis_rs = pytest.importorskip("microvis_rs")
-pytest.importorskip("matplotlib")
-if not hasattr(microvis_rs, "FeatureTracker"):
-    pytest.skip("the features are not built", allow_module_level=True)
-from microvis_rs.simulation.scene import Scene  # noqa: E402
+from microvis_rs.servo import EXPERIMENTS, POSE_KEYS
+from microvis_rs.simulation.scene import Scene
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 
@@ -94,43 +89,16 @@ def test_bad_pose_count_is_a_usage_error(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_a_few_poses_on_the_rendered_plant():
-    """Both schemes from three random starts through images, features and the GCS emulator."""
-    pytest.importorskip("pipython")
-    from microvis_rs.experiments.rigs import open_experiment_rig
-    from microvis_rs.experiments.runner import DEPTH_OF_FIELD_STEP_MM
-    from microvis_rs.io.rig import load_rig
-    from microvis_rs.servo import LoopSettings
-    from servo_fixtures import scene_sphere_calibration
-
-    ex = EXPERIMENTS["ibvc-5dof"]
-    rig = open_experiment_rig(load_rig(None), "rendered", seed=2)
-    try:
-        rig.move_to(ex.goal)
-        goal = teach(rig.rig, samples=2)
-        model = identify(
-            rig.rig, ex.dofs, ex.stop, plan=ExplorationPlan(translation_mm=(0.05,), rotation_deg=(0.1,))
-        )
-        schemes = [IBVC(model, goal), PBVC(scene_sphere_calibration(Scene(target="sphere")), goal, ex.dofs)]
-        gains, _ = tune_gains(ex.dofs, model_error=0.1)
-        settings = LoopSettings(dof_limits=DEPTH_OF_FIELD_STEP_MM)
-        for start in random_starts(rig.scene, 3, seed=7):
-            for scheme in schemes:
-                rig.move_to(start)
-                result = scheme.run(rig.rig, gains, _tuned_stop(), settings=settings, goal_pose=goal.truth)
-                # 7: one more than the 50-pose sweep's worst (6), for this test's cheaper exploration.
-                what = (type(scheme).__name__, start, result.message)
-                assert result.converged and result.iterations <= 7, what
-                truth = result.final_truth_error
-                assert np.all(np.abs(truth[:3]) <= GOAL_UM * 1e-3) and np.all(np.abs(truth[3:]) <= GOAL_DEG)
-    finally:
-        rig.close()
-
-
-def _tuned_stop():
-    from microvis_rs.experiments.config import RunSettings
-
-    return RunSettings().tuned_stop
+def test_six_poses_on_the_rendered_plant(tmp_path):
+    """The sweep's claim in small on the rendered plant: six seeded starts, both schemes, through
+    images, features, the GCS emulator and a calibration from the rendered sphere's pixels (about
+    25 s); every run within 3 um / 0.005 deg in at most 6 iterations, as the 50-pose sweep claims."""
+    out = tmp_path / "sweep"
+    done = _sweep(out, "--quick", "--poses", "6", timeout=300)
+    assert done.returncode == 0, done.stderr
+    _check_sweep_run(out, 6)
+    assert json.loads((out / "run.json").read_text())["calibration"]["source"] == "sim-rendered"
+    assert "sweep pbvc-5dof: 6/6 within the goal" in done.stderr
 
 
 @pytest.mark.slow

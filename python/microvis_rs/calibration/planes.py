@@ -39,6 +39,9 @@ NOMINAL_FRAMES: dict[str, tuple[np.ndarray, np.ndarray]] = {
     "m2": (_Z, np.array([_Y, _X])),
     "m3": (-_Y, np.array([_Z, _X])),
 }
+# A homography has 8 parameters: 4 points fit it exactly and leave a residual of rounding (~1e-13 px)
+# that says nothing of the fit; 6 points give 12 equations, 4 of them left to judge the fit by.
+MIN_POINTS = 6
 FILE_FORMAT = "microvis-calibration"
 FILE_VERSION = 1
 
@@ -125,8 +128,11 @@ def calibrate_camera(
     points, pixels = np.asarray(points, float), np.asarray(pixels, float)
     if pixels.shape != (len(points), 2):
         raise ValueError(f"pixels: expected shape ({len(points)}, 2) to match points, got {pixels.shape}")
-    if len(points) < 4:
-        raise CalibrationError(f"{name}: a homography needs at least 4 points, got {len(points)}")
+    if len(points) < MIN_POINTS:
+        raise CalibrationError(
+            f"{name}: {len(points)} points; the 8-parameter homography needs at least {MIN_POINTS} "
+            "to be over-determined, so that its residual measures the fit"
+        )
     nominal_view, nominal_axes = NOMINAL_FRAMES[name]
     reference = points.mean(axis=0) - nominal_view
     abc, plane_rms = fit_plane(points, reference)

@@ -45,6 +45,15 @@ class SweepPlan:
     depth_span_mm: Mapping[str, float] | None = None  # default: the paper's depths of field
     depth_n: int = 11
 
+    def __post_init__(self) -> None:
+        if self.lateral_n < 3:  # 2 x 2 = 4 points would determine the homography exactly
+            raise ValueError(
+                f"lateral_n: expected at least 3 (a {self.lateral_n} x {self.lateral_n} grid is too few "
+                f"points to over-determine the 8-parameter homography), got {self.lateral_n}"
+            )
+        if self.depth_n < 3:
+            raise ValueError(f"depth_n: expected at least 3 (the focus parabola), got {self.depth_n}")
+
     def span(self, camera: str) -> float:
         spans = self.depth_span_mm or {"m1": 0.43, "m2": 1.73, "m3": 0.43}
         return float(spans[camera])

@@ -180,8 +180,6 @@ def _calibrate_phase(session: Session) -> bool:
         f"{n} {c.theta_deg:.3f} deg / {c.rms_px:.3f} px" for n, c in calibration.cameras.items()
     )
     progress(f"calibrated in {time.monotonic() - t0:.1f} s: {tilts}")
-    if session.rig.calibration_fallback:
-        progress(f"NOTE: {session.rig.calibration_fallback}")
     return True
 
 

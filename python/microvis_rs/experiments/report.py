@@ -142,8 +142,6 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
             for n, c in calibration["cameras"].items()
         )
         lines.append(f"- calibration (sphere, clear imaging planes; {calibration.get('source')}): {cams}")
-        if calibration.get("fallback"):
-            lines.append(f"- **calibration fallback**: {calibration['fallback']}")
     for label in ("3dof", "5dof"):
         path = run / f"jacobian-{label}.json"
         if path.exists():

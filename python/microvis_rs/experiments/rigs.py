@@ -21,7 +21,7 @@ import numpy as np
 
 import microvis_rs
 
-from ..calibration import Calibration, CalibrationError, SweepPlan, calibrate_with_sphere
+from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
@@ -129,7 +129,6 @@ class ExperimentRig:
     scene: Any = None
     hexapod: Any = None
     sphere_cameras: Mapping[str, Any] | None = None
-    calibration_fallback: str | None = None
 
     @property
     def simulated(self) -> bool:
@@ -147,30 +146,27 @@ class ExperimentRig:
             self.move_to(pose)
 
     def calibrate(self, plan: SweepPlan) -> Calibration:
-        """Clear-plane calibration with the sphere (paper III.A) about the home pose."""
+        """Clear-plane calibration with the sphere (paper III.A) about the home pose. On the rendered
+        rig the sphere is imaged and fitted like on hardware: a failed fit or calibration raises
+        (there is no fallback to the scene's exact sphere centres)."""
         home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
         centres = dict.fromkeys(("m1", "m2", "m3"), home)
-        if self.sphere_cameras is None and self.plant != "scene":
-            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
         if self.sphere_cameras is not None:
             sphere = _RenderedSphere(self.rig, self.sphere_cameras)
-            try:
-                return calibrate_with_sphere(
-                    sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
-                )
-            except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
-                # Labelled in run.json and the report: the planes then come from the scene's sphere
-                # geometry (the same sweep, exact centres), so that PBVC can still be shown.
-                self.calibration_fallback = (
-                    f"rendered sphere calibration failed ({exc}); used the scene's sphere"
-                )
+            return calibrate_with_sphere(
+                sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
+            )
+        if self.plant != "scene":
+            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
+        # The scene plant has no images: its sphere centres are the scene's projections, as its
+        # features are the scene's (the plant's measurement model, not a stand-in for a failed fit).
         return calibrate_with_sphere(
             _SceneSphere(self.scene.__class__(target="sphere")),
             centres,
             plan=plan,
             focus=lambda img: img.focus,
             locate=lambda img: img.pixel,
-            rig_name="sim-scene-truth",
+            rig_name="sim-scene",
         )
 
     def close(self) -> None:

@@ -48,11 +48,10 @@ class RunDirectory:
         _write_atomic(self.path / "run.json", self.info)
         self._results = (self.path / "results.jsonl").open("a", encoding="utf-8")
 
-    def note_calibration(self, path: Path, calibration: Any, seconds: float, fallback: str | None) -> None:
+    def note_calibration(self, path: Path, calibration: Any, seconds: float) -> None:
         self.info["calibration"] = {
             "file": path.name,
             "source": calibration.provenance.get("rig"),
-            "fallback": fallback,
             "wall_time_s": round(seconds, 3),
             "provenance": calibration.provenance,
             "cameras": {

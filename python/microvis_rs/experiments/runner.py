@@ -47,7 +47,8 @@ def progress(message: str) -> None:
 
 
 def sweep_plan(quick: bool) -> SweepPlan:
-    return SweepPlan(lateral_mm=0.3, lateral_n=2 if quick else 3, depth_n=7 if quick else 9)
+    # Quick keeps the 3 x 3 grid (9 points over-determine each homography), fewer depth samples.
+    return SweepPlan(lateral_mm=0.3, lateral_n=3, depth_n=7 if quick else 9)
 
 
 def exploration_plan(samples: int) -> ExplorationPlan:
@@ -100,9 +101,7 @@ class Session:
             raise
         path = self.run.path / "calibration.json"
         self.calibration.save(path)
-        self.run.note_calibration(
-            path, self.calibration, time.monotonic() - started, fallback=self.rig.calibration_fallback
-        )
+        self.run.note_calibration(path, self.calibration, time.monotonic() - started)
         return self.calibration
 
     def explore(self, ex: PaperExperiment) -> JacobianModel:
