@@ -75,8 +75,9 @@ class SphereOnScene:
         return SimpleNamespace(focus=1.0 / self.scene.defocus_sigma(index, self.pose) ** 2, pixel=centre)
 
 
-def scene_sphere_calibration(sphere_scene):
-    """The clear-plane calibration of the render scene's rig, from its sphere (ground truth)."""
+def scene_truth_calibration(sphere_scene):
+    """The clear-plane calibration of the render scene's rig from its sphere's exact centres (ground
+    truth: unit tests only, in tests whose name says so)."""
     home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
     return calibrate_with_sphere(
         SphereOnScene(sphere_scene),
@@ -88,5 +89,7 @@ def scene_sphere_calibration(sphere_scene):
     )
 
 
-def calibrated(plant: CylinderPlant, **kwargs):
+def truth_calibration(plant: CylinderPlant, **kwargs):
+    """A calibration from the synthetic plant's exact plane points (ground truth: unit tests only,
+    in tests whose name says so)."""
     return calibrate_from_points(plane_observations(plant, **kwargs), rig="synthetic")

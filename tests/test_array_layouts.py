@@ -11,7 +11,7 @@ import microvis_rs as mv
 import numpy as np
 import pytest
 from microvis_rs.servo.plant import CylinderPlant
-from servo_fixtures import calibrated
+from servo_fixtures import truth_calibration
 
 PAPER_H = np.array([[322.014, 8.225, 597.515], [8.604, -322.408, 1617.161], [0.0006, 0.0008, 1.0]])
 POINTS = np.array([[0.0, 0.0], [1.0, 0.1], [0.2, 1.0], [1.1, 1.2], [0.5, 0.4]])
@@ -97,11 +97,11 @@ def test_an_unaligned_output_array_is_refused():
         pi.step_into([1.0, 2.0], out)
 
 
-def test_pbvc_reconstruction_does_not_read_past_the_centre_arrays():
+def test_pbvc_reconstruction_does_not_read_past_the_centre_arrays_truth_calibration():
     """The sighting: ellipse centres in a (2, 2) array with NaN right after it in memory (left by an
     earlier array in the same heap block); ``reconstruct`` maps ``ellipse_centres[1]`` as a row."""
     plant = CylinderPlant()
-    calibration = calibrated(plant)
+    calibration = truth_calibration(plant)
     m = plant.measure(np.zeros(6))
     buffer = np.full(5, np.nan)
     buffer[:4] = m.ellipse_centres.ravel()

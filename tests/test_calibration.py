@@ -21,8 +21,9 @@ from microvis_rs.calibration import (
     rotation_error_deg,
 )
 from microvis_rs.calibration.planes import NOMINAL_FRAMES
+from microvis_rs.experiments.runner import sweep_plan
 from microvis_rs.servo.plant import CylinderPlant, rotation_matrix
-from servo_fixtures import calibrated, plane_observations
+from servo_fixtures import plane_observations, truth_calibration
 
 
 def test_plane_fit_and_angle_of_eq_20():
@@ -39,11 +40,11 @@ def test_plane_fit_and_angle_of_eq_20():
         fit_plane(np.outer(np.arange(5.0), [1.0, 1.0, 1.0]))
 
 
-def test_pbvc_geometry_reconstructs_a_known_pose():
+def test_pbvc_geometry_reconstructs_a_known_pose_truth_calibration():
     """Known homographies and planes (the plant's), calibrated from exact observations: the end-face
     centres, position (eq. 16) and axis rotation (eqs. 22-24) come back exactly."""
     plant = CylinderPlant()
-    calibration = calibrated(plant)
+    calibration = truth_calibration(plant)
     for name, cam in calibration.cameras.items():
         assert cam.rms_px < 1e-6 and cam.plane_rms_mm < 1e-9
         np.testing.assert_allclose(cam.view, plant.microscopes[name].view, atol=1e-9)
@@ -64,14 +65,14 @@ def test_pbvc_geometry_reconstructs_a_known_pose():
     np.testing.assert_allclose(rotation_error_deg(axis, axis), 0.0, atol=1e-12)
 
 
-def test_pbvc_pairs_end_edges_with_end_faces_when_the_axis_is_along_y():
+def test_pbvc_pairs_end_edges_with_end_faces_when_the_axis_is_along_y_truth_calibration():
     """Regression: with the axis along Y every end-face viewing line meets both end-edge lines, so
     the smallest gap cannot tell the edges apart; with 0.2 px of edge noise it paired them wrongly
     (axis flipped by 180 deg, ~0.25 mm error along Y on the rendered plant). Each end face must take
     the edge nearest its own microscope."""
     # Tilts as small as the rendered rig's (a 1 deg tilt would separate the pairings by itself).
     plant = CylinderPlant(tilts_deg={"m1": (0.0, 0.0, 0.02), "m2": (0.0, 0.0, 0.0), "m3": (0.0, 0.01, 0.0)})
-    calibration = calibrated(plant)
+    calibration = truth_calibration(plant)
     rng = np.random.default_rng(3)
     pose = np.array([0.1, -0.2, 0.05, 0.0, 0.0, 0.0])
     m = plant.measure(pose)
@@ -93,12 +94,27 @@ def test_a_calibration_that_does_not_fit_is_refused():
     bent = points + np.outer(np.linspace(-0.05, 0.05, len(points)) ** 2 * 40, plant.microscopes["m1"].view)
     with pytest.raises(CalibrationError, match="off their plane"):
         calibrate_camera("m1", bent, pixels)
-    with pytest.raises(CalibrationError, match="at least 4"):
+    with pytest.raises(CalibrationError, match="at least 6 to be over-determined"):
         calibrate_camera("m1", points[:3], pixels[:3])
 
 
-def test_save_and_load_round_trip_with_provenance(tmp_path):
-    calibration = calibrated(CylinderPlant())
+def test_every_homography_fit_is_over_determined():
+    """4 points fit the 8-parameter homography exactly (a 'residual' of 1e-13 px says nothing): a
+    fit needs 6, and every sweep plan, the quick one too, gives a 3 x 3 grid."""
+    points, pixels = plane_observations(CylinderPlant(), noise_px=0.1)["m1"]
+    for n in (4, 5):
+        with pytest.raises(CalibrationError, match=f"m1: {n} points; .* at least 6 to be over-determined"):
+            calibrate_camera("m1", points[:n], pixels[:n])
+    six = calibrate_camera("m1", points[:6], pixels[:6])
+    assert six.points == 6 and 1e-3 < six.rms_px < 0.3  # the noise shows: a residual, not rounding
+    with pytest.raises(ValueError, match="lateral_n: expected at least 3"):
+        SweepPlan(lateral_n=2)
+    for quick in (True, False):
+        assert sweep_plan(quick).lateral_n ** 2 >= 6
+
+
+def test_save_and_load_round_trip_with_provenance_truth_calibration(tmp_path):
+    calibration = truth_calibration(CylinderPlant())
     path = tmp_path / "calibration.json"
     calibration.save(path)
     loaded = Calibration.load(path)
@@ -127,9 +143,9 @@ def test_save_and_load_round_trip_with_provenance(tmp_path):
         (lambda d: d["cameras"]["m1"].update(rms_px=float("nan")), "cameras.m1.rms_px"),
     ],
 )
-def test_invalid_files_are_refused_naming_the_key(tmp_path, edit, key):
+def test_invalid_files_are_refused_naming_the_key_truth_calibration(tmp_path, edit, key):
     path = tmp_path / "calibration.json"
-    calibrated(CylinderPlant()).save(path)
+    truth_calibration(CylinderPlant()).save(path)
     data = json.loads(path.read_text())
     edit(data)
     path.write_text(json.dumps(data))

@@ -1,8 +1,8 @@
 """`microvis demo` end to end, crash safety of run directories, and the rendered plant.
 
-The demo runs on the scene plant here (exact features plus noise): the rendered plant's ellipse
-and sphere fits still fail intermittently on some poses (a known issue of the features), so one
-short rendered experiment is checked separately for what it must do whatever the fits do."""
+The demo runs on the scene plant here (exact features plus noise; the whole demo on the rendered
+plant takes minutes): one short tuned experiment on the rendered plant checks the same goal through
+images, and a failed calibration is checked to fail the PBVC runs and the exit code."""
 
 import json
 import math
@@ -12,7 +12,13 @@ import subprocess
 import sys
 import time
 
+import microvis_rs
 import pytest
+from microvis_rs import cli
+from microvis_rs.calibration import CalibrationError
+from microvis_rs.experiments.rigs import REGRABS, ExperimentRig, open_experiment_rig
+from microvis_rs.experiments.runner import sweep_plan
+from microvis_rs.io.rig import load_rig
 from microvis_rs.servo import EXPERIMENTS
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
@@ -152,14 +158,51 @@ def test_one_rendered_experiment(tmp_path):
         "--out",
         str(out),
     )
-    assert done.returncode in (0, 1), done.stderr
+    assert done.returncode == 0, done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["plant"] == "rendered"
     (entry,) = summary["experiments"]
     _check_entry_schema(entry)
-    assert (done.returncode == 0) == entry["converged"]
+    assert entry["converged"], entry
     assert "plant: **rendered**" in (out / "report.md").read_text()
-    if entry["converged"]:
-        assert max(abs(v) for v in entry["final_error_um"]) < 15.0
-    else:  # the known intermittent fit failure: recorded, not a crash
-        assert entry["reason"] == "feature-lost"
+    # The tuned run's goal: 3 um of the pose the goal was taught at (truth, repeatability included).
+    assert entry["stop"] == {"translation_um": 2.5, "rotation_deg": 0.004}
+    assert max(abs(v) for v in entry["final_error_taught_um"]) <= 3.0, entry
+    assert entry["iterations"] <= 5, entry
+
+
+def test_the_rendered_calibration_fails_loudly_when_the_sphere_is_not_found(monkeypatch):
+    """No fallback to the scene's exact sphere centres: a sphere that cannot be fitted fails the
+    calibration with the fit's reason."""
+
+    def lost(image):
+        raise microvis_rs.FeatureNotFound("sphere: no outline found")
+
+    monkeypatch.setattr(microvis_rs, "fit_sphere", lost)
+    rig = open_experiment_rig(load_rig(None), "rendered")
+    try:
+        with pytest.raises(microvis_rs.FeatureNotFound, match="sphere: no outline found"):
+            rig.calibrate(sweep_plan(quick=True))
+        assert rig.rig.regrabs == REGRABS  # grabbed again, then gave up
+    finally:
+        rig.close()
+
+
+def test_a_failed_calibration_fails_the_demo_pbvc_runs_and_its_exit_code(tmp_path, monkeypatch, capsys):
+    def failed(self, plan):
+        raise CalibrationError("m1: homography residual 3.2 px rms > 1 px")
+
+    monkeypatch.setattr(ExperimentRig, "calibrate", failed)
+    out = tmp_path / "run"
+    assert cli.main(["demo", "--quick", "--plant", "scene", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "calibration failed: CalibrationError: m1: homography residual 3.2 px rms > 1 px" in err
+    entries = json.loads((out / "summary.json").read_text())["experiments"]
+    pbvc = [e for e in entries if e["scheme"] == "pbvc"]
+    assert len(pbvc) == 6
+    for e in pbvc:
+        assert not e["converged"] and e["reason"] == "calibration-failed", e
+        assert "m1: homography residual" in e["message"], e
+    assert all(e["converged"] for e in entries if e["scheme"] == "ibvc")
+    assert "calibration" not in json.loads((out / "run.json").read_text())
+    assert "(exit code 1)" in err

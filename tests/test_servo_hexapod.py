@@ -19,7 +19,7 @@ from microvis_rs.servo import (
 )
 from microvis_rs.servo.plant import CylinderPlant
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
-from servo_fixtures import calibrated
+from servo_fixtures import truth_calibration
 
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]
 
@@ -90,11 +90,11 @@ def test_ibvc_3dof_on_the_emulated_hexapod(rig):
     np.testing.assert_allclose(result.history.records[-1].position[:3], EX3.goal[:3], atol=0.008)
 
 
-def test_pbvc_3dof_on_the_emulated_hexapod(rig):
+def test_pbvc_3dof_on_the_emulated_hexapod_truth_calibration(rig):
     ex = PAPER_EXPERIMENTS["pbvc-3dof"]
     stop = StopCondition(5.0)
     _go(rig, ex.goal)
-    scheme = PBVC(calibrated(CylinderPlant()), teach(rig, samples=4), ex.dofs)
+    scheme = PBVC(truth_calibration(CylinderPlant()), teach(rig, samples=4), ex.dofs)
     _go(rig, ex.start)
     result = scheme.run(rig, tune_gains(scheme.dofs)[0], stop, goal_pose=ex.goal)
     assert result.converged and result.steps <= 6

@@ -75,7 +75,7 @@ def test_tuned_gains_on_the_noisy_cylinder_plant(dofs):
 
 
 @pytest.mark.parametrize("error", ["x0.9", "x1.1", "elements"])
-def test_ten_percent_jacobian_error_and_broyden_still_converge(error):
+def test_ten_percent_jacobian_error_and_broyden_still_converge(error, tmp_path):
     ex = PAPER_EXPERIMENTS["ibvc-5dof"]
     rig = SyntheticRig(CylinderPlant(), ex.goal, seed=4)
     goal = teach(rig, samples=4)
@@ -86,9 +86,19 @@ def test_ten_percent_jacobian_error_and_broyden_still_converge(error):
         model.matrix *= float(error[1:])
     gains, _ = tune_gains(model.dofs, model_error=0.1)
     for alpha in (None, 0.5):
+        before = model.matrix.copy()
+        log = tmp_path / f"broyden-{alpha}.jsonl"
         rig.move_absolute(ex.start)
-        result = IBVC(model, goal, broyden_alpha=alpha).run(rig, gains, ex.stop, goal_pose=ex.goal)
+        result = IBVC(model, goal, broyden_alpha=alpha).run(
+            rig, gains, ex.stop, goal_pose=ex.goal, log_path=log
+        )
         assert result.converged and result.steps <= 6, alpha
+        rolled_back = [line for line in log.read_text().splitlines() if '"kind": "model"' in line]
+        if alpha is None:
+            np.testing.assert_array_equal(model.matrix, before)
+        else:  # one update after each move: at least one passed the gate and changed L
+            assert len(rolled_back) < result.steps, rolled_back
+            assert np.abs(model.matrix - before).max() > 1e-6 * np.abs(before).max()
 
 
 def test_robustness_sweep_of_random_start_poses():

@@ -7,7 +7,7 @@ import pytest
 from microvis_rs.experiments.rigs import SCENE_NOISE_PX
 from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig, rotation_matrix
-from servo_fixtures import calibrated
+from servo_fixtures import truth_calibration
 
 
 @pytest.fixture(scope="module")
@@ -16,10 +16,10 @@ def plant():
 
 
 @pytest.mark.parametrize("name", ["pbvc-3dof", "pbvc-5dof"])
-def test_paper_gains_converge(plant, name):
+def test_paper_gains_converge_truth_calibration(plant, name):
     ex = PAPER_EXPERIMENTS[name]
     rig = SyntheticRig(plant, ex.goal, seed=7)
-    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    scheme = PBVC(truth_calibration(plant), teach(rig, samples=4), ex.dofs)
     rig.move_absolute(ex.start)
     result = scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal)
     assert result.converged
@@ -30,12 +30,12 @@ def test_paper_gains_converge(plant, name):
 
 
 @pytest.mark.parametrize("dofs", ["3dof", "5dof"])
-def test_tuned_gains_reach_three_micrometres_in_five_steps(plant, dofs):
+def test_tuned_gains_reach_three_micrometres_in_five_steps_truth_calibration(plant, dofs):
     ex = PAPER_EXPERIMENTS[f"pbvc-{dofs}"]
     stop = StopCondition(2.5, 0.004)  # the goal's 3 um / 0.005 deg less the estimate's noise
     plant = CylinderPlant(**SCENE_NOISE_PX)  # the rendered features' noise, with margin
     rig = SyntheticRig(plant, ex.goal, seed=8)
-    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    scheme = PBVC(truth_calibration(plant), teach(rig, samples=4), ex.dofs)
     gains, _ = tune_gains(scheme.dofs, model_error=0.1)
     rig.move_absolute(ex.start)
     result = scheme.run(rig, gains, stop, goal_pose=ex.goal)
@@ -45,10 +45,10 @@ def test_tuned_gains_reach_three_micrometres_in_five_steps(plant, dofs):
     assert np.all(np.abs(result.final_truth_error[~translations]) <= 0.005)
 
 
-def test_converges_again_after_each_disturbance(plant):
+def test_converges_again_after_each_disturbance_truth_calibration(plant):
     ex = PAPER_EXPERIMENTS["pbvc-3dof-disturbance"]
     rig = SyntheticRig(plant, ex.goal, seed=9)
-    scheme = PBVC(calibrated(plant), teach(rig, samples=4), ex.dofs)
+    scheme = PBVC(truth_calibration(plant), teach(rig, samples=4), ex.dofs)
     rig.move_absolute(ex.start)
     assert scheme.run(rig, ex.gains, ex.stop, goal_pose=ex.goal).converged
     for push in ex.disturbances:
@@ -63,10 +63,10 @@ def _unit(v):
 
 
 @pytest.mark.parametrize("error", ["x0.95", "x1.05", "planes"])
-def test_five_percent_calibration_error_still_converges(plant, error):
+def test_five_percent_calibration_error_still_converges_truth_calibration(plant, error):
     ex = PAPER_EXPERIMENTS["pbvc-5dof"]
     rig = SyntheticRig(plant, ex.goal, seed=10)
-    calibration = calibrated(plant)
+    calibration = truth_calibration(plant)
     rng = np.random.default_rng(12)
     for cam in calibration.cameras.values():
         if error == "planes":  # each homography element off by up to 5 %, each plane tilted by 0.05 rad
@@ -84,18 +84,18 @@ def test_five_percent_calibration_error_still_converges(plant, error):
     assert np.all(np.abs(result.final_truth_error) < 1.5 * ex.stop.tolerances(ex.dofs))
 
 
-def test_rotation_about_the_cylinder_axis_is_refused(plant):
+def test_rotation_about_the_cylinder_axis_is_refused_truth_calibration(plant):
     rig = SyntheticRig(plant)
     with pytest.raises(ValueError, match="ry"):
-        PBVC(calibrated(plant), teach(rig), "6dof")
+        PBVC(truth_calibration(plant), teach(rig), "6dof")
 
 
-def test_the_reconstruction_does_not_follow_each_frames_noise_estimate(plant):
+def test_the_reconstruction_does_not_follow_each_frames_noise_estimate_truth_calibration(plant):
     """The views are weighted by the goal's noise for the whole run: a frame that reports other
     stds (as rendered frames do, by up to 10x) is reconstructed by the same function."""
     rig = SyntheticRig(plant, PAPER_EXPERIMENTS["pbvc-5dof"].goal, seed=14)
     goal = teach(rig, samples=4)
-    scheme = PBVC(calibrated(plant), goal, "5dof")
+    scheme = PBVC(truth_calibration(plant), goal, "5dof")
     m = rig.measure()
     noisier = dataclasses.replace(m, std=m.std * np.where(np.arange(16) < 10, 10.0, 1.0))
     np.testing.assert_array_equal(scheme.error(noisier)[0], scheme.error(m)[0])

@@ -19,7 +19,7 @@ from microvis_rs.servo import (
 )
 from microvis_rs.servo.plant import PAPER_HOMOGRAPHIES, CylinderPlant, ScenePlant, SyntheticRig
 from microvis_rs.simulation import scene as scene_module
-from servo_fixtures import scene_sphere_calibration
+from servo_fixtures import scene_truth_calibration
 
 STOP = StopCondition(3.0, 0.02)
 # With the scene's 30 mm rod a rotation error of 0.005 deg moves the platform by 2.6 um: averaging
@@ -28,12 +28,12 @@ AVERAGED = LoopSettings(samples_per_step=4)
 
 
 @pytest.fixture(scope="module")
-def scene_calibration():
-    return scene_sphere_calibration(scene_module.Scene(target="sphere"))
+def sphere_truth_calibration():
+    return scene_truth_calibration(scene_module.Scene(target="sphere"))
 
 
-def test_the_scene_calibration_finds_untilted_planes(scene_calibration):
-    for cam in scene_calibration.cameras.values():
+def test_the_scene_calibration_finds_untilted_planes_truth_calibration(sphere_truth_calibration):
+    for cam in sphere_truth_calibration.cameras.values():
         assert cam.theta_deg < 0.05 and cam.rms_px < 0.05
         assert abs(cam.origin @ cam.view) < 1e-3  # the focal planes pass through the home centre
 
@@ -54,10 +54,10 @@ def test_ibvc_tuned_on_the_scene(dofs):
 
 
 @pytest.mark.parametrize("dofs", ["3dof", "5dof"])
-def test_pbvc_tuned_on_the_scene(scene_calibration, dofs):
+def test_pbvc_tuned_on_the_scene_truth_calibration(sphere_truth_calibration, dofs):
     ex = PAPER_EXPERIMENTS[f"pbvc-{dofs}"]
     rig = SyntheticRig(ScenePlant(scene_module.Scene()), ex.goal, seed=14)
-    scheme = PBVC(scene_calibration, teach(rig, samples=8), dofs)
+    scheme = PBVC(sphere_truth_calibration, teach(rig, samples=8), dofs)
     gains, _ = tune_gains(scheme.dofs)
     rig.move_absolute(ex.start)
     result = scheme.run(rig, gains, STOP, goal_pose=ex.goal, settings=AVERAGED)
