@@ -9,12 +9,13 @@ import cv2
 import microvis_rs as mv
 import numpy as np
 import pytest
+from microvis_rs import paper
 
 RNG = np.random.default_rng(2024)
 J16x6 = RNG.standard_normal((16, 6))
 DS = RNG.standard_normal((16, 12))
 DR = RNG.standard_normal((6, 12))
-H_TRUE = np.array([[322.014, 8.225, 597.515], [8.604, -322.408, 1617.161], [0.0006, 0.0008, 1.0]])
+H_TRUE = paper.HOMOGRAPHIES["m1"]
 PX = np.array([(x, y) for y in np.linspace(100, 1948, 6) for x in np.linspace(100, 2348, 8)])
 _q = np.c_[PX, np.ones(len(PX))] @ np.linalg.inv(H_TRUE).T
 SRC = _q[:, :2] / _q[:, 2:]  # 48 plane points (mm) seen over the sensor

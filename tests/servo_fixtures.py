@@ -5,26 +5,13 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+from microvis_rs import paper
 from microvis_rs.calibration import SweepPlan, calibrate_from_points, calibrate_with_sphere
 from microvis_rs.servo.plant import CylinderPlant
 
-# Eq. 27 of the paper (5-DOF IBVC), rows in the order of eq. 11, columns tx ty tz rx rz.
-EQ27 = np.array([
-    [-25.89, -10.79, 4.316, 6.47, -12.94], [-226.9, -94.54, 37.82, 56.72, -113.45],
-    [0.2200, -0.092, 0.0367, 0.055, -0.11], [-15.35, -6.399, 2.559, 3.84, -7.679],
-    [-11.44, -4.768, 1.907, 2.86, -5.722], [-40.27, -16.78, 6.712, 10.06, -20.13],
-    [-181.5, -75.63, 30.25, 45.37, -90.76], [3.68, 1.534, -0.614, -0.092, 1.84],
-    [1.78, 0.744, -0.297, -0.044, 0.893], [-0.7192, -0.299, -0.119, -0.179, -0.359],
-    [-123.44, -51.43, 20.57, 30.86, -61.72], [-0.4359, -0.181, 0.072, -0.108, -0.217],
-    [-127.1, -52.96, 21.19, 31.78, -63.56], [-0.3180, -0.132, 0.053, 0.079, -0.159],
-    [-73.99, -30.83, 12.33, 18.49, -36.99], [-132.37, -55.15, 22.06, 33.09, -66.18],
-])  # fmt: skip
-EQ25 = np.array([
-    [-39.43, -12.48, 6.572], [-295.2, -93.49, 49.20], [-0.455, -0.144, -0.076], [-15.25, -4.832, 2.543],
-    [-9.121, -2.888, 1.520], [-48.91, -15.49, 8.153], [-255.6, -80.95, 42.61], [3.110, -0.9849, -0.5183],
-    [1.182, 0.374, -0.196], [1.122, 0.355, -0.187], [-175.9, -55.69, 29.31], [-0.211, -0.038, -0.020],
-    [-179.4, -56.82, 9.151], [-0.0055, -0.0017, 0.0009], [-0.0055, -0.0017, 9.150], [-178.2, -56.44, 29.70],
-])  # fmt: skip
+# Eqs. 27 (5-DOF IBVC) and 25 (3-DOF) of the paper: rows in the order of eq. 11, columns the DOFs.
+EQ27 = paper.JACOBIANS["eq27_5dof"]
+EQ25 = paper.JACOBIANS["eq25_3dof"]
 
 
 def plant_jacobian(plant: CylinderPlant, pose=(0.0,) * 6, step: float = 1e-4) -> np.ndarray:

@@ -10,10 +10,11 @@ after the row in memory, so PBVC intermittently refused finite pixels as "contai
 import microvis_rs as mv
 import numpy as np
 import pytest
+from microvis_rs import paper
 from microvis_rs.servo.plant import CylinderPlant
 from servo_fixtures import truth_calibration
 
-PAPER_H = np.array([[322.014, 8.225, 597.515], [8.604, -322.408, 1617.161], [0.0006, 0.0008, 1.0]])
+PAPER_H = paper.HOMOGRAPHIES["m1"]
 POINTS = np.array([[0.0, 0.0], [1.0, 0.1], [0.2, 1.0], [1.1, 1.2], [0.5, 0.4]])
 
 

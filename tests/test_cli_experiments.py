@@ -5,11 +5,11 @@ import json
 import socket
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import microvis_rs
 import pytest
+from microvis_rs import paper
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
 from microvis_rs.experiments.report import REPORTED_FINAL
@@ -150,12 +150,8 @@ def test_calibrate_and_explore_write_run_directories(tmp_path):
     assert (out / "summary.json").exists()
 
 
-PAPER_TOML = Path("/work/shared/reference/paper.toml")
-
-
-@pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
-def test_reported_results_agree_with_the_paper_transcription():
-    experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
+def test_reported_results_agree_with_the_shipped_paper_figures():
+    experiments = paper.read_figures()["experiment"]
     # Ours also has the IBVC disturbance run, which the paper did but did not print.
     assert sorted(e["name"] for e in experiments) == sorted(set(REPORTED_FINAL) - {"ibvc-3dof-disturbance"})
     assert REPORTED_FINAL["ibvc-3dof-disturbance"] == []

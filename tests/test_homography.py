@@ -1,25 +1,19 @@
 """Homography estimation (normalised DLT + Levenberg-Marquardt) and mapping, on the paper's H1..H3."""
 
 import math
-import tomllib
-from pathlib import Path
 
 import cv2
 import microvis_rs as mv
 import numpy as np
 import pytest
+from microvis_rs import paper
 
-SENSOR_PX = (2448, 2048)  # paper.toml [optics] sensor_px (width, height)
+SENSOR_PX = paper.SENSOR_PX  # (width, height)
 NOISE_PX = 0.05
 
 
 def _paper_homographies():
-    for base in (Path(__file__).resolve().parents[1], *Path(__file__).resolve().parents[1].parents):
-        path = base / "shared" / "reference" / "paper.toml"
-        if path.exists():
-            hom = tomllib.loads(path.read_text())["optics"]["homography"]
-            return {name: np.array(hom[name]) for name in ("H1", "H2", "H3")}
-    pytest.skip("shared/reference/paper.toml not found beside the repository")
+    return {f"H{i}": np.array(paper.HOMOGRAPHIES[f"m{i}"]) for i in (1, 2, 3)}
 
 
 def project(h, pts):

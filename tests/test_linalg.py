@@ -1,8 +1,6 @@
 """pinv / cond / singular values, the Jacobian estimate and the Broyden update, against numpy."""
 
 import math
-import tomllib
-from pathlib import Path
 
 import microvis_rs as mv
 import numpy as np
@@ -10,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from microvis_rs import paper
 
 SHAPES = [
     (1, 1),
@@ -242,17 +241,8 @@ def test_jacobian_refuses_non_numeric_input():
         mv.estimate_jacobian(np.ones((4, 3)), [["x"] * 3] * 2)
 
 
-def _paper_toml():
-    for base in (Path(__file__).resolve().parents[1], *Path(__file__).resolve().parents[1].parents):
-        path = base / "shared" / "reference" / "paper.toml"
-        if path.exists():
-            return tomllib.loads(path.read_text())
-    pytest.skip("shared/reference/paper.toml not found beside the repository")
-
-
 def test_published_jacobians_are_ill_conditioned():
-    jac = _paper_toml()["jacobian"]
-    eq25, eq27 = np.array(jac["eq25_3dof"]), np.array(jac["eq27_5dof"])
+    eq25, eq27 = paper.JACOBIANS["eq25_3dof"], paper.JACOBIANS["eq27_5dof"]
     assert eq25.shape == (16, 3) and eq27.shape == (16, 5)
     # the toml comment quotes s ~ [532, 21, 1.9] and ~ [463, 0.99, 0.26, 0.21, 0.0094]
     np.testing.assert_allclose(mv.singular_values(eq25), [532, 21, 1.9], rtol=0.05)

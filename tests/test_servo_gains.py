@@ -1,19 +1,14 @@
 """PI gains: the paper's presets, the closed-loop analysis and the automatic tuning."""
 
-import tomllib
-from pathlib import Path
-
 import numpy as np
 import pytest
+from microvis_rs import paper
 from microvis_rs.servo import PAPER_EXPERIMENTS, closed_loop_poles, paper_gains, steps_to_converge, tune_gains
 from microvis_rs.servo.gains import simulate_error, spectral_radius
 
-PAPER_TOML = Path("/work/shared/reference/paper.toml")
 
-
-@pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
-def test_presets_match_the_paper_transcription():
-    experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
+def test_presets_match_the_shipped_paper_figures():
+    experiments = paper.read_figures()["experiment"]
     assert sorted(e["name"] for e in experiments) == sorted(PAPER_EXPERIMENTS)
     for e in experiments:
         ours = PAPER_EXPERIMENTS[e["name"]]

@@ -10,18 +10,15 @@ from typing import Any
 
 import numpy as np
 
+from .. import paper
 from ..servo import EXPERIMENTS
 from ..servo.log import History, _jsonable, read_history
 from .rundir import read_json_lines, read_run
 
-# The paper's final poses (section IV; shared/reference/paper.toml), mm and degrees, in the
-# experiment's DOF order (5 DOF: tx ty tz rx ry rz as printed, ry unobservable and 0).
+# The paper's final poses (section IV, from the shipped microvis_rs/data/paper.toml), mm and degrees,
+# in the experiment's DOF order (5 DOF: tx ty tz rx ry rz as printed, ry unobservable and 0).
 REPORTED_FINAL: dict[str, list[list[float]]] = {
-    "ibvc-3dof": [[-0.593, -0.099, 0.306]],
-    "pbvc-3dof": [[-0.592, -0.094, 0.297]],
-    "ibvc-5dof": [[-0.591, -0.095, 0.29, 0.294, 0.0, -0.602]],
-    "pbvc-5dof": [[-0.592, -0.095, 0.292, 0.286, 0.0, -0.588]],
-    "pbvc-3dof-disturbance": [[-0.592, -0.107, 0.309], [-0.605, -0.099, 0.292]],
+    **{e["name"]: paper.reported_final(e) for e in paper.EXPERIMENT_TABLE},
     "ibvc-3dof-disturbance": [],  # run by the paper, not printed
 }
 SUMMARY_KEYS = (

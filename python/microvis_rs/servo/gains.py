@@ -21,11 +21,13 @@ and -0.155: 7 moves from 1.3 mm to 10 um (the paper reports 8).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
+from .. import paper
 from .model import StopCondition
 
 
@@ -65,57 +67,31 @@ class PaperExperiment:
         return Gains(self.dofs, tuple(kp), tuple(ki), source=f"paper:{self.name}")
 
 
-_T3, _T5 = ("tx", "ty", "tz"), ("tx", "ty", "tz", "rx", "rz")
-_START = (0.7, 0.3, 0.1, 0.0, 0.0, 0.0)
-_GOAL3, _GOAL5 = (-0.6, -0.1, 0.3, 0.0, 0.0, 0.0), (-0.6, -0.1, 0.3, 0.3, 0.0, -0.6)
-_PBVC3 = ((0.08, 0.6), (0.06, 0.7), (0.08, 0.6))
-# Transcribed from the paper, section IV (shared/reference/paper.toml; a test checks they agree).
-PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
-    e.name: e
-    for e in (
-        PaperExperiment(
-            "ibvc-3dof",
-            "ibvc",
-            _T3,
-            _START,
-            _GOAL3,
-            ((0.08, 0.56), (0.08, 0.52), (0.06, 0.42)),
-            StopCondition(10.0),
-            8,
+def _paper_experiment(table: Mapping[str, Any]) -> PaperExperiment:
+    """One ``[[experiment]]`` of the shipped paper figures (the disturbances are printed as robot
+    positions tx ty tz; the rotations stay 0)."""
+    dofs = tuple(table["dofs"])
+    return PaperExperiment(
+        table["name"],
+        table["scheme"],
+        dofs,
+        tuple(float(v) for v in table["start"]),
+        tuple(float(v) for v in table["goal"]),
+        tuple((float(kp), float(ki)) for kp, ki in table["gains_kp_ki"]),
+        StopCondition(
+            float(table["stop_translation_um"]),
+            float(table.get("stop_rotation_deg", StopCondition.rotation_deg)),
         ),
-        PaperExperiment("pbvc-3dof", "pbvc", _T3, _START, _GOAL3, _PBVC3, StopCondition(10.0), 10),
-        PaperExperiment(
-            "ibvc-5dof",
-            "ibvc",
-            _T5,
-            _START,
-            _GOAL5,
-            ((0.05, 0.6), (0.06, 0.7), (0.05, 0.8), (0.06, 0.8), (0.07, 0.45)),
-            StopCondition(15.0, 0.02),
-            10,
-        ),
-        PaperExperiment(
-            "pbvc-5dof",
-            "pbvc",
-            _T5,
-            _START,
-            _GOAL5,
-            ((0.08, 0.43), (0.06, 0.67), (0.08, 0.52), (0.04, 0.45), (0.08, 0.33)),
-            StopCondition(15.0, 0.02),
-            12,
-        ),
-        PaperExperiment(
-            "pbvc-3dof-disturbance",
-            "pbvc",
-            _T3,
-            _START,
-            _GOAL3,
-            _PBVC3,
-            StopCondition(10.0),
-            None,
-            disturbances=((-0.306, -0.250, 0.449, 0.0, 0.0, 0.0), (-0.847, 0.046, 0.154, 0.0, 0.0, 0.0)),
+        table.get("reported_steps"),
+        disturbances=tuple(
+            tuple(float(v) for v in (*d, 0.0, 0.0, 0.0)) for d in table.get("disturbances", ())
         ),
     )
+
+
+# Section IV of the paper, from the shipped copy of its figures (microvis_rs/data/paper.toml).
+PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
+    e["name"]: _paper_experiment(e) for e in paper.EXPERIMENT_TABLE
 }
 
 

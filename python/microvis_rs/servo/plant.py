@@ -19,19 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from .. import paper
 from .._native import FeatureNotFound
 from ..errors import SafetyError
 from .model import POSE_KEYS, Measurement, pose_vector
 from .rig import pose_dict, workspace_violation
 
-# The paper's normalised homographies (eq. 26): clear imaging plane (mm) -> image (px).
-PAPER_HOMOGRAPHIES = {
-    "m1": np.array([[322.014, 8.225, 597.515], [8.604, -322.408, 1617.161], [0.0006, 0.0008, 1.0]]),
-    "m2": np.array([[198.598, 2.351, 1665.285], [1.278, -199.560, 1376.913], [-0.0006, -0.0002, 1.0]]),
-    "m3": np.array([[284.812, -5.353, 654.692], [-6.033, -287.255, 1565.978], [-0.006, 0.0001, 1.0]]),
-}
-for _h in PAPER_HOMOGRAPHIES.values():
-    _h.flags.writeable = False  # shared by every plant: each plant works on its own copy
+# The paper's normalised homographies (eq. 26): clear imaging plane (mm) -> image (px). Read-only,
+# shared by every plant: each plant works on its own copy.
+PAPER_HOMOGRAPHIES = paper.HOMOGRAPHIES
 _X, _Y, _Z = np.eye(3)
 
 

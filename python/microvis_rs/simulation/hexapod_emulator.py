@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .. import __version__
+from .. import __version__, paper
 from .gcs_protocol import (
     CODEPAGE,
     GcsCommandError,
@@ -176,8 +176,11 @@ class HexapodConfig:
     velocity_mm_s: float = 1.0
     max_velocity_mm_s: float = 2.5
     rotation_deg_per_mm: float = 1.0
-    # paper.toml [robot]: 2/2/0.5 um and 3/3/15 urad
-    repeatability: tuple[float, ...] = (0.002, 0.002, 0.0005, *_rotation_repeatability_deg((3.0, 3.0, 15.0)))
+    # The paper's M-810 (microvis_rs.paper): 2/2/0.5 um and 3/3/15 urad
+    repeatability: tuple[float, ...] = (
+        *(um * 1e-3 for um in paper.REPEATABILITY_UM),
+        *_rotation_repeatability_deg(paper.REPEATABILITY_URAD),
+    )
     min_increment: tuple[float, ...] = (1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4)
     initial_pose: tuple[float, ...] = (0.0,) * 6
     pivot: tuple[float, ...] = (0.0, 0.0, 0.0)

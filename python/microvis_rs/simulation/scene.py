@@ -46,16 +46,13 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .. import paper
 from .._native import render_shapes
 
 Lighting = Literal["front", "back"]
 
 #: The paper's homographies (eq. 26), clear imaging plane (mm) -> image (px).
-PAPER_H = (
-    np.array([[322.014, 8.225, 597.515], [8.604, -322.408, 1617.161], [0.0006, 0.0008, 1.0]]),
-    np.array([[198.598, 2.351, 1665.285], [1.278, -199.560, 1376.913], [-0.0006, -0.0002, 1.0]]),
-    np.array([[284.812, -5.353, 654.692], [-6.033, -287.255, 1565.978], [-0.006, 0.0001, 1.0]]),
-)
+PAPER_H = tuple(paper.HOMOGRAPHIES[f"m{i}"] for i in (1, 2, 3))
 #: Robot axes (x_w, y_w, depth) of each microscope's plane coordinates.
 PLANE_AXES = ((0, 2, 1), (1, 0, 2), (0, 2, 1))
 FEATURE_NAMES = (
@@ -93,8 +90,7 @@ class Microscope:
 
 
 def _default_microscopes() -> tuple[Microscope, ...]:
-    dof = (0.43, 1.73, 0.43)
-    paper_flip = (True, False, False)
+    dof, paper_flip = paper.DEPTH_OF_FIELD_MM, paper.FLIP_HORIZONTAL
     lighting: tuple[Lighting, ...] = ("front", "back", "front")
     return tuple(
         Microscope(PAPER_H[i], PLANE_AXES[i], dof[i], paper_flip[i], paper_flip[i], lighting[i])
@@ -104,10 +100,10 @@ def _default_microscopes() -> tuple[Microscope, ...]:
 
 @dataclass(frozen=True)
 class Scene:
-    """Scene and rig description; defaults from the paper (``shared/reference/paper.toml``)."""
+    """Scene and rig description; defaults from the paper (:mod:`microvis_rs.paper`)."""
 
-    width: int = 2448
-    height: int = 2048
+    width: int = paper.SENSOR_PX[0]
+    height: int = paper.SENSOR_PX[1]
     bits: int = 8
     target: Literal["cylinder", "sphere"] = "cylinder"
     cylinder_diameter_mm: float = 1.0
