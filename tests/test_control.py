@@ -7,7 +7,7 @@ from microvis_rs import IncrementalPI
 
 
 class ReferencePI:
-    """du(k) = Kp (e(k) - e(k-1)) + Ki e(k), e(-1) = 0, clamp to +/-limit (CONVENTIONS.md)."""
+    """du(k) = Kp (e(k) - e(k-1)) + Ki e(k), e(-1) = 0, clamp to +/-limit (docs/conventions.md)."""
 
     def __init__(self, kp, ki, limit=None):
         self.kp, self.ki = list(kp), list(ki)

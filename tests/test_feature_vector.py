@@ -1,5 +1,5 @@
-"""measure_features / FeatureTracker: the 16 features of eq. 11 from three views, in CONVENTIONS
-order, equal to the per-view measurements, tracked, with errors naming the view."""
+"""measure_features / FeatureTracker: the 16 features of eq. 11 from three views, in the order of
+docs/conventions.md, equal to the per-view measurements, tracked, with errors naming the view."""
 
 import microvis_rs as mv
 import numpy as np

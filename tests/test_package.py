@@ -1,14 +1,27 @@
 """The package imports, reports its build and exposes its command line."""
 
+import importlib.metadata
 import subprocess
 import sys
+import tomllib
+from pathlib import Path
 
 import microvis_rs
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_version_and_profile_are_exposed():
     assert microvis_rs.__version__ == "0.1.0"
     assert microvis_rs.BUILD_PROFILE in {"release", "debug"}
+
+
+def test_the_version_has_one_source_cargo_toml():
+    cargo = tomllib.loads((ROOT / "Cargo.toml").read_text(encoding="utf-8"))
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert "version" not in project and project["dynamic"] == ["version"]  # maturin takes Cargo's
+    version = cargo["workspace"]["package"]["version"]
+    assert microvis_rs.__version__ == version == importlib.metadata.version("microvis-rs")
 
 
 def test_exceptions_have_the_documented_bases():

@@ -135,7 +135,7 @@ fn fit_line_points(py: Python<'_>, points: &Bound<'_, PyAny>, robust: bool) -> P
 pub struct PySideView(pub SideView);
 
 impl PySideView {
-    /// `[rho1, alpha1, rho2, alpha2, x0, y0]` (CONVENTIONS order) and their standard deviations.
+    /// `[rho1, alpha1, rho2, alpha2, x0, y0]` (docs/conventions.md order) and their standard deviations.
     pub fn features_and_std(&self) -> ([f64; 6], [f64; 6]) {
         let s = &self.0;
         let [l0, l1] = s.lines;

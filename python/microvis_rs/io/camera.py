@@ -341,7 +341,7 @@ SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
 
 
 def open_camera(address: str, **options: Any) -> Camera:
-    """Open a camera by address (see CONVENTIONS "Device addresses"); grabbing starts at once.
+    """Open a camera by address (see docs/conventions.md, "Device addresses"); grabbing starts at once.
 
     ``sim://N`` (simulated microscope N; ``options`` go to the simulator; ``sim://N?pose=tcp://HOST:PORT``
     renders from an emulator in another process), ``genicam://PATH.cti?serial=S``,

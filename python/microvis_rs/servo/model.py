@@ -1,6 +1,6 @@
 """Shared vocabulary of the servo schemes: DOF names and masks, measurements, stop conditions, errors.
 
-Units: mm and degrees for poses and moves (GCS), pixels for image features (CONVENTIONS.md).
+Units: mm and degrees for poses and moves (GCS), pixels for image features (docs/conventions.md).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ Geometry (all lengths in mm, angles in degrees at the API):
   dark as the background); ``"back"`` = dark silhouette (part, rod) on a bright background.
 * Noise: shot noise (Gaussian with variance ``shot_gain * value``) plus read noise.
 
-Ground truth (``ground_truth``): the 16 features of CONVENTIONS, exact for this model: the
+Ground truth (``ground_truth``): the 16 features of docs/conventions.md, exact for this model: the
 end-face ellipses (the image of a circle under an orthographic projection and a homography is
 an exact conic), the two silhouette lines of microscope 2 (the images of the tangent
 generators in Hesse form with rho >= 0 (alpha near +pi/2 for the horizontal cylinder); line 1
@@ -214,7 +214,7 @@ class Scene:
 
     # -- ground truth ---------------------------------------------------------------------
     def ground_truth(self, pose: Any) -> dict[str, Any]:
-        """True features at ``pose``: ``features`` (16, CONVENTIONS order), per-view details."""
+        """True features at ``pose``: ``features`` (16, docs/conventions.md order), per-view details."""
         centre, rot = self._place(pose)
         axis, e1, e2 = self._axis_frame(rot)
         r = 0.5 * self.cylinder_diameter_mm

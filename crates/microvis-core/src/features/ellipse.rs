@@ -1,7 +1,7 @@
 //! Ellipses and circles from edge points: Taubin's algebraic fit, refined by robust orthogonal
 //! distance (geometric) fitting with the curvature bias of blurred edges in the model.
 //!
-//! **Convention** (CONVENTIONS.md): `Ellipse { xc, yc, a, b, theta }`, centre in px, semi-axes
+//! **Convention** (docs/conventions.md): `Ellipse { xc, yc, a, b, theta }`, centre in px, semi-axes
 //! `a >= b`, `theta` = angle of the major axis from +x towards +y, radians, in `(-pi/2, pi/2]`.
 //!
 //! **Curvature bias.** A blurred curved edge (gradient peak or 50 % level) sits inward of the

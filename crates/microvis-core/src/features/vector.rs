@@ -1,7 +1,7 @@
 //! The 16-element feature vector of paper eq. 11 from the three microscope images:
 //! `[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`,
 //! the end-face ellipses of microscopes 1 and 3, then microscope 2's silhouette lines and the
-//! centre of its two end edges (see CONVENTIONS.md), with per-feature standard deviations.
+//! centre of its two end edges (see docs/conventions.md), with per-feature standard deviations.
 //!
 //! [`FeatureTracker`] keeps the three trackers warm (the control loop's path: narrow bands only,
 //! nothing proportional to the frame); [`measure_features`] is the one-shot form, tracking from
@@ -39,7 +39,7 @@ pub struct Features {
 }
 
 impl Features {
-    /// The feature vector in CONVENTIONS order.
+    /// The feature vector in docs/conventions.md order.
     pub fn vector(&self) -> [f64; 16] {
         let mut s = [0.0; 16];
         for (k, m) in self.ellipses.iter().enumerate() {

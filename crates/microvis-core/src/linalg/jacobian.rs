@@ -10,7 +10,7 @@ use crate::error::{CoreError, CoreResult, ensure_finite};
 pub struct JacobianEstimate {
     /// `m x k`: feature change per unit of each DOF.
     pub matrix: DMatrix<f64>,
-    /// `cond(L) = s_max / s_min` (CONVENTIONS: the paper's cond(L L^T) is `cond**2`).
+    /// `cond(L) = s_max / s_min` (docs/conventions.md: the paper's cond(L L^T) is `cond**2`).
     pub cond: f64,
     /// Numerical rank of `L` (numpy `matrix_rank`'s default tolerance).
     pub rank: usize,
