@@ -40,3 +40,25 @@ def test_cli_without_a_command_prints_help_and_fails():
     out = subprocess.run([sys.executable, "-m", "microvis_rs.cli"], capture_output=True, text=True)
     assert out.returncode == 2
     assert "usage: microvis" in out.stdout
+
+
+def _recipes(makefile: str) -> dict[str, list[str]]:
+    recipes: dict[str, list[str]] = {}
+    target = None
+    for line in makefile.splitlines():
+        if line.startswith("\t") and target:
+            recipes[target].append(line.strip())
+        elif line and not line.startswith(("#", ".", " ")) and line.endswith(":"):
+            target = line[:-1]
+            recipes[target] = []
+    return recipes
+
+
+def test_the_makefile_runs_what_ci_runs():
+    recipes = _recipes((ROOT / "Makefile").read_text(encoding="utf-8"))
+    assert sorted(recipes) == ["bench", "ci", "develop", "fmt", "lint", "test"]
+    ci = {line.strip() for line in (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()}
+    for target in ("lint", "test"):
+        missing = [command for command in recipes[target] if command not in ci]
+        assert recipes[target] and not missing, (target, missing)
+    assert recipes["ci"] == ["bash .ci/run"]
