@@ -158,8 +158,8 @@ class ExperimentRig:
             )
         if self.plant != "scene":
             raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
-        # The scene plant has no images: its sphere centres are the scene's projections, as its
-        # features are the scene's (the plant's measurement model, not a stand-in for a failed fit).
+        # The scene plant has no images to fit: its sphere centres are the scene's exact projections
+        # (its model of a measurement, as its features are; never a stand-in for a failed fit).
         return calibrate_with_sphere(
             _SceneSphere(self.scene.__class__(target="sphere")),
             centres,
