@@ -282,13 +282,13 @@ def free_udp_port_is_3956() -> bool:
 
 @pytest.fixture(scope="module")
 def fake_gv_camera() -> Iterator[str]:
-    try:
-        import gi
+    import gi  # PyGObject is in the cameras and test extras: its absence fails, not skips
 
+    try:
         gi.require_version("Aravis", "0.8")
         from gi.repository import Aravis  # noqa: F401
-    except (ImportError, ValueError) as exc:
-        pytest.skip(f"Aravis binding not installed (PyGObject + gir1.2-aravis-0.8): {exc}")
+    except (ImportError, ValueError) as exc:  # a Debian package, outside pip's reach
+        pytest.skip(f"the Aravis typelib is not installed (Debian package gir1.2-aravis-0.8): {exc}")
     program = shutil.which("arv-fake-gv-camera-0.8")
     if program is None:
         pytest.skip("arv-fake-gv-camera-0.8 not installed (Debian package aravis-tools)")
