@@ -21,7 +21,7 @@ import numpy as np
 
 import microvis_rs
 
-from ..calibration import Calibration, CalibrationError, SweepPlan, calibrate_with_sphere
+from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
@@ -162,7 +162,6 @@ class ExperimentRig:
     scene: Any = None
     hexapod: Any = None
     sphere_cameras: Mapping[str, Any] | None = None
-    calibration_fallback: str | None = None
     views: ViewTap | None = None  # the frames the servo measured (rigs with images)
     # The last calibration's sphere centres: camera -> {"points_mm": n x 3, "pixels": n x 2}.
     calibration_points: dict[str, Any] | None = None
@@ -183,26 +182,23 @@ class ExperimentRig:
             self.move_to(pose)
 
     def calibrate(self, plan: SweepPlan) -> Calibration:
-        """Clear-plane calibration with the sphere (paper III.A) about the home pose."""
+        """Clear-plane calibration with the sphere (paper III.A) about the home pose. On the rendered
+        rig the sphere is imaged and fitted like on hardware: a failed fit or calibration raises
+        (there is no fallback to the scene's exact sphere centres)."""
         home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
         centres = dict.fromkeys(("m1", "m2", "m3"), home)
-        if self.sphere_cameras is None and self.plant != "scene":
-            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
         if self.sphere_cameras is not None:
             rendered = _RenderedSphere(self.rig, self.sphere_cameras)
             sphere = _Observed(rendered, rendered.locate)
-            try:
-                calibration = calibrate_with_sphere(
-                    sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
-                )
-                self.calibration_points = sphere.points
-                return calibration
-            except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
-                # Labelled in run.json and the report: the planes then come from the scene's sphere
-                # geometry (the same sweep, exact centres), so that PBVC can still be shown.
-                self.calibration_fallback = (
-                    f"rendered sphere calibration failed ({exc}); used the scene's sphere"
-                )
+            calibration = calibrate_with_sphere(
+                sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
+            )
+            self.calibration_points = sphere.points
+            return calibration
+        if self.plant != "scene":
+            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
+        # The scene plant has no images to fit: its sphere centres are the scene's exact projections
+        # (its model of a measurement, as its features are; never a stand-in for a failed fit).
         scene_sphere = _Observed(_SceneSphere(self.scene.__class__(target="sphere")), lambda img: img.pixel)
         calibration = calibrate_with_sphere(
             scene_sphere,
@@ -210,7 +206,7 @@ class ExperimentRig:
             plan=plan,
             focus=lambda img: img.focus,
             locate=scene_sphere.locate,
-            rig_name="sim-scene-truth",
+            rig_name="sim-scene",
         )
         self.calibration_points = scene_sphere.points
         return calibration
