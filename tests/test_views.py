@@ -145,7 +145,7 @@ def test_a_bad_snapshot_rig_is_a_usage_error(tmp_path, capsys):
     rig = tmp_path / "rig.toml"
     rig.write_text("[hexapod]\naddress = 'sim://'\nspeed = 3\n")
     assert main(["snapshot", "--rig", str(rig), "--out", str(tmp_path / "shot")]) == 2
-    assert "[hexapod].speed: unknown key" in capsys.readouterr().err
+    assert "`[hexapod].speed`: unknown key" in capsys.readouterr().err
     assert not (tmp_path / "shot").exists()
 
 
