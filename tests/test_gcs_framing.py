@@ -10,11 +10,9 @@ import pytest
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
 from microvis_rs.simulation.hexapod_emulator import _OUTGOING_LIMIT, HexapodEmulator
 
-# The emulator tests' controller: referenced at once, fast motion (shared by test_hexapod_emulator*.py).
-FAST = {
-    "controller": {"reference_time_s": 0.0},
-    "motion": {"velocity_mm_s": 50.0, "max_velocity_mm_s": 100.0},
-}
+# The emulator tests' controller: referenced at once, fast motion, no latency (shared by
+# test_hexapod_emulator*.py).
+FAST = {"preset": "fast"}
 
 
 # --- the parser and the reply framing, no network ---
@@ -201,18 +199,34 @@ def test_garbage_bytes_leave_the_emulator_consistent(emulator, raw) -> None:
         assert query(other, b"CSV?\n") == b"2.0\n"
 
 
-def test_a_second_client_waits_until_the_first_leaves(emulator) -> None:
-    first = socket.create_connection(emulator.address)
-    with socket.create_connection(emulator.address) as second:
-        second.sendall(b"CSV?\n")
-        assert_silent(second, 0.2)
-        assert query(first, b"CSV?\n") == b"2.0\n"
-        first.close()
-        assert read_reply(second) == b"2.0\n"
+def test_one_client_too_many_gets_error_1090_and_is_closed_while_the_others_are_served() -> None:
+    with HexapodEmulator({**FAST, "controller": {"max_clients": 2}}) as emu:
+        with (
+            socket.create_connection(emu.address) as first,
+            socket.create_connection(emu.address) as second,
+            socket.create_connection(emu.address) as third,
+        ):
+            third.sendall(b"MOV X 1\n")
+            assert query(third, b"ERR?\n") == b"1090\n"
+            assert third.recv(16) == b""  # closed after the answer
+            assert query(first, b"CSV?\n") == b"2.0\n"
+            assert query(second, b"ERR?\n") == b"0\n"  # the refused MOV never ran
+            first.close()
+            with socket.create_connection(emu.address) as fourth:  # a free slot again
+                assert query(fourth, b"MOV? X\n") == b"X=0.000000\n"
+
+
+def test_a_silent_client_is_disconnected_after_the_idle_timeout() -> None:
+    with HexapodEmulator({**FAST, "controller": {"idle_timeout_s": 0.2}}) as emu:
+        with socket.create_connection(emu.address) as silent:
+            silent.settimeout(2.0)
+            started = time.monotonic()
+            assert silent.recv(16) == b""
+            assert 0.15 < time.monotonic() - started < 1.5
 
 
 def test_concurrent_clients_share_one_error_register_when_allowed() -> None:
-    with HexapodEmulator({**FAST, "controller": {"reference_time_s": 0.0, "max_clients": 2}}) as emu:
+    with HexapodEmulator(FAST) as emu:  # two clients by default
         with socket.create_connection(emu.address) as one, socket.create_connection(emu.address) as two:
             one.sendall(b"FOO\n")
             assert query(one, b"CSV?\n") == b"2.0\n"

@@ -241,11 +241,21 @@ def test_a_move_continues_when_its_client_disconnects(emulator) -> None:
 
 
 class ManualClock:
-    def __init__(self) -> None:
-        self.now = 100.0
+    """A RigClock the test moves by hand (``clock.t += dt``); sleeping advances it."""
 
-    def __call__(self) -> float:
-        return self.now
+    virtual = True
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+    def sleep_until(self, deadline: float) -> None:
+        self.t = max(self.t, deadline)
 
 
 def referenced_controller(**motion: float) -> tuple[HexapodController, ManualClock]:
@@ -253,32 +263,38 @@ def referenced_controller(**motion: float) -> tuple[HexapodController, ManualClo
     config = HexapodConfig.from_mapping({"controller": {"reference_time_s": 0.5}, "motion": motion})
     controller = HexapodController(config, seed=1, clock=clock)
     controller.execute("FRF")
-    clock.now += 0.5
+    clock.t += 0.5
     assert controller.execute("FRF? X") == ["X=1"]
     return controller, clock
 
 
-def test_all_axes_arrive_together_at_the_set_velocity() -> None:
+def test_all_axes_arrive_together_the_slowest_setting_the_pace() -> None:
     controller, clock = referenced_controller(velocity_mm_s=2.0, rotation_deg_per_mm=0.5)
-    controller.execute("MOV X 1 Y 0.5 W 2")  # W needs 2 deg / (2 * 0.5 deg/s) = 2 s, X 0.5 s
-    clock.now += 1.0
-    assert controller.encoder_pose() == pytest.approx([0.5, 0.25, 0, 0, 0, 1.0])
+    start = clock.t
+    controller.execute("MOV X 1 Y 0.5 W 2")  # W's 2 deg count as 4 mm of path at 0.5 deg/mm
+    duration = controller.motion.move_duration([0.0] * 6, [1, 0.5, 0, 0, 0, 2])
+    assert duration == pytest.approx(controller.motion.move_duration([0.0] * 6, [4, 0, 0, 0, 0, 0]))
+    clock.t = start + duration / 2
+    pose = controller.encoder_pose()
+    assert 0.2 < pose[0] < 0.8
+    assert pose == pytest.approx([pose[0], pose[0] / 2, 0, 0, 0, 2 * pose[0]], abs=1e-12)  # in step
     assert controller.execute("ONT?") == ["X=0", "Y=0", "Z=1", "U=1", "V=1", "W=0"]
     assert controller.execute("#5") == ["23"]
-    clock.now += 1.0
-    assert controller.encoder_pose() == pytest.approx([1.0, 0.5, 0, 0, 0, 2.0])
+    clock.t = start + duration + controller.motion.settle_duration([0.0] * 6, [1, 0.5, 0, 0, 0, 2]) + 1e-9
+    assert controller.encoder_pose() == pytest.approx([1.0, 0.5, 0, 0, 0, 2.0], abs=1e-4)
     assert controller.execute("#5") == ["0"]
+    assert controller.execute("ONT?") == ["X=1", "Y=1", "Z=1", "U=1", "V=1", "W=1"]
 
 
 def test_repeatability_error_is_bounded_seeded_and_varies_per_move() -> None:
     def arrivals(seed: int) -> list[list[float]]:
         clock = ManualClock()
-        controller = HexapodController(HexapodConfig(reference_time_s=0.0), seed=seed, clock=clock)
+        controller = HexapodController(HexapodConfig.preset("fast"), seed=seed, clock=clock)
         controller.execute("FRF")
         out = []
         for step in range(40):
             controller.execute(f"MOV X {0.01 * (step % 2)}")
-            clock.now += 1.0
+            clock.t += 1.0
             out.append(
                 [t - e for t, e in zip(controller.true_pose(), controller.encoder_pose(), strict=True)]
             )
@@ -326,6 +342,9 @@ def test_config_from_toml(tmp_path) -> None:
         ({"faults": {"drop_probability": 2}}, ValueError, "drop_probability"),
         ({"controller": {"model": "C,887"}}, ValueError, "model"),
         ({"seed": -1}, ValueError, "seed must be >= 0"),
+        ({"preset": "slow"}, ValueError, "preset must be one of"),
+        ({"servo": {"overshoot": 0.0}}, ValueError, "servo_overshoot must be in"),
+        ({"scene": {"width": 100000}}, ValueError, r"\[scene\].width: expected an integer in \[16, 16384\]"),
     ],
 )
 def test_bad_config_names_the_key(data, error, match) -> None:

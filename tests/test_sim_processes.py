@@ -29,6 +29,7 @@ from pipython import pitools
 # A smaller sensor renders faster; seeing it in the frames proves the cameras took the emulator's scene.
 SCENE = {"width": 1224, "height": 1024, "noise": False, "rim_irregularity_mm": 0.0}
 EMULATOR_TOML = """
+preset = "fast"  # quick settling: the poses at rest compare to 1e-12
 [controller]
 reference_time_s = 0.0
 max_clients = 2  # the tests' pipython device and the rig's hexapod at once

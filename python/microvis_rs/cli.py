@@ -18,7 +18,7 @@ def _info(_args: argparse.Namespace) -> int:
 def _hexapod_sim(args: argparse.Namespace) -> int:
     from .simulation.hexapod_emulator import serve_forever
 
-    return serve_forever(args.host, args.port, args.config, args.pose_port)
+    return serve_forever(args.host, args.port, args.config, args.pose_port, args.print_config)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PORT",
         help="also publish the platform's true pose and the [scene] on 127.0.0.1:PORT for sim cameras "
         "in other processes (camera address sim://N?pose=tcp://127.0.0.1:PORT); 0 picks a free one",
+    )
+    sim.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the config (the defaults, or --config's) as a commented TOML file and exit",
     )
     sim.set_defaults(func=_hexapod_sim)
     from .experiments.commands import add_subcommands

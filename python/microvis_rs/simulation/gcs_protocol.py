@@ -37,6 +37,8 @@ class GcsErrorCode(IntEnum):
     PARAM_NR = 24
     MISSING_PARAM = 26
     AXIS_IN_MOTION = 53
+    UNKNOWN_CONTROLLER_ERROR = 555
+    TOO_MANY_CONNECTIONS = 1090
 
 
 class GcsCommandError(Exception):
@@ -108,14 +110,24 @@ def format_number(value: float) -> str:
     return f"{value:.6f}"
 
 
+# A decimal number as a controller reads one: no underscores, no "inf" or "nan", no hex (Python's
+# float() takes "0_5", "inf" and " 1 ", which a C-887 refuses with error 1).
+DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+
+def parse_decimal(text: str) -> float | None:
+    """``text`` as a finite decimal number, or None when it is not one (see :data:`DECIMAL`)."""
+    if not DECIMAL.fullmatch(text):
+        return None
+    value = float(text)
+    return value if math.isfinite(value) else None
+
+
 def parse_number(text: str) -> float:
-    """A finite float argument; anything else is a syntax error."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise GcsCommandError(GcsErrorCode.PARAM_SYNTAX, f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise GcsCommandError(GcsErrorCode.PARAM_SYNTAX, f"not a finite number: {text!r}")
+    """A finite decimal argument; anything else is a syntax error."""
+    value = parse_decimal(text)
+    if value is None:
+        raise GcsCommandError(GcsErrorCode.PARAM_SYNTAX, f"not a finite decimal number: {text!r}")
     return value
 
 

@@ -380,14 +380,19 @@ def _number(minimum: float, *, positive: bool = False) -> Any:
     return check
 
 
-def _integer(minimum: int) -> Any:
-    return lambda value: isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+def _integer(minimum: int, maximum: float = math.inf) -> Any:
+    return lambda value: (
+        isinstance(value, int) and not isinstance(value, bool) and minimum <= value <= maximum
+    )
+
+
+MAX_SIDE_PX = 16384  # the native renderers' largest image side (render::MAX_SIDE)
 
 
 SCENE_KEYS: dict[str, tuple[str, Any]] = {
     "target": ("'cylinder' or 'sphere'", lambda v: v in ("cylinder", "sphere")),
-    "width": ("an integer >= 16 (pixels)", _integer(16)),
-    "height": ("an integer >= 16 (pixels)", _integer(16)),
+    "width": (f"an integer in [16, {MAX_SIDE_PX}] (pixels)", _integer(16, MAX_SIDE_PX)),
+    "height": (f"an integer in [16, {MAX_SIDE_PX}] (pixels)", _integer(16, MAX_SIDE_PX)),
     "bits": ("8, 12 or 16", lambda v: v in (8, 12, 16) and not isinstance(v, bool)),
     "cylinder_diameter_mm": ("a positive number", _number(0.0, positive=True)),
     "cylinder_length_mm": ("a positive number", _number(0.0, positive=True)),

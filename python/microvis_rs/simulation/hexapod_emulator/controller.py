@@ -1,0 +1,193 @@
+"""The C-887 controller model: servo and referencing state, targets, the error register, and the
+platform's motion (:mod:`.motion`) with the repeatability error the controller cannot see.
+
+Time comes only from the injected :class:`~microvis_rs.clock.RigClock`: every state is a function
+of ``clock.now()``, so the model runs the same on the wall clock and on a virtual one. Commands
+arrive through :meth:`HexapodController.execute` (the GCS command table is :mod:`.commands`).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+from collections.abc import Sequence
+
+from ...clock import WALL_CLOCK, RigClock
+from ..gcs_protocol import GcsCommandError, GcsErrorCode
+from ..pose_channel import PoseSample
+from ._checks import _check_vector
+from .config import HexapodConfig
+from .motion import MotionModel, Trajectory
+from .workspace import within_travel
+
+_ANGLE_TOLERANCE_DEG = 1e-9
+
+
+class HexapodController:
+    """The C-887 state machine: one call of :meth:`execute` per received command. Thread-safe."""
+
+    def __init__(self, config: HexapodConfig, seed: int, clock: RigClock = WALL_CLOCK) -> None:
+        self.config: HexapodConfig = config
+        self.clock = clock
+        self.motion = MotionModel(config)
+        self._rng = random.Random(seed)
+        self._lock = threading.Lock()
+        self.trajectory: Trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, clock.now())
+        self.target: list[float] = list(config.initial_pose)
+        self.velocity: float = config.velocity_mm_s
+        self.pivot_point: list[float] = list(config.pivot)
+        self._push = [0.0] * 6
+        self.servo: bool = False
+        self.referenced: bool = False
+        self._referenced_at: float | None = None  # while referencing: when it completes
+        self.error = GcsErrorCode.NO_ERROR
+
+    # --- the command entry point ---
+
+    def execute(self, command: str | None) -> list[str] | None:
+        """Run one command (``None`` = an overlong line); return its reply lines, or None. A command
+        that fails, even through a fault of the emulator itself, sets the error register (555 for
+        an internal fault) and gets no reply, as a failed GCS query does."""
+        from .commands import run_command
+
+        with self._lock:
+            now = self.clock.now()
+            self._update(now)
+            try:
+                return run_command(self, command, now)
+            except GcsCommandError as exc:
+                self.latch(exc.code)
+            except Exception:  # a bug must cost one command, never the server
+                self.latch(GcsErrorCode.UNKNOWN_CONTROLLER_ERROR)
+            return None
+
+    def latch(self, code: GcsErrorCode) -> None:
+        """The first error sticks until ``ERR?`` reads and clears it."""
+        if self.error == GcsErrorCode.NO_ERROR:
+            self.error = code
+
+    # --- views (the simulated cameras call them from other threads) ---
+
+    def true_pose(self) -> list[float]:
+        return list(self.pose_sample().pose)
+
+    def pose_sample(self) -> PoseSample:
+        """The true pose (encoder pose + repeatability error + push) and the pivot, at one instant."""
+        with self._lock:
+            now = self.clock.now()
+            pose = self.trajectory.encoder(now, self.motion)
+            error = self.trajectory.error(now)
+            true = tuple(p + e + d for p, e, d in zip(pose, error, self._push, strict=True))
+            return PoseSample(now, true, (self.pivot_point[0], self.pivot_point[1], self.pivot_point[2]))
+
+    def push(self, delta: Sequence[float]) -> list[float]:
+        """Move the target by ``delta`` (a pose increment) behind the controller's back; returns the
+        total push. It stays until pushed back: the controller's own positions never include it."""
+        step = _check_vector("delta", delta, 6)
+        with self._lock:
+            total = [value + d for value, d in zip(self._push, step, strict=True)]
+            if not all(math.isfinite(value) for value in total):
+                raise ValueError(f"push: the total push {total} would not be finite; refused")
+            self._push = total
+            return list(total)
+
+    def encoder_pose(self, now: float | None = None) -> list[float]:
+        with self._lock:
+            return self.trajectory.encoder(self.clock.now() if now is None else now, self.motion)
+
+    def commanded_pose(self) -> list[float]:
+        with self._lock:
+            return list(self.target)
+
+    def pivot(self) -> list[float]:
+        with self._lock:
+            return list(self.pivot_point)
+
+    # --- state changes (called by the command table, under the lock) ---
+
+    @property
+    def referencing(self) -> bool:
+        return self._referenced_at is not None
+
+    def _update(self, now: float) -> None:
+        if self._referenced_at is not None and now >= self._referenced_at:
+            self._referenced_at = None
+            self.referenced = True
+
+    def moving_axes(self, now: float) -> list[bool]:
+        moving = self.trajectory.moving(now)
+        return [moving and axis for axis in self.trajectory.moving_axes]
+
+    def on_target(self, now: float) -> list[bool]:
+        return [not self.referencing and now >= t for t in self.trajectory.on_target_at]
+
+    def _draw_error(self) -> tuple[float, ...]:
+        """Repeatability error of one arrival: normal, sigma = r/2, truncated at +/- r."""
+        out = []
+        for bound in self.config.repeatability:
+            value = 0.0
+            if bound > 0:
+                value = self._rng.gauss(0.0, bound / 2)
+                while abs(value) > bound:
+                    value = self._rng.gauss(0.0, bound / 2)
+            out.append(value)
+        return tuple(out)
+
+    def move(self, target: list[float], now: float) -> None:
+        """Go to ``target`` (checked by the caller), re-planning from the present motion."""
+        if not (self.referenced and self.servo):
+            raise GcsCommandError(GcsErrorCode.MOVE_WITHOUT_REF_OR_NO_SERVO)
+        if not within_travel(self.config, target):
+            raise GcsCommandError(GcsErrorCode.POS_OUT_OF_LIMITS)
+        # steps of the minimum increment from where the platform rests or is heading, so that
+        # small moves accumulate in the target until they add up to one increment
+        end = [
+            base + round((t - base) / inc) * inc
+            for base, t, inc in zip(self.trajectory.end, target, self.config.min_increment, strict=True)
+        ]
+        self.target = target
+        if end != list(self.trajectory.end) or self.trajectory.moving(now):
+            self.trajectory = self.motion.retarget(
+                self.trajectory, now, end, self.velocity, self._draw_error()
+            )
+
+    def reference(self, now: float) -> None:
+        """``FRF``: servo on, drive to the zero pose; referenced once there and on target, and not
+        before ``reference_time_s``."""
+        self.servo = True
+        self.referenced = False
+        self.target = [0.0] * 6
+        self.trajectory = self.motion.retarget(
+            self.trajectory, now, self.target, self.velocity, self._draw_error()
+        )
+        self._referenced_at = max(now + self.config.reference_time_s, *self.trajectory.on_target_at)
+        self._update(now)
+
+    def halt(self, now: float) -> None:
+        """``HLT``, ``STP``, ``#24``: brake to rest within the limits; the target becomes that pose."""
+        self.trajectory = self.motion.brake(self.trajectory, now, self.velocity)
+        self.target = list(self.trajectory.end)
+        self._referenced_at = None
+        raise GcsCommandError(GcsErrorCode.STOP)
+
+    def set_servo(self, on: bool, now: float) -> None:
+        if not on and self.trajectory.moving(now):
+            self.trajectory = self.motion.freeze(self.trajectory, now)
+            self.target = list(self.trajectory.end)
+            self._referenced_at = None
+        self.servo = on
+
+    def set_velocity(self, velocity: float, now: float) -> None:
+        if not 0 < velocity <= self.config.max_velocity_mm_s:
+            raise GcsCommandError(GcsErrorCode.VEL_OUT_OF_LIMITS)
+        if self.trajectory.moving(now):
+            raise GcsCommandError(GcsErrorCode.AXIS_IN_MOTION)
+        self.velocity = velocity
+
+    def set_pivot(self, values: list[tuple[int, float]], now: float) -> None:
+        rotations = [*self.trajectory.end[3:], *self.target[3:]]  # where it rests or is heading
+        if any(abs(value) > _ANGLE_TOLERANCE_DEG for value in rotations):
+            raise GcsCommandError(GcsErrorCode.SET_PIVOT_NOT_POSSIBLE)
+        for index, value in values:
+            self.pivot_point[index] = value
