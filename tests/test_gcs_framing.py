@@ -199,7 +199,7 @@ def test_garbage_bytes_leave_the_emulator_consistent(emulator, raw) -> None:
         assert query(other, b"CSV?\n") == b"2.0\n"
 
 
-def test_one_client_too_many_gets_error_1090_and_is_closed_while_the_others_are_served() -> None:
+def test_one_client_too_many_gets_error_1090_while_the_others_are_served() -> None:
     with HexapodEmulator({**FAST, "controller": {"max_clients": 2}}) as emu:
         with (
             socket.create_connection(emu.address) as first,
@@ -208,7 +208,8 @@ def test_one_client_too_many_gets_error_1090_and_is_closed_while_the_others_are_
         ):
             third.sendall(b"MOV X 1\n")
             assert query(third, b"ERR?\n") == b"1090\n"
-            assert third.recv(16) == b""  # closed after the answer
+            assert query(third, b"*IDN?\n").startswith(b"microvis_rs C-887 emulator")
+            assert query(third, b"ERR?\n") == b"1090\n"
             assert query(first, b"CSV?\n") == b"2.0\n"
             assert query(second, b"ERR?\n") == b"0\n"  # the refused MOV never ran
             first.close()

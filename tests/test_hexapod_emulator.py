@@ -10,11 +10,13 @@ import subprocess
 import sys
 import threading
 import time
+from importlib import resources
 
 import pytest
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import (
     AXES,
+    KEYS,
     HexapodConfig,
     HexapodController,
     HexapodEmulator,
@@ -310,6 +312,29 @@ def test_repeatability_error_is_bounded_seeded_and_varies_per_move() -> None:
 
 
 # --- configuration and command line ---
+
+
+def test_the_shipped_example_config_is_the_defaults_and_what_print_config_prints() -> None:
+    example = resources.files("microvis_rs").joinpath("rigs/emulator.example.toml")
+    assert HexapodConfig.from_toml(str(example)) == HexapodConfig()
+    printed = subprocess.run(
+        [sys.executable, "-m", "microvis_rs.cli", "hexapod-sim", "--print-config"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=True,
+    ).stdout
+    assert printed == example.read_text()
+    lines = [line for line in printed.splitlines() if " = " in line and not line.startswith("#")]
+    assert sorted(line.split(" = ")[0] for line in lines) == sorted(["preset", *(key.name for key in KEYS)])
+    assert all("  # " in line for line in lines[1:])  # every key but the preset says its unit and source
+
+
+def test_presets_differ_only_where_they_say() -> None:
+    fast = HexapodConfig.preset("fast")
+    assert fast.command_latency_s == 0 and fast.reference_time_s == 0
+    assert HexapodConfig.from_mapping({"preset": "fast", "seed": 4}) == HexapodConfig.preset("fast", seed=4)
+    assert HexapodConfig.preset("realistic") == HexapodConfig()
 
 
 def test_config_from_toml(tmp_path) -> None:

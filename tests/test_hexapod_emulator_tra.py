@@ -40,7 +40,7 @@ def test_travel_starts_from_the_current_position(emulator, raw) -> None:
     reference(raw)
     raw.sendall(b"MOV X 5 Y -3\n")
     assert query(raw, b"ERR?\n") == b"0\n"
-    while query(raw, b"\x05") != b"0\n":  # wait until the platform rests
+    while b"=0" in query(raw, b"ONT?\n"):  # wait until the platform has settled
         pass
     assert query(raw, b"TRA? X 1 Y 1\n") == b"X=20.000000 \nY=12.000000\n"
     assert query(raw, b"TRA? X -1\n") == b"X=-20.000000\n"

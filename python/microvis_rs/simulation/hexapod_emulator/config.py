@@ -260,7 +260,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "acceleration_mm_s2": 1e6,
         "jerk_mm_s3": 1e10,
         "servo_settling_time_s": 1e-4,
-        "on_target_dwell_s": 0.0,
+        "on_target_dwell_s": 1e-3,  # the ringing is gone (e^-40) by the time ONT? turns true
         "reference_time_s": 0.0,
         "command_latency_s": 0.0,
     },

@@ -159,6 +159,7 @@ class Trajectory:
     on_target_at: tuple[float, ...]  # per axis: ONT? is true from then on
     error_start: tuple[float, ...]
     error_end: tuple[float, ...]
+    rest_at: float  # from then on the encoder is at ``end`` (the ringing below _REST_MM)
 
     def moving(self, now: float) -> bool:
         return now < self.profile_end
@@ -168,6 +169,8 @@ class Trajectory:
         return self.pieces[max(0, index)]
 
     def encoder(self, now: float, model: MotionModel) -> list[float]:
+        if now >= self.rest_at:
+            return list(self.end)
         return [float(v) for v in model.evaluate(self._piece(now), max(0.0, now - self._piece(now).t0))[3]]
 
     def error(self, now: float) -> list[float]:
@@ -237,6 +240,7 @@ class MotionModel:
             (now,) * 6,
             tuple(error),
             tuple(error),
+            now,
         )
 
     def retarget(
@@ -332,7 +336,15 @@ class MotionModel:
             on_target,
             tuple(previous.error(now)),
             tuple(error_end),
+            t + self._ringing_time(final, end_pose),
         )
+
+    def _ringing_time(self, final: _Piece, end: np.ndarray) -> float:
+        """How long after the profile the encoder's ringing stays above _REST_MM (an upper bound)."""
+        e0, e0_dot = final.y - end, final.y_dot
+        amplitude = float(np.max(np.sqrt(e0**2 + ((e0_dot + self._sigma * e0) / self._wd) ** 2)))
+        scale = max(1.0, self._wn2**0.5)  # the rate decays alike, scaled by at most wn
+        return max(0.0, math.log(amplitude * scale / _REST_MM) / self._sigma) if amplitude > 0 else 0.0
 
     def _settled_after(self, final: _Piece, end: np.ndarray) -> list[float]:
         """Per axis, the time after which the encoder stays within the on-target tolerance (the last

@@ -3,8 +3,9 @@ thread on ``selectors`` (no busy wait), and ``microvis hexapod-sim`` (:func:`ser
 
 - Up to ``max_clients`` connections are served at once (default 2, so an emergency ``HLT`` gets
   through while the servo is connected); a further one is refused as a C-887 refuses one TCP client
-  too many: it executes nothing, ``ERR?`` answers 1090 (too many connections) and the connection
-  is closed after that answer. A client silent for ``idle_timeout_s`` is disconnected.
+  too many: it executes nothing, only ``CSV?`` and ``*IDN?`` are answered and ``ERR?`` says 1090
+  (too many connections), so PIPython raises that error at its first command. A client silent for
+  ``idle_timeout_s`` is disconnected, which frees its slot.
 - Commands run one at a time in arrival order, each ``command_latency_s`` after the controller is
   free (its effect and its reply both wait). On a virtual clock the latency advances the clock
   (``clock.sleep``) instead. Connection timeouts always run on the wall clock.
@@ -61,8 +62,7 @@ class _Connection:
     delayed: deque[tuple[float, bytes]] = field(default_factory=deque)
     events: int = selectors.EVENT_READ
     last_heard: float = field(default_factory=time.monotonic)
-    refused: bool = False  # one client too many: only ERR? (1090) is answered, then it is closed
-    closing: bool = False
+    refused: bool = False  # one client too many (see _refuse)
 
 
 class HexapodEmulator(LoopbackServer):
@@ -260,11 +260,14 @@ class HexapodEmulator(LoopbackServer):
                 return
 
     def _refuse(self, selector: selectors.BaseSelector, connection: _Connection, command: str | None) -> None:
+        """One client too many: only the identification is answered (so that PIPython's connect and
+        first ``qIDN()`` return at once) and ``ERR?`` says 1090; nothing is executed."""
         word = "" if command is None else command.strip().upper()
-        if word == "CSV?":  # answered, so that PIPython's connect reaches its ERR? at once
-            self._send(selector, connection, b"2.0\n", 0.0)
+        if word in ("CSV?", "*IDN?"):
+            reply = self.controller.execute(word)
+            assert reply is not None
+            self._send(selector, connection, format_reply(reply), 0.0)
         elif word == "ERR?":
-            connection.closing = True
             self._send(selector, connection, f"{int(GcsErrorCode.TOO_MANY_CONNECTIONS)}\n".encode(), 0.0)
 
     def _run_due(self, selector: selectors.BaseSelector) -> None:
@@ -320,9 +323,6 @@ class HexapodEmulator(LoopbackServer):
             self._close(selector, connection)
             return
         del connection.outgoing[:sent]
-        if connection.closing and not connection.outgoing:
-            self._close(selector, connection)
-            return
         # a client that does not read its replies is not read either, as a controller whose
         # output buffer is full stops taking commands
         events = selectors.EVENT_READ if len(connection.outgoing) < _OUTGOING_LIMIT else 0
