@@ -9,6 +9,7 @@ import time
 import pytest
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
 from microvis_rs.simulation.hexapod_emulator import _OUTGOING_LIMIT, HexapodEmulator
+from microvis_rs.simulation.hexapod_emulator.commands import COMMANDS
 
 # The emulator tests' controller: referenced at once, fast motion, no latency (shared by
 # test_hexapod_emulator*.py).
@@ -172,6 +173,41 @@ def test_bad_syntax_is_error_1_and_an_unknown_axis_error_15(raw) -> None:
     assert_silent(raw)  # a failing query does not answer either
     assert query(raw, b"ERR?\n") == b"15\n"
     assert query(raw, b"MOV? X\n") == b"X=0.000000\n"  # nothing moved
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        b"MOV X 0_5\n",
+        b"MVR X 1_0\n",
+        b"VLS 0_5\n",
+        b"SPI T 1_0\n",
+        b"MOV X inf\n",
+        b"MOV X 0x1\n",
+        b"MOV X 1e\n",
+    ],
+)
+def test_numbers_a_controller_refuses_are_error_1_though_python_float_takes_them(raw, command) -> None:
+    reference(raw)
+    raw.sendall(command)
+    assert query(raw, b"ERR?\n") == b"1\n", command
+    raw.sendall(b"TRA? X 1_0\n")
+    assert_silent(raw)
+    assert query(raw, b"ERR?\n") == b"1\n"
+    assert query(raw, b"MOV? X\n") == b"X=0.000000\n" and query(raw, b"VLS?\n") == b"50.000000\n"
+
+
+def test_a_fault_inside_a_command_is_error_555_and_the_server_keeps_serving(
+    emulator, raw, monkeypatch
+) -> None:
+    def broken(*_args: object) -> None:
+        raise RuntimeError("a bug in the emulator")
+
+    monkeypatch.setitem(COMMANDS, "POS?", broken)
+    raw.sendall(b"POS?\n")
+    assert_silent(raw)
+    assert query(raw, b"ERR?\n") == b"555\n"
+    assert query(raw, b"CSV?\n") == b"2.0\n"
 
 
 def test_an_overlong_line_is_error_3_and_the_next_command_works(raw) -> None:

@@ -139,9 +139,10 @@ def test_halt_stops_where_the_platform_is_with_error_10(emulator, device) -> Non
     with pytest.raises(GCSError) as excinfo:
         device.HLT()
     assert gcs_code(excinfo) == gcserror.E10_PI_CNTR_STOP
+    pitools.waitontarget(device, **POLL)  # braking and settling: a few microseconds in this preset
     stopped = device.qPOS("X")["X"]
     assert 0.0 < stopped < 2.0
-    assert device.qMOV("X")["X"] == stopped and device.qONT("X")["X"]
+    assert device.qMOV("X")["X"] == stopped
     time.sleep(0.05)
     assert device.qPOS("X")["X"] == stopped
     device.MOV("X", 1.0)

@@ -329,6 +329,35 @@ def test_requests_sharing_a_segment_are_answered_in_order(channel) -> None:
     assert short.startswith(b"ERR PUSH: expected 6 finite numbers") and unknown.startswith(b"ERR unknown")
 
 
+def test_a_non_ascii_request_is_answered_and_the_channel_keeps_serving(channel) -> None:
+    _emulator, sock = channel
+    sock.sendall(b"POSE\xe9?\n")
+    assert read_lines(sock, 1)[0].startswith(b"ERR unknown request")
+    sock.sendall(b"POSE?\n")
+    assert read_lines(sock, 1)[0].startswith(b"POSE ")
+
+
+def test_a_push_that_would_not_stay_finite_is_refused_and_the_total_kept(channel) -> None:
+    emulator, sock = channel
+    sock.sendall(b"PUSH 1e308 0 0 0 0 0\n")
+    assert read_lines(sock, 1)[0] == b"PUSH 1e+308 0.0 0.0 0.0 0.0 0.0"
+    sock.sendall(b"PUSH 1e308 0 0 0 0 0\n")
+    assert read_lines(sock, 1)[0].startswith(b"ERR PUSH: the total push")
+    sock.sendall(b"PUSH -1e308 0 0 0 0 0\n")
+    assert read_lines(sock, 1)[0] == b"PUSH 0.0 0.0 0.0 0.0 0.0 0.0"  # recoverable: it never became inf
+    assert emulator.true_pose() == [0.0] * 6
+
+
+@pytest.mark.parametrize("word", [b"-inf", b"nan", b"0_5", b"1e999"])
+def test_a_push_names_the_number_it_refuses(channel, word) -> None:
+    _emulator, sock = channel
+    sock.sendall(b"PUSH 0 0 " + word + b" 0 0 0\n")
+    reply = read_lines(sock, 1)[0]
+    assert (
+        reply.startswith(b"ERR PUSH: expected 6 finite numbers") and word in reply and b"got 6" not in reply
+    )
+
+
 def test_an_overlong_request_is_refused_and_closed(channel) -> None:
     _emulator, sock = channel
     sock.sendall(b"x" * 2000)

@@ -20,7 +20,8 @@ reply line ending in LF:
   paper's disturbance by hand: the true pose moves, the controller's ``POS?`` does not); the reply
   is the total push so far. ``PUSH 0 0 0 0 0 0`` just reads it.
 - anything else -> ``ERR message``; a line longer than 1024 bytes gets ``ERR`` and the connection
-  is closed.
+  is closed. A request that fails in any way (non-ASCII bytes, a push that would not stay finite,
+  a fault of the server itself) gets ``ERR`` and the server keeps serving.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 from urllib.parse import urlsplit
 
+from .gcs_protocol import parse_decimal
 from .loopback import LoopbackServer
 
 MAX_REQUEST = 1024
@@ -125,7 +127,7 @@ class PoseServer(LoopbackServer):
                         client = _Client(sock)
                         clients.append(client)
                         selector.register(sock, selectors.EVENT_READ, client)
-                    elif key.data is not None and not self._receive(key.data):
+                    elif key.data is not None and not self._receive_safely(key.data):
                         selector.unregister(key.data.sock)
                         key.data.sock.close()
                         clients.remove(key.data)
@@ -133,6 +135,12 @@ class PoseServer(LoopbackServer):
             for client in clients:
                 client.sock.close()
             selector.close()
+
+    def _receive_safely(self, client: _Client) -> bool:
+        try:
+            return self._receive(client)
+        except Exception:  # a fault with one client must not end the server: drop that client
+            return False
 
     def _receive(self, client: _Client) -> bool:
         """Answer the complete requests received; False when the connection should close."""
@@ -147,14 +155,18 @@ class PoseServer(LoopbackServer):
         while (end := client.incoming.find(b"\n")) >= 0:
             line = client.incoming[:end].rstrip(b"\r").decode("ascii", errors="replace")
             del client.incoming[: end + 1]
-            replies.append(self._answer(line))
+            try:
+                replies.append(self._answer(line))
+            except Exception as exc:  # one request's fault costs that request only
+                replies.append(f"ERR {type(exc).__name__}: {exc}")
         keep = len(client.incoming) <= MAX_REQUEST
         if not keep:
             replies.append(f"ERR request longer than {MAX_REQUEST} bytes")
         try:
             # replies are short and clients wait for each one; one that stops reading is dropped
             # after SEND_TIMEOUT_S rather than holding the thread
-            client.sock.sendall("".join(reply + "\n" for reply in replies).encode("ascii"))
+            text = "".join(reply + "\n" for reply in replies)
+            client.sock.sendall(text.encode("ascii", errors="backslashreplace"))
         except OSError:
             return False
         return keep
@@ -167,13 +179,18 @@ class PoseServer(LoopbackServer):
         if words == ["SCENE?"]:
             return self._scene_line
         if words[:1] == ["PUSH"]:
+            expected = f"expected {PUSH_AXES} finite numbers dX dY dZ dU dV dW"
+            if len(words) != PUSH_AXES + 1:
+                return f"ERR PUSH: {expected}, got {len(words) - 1} words"
+            delta = [parse_decimal(word) for word in words[1:]]
+            for word, value in zip(words[1:], delta, strict=True):
+                if value is None:
+                    return f"ERR PUSH: {expected}; {word[:40]!r} is not a finite decimal number"
             try:
-                delta = [float(word) for word in words[1:]]
-            except ValueError:
-                return f"ERR PUSH: expected {PUSH_AXES} numbers, got {' '.join(words[1:])!r}"
-            if len(delta) != PUSH_AXES or not all(math.isfinite(v) for v in delta):
-                return f"ERR PUSH: expected {PUSH_AXES} finite numbers dX dY dZ dU dV dW, got {len(delta)}"
-            return "PUSH " + " ".join(map(format_float, self._emulator.push(delta)))
+                total = self._emulator.push([v for v in delta if v is not None])
+            except ValueError as exc:
+                return f"ERR PUSH: {exc}"
+            return "PUSH " + " ".join(map(format_float, total))
         return f"ERR unknown request {line[:40]!r}; expected POSE?, SCENE? or PUSH"
 
 

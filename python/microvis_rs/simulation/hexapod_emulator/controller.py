@@ -88,7 +88,7 @@ class HexapodController:
         with self._lock:
             total = [value + d for value, d in zip(self._push, step, strict=True)]
             if not all(math.isfinite(value) for value in total):
-                raise ValueError(f"push: the total push {total} would not be finite; refused")
+                raise ValueError(f"the total push {total} would not be finite; refused")
             self._push = total
             return list(total)
 
