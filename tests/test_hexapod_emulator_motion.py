@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 
@@ -208,3 +209,25 @@ def test_hexapod_sim_moves_1_mm_in_the_analytic_time_on_the_wall_clock(tmp_path)
     finally:
         process.terminate()
         process.communicate(timeout=10)
+
+
+def test_emergency_halt_from_a_second_client_stops_the_servo_s_move() -> None:
+    from microvis_rs.io import open_hexapod
+
+    with open_hexapod("sim://", emulator_config=HexapodConfig(reference_time_s=0.0)) as servo:
+        emulator = servo.emulator
+        # the servo moves and waits on target (~1.2 s at the default 1 mm/s), holding its connection
+        mover = threading.Thread(target=servo.move_absolute, args=({"tx": 1.0},))
+        mover.start()
+        time.sleep(0.3)
+        with connect(*emulator.address, timeout_ms=2000) as operator:  # the second slot
+            operator.HLT(noraise=True)
+        stopped_at = time.monotonic()
+        mover.join(timeout=5.0)
+        assert not mover.is_alive()
+        stopped = emulator.controller.encoder_pose()[0]
+        assert 0.0 < stopped < 0.6
+        time.sleep(max(0.0, stopped_at + 0.3 - time.monotonic()))
+        assert emulator.controller.encoder_pose()[0] == pytest.approx(
+            stopped, abs=REALISTIC.on_target_tolerance[0]
+        )
