@@ -23,8 +23,8 @@ from pipython import pitools
 from pipython.pitools.replyserver import ReplyServer
 
 GOAL_S = 1e-3
-CONFIG = (
-    "[controller]\nreference_time_s = 0.0\nmax_clients = 2\n"
+CONFIG = (  # the protocol's cost only: the fast preset has no command latency
+    'preset = "fast"\n[controller]\nreference_time_s = 0.0\nmax_clients = 2\n'
     "[motion]\nvelocity_mm_s = 100.0\nmax_velocity_mm_s = 100.0\n"
 )
 TARGETS = ("0", "0.001")  # alternate between two reachable targets
@@ -83,7 +83,7 @@ def round_trip(request, emulator_process) -> Iterator[Callable[[], None]]:
         return
     if kind == "pipython->emulator-thread":
         with (
-            HexapodEmulator({"controller": {"reference_time_s": 0.0}}) as emu,
+            HexapodEmulator({"preset": "fast"}) as emu,
             connect(*emu.address) as dev,
         ):
             pitools.startup(dev, servostates=True, refmodes="FRF", polldelay=0.005)

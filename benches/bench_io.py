@@ -65,7 +65,7 @@ def emulator_module() -> Any:
 def relative_mover(request: pytest.FixtureRequest) -> Iterator[tuple[str, Callable[[float, bool], None]]]:
     module = emulator_module()
     # Referencing is not what is measured: make it quick (pitools.startup references axis by axis).
-    emulator = module.HexapodEmulator(module.HexapodConfig(reference_time_s=0.05), seed=0)
+    emulator = module.HexapodEmulator(module.HexapodConfig.preset("fast", reference_time_s=0.05), seed=0)
     host, port = emulator.start(host="127.0.0.1", port=0)
     try:
         if request.param == "pipython":
