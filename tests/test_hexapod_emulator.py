@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 import signal
 import socket
 import subprocess
@@ -12,6 +11,7 @@ import threading
 import time
 from importlib import resources
 
+import numpy as np
 import pytest
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import (
@@ -289,27 +289,86 @@ def test_all_axes_arrive_together_the_slowest_setting_the_pace() -> None:
     assert controller.execute("ONT?") == ["X=1", "Y=1", "Z=1", "U=1", "V=1", "W=1"]
 
 
-def test_repeatability_error_is_bounded_seeded_and_varies_per_move() -> None:
+def error_controller(seed: int = 5, **overrides: object) -> tuple[HexapodController, ManualClock]:
+    clock = ManualClock()
+    controller = HexapodController(HexapodConfig.preset("fast", **overrides), seed=seed, clock=clock)
+    controller.execute("FRF")
+    return controller, clock
+
+
+def arrive(controller: HexapodController, clock: ManualClock, pose: list[float]) -> np.ndarray:
+    """Move to ``pose`` and return the arrival error (true - encoder pose)."""
+    controller.execute("MOV " + " ".join(f"{a} {v!r}" for a, v in zip(AXES, pose, strict=True)))
+    clock.t += 1.0
+    return np.array(controller.true_pose()) - np.array(controller.encoder_pose())
+
+
+def test_long_reversing_moves_see_the_repeatability_with_its_reversal_error() -> None:
+    controller, clock = error_controller()
+    far = [1.0, 1.0, 1.0, 0.5, 0.5, 0.5]  # 1 mm, 0.5 deg: longer than error_correlation_mm
+    sides: dict[int, list[np.ndarray]] = {1: [], -1: []}
+    for k in range(300):
+        side = 1 if k % 2 else -1
+        arrive(controller, clock, [-side * v for v in far])
+        sides[side].append(arrive(controller, clock, [0.0] * 6))  # at 0 the scale error is 0
+    r = np.array(REPEATABILITY)
+    both = np.array(sides[1] + sides[-1])
+    assert np.all(np.abs(both) <= r)
+    assert np.all((0.4 * r < both.std(axis=0)) & (both.std(axis=0) < 0.6 * r))  # sigma = r / 2
+    reversal = np.mean(sides[1], axis=0) - np.mean(sides[-1], axis=0)  # 2 h = r / 2
+    assert reversal == pytest.approx(2 * 0.25 * r, abs=0.1 * r.max())
+    assert np.all(np.abs(reversal - 0.5 * r) < 0.1 * r)
+
+
+def test_short_moves_in_one_direction_err_by_scale_times_length_plus_the_increment() -> None:
+    controller, clock = error_controller()
+    arrive(controller, clock, [-0.5, 0, 0, 0, 0, 0])
+    errors = [arrive(controller, clock, [0.0] * 6)]  # approached from below, as all the steps
+    for step in range(1, 60):
+        errors.append(arrive(controller, clock, [step * 0.001, 0, 0, 0, 0, 0]))  # 1 um steps
+    move_errors = np.diff(np.array(errors)[:, 0])  # realised - commanded displacement of X
+    bound = abs(controller.errors.scale[0]) * 0.001 + controller.config.min_increment[0]
+    assert np.max(np.abs(move_errors)) <= bound
+    assert np.max(np.abs(move_errors)) < 0.1 * REPEATABILITY[0]  # far below a fresh draw's error
+
+
+def test_the_scale_error_grows_with_the_position() -> None:
+    controller, clock = error_controller(scale_error_fixed=(1e-3, 0, 0, 0, 0, 0), scale_error_sigma=0.0)
+    at_zero, at_five = [], []
+    for _ in range(60):
+        at_five.append(arrive(controller, clock, [5.0, 0, 0, 0, 0, 0])[0])
+        at_zero.append(arrive(controller, clock, [0.0] * 6)[0])
+    hysteresis = 2 * 0.25 * REPEATABILITY[0]  # at 5 from below, at 0 from above
+    assert np.mean(at_five) - np.mean(at_zero) == pytest.approx(5e-3 + hysteresis, abs=0.3 * REPEATABILITY[0])
+
+
+def test_drift_and_vibration_at_rest_are_optional_and_seeded() -> None:
+    controller, clock = error_controller()
+    first = controller.true_pose()
+    clock.t += 100.0
+    assert controller.true_pose() == first  # off by default
+    controller, clock = error_controller(drift=(1e-6, 0, 0, 0, 0, 2e-6))  # 1 nm/s, 2 micro-deg/s
+    start = np.array(controller.true_pose())
+    clock.t += 1000.0
+    assert np.array(controller.true_pose()) - start == pytest.approx([1e-3, 0, 0, 0, 0, 2e-3])
+    controller, clock = error_controller(vibration=(2e-5, 0, 0, 0, 0, 0))
+    samples = np.array([controller.true_pose() for _ in range(400)])
+    assert samples[:, 0].std() == pytest.approx(2e-5, rel=0.2)  # vibration while at rest
+    assert np.all(samples[:, 1:] == samples[0, 1:])
+    controller.execute("MOV X 1")
+    clock.t += 0.001
+    moving = [controller.true_pose()[0] for _ in range(3)]
+    assert moving[0] == moving[1] == moving[2]  # no vibration while moving
+
+
+def test_move_errors_are_seeded_and_vary_per_move() -> None:
     def arrivals(seed: int) -> list[list[float]]:
-        clock = ManualClock()
-        controller = HexapodController(HexapodConfig.preset("fast"), seed=seed, clock=clock)
-        controller.execute("FRF")
-        out = []
-        for step in range(40):
-            controller.execute(f"MOV X {0.01 * (step % 2)}")
-            clock.t += 1.0
-            out.append(
-                [t - e for t, e in zip(controller.true_pose(), controller.encoder_pose(), strict=True)]
-            )
-        return out
+        controller, clock = error_controller(seed)
+        return [list(arrive(controller, clock, [0.5 * (k % 2), 0, 0, 0, 0, 0])) for k in range(10)]
 
     first, again, other = arrivals(5), arrivals(5), arrivals(6)
     assert first == again and first != other
-    for axis, bound in enumerate(REPEATABILITY):
-        errors = [pose[axis] for pose in first]
-        assert max(abs(e) for e in errors) <= bound
-        spread = math.sqrt(sum(e * e for e in errors) / len(errors))
-        assert 0.25 * bound < spread < 0.75 * bound  # sigma = bound / 2
+    assert len({tuple(a) for a in first}) == len(first)
 
 
 # --- configuration and command line ---

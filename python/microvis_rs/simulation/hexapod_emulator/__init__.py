@@ -5,6 +5,7 @@ The package, one concern per module:
 - :mod:`.config`: :class:`HexapodConfig` (defaults of the paper's M-810 + C-887, each with its
   source), the ``realistic`` and ``fast`` presets, validation and the TOML layout;
 - :mod:`.motion`: the platform's dynamics (jerk-limited profiles, the servo's settling);
+- :mod:`.errors`: where the platform really arrives (reversal, scale, random, drift, vibration);
 - :mod:`.controller`: :class:`HexapodController`, the controller's state and error register;
 - :mod:`.commands`: the GCS command table;
 - :mod:`.workspace`: travel ranges, the coupled rotation limit, ``TRA?``;
@@ -24,9 +25,9 @@ Behaviour, and the choices made where PI's documentation is not at hand:
   to the minimum increment (a smaller change does not move the axis at all).
 - Motion: see :mod:`.motion`. ``#5`` is true while the profile runs, ``POS?`` is the encoder pose
   (profile and settling), ``ONT?`` turns true once the encoder has stayed within the on-target
-  tolerance for the dwell time. :meth:`HexapodEmulator.true_pose` adds the repeatability error,
-  drawn per move from a normal law with sigma = repeatability/2 truncated at +/- repeatability,
-  which the controller cannot see (as on the real rig, where only vision sees it).
+  tolerance for the dwell time. :meth:`HexapodEmulator.true_pose` adds the move errors of
+  :mod:`.errors` (a long, reversing move sees the paper's repeatability), which the controller
+  cannot see (as on the real rig, where only vision sees it).
 - ``HLT``, ``STP`` and ``#24`` brake the platform to rest (the target becomes that pose), abort
   referencing and set error 10. ``SPI`` needs U = V = W = 0 (else error 9); ``VLS`` is refused
   while moving (error 53) or outside (0, ``max_velocity_mm_s``] (error 8).

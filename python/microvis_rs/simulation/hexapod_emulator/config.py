@@ -55,6 +55,12 @@ class HexapodConfig:
     min_increment: tuple[float, ...] = (1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4)
     initial_pose: tuple[float, ...] = (0.0,) * 6
     pivot: tuple[float, ...] = (0.0, 0.0, 0.0)
+    reversal_fraction: float = 0.25
+    scale_error_fixed: tuple[float, ...] = (0.0,) * 6
+    scale_error_sigma: float = 5e-5
+    error_correlation_mm: float = 0.1
+    drift: tuple[float, ...] = (0.0,) * 6
+    vibration: tuple[float, ...] = (0.0,) * 6
     servo_overshoot: float = 0.05
     servo_settling_time_s: float = 0.03
     on_target_tolerance: tuple[float, ...] = (1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4)
@@ -79,6 +85,9 @@ class HexapodConfig:
             "min_increment",
             "initial_pose",
             "on_target_tolerance",
+            "scale_error_fixed",
+            "drift",
+            "vibration",
         ):
             object.__setattr__(self, name, _check_vector(name, getattr(self, name), 6))
         object.__setattr__(self, "pivot", _check_vector("pivot", self.pivot, 3))
@@ -91,6 +100,13 @@ class HexapodConfig:
             raise ValueError(f"repeatability must be >= 0, got {self.repeatability}")
         if any(value <= 0 for value in self.min_increment):
             raise ValueError(f"min_increment must be > 0, got {self.min_increment}")
+        if any(value < 0 for value in self.vibration):
+            raise ValueError(f"vibration must be >= 0, got {self.vibration}")
+        if any(abs(value) > 0.01 for value in self.scale_error_fixed):
+            raise ValueError(f"scale_error_fixed must be within +/-0.01 (1 %), got {self.scale_error_fixed}")
+        _check_real("reversal_fraction", self.reversal_fraction, minimum=0.0, maximum=1.0)
+        _check_real("scale_error_sigma", self.scale_error_sigma, minimum=0.0, maximum=0.01)
+        _check_real("error_correlation_mm", self.error_correlation_mm, minimum=1e-9, maximum=1e3)
         if any(value <= 0 for value in self.on_target_tolerance):
             raise ValueError(f"on_target_tolerance must be > 0, got {self.on_target_tolerance}")
         if not within_travel(self, self.initial_pose):
@@ -235,6 +251,18 @@ KEYS: tuple[Key, ...] = (
     Key("motion", "min_increment_deg", "min_increment", _UVW, "deg", "smallest step U V W (assumption)"),
     Key("motion", "initial_pose", "initial_pose", None, "mm, deg", "pose at power-up"),
     Key("motion", "pivot", "pivot", None, "mm", "SPI R S T at power-up"),
+    Key("errors", "reversal_fraction", "reversal_fraction", None, "fraction of the repeatability",
+        "hysteresis +/-h on each axis after a move in each direction, h = this * repeatability (assumption)"),
+    Key("errors", "scale_error_fixed", "scale_error_fixed", None, "fraction",
+        "fixed scale (calibration) error per axis X..W (assumption: calibrated, 0)"),
+    Key("errors", "scale_error_sigma", "scale_error_sigma", None, "fraction",
+        "sigma of the random scale error drawn per unit (seed) and axis (assumption: 50 ppm)"),
+    Key("errors", "error_correlation_mm", "error_correlation_mm", None, "mm",
+        "path length beyond which a move's random error is drawn afresh (assumption)"),
+    Key("errors", "drift_mm_s", "drift", _XYZ, "mm/s", "slow drift X Y Z, e.g. thermal (off)"),
+    Key("errors", "drift_deg_s", "drift", _UVW, "deg/s", "slow drift U V W (off)"),
+    Key("errors", "vibration_mm", "vibration", _XYZ, "mm", "sigma of the noise at rest X Y Z (off)"),
+    Key("errors", "vibration_deg", "vibration", _UVW, "deg", "sigma of the noise at rest U V W (off)"),
     Key("servo", "overshoot", "servo_overshoot", None, "fraction",
         "step-response overshoot of the position servo (assumption)"),
     Key("servo", "settling_time_s", "servo_settling_time_s", None, "s",

@@ -9,7 +9,6 @@ arrive through :meth:`HexapodController.execute` (the GCS command table is :mod:
 from __future__ import annotations
 
 import math
-import random
 import threading
 from collections.abc import Sequence
 
@@ -18,6 +17,7 @@ from ..gcs_protocol import GcsCommandError, GcsErrorCode
 from ..pose_channel import PoseSample
 from ._checks import _check_vector
 from .config import HexapodConfig
+from .errors import MoveErrors
 from .motion import MotionModel, Trajectory
 from .workspace import within_travel
 
@@ -31,9 +31,10 @@ class HexapodController:
         self.config: HexapodConfig = config
         self.clock = clock
         self.motion = MotionModel(config)
-        self._rng = random.Random(seed)
+        self.errors = MoveErrors(config, seed)
         self._lock = threading.Lock()
-        self.trajectory: Trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, clock.now())
+        self._started = clock.now()
+        self.trajectory: Trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, self._started)
         self.target: list[float] = list(config.initial_pose)
         self.velocity: float = config.velocity_mm_s
         self.pivot_point: list[float] = list(config.pivot)
@@ -78,7 +79,8 @@ class HexapodController:
             now = self.clock.now()
             pose = self.trajectory.encoder(now, self.motion)
             error = self.trajectory.error(now)
-            true = tuple(p + e + d for p, e, d in zip(pose, error, self._push, strict=True))
+            slow = self.errors.at_rest(now - self._started, resting=not self.trajectory.moving(now))
+            true = tuple(p + e + d + w for p, e, d, w in zip(pose, error, self._push, slow, strict=True))
             return PoseSample(now, true, (self.pivot_point[0], self.pivot_point[1], self.pivot_point[2]))
 
     def push(self, delta: Sequence[float]) -> list[float]:
@@ -122,17 +124,9 @@ class HexapodController:
     def on_target(self, now: float) -> list[bool]:
         return [not self.referencing and now >= t for t in self.trajectory.on_target_at]
 
-    def _draw_error(self) -> tuple[float, ...]:
-        """Repeatability error of one arrival: normal, sigma = r/2, truncated at +/- r."""
-        out = []
-        for bound in self.config.repeatability:
-            value = 0.0
-            if bound > 0:
-                value = self._rng.gauss(0.0, bound / 2)
-                while abs(value) > bound:
-                    value = self._rng.gauss(0.0, bound / 2)
-            out.append(value)
-        return tuple(out)
+    def _arrival_error(self, end: Sequence[float]) -> tuple[float, ...]:
+        start = self.trajectory.end
+        return self.errors.arrival(start, end, self.motion.path_length(start, end))
 
     def move(self, target: list[float], now: float) -> None:
         """Go to ``target`` (checked by the caller), re-planning from the present motion."""
@@ -149,7 +143,7 @@ class HexapodController:
         self.target = target
         if end != list(self.trajectory.end) or self.trajectory.moving(now):
             self.trajectory = self.motion.retarget(
-                self.trajectory, now, end, self.velocity, self._draw_error()
+                self.trajectory, now, end, self.velocity, self._arrival_error(end)
             )
 
     def reference(self, now: float) -> None:
@@ -159,7 +153,7 @@ class HexapodController:
         self.referenced = False
         self.target = [0.0] * 6
         self.trajectory = self.motion.retarget(
-            self.trajectory, now, self.target, self.velocity, self._draw_error()
+            self.trajectory, now, self.target, self.velocity, self._arrival_error(self.target)
         )
         self._referenced_at = max(now + self.config.reference_time_s, *self.trajectory.on_target_at)
         self._update(now)

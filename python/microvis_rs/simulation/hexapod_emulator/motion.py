@@ -204,6 +204,10 @@ class MotionModel:
 
     # --- analytic figures for planners and benchmarks ---
 
+    def path_length(self, start: Sequence[float], end: Sequence[float]) -> float:
+        """The move's length along its path (mm; rotations count per ``rotation_deg_per_mm``)."""
+        return float(np.max(np.abs((np.asarray(end, float) - np.asarray(start, float)) * self._path_scale)))
+
     def move_duration(
         self, start: Sequence[float], end: Sequence[float], velocity: float | None = None
     ) -> float:
