@@ -56,7 +56,9 @@ class FeatureCameras:
 
 @pytest.fixture
 def rig():
-    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=3)
+    config = HexapodConfig.preset(
+        "fast", velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=3
+    )
     limits = SafetyLimits(max_step_mm=0.5, max_step_deg=0.5, workspace={"X": (-2.0, 2.0)})
     hexapod = io.open_hexapod("sim://", limits=limits, emulator_config=config)
     cameras = FeatureCameras(CylinderPlant(), hexapod.emulator)

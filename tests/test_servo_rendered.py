@@ -34,7 +34,9 @@ STOP = StopCondition(5.0)
 
 @pytest.fixture
 def rig():
-    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=4)
+    config = HexapodConfig.preset(
+        "fast", velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=4
+    )
     hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
     scene = Scene()
     true_pose = hexapod.emulator.true_pose
