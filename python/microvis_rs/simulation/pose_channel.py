@@ -8,10 +8,10 @@ address ``sim://N?pose=tcp://127.0.0.1:PORT`` renders microscope N from it, one 
 Requests are ASCII lines ending in LF (a CR before it is ignored); every request gets exactly one
 reply line ending in LF:
 
-- ``POSE?`` -> ``POSE t X Y Z U V W R S T``: ``t`` = ``time.monotonic()`` of the emulator when
-  sampled (CLOCK_MONOTONIC, shared by the processes of one machine), the platform's *true* pose
-  (mm, deg; repeatability error, motion in progress and pushes included, which ``POS?`` does not
-  show) and the pivot ``R S T`` (mm, what ``SPI?`` reports). Numbers in Python's shortest
+- ``POSE?`` -> ``POSE t X Y Z U V W R S T``: ``t`` = the emulator's rig clock when sampled (on the
+  wall clock ``time.monotonic()``, CLOCK_MONOTONIC, shared by the processes of one machine), the
+  platform's *true* pose (mm, deg; move errors, motion in progress and pushes included, which
+  ``POS?`` does not show) and the pivot ``R S T`` (mm, what ``SPI?`` reports). Numbers in Python's shortest
   round-trip form.
 - ``SCENE?`` -> ``SCENE {json}``: the emulator's validated ``[scene]`` table (see
   :func:`~microvis_rs.simulation.scene.parse_scene_table`); cameras build their scene from it, so

@@ -16,6 +16,7 @@ from ...clock import WALL_CLOCK, RigClock
 from ..gcs_protocol import GcsCommandError, GcsErrorCode
 from ..pose_channel import PoseSample
 from ._checks import _check_vector
+from .commands import run_command
 from .config import HexapodConfig
 from .errors import MoveErrors
 from .motion import MotionModel, Trajectory
@@ -50,8 +51,6 @@ class HexapodController:
         """Run one command (``None`` = an overlong line); return its reply lines, or None. A command
         that fails, even through a fault of the emulator itself, sets the error register (555 for
         an internal fault) and gets no reply, as a failed GCS query does."""
-        from .commands import run_command
-
         with self._lock:
             now = self.clock.now()
             self._update(now)
