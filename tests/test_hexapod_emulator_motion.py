@@ -14,6 +14,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from microvis_rs.clock import VirtualClock
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator, MotionModel
 from pipython import GCSError, pitools
@@ -231,3 +232,19 @@ def test_emergency_halt_from_a_second_client_stops_the_servo_s_move() -> None:
         assert emulator.controller.encoder_pose()[0] == pytest.approx(
             stopped, abs=REALISTIC.on_target_tolerance[0]
         )
+
+
+def test_the_shared_virtual_clock_skips_the_motion_instead_of_waiting() -> None:
+    clock = VirtualClock()
+    with (
+        HexapodEmulator(HexapodConfig(reference_time_s=0.0), clock=clock) as emu,
+        connect(*emu.address) as dev,
+    ):
+        pitools.startup(dev, servostates=True, refmodes="FRF")
+        dev.MOV("X", 1.0)
+        started = time.monotonic()
+        clock.sleep(
+            MODEL.move_duration(HOME, [1, 0, 0, 0, 0, 0]) + MODEL.settle_duration(HOME, [1, 0, 0, 0, 0, 0])
+        )
+        assert dev.qONT("X")["X"] and dev.qPOS("X")["X"] == pytest.approx(1.0, abs=1e-4)
+        assert time.monotonic() - started < 0.5  # 1.2 s of motion on the rig, skipped on the wall
