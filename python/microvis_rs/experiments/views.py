@@ -192,6 +192,20 @@ def describe(fit: Any) -> str:
     )
 
 
+# The drawn width of a view (px at 100 dpi): a crop is reduced to about this before it is drawn.
+_DRAWN_WIDTH_PX = 700
+
+
+def _display_pixels(crop: np.ndarray) -> tuple[np.ndarray, int]:
+    """``crop`` as 8-bit grey and the block size it was averaged over, block-averaged down to about the drawn width (the overlays keep their
+    full-frame coordinates through imshow's extent); drawing the full-resolution crop cost ~0.8 s."""
+    step = max(1, int(np.ceil(crop.shape[1] / _DRAWN_WIDTH_PX)))
+    h, w = (crop.shape[0] // step) * step, (crop.shape[1] // step) * step
+    blocks = crop[:h, :w].reshape(h // step, step, w // step, step).mean(axis=(1, 3))
+    white = 65535.0 if crop.dtype == np.uint16 else 255.0
+    return np.round(blocks * (255.0 / white)).astype(np.uint8), step
+
+
 def draw_view(view: View, path: str | Path, title: str = "") -> Path:
     """Write ``view`` as an annotated PNG: the frame (cropped about the features, in full-frame
     pixel coordinates) with the fit, its axes or end edges, and the tracking band."""
@@ -202,14 +216,14 @@ def draw_view(view: View, path: str | Path, title: str = "") -> Path:
     fig = Figure(figsize=(7.0, min(7.0 * aspect, 9.0) + 1.2), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    white = 65535 if image.dtype == np.uint16 else 255
+    pixels, step = _display_pixels(image[y0:y1, x0:x1])
     ax.imshow(
-        image[y0:y1, x0:x1],
+        pixels,
         cmap="gray",
         vmin=0,
-        vmax=white,
-        extent=(x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5),
-        interpolation="nearest",  # the crop is about the output size: resampling only costs time
+        vmax=255,
+        extent=(x0 - 0.5, x0 + pixels.shape[1] * step - 0.5, y0 + pixels.shape[0] * step - 0.5, y0 - 0.5),
+        interpolation="nearest",  # already about the output size: resampling only costs time
     )
     labelled: set[str] = set()
     for shape in overlay(view.fit, view.previous):
@@ -231,7 +245,7 @@ def draw_view(view: View, path: str | Path, title: str = "") -> Path:
     heading = SEES[view.microscope] + f"\n{title}{search}"
     heading += f"\nNOT FOUND: {view.error}" if view.error else "\n" + describe(view.fit)
     ax.set_title(heading, fontsize=8, color="red" if view.error else "black", loc="left")
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, pil_kwargs={"compress_level": 1})  # fast: the views are for eyes, not archives
     return path
 
 
