@@ -199,8 +199,7 @@ _DRAWN_WIDTH_PX = 700
 def _display_pixels(crop: np.ndarray) -> tuple[np.ndarray, int]:
     """``crop`` as 8-bit grey, block-averaged down to about the drawn width, and the block size
     (the overlays keep their full-frame coordinates through imshow's extent); drawing the
-    full-resolution crop cost ~0.8 s a view."""``crop`` as 8-bit grey and the block size it was averaged over, block-averaged down to about the drawn width (the overlays keep their
-    full-frame coordinates through imshow's extent); drawing the full-resolution crop cost ~0.8 s."""
+    full-resolution crop cost ~0.8 s a view."""
     step = max(1, int(np.ceil(crop.shape[1] / _DRAWN_WIDTH_PX)))
     h, w = (crop.shape[0] // step) * step, (crop.shape[1] // step) * step
     blocks = crop[:h, :w].reshape(h // step, step, w // step, step).mean(axis=(1, 3))
