@@ -5,11 +5,11 @@ import json
 import socket
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import microvis_rs
 import pytest
+from microvis_rs import paper
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
 from microvis_rs.experiments.report import REPORTED_FINAL
@@ -26,7 +26,10 @@ def test_help_of_every_subcommand(command, capsys):
     text = capsys.readouterr().out
     assert f"microvis {command}" in text
     if command not in ("hexapod-sim", "info"):
-        assert "exit codes: 0 success" in text
+        expected = (
+            "exit codes: 0 the calibration fitted" if command == "calibrate" else "exit codes: 0 success"
+        )
+        assert expected in text
 
 
 def test_demo_help_names_its_options(capsys):
@@ -98,17 +101,21 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
 
 
 def test_exit_codes_for_usage_errors(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["servo"])  # --scheme is required
-    assert exit_info.value.code == 2
+    assert main(["servo"]) == 2  # a scheme, or an experiment that implies it
+    assert "give --scheme ibvc|pbvc or --experiment NAME" in capsys.readouterr().err
     assert main(["servo", "--scheme", "ibvc", "--experiment", "pbvc-3dof", "--out", str(tmp_path / "x")]) == 2
-    assert "not a ibvc experiment" in capsys.readouterr().err
+    assert "--experiment pbvc-3dof is a pbvc experiment, not ibvc" in capsys.readouterr().err
+    assert main(["servo", "--scheme", "pbvc", "--experiment", "ibvc-3dof", "--out", str(tmp_path / "x")]) == 2
+    assert "--experiment ibvc-3dof is an ibvc experiment, not pbvc" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "not a run directory" in capsys.readouterr().err
     bad_rig = tmp_path / "rig.toml"
     bad_rig.write_text("[hexapod]\naddress = 'sim://'\nspeed = 3\n")
     assert main(["calibrate", "--rig", str(bad_rig), "--out", str(tmp_path / "y")]) == 2
-    assert "[hexapod].speed: unknown key" in capsys.readouterr().err
+    assert (
+        "`[hexapod].speed`: unknown key; expected one of ['address', 'reference', 'velocity']"
+        in capsys.readouterr().err
+    )
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
@@ -150,12 +157,8 @@ def test_calibrate_and_explore_write_run_directories(tmp_path):
     assert (out / "summary.json").exists()
 
 
-PAPER_TOML = Path("/work/shared/reference/paper.toml")
-
-
-@pytest.mark.skipif(not PAPER_TOML.exists(), reason="the shared paper transcription is not on this machine")
-def test_reported_results_agree_with_the_paper_transcription():
-    experiments = tomllib.loads(PAPER_TOML.read_text())["experiment"]
+def test_reported_results_agree_with_the_shipped_paper_figures():
+    experiments = paper.read_figures()["experiment"]
     # Ours also has the IBVC disturbance run, which the paper did but did not print.
     assert sorted(e["name"] for e in experiments) == sorted(set(REPORTED_FINAL) - {"ibvc-3dof-disturbance"})
     assert REPORTED_FINAL["ibvc-3dof-disturbance"] == []
@@ -176,3 +179,13 @@ def test_a_controller_rig_is_labelled_hardware_and_unreachable_is_a_device_error
     assert main(args) == 3
     assert "(plant: hardware)" in capsys.readouterr().err
     assert json.loads((out / "run.json").read_text())["plant"] == "hardware"
+
+
+def test_info_has_a_description_and_calibrate_does_not_describe_experiments(capsys):
+    with pytest.raises(SystemExit):
+        main(["info", "--help"])
+    assert "Print the package version and the native module's build profile" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    text = capsys.readouterr().out
+    assert "experiment" not in text.replace("experiment configuration", "")

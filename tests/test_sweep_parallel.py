@@ -350,3 +350,11 @@ def test_dask_scheduler_and_worker_processes_with_a_worker_killed_mid_sweep(tmp_
         for p in [*workers, scheduler]:
             p.terminate()
             p.wait(timeout=30)
+
+
+def test_the_live_view_is_refused_with_worker_processes(tmp_path):
+    done = _sweep(
+        tmp_path / "x", "--poses", "1", "--workers", "2", "--live", str(tmp_path / "v.rrd"), timeout=30
+    )
+    assert done.returncode == 2 and "--live records the runs of this process" in done.stderr
+    assert not (tmp_path / "x").exists()

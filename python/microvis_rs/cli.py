@@ -18,7 +18,7 @@ def _info(_args: argparse.Namespace) -> int:
 def _hexapod_sim(args: argparse.Namespace) -> int:
     from .simulation.hexapod_emulator import serve_forever
 
-    return serve_forever(args.host, args.port, args.config, args.pose_port)
+    return serve_forever(args.host, args.port, args.config, args.pose_port, args.print_config)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"microvis_rs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    info = sub.add_parser("info", help="print the version and the native build profile")
+    info = sub.add_parser(
+        "info",
+        help="print the version and the native build profile",
+        description="Print the package version and the native module's build profile (release or debug).",
+    )
     info.set_defaults(func=_info)
     sim = sub.add_parser("hexapod-sim", help="emulate a PI C-887 hexapod controller (GCS 2.0 over TCP)")
     sim.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
@@ -42,6 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PORT",
         help="also publish the platform's true pose and the [scene] on 127.0.0.1:PORT for sim cameras "
         "in other processes (camera address sim://N?pose=tcp://127.0.0.1:PORT); 0 picks a free one",
+    )
+    sim.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the config (the defaults, or --config's) as a commented TOML file and exit",
     )
     sim.set_defaults(func=_hexapod_sim)
     from .experiments.commands import add_subcommands

@@ -21,12 +21,13 @@ import numpy as np
 
 import microvis_rs
 
-from ..calibration import Calibration, CalibrationError, SweepPlan, calibrate_with_sphere
+from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
+from .views import TRACK_RANGE_PX, ViewTap
 
 _T = ("tx", "ty", "tz")
 # The rendered rig's ellipse and sphere fits fail intermittently on some noise realisations (a
@@ -120,6 +121,38 @@ class _RenderedSphere:
         raise AssertionError("unreachable")  # pragma: no cover
 
 
+class _Observed:
+    """A sphere rig that notes each calibration point as ``acquire_plane`` takes it: the pose of
+    the last absolute move (best focus) and the sphere centre located in the frame grabbed there."""
+
+    def __init__(self, rig: Any, locate: Any) -> None:
+        self.rig, self._locate = rig, locate
+        self.pose: dict[str, float] = {}
+        self.camera = ""
+        self.points: dict[str, dict[str, list[list[float]]]] = {}
+
+    def move_absolute(self, pose: Mapping[str, float]) -> None:
+        self.pose.update(pose)
+        self.rig.move_absolute(pose)
+
+    def position(self) -> dict[str, float]:
+        return dict(self.rig.position())
+
+    def halt(self) -> None:
+        self.rig.halt()
+
+    def grab(self, camera: str) -> Any:
+        self.camera = camera
+        return self.rig.grab(camera)
+
+    def locate(self, image: Any) -> Sequence[float]:
+        pixel = self._locate(image)
+        seen = self.points.setdefault(self.camera, {"points_mm": [], "pixels": []})
+        seen["points_mm"].append([float(self.pose[k]) for k in _T])
+        seen["pixels"].append([float(v) for v in pixel[:2]])
+        return pixel
+
+
 @dataclass
 class ExperimentRig:
     """A servo rig plus what the experiments need around it."""
@@ -129,7 +162,9 @@ class ExperimentRig:
     scene: Any = None
     hexapod: Any = None
     sphere_cameras: Mapping[str, Any] | None = None
-    calibration_fallback: str | None = None
+    views: ViewTap | None = None  # the frames the servo measured (rigs with images)
+    # The last calibration's sphere centres: camera -> {"points_mm": n x 3, "pixels": n x 2}.
+    calibration_points: dict[str, Any] | None = None
 
     @property
     def simulated(self) -> bool:
@@ -147,33 +182,39 @@ class ExperimentRig:
             self.move_to(pose)
 
     def calibrate(self, plan: SweepPlan) -> Calibration:
-        """Clear-plane calibration with the sphere (paper III.A) about the home pose."""
+        """Clear-plane calibration with the sphere (paper III.A) about the home pose. On the rendered
+        rig the sphere is imaged and fitted like on hardware: a failed fit or calibration raises
+        (there is no fallback to the scene's exact sphere centres)."""
         home = {"tx": 0.0, "ty": 0.0, "tz": 0.0}
         centres = dict.fromkeys(("m1", "m2", "m3"), home)
-        if self.sphere_cameras is None and self.plant != "scene":
-            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
         if self.sphere_cameras is not None:
-            sphere = _RenderedSphere(self.rig, self.sphere_cameras)
-            try:
-                return calibrate_with_sphere(
-                    sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
-                )
-            except (microvis_rs.FeatureNotFound, CalibrationError) as exc:
-                # Labelled in run.json and the report: the planes then come from the scene's sphere
-                # geometry (the same sweep, exact centres), so that PBVC can still be shown.
-                self.calibration_fallback = (
-                    f"rendered sphere calibration failed ({exc}); used the scene's sphere"
-                )
-        return calibrate_with_sphere(
-            _SceneSphere(self.scene.__class__(target="sphere")),
+            rendered = _RenderedSphere(self.rig, self.sphere_cameras)
+            sphere = _Observed(rendered, rendered.locate)
+            calibration = calibrate_with_sphere(
+                sphere, centres, plan=plan, locate=sphere.locate, rig_name="sim-rendered"
+            )
+            self.calibration_points = sphere.points
+            return calibration
+        if self.plant != "scene":
+            raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
+        # The scene plant has no images to fit: its sphere centres are the scene's exact projections
+        # (its model of a measurement, as its features are; never a stand-in for a failed fit).
+        scene_sphere = _Observed(_SceneSphere(self.scene.__class__(target="sphere")), lambda img: img.pixel)
+        calibration = calibrate_with_sphere(
+            scene_sphere,
             centres,
             plan=plan,
             focus=lambda img: img.focus,
-            locate=lambda img: img.pixel,
-            rig_name="sim-scene-truth",
+            locate=scene_sphere.locate,
+            rig_name="sim-scene",
         )
+        self.calibration_points = scene_sphere.points
+        return calibration
 
     def close(self) -> None:
+        if self.plant == "hardware":
+            for camera in self.rig.cameras:
+                camera.close()
         if self.sphere_cameras:
             for camera in self.sphere_cameras.values():
                 camera.close()
@@ -186,21 +227,29 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     from ..simulation.scene import Scene
 
     if not spec.hexapod_address.startswith("sim://"):
-        hexapod = spec.open_hexapod()
+        cameras = spec.open_cameras()  # checked before the hexapod is switched on
         try:
-            cameras = spec.open_cameras()
-            tracker = microvis_rs.FeatureTracker()
+            hexapod = spec.open_hexapod()
+        except BaseException:
+            for camera in cameras.values():
+                camera.close()
+            raise
+        try:
+            tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
+            tap = ViewTap(tracker)
             rig = RegrabbingRig(
                 hexapod,
                 [cameras[n] for n in ("m1", "m2", "m3")],
-                tracker.update,
+                tap,
                 frame_timeout_s=spec.frame_timeout_s,
                 reset=tracker.reset,
             )
         except BaseException:
             hexapod.close()
+            for camera in cameras.values():
+                camera.close()
             raise
-        return ExperimentRig(rig, "hardware", hexapod=hexapod)
+        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap)
     scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
     if plant == "scene":
         synthetic = SyntheticRig(
@@ -219,6 +268,9 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
     sphere = Scene(target="sphere")
     sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
-    tracker = microvis_rs.FeatureTracker()
-    rig = RegrabbingRig(hexapod, views, tracker.update, truth=true_pose, reset=tracker.reset)
-    return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)
+    tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
+    tap = ViewTap(tracker)
+    rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset)
+    return ExperimentRig(
+        rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras, views=tap
+    )

@@ -20,6 +20,7 @@ from the results (:func:`comparable`). The report's section and figures are rebu
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import itertools
 import json
@@ -350,8 +351,9 @@ def base_row(context: SweepContext, task: SweepTask) -> dict[str, Any]:
     }
 
 
-def run_task(context: SweepContext, task: SweepTask) -> dict[str, Any]:
-    """One run on its own freshly opened simulated rig; never raises for a failure of the run."""
+def run_task(context: SweepContext, task: SweepTask, live: Any = None) -> dict[str, Any]:
+    """One run on its own freshly opened simulated rig; never raises for a failure of the run.
+    ``live``: the session's live view (in-process runs only)."""
     from .rigs import open_experiment_rig
 
     row = base_row(context, task)
@@ -366,6 +368,8 @@ def run_task(context: SweepContext, task: SweepTask) -> dict[str, Any]:
         if "noise" in factors:
             rig.rig.noise = factors["noise"]  # the scene plant's SyntheticRig (checked by check_plant)
         ex = context.config.experiments[task.name]
+        if live is not None:
+            live.start(f"sweep-{task.name}.{task.kind}-{task.case}", context.goals[task.name], ex.dofs)
         rig.move_to(task.start)
         log_dir = context.log_dir
         result = scheme.run(
@@ -378,6 +382,7 @@ def run_task(context: SweepContext, task: SweepTask) -> dict[str, Any]:
             log_path=log_dir / f"sweep.{task.name}.{task.case}.jsonl"
             if log_dir and log_dir.is_dir()
             else None,
+            on_step=None if live is None else live.step,
             header={
                 "experiment": task.name,
                 "sweep": task.kind,
@@ -396,6 +401,8 @@ def run_task(context: SweepContext, task: SweepTask) -> dict[str, Any]:
     finally:
         if rig is not None:
             rig.close()
+        if live is not None:
+            live.stop()
     row["success"] = _success(row)
     row["failure"] = None if row["success"] else row.get("failure") or classify(row)
     row["timing"] = {
@@ -685,7 +692,8 @@ def run_sweep(
     bar = Progress(len(tasks), len(done), sum(not r["success"] for r in rows))
     file = SweepFile(session.run.path / SWEEP_FILE)
     try:
-        outcomes = execute(run_task, context, remaining, workers=workers, scheduler=scheduler)
+        function = run_task if session.live is None else functools.partial(run_task, live=session.live)
+        outcomes = execute(function, context, remaining, workers=workers, scheduler=scheduler)
         with closing(outcomes):  # an interrupt stops the workers before the file closes
             for task, outcome, attempts in outcomes:
                 row = outcome if isinstance(outcome, dict) else lost_row(context, task, outcome, attempts)
