@@ -15,6 +15,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from microvis_rs.clock import VirtualClock
+from microvis_rs.errors import MotionStoppedError
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator, MotionModel
 from pipython import GCSError, pitools
@@ -218,7 +219,15 @@ def test_emergency_halt_from_a_second_client_stops_the_servo_s_move() -> None:
     with open_hexapod("sim://", emulator_config=HexapodConfig(reference_time_s=0.0)) as servo:
         emulator = servo.emulator
         # the servo moves and waits on target (~1.2 s at the default 1 mm/s), holding its connection
-        mover = threading.Thread(target=servo.move_absolute, args=({"tx": 1.0},))
+        raised: list[BaseException] = []
+
+        def move() -> None:
+            try:
+                servo.move_absolute({"tx": 1.0})
+            except BaseException as exc:
+                raised.append(exc)
+
+        mover = threading.Thread(target=move)
         mover.start()
         time.sleep(0.3)
         with connect(*emulator.address, timeout_ms=2000) as operator:  # the second slot
@@ -226,6 +235,9 @@ def test_emergency_halt_from_a_second_client_stops_the_servo_s_move() -> None:
         stopped_at = time.monotonic()
         mover.join(timeout=5.0)
         assert not mover.is_alive()
+        # The servo is told its move was cut short (ONT? alone would say "arrived"), and latches.
+        assert len(raised) == 1 and isinstance(raised[0], MotionStoppedError), raised
+        assert "stopped short of its target" in str(raised[0]) and servo.faulted
         stopped = emulator.controller.encoder_pose()[0]
         assert 0.0 < stopped < 0.6
         time.sleep(max(0.0, stopped_at + 0.3 - time.monotonic()))

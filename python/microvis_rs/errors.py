@@ -21,6 +21,11 @@ class MotionTimeoutError(SafetyError, TimeoutError):
     """A move did not reach its target in time; the hexapod was halted."""
 
 
+class MotionStoppedError(SafetyError):
+    """A move ended short of its target: the controller's target was changed while it moved (an
+    emergency ``HLT``/``STP`` from another client, a joystick or a macro); the hexapod is latched."""
+
+
 class CameraError(RuntimeError):
     """A camera backend failed."""
 
@@ -38,5 +43,12 @@ def ends_the_run(exc: BaseException) -> bool:
     a latched hexapod): the whole run stops. An experiment's own failure (not converged, Jacobian
     refused, a move refused by the safety limits) lets the next experiment run."""
     return isinstance(
-        exc, OSError | EOFError | CameraError | ConnectionLostError | FaultLatchedError | MotionTimeoutError
+        exc,
+        OSError
+        | EOFError
+        | CameraError
+        | ConnectionLostError
+        | FaultLatchedError
+        | MotionTimeoutError
+        | MotionStoppedError,
     )

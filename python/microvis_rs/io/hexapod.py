@@ -28,6 +28,7 @@ from ..errors import (
     CannotConnectError,
     ConnectionLostError,
     FaultLatchedError,
+    MotionStoppedError,
     MotionTimeoutError,
     SafetyError,
 )
@@ -37,6 +38,10 @@ log = logging.getLogger(__name__)
 
 Connector = Callable[[], Any]
 """Returns a connected pipython ``GCSDevice`` (or a test double with the same methods)."""
+
+
+# A target read back from MOV? equals the one sent up to the controller's number format (1 nm, 1 udeg).
+_TARGET_KEPT_TOL = 1e-6
 
 
 def _gcs_error_class() -> type[BaseException]:
@@ -379,6 +384,20 @@ class Hexapod:
                 raise
         if wait:
             self.wait_on_target(list(command), timeout_s)
+            self._check_target_kept(command)
+
+    def _check_target_kept(self, command: dict[str, float]) -> None:
+        """On target is not arrived: an ``HLT``/``STP`` from another client (an operator's emergency
+        stop) makes the stopped pose the target, and ``ONT?`` then turns true short of ours. The
+        controller's own error register cannot tell us (the other client's ``ERR?`` reads and clears
+        the error 10), so compare its target with what we sent."""
+        target = self.target()
+        moved = {a: (v, target[a]) for a, v in command.items() if abs(target[a] - v) > _TARGET_KEPT_TOL}
+        if moved:
+            changed = ", ".join(f"{a} {sent:.9g} -> {now:.9g}" for a, (sent, now) in moved.items())
+            reason = f"the move was stopped short of its target (controller target changed: {changed})"
+            self.fault(reason)
+            raise MotionStoppedError(f"{self.address}: {reason}; stopped by another client or a macro?")
 
     def wait_on_target(self, axes: list[str] | None = None, timeout_s: float | None = None) -> None:
         """Poll ``ONT?`` until ``axes`` (default all) are on target; halt and latch on timeout, fault or
