@@ -91,7 +91,15 @@ class VirtualClock:
                 self._skipped += seconds
 
     def sleep_until(self, deadline: float) -> None:
-        self.sleep(float(deadline) - self.now())
+        # One step under the lock: threads waiting for the same instant (the three cameras of a
+        # frame) advance the clock to it once, not once each.
+        deadline = _check_duration(deadline)
+        if math.isinf(deadline) and deadline > 0:
+            raise ValueError("VirtualClock: an infinite sleep would never return")
+        with self._lock:
+            now = self._start + (time.perf_counter() - self._origin) + self._skipped
+            if deadline > now:
+                self._skipped += deadline - now
 
 
 WALL_CLOCK = WallClock()

@@ -8,8 +8,8 @@ Two delivery modes:
 * recorded sequences (``file://``, ``opencv://PATH``) are lossless: ``grab`` returns the next frame of
   the sequence in order; at the end it raises ``EOFError`` unless the address asks to ``loop``.
 
-Exposure (``exposure_us``), gain (``gain_db``) and ``roi`` ``(x, y, width, height)`` are properties
-where the backend has them, otherwise they raise :class:`CameraError`.
+Exposure (``exposure_us``), frame rate (``fps``), gain (``gain_db``) and ``roi`` ``(x, y, width,
+height)`` are properties where the backend has them, otherwise they raise :class:`CameraError`.
 """
 
 from __future__ import annotations
@@ -211,6 +211,14 @@ class Camera:
         self._set_exposure_us(_positive("exposure_us", value))
 
     @property
+    def fps(self) -> float:
+        return self._get_fps()
+
+    @fps.setter
+    def fps(self, value: float) -> None:
+        self._set_fps(_positive("fps", value))
+
+    @property
     def gain_db(self) -> float:
         return self._get_gain_db()
 
@@ -236,6 +244,12 @@ class Camera:
 
     def _set_exposure_us(self, value: float) -> None:
         raise self._unsupported("exposure")
+
+    def _get_fps(self) -> float:
+        raise self._unsupported("frame rate")
+
+    def _set_fps(self, value: float) -> None:
+        raise self._unsupported("frame rate")
 
     def _get_gain_db(self) -> float:
         raise self._unsupported("gain")

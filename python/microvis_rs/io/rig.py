@@ -27,6 +27,7 @@ CAMERA_NAMES = ("m1", "m2", "m3")
 class CameraSpec:
     address: str
     exposure_us: float | None = None
+    fps: float | None = None
     gain_db: float | None = None
     roi: tuple[int, int, int, int] | None = None
 
@@ -34,6 +35,8 @@ class CameraSpec:
         """Open the camera and apply its settings."""
         camera = open_camera(self.address, **options)
         try:
+            if self.fps is not None:  # first: the exposure must fit in the frame period
+                camera.fps = self.fps
             if self.exposure_us is not None:
                 camera.exposure_us = self.exposure_us
             if self.gain_db is not None:
@@ -155,6 +158,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
         cameras[name] = CameraSpec(
             address=spec.get("address", str, what="a camera address such as 'sim://1'"),
             exposure_us=spec.positive("exposure_us", None),
+            fps=spec.positive("fps", None),
             gain_db=None if gain is None else float(gain),
             roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
         )

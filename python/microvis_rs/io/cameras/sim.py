@@ -17,8 +17,11 @@ Where the pose comes from:
   Nothing listening: :class:`CameraNotFoundError`; no reply in time or a lost connection during a
   run: the grab raises :class:`CameraError` naming the address (and the frame watchdog halts).
 
-Address options (``&``-separated) also set ``seed``, ``noise``, ``drop_rate`` and ``delay_s``; keyword
-options (any ``SimCamera`` option) override them.
+Address options (``&``-separated) also set ``seed``, ``noise``, ``drop_rate``, ``delay_s``, ``fps``,
+``exposure_us`` and ``trigger`` (``free`` or ``software``); keyword options (any ``SimCamera`` option,
+e.g. ``clock``) override them. Timing (see ``SimCamera``): a grab returns the next frame exposed after
+it, read out one frame period after its exposure, with ``exposure_start``/``exposure_end`` in its
+``meta``; ``fps`` and ``exposure_us`` are also settable properties (the rig file's keys).
 """
 
 from __future__ import annotations
@@ -56,6 +59,9 @@ ADDRESS_OPTIONS: dict[str, Callable[[str], Any]] = {
     "noise": parse_bool,
     "drop_rate": _non_negative,
     "delay_s": _non_negative,
+    "fps": float,
+    "exposure_us": float,
+    "trigger": str,
 }
 
 
@@ -125,6 +131,18 @@ class SimulatedCamera(Camera):
             return None  # a dropped frame (fault injection): the grabber asks again
         except self._channel_errors as exc:
             raise CameraError(f"{self.address}: {exc}") from exc
+
+    def _get_exposure_us(self) -> float:
+        return float(self._camera.exposure_us)
+
+    def _set_exposure_us(self, value: float) -> None:
+        self._camera.exposure_us = value
+
+    def _get_fps(self) -> float:
+        return float(self._camera.fps)
+
+    def _set_fps(self, value: float) -> None:
+        self._camera.fps = value
 
     def _release(self) -> None:
         self._camera.close()
