@@ -104,7 +104,9 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
     report = (out / "report.md").read_text()
     assert "plant: **scene**" in report
     # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8).
-    assert report.count("| pbvc-5dof |") == 2 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in report
+    # two rows each in the results table and in the time-to-position table
+    assert "## Time to position" in report
+    assert report.count("| pbvc-5dof |") == 4 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in report
     row = next(line for line in report.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
     assert row.split("|")[6].strip() == "8"
     assert done.stdout == "" and "[microvis] ibvc-3dof (paper gains): converged" in done.stderr

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
+from ..clock import WALL_CLOCK, VirtualClock
 from ..errors import RigConfigError
 from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
@@ -43,6 +44,13 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True) -> None:
         help="experiment configuration (TOML: gains, stop tolerances, quick settings)",
     )
     parser.add_argument("--quick", action="store_true", help="fewer samples and steps (same experiments)")
+    parser.add_argument(
+        "--clock",
+        choices=("virtual", "wall"),
+        default="virtual",
+        help="rig clock of the in-process simulated rig: virtual (default; waiting is simulated, "
+        "results in rig seconds) or wall (real time); other rigs always run on the wall clock",
+    )
     if plant:
         parser.add_argument(
             "--plant",
@@ -144,7 +152,9 @@ def _session(
     code = EXIT_ERROR
     status = "error"
     try:
-        rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
+        in_process = rig_spec.hexapod_address.startswith("sim://")
+        clock = VirtualClock() if args.clock == "virtual" and in_process else WALL_CLOCK
+        rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
         try:
             session = Session(rig, run, config, bool(args.quick), calibration)
             code = body(session)

@@ -186,6 +186,7 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
         ]
     from .sweep import read_sweep, sweep_report_lines
 
+    lines += time_report_lines(summary)
     lines += sweep_report_lines(read_sweep(run))
     if figures:
         lines += ["", "## Figures", ""]
@@ -193,6 +194,34 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     path = run / "report.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def time_report_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The "Time to position" section: rig seconds per experiment and where they went."""
+    from ..servo.log import TIME_PARTS
+
+    entries = [e for e in summary["experiments"] if "time_to_position_s" in e]
+    if not entries:
+        return []
+    clocks = sorted({str(e.get("clock")) for e in entries})
+    lines = [
+        "",
+        "## Time to position",
+        "",
+        f"Rig seconds ({' and '.join(clocks)} clock) from the first frame to the frame that met the "
+        "stop condition with the hexapod on target, summed over the segments of the disturbance "
+        "experiments; the parts are the moves of the steps before the last (motion, settling, "
+        "command round trips), waiting for frames, and computing (features, control law).",
+        "",
+        "| experiment | gains | time to position (s) | " + " | ".join(p[:-2] for p in TIME_PARTS) + " |",
+        "|---|---|---|" + "---|" * len(TIME_PARTS),
+    ]
+    for e in entries:
+        seconds, parts = e.get("time_to_position_s"), e.get("time_breakdown") or {}
+        cells = [f"{parts[p]:.3f}" if p in parts else "-" for p in TIME_PARTS]
+        shown = "-" if seconds is None else f"{seconds:.3f}"
+        lines.append(f"| {e['name']} | {e['gains']} | {shown} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:

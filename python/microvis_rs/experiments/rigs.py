@@ -7,7 +7,10 @@
 - a rig file whose hexapod is not ``sim://``: the real devices (no ground truth).
 
 Each gives a servo :class:`~microvis_rs.servo.Rig`, absolute moves, the disturbance push, and a
-sphere rig for the clear-plane calibration.
+sphere rig for the clear-plane calibration, and has a rig clock (:attr:`ExperimentRig.clock`): the
+rendered rig in process runs on a :class:`~microvis_rs.clock.VirtualClock` by default (waiting for
+motion, settling and frames is simulated, not slept; compute time passes as measured), hardware and
+the separate-process simulated rig on the wall clock.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 import microvis_rs
 
 from ..calibration import Calibration, CalibrationError, SweepPlan, calibrate_with_sphere
+from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
@@ -132,6 +136,10 @@ class ExperimentRig:
     calibration_fallback: str | None = None
 
     @property
+    def clock(self) -> RigClock:
+        return getattr(self.rig, "clock", WALL_CLOCK)
+
+    @property
     def simulated(self) -> bool:
         return self.plant != "hardware"
 
@@ -181,11 +189,21 @@ class ExperimentRig:
             self.hexapod.close()
 
 
-def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentRig:
-    """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig."""
+def open_experiment_rig(
+    spec: RigSpec, plant: str, seed: int = 0, clock: RigClock | None = None
+) -> ExperimentRig:
+    """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig.
+    ``clock``: the rig clock of the in-process simulated rig (default: a new VirtualClock); any other
+    rig runs on the wall clock."""
     from ..simulation.scene import Scene
 
-    if not spec.hexapod_address.startswith("sim://"):
+    in_process = spec.hexapod_address.startswith("sim://")
+    if not in_process and clock is not None and clock.virtual:
+        raise ValueError(
+            f"rig {spec.source}: a virtual clock needs the in-process simulated rig (hexapod 'sim://'); "
+            f"{spec.hexapod_address} runs in real time"
+        )
+    if not in_process:
         hexapod = spec.open_hexapod()
         try:
             cameras = spec.open_cameras()
@@ -204,7 +222,10 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
     if plant == "scene":
         synthetic = SyntheticRig(
-            ScenePlant(scene, **SCENE_NOISE_PX), seed=seed, workspace=_workspace(spec) or None
+            ScenePlant(scene, **SCENE_NOISE_PX),
+            seed=seed,
+            workspace=_workspace(spec) or None,
+            clock=clock or WALL_CLOCK,
         )
         synthetic.max_step = {  # type: ignore[attr-defined]
             k: spec.safety.max_step_deg if k.startswith("r") else spec.safety.max_step_mm for k in POSE_KEYS
@@ -213,12 +234,23 @@ def open_experiment_rig(spec: RigSpec, plant: str, seed: int = 0) -> ExperimentR
     from ..simulation.cameras import SimCamera
     from ..simulation.hexapod_emulator import HexapodConfig
 
+    clock = clock or VirtualClock()
     config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=seed)
-    hexapod = spec.open_hexapod(emulator_config=config)
+    hexapod = spec.open_hexapod(emulator_config=config, clock=clock)
     true_pose = hexapod.emulator.true_pose
-    views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)]
+    timing: dict[str, dict[str, Any]] = {  # the rig file's camera settings (default: the paper's)
+        name: {
+            "clock": clock,
+            **({"fps": c.fps} if c.fps is not None else {}),
+            **({"exposure_us": c.exposure_us} if c.exposure_us is not None else {}),
+        }
+        for name, c in spec.cameras.items()
+    }
+    views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i, **timing[f"m{i}"]) for i in (1, 2, 3)]
     sphere = Scene(target="sphere")
-    sphere_cameras = {f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i) for i in (1, 2, 3)}
+    sphere_cameras = {
+        f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i, **timing[f"m{i}"]) for i in (1, 2, 3)
+    }
     tracker = microvis_rs.FeatureTracker()
-    rig = RegrabbingRig(hexapod, views, tracker.update, truth=true_pose, reset=tracker.reset)
+    rig = RegrabbingRig(hexapod, views, tracker.update, truth=true_pose, reset=tracker.reset, clock=clock)
     return ExperimentRig(rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras)

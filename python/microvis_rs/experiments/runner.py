@@ -168,6 +168,9 @@ class Session:
         segments = [ex.start, *ex.disturbances]
         regrabs_before = getattr(self.rig.rig, "regrabs", 0)
         logs: list[str] = []
+        times: list[float | None] = []
+        breakdowns: list[dict[str, float]] = []
+        record["clock"] = "virtual" if self.rig.clock.virtual else "wall"
         try:
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
@@ -195,6 +198,8 @@ class Session:
                         "goal": list(ex.goal),
                     },
                 )
+                times.append(result.time_to_position_s)
+                breakdowns.extend([result.time_breakdown] if result.time_breakdown else [])
                 if not result.converged:
                     break
             assert result is not None
@@ -224,11 +229,28 @@ class Session:
                 final_error_um=[None] * 3,
                 final_error_deg=[None] * 3,
             )
+        record.update(time_result(times, breakdowns, len(segments)))
         record["logs"] = logs
         record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
         self.run.append_result(record)
         return record
+
+
+def time_result(
+    times: Sequence[float | None], breakdowns: Sequence[dict[str, float]], segments: int
+) -> dict[str, Any]:
+    """``time_to_position_s``: rig seconds to position the part, summed over the segments (after
+    each push the servo positions it again); None unless every segment converged. Its breakdown
+    by cause, summed alike, and the time of each segment."""
+    done = len(times) == segments and all(t is not None for t in times)
+    total = sum(t for t in times if t is not None)
+    parts = {k: round(sum(b[k] for b in breakdowns), 4) for k in (breakdowns[0] if breakdowns else {})}
+    return {
+        "time_to_position_s": round(total, 4) if done else None,
+        "time_breakdown": parts if done else None,
+        "time_to_position_segments_s": [None if t is None else round(t, 4) for t in times],
+    }
 
 
 def final_errors(history: Any, goal: Sequence[float] | np.ndarray) -> dict[str, list[float | None]]:
@@ -260,7 +282,13 @@ def run_experiments(
             report(
                 f"{name} ({which} gains): {state}, {record['steps']} moves "
                 f"({record.get('iterations')} iterations), "
-                f"error {record['final_error_um']} um, {record['wall_time_s']:.1f} s"
+                f"error {record['final_error_um']} um, "
+                + (
+                    f"{record['time_to_position_s']:.2f} s to position ({record['clock']} clock), "
+                    if record.get("time_to_position_s") is not None
+                    else ""
+                )
+                + f"{record['wall_time_s']:.1f} s wall"
                 + (f", {record['regrabs']} re-grabs" if record.get("regrabs") else "")
             )
             results.append(record)

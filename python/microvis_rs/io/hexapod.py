@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from ..clock import WALL_CLOCK, RigClock
 from ..errors import ConnectionLostError, FaultLatchedError, MotionTimeoutError, SafetyError
 from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command
 
@@ -68,8 +69,14 @@ class Hexapod:
         reference_timeout_s: float = 120.0,
         check_vmo: bool = True,
         on_close: Callable[[], None] | None = None,
+        clock: RigClock = WALL_CLOCK,
     ) -> None:
         self.address = address
+        self.clock = clock  # what waiting on target sleeps on (a VirtualClock in simulation)
+        #: Rig-clock seconds of the last wait on target: ``motion_s`` (until ``#5`` said the
+        #: profile ended) and ``settling_s`` (from then until ``ONT?``); all motion where the
+        #: controller has no ``#5``.
+        self.last_wait: dict[str, float] = {}
         self._connect = connect
         self._requested_limits = limits or SafetyLimits()
         self.limits = self._requested_limits
@@ -167,11 +174,11 @@ class Hexapod:
             return None
 
     def _wait_referenced(self) -> None:
-        deadline = time.monotonic() + self._reference_timeout_s
-        while time.monotonic() < deadline:
+        deadline = self.clock.now() + self._reference_timeout_s
+        while self.clock.now() < deadline:
             if self._dev.IsControllerReady() and all(self._dev.qFRF(list(AXES)).values()):
                 return
-            time.sleep(0.05)
+            self.clock.sleep(0.05)
         raise MotionTimeoutError(f"referencing did not finish in {self._reference_timeout_s} s")
 
     def _drop_link(self) -> None:
@@ -377,18 +384,25 @@ class Hexapod:
         any exception (Ctrl-C included)."""
         axes = axes or list(AXES)
         timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout_s
+        started = self.clock.now()
+        deadline = started + timeout_s
+        profile_end: float | None = None if hasattr(self._dev, "IsMoving") else started
         # Short steps (the servo loop's) finish in a few ms; long moves should not hammer the link.
         poll_s = self._poll_s
         try:
             while True:
                 self._require_enabled()
                 if all(self._call("qONT", axes).values()):
+                    now = self.clock.now()
+                    end = now if profile_end is None else profile_end
+                    self.last_wait = {"motion_s": end - started, "settling_s": now - end}
                     self._moving = False
                     return
-                if time.monotonic() > deadline:
+                if profile_end is None and not any(self._call("IsMoving", axes).values()):
+                    profile_end = self.clock.now()
+                if self.clock.now() > deadline:
                     raise MotionTimeoutError(f"{self.address}: axes {axes} not on target after {timeout_s} s")
-                time.sleep(poll_s)  # releases the GIL for the camera threads
+                self.clock.sleep(poll_s)  # releases the GIL for the camera threads
                 poll_s = min(poll_s * 1.5, self._max_poll_s)
         except FaultLatchedError:
             raise
@@ -488,7 +502,8 @@ def open_hexapod(
     Addresses: ``gcs+tcp://HOST:PORT`` (C-887 default port 50000), ``gcs+serial://DEVICE?baud=N``,
     ``gcs+usb://SERIAL?pid=0xPID``, ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``).
     Optional query ``timeout_ms=`` (GCS read timeout). ``emulator_config`` goes to the emulator of
-    ``sim://`` (its ``HexapodEmulator(config)``); ``options`` go to :class:`Hexapod`.
+    ``sim://`` (its ``HexapodEmulator(config)``); ``options`` go to :class:`Hexapod` (its ``clock``
+    also drives the ``sim://`` emulator's motion).
     """
     if not isinstance(address, str):
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
@@ -504,7 +519,7 @@ def open_hexapod(
             from ..simulation.hexapod_emulator import HexapodEmulator
         except ImportError as exc:
             raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        emulator = HexapodEmulator(emulator_config, seed=seed)
+        emulator = HexapodEmulator(emulator_config, seed=seed, clock=options.get("clock", WALL_CLOCK))
         host, port = emulator.start(host="127.0.0.1", port=0)
         try:
             hexapod = Hexapod(

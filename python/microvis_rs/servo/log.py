@@ -29,6 +29,12 @@ class StepRecord:
     reconstructed pose error), goal minus current; ``command``: the clamped relative move sent
     (zeros on the step that met the stop condition); ``truth_error``: in simulation, the true pose
     minus the goal pose, else None.
+
+    Times are seconds on the rig clock: ``time_s`` since the run started, ``rig_time_s`` of this
+    step's frame since the first step's frame; ``measure_s`` (grab and features; ``frame_wait_s``
+    of it waiting for frames), ``compute_s`` (error, stop check, PI, and the position query, whose
+    round trip is also in ``communication_s``), ``move_s`` (the move: ``motion_s`` until the profile
+    ended, ``settling_s`` until on target, the rest in ``communication_s``).
     """
 
     step: int
@@ -44,7 +50,43 @@ class StepRecord:
     measure_s: float = 0.0
     compute_s: float = 0.0
     move_s: float = 0.0
+    rig_time_s: float = 0.0
+    frame_wait_s: float = 0.0
+    motion_s: float = 0.0
+    settling_s: float = 0.0
+    communication_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+#: The parts of :func:`time_to_position`'s breakdown.
+TIME_PARTS = ("motion_s", "settling_s", "frames_s", "compute_s", "communication_s", "other_s")
+
+
+def time_to_position(records: list[StepRecord]) -> tuple[float, dict[str, float]]:
+    """Rig seconds from the first step's frame to the last step's (the one that met the stop
+    condition, taken with the hexapod on target), and where they went: for the steps before the
+    last, their moves (``motion_s``, ``settling_s``, command and query round trips in
+    ``communication_s``) and computation (features, error, control law: ``compute_s``); for the
+    steps after the first, waiting for their frames (``frames_s``); ``other_s`` is the rest
+    (logging, the loop's own overhead)."""
+    if not records:
+        return 0.0, dict.fromkeys(TIME_PARTS, 0.0)
+    done, waited = records[:-1], records[1:]
+    move_communication = [r.move_s - r.motion_s - r.settling_s for r in done]
+    query_communication = [r.communication_s - m for r, m in zip(done, move_communication, strict=True)]
+    parts = {
+        "motion_s": sum(r.motion_s for r in done),
+        "settling_s": sum(r.settling_s for r in done),
+        "frames_s": sum(r.frame_wait_s for r in waited),
+        "compute_s": sum(
+            r.measure_s - r.frame_wait_s + r.compute_s - q
+            for r, q in zip(done, query_communication, strict=True)
+        ),
+        "communication_s": sum(r.communication_s for r in done),
+    }
+    total = records[-1].rig_time_s - records[0].rig_time_s
+    parts["other_s"] = total - sum(parts.values())
+    return total, parts
 
 
 def _jsonable(value: Any) -> Any:

@@ -9,7 +9,6 @@ simulation the log also carries the true pose error.
 
 from __future__ import annotations
 
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -19,9 +18,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from .. import _native
+from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from .gains import Gains
-from .log import History, StepRecord
+from .log import History, StepRecord, time_to_position
 from .model import (
     POSE_KEYS,
     GoalOutsideWorkspace,
@@ -80,8 +80,10 @@ class Scheme(ABC):
 @dataclass
 class ServoResult:
     """``status``: ``"converged"``, ``"halted"`` (a bad situation; ``reason`` says which) or
-    ``"max-steps"``. ``steps``: relative moves made. ``iterations``: control iterations (measure,
-    check the stop condition, compute) completed, the last one included: ``steps + 1`` on
+    ``"max-steps"``. ``time_to_position_s`` (converged runs): rig-clock seconds from the first frame
+    to the one that met the stop condition, ``time_breakdown`` where they went (see
+    :func:`~.log.time_to_position`). ``steps``: relative moves made. ``iterations``: control
+    iterations (measure, check the stop condition, compute) completed, the last one included: ``steps + 1`` on
     convergence. The paper's "steps" are these iterations (the points of its error plots, from the
     initial error to the first one inside the stop tolerance). Errors follow ``dofs``."""
 
@@ -95,6 +97,8 @@ class ServoResult:
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
     iterations: int = 0
+    time_to_position_s: float | None = None
+    time_breakdown: dict[str, float] | None = None
 
     @property
     def converged(self) -> bool:
@@ -140,6 +144,10 @@ def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
         truth=first.truth,
         timestamp=measurements[-1].timestamp,
     )
+
+
+def _delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+    return after.get(part, 0.0) - before.get(part, 0.0)
 
 
 def check_goal(
@@ -194,28 +202,59 @@ def run_servo(
     samples = settings.samples_per_step
     previous: Measurement | None = None
     last_du = np.zeros(len(dofs))
-    started = time.monotonic()
+    clock = getattr(rig, "clock", WALL_CLOCK)  # every time below is on the rig's clock
+    started = clock.now()
+    first_frame: float | None = None
     moves = iterations = 0
+
+    def spent() -> dict[str, float]:
+        return dict(getattr(rig, "timing", {}))
 
     def finish(
         status: str, reason: str, message: str, e: np.ndarray | None, truth: np.ndarray | None
     ) -> ServoResult:
         if status != "converged":
             rig.halt()
-        history.finish(status, reason, message=message, steps=moves, iterations=iterations)
-        return ServoResult(status, reason, moves, dofs, history, e, truth, message, iterations=iterations)
+        seconds, breakdown = time_to_position(history.records) if status == "converged" else (None, None)
+        history.finish(
+            status,
+            reason,
+            message=message,
+            steps=moves,
+            iterations=iterations,
+            time_to_position_s=seconds,
+            time_breakdown=breakdown,
+            clock="virtual" if clock.virtual else "wall",
+        )
+        return ServoResult(
+            status,
+            reason,
+            moves,
+            dofs,
+            history,
+            e,
+            truth,
+            message,
+            iterations=iterations,
+            time_to_position_s=seconds,
+            time_breakdown=breakdown,
+        )
 
     truth_error: np.ndarray | None = None
     e: np.ndarray | None = None
     try:
         # Own step counter: with overrun="skip" the Ticker's grid index jumps over missed deadlines.
         for k, _tick in enumerate(_native.Ticker(settings.period_s)):
-            t0 = time.monotonic()
+            t0, before = clock.now(), spent()
             try:
                 measurement = measure_mean(rig, samples)
             except _native.FeatureNotFound as exc:
                 return finish("halted", "feature-lost", f"step {k}: {exc}", e, truth_error)
-            t1 = time.monotonic()
+            t1, measured = clock.now(), spent()
+            # the frame time (rigs without frame timestamps, e.g. the synthetic plants, give 0)
+            frame_time = measurement.timestamp or t1
+            if first_frame is None:
+                first_frame = frame_time
             if previous is not None:
                 event = source.update(previous, measurement, last_du)
                 if event:
@@ -226,7 +265,7 @@ def run_servo(
             truth_error = None if truth is None or goal is None else (truth - goal)[index]
             converged = stop.met(e, dofs)
             du = np.zeros(len(dofs)) if converged or k == settings.max_steps else pi.step(e)
-            t2 = time.monotonic()
+            t2, computed = clock.now(), spent()
             record = StepRecord(
                 step=k,
                 time_s=t0 - started,
@@ -240,6 +279,9 @@ def run_servo(
                 truth_error=None if truth_error is None else truth_error.tolist(),
                 measure_s=t1 - t0,
                 compute_s=t2 - t1,
+                rig_time_s=frame_time - first_frame,
+                frame_wait_s=_delta(measured, before, "frames_s"),
+                communication_s=_delta(computed, measured, "communication_s"),
             )
             iterations += 1
             if converged:
@@ -270,7 +312,11 @@ def run_servo(
                 history.append(record)
                 return finish("halted", "safety", f"step {k}: {exc}", e, truth_error)
             moves += 1
-            record.move_s = time.monotonic() - t2
+            moved = spent()
+            record.move_s = clock.now() - t2
+            record.motion_s = _delta(moved, computed, "motion_s")
+            record.settling_s = _delta(moved, computed, "settling_s")
+            record.communication_s += _delta(moved, computed, "communication_s")
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:

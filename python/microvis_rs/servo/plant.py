@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .._native import FeatureNotFound
+from ..clock import WALL_CLOCK, RigClock
 from ..errors import SafetyError
 from .model import POSE_KEYS, Measurement, pose_vector
 from .rig import pose_dict, workspace_violation
@@ -248,7 +249,8 @@ class SyntheticRig:
     pose of ``delay`` moves ago; ``deadband`` (per pose key) ignores smaller moves on that axis (a
     minimum increment); ``actuator_scale`` multiplies every move (a model error); ``lose_feature_after``
     raises ``FeatureNotFound`` from that many measurements on; ``workspace`` refuses moves outside it
-    (like the hexapod's soft limits, with ``SafetyError``).
+    (like the hexapod's soft limits, with ``SafetyError``). ``clock``: the rig clock (no time model:
+    moves and measurements take only the time computing them takes).
     """
 
     def __init__(
@@ -263,7 +265,9 @@ class SyntheticRig:
         actuator_scale: float | Sequence[float] = 1.0,
         lose_feature_after: int | None = None,
         workspace: Mapping[str, tuple[float, float]] | None = None,
+        clock: RigClock = WALL_CLOCK,
     ) -> None:
+        self.clock = clock
         self._measure = plant.measure if hasattr(plant, "measure") else plant
         self.pose = pose_vector(pose)
         self.noise = noise

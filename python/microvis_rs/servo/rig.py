@@ -11,11 +11,18 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..clock import WALL_CLOCK, RigClock
 from .model import GCS_AXES, POSE_KEYS, Measurement, pose_vector
+
+#: The rig-clock time a rig spends, by cause (cumulative seconds in :attr:`HexapodRig.timing`).
+RIG_TIME_PARTS = ("frames_s", "motion_s", "settling_s", "communication_s")
 
 
 @runtime_checkable
 class Rig(Protocol):
+    """Optionally also ``clock`` (a :class:`~microvis_rs.clock.RigClock`, default the wall clock)
+    and ``timing`` (cumulative seconds by :data:`RIG_TIME_PARTS`), which the servo loop reads."""
+
     def measure(self) -> Measurement:
         """Features of the current images; raises ``microvis_rs.FeatureNotFound`` when one is lost."""
         ...
@@ -58,6 +65,11 @@ class HexapodRig:
     cleanly instead of having a move refused. ``truth`` (simulation only, e.g. the emulator's
     ``true_pose``) fills :attr:`Measurement.truth` for the logs. ``reset`` (e.g. a
     ``FeatureTracker``'s ``reset``) is called after each absolute move: a jump invalidates tracking.
+    ``clock`` (default: the hexapod's) is the rig clock; :attr:`timing` adds up, on it, the time spent
+    waiting for frames and, from the hexapod's :attr:`~microvis_rs.io.Hexapod.last_wait`, in motion,
+    in settling and in the rest of each hexapod call (communication: commands, replies, checks).
+    The three cameras are grabbed together: simulated ones through their ``group_grab`` (one
+    exposure for all three), live ones with ``grab_all``.
     """
 
     def __init__(
@@ -70,6 +82,7 @@ class HexapodRig:
         workspace: Mapping[str, tuple[float, float]] | None = None,
         truth: Callable[[], Sequence[float]] | None = None,
         reset: Callable[[], None] | None = None,
+        clock: RigClock | None = None,
     ) -> None:
         if len(cameras) != 3:
             raise ValueError(f"cameras: expected the three microscopes (m1, m2, m3), got {len(cameras)}")
@@ -79,6 +92,8 @@ class HexapodRig:
         self.frame_timeout_s = frame_timeout_s
         self.truth = truth
         self.reset = reset
+        self.clock: RigClock = clock if clock is not None else getattr(hexapod, "clock", WALL_CLOCK)
+        self.timing = dict.fromkeys(RIG_TIME_PARTS, 0.0)
         limits = getattr(hexapod, "limits", None)
         if workspace is None and limits is not None:
             workspace = {POSE_KEYS[GCS_AXES.index(a)]: (lo, hi) for a, (lo, hi) in limits.workspace.items()}
@@ -89,8 +104,21 @@ class HexapodRig:
                 k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
             }
 
+    def _grab(self) -> list[Any]:
+        from ..io.camera import Camera, grab_all
+
+        first = self.cameras[0]
+        group = getattr(first, "group_grab", None)
+        if group is not None and all(type(c) is type(first) for c in self.cameras):
+            return list(group(self.cameras, self.frame_timeout_s))
+        if all(isinstance(c, Camera) for c in self.cameras):
+            return list(grab_all(self.cameras, self.frame_timeout_s))
+        return [camera.grab(self.frame_timeout_s) for camera in self.cameras]
+
     def measure(self) -> Measurement:
-        frames = [camera.grab(self.frame_timeout_s) for camera in self.cameras]
+        started = self.clock.now()
+        frames = self._grab()
+        self.timing["frames_s"] += self.clock.now() - started
         features = self.measure_images(*(frame.image for frame in frames))
         e1, e2 = features.ellipse1, features.ellipse2
         return Measurement(
@@ -102,16 +130,32 @@ class HexapodRig:
             timestamp=max(frame.timestamp for frame in frames),
         )
 
+    def _timed_call(self, call: Callable[[], Any], moves: bool) -> Any:
+        """Run one hexapod call, adding its rig time to :attr:`timing`."""
+        started = self.clock.now()
+        if moves:
+            self.hexapod.last_wait = {}
+        result = call()
+        total = self.clock.now() - started
+        wait = getattr(self.hexapod, "last_wait", {}) if moves else {}
+        self.timing["motion_s"] += wait.get("motion_s", 0.0)
+        self.timing["settling_s"] += wait.get("settling_s", 0.0)
+        self.timing["communication_s"] += total - wait.get("motion_s", 0.0) - wait.get("settling_s", 0.0)
+        return result
+
     def move_relative(self, du: Mapping[str, float]) -> None:
-        self.hexapod.move_relative({GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in du.items()})
+        axes = {GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in du.items()}
+        self._timed_call(lambda: self.hexapod.move_relative(axes), moves=True)
 
     def move_absolute(self, pose: Mapping[str, float]) -> None:
-        self.hexapod.move_absolute({GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in pose.items()})
+        axes = {GCS_AXES[POSE_KEYS.index(k)]: float(v) for k, v in pose.items()}
+        self._timed_call(lambda: self.hexapod.move_absolute(axes), moves=True)
         if self.reset is not None:
             self.reset()
 
     def position(self) -> dict[str, float]:
-        return pose_dict(pose_vector(self.hexapod.position(), "hexapod position"))
+        position = self._timed_call(self.hexapod.position, moves=False)
+        return pose_dict(pose_vector(position, "hexapod position"))
 
     def halt(self) -> None:
         self.hexapod.halt()

@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from .. import __version__
+from ..clock import WALL_CLOCK, RigClock
 from .gcs_protocol import (
     CODEPAGE,
     GcsCommandError,
@@ -780,17 +781,23 @@ class HexapodEmulator(LoopbackServer):
 
     ``config``: a :class:`HexapodConfig`, a mapping in the TOML layout, a path to a TOML file, or
     None for the defaults. ``seed`` overrides ``config.seed`` (repeatability noise, faults).
+    ``clock``: the rig clock the controller's motion runs on.
     """
 
     def __init__(
-        self, config: HexapodConfig | Mapping[str, Any] | str | Path | None = None, *, seed: int | None = None
+        self,
+        config: HexapodConfig | Mapping[str, Any] | str | Path | None = None,
+        *,
+        seed: int | None = None,
+        clock: RigClock = WALL_CLOCK,
     ) -> None:
         super().__init__()
         self.config = _coerce_config(config)
         if seed is not None:
             _check_count("seed", seed)
         self.seed = self.config.seed if seed is None else seed
-        self.controller = HexapodController(self.config, self.seed)
+        self.clock = clock  # the controller's time (a VirtualClock only with an in-process client)
+        self.controller = HexapodController(self.config, self.seed, clock=clock.now)
         self.faults = FaultInjection(self.config.faults, self.seed)
         self._log: deque[LogEntry] = deque(maxlen=LOG_LENGTH)
         self._log_lock = threading.Lock()
