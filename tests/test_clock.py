@@ -3,7 +3,6 @@
 import time
 
 import pytest
-
 from microvis_rs.clock import WALL_CLOCK, RigClock, VirtualClock
 
 
@@ -43,3 +42,17 @@ def test_both_clocks_are_rig_clocks():
     assert isinstance(VirtualClock(), RigClock) and VirtualClock().virtual
     with pytest.raises(ValueError, match="start"):
         VirtualClock(start=float("nan"))
+
+
+def test_virtual_sleep_until_one_deadline_from_many_threads_advances_once():
+    import threading
+
+    clock = VirtualClock()
+    deadline = clock.now() + 5.0
+    threads = [threading.Thread(target=clock.sleep_until, args=(deadline,)) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert deadline <= clock.now() < deadline + 0.5  # not 8 x 5 s
+    assert clock.skipped_s == pytest.approx(5.0, abs=0.5)

@@ -329,14 +329,17 @@ def grab_together(cameras: Sequence[SimCamera], timeout_s: float = 1.0) -> list[
     with ThreadPoolExecutor(len(exposures)) as pool:
         developing: dict[int, Future[tuple[Any, dict[str, Any]]]] = {}
         for t, delivery, i in events:
-            clock.sleep_until(t)
             x = exposures[i]
             if not delivery:
+                clock.sleep_until(t)
                 x.sample()
                 if len(x.poses) == len(x.instants):
                     developing[i] = pool.submit(x.develop)
                 continue
+            # the render first, then the rest of the readout: on either clock the render is hidden
+            # in the readout unless it takes longer
             image, rendered = developing[i].result()
+            clock.sleep_until(t)
             frames[i] = Frame(
                 image=image,
                 timestamp=clock.now(),
