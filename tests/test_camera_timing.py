@@ -100,3 +100,23 @@ def test_at_rest_one_frame_is_rendered_without_blur():
     frame = _camera(VirtualClock(), scene).grab()
     assert frame.meta["subframes"] == 1 and frame.meta["motion_px"] == 0.0
     np.testing.assert_array_equal(frame.image, scene.render(1, AT_REST, noise=False))
+
+
+def test_device_clock_maps_camera_timestamps_onto_the_rig_clock():
+    """A camera whose counter runs at 125 MHz from an unknown origin: after synchronising, a frame
+    stamped at some tick is placed at the host time of that tick, to within the latch's round trip."""
+    from microvis_rs.io.camera import DeviceClock
+
+    host = iter([10.0, 10.002, 50.0, 50.004])  # host readings around each latch
+    device_origin = 3.25  # device seconds when the host read 10.001
+    # 40.001 s later by the host, 40.000 s by the camera: its clock runs slow
+    ticks = iter([int(device_origin * 125e6), int((device_origin + 40.0) * 125e6)])
+    clock = DeviceClock(lambda: next(ticks), 125e6, host=lambda: next(host))
+    assert clock.uncertainty_s == pytest.approx(0.001)
+    frame_tick = int((device_origin + 0.5) * 125e6)  # exposed 0.5 s after the latch
+    meta = clock.exposure(frame_tick, 125e6, exposure_us=8000.0)
+    assert meta["exposure_start"] == pytest.approx(10.501, abs=1e-7)
+    assert meta["exposure_end"] - meta["exposure_start"] == pytest.approx(0.008)
+    clock.synchronise()  # 40 s later, the camera's clock is found 1 ms behind: drift is corrected
+    assert clock.uncertainty_s == pytest.approx(0.002)
+    assert clock.exposure(frame_tick, 125e6, 8000.0)["exposure_start"] == pytest.approx(10.502, abs=1e-7)

@@ -28,6 +28,47 @@ from ..errors import CameraError
 from .frames import Frame
 
 FrameListener = Callable[[Frame], object]
+#: (latch command, latched value) of a camera's timestamp counter: GenICam SFNC, GigE Vision 1.x.
+TIMESTAMP_LATCHES = (
+    ("TimestampLatch", "TimestampLatchValue"),
+    ("GevTimestampControlLatch", "GevTimestampValue"),
+)
+
+
+class DeviceClock:
+    """A camera's own clock mapped onto the rig's (wall) clock, so that frames can carry their
+    exposure in rig time: ``exposure_start`` / ``exposure_end`` in :attr:`Frame.meta`.
+
+    ``latch()`` latches and returns the camera's timestamp counter (GenICam SFNC
+    ``TimestampLatch`` + ``TimestampLatchValue``, or GigE Vision ``GevTimestampControlLatch`` +
+    ``GevTimestampValue``), ``ticks_per_s`` its rate. :meth:`synchronise` reads it between two
+    host readings: rig time = ticks / rate + offset, to within half that round trip
+    (:attr:`uncertainty_s`). The camera's clock drifts (crystal, some ppm): the backends
+    synchronise again at every acquisition start. The frame's device timestamp is taken as the
+    start of its exposure, which is what GigE Vision cameras latch (frame start); a camera that
+    stamps the end of readout instead would need its readout time subtracted.
+    """
+
+    def __init__(
+        self, latch: Callable[[], int], ticks_per_s: float, host: Callable[[], float] = time.monotonic
+    ):
+        if not (ticks_per_s > 0 and np.isfinite(ticks_per_s)):
+            raise ValueError(f"ticks_per_s: expected a positive rate, got {ticks_per_s!r}")
+        self._latch, self.ticks_per_s, self._host = latch, float(ticks_per_s), host
+        self.offset_s = self.uncertainty_s = 0.0
+        self.synchronise()
+
+    def synchronise(self) -> None:
+        before = self._host()
+        ticks = self._latch()
+        after = self._host()
+        self.offset_s = 0.5 * (before + after) - ticks / self.ticks_per_s
+        self.uncertainty_s = 0.5 * (after - before)
+
+    def exposure(self, ticks: int, ticks_per_s: float, exposure_us: float) -> dict[str, float]:
+        """The ``meta`` of a frame stamped ``ticks`` (at ``ticks_per_s``) exposed ``exposure_us``."""
+        start = ticks / ticks_per_s + self.offset_s
+        return {"exposure_start": start, "exposure_end": start + exposure_us * 1e-6, "device_ticks": ticks}
 
 
 class EndOfSequence(Exception):

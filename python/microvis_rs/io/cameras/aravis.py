@@ -1,13 +1,20 @@
-"""``aravis://DEVICE-ID``: GigE Vision / USB3 Vision cameras through Aravis's GObject binding."""
+"""``aravis://DEVICE-ID``: GigE Vision / USB3 Vision cameras through Aravis's GObject binding.
+
+Frame times: where the camera latches its timestamp counter (``TIMESTAMP_LATCHES``) and stamps its
+buffers, each frame's ``meta`` has ``exposure_start``/``exposure_end`` on the rig (wall) clock (see
+:class:`~microvis_rs.io.camera.DeviceClock`); otherwise frames carry only their arrival time.
+"""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 
 from ...errors import CameraError, CameraNotFoundError
-from ..camera import Camera
+from ..camera import TIMESTAMP_LATCHES, Camera, DeviceClock
+from ..frames import Frame
 
 N_BUFFERS = 4
 
@@ -44,6 +51,7 @@ class AravisCamera(Camera):
         self._start_grabber()
 
     def _start_acquisition(self) -> None:
+        self._device_clock = self._make_device_clock()  # at every start: the camera's clock drifts
         self._stream = self._camera.create_stream(None, None)
         payload = self._camera.get_payload()
         for _ in range(N_BUFFERS):
@@ -55,7 +63,7 @@ class AravisCamera(Camera):
             self._camera.stop_acquisition()
             self._stream = None
 
-    def _read(self, timeout_s: float) -> np.ndarray | None:
+    def _read(self, timeout_s: float) -> np.ndarray | Frame | None:
         buffer = self._stream.timeout_pop_buffer(int(timeout_s * 1e6))
         if buffer is None:
             return None
@@ -67,9 +75,30 @@ class AravisCamera(Camera):
             dtype = np.uint8 if bits <= 8 else np.uint16
             height, width = buffer.get_image_height(), buffer.get_image_width()
             data = np.frombuffer(buffer.get_data(), dtype=dtype, count=height * width)
-            return data.reshape(height, width).copy()
+            image = data.reshape(height, width).copy()
+            ticks = buffer.get_timestamp()  # ns on the camera's clock (0: none)
+            if self._device_clock is None or not ticks:
+                return image
+            exposure = self._device_clock.exposure(ticks, 1e9, self._camera.get_exposure_time())
+            return Frame(image, time.monotonic(), meta=exposure)
         finally:
             self._stream.push_buffer(buffer)
+
+    def _make_device_clock(self) -> DeviceClock | None:
+        device = self._camera.get_device()
+        for latch, value in TIMESTAMP_LATCHES:
+            if device.is_feature_available(latch) and device.is_feature_available(value):
+
+                def read(latch: str = latch, value: str = value) -> int:
+                    device.execute_command(latch)
+                    return int(device.get_integer_feature_value(value))
+
+                rate = "GevTimestampTickFrequency"  # latched ticks; buffer timestamps are in ns
+                ticks_per_s = (
+                    device.get_integer_feature_value(rate) if device.is_feature_available(rate) else 1e9
+                )
+                return DeviceClock(read, float(ticks_per_s))
+        return None
 
     def _get_exposure_us(self) -> float:
         return float(self._camera.get_exposure_time())

@@ -4,6 +4,11 @@ Following harvesters' known issues: acquirers are created once per camera and ke
 timeout, buffers are copied before they are re-queued, ``Harvester.update()`` is never called while
 an acquirer of the same producer is alive (one shared Harvester per producer file), and the SIGINT
 handler that ``create()`` installs is undone (Ctrl-C must stay a KeyboardInterrupt).
+
+Frame times: where the camera latches its timestamp counter (``TIMESTAMP_LATCHES``) and its
+buffers carry a timestamp, each frame's ``meta`` has ``exposure_start``/``exposure_end`` on the rig
+(wall) clock (see :class:`~microvis_rs.io.camera.DeviceClock`); otherwise (e.g. the viky simulator)
+frames carry only their arrival time.
 """
 
 from __future__ import annotations
@@ -11,12 +16,14 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 from typing import Any
 
 import numpy as np
 
 from ...errors import CameraNotFoundError
-from ..camera import Camera, parse_options
+from ..camera import TIMESTAMP_LATCHES, Camera, DeviceClock, parse_options
+from ..frames import Frame
 
 _harvesters: dict[str, tuple[Any, int]] = {}  # cti path -> (Harvester, acquirers alive)
 _harvesters_lock = threading.Lock()
@@ -86,10 +93,22 @@ class GenICamCamera(Camera):
             pixel_format = next((f for f in ("Mono16", "Mono8") if f in formats), None)
         if pixel_format is not None:
             self._nodes.PixelFormat.value = pixel_format
-        self._acquirer.start()
+        self._device_clock: DeviceClock | None = None
+        self._start_acquisition()
         self._start_grabber()
 
-    def _read(self, timeout_s: float) -> np.ndarray | None:
+    def _timestamp_latch(self) -> Any:
+        for latch, value in TIMESTAMP_LATCHES:
+            if hasattr(self._nodes, latch) and hasattr(self._nodes, value):
+
+                def read(latch: str = latch, value: str = value) -> int:
+                    getattr(self._nodes, latch).execute()
+                    return int(getattr(self._nodes, value).value)
+
+                return read
+        return None
+
+    def _read(self, timeout_s: float) -> np.ndarray | Frame | None:
         buffer = self._acquirer.try_fetch(timeout=timeout_s)
         if buffer is None:
             return None
@@ -97,7 +116,20 @@ class GenICamCamera(Camera):
             component = buffer.payload.components[0]
             channels = int(component.num_components_per_pixel) or 1
             shape = (component.height, component.width) + ((channels,) if channels > 1 else ())
-            return np.array(component.data.reshape(shape), copy=True)
+            image = np.array(component.data.reshape(shape), copy=True)
+            meta = self._exposure_meta(buffer)
+        return image if meta is None else Frame(image, time.monotonic(), meta=meta)
+
+    def _exposure_meta(self, buffer: Any) -> dict[str, float] | None:
+        if self._device_clock is None:
+            return None
+        try:
+            ticks, rate = int(buffer.timestamp), float(buffer.timestamp_frequency)
+        except Exception:  # the producer has no buffer timestamps (GenTL errors, AttributeError)
+            self._device_clock = None
+            return None
+        exposure = float(self._nodes.ExposureTime.value) if hasattr(self._nodes, "ExposureTime") else 0.0
+        return self._device_clock.exposure(ticks, rate, exposure)
 
     def _node(self, name: str) -> Any:
         if not hasattr(self._nodes, name):
@@ -131,6 +163,14 @@ class GenICamCamera(Camera):
             self._nodes.OffsetY.value = y
 
     def _start_acquisition(self) -> None:
+        latch = self._timestamp_latch()
+        if latch is not None:  # synchronised at every start: the camera's clock drifts
+            rate = (
+                self._nodes.GevTimestampTickFrequency.value
+                if hasattr(self._nodes, "GevTimestampTickFrequency")
+                else 1e9
+            )
+            self._device_clock = DeviceClock(latch, float(rate))
         self._acquirer.start()
 
     def _stop_acquisition(self) -> None:
