@@ -235,7 +235,7 @@ def open_experiment_rig(
     from ..simulation.hexapod_emulator import HexapodConfig
 
     clock = clock or VirtualClock()
-    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=seed)
+    config = HexapodConfig(seed=seed)  # the realistic M-810 + C-887 (motion, settling, latency)
     hexapod = spec.open_hexapod(emulator_config=config, clock=clock)
     true_pose = hexapod.emulator.true_pose
     timing: dict[str, dict[str, Any]] = {  # the rig file's camera settings (default: the paper's)

@@ -97,6 +97,7 @@ class _Writer:
                 header={"experiment": ex_name, "sweep": kind, "case": label, "start": list(start)},
             )
             row.update(status=result.status, reason=result.reason, iterations=result.iterations)
+            row["time_to_position_s"] = result.time_to_position_s
             row["converged"] = result.converged
             taught = s.goal(ex.goal).truth
             errors = final_errors(result.history, ex.goal if taught is None else taught)
