@@ -32,8 +32,11 @@ def _run_demo(out, quick):
             out, {"command": "bench", "plant": "rendered", "quick": quick, "experiments": names}
         )
         session = Session(rig, run, config, quick)
-        session.calibrate()
-        return run_experiments(session, names, report=lambda message: None)
+        try:
+            session.calibrate()
+            return run_experiments(session, names, report=lambda message: None)
+        finally:
+            run.finish(status="finished")
     finally:
         rig.close()
 

@@ -103,9 +103,14 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
     assert len(figures) == 14 and all((out / "figures" / f).stat().st_size > 10_000 for f in figures)
     report = (out / "report.md").read_text()
     assert "plant: **scene**" in report
-    # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8).
-    # two rows each in the results table and in the time-to-position table
+    # Every run reports its rig time to position (converged: all of them) and where it went.
+    summary = json.loads((out / "summary.json").read_text())
+    for entry in summary["experiments"]:
+        assert entry["time_to_position_s"] > 0 and entry["clock"] == "virtual", entry["name"]
+        assert sum(entry["time_breakdown"].values()) == pytest.approx(entry["time_to_position_s"], abs=1e-3)
     assert "## Time to position" in report
+    # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8); two rows
+    # each in the results table and in the time-to-position table.
     assert report.count("| pbvc-5dof |") == 4 and "[-0.592, -0.095, +0.292, +0.286, +0.000, -0.588]" in report
     row = next(line for line in report.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
     assert row.split("|")[6].strip() == "8"

@@ -386,7 +386,8 @@ class Hexapod:
         timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
         started = self.clock.now()
         deadline = started + timeout_s
-        profile_end: float | None = None if hasattr(self._dev, "IsMoving") else started
+        ask_motion = hasattr(self._dev, "IsMoving")  # #5 tells the profile's end from settling
+        profile_end: float | None = None
         # Short steps (the servo loop's) finish in a few ms; long moves should not hammer the link.
         poll_s = self._poll_s
         try:
@@ -398,7 +399,7 @@ class Hexapod:
                     self.last_wait = {"motion_s": end - started, "settling_s": now - end}
                     self._moving = False
                     return
-                if profile_end is None and not any(self._call("IsMoving", axes).values()):
+                if ask_motion and profile_end is None and not any(self._call("IsMoving", axes).values()):
                     profile_end = self.clock.now()
                 if self.clock.now() > deadline:
                     raise MotionTimeoutError(f"{self.address}: axes {axes} not on target after {timeout_s} s")

@@ -83,9 +83,10 @@ class ServoResult:
     ``"max-steps"``. ``time_to_position_s`` (converged runs): rig-clock seconds from the first frame
     to the one that met the stop condition, ``time_breakdown`` where they went (see
     :func:`~.log.time_to_position`). ``steps``: relative moves made. ``iterations``: control
-    iterations (measure, check the stop condition, compute) completed, the last one included: ``steps + 1`` on
-    convergence. The paper's "steps" are these iterations (the points of its error plots, from the
-    initial error to the first one inside the stop tolerance). Errors follow ``dofs``."""
+    iterations (measure, check the stop condition, compute) completed, the last one included:
+    ``steps + 1`` on convergence. The paper's "steps" are these iterations (the points of its error
+    plots, from the initial error to the first one inside the stop tolerance). Errors follow
+    ``dofs``."""
 
     status: str
     reason: str
