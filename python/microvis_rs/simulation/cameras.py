@@ -52,10 +52,29 @@ def _shape_points(shape: Any) -> np.ndarray:
     return np.array([[xc, yc], [xc + a * c, yc + a * s], [xc - b * s, yc + b * c]])
 
 
+def _motion_bound_px(scene: Scene, index: int, poses: np.ndarray) -> float:
+    """An upper bound of the image motion between the first and any later pose: twice the
+    microscope's largest pixel scale (margin for the homography's perspective row) times the
+    largest displacement of a point of the part (translation plus rotation times a lever arm that
+    reaches every point of it from the pivot)."""
+    spread = poses - poses[0]
+    scale = 2.0 * float(np.linalg.norm(scene.microscopes[index - 1].homography[:2, :2], 2))
+    lever = float(
+        np.linalg.norm(scene.target_centre)
+        + np.linalg.norm(scene.pivot)
+        + scene.cylinder_length_mm
+        + scene.cylinder_diameter_mm
+    )
+    reach = np.linalg.norm(spread[:, :3], axis=1) + lever * np.radians(np.linalg.norm(spread[:, 3:], axis=1))
+    return scale * float(np.max(reach))
+
+
 def image_motion_px(scene: Scene, index: int, poses: np.ndarray) -> float:
-    """How far (px) any shape point of view ``index`` moves between the first and any later pose."""
-    if np.all(poses == poses[0]):
-        return 0.0
+    """How far (px) any shape point of view ``index`` moves between the first and any later pose;
+    below :data:`BLUR_STEP_PX`, a cheap upper bound of it (e.g. the servo's settling tail)."""
+    bound = _motion_bound_px(scene, index, poses)
+    if bound < BLUR_STEP_PX:
+        return bound
     first = [_shape_points(s) for _, s in scene.shapes(index, poses[0])[1]]
     motion = 0.0
     for pose in poses[1:]:
@@ -302,6 +321,18 @@ class _Exposure:
         return self.end + self.camera.readout_s + self.camera.delay_s
 
 
+_RENDERERS: list[ThreadPoolExecutor] = []
+_RENDERERS_LOCK = threading.Lock()
+
+
+def _renderers() -> ThreadPoolExecutor:
+    """The render threads, shared by every grab (starting threads per grab costs ms under load)."""
+    with _RENDERERS_LOCK:
+        if not _RENDERERS:
+            _RENDERERS.append(ThreadPoolExecutor(3, thread_name_prefix="sim-render"))
+        return _RENDERERS[0]
+
+
 def grab_together(cameras: Sequence[SimCamera], timeout_s: float = 1.0) -> list[Frame]:
     """One frame from each camera, all requested now (a camera may appear more than once: its next
     frames). Poses are sampled and frames delivered in one time order, so that on a virtual clock no
@@ -326,31 +357,31 @@ def grab_together(cameras: Sequence[SimCamera], timeout_s: float = 1.0) -> list[
         + [(x.delivery, 1, i) for i, x in enumerate(exposures)]
     )
     frames: list[Frame | None] = [None] * len(exposures)
-    with ThreadPoolExecutor(len(exposures)) as pool:
-        developing: dict[int, Future[tuple[Any, dict[str, Any]]]] = {}
-        for t, delivery, i in events:
-            x = exposures[i]
-            if not delivery:
-                clock.sleep_until(t)
-                x.sample()
-                if len(x.poses) == len(x.instants):
-                    developing[i] = pool.submit(x.develop)
-                continue
-            # the render first, then the rest of the readout: on either clock the render is hidden
-            # in the readout unless it takes longer
-            image, rendered = developing[i].result()
+    pool = _renderers()
+    developing: dict[int, Future[tuple[Any, dict[str, Any]]]] = {}
+    for t, delivery, i in events:
+        x = exposures[i]
+        if not delivery:
             clock.sleep_until(t)
-            frames[i] = Frame(
-                image=image,
-                timestamp=clock.now(),
-                index=x.index,
-                camera=x.camera.address,
-                meta={
-                    **rendered,
-                    "exposure_start": x.start,
-                    "exposure_end": x.end,
-                    "requested": x.requested,
-                    **x.meta,
-                },
-            )
+            x.sample()
+            if len(x.poses) == len(x.instants):
+                developing[i] = pool.submit(x.develop)
+            continue
+        # the render first, then the rest of the readout: on either clock the render is hidden
+        # in the readout unless it takes longer
+        image, rendered = developing[i].result()
+        clock.sleep_until(t)
+        frames[i] = Frame(
+            image=image,
+            timestamp=clock.now(),
+            index=x.index,
+            camera=x.camera.address,
+            meta={
+                **rendered,
+                "exposure_start": x.start,
+                "exposure_end": x.end,
+                "requested": x.requested,
+                **x.meta,
+            },
+        )
     return [f for f in frames if f is not None]
