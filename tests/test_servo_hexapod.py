@@ -5,6 +5,8 @@ measurement is the scene geometry at the emulator's true pose plus noise (no ima
 
 import numpy as np
 import pytest
+from microvis_rs import io
+from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
@@ -16,12 +18,8 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.plant import CylinderPlant
-from servo_fixtures import calibrated
-
-io = pytest.importorskip("microvis_rs.io")
-pytest.importorskip("pipython")
-from microvis_rs.io.safety import SafetyLimits  # noqa: E402
-from microvis_rs.simulation.hexapod_emulator import HexapodConfig  # noqa: E402
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from servo_fixtures import truth_calibration
 
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]
 
@@ -56,7 +54,9 @@ class FeatureCameras:
 
 @pytest.fixture
 def rig():
-    config = HexapodConfig(velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=3)
+    config = HexapodConfig.preset(
+        "fast", velocity_mm_s=20.0, max_velocity_mm_s=20.0, reference_time_s=0.01, seed=3
+    )
     limits = SafetyLimits(max_step_mm=0.5, max_step_deg=0.5, workspace={"X": (-2.0, 2.0)})
     hexapod = io.open_hexapod("sim://", limits=limits, emulator_config=config)
     cameras = FeatureCameras(CylinderPlant(), hexapod.emulator)
@@ -92,11 +92,11 @@ def test_ibvc_3dof_on_the_emulated_hexapod(rig):
     np.testing.assert_allclose(result.history.records[-1].position[:3], EX3.goal[:3], atol=0.008)
 
 
-def test_pbvc_3dof_on_the_emulated_hexapod(rig):
+def test_pbvc_3dof_on_the_emulated_hexapod_truth_calibration(rig):
     ex = PAPER_EXPERIMENTS["pbvc-3dof"]
     stop = StopCondition(5.0)
     _go(rig, ex.goal)
-    scheme = PBVC(calibrated(CylinderPlant()), teach(rig, samples=4), ex.dofs)
+    scheme = PBVC(truth_calibration(CylinderPlant()), teach(rig, samples=4), ex.dofs)
     _go(rig, ex.start)
     result = scheme.run(rig, tune_gains(scheme.dofs)[0], stop, goal_pose=ex.goal)
     assert result.converged and result.steps <= 6

@@ -5,9 +5,10 @@ paper's experiments with the paper's and with tuned gains. Everything lands in a
 
 from __future__ import annotations
 
+import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..calibration import Calibration, SweepPlan
+from ..errors import ends_the_run
 from ..servo import (
     IBVC,
     PBVC,
@@ -31,7 +33,9 @@ from ..servo import (
 )
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
+from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
+from .live import LiveView
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -47,7 +51,8 @@ def progress(message: str) -> None:
 
 
 def sweep_plan(quick: bool) -> SweepPlan:
-    return SweepPlan(lateral_mm=0.3, lateral_n=2 if quick else 3, depth_n=7 if quick else 9)
+    # Quick keeps the 3 x 3 grid (9 points over-determine each homography), fewer depth samples.
+    return SweepPlan(lateral_mm=0.3, lateral_n=3, depth_n=7 if quick else 9)
 
 
 def exploration_plan(samples: int) -> ExplorationPlan:
@@ -64,6 +69,7 @@ class Session:
     config: ExperimentConfig
     quick: bool
     calibration: Calibration | None = None
+    live: LiveView | None = None  # --live: a Rerun recording of every step
 
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
@@ -90,19 +96,29 @@ class Session:
             self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
         return self.goals[key]
 
+    def device_failed(self, exc: BaseException) -> bool:
+        """``exc`` is a device or I/O failure, or it left the hexapod latched: the run must end."""
+        hexapod = self.rig.hexapod
+        return ends_the_run(exc) or (hexapod is not None and getattr(hexapod, "faulted", None) is not None)
+
     # -- phases -------------------------------------------------------------------------
     def calibrate(self) -> Calibration:
         started = time.monotonic()
         try:
             self.calibration = self.rig.calibrate(sweep_plan(self.quick))
         except Exception as exc:
-            self.failures["calibration"] = ServoError("calibration-failed", f"{type(exc).__name__}: {exc}")
+            if not ends_the_run(exc):
+                self.failures["calibration"] = ServoError(
+                    "calibration-failed", f"{type(exc).__name__}: {exc}"
+                )
             raise
         path = self.run.path / "calibration.json"
         self.calibration.save(path)
-        self.run.note_calibration(
-            path, self.calibration, time.monotonic() - started, fallback=self.rig.calibration_fallback
-        )
+        if self.rig.calibration_points:  # the sphere centres behind the planes, for the report
+            (self.run.path / "calibration-points.json").write_text(
+                json.dumps(self.rig.calibration_points, indent=1) + "\n", encoding="utf-8"
+            )
+        self.run.note_calibration(path, self.calibration, time.monotonic() - started)
         return self.calibration
 
     def explore(self, ex: PaperExperiment) -> JacobianModel:
@@ -123,7 +139,13 @@ class Session:
                     plan=exploration_plan(self.config.run.exploration_samples),
                     history=history,
                 )
-            except Exception as exc:
+            except BaseException as exc:
+                if not isinstance(exc, Exception) or ends_the_run(exc):  # Ctrl-C, a lost device
+                    try:
+                        history.finish("aborted", type(exc).__name__, message=str(exc))
+                    except OSError:  # the log ends if the disk lets it; the file is closed anyway
+                        history.close()
+                    raise
                 failure = exc if isinstance(exc, ServoError) else ServoError(type(exc).__name__, str(exc))
                 self.failures[f"explore-{label}"] = failure
                 history.finish("rejected", failure.reason, message=str(exc))
@@ -168,6 +190,7 @@ class Session:
         segments = [ex.start, *ex.disturbances]
         regrabs_before = getattr(self.rig.rig, "regrabs", 0)
         logs: list[str] = []
+        views = self.rig.views
         times: list[float | None] = []
         breakdowns: list[dict[str, float]] = []
         record["clock"] = "virtual" if self.rig.clock.virtual else "wall"
@@ -176,6 +199,10 @@ class Session:
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
             result = None
+            if views is not None:
+                views.start()
+            if self.live is not None:
+                self.live.start(f"{ex.name}.{which}", self.goal(ex.goal), ex.dofs)
             for i, start in enumerate(segments):
                 if i == 0:
                     self.rig.move_to(start)
@@ -190,6 +217,7 @@ class Session:
                     settings=self.settings,
                     goal_pose=ex.goal,
                     log_path=log,
+                    on_step=None if self.live is None else self.live.step,
                     header={
                         "experiment": ex.name,
                         "gain_set": which,
@@ -213,12 +241,15 @@ class Session:
                 segments=len(logs),
             )
             record.update(final_errors(result.history, ex.goal))
+            record.update(final_estimate(result.history, ex.dofs))
             taught = self.goal(ex.goal).truth
             if taught is not None:
                 taught_errors = final_errors(result.history, taught)
                 record["final_error_taught_um"] = taught_errors["final_error_um"]
                 record["final_error_taught_deg"] = taught_errors["final_error_deg"]
         except Exception as exc:
+            if self.device_failed(exc):
+                raise  # a lost device ends the run (no further experiment drives the rig)
             record.update(
                 converged=False,
                 status="failed",
@@ -231,8 +262,12 @@ class Session:
             )
         record.update(time_result(times, breakdowns, len(segments)))
         record["logs"] = logs
+        if self.live is not None:
+            self.live.stop()
         record["regrabs"] = getattr(self.rig.rig, "regrabs", 0) - regrabs_before
         record["wall_time_s"] = round(time.monotonic() - started, 3)
+        if views is not None:  # after the wall time: drawing is not the experiment's
+            record["views"] = views.save(self.run.path / "views", f"{ex.name}.{which}")
         self.run.append_result(record)
         return record
 
@@ -265,6 +300,42 @@ def final_errors(history: Any, goal: Sequence[float] | np.ndarray) -> dict[str, 
     }
 
 
+def final_estimate(history: Any, dofs: Sequence[str]) -> dict[str, Any]:
+    """What the rig itself sees at the last step: the estimated pose error (current minus goal, um
+    and deg; None for an axis the experiment does not servo) and the controller's pose (POS?)."""
+    if not history.records:
+        return {}
+    last = history.records[-1]
+    estimate = dict(zip(dofs, (-np.asarray(last.error, float)).tolist(), strict=True))
+    return {
+        "estimated_error_um": [
+            None if k not in estimate else round(estimate[k] * 1e3, 3) for k in POSE_KEYS[:3]
+        ],
+        "estimated_error_deg": [None if k not in estimate else round(estimate[k], 5) for k in POSE_KEYS[3:]],
+        "final_position": [round(float(v), 6) for v in last.position],
+    }
+
+
+def format_vector(values: Sequence[float | None] | None, digits: int = 1) -> str:
+    """``[+1.0, -2.0, -]`` (a None entry as ``-``); ``-`` when there is no value at all."""
+    if not values or all(v is None for v in values):
+        return "-"
+    return "[" + ", ".join("-" if v is None else f"{v:+.{digits}f}" for v in values) + "]"
+
+
+def outcome_text(record: Mapping[str, Any]) -> str:
+    """The final error for a progress line: the true one in simulation, else what the rig sees."""
+    if any(v is not None for v in record.get("final_error_um") or []):
+        return f"error {format_vector(record['final_error_um'], 3)} um"
+    if record.get("estimated_error_um") is None:
+        return "no final error (no step was measured)"
+    return (
+        f"estimated error {format_vector(record['estimated_error_um'], 3)} um, "
+        f"{format_vector(record['estimated_error_deg'], 4)} deg (no ground truth), "
+        f"final POS? {format_vector(record['final_position'], 4)} mm/deg"
+    )
+
+
 def run_experiments(
     session: Session,
     names: Sequence[str],
@@ -280,9 +351,13 @@ def run_experiments(
             if record["status"] == "failed":
                 state += f": {record['message']}"
             report(
-                f"{name} ({which} gains): {state}, {record['steps']} moves "
-                f"({record.get('iterations')} iterations), "
-                f"error {record['final_error_um']} um, "
+                f"{name} ({which} gains): {state}, "
+                + (
+                    ""
+                    if record["steps"] is None
+                    else f"{record['steps']} moves ({record['iterations']} iterations), "
+                )
+                + f"{outcome_text(record)}, "
                 + (
                     f"{record['time_to_position_s']:.2f} s to position ({record['clock']} clock), "
                     if record.get("time_to_position_s") is not None
@@ -296,4 +371,5 @@ def run_experiments(
 
 
 def default_out(command: str) -> Path:
-    return Path(f"microvis-{command}-{time.strftime('%Y%m%d-%H%M%S')}")
+    """Runs without --out go under ``runs/`` (ignored by git), never loose in the working directory."""
+    return Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -10,7 +10,7 @@ simulation the log also carries the true pose error.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -171,10 +171,12 @@ def run_servo(
     log_path: str | Path | None = None,
     header: Mapping[str, Any] | None = None,
     history: History | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
 ) -> ServoResult:
     """Drive ``rig`` until ``stop`` holds on the estimated error, a bad situation halts it, or
     ``settings.max_steps`` moves were made. The hexapod is halted on every exit but convergence;
-    the log is complete in every case (also when an exception propagates)."""
+    the log is complete in every case (also when an exception propagates). ``on_step`` gets each
+    step's record once it is logged (a new history only)."""
     settings = settings or LoopSettings()
     dofs = source.dofs
     if tuple(gains.dofs) != tuple(dofs):
@@ -192,6 +194,7 @@ def run_servo(
                 "stop": vars(stop),
                 **(header or {}),
             },
+            on_step=on_step,
         )
     limits = settings.limits(dofs)
     rig_steps = getattr(rig, "max_step", None)  # the rig's own per-move safety limit, if it has one
@@ -214,19 +217,21 @@ def run_servo(
     def finish(
         status: str, reason: str, message: str, e: np.ndarray | None, truth: np.ndarray | None
     ) -> ServoResult:
-        if status != "converged":
-            rig.halt()
         seconds, breakdown = time_to_position(history.records) if status == "converged" else (None, None)
-        history.finish(
-            status,
-            reason,
-            message=message,
-            steps=moves,
-            iterations=iterations,
-            time_to_position_s=seconds,
-            time_breakdown=breakdown,
-            clock="virtual" if clock.virtual else "wall",
-        )
+        try:
+            if status != "converged":
+                rig.halt()
+        finally:  # the log ends even when the halt fails (link gone)
+            history.finish(
+                status,
+                reason,
+                message=message,
+                steps=moves,
+                iterations=iterations,
+                time_to_position_s=seconds,
+                time_breakdown=breakdown,
+                clock="virtual" if clock.virtual else "wall",
+            )
         return ServoResult(
             status,
             reason,
@@ -321,7 +326,17 @@ def run_servo(
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:
-        rig.halt()
-        history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
+        # The original exception propagates; a failing halt or log end is attached to it as a note.
+        try:
+            rig.halt()
+        except Exception as halt_failure:
+            exc.add_note(f"halting the rig failed too: {type(halt_failure).__name__}: {halt_failure}")
+        finally:
+            if history.end is None:
+                try:
+                    history.finish("aborted", type(exc).__name__, message=str(exc), steps=moves)
+                except OSError as log_failure:
+                    history.close()
+                    exc.add_note(f"ending the log failed too: {log_failure}")
         raise
     raise AssertionError("unreachable: the loop returns at max_steps")  # pragma: no cover

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import CameraNotFoundError
-from ..camera import TIMESTAMP_LATCHES, Camera, DeviceClock, parse_options
+from ..camera import GENICAM_OPTIONS, TIMESTAMP_LATCHES, Camera, DeviceClock, parse_options
 from ..frames import Frame
 
 _harvesters: dict[str, tuple[Any, int]] = {}  # cti path -> (Harvester, acquirers alive)
@@ -68,7 +68,7 @@ class GenICamCamera(Camera):
     def __init__(self, address: str, rest: str) -> None:
         super().__init__(address)
         cti, _, query = rest.partition("?")
-        options = parse_options(query, {"serial": str, "pixel_format": str}, address)
+        options = parse_options(query, GENICAM_OPTIONS, address)
         if not cti.endswith(".cti"):
             raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
         if not os.path.isfile(cti):
