@@ -106,6 +106,13 @@ def test_quick_demo_writes_logs_figures_and_report(quick_demo):
     report = (out / "report.md").read_text()
     assert report.startswith("# microvis demo report\n") and "plant: **simulated, scene**" in report
     results, versus = report.split("## Results")[1].split("## Versus the paper")
+    versus, times = versus.split("## Time to position")
+    # Every run reports its rig time to position (converged: all of them) and where it went.
+    summary = json.loads((out / "summary.json").read_text())
+    for entry in summary["experiments"]:
+        assert entry["time_to_position_s"] > 0 and entry["clock"] == "virtual", entry["name"]
+        assert sum(entry["time_breakdown"].values()) == pytest.approx(entry["time_to_position_s"], abs=1e-3)
+    assert times.count("| pbvc-5dof |") == 2
     row = next(line for line in results.splitlines() if line.startswith("| ibvc-3dof | paper | yes |"))
     assert len(row.split("|")) == 10  # 8 columns
     # Side by side with the paper's final pose (pbvc-5dof) and steps (ibvc-3dof: 8), with deviations.

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..calibration import Calibration, CalibrationFileError
+from ..clock import WALL_CLOCK, VirtualClock
 from ..errors import (
     ConnectionLostError,
     FaultLatchedError,
@@ -59,6 +60,13 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments:
         "--quick",
         action="store_true",
         help="fewer samples and steps (same experiments)" if experiments else "a coarser sweep (faster)",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("virtual", "wall"),
+        default="virtual",
+        help="rig clock of the in-process simulated rig: virtual (default; waiting is simulated, "
+        "results in rig seconds) or wall (real time); other rigs always run on the wall clock",
     )
     if plant:
         parser.add_argument(
@@ -268,8 +276,10 @@ def _session(
     started = time.monotonic()
     code, status, fields = EXIT_ERROR, "error", {}
     try:
+        in_process = rig_spec.hexapod_address.startswith("sim://")
+        clock = VirtualClock() if args.clock == "virtual" and in_process else WALL_CLOCK
         try:
-            rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed)
+            rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
         except SafetyError as exc:
             if isinstance(exc, FaultLatchedError | ConnectionLostError | MotionTimeoutError):
                 raise

@@ -8,8 +8,8 @@ Two delivery modes:
 * recorded sequences (``file://``, ``opencv://PATH``) are lossless: ``grab`` returns the next frame of
   the sequence in order; at the end it raises ``EOFError`` unless the address asks to ``loop``.
 
-Exposure (``exposure_us``), gain (``gain_db``) and ``roi`` ``(x, y, width, height)`` are properties
-where the backend has them, otherwise they raise :class:`CameraError`.
+Exposure (``exposure_us``), frame rate (``fps``), gain (``gain_db``) and ``roi`` ``(x, y, width,
+height)`` are properties where the backend has them, otherwise they raise :class:`CameraError`.
 """
 
 from __future__ import annotations
@@ -28,6 +28,47 @@ from ..errors import CameraError, CameraNotFoundError
 from .frames import Frame
 
 FrameListener = Callable[[Frame], object]
+#: (latch command, latched value) of a camera's timestamp counter: GenICam SFNC, GigE Vision 1.x.
+TIMESTAMP_LATCHES = (
+    ("TimestampLatch", "TimestampLatchValue"),
+    ("GevTimestampControlLatch", "GevTimestampValue"),
+)
+
+
+class DeviceClock:
+    """A camera's own clock mapped onto the rig's (wall) clock, so that frames can carry their
+    exposure in rig time: ``exposure_start`` / ``exposure_end`` in :attr:`Frame.meta`.
+
+    ``latch()`` latches and returns the camera's timestamp counter (GenICam SFNC
+    ``TimestampLatch`` + ``TimestampLatchValue``, or GigE Vision ``GevTimestampControlLatch`` +
+    ``GevTimestampValue``), ``ticks_per_s`` its rate. :meth:`synchronise` reads it between two
+    host readings: rig time = ticks / rate + offset, to within half that round trip
+    (:attr:`uncertainty_s`). The camera's clock drifts (crystal, some ppm): the backends
+    synchronise again at every acquisition start. The frame's device timestamp is taken as the
+    start of its exposure, which is what GigE Vision cameras latch (frame start); a camera that
+    stamps the end of readout instead would need its readout time subtracted.
+    """
+
+    def __init__(
+        self, latch: Callable[[], int], ticks_per_s: float, host: Callable[[], float] = time.monotonic
+    ):
+        if not (ticks_per_s > 0 and np.isfinite(ticks_per_s)):
+            raise ValueError(f"ticks_per_s: expected a positive rate, got {ticks_per_s!r}")
+        self._latch, self.ticks_per_s, self._host = latch, float(ticks_per_s), host
+        self.offset_s = self.uncertainty_s = 0.0
+        self.synchronise()
+
+    def synchronise(self) -> None:
+        before = self._host()
+        ticks = self._latch()
+        after = self._host()
+        self.offset_s = 0.5 * (before + after) - ticks / self.ticks_per_s
+        self.uncertainty_s = 0.5 * (after - before)
+
+    def exposure(self, ticks: int, ticks_per_s: float, exposure_us: float) -> dict[str, float]:
+        """The ``meta`` of a frame stamped ``ticks`` (at ``ticks_per_s``) exposed ``exposure_us``."""
+        start = ticks / ticks_per_s + self.offset_s
+        return {"exposure_start": start, "exposure_end": start + exposure_us * 1e-6, "device_ticks": ticks}
 
 
 class EndOfSequence(Exception):
@@ -227,6 +268,14 @@ class Camera:
         self._set_exposure_us(_positive("exposure_us", value))
 
     @property
+    def fps(self) -> float:
+        return self._get_fps()
+
+    @fps.setter
+    def fps(self, value: float) -> None:
+        self._set_fps(_positive("fps", value))
+
+    @property
     def gain_db(self) -> float:
         return self._get_gain_db()
 
@@ -252,6 +301,12 @@ class Camera:
 
     def _set_exposure_us(self, value: float) -> None:
         raise self._unsupported("exposure")
+
+    def _get_fps(self) -> float:
+        raise self._unsupported("frame rate")
+
+    def _set_fps(self, value: float) -> None:
+        raise self._unsupported("frame rate")
 
     def _get_gain_db(self) -> float:
         raise self._unsupported("gain")
@@ -355,7 +410,11 @@ def grab_all(cameras: Sequence[Camera], timeout_s: float = 1.0) -> FrameSet:
 
 SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
 # Which backends have exposure, gain and ROI (the others raise CameraError when they are set).
-FEATURES = {"genicam": ("exposure_us", "gain_db", "roi"), "aravis": ("exposure_us", "gain_db", "roi")}
+FEATURES = {
+    "genicam": ("exposure_us", "gain_db", "roi"),
+    "aravis": ("exposure_us", "gain_db", "roi"),
+    "sim": ("exposure_us", "fps"),
+}
 
 
 def _bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callable[[str], Any]:
@@ -375,6 +434,9 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "noise": parse_bool,
     "drop_rate": _bounded(0.0, 1.0),
     "delay_s": _bounded(0.0, 10.0),
+    "fps": _bounded(0.1, 1000.0),
+    "exposure_us": _bounded(1.0, 1e7),
+    "trigger": str,  # "free" or "software", checked by the simulated camera
 }
 GENICAM_OPTIONS: dict[str, Callable[[str], Any]] = {"serial": str, "pixel_format": str}
 FILE_OPTIONS: dict[str, Callable[[str], Any]] = {"loop": parse_bool, "fps": _bounded(0.0, 1000.0)}

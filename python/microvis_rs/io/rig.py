@@ -29,6 +29,7 @@ CAMERA_NAMES = ("m1", "m2", "m3")
 class CameraSpec:
     address: str
     exposure_us: float | None = None
+    fps: float | None = None
     gain_db: float | None = None
     roi: tuple[int, int, int, int] | None = None
 
@@ -36,6 +37,8 @@ class CameraSpec:
         """Open the camera and apply its settings."""
         camera = open_camera(self.address, **options)
         try:
+            if self.fps is not None:  # first: the exposure must fit in the frame period
+                camera.fps = self.fps
             if self.exposure_us is not None:
                 camera.exposure_us = self.exposure_us
             if self.gain_db is not None:
@@ -94,6 +97,7 @@ RANGES = {
     "frame_timeout_s": (0.05, 60.0, "s"),
     "move_timeout_s": (0.1, 3600.0, "s"),
     "exposure_us": (1.0, 1e7, "us"),
+    "fps": (0.1, 1000.0, "frames/s"),
     "gain_db": (-50.0, 50.0, "dB"),
     "diameter_mm": (1e-3, 100.0, "mm"),
     "length_mm": (1e-3, 100.0, "mm"),
@@ -180,12 +184,13 @@ def _camera(spec: _Section, name: str) -> CameraSpec:
     camera = CameraSpec(
         address=address,
         exposure_us=spec.number("exposure_us", None),
+        fps=spec.number("fps", None),
         gain_db=spec.number("gain_db", None),
         roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
     )
-    for feature in ("exposure_us", "gain_db", "roi"):
+    for feature in ("exposure_us", "fps", "gain_db", "roi"):
         if getattr(camera, feature) is not None and feature not in FEATURES.get(scheme, ()):
-            having = " and ".join(f"{s}://" for s in FEATURES)
+            having = " and ".join(f"{s}://" for s, features in FEATURES.items() if feature in features)
             raise RigConfigError(
                 f"{spec.key(feature)}: a {scheme}:// camera has no {feature}; only {having} cameras do"
             )
@@ -212,7 +217,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
     cameras: dict[str, CameraSpec] = {}
     for name in CAMERA_NAMES:
         table = cameras_table.get(name, dict, what=f"a [cameras.{name}] table")
-        spec = _Section(table, f"[cameras.{name}]", ("address", "exposure_us", "gain_db", "roi"))
+        spec = _Section(table, f"[cameras.{name}]", ("address", "exposure_us", "fps", "gain_db", "roi"))
         cameras[name] = _camera(spec, name)
 
     target = _Section(
