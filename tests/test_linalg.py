@@ -7,7 +7,7 @@ from pathlib import Path
 import microvis_rs as mv
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -164,6 +164,10 @@ matrices = st.tuples(st.integers(1, 20), st.integers(1, 20)).flatmap(
 
 @settings(max_examples=150, deadline=None)
 @given(matrices)
+# found by hypothesis: below about 1e-305 the 1 x 1 pinv overflowed to inf (numpy: 4.49e307)
+@example(np.array([[2.225e-308]]))
+@example(np.array([[-1.5e-306]]))
+@example(np.array([[1e-300, 0.0], [0.0, 3.0]]))
 def test_pinv_satisfies_the_penrose_conditions(a):
     p = mv.pinv(a)
     scale = max(np.abs(a).max(), 1e-300)
@@ -179,6 +183,63 @@ def test_pinv_satisfies_the_penrose_conditions(a):
         assert c == pytest.approx(want, rel=1e-8)
     else:
         assert c >= 1e5
+
+
+unit_entries = hnp.arrays(
+    np.float64,
+    st.tuples(st.integers(1, 20), st.integers(1, 20)),
+    elements=st.floats(1.0, 2.0) | st.floats(-2.0, -1.0) | st.just(0.0),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit_entries, st.integers(-1074, 1023))
+@example(np.ones((1, 1)), -1022)
+@example(np.eye(3), -1023)
+def test_the_whole_double_range_scales_exactly(a, n):
+    # pinv(2^n A) = 2^-n pinv(A) and s(2^n A) = 2^n s(A) (the decomposition works on A scaled to a
+    # largest entry in [1, 2)) while 2^-n pinv(A) is a finite double; beyond that a clear error,
+    # never inf or NaN. Below n = -1021 entries turn subnormal and lose digits: finite or refused.
+    scaled = np.ldexp(a, n)
+    if not a.any():
+        return
+    with np.errstate(over="ignore"):
+        want = np.ldexp(mv.pinv(a), -n)
+    tiny = np.finfo(np.float64).smallest_subnormal
+    if n < -1021:
+        try:
+            assert np.isfinite(mv.pinv(scaled)).all()
+        except ValueError as err:
+            assert "pinv: the pseudo-inverse exceeds the double range" in str(err)
+    elif np.isfinite(want).all():
+        np.testing.assert_allclose(mv.pinv(scaled), want, rtol=4e-16, atol=tiny)
+        s = np.ldexp(mv.singular_values(a), n)
+        np.testing.assert_allclose(mv.singular_values(scaled), s, rtol=4e-16, atol=tiny)
+        assert mv.cond(scaled) == mv.cond(a)
+    else:
+        with pytest.raises(ValueError, match="pinv: the pseudo-inverse exceeds the double range"):
+            mv.pinv(scaled)
+
+
+def test_tiny_and_huge_values_match_numpy():
+    tiny = np.array([[2.225e-308]])
+    assert mv.pinv(tiny)[0, 0] == pytest.approx(np.linalg.pinv(tiny)[0, 0], rel=1e-15)
+    np.testing.assert_allclose(mv.pinv(1e-308 * np.eye(3)), 1e308 * np.eye(3), rtol=1e-15)
+    np.testing.assert_allclose(mv.pinv(1e300 * np.eye(20)), 1e-300 * np.eye(20), rtol=1e-14)
+    # s = 1 survives next to 1e300 (its square underflowed: [1e300, 0, 0]); 1e-300 is 1e-600 of
+    # the largest, below any double, and is 0 as in numpy
+    graded = np.diag([1e300, 1e-300, 1.0])
+    np.testing.assert_array_equal(mv.singular_values(graded), [1e300, 1.0, 0.0])
+    np.testing.assert_array_equal(mv.singular_values(graded), np.linalg.svd(graded, compute_uv=False))
+    assert mv.cond(np.diag([1e300, 1e-5, 1.0])) == 1e305
+
+
+def test_a_pseudo_inverse_beyond_the_double_range_is_refused():
+    for n in (1, 3, 20):
+        with pytest.raises(ValueError, match="double range"):
+            mv.pinv(1e-310 * np.eye(n))
+        with pytest.raises(ValueError, match="double range"):
+            mv.pinv_cond(1e-310 * np.eye(n))
 
 
 # ---- Jacobian estimate (paper eq. 13) ----

@@ -45,6 +45,53 @@ pub fn check_matrix(what: &str, a: MatrixRef<'_>) -> CoreResult<()> {
     }
 }
 
+/// `e` with `2^e <= |x| < 2^(e+1)` (exact for subnormals; 0 for 0).
+pub(crate) fn binary_exponent(x: f64) -> i32 {
+    let bits = x.abs().to_bits();
+    let biased = (bits >> 52) as i32;
+    if biased > 0 {
+        biased - 1023
+    } else if bits == 0 {
+        0
+    } else {
+        // subnormal: x = m 2^-1074 with m < 2^52
+        63 - bits.leading_zeros() as i32 - 1074
+    }
+}
+
+/// `2^n` exactly, for `n` in -1022..=1023 (the normal powers).
+fn power_of_two(n: i32) -> f64 {
+    debug_assert!((-1022..=1023).contains(&n));
+    f64::from_bits(((1023 + n) as u64) << 52)
+}
+
+/// Multiplication by `2^n` for any `|n| <= 3066`, as three exact products by normal powers: the
+/// matrices are scaled by powers of two so that no square over- or underflows, and scaled back.
+#[derive(Clone, Copy)]
+pub(crate) struct Pow2([f64; 3]);
+
+impl Pow2 {
+    pub(crate) fn new(n: i32) -> Self {
+        debug_assert!(n.abs() <= 3066);
+        let third = n / 3;
+        Pow2([
+            power_of_two(third),
+            power_of_two(third),
+            power_of_two(n - 2 * third),
+        ])
+    }
+
+    #[inline(always)]
+    pub(crate) fn apply(self, x: f64) -> f64 {
+        x * self.0[0] * self.0[1] * self.0[2]
+    }
+}
+
+/// `x 2^n`, rounded once at most (only the last product can leave the normal range).
+pub(crate) fn ldexp(x: f64, n: i32) -> f64 {
+    Pow2::new(n).apply(x)
+}
+
 fn check_rtol(rtol: f64) -> CoreResult<()> {
     if rtol.is_finite() && rtol >= 0.0 {
         Ok(())
@@ -101,9 +148,10 @@ impl Svd {
     /// 2-norm condition number `s_max / s_min`, as `numpy.linalg.cond`: infinite when `s_min` is 0
     /// (numpy turns the 0/0 of a zero matrix into inf as well).
     pub fn cond(&self) -> f64 {
-        let s = self.singular_values();
-        let (max, min) = (s[0], s[s.len() - 1]);
-        if min == 0.0 { f64::INFINITY } else { max / min }
+        match &self.inner {
+            Backend::Small(svd) => svd.cond(),
+            Backend::General(svd) => svd.cond(),
+        }
     }
 
     /// Numerical rank: singular values above `tol`, or above numpy `matrix_rank`'s default
@@ -126,18 +174,30 @@ impl Svd {
                 format!("{}", out.len()),
             ));
         }
-        let cutoff = rtol * self.singular_values()[0];
-        match &self.inner {
-            Backend::Small(svd) if svd.has_vectors() => svd.pinv_into(cutoff, out),
-            Backend::General(svd) if svd.has_vectors() => svd.pinv_into(cutoff, out),
+        let representable = match &self.inner {
+            Backend::Small(svd) if svd.has_vectors() => svd.pinv_into(rtol, out),
+            Backend::General(svd) if svd.has_vectors() => svd.pinv_into(rtol, out),
             _ => {
                 return Err(CoreError::value(
                     "svd",
                     "computed without singular vectors: decompose with vectors = true for pinv",
                 ));
             }
+        };
+        if representable {
+            Ok(())
+        } else {
+            let s = self.singular_values();
+            let cutoff = rtol * s[0];
+            let smallest = s.iter().copied().filter(|&v| v > cutoff).fold(f64::INFINITY, f64::min);
+            Err(CoreError::value(
+                "pinv",
+                format!(
+                    "the pseudo-inverse exceeds the double range (its largest singular value is \
+                     1 / {smallest:e}); a larger rtol drops the smallest singular values"
+                ),
+            ))
         }
-        Ok(())
     }
 
     /// The pseudo-inverse as a `cols x rows` matrix (see [`Svd::pinv_into`]).

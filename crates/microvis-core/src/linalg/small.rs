@@ -14,7 +14,7 @@
 //! Every array has its fixed maximal size with zeros beyond the used part, so the inner loops have
 //! constant trip counts (unrolled, vectorised) and the zeros leave every product unchanged.
 
-use super::MatrixRef;
+use super::{MatrixRef, Pow2, binary_exponent, ldexp};
 use crate::error::{CoreError, CoreResult};
 
 /// Rows of the padded tall form.
@@ -64,6 +64,10 @@ pub struct Svd16 {
     transposed: bool,
     /// Singular values, descending; the first `min(rows, cols)` are used.
     s: Short,
+    /// The same, of the matrix scaled by `2^-exponent` (largest entry in [1, 2)): they stay
+    /// representable where the true ones under- or overflow.
+    scaled: Short,
+    exponent: i32,
     /// Whether `factors` holds the singular vectors (`pinv` needs them).
     vectors: bool,
     factors: Factors,
@@ -142,10 +146,10 @@ impl Svd16 {
         }
         let amax = t.iter().flatten().fold(0.0_f64, |m, x| m.max(x.abs()));
         // Scaled by a power of two (exact) to a largest entry in [1, 2): no square overflows, and
-        // what underflows lies far below `negligible`.
+        // what underflows lies far below `negligible`. Everything after works in these units.
         let exponent = binary_exponent(amax);
-        let scale = power_of_two(-exponent);
-        t.iter_mut().flatten().for_each(|x| *x *= scale);
+        let down = Pow2::new(-exponent);
+        t.iter_mut().flatten().for_each(|x| *x = down.apply(*x));
         let frobenius2: f64 = t.iter().map(|col| dot(col, col)).sum();
         // Rounding level of the whole matrix (squared): a column or row below it is noise, and
         // setting it to zero perturbs A by no more than the rounding of its entries does.
@@ -157,6 +161,8 @@ impl Svd16 {
             cols,
             transposed,
             s: [0.0; MAX_COLS],
+            scaled: [0.0; MAX_COLS],
+            exponent,
             vectors,
             factors: Factors::START,
         };
@@ -175,19 +181,27 @@ impl Svd16 {
             )));
         };
         // Singular values are the column norms; Z is the normalised columns.
-        let unscale = power_of_two(exponent);
         for l in 0..k {
-            let sigma = norm2[l].sqrt();
-            f.sigma[l] = sigma * unscale;
-            if vectors {
-                let inv = if sigma > 0.0 { 1.0 / sigma } else { 0.0 };
+            // A square below this lost digits to underflow (or was flushed to zero).
+            let sigma = if norm2[l] >= TINY_SQUARE {
+                norm2[l].sqrt()
+            } else {
+                safe_norm(&x[l])
+            };
+            f.sigma[l] = sigma;
+            if vectors && sigma > 0.0 {
+                let inv: f64 = 1.0 / sigma;
                 for (z, v) in f.z[l].iter_mut().zip(&x[l]) {
-                    *z = v * inv;
+                    // (a subnormal sigma has no finite inverse; |v| <= sigma, so v / sigma <= 1)
+                    *z = if inv.is_finite() { v * inv } else { v / sigma };
                 }
             }
         }
-        svd.s = svd.factors.sigma;
-        svd.s[..k].sort_by(|a, b| b.total_cmp(a));
+        svd.scaled = svd.factors.sigma;
+        svd.scaled[..k].sort_by(|a, b| b.total_cmp(a));
+        for (s, &scaled) in svd.s.iter_mut().zip(&svd.scaled).take(k) {
+            *s = ldexp(scaled, exponent);
+        }
         Ok(svd)
     }
 
@@ -200,24 +214,58 @@ impl Svd16 {
         self.vectors
     }
 
+    /// `s_max / s_min`, from the scaled values (the true `s_min` may underflow where the ratio
+    /// does not); infinite when `s_min` is 0.
+    pub fn cond(&self) -> f64 {
+        let s = &self.scaled[..self.rows.min(self.cols)];
+        let (max, min) = (s[0], s[s.len() - 1]);
+        if min == 0.0 { f64::INFINITY } else { max / min }
+    }
+
     /// Writes the pseudo-inverse (`cols x rows`, row-major) into `out`, keeping the singular values
-    /// strictly above `cutoff` (absolute). Needs the vectors; `out.len()` must be `rows * cols`.
-    pub(super) fn pinv_into(&self, cutoff: f64, out: &mut [f64]) {
+    /// strictly above `rtol * s_max`. Needs the vectors; `out.len()` must be `rows * cols`.
+    /// Returns false if an entry exceeds the double range (then `out` holds infinities).
+    pub(super) fn pinv_into(&self, rtol: f64, out: &mut [f64]) -> bool {
         debug_assert!(self.vectors, "Svd::pinv_into checks has_vectors first");
         let f = &self.factors;
         let (p, k) = (self.rows.max(self.cols), self.rows.min(self.cols));
-        let mut inv_s = [0.0; MAX_COLS];
-        for (inv, &s) in inv_s.iter_mut().zip(&f.sigma[..k]) {
-            *inv = if s > cutoff { 1.0 / s } else { 0.0 };
-        }
+        let cutoff = rtol * self.scaled[0];
+        let kept = |s: f64| s > cutoff;
         // pinv(T) = P (Z S^+ Y^T) [I 0] Q^T: row r of M = Z S^+ Y^T, padded with zeros and sent
         // through Q, is row perm[r] of pinv(T) (k x p). A wide matrix's pinv is pinv(T)^T.
+        // Each row carries a power of two, `2^row_exponent[r]` times its entries being the true
+        // ones, so that a tiny kept singular value overflows neither M nor the reflections.
         let mut rows = [[0.0_f64; MAX_ROWS]; MAX_COLS];
-        for (r, row) in rows.iter_mut().enumerate().take(k) {
-            for (l, &inv) in inv_s.iter().enumerate().take(k) {
-                let coefficient = f.z[l][r] * inv;
-                for (m, yc) in row.iter_mut().zip(&f.y[l]) {
-                    *m += coefficient * yc;
+        let mut row_exponent = [-self.exponent; MAX_COLS];
+        let smallest = f.sigma[..k].iter().copied().filter(|&s| kept(s)).fold(f64::INFINITY, f64::min);
+        if smallest >= SAFE_INVERSE {
+            // The common case, at full speed: 1 / sigma <= 2^900 needs no per-row exponent.
+            let mut inv_s = [0.0; MAX_COLS];
+            for (inv, &s) in inv_s.iter_mut().zip(&f.sigma[..k]) {
+                *inv = if kept(s) { 1.0 / s } else { 0.0 };
+            }
+            for (r, row) in rows.iter_mut().enumerate().take(k) {
+                for (l, &inv) in inv_s.iter().enumerate().take(k) {
+                    let coefficient = f.z[l][r] * inv;
+                    for (m, yc) in row.iter_mut().zip(&f.y[l]) {
+                        *m += coefficient * yc;
+                    }
+                }
+            }
+        } else {
+            for (r, row) in rows.iter_mut().enumerate().take(k) {
+                // The row is scaled by its largest 1 / sigma; smaller terms that underflow then
+                // lie below 2^-1000 of that one.
+                let contributing = (0..k).filter(|&l| kept(f.sigma[l]) && f.z[l][r] != 0.0);
+                let Some(shift) = contributing.map(|l| -binary_exponent(f.sigma[l])).max() else {
+                    continue;
+                };
+                row_exponent[r] += shift;
+                for l in (0..k).filter(|&l| kept(f.sigma[l])) {
+                    let coefficient = f.z[l][r] / ldexp(f.sigma[l], shift);
+                    for (m, yc) in row.iter_mut().zip(&f.y[l]) {
+                        *m += coefficient * yc;
+                    }
                 }
             }
         }
@@ -228,27 +276,35 @@ impl Svd16 {
                 reflect(&f.reflectors[j], f.beta[j], row);
             }
         }
-        for (row, &target) in rows.iter().zip(&f.perm).take(k) {
-            if self.transposed {
-                for (c, &value) in row.iter().enumerate().take(p) {
-                    out[c * k + target] = value;
-                }
-            } else {
-                out[target * p..(target + 1) * p].copy_from_slice(&row[..p]);
+        let mut finite = true;
+        for ((row, &target), &exponent) in rows.iter().zip(&f.perm).zip(&row_exponent).take(k) {
+            let unscale = Pow2::new(exponent);
+            for (c, &value) in row.iter().enumerate().take(p) {
+                let value = unscale.apply(value);
+                finite &= value.is_finite();
+                let index = if self.transposed { c * k + target } else { target * p + c };
+                out[index] = value;
             }
         }
+        finite
     }
 }
 
-/// `e` with `2^e <= amax < 2^(e+1)`, clamped so that `2^-e` and `2^e` are normal numbers.
-fn binary_exponent(amax: f64) -> i32 {
-    let biased = ((amax.to_bits() >> 52) & 0x7ff) as i32;
-    (biased - 1023).clamp(-1000, 1000)
-}
+/// Squared norms below this are recomputed without squaring (`2^-960`).
+const TINY_SQUARE: f64 = 1.0265298051656474e-289;
+/// Singular values (scaled) whose inverse and its reflections stay far from overflow (`2^-900`).
+const SAFE_INVERSE: f64 = 1.1803416815020765e-271;
 
-/// `2^n` exactly, for `n` in -1022..=1023.
-fn power_of_two(n: i32) -> f64 {
-    f64::from_bits(((1023 + n) as u64) << 52)
+/// Euclidean norm without squaring the entries themselves (they may be as small as 2^-1074).
+fn safe_norm(x: &Short) -> f64 {
+    let max = x.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if max == 0.0 {
+        return 0.0;
+    }
+    let exponent = binary_exponent(max);
+    let down = Pow2::new(-exponent);
+    let sum: f64 = x.iter().map(|v| down.apply(*v).powi(2)).sum();
+    ldexp(sum.sqrt(), exponent)
 }
 
 /// In-place Householder QR with column pivoting of the `k` columns `t`: leaves R in the top

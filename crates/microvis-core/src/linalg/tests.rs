@@ -420,3 +420,80 @@ fn row_major_views_work_everywhere() {
         ) < 1e-14
     );
 }
+
+/// `a 2^n`, entry by entry.
+fn scaled_by_power_of_two(a: &DMatrix<f64>, n: i32) -> DMatrix<f64> {
+    a.map(|v| ldexp(v, n))
+}
+
+#[test]
+fn the_whole_range_of_finite_doubles_scales_exactly() {
+    // pinv(2^n A) = 2^-n pinv(A) and s(2^n A) = 2^n s(A), bit for bit (the decomposition works on
+    // A scaled to a largest entry in [1, 2)), for the smallest to the largest exponent whose
+    // result is representable. 2.225e-308 once gave an infinite pinv (its reflector overflowed).
+    let mut rng = Rng(41);
+    for (rows, cols) in [(1, 1), (3, 3), (16, 6), (6, 16), (20, 17)] {
+        let a = rng.matrix(rows, cols).map(|v| v + v.signum()); // entries in [1, 2) in magnitude
+        let p = pinv("a", (&a).into(), None).unwrap();
+        let s = singular_values("a", (&a).into()).unwrap();
+        for n in [-1021, -1000, -600, -1, 0, 1, 300, 1000, 1022] {
+            let an = scaled_by_power_of_two(&a, n);
+            let pn = pinv("a", (&an).into(), None).unwrap();
+            assert_eq!(pn, scaled_by_power_of_two(&p, -n), "{rows}x{cols} at 2^{n}");
+            let sn = singular_values("a", (&an).into()).unwrap();
+            let want: Vec<f64> = s.iter().map(|&v| ldexp(v, n)).collect();
+            assert_eq!(sn, want, "{rows}x{cols} at 2^{n}");
+            assert_eq!(cond("a", (&an).into()).unwrap(), cond("a", (&a).into()).unwrap());
+        }
+    }
+}
+
+#[test]
+fn tiny_values_invert_as_numpy_does() {
+    // numpy: pinv([[2.225e-308]]) = 4.49e307, pinv(1e-308 I) = 1e308 I
+    let p = pinv("a", (&DMatrix::from_element(1, 1, 2.225e-308)).into(), None).unwrap();
+    assert!((p[(0, 0)] * 2.225e-308 - 1.0).abs() < 1e-15, "{}", p[(0, 0)]);
+    for n in [3, 20] {
+        let a = DMatrix::<f64>::identity(n, n) * 1e-308;
+        let p = pinv("a", (&a).into(), None).unwrap();
+        // (compared entry by entry: the norm of 1e308 I overflows)
+        let want = DMatrix::<f64>::identity(n, n);
+        assert!(rel_err(&(p * 1e-308), &want) < 1e-15, "{n}");
+    }
+    // a subnormal decomposes exactly too
+    let s = singular_values("a", (&DMatrix::from_element(2, 2, 5e-324)).into()).unwrap();
+    assert_eq!(s, vec![1e-323, 0.0]);
+}
+
+#[test]
+fn a_pseudo_inverse_beyond_the_double_range_is_refused() {
+    // 1 / 1e-310 > f64::MAX: an error naming the cause, never an infinite "success"
+    for n in [1, 3, 20] {
+        let a = DMatrix::<f64>::identity(n, n) * 1e-310;
+        match pinv("a", (&a).into(), None) {
+            Err(CoreError::Value { what, reason }) => {
+                assert_eq!(what, "pinv");
+                assert!(reason.contains("double range"), "{reason}");
+            }
+            other => panic!("{n}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn graded_diagonals_keep_every_representable_singular_value() {
+    // s(diag(1e300, 1e-300, 1)) was [1e300, 0, 0]: the square of 1 scaled by 2^-997 underflowed.
+    // 1e-300 is 1e-600 of the largest value, below any double: it is 0, as in numpy.
+    let a = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[1e300, 1e-300, 1.0]));
+    assert_eq!(singular_values("a", (&a).into()).unwrap(), vec![1e300, 1.0, 0.0]);
+    let a = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[1e300, 1e-5, 1.0]));
+    let s = singular_values("a", (&a).into()).unwrap();
+    assert_eq!(s, vec![1e300, 1.0, 1e-5]);
+    assert_eq!(cond("a", (&a).into()).unwrap(), 1e300 / 1e-5);
+    // kept with rtol = 0, their inverses are exact even 1e305 apart
+    let p = pinv("a", (&a).into(), Some(0.0)).unwrap();
+    for (got, want) in p.diagonal().iter().zip([1e-300, 1e5, 1.0]) {
+        assert!((got / want - 1.0).abs() < 1e-15, "{got} != {want}");
+    }
+    assert_eq!(p.iter().filter(|v| **v != 0.0).count(), 3);
+}
