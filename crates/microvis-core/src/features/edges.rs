@@ -69,6 +69,12 @@ pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
     w.iter().map(|v| (v / sum) as f32).collect()
 }
 
+/// Largest view the detector accepts, in pixels (32 Mpx: 800 MB of working memory).
+pub const MAX_PIXELS: usize = 1 << 25;
+/// Working memory per pixel: the smoothing passes, two gradients, the magnitude, the sub-pixel
+/// offsets and the chain marks.
+const BYTES_PER_PIXEL: usize = 25;
+
 fn check_sigma(sigma: f64) -> CoreResult<()> {
     if !sigma.is_finite() || !(0.5..=20.0).contains(&sigma) {
         return Err(CoreError::value(
@@ -94,6 +100,16 @@ pub fn detect<T: Pixel>(img: &ImageView<'_, T>, params: &EdgeParams) -> CoreResu
         ));
     }
     let (w, h) = (img.width(), img.height());
+    if w * h > MAX_PIXELS {
+        // (20000 x 20000 asked for 8 GB of gradients and aborted the process)
+        return Err(CoreError::value(
+            "image",
+            format!(
+                "{w} x {h} pixels exceed the edge detector's {MAX_PIXELS} (its buffers take \
+                 {BYTES_PER_PIXEL} bytes per pixel); pass a roi"
+            ),
+        ));
+    }
     let kernel = gaussian_kernel(params.sigma);
     let radius = kernel.len() / 2;
     // Points need the smoothing footprint plus the NMS neighbours inside the view.
@@ -179,7 +195,7 @@ fn smooth_separable<T: Pixel>(img: &ImageView<'_, T>, kernel: &[f32]) -> Vec<f32
 }
 
 /// Hysteresis: 8-connected chains of maxima, kept when one point reaches `high`.
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn link_chains(
     w: usize,
     h: usize,
@@ -341,7 +357,7 @@ pub struct ProbeEdge {
 /// increases along the normal, -1: decreases, 0: either) and whose magnitude reaches
 /// `min_strength`. `None` when there is none or the profile leaves the image. `scratch` is
 /// resized to [`ProbeKernel::profile_len`] (no allocation once it has that capacity).
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 pub fn probe<T: Pixel>(
     img: &ImageView<'_, T>,
     kernel: &ProbeKernel,

@@ -19,6 +19,9 @@ const TUKEY_C: f64 = 4.685;
 /// floor would let a perfect fit reject good points.
 const MIN_ROBUST_SCALE_PX: f64 = 1e-3;
 const IRLS_MAX_ITERATIONS: usize = 30;
+/// Largest accepted coordinate, in pixels: far beyond any image, and small enough that the
+/// scatter sums of any number of points stay finite (points of 1e300 gave Line(nan, nan)).
+pub const MAX_COORDINATE_PX: f64 = 1e100;
 /// Converged when `rho` moved less than this (px, with `alpha` counted as 1000 px x rad): the
 /// iteration contracts by 4-5x per step, so what remains is < 1e-6 px, far below any accuracy.
 const IRLS_TOLERANCE: f64 = 2e-6;
@@ -160,6 +163,15 @@ pub fn fit_line_reusing(
     }
     for p in points {
         ensure_finite("points", p)?;
+        if p[0].abs().max(p[1].abs()) > MAX_COORDINATE_PX {
+            return Err(CoreError::value(
+                "points",
+                format!(
+                    "expected pixel coordinates within +-{MAX_COORDINATE_PX:e}, got ({}, {})",
+                    p[0], p[1]
+                ),
+            ));
+        }
     }
     if points.len() < 2 {
         return Err(CoreError::shape(
@@ -347,6 +359,15 @@ mod tests {
     #[test]
     fn bad_points_are_refused() {
         assert!(fit_line_points(&[[0.0, 0.0]], false).is_err());
+        // beyond any image: refused, not Line(nan, nan)
+        let huge = [[1e300, -1e300], [-1e300, 1e300], [1e300, 1e300]];
+        assert!(matches!(
+            fit_line_points(&huge, true),
+            Err(CoreError::Value { ref what, .. }) if what == "points"
+        ));
+        let far = [[1e99, -1e99], [-1e99, 1e99], [2e99, -2e99]];
+        let line = fit_line_points(&far, false).unwrap();
+        assert!(line.rho.abs() < 1e85 && line.rms_px.is_finite(), "{line:?}");
         assert!(fit_line_points(&[[0.0, 0.0], [f64::NAN, 1.0]], false).is_err());
         assert!(matches!(
             fit_line_points(&[[1.0, 1.0], [1.0, 1.0]], false),
