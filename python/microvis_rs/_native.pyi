@@ -52,67 +52,97 @@ __all__ = [
 __version__: str
 BUILD_PROFILE: str
 
-class FeatureNotFound(RuntimeError): ...
+class FeatureNotFound(RuntimeError):
+    """An image measurement found nothing to measure; the message says what was missing."""
 
 # --- side view, lines, focus (crates/microvis-py/src/side_view.rs) ---
 FOCUS_METHODS: list[str]
 
 @final
 class Line:
+    """A straight line `x cos(alpha) + y sin(alpha) = rho` (px, radians), canonical sign
+    `rho >= 0`, `alpha` in `(-pi, pi]`.
+    """
     def __new__(cls, rho: float, alpha: float) -> Line: ...
     @property
     def rho(self) -> float: ...
     @property
     def alpha(self) -> float: ...
     @property
-    def std(self) -> tuple[float, float]: ...
+    def std(self) -> tuple[float, float]:
+        """`(std_rho, std_alpha)`: rho about the image origin, px; alpha, rad."""
     @property
-    def cov(self) -> npt.NDArray[np.float64]: ...
+    def cov(self) -> npt.NDArray[np.float64]:
+        """Covariance matrix of `(rho, alpha)`."""
     @property
     def inliers(self) -> int: ...
     @property
     def rms_px(self) -> float: ...
     @property
-    def span(self) -> tuple[tuple[float, float], tuple[float, float]] | None: ...
+    def span(self) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The two extreme supporting points projected on the line, `((x, y), (x, y))`; None for a
+        line that was given, not fitted.
+        """
     @property
-    def normal(self) -> tuple[float, float]: ...
+    def normal(self) -> tuple[float, float]:
+        """Unit normal `(cos alpha, sin alpha)`."""
     @property
-    def direction(self) -> tuple[float, float]: ...
-    def distance(self, x: float, y: float) -> float: ...
-    def intersection(self, other: Line) -> tuple[float, float] | None: ...
+    def direction(self) -> tuple[float, float]:
+        """Unit direction `(-sin alpha, cos alpha)`."""
+    def distance(self, x: float, y: float) -> float:
+        """Signed orthogonal distance of `(x, y)` in px, positive on the side away from the origin."""
+    def intersection(self, other: Line) -> tuple[float, float] | None:
+        """The intersection `(x, y)` with `other`, or None when parallel."""
 
 @final
 class SideView:
+    """The side view: two silhouette lines and two end-edge centres (see `fit_side_view`)."""
     @property
-    def lines(self) -> tuple[Line, Line]: ...
+    def lines(self) -> tuple[Line, Line]:
+        """The two silhouette lines, nearer the image origin first."""
     @property
-    def edges(self) -> npt.NDArray[np.float64]: ...
+    def edges(self) -> npt.NDArray[np.float64]:
+        """The two end-edge centres as a 2 x 2 array of rows (x, y), first along the axis first."""
     @property
-    def edges_std(self) -> npt.NDArray[np.float64]: ...
+    def edges_std(self) -> npt.NDArray[np.float64]:
+        """Standard deviations of `edges` (same layout)."""
     @property
-    def bulge(self) -> float: ...
+    def bulge(self) -> float:
+        """Semi-axis along the cylinder axis of the end faces' thin ellipses, px (0: flat ends)."""
     @property
-    def edge_points(self) -> tuple[int, int]: ...
+    def edge_points(self) -> tuple[int, int]:
+        """Numbers of edge points used for the two end edges."""
     @property
     def x0(self) -> float: ...
     @property
     def y0(self) -> float: ...
     @property
-    def std_center(self) -> tuple[float, float]: ...
+    def std_center(self) -> tuple[float, float]:
+        """`(std_x0, std_y0)`."""
     @property
-    def s(self) -> npt.NDArray[np.float64]: ...
+    def s(self) -> npt.NDArray[np.float64]:
+        """`[rho1, alpha1, rho2, alpha2, x0, y0]`, the side-view part of the feature vector."""
     @property
-    def std(self) -> npt.NDArray[np.float64]: ...
+    def std(self) -> npt.NDArray[np.float64]:
+        """Standard deviations of `s`."""
     @property
-    def polarity(self) -> str: ...
+    def polarity(self) -> str:
+        """`"dark"` (part darker than the background) or `"bright"`."""
     @property
-    def blur(self) -> float: ...
+    def blur(self) -> float:
+        """Optical blur sigma of the edges, px (estimated unless given)."""
     @property
-    def contrast(self) -> float: ...
+    def contrast(self) -> float:
+        """Grey-level step between part and background."""
     @property
-    def tracked(self) -> bool: ...
+    def tracked(self) -> bool:
+        """True when tracked from `previous`, False after a full-frame detection."""
 
-def fit_line_points(points: npt.ArrayLike, *, robust: bool = False) -> Line: ...
+def fit_line_points(points: npt.ArrayLike, *, robust: bool = False) -> Line:
+    """Total-least-squares line through `points` (n x 2, columns x, y); `robust`: Tukey IRLS with
+    MAD-scaled weights.
+    """
+
 def fit_side_view(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
     roi: tuple[int, int, int, int] | None = None,
@@ -121,38 +151,62 @@ def fit_side_view(
     blur_sigma: float | None = None,
     previous: SideView | None = None,
     range_px: float = 4.0,
-) -> SideView: ...
+) -> SideView:
+    """Measures microscope 2's side view (uint8/uint16 image, `roi = (x, y, width, height)`,
+    results in full-image pixels): the two silhouette lines (`lines[0]` nearer the image origin,
+    each `rho >= 0`, `alpha` in `(-pi, pi]`) and the two end-edge centres (the centres of the end
+    faces' thin ellipses on the mid-line between the lines, i.e. the projections of the end-face
+    centres; `edges[0]` first along `u = (sin alpha0, -cos alpha0)`), from sub-pixel edge points
+    (grey-level centroids of 1-D profiles). With `previous`, tracks it in bands of `range_px`
+    and falls back to full-frame detection on loss (`tracked` tells which). `polarity`: None,
+    "dark" (part darker than the background) or "bright"; `blur_sigma`: the optical blur in px,
+    estimated when None. Raises FeatureNotFound naming what is missing.
+    """
+
 def focus_measure(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
     roi: tuple[int, int, int, int] | None = None,
     *,
     method: str = "tenengrad",
-) -> float: ...
+) -> float:
+    """Sharpness score of `image` (or its `roi`): larger is sharper, 0 for a constant image."""
 
 # --- 16-feature vector of eq. 11 (crates/microvis-py/src/side_view.rs) ---
 FEATURE_NAMES: list[str]
 
 @final
 class Features:
+    """The 16 features of eq. 11 from the three views, with their standard deviations and parts."""
     @property
-    def s(self) -> npt.NDArray[np.float64]: ...
+    def s(self) -> npt.NDArray[np.float64]:
+        """`[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`."""
     @property
-    def std(self) -> npt.NDArray[np.float64]: ...
+    def std(self) -> npt.NDArray[np.float64]:
+        """Standard deviations of `s`."""
     @property
-    def names(self) -> list[str]: ...
+    def names(self) -> list[str]:
+        """The names of the entries of `s` (`FEATURE_NAMES`)."""
     @property
-    def ellipse1(self) -> Ellipse: ...
+    def ellipse1(self) -> Ellipse:
+        """The end-face ellipse of microscope 1."""
     @property
-    def ellipse2(self) -> Ellipse: ...
+    def ellipse2(self) -> Ellipse:
+        """The end-face ellipse of microscope 3."""
     @property
-    def side(self) -> SideView: ...
+    def side(self) -> SideView:
+        """Microscope 2's side view (both lines and both end-edge centres)."""
     @property
-    def reacquired(self) -> tuple[bool, bool, bool]: ...
+    def reacquired(self) -> tuple[bool, bool, bool]:
+        """Per view (1, 2, 3): True when searched over the whole frame instead of tracked."""
     def __getitem__(self, name: str, /) -> float: ...
     def __len__(self) -> int: ...
 
 @final
 class FeatureTracker:
+    """Tracks the three views from one `update(img1, img2, img3)` to the next (the control loop's
+    path): narrow bands around the last result, full-frame search at the start, after `reset()`
+    and on loss.
+    """
     def __new__(
         cls,
         *,
@@ -171,10 +225,13 @@ class FeatureTracker:
         img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
         img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
         img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
-    ) -> Features: ...
-    def reset(self) -> None: ...
+    ) -> Features:
+        """The features of the three images, tracked from the last ones."""
+    def reset(self) -> None:
+        """Forgets the targets: the next update searches the whole frames."""
     @property
-    def last(self) -> Features | None: ...
+    def last(self) -> Features | None:
+        """The last features measured, or None."""
 
 def measure_features(
     img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
@@ -191,15 +248,41 @@ def measure_features(
     blur_sigma: float | None = None,
     range_px: float = 4.0,
     parallel: bool = True,
-) -> Features: ...
+) -> Features:
+    """The 16-element feature vector from microscopes 1, 2, 3 (`img1`, `img2`, `img3`); with
+    `previous`, each view is tracked from it (full-frame search on loss).
+    """
 
 # --- end-face ellipses, sphere, edges (crates/microvis-py/src/features.rs) ---
 
 @final
 class Ellipse:
+    """An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
+    from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
+    the same five numbers (zeros for a given ellipse), `inliers` the supporting edge points.
+    """
     def __new__(cls, xc: float, yc: float, a: float, b: float, theta: float) -> Ellipse: ...
     @staticmethod
-    def from_opencv(rect: tuple[tuple[float, float], tuple[float, float], float]) -> Ellipse: ...
+    def from_opencv(rect: tuple[tuple[float, float], tuple[float, float], float]) -> Ellipse:
+        """staticmethod(function) -> method
+
+        Convert a function to be a static method.
+
+        A static method does not receive an implicit first argument.
+        To declare a static method, use this idiom:
+
+             class C:
+                 @staticmethod
+                 def f(arg1, arg2, argN):
+                     ...
+
+        It can be called either on the class (e.g. C.f()) or on an instance
+        (e.g. C().f()). Both the class and the instance are ignored, and
+        neither is passed implicitly as the first argument to the method.
+
+        Static methods in Python are similar to those found in Java or C++.
+        For a more advanced concept, see the classmethod builtin.
+        """
     @property
     def xc(self) -> float: ...
     @property
@@ -211,15 +294,19 @@ class Ellipse:
     @property
     def theta(self) -> float: ...
     @property
-    def std(self) -> tuple[float, float, float, float, float]: ...
+    def std(self) -> tuple[float, float, float, float, float]:
+        """Standard deviations of `(xc, yc, a, b, theta)`."""
     @property
-    def cov(self) -> npt.NDArray[np.float64]: ...
+    def cov(self) -> npt.NDArray[np.float64]:
+        """5x5 covariance of `(xc, yc, a, b, theta)`."""
     @property
     def inliers(self) -> int: ...
     @property
     def rms_px(self) -> float: ...
-    def to_tuple(self) -> tuple[float, float, float, float, float]: ...
-    def to_opencv(self) -> tuple[tuple[float, float], tuple[float, float], float]: ...
+    def to_tuple(self) -> tuple[float, float, float, float, float]:
+        """`(xc, yc, a, b, theta)`."""
+    def to_opencv(self) -> tuple[tuple[float, float], tuple[float, float], float]:
+        """OpenCV's `RotatedRect` form `((cx, cy), (2 b, 2 a), angle of the minor axis in degrees)`."""
     def __iter__(self) -> Iterator[float]: ...
     def __len__(self) -> int: ...
     def __eq__(self, other: object, /) -> bool: ...
@@ -227,6 +314,7 @@ class Ellipse:
 
 @final
 class Sphere:
+    """A disc (the calibration sphere): centre and radius in px, `std` of `(xc, yc, radius)`."""
     @property
     def xc(self) -> float: ...
     @property
@@ -239,10 +327,16 @@ class Sphere:
     def inliers(self) -> int: ...
     @property
     def rms_px(self) -> float: ...
-    def to_tuple(self) -> tuple[float, float, float]: ...
+    def to_tuple(self) -> tuple[float, float, float]:
+        """`(xc, yc, radius)`."""
 
 @final
 class EllipseTracker:
+    """Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
+    searches the whole frame (or `roi`) at the start, after `reset()` and when the target is lost.
+    Sites every `site_spacing` px of arc (1.5 by default: the cubic profiles overlap, so this
+    costs ~8 % of centre precision against 1.0 and saves a third of the time).
+    """
     def __new__(
         cls,
         roi: tuple[int, int, int, int] | None = None,
@@ -252,12 +346,16 @@ class EllipseTracker:
         range_px: float = 4.0,
         site_spacing: float = 1.5,
     ) -> EllipseTracker: ...
-    def update(self, image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]) -> Ellipse: ...
-    def reset(self) -> None: ...
+    def update(self, image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]) -> Ellipse:
+        """The ellipse in `image`, tracked from the last one (whole-frame search when lost)."""
+    def reset(self) -> None:
+        """Forgets the target: the next update searches the whole frame."""
     @property
-    def ellipse(self) -> tuple[float, float, float, float, float] | None: ...
+    def ellipse(self) -> tuple[float, float, float, float, float] | None:
+        """The last ellipse measured, or None."""
     @property
-    def reacquired(self) -> bool: ...
+    def reacquired(self) -> bool:
+        """Whether the last update searched the whole frame (start, reset or loss)."""
 
 def fit_ellipse(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
@@ -266,15 +364,25 @@ def fit_ellipse(
     polarity: str | None = None,
     blur_sigma: float | None = None,
     site_spacing: float = 1.0,
-) -> Ellipse: ...
-def fit_ellipse_points(points: npt.ArrayLike, *, robust: bool = True) -> Ellipse: ...
+) -> Ellipse:
+    """The dominant ellipse of an end-face image (uint8 or uint16, `roi = (x, y, width, height)`),
+    sub-pixel, bias-corrected, with per-parameter standard deviations.
+    """
+
+def fit_ellipse_points(points: npt.ArrayLike, *, robust: bool = True) -> Ellipse:
+    """The ellipse through n x 2 points `(x, y)` (n >= 5; with exactly 5 the std are NaN): Taubin's
+    fit refined by orthogonal distances, with Tukey weights when `robust`.
+    """
+
 def fit_sphere(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
     roi: tuple[int, int, int, int] | None = None,
     *,
     polarity: str | None = None,
     blur_sigma: float | None = None,
-) -> Sphere: ...
+) -> Sphere:
+    """Centre and radius of the calibration sphere's disc."""
+
 def detect_edges(
     image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
     roi: tuple[int, int, int, int] | None = None,
@@ -283,7 +391,10 @@ def detect_edges(
     low: float = 5.0,
     high: float = 15.0,
     min_chain: int = 10,
-) -> npt.NDArray[np.float64]: ...
+) -> npt.NDArray[np.float64]:
+    """Sub-pixel edge points of an image as an (n, 6) float64 array with columns
+    `x, y, nx, ny, magnitude, chain` (unit gradient direction dark -> bright, chain index).
+    """
 
 # --- control: PI law and loop clocks -------------------------------------------------------------
 
@@ -297,9 +408,12 @@ class IncrementalPI:
     def __new__(
         cls, kp: _Vector, ki: _Vector, limit: float | Sequence[float] | npt.ArrayLike | None = None
     ) -> IncrementalPI: ...
-    def step(self, e: _Vector) -> npt.NDArray[np.float64]: ...
-    def step_into(self, e: _Vector, out: npt.NDArray[np.float64]) -> None: ...
-    def reset(self) -> None: ...
+    def step(self, e: _Vector) -> npt.NDArray[np.float64]:
+        """One step: returns du(k) as a new float64 array and remembers e as e(k-1)."""
+    def step_into(self, e: _Vector, out: npt.NDArray[np.float64]) -> None:
+        """One step writing du(k) into ``out`` (a contiguous float64 array of the controller's length)."""
+    def reset(self) -> None:
+        """Back to e(-1) = 0."""
     @property
     def kp(self) -> npt.NDArray[np.float64]: ...
     @property
@@ -319,7 +433,8 @@ class Tick:
     """One tick; times in CLOCK_MONOTONIC seconds (the clock of time.monotonic())."""
 
     @property
-    def index(self) -> int: ...
+    def index(self) -> int:
+        """Grid index k of the deadline ``start + k * period`` (skipped deadlines leave gaps)."""
     @property
     def deadline_s(self) -> float: ...
     @property
@@ -327,7 +442,8 @@ class Tick:
     @property
     def lateness_s(self) -> float: ...
     @property
-    def missed(self) -> int: ...
+    def missed(self) -> int:
+        """Deadlines missed just before this tick (skipped, or this one when it came late)."""
 
 @final
 class Ticker:
@@ -352,14 +468,19 @@ class Ticker:
     ) -> Ticker: ...
     def __iter__(self) -> Ticker: ...
     def __next__(self) -> int: ...
-    def wait(self) -> Tick | None: ...
-    def stats(self) -> dict[str, float]: ...
-    def reset(self) -> None: ...
-    def close(self) -> None: ...
+    def wait(self) -> Tick | None:
+        """Like ``next(ticker)`` but returns the full Tick (None once finished or closed)."""
+    def stats(self) -> dict[str, float]:
+        """Lateness statistics since the start (or the last reset)."""
+    def reset(self) -> None:
+        """Restarts the grid at the next wait, clears the statistics and reopens a closed ticker."""
+    def close(self) -> None:
+        """Ends iteration: further waits return at once (StopIteration)."""
     def __enter__(self) -> Ticker: ...
     def __exit__(self, *_exc: type[BaseException] | BaseException | TracebackType | None) -> None: ...
     @property
-    def last(self) -> Tick | None: ...
+    def last(self) -> Tick | None:
+        """The latest tick, or None before the first."""
     @property
     def period_s(self) -> float: ...
     @property
@@ -392,21 +513,29 @@ class PeriodicThread:
         capacity: int = ...,
         priority: int | None = None,
     ) -> PeriodicThread: ...
-    def recv(self, timeout_s: float | None = None) -> Tick | None: ...
-    def drain(self) -> list[Tick]: ...
+    def recv(self, timeout_s: float | None = None) -> Tick | None:
+        """The next tick: waits up to ``timeout_s`` (None: until one arrives), GIL released, Ctrl-C
+        honoured. None on timeout, or when the loop has ended and every tick has been read.
+        """
+    def drain(self) -> list[Tick]:
+        """Every tick queued now, oldest first, without waiting."""
     def __iter__(self) -> PeriodicThread: ...
     def __next__(self) -> Tick: ...
-    def stop(self) -> None: ...
-    def close(self) -> None: ...
+    def stop(self) -> None:
+        """Ends the loop and joins its thread (GIL released); queued ticks stay readable."""
+    def close(self) -> None:
+        """Same as ``stop()``."""
     def __enter__(self) -> PeriodicThread: ...
     def __exit__(self, *_exc: type[BaseException] | BaseException | TracebackType | None) -> None: ...
-    def stats(self) -> dict[str, float]: ...
+    def stats(self) -> dict[str, float]:
+        """Lateness statistics (as ``Ticker.stats()``) plus ``dropped``: ticks the channel had no room for."""
     @property
     def dropped(self) -> int: ...
     @property
     def running(self) -> bool: ...
     @property
-    def realtime(self) -> bool | None: ...
+    def realtime(self) -> bool | None:
+        """None when no priority was requested, else whether SCHED_FIFO was granted."""
     @property
     def period_s(self) -> float: ...
     @property
@@ -439,7 +568,9 @@ def render_ellipse_image(
     bits: int = 8,
     rim_irregularity: float = 0.0,
     float_output: bool = False,
-) -> npt.NDArray[Any]: ...
+) -> npt.NDArray[Any]:
+    """A filled ellipse on a uniform background, with exact pixel-area coverage (see the stub)."""
+
 def render_polygon_image(
     width: int,
     height: int,
@@ -453,7 +584,9 @@ def render_polygon_image(
     seed: int = 0,
     bits: int = 8,
     float_output: bool = False,
-) -> npt.NDArray[Any]: ...
+) -> npt.NDArray[Any]:
+    """A filled simple polygon on a uniform background, with exact pixel-area coverage."""
+
 def render_shapes(
     width: int,
     height: int,
@@ -467,20 +600,33 @@ def render_shapes(
     seed: int = 0,
     bits: int = 8,
     float_output: bool = False,
-) -> npt.NDArray[Any]: ...
+) -> npt.NDArray[Any]:
+    """Several shapes painted in order over a background, blurred, with read and shot noise."""
 
 # ---- linalg: pinv / cond, Jacobian estimation, homographies ----
 
 _Float2D = npt.NDArray[np.float64]
 _Float1D = npt.NDArray[np.float64]
 
-def pinv(a: npt.ArrayLike, rtol: float | None = None) -> _Float2D: ...
-def cond(a: npt.ArrayLike) -> float: ...
-def pinv_cond(a: npt.ArrayLike, rtol: float | None = None) -> tuple[_Float2D, float]: ...
-def singular_values(a: npt.ArrayLike) -> _Float1D: ...
+def pinv(a: npt.ArrayLike, rtol: float | None = None) -> _Float2D:
+    """Moore-Penrose pseudo-inverse, as `numpy.linalg.pinv(a)`: singular values `<= rtol * s_max` are
+    dropped (`rtol=None`: numpy's default call, 1e-15).
+    """
+
+def cond(a: npt.ArrayLike) -> float:
+    """2-norm condition number `s_max / s_min`, as `numpy.linalg.cond(a)` (inf when singular)."""
+
+def pinv_cond(a: npt.ArrayLike, rtol: float | None = None) -> tuple[_Float2D, float]:
+    """`(pinv(a, rtol), cond(a))` from one SVD: what the servo needs every step."""
+
+def singular_values(a: npt.ArrayLike) -> _Float1D:
+    """Singular values of `a`, descending (`numpy.linalg.svd(a, compute_uv=False)`)."""
 
 @final
 class JacobianEstimate:
+    """`L = dS dR^+` (paper eq. 13) with its condition number, rank and singular values. Unpacks as
+    `L, cond, rank = estimate_jacobian(ds, dr)`.
+    """
     @property
     def matrix(self) -> _Float2D: ...
     @property
@@ -493,13 +639,16 @@ class JacobianEstimate:
     def __len__(self) -> int: ...
     def __getitem__(self, index: int, /) -> _Float2D | float | int: ...
 
-def estimate_jacobian(ds: npt.ArrayLike, dr: npt.ArrayLike) -> JacobianEstimate: ...
-def broyden_update(
-    l: npt.ArrayLike, ds: npt.ArrayLike, dr: npt.ArrayLike, alpha: float = 1.0
-) -> _Float2D: ...
+def estimate_jacobian(ds: npt.ArrayLike, dr: npt.ArrayLike) -> JacobianEstimate:
+    """`L = dS dR^+` (paper eq. 13) from `n` exploratory motions: `ds` is `m x n` (feature changes,
+    one column per motion), `dr` is `k x n` (the robot motions), `n >= k`."""
+
+def broyden_update(l: npt.ArrayLike, ds: npt.ArrayLike, dr: npt.ArrayLike, alpha: float = 1.0) -> _Float2D:
+    """Broyden's rank-one update `L + alpha (ds - L dr) dr^T / (dr^T dr)`, as a new array."""
 
 @final
 class Homography:
+    """A fitted homography `dst ~ H src` (normalised DLT + Levenberg-Marquardt)."""
     @property
     def matrix(self) -> _Float2D: ...
     @property
@@ -509,6 +658,11 @@ class Homography:
     @property
     def iterations(self) -> int: ...
 
-def estimate_homography(src: npt.ArrayLike, dst: npt.ArrayLike) -> Homography: ...
-def apply_homography(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...
-def apply_homography_inverse(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D: ...
+def estimate_homography(src: npt.ArrayLike, dst: npt.ArrayLike) -> Homography:
+    """The homography `dst ~ H src` from n >= 4 point pairs (n x 2 each)."""
+
+def apply_homography(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D:
+    """Maps the `n x 2` `points` through `h` (a `Homography` or a 3 x 3 matrix)."""
+
+def apply_homography_inverse(h: Homography | npt.ArrayLike, points: npt.ArrayLike) -> _Float2D:
+    """Maps the `n x 2` `points` through the inverse of `h`."""

@@ -13,8 +13,8 @@ use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt, PyList, PyTuple};
 
-use crate::convert::{in_place_readable, vector_f64};
-use crate::errors::to_pyerr;
+use crate::convert::{Real, in_place_readable, out_vector, vector_f64};
+use crate::errors::Result;
 
 /// Spin before each deadline: covers the wake-up latency of clock_nanosleep on a VM, whose tail
 /// reaches ~200 us (with a 100 us spin the Ticker's p99 lateness was 105-121 us on a quiet
@@ -28,8 +28,8 @@ const DEFAULT_CAPACITY: i64 = 4096;
 fn with_f64_slice<R>(
     what: &str,
     e: &Bound<'_, PyAny>,
-    f: impl FnOnce(&[f64]) -> PyResult<R>,
-) -> PyResult<R> {
+    f: impl FnOnce(&[f64]) -> Result<R>,
+) -> Result<R> {
     // try_readonly: an array borrowed for writing (`step_into(x, x)`) is read as a copy below.
     if let Ok(array) = e.cast::<PyArray1<f64>>()
         && let Ok(view) = array.try_readonly()
@@ -93,7 +93,7 @@ impl PyIncrementalPi {
         kp: &Bound<'_, PyAny>,
         ki: &Bound<'_, PyAny>,
         limit: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+    ) -> Result<Self> {
         let kp = vector_f64("kp", kp)?;
         let ki = vector_f64("ki", ki)?;
         let per_axis;
@@ -105,7 +105,7 @@ impl PyIncrementalPi {
                 Limit::PerAxis(&per_axis)
             }
         };
-        let inner = IncrementalPi::new(&kp, &ki, limit).map_err(to_pyerr)?;
+        let inner = IncrementalPi::new(&kp, &ki, limit)?;
         Ok(PyIncrementalPi { inner })
     }
 
@@ -114,27 +114,23 @@ impl PyIncrementalPi {
         &mut self,
         py: Python<'py>,
         e: &Bound<'py, PyAny>,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    ) -> Result<Bound<'py, PyArray1<f64>>> {
         let mut du = [0.0; MAX_DOF];
         let du = &mut du[..self.inner.dof()];
-        with_f64_slice("e", e, |e| self.inner.step(e, du).map_err(to_pyerr))?;
+        with_f64_slice("e", e, |e| Ok(self.inner.step(e, du)?))?;
         Ok(PyArray1::from_slice(py, du))
     }
 
     /// One step writing du(k) into ``out`` (a contiguous float64 array of the controller's length).
-    fn step_into(&mut self, e: &Bound<'_, PyAny>, out: &Bound<'_, PyArray1<f64>>) -> PyResult<()> {
-        if !in_place_readable(out) {
-            return Err(PyValueError::new_err(
-                "out: expected an aligned contiguous float64 array",
-            ));
-        }
+    fn step_into(&mut self, e: &Bound<'_, PyAny>, out: &Bound<'_, PyAny>) -> Result<()> {
+        let out = out_vector(out, self.inner.dof())?;
         let mut out = out
             .try_readwrite()
             .map_err(|err| PyValueError::new_err(format!("out: cannot be written ({err})")))?;
         let out = out
             .as_slice_mut()
             .map_err(|_| PyValueError::new_err("out: expected a contiguous float64 array"))?;
-        with_f64_slice("e", e, |e| self.inner.step(e, out).map_err(to_pyerr))
+        with_f64_slice("e", e, |e| Ok(self.inner.step(e, out)?))
     }
 
     /// Back to e(-1) = 0.
@@ -214,7 +210,7 @@ impl PyTick {
     }
 }
 
-fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> PyResult<Bound<'py, PyDict>> {
+fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> Result<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("ticks", s.ticks)?;
     d.set_item("overruns", s.overruns)?;
@@ -232,21 +228,22 @@ fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> PyResult<Bound<'py, Py
 
 /// Common constructor arguments of both loop kinds, checked and named.
 fn loop_args(
-    period_s: f64,
+    Real(period_s): Real,
     overrun: &str,
-    spin_s: f64,
+    Real(spin_s): Real,
     count: Option<i64>,
-) -> PyResult<(i64, Overrun, i64, Option<u64>)> {
-    let period_ns = period_ns_from_secs("period_s", period_s).map_err(to_pyerr)?;
-    let policy = Overrun::parse("overrun", overrun).map_err(to_pyerr)?;
-    let spin_ns = spin_ns_from_secs("spin_s", spin_s).map_err(to_pyerr)?;
+) -> Result<(i64, Overrun, i64, Option<u64>)> {
+    let period_ns = period_ns_from_secs("period_s", period_s)?;
+    let policy = Overrun::parse("overrun", overrun)?;
+    let spin_ns = spin_ns_from_secs("spin_s", spin_s)?;
     let count = match count {
         None => None,
         Some(n) if n >= 1 => Some(n as u64),
         Some(n) => {
             return Err(PyValueError::new_err(format!(
                 "count: expected a positive number of ticks or None, got {n}"
-            )));
+            ))
+            .into());
         }
     };
     Ok((period_ns, policy, spin_ns, count))
@@ -264,7 +261,7 @@ pub struct PyTicker {
 }
 
 impl PyTicker {
-    fn next_tick(&mut self, py: Python<'_>) -> PyResult<Option<Tick>> {
+    fn next_tick(&mut self, py: Python<'_>) -> Result<Option<Tick>> {
         if self.closed || self.clock.finished() {
             return Ok(None);
         }
@@ -282,8 +279,8 @@ impl PyTicker {
 #[pymethods]
 impl PyTicker {
     #[new]
-    #[pyo3(signature = (period_s, *, overrun = "skip", spin_s = DEFAULT_SPIN_S, count = None))]
-    fn new(period_s: f64, overrun: &str, spin_s: f64, count: Option<i64>) -> PyResult<Self> {
+    #[pyo3(signature = (period_s, *, overrun = "skip", spin_s = Real(DEFAULT_SPIN_S), count = None))]
+    fn new(period_s: Real, overrun: &str, spin_s: Real, count: Option<i64>) -> Result<Self> {
         let (period_ns, policy, spin_ns, count) = loop_args(period_s, overrun, spin_s, count)?;
         Ok(PyTicker {
             clock: LoopClock::new(MonotonicClock, period_ns, policy, spin_ns, count),
@@ -297,17 +294,17 @@ impl PyTicker {
     }
 
     /// Waits for the next deadline (GIL released) and returns its grid index.
-    fn __next__(&mut self, py: Python<'_>) -> PyResult<Option<u64>> {
+    fn __next__(&mut self, py: Python<'_>) -> Result<Option<u64>> {
         Ok(self.next_tick(py)?.map(|t| t.index))
     }
 
     /// Like ``next(ticker)`` but returns the full Tick (None once finished or closed).
-    fn wait(&mut self, py: Python<'_>) -> PyResult<Option<PyTick>> {
+    fn wait(&mut self, py: Python<'_>) -> Result<Option<PyTick>> {
         Ok(self.next_tick(py)?.as_ref().map(PyTick::from))
     }
 
     /// Lateness statistics since the start (or the last reset).
-    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    fn stats<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyDict>> {
         stats_dict(py, &self.clock.stats().snapshot())
     }
 
@@ -378,18 +375,18 @@ pub struct PyPeriodicThread {
 impl PyPeriodicThread {
     #[new]
     #[pyo3(signature = (
-        period_s, *, overrun = "skip", spin_s = DEFAULT_SPIN_S, count = None,
+        period_s, *, overrun = "skip", spin_s = Real(DEFAULT_SPIN_S), count = None,
         capacity = DEFAULT_CAPACITY, priority = None
     ))]
     fn new(
         py: Python<'_>,
-        period_s: f64,
+        period_s: Real,
         overrun: &str,
-        spin_s: f64,
+        spin_s: Real,
         count: Option<i64>,
         capacity: i64,
         priority: Option<i64>,
-    ) -> PyResult<Self> {
+    ) -> Result<Self> {
         let (period_ns, overrun, spin_ns, count) = loop_args(period_s, overrun, spin_s, count)?;
         let capacity = usize::try_from(capacity).map_err(|_| {
             PyValueError::new_err(format!("capacity: expected >= 1, got {capacity}"))
@@ -409,9 +406,7 @@ impl PyPeriodicThread {
             capacity,
             fifo_priority,
         };
-        let inner = py
-            .detach(|| PeriodicThread::spawn(config, |_| true))
-            .map_err(to_pyerr)?;
+        let inner = py.detach(|| PeriodicThread::spawn(config, |_| true))?;
         if let Some(Err(reason)) = inner.realtime() {
             let message = format!(
                 "PeriodicThread: SCHED_FIFO priority {} refused ({reason}); running with normal scheduling",
@@ -426,17 +421,19 @@ impl PyPeriodicThread {
     /// The next tick: waits up to ``timeout_s`` (None: until one arrives), GIL released, Ctrl-C
     /// honoured. None on timeout, or when the loop has ended and every tick has been read.
     #[pyo3(signature = (timeout_s = None))]
-    fn recv(&self, py: Python<'_>, timeout_s: Option<f64>) -> PyResult<Option<PyTick>> {
-        let deadline = match timeout_s {
+    fn recv(&self, py: Python<'_>, timeout_s: Option<Real>) -> Result<Option<PyTick>> {
+        let deadline = match timeout_s.map(|Real(t)| t) {
             None => None,
-            Some(t) if t >= 0.0 && t.is_finite() => {
-                Some(Instant::now() + Duration::from_secs_f64(t))
-            }
+            // A deadline beyond what Instant can hold (1e19 s) is no deadline at all.
+            Some(t) if t >= 0.0 && t.is_finite() => Duration::try_from_secs_f64(t)
+                .ok()
+                .and_then(|timeout| Instant::now().checked_add(timeout)),
             Some(t) if t == f64::INFINITY => None,
             Some(t) => {
                 return Err(PyValueError::new_err(format!(
                     "timeout_s: expected a finite number >= 0 or None, got {t}"
-                )));
+                ))
+                .into());
             }
         };
         let max_slice = Duration::from_nanos(MAX_SLICE_NS as u64);
@@ -469,7 +466,7 @@ impl PyPeriodicThread {
     }
 
     /// Blocks for the next tick; StopIteration once the loop has ended and all ticks were read.
-    fn __next__(&self, py: Python<'_>) -> PyResult<Option<PyTick>> {
+    fn __next__(&self, py: Python<'_>) -> Result<Option<PyTick>> {
         self.recv(py, None)
     }
 
@@ -493,7 +490,7 @@ impl PyPeriodicThread {
     }
 
     /// Lateness statistics (as ``Ticker.stats()``) plus ``dropped``: ticks the channel had no room for.
-    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    fn stats<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyDict>> {
         let d = stats_dict(py, &self.inner.stats().snapshot())?;
         d.set_item("dropped", self.inner.dropped())?;
         Ok(d)

@@ -1,9 +1,15 @@
-//! Conversion of Python arguments into core types, with errors that name the argument:
-//! float64 matrices and vectors, and borrowed uint8/uint16 images (read in place when rows are
-//! unit-strided) with their `roi`.
+//! Conversion of Python arguments into core types, in one place, with errors that name the
+//! argument: float64 matrices and vectors, borrowed uint8/uint16 images (read in place when rows
+//! are unit-strided), and the extractors parsed once at the boundary (as polars' `Wrap<T>`):
+//! [`Real`], [`Roi`], `Wrap<Polarity>`, `Wrap<FocusMethod>` and the feature options.
 
-use crate::errors::to_pyerr;
+use crate::errors::{Error, Result};
 use microvis_core::CoreResult;
+use microvis_core::features::ellipse_track::EllipseParams;
+use microvis_core::features::focus::FocusMethod;
+use microvis_core::features::locate::Polarity;
+use microvis_core::features::side_view::SideViewOptions;
+use microvis_core::features::vector::FeatureOptions;
 use microvis_core::image::{ImageView, Pixel};
 use nalgebra::DMatrix;
 use numpy::ndarray::Dimension;
@@ -13,6 +19,212 @@ use numpy::{
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict};
+
+/// A Python argument parsed once into a core type (polars' `Wrap<T>`): the orphan rule keeps
+/// `FromPyObject` off the core's own types.
+#[derive(Clone, Copy, Debug)]
+pub struct Wrap<T>(pub T);
+
+/// `polarity`: None (either), "dark" or "bright".
+impl<'a, 'py> FromPyObject<'a, 'py> for Wrap<Polarity> {
+    type Error = PyErr;
+
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let name: Option<String> = obj.extract()?;
+        Ok(Wrap(Polarity::parse(name.as_deref()).map_err(Error::from)?))
+    }
+}
+
+impl Wrap<Polarity> {
+    /// The polarity of an optional argument (None: either).
+    pub fn or_any(polarity: Option<Self>) -> Polarity {
+        polarity.map_or(Polarity::Any, |p| p.0)
+    }
+}
+
+/// `method`: one of `FOCUS_METHODS`.
+impl<'a, 'py> FromPyObject<'a, 'py> for Wrap<FocusMethod> {
+    type Error = PyErr;
+
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let name: std::borrow::Cow<'_, str> = obj.extract()?;
+        Ok(Wrap(FocusMethod::parse(&name).map_err(Error::from)?))
+    }
+}
+
+/// A `roi` argument `(x, y, width, height)` in pixels: columns `[x, x + width)`, rows
+/// `[y, y + height)`, as the core's `[x, y, width, height]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Roi(pub [usize; 4]);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Roi {
+    type Error = PyErr;
+
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let (x, y, width, height): (i64, i64, i64, i64) = obj.extract()?;
+        if x < 0 || y < 0 || width <= 0 || height <= 0 {
+            return Err(PyValueError::new_err(format!(
+                "roi: expected (x, y, width, height) with x, y >= 0 and a positive size, got \
+                 ({x}, {y}, {width}, {height})"
+            )));
+        }
+        Ok(Roi([x, y, width, height].map(|v| v as usize)))
+    }
+}
+
+impl Roi {
+    /// The core's form of an optional `roi`.
+    pub fn bounds(roi: Option<Roi>) -> Option<[usize; 4]> {
+        roi.map(|r| r.0)
+    }
+}
+
+/// The keyword arguments shared by `measure_features` and `FeatureTracker`, parsed once into
+/// the core's [`FeatureOptions`]: `roi1..3`, `polarity1..3` (views 1, 2, 3), `blur_sigma`,
+/// `range_px` (both tracking bands) and `parallel`.
+pub struct FeatureArgs;
+
+impl FeatureArgs {
+    /// Parses `options` (the `**options` of `function`): a TypeError for an unknown keyword, as
+    /// Python gives, and each value checked as its own keyword would be.
+    pub fn parse(function: &str, options: Option<&Bound<'_, PyDict>>) -> Result<FeatureOptions> {
+        let mut rois = [None; 3];
+        let mut polarities = [Polarity::Any; 3];
+        let (mut blur_sigma, mut range_px, mut parallel) = (None, 4.0, true);
+        for (key, value) in options.into_iter().flat_map(|d| d.iter()) {
+            let key: String = key.extract()?;
+            let view = |prefix: &str| key.strip_prefix(prefix).and_then(view_index);
+            if let Some(i) = view("roi") {
+                rois[i] = Roi::bounds(keyword(&key, &value)?);
+            } else if let Some(i) = view("polarity") {
+                polarities[i] = Wrap::or_any(keyword(&key, &value)?);
+            } else {
+                match key.as_str() {
+                    "blur_sigma" => blur_sigma = keyword(&key, &value)?,
+                    "range_px" => range_px = keyword::<Real>(&key, &value)?.0,
+                    "parallel" => parallel = keyword(&key, &value)?,
+                    _ => {
+                        return Err(PyTypeError::new_err(format!(
+                            "{function}() got an unexpected keyword argument '{key}'"
+                        ))
+                        .into());
+                    }
+                }
+            }
+        }
+        let ellipse = |polarity| {
+            let params = EllipseParams {
+                polarity,
+                blur_sigma,
+                ..EllipseParams::default()
+            };
+            params.validate().map(|()| params)
+        };
+        Ok(FeatureOptions {
+            ellipse: [ellipse(polarities[0])?, ellipse(polarities[2])?],
+            side: SideViewOptions {
+                polarity: polarities[1],
+                blur_sigma,
+                range_px,
+            },
+            rois,
+            ellipse_range_px: range_px,
+            parallel,
+        })
+    }
+}
+
+/// "1", "2", "3" as the view's index.
+fn view_index(digit: &str) -> Option<usize> {
+    match digit {
+        "1" => Some(0),
+        "2" => Some(1),
+        "3" => Some(2),
+        _ => None,
+    }
+}
+
+/// A keyword's value, a TypeError naming the keyword as PyO3 names a declared one.
+fn keyword<'py, T: for<'a> FromPyObject<'a, 'py>>(
+    name: &str,
+    value: &Bound<'py, PyAny>,
+) -> PyResult<T> {
+    value.extract::<T>().map_err(|err| {
+        let err: PyErr = err.into();
+        if err.is_instance_of::<PyTypeError>(value.py()) {
+            PyTypeError::new_err(format!("argument '{name}': {}", err.value(value.py())))
+        } else {
+            err
+        }
+    })
+}
+
+/// A real-number argument that refuses `bool` (Python would pass `True` as 1.0: `Ticker(True)`
+/// is a mistake, not a 1 s period). PyO3 prefixes the argument's name to the error.
+#[derive(Clone, Copy, Debug)]
+pub struct Real(pub f64);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Real {
+    type Error = PyErr;
+
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        if obj.is_instance_of::<PyBool>() {
+            return Err(PyTypeError::new_err("expected a real number, got bool"));
+        }
+        Ok(Real(obj.extract::<f64>()?))
+    }
+}
+
+/// `out` as a writable float64 vector of `len` elements, or an error saying what was expected
+/// and what came (rust-numpy's own message names neither dtype nor shape).
+pub fn out_vector<'py>(
+    obj: &Bound<'py, PyAny>,
+    len: usize,
+) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+    let expected = format!("an aligned, contiguous float64 array of shape ({len},)");
+    let Ok(array) = obj.cast::<PyUntypedArray>() else {
+        let got = obj.get_type().name().map_or("?".into(), |n| n.to_string());
+        return Err(PyTypeError::new_err(format!(
+            "out: expected {expected}, got {got}"
+        )));
+    };
+    let dtype = array.dtype().str().map_or("?".into(), |s| s.to_string());
+    let Ok(typed) = array.cast::<numpy::PyArray1<f64>>() else {
+        return Err(PyTypeError::new_err(format!(
+            "out: expected {expected}, got dtype {dtype} with shape {}",
+            shape_text(array.shape())
+        )));
+    };
+    let layout = if !in_place_readable(typed) {
+        ", unaligned"
+    } else if !typed.is_contiguous() {
+        ", not contiguous"
+    } else if typed.len() == len {
+        return Ok(typed.clone());
+    } else {
+        ""
+    };
+    Err(PyValueError::new_err(format!(
+        "out: expected {expected}, got shape {}{layout}",
+        shape_text(array.shape())
+    )))
+}
+
+/// A shape as Python writes it: `(3,)`, `(2, 3)`.
+fn shape_text(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
 
 /// A float64 matrix from any 2-D array-like of real numbers; NaN and infinity are refused.
 pub fn matrix_f64(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<DMatrix<f64>> {
@@ -85,8 +297,8 @@ fn real_array<'py>(
     arr.call_method1("astype", ("float64",))
 }
 
-fn ensure_finite(what: &str, values: &[f64]) -> PyResult<()> {
-    microvis_core::error::ensure_finite(what, values).map_err(to_pyerr)
+fn ensure_finite(what: &str, values: &[f64]) -> Result<()> {
+    Ok(microvis_core::error::ensure_finite(what, values)?)
 }
 
 /// A numpy array (row-major) holding a copy of `m`.
@@ -207,41 +419,25 @@ impl Pixels<'_> {
     }
 }
 
-/// A validated `roi` argument: columns `[x, x + width)`, rows `[y, y + height)`.
-#[derive(Clone, Copy)]
-pub struct Roi {
-    pub x: usize,
-    pub y: usize,
-    pub width: usize,
-    pub height: usize,
-}
-
-/// `roi` as `(x, y, width, height)` in pixels, or None.
-pub fn roi_arg(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<Roi>> {
-    roi.map(|(x, y, width, height)| {
-        if x < 0 || y < 0 || width <= 0 || height <= 0 {
-            return Err(PyValueError::new_err(format!(
-                "roi: expected (x, y, width, height) with x, y >= 0 and a positive size, got \
-                 ({x}, {y}, {width}, {height})"
-            )));
-        }
-        Ok(Roi {
-            x: x as usize,
-            y: y as usize,
-            width: width as usize,
-            height: height as usize,
-        })
-    })
-    .transpose()
-}
-
 /// Runs `f` on the image's view with the GIL released.
-pub fn detached<R: Send>(
+pub fn detached<R: Send, E: Into<Error> + Send>(
     py: Python<'_>,
     image: &ImageArg<'_>,
-    f: impl Fn(&AnyView<'_>) -> CoreResult<R> + Send + Sync,
-) -> PyResult<R> {
+    f: impl Fn(&AnyView<'_>) -> std::result::Result<R, E> + Send + Sync,
+) -> Result<R> {
     let pixels = image.pixels();
-    let view = pixels.view().map_err(to_pyerr)?;
-    py.detach(|| f(&view)).map_err(to_pyerr)
+    let view = pixels.view()?;
+    py.detach(|| f(&view)).map_err(Into::into)
 }
+
+/// `$body` with `$v` bound to the typed view inside an [`AnyView`]: the one dispatch over the
+/// pixel types (the body is compiled once per type).
+macro_rules! on_pixels {
+    ($view:expr, $v:ident => $body:expr) => {
+        match $view {
+            $crate::convert::AnyView::U8($v) => $body,
+            $crate::convert::AnyView::U16($v) => $body,
+        }
+    };
+}
+pub(crate) use on_pixels;

@@ -2,24 +2,25 @@
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
 //! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
 
-use crate::convert::{AnyView, ImageArg, detached, roi_arg};
-use crate::convert::{matrix_f64, matrix_to_numpy};
-use crate::errors::to_pyerr;
-use microvis_core::CoreError;
-use microvis_core::features::edges::{EdgeParams, detect};
+use crate::convert::{ImageArg, Roi, Wrap, detached, matrix_f64, matrix_to_numpy, on_pixels};
+use crate::errors::{Result, lock};
+use microvis_core::features::edges::{EdgeParams, EdgePoint, detect};
 use microvis_core::features::ellipse::{CircleFit, Ellipse, EllipseFit, FitOptions, fit_points};
 use microvis_core::features::ellipse_track::{
     EllipseParams, EllipseTracker as CoreTracker, fit_ellipse as core_fit_ellipse,
     fit_sphere as core_fit_sphere,
 };
 use microvis_core::features::locate::Polarity;
+use microvis_core::image::roi_view;
 use nalgebra::DMatrix;
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 use std::sync::Mutex;
+
+/// The five numbers `(xc, yc, a, b, theta)` of an ellipse, or their standard deviations.
+type Parameters = (f64, f64, f64, f64, f64);
 
 /// An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
 /// from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
@@ -41,26 +42,17 @@ fn given(e: Ellipse) -> EllipseFit {
 #[pymethods]
 impl PyEllipse {
     #[new]
-    fn new(xc: f64, yc: f64, a: f64, b: f64, theta: f64) -> PyResult<Self> {
-        Ellipse::new(xc, yc, a, b, theta)
-            .map(|e| Self(given(e)))
-            .map_err(to_pyerr)
+    fn new(xc: f64, yc: f64, a: f64, b: f64, theta: f64) -> Result<Self> {
+        Ok(Self(given(Ellipse::new(xc, yc, a, b, theta)?)))
     }
 
     /// From OpenCV's `fitEllipse` result `((cx, cy), (width, height), angle_deg)`: full axes,
     /// the angle of the `width` side in degrees.
     #[staticmethod]
-    fn from_opencv(rect: ((f64, f64), (f64, f64), f64)) -> PyResult<Self> {
+    fn from_opencv(rect: ((f64, f64), (f64, f64), f64)) -> Result<Self> {
         let ((cx, cy), (w, h), angle) = rect;
-        Ellipse::new(
-            cx,
-            cy,
-            0.5 * h,
-            0.5 * w,
-            angle.to_radians() - std::f64::consts::FRAC_PI_2,
-        )
-        .map(|e| Self(given(e)))
-        .map_err(to_pyerr)
+        let theta = angle.to_radians() - std::f64::consts::FRAC_PI_2;
+        Ok(Self(given(Ellipse::new(cx, cy, 0.5 * h, 0.5 * w, theta)?)))
     }
 
     #[getter]
@@ -85,7 +77,7 @@ impl PyEllipse {
     }
     /// Standard deviations of `(xc, yc, a, b, theta)`.
     #[getter]
-    fn std(&self) -> (f64, f64, f64, f64, f64) {
+    fn std(&self) -> Parameters {
         let s = self.0.std;
         (s[0], s[1], s[2], s[3], s[4])
     }
@@ -102,7 +94,8 @@ impl PyEllipse {
     fn rms_px(&self) -> f64 {
         self.0.rms_px
     }
-    fn to_tuple(&self) -> (f64, f64, f64, f64, f64) {
+    /// `(xc, yc, a, b, theta)`.
+    fn to_tuple(&self) -> Parameters {
         let e = self.0.ellipse;
         (e.xc, e.yc, e.a, e.b, e.theta)
     }
@@ -173,6 +166,7 @@ impl PySphere {
     fn rms_px(&self) -> f64 {
         self.0.rms_px
     }
+    /// `(xc, yc, radius)`.
     fn to_tuple(&self) -> (f64, f64, f64) {
         (self.0.xc, self.0.yc, self.0.radius)
     }
@@ -185,22 +179,18 @@ impl PySphere {
 }
 
 fn params(
-    polarity: Option<&str>,
+    polarity: Option<Wrap<Polarity>>,
     blur_sigma: Option<f64>,
     site_spacing: f64,
-) -> PyResult<EllipseParams> {
+) -> Result<EllipseParams> {
     let p = EllipseParams {
-        polarity: Polarity::parse(polarity).map_err(to_pyerr)?,
+        polarity: Wrap::or_any(polarity),
         blur_sigma,
         site_spacing,
         ..EllipseParams::default()
     };
-    p.validate().map_err(to_pyerr)?;
+    p.validate()?;
     Ok(p)
-}
-
-fn roi4(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<[usize; 4]>> {
-    Ok(roi_arg(roi)?.map(|r| [r.x, r.y, r.width, r.height]))
 }
 
 /// The dominant ellipse of an end-face image (uint8 or uint16, `roi = (x, y, width, height)`),
@@ -210,45 +200,39 @@ fn roi4(roi: Option<(i64, i64, i64, i64)>) -> PyResult<Option<[usize; 4]>> {
 fn fit_ellipse(
     py: Python<'_>,
     image: &Bound<'_, PyAny>,
-    roi: Option<(i64, i64, i64, i64)>,
-    polarity: Option<&str>,
+    roi: Option<Roi>,
+    polarity: Option<Wrap<Polarity>>,
     blur_sigma: Option<f64>,
     site_spacing: f64,
-) -> PyResult<PyEllipse> {
+) -> Result<PyEllipse> {
     let image = ImageArg::extract("image", image)?;
-    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma, site_spacing)?);
-    detached(py, &image, |view| match view {
-        AnyView::U8(v) => core_fit_ellipse(v, roi, &p),
-        AnyView::U16(v) => core_fit_ellipse(v, roi, &p),
-    })
-    .map(|m| PyEllipse(m.fit))
+    let (roi, p) = (
+        Roi::bounds(roi),
+        params(polarity, blur_sigma, site_spacing)?,
+    );
+    let m = detached(
+        py,
+        &image,
+        |view| on_pixels!(view, v => core_fit_ellipse(v, roi, &p)),
+    )?;
+    Ok(PyEllipse(m.fit))
 }
 
-/// The ellipse through n x 2 points `(x, y)` (n >= 5; with exactly 5 the std are NaN): Taubin's fit refined by orthogonal
-/// distances, with Tukey weights when `robust`.
+/// The ellipse through n x 2 points `(x, y)` (n >= 5; with exactly 5 the std are NaN): Taubin's
+/// fit refined by orthogonal distances, with Tukey weights when `robust`.
 #[pyfunction]
 #[pyo3(signature = (points, *, robust = true))]
 fn fit_ellipse_points(
     py: Python<'_>,
     points: &Bound<'_, PyAny>,
     robust: bool,
-) -> PyResult<PyEllipse> {
-    let m = matrix_f64("points", points)?;
-    if m.ncols() != 2 {
-        return Err(PyValueError::new_err(format!(
-            "points: expected an n x 2 array of (x, y), got shape ({}, {})",
-            m.nrows(),
-            m.ncols()
-        )));
-    }
-    let pts: Vec<[f64; 2]> = (0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)]]).collect();
+) -> Result<PyEllipse> {
+    let pts = points_xy("points", points)?;
     let options = FitOptions {
         robust,
         ..FitOptions::default()
     };
-    py.detach(|| fit_points(&pts, &options))
-        .map(PyEllipse)
-        .map_err(to_pyerr)
+    Ok(PyEllipse(py.detach(|| fit_points(&pts, &options))?))
 }
 
 /// Centre and radius of the calibration sphere's disc.
@@ -257,17 +241,18 @@ fn fit_ellipse_points(
 fn fit_sphere(
     py: Python<'_>,
     image: &Bound<'_, PyAny>,
-    roi: Option<(i64, i64, i64, i64)>,
-    polarity: Option<&str>,
+    roi: Option<Roi>,
+    polarity: Option<Wrap<Polarity>>,
     blur_sigma: Option<f64>,
-) -> PyResult<PySphere> {
+) -> Result<PySphere> {
     let image = ImageArg::extract("image", image)?;
-    let (roi, p) = (roi4(roi)?, params(polarity, blur_sigma, 1.0)?);
-    detached(py, &image, |view| match view {
-        AnyView::U8(v) => core_fit_sphere(v, roi, &p),
-        AnyView::U16(v) => core_fit_sphere(v, roi, &p),
-    })
-    .map(PySphere)
+    let (roi, p) = (Roi::bounds(roi), params(polarity, blur_sigma, 1.0)?);
+    let fit = detached(
+        py,
+        &image,
+        |view| on_pixels!(view, v => core_fit_sphere(v, roi, &p)),
+    )?;
+    Ok(PySphere(fit))
 }
 
 /// Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
@@ -284,54 +269,48 @@ impl PyEllipseTracker {
     #[new]
     #[pyo3(signature = (roi = None, *, polarity = None, blur_sigma = None, range_px = 4.0, site_spacing = 1.5))]
     fn new(
-        roi: Option<(i64, i64, i64, i64)>,
-        polarity: Option<&str>,
+        roi: Option<Roi>,
+        polarity: Option<Wrap<Polarity>>,
         blur_sigma: Option<f64>,
         range_px: f64,
         site_spacing: f64,
-    ) -> PyResult<Self> {
+    ) -> Result<Self> {
         let p = params(polarity, blur_sigma, site_spacing)?;
-        let tracker = CoreTracker::new(p, roi4(roi)?, Some(range_px)).map_err(to_pyerr)?;
+        let tracker = CoreTracker::new(p, Roi::bounds(roi), Some(range_px))?;
         Ok(Self {
             inner: Mutex::new((tracker, false)),
         })
     }
 
-    fn update(&self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<PyEllipse> {
+    /// The ellipse in `image`, tracked from the last one (whole-frame search when lost).
+    fn update(&self, py: Python<'_>, image: &Bound<'_, PyAny>) -> Result<PyEllipse> {
         let image = ImageArg::extract("image", image)?;
         let (m, _) = detached(py, &image, |view| {
-            let mut guard = self
-                .inner
-                .lock()
-                .map_err(|_| CoreError::NotConverged("tracker poisoned by a panic".into()))?;
-            let out = match view {
-                AnyView::U8(v) => guard.0.update(v),
-                AnyView::U16(v) => guard.0.update(v),
-            };
+            let mut guard = lock(TRACKER, &self.inner)?;
+            let out = on_pixels!(view, v => guard.0.update(v));
             guard.1 = matches!(out, Ok((_, true)));
-            out
+            Ok::<_, crate::errors::Error>(out?)
         })?;
         Ok(PyEllipse(m.fit))
     }
 
     /// Forgets the target: the next update searches the whole frame.
-    fn reset(&self) {
-        if let Ok(mut g) = self.inner.lock() {
-            g.0.reset();
-        }
+    fn reset(&self) -> Result<()> {
+        lock(TRACKER, &self.inner)?.0.reset();
+        Ok(())
     }
 
     /// The last ellipse measured, or None.
     #[getter]
-    fn ellipse(&self) -> Option<(f64, f64, f64, f64, f64)> {
-        let g = self.inner.lock().ok()?;
-        g.0.ellipse().map(|e| (e.xc, e.yc, e.a, e.b, e.theta))
+    fn ellipse(&self) -> Result<Option<Parameters>> {
+        let g = lock(TRACKER, &self.inner)?;
+        Ok(g.0.ellipse().map(|e| (e.xc, e.yc, e.a, e.b, e.theta)))
     }
 
     /// Whether the last update searched the whole frame (start, reset or loss).
     #[getter]
-    fn reacquired(&self) -> bool {
-        self.inner.lock().map(|g| g.1).unwrap_or(false)
+    fn reacquired(&self) -> Result<bool> {
+        Ok(lock(TRACKER, &self.inner)?.1)
     }
 }
 
@@ -339,18 +318,17 @@ impl PyEllipseTracker {
 /// `x, y, nx, ny, magnitude, chain` (unit gradient direction dark -> bright, chain index).
 #[pyfunction]
 #[pyo3(signature = (image, roi = None, *, sigma = 1.5, low = 5.0, high = 15.0, min_chain = 10))]
-#[allow(clippy::too_many_arguments)]
 fn detect_edges<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
-    roi: Option<(i64, i64, i64, i64)>,
+    roi: Option<Roi>,
     sigma: f64,
     low: f32,
     high: f32,
     min_chain: usize,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> Result<Bound<'py, PyArray2<f64>>> {
     let image = ImageArg::extract("image", image)?;
-    let roi = roi4(roi)?;
+    let roi = Roi::bounds(roi);
     let p = EdgeParams {
         sigma,
         low,
@@ -358,23 +336,15 @@ fn detect_edges<'py>(
         min_chain,
     };
     let pts = detached(py, &image, |view| {
-        fn run<T: microvis_core::image::Pixel>(
-            v: &microvis_core::image::ImageView<'_, T>,
-            roi: Option<[usize; 4]>,
-            p: &EdgeParams,
-        ) -> microvis_core::CoreResult<Vec<microvis_core::features::edges::EdgePoint>> {
-            let (view, dx, dy) = microvis_core::features::ellipse_track::roi_view(v, roi)?;
-            let mut pts = detect(&view, p)?;
+        on_pixels!(view, v => {
+            let (view, dx, dy) = roi_view(v, roi)?;
+            let mut pts: Vec<EdgePoint> = detect(&view, &p)?;
             for q in &mut pts {
                 q.x += dx;
                 q.y += dy;
             }
-            Ok(pts)
-        }
-        match view {
-            AnyView::U8(v) => run(v, roi, &p),
-            AnyView::U16(v) => run(v, roi, &p),
-        }
+            Ok::<_, microvis_core::CoreError>(pts)
+        })
     })?;
     let arr = Array2::from_shape_fn((pts.len(), 6), |(i, j)| {
         let q = &pts[i];
@@ -389,6 +359,22 @@ fn detect_edges<'py>(
     });
     Ok(arr.into_pyarray(py))
 }
+
+/// The `(x, y)` rows of an n x 2 array-like of points.
+pub fn points_xy(what: &str, points: &Bound<'_, PyAny>) -> Result<Vec<[f64; 2]>> {
+    let m = matrix_f64(what, points)?;
+    if m.ncols() != 2 {
+        return Err(microvis_core::CoreError::shape(
+            what,
+            "an n x 2 array of (x, y)",
+            format!("({}, {})", m.nrows(), m.ncols()),
+        )
+        .into());
+    }
+    Ok((0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)]]).collect())
+}
+
+const TRACKER: &str = "EllipseTracker";
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEllipse>()?;

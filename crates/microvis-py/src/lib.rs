@@ -10,6 +10,7 @@ mod features;
 mod linalg;
 mod render;
 mod side_view;
+mod vector;
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -18,6 +19,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     features::register(m)?;
     side_view::register(m)?;
+    vector::register(m)?;
     control::register(m)?;
     render::register(m)?;
     linalg::register(m)?;

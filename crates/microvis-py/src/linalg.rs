@@ -17,7 +17,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyIterator, PyTuple};
 
 use crate::convert::{in_place_readable, matrix_f64, matrix_to_numpy, vector_f64};
-use crate::errors::to_pyerr;
+use crate::errors::Result;
 
 /// Point sets at least this long are mapped with the GIL released.
 const DETACH_MIN_POINTS: usize = 4096;
@@ -35,7 +35,7 @@ enum MatrixArg<'py> {
 }
 
 impl<'py> MatrixArg<'py> {
-    fn new(what: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+    fn new(what: &str, obj: &Bound<'py, PyAny>) -> Result<Self> {
         if let Ok(array) = obj.extract::<PyReadonlyArray2<'py, f64>>()
             && in_place_readable(&array)
             && array.strides().iter().all(|&stride| stride > 0)
@@ -61,8 +61,8 @@ fn new_array<'py>(
     py: Python<'py>,
     rows: usize,
     cols: usize,
-    fill: impl FnOnce(&mut [f64]) -> PyResult<()>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fill: impl FnOnce(&mut [f64]) -> Result<()>,
+) -> Result<Bound<'py, PyArray2<f64>>> {
     // SAFETY: the array is new and not yet visible to Python; `fill` writes every element
     // (an error drops the array unseen).
     let array = unsafe { PyArray2::<f64>::new(py, [rows, cols], false) };
@@ -81,36 +81,31 @@ fn pinv_and_cond<'py>(
     py: Python<'py>,
     a: MatrixRef<'_>,
     rtol: Option<f64>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+) -> Result<(Bound<'py, PyArray2<f64>>, f64)> {
     let (rows, cols) = a.shape();
     if Svd16::fits(rows, cols) {
-        let svd = Svd::new("a", a, true).map_err(to_pyerr)?;
-        let out = new_array(py, cols, rows, |out| {
-            svd.pinv_into(rtol, out).map_err(to_pyerr)
-        })?;
+        let svd = Svd::new("a", a, true)?;
+        let out = new_array(py, cols, rows, |out| Ok(svd.pinv_into(rtol, out)?))?;
         return Ok((out, svd.cond()));
     }
-    let (values, cond) = py
-        .detach(|| {
-            let svd = Svd::new("a", a, true)?;
-            let mut values = vec![0.0; rows * cols];
-            svd.pinv_into(rtol, &mut values)?;
-            Ok((values, svd.cond()))
-        })
-        .map_err(to_pyerr)?;
+    let (values, cond) = py.detach(|| {
+        let svd = Svd::new("a", a, true)?;
+        let mut values = vec![0.0; rows * cols];
+        svd.pinv_into(rtol, &mut values)?;
+        Ok::<_, microvis_core::CoreError>((values, svd.cond()))
+    })?;
     let array = Array2::from_shape_vec((cols, rows), values).expect("pinv has cols x rows values");
     Ok((array.into_pyarray(py), cond))
 }
 
 /// Singular values only (no vectors), detached when the matrix is large.
-fn decompose(py: Python<'_>, what: &str, a: MatrixRef<'_>) -> PyResult<Svd> {
+fn decompose(py: Python<'_>, what: &str, a: MatrixRef<'_>) -> Result<Svd> {
     let (rows, cols) = a.shape();
-    if Svd16::fits(rows, cols) {
+    Ok(if Svd16::fits(rows, cols) {
         Svd::new(what, a, false)
     } else {
         py.detach(|| Svd::new(what, a, false))
-    }
-    .map_err(to_pyerr)
+    }?)
 }
 
 /// Moore-Penrose pseudo-inverse, as `numpy.linalg.pinv(a)`: singular values `<= rtol * s_max` are
@@ -121,14 +116,14 @@ fn pinv<'py>(
     py: Python<'py>,
     a: &Bound<'py, PyAny>,
     rtol: Option<f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> Result<Bound<'py, PyArray2<f64>>> {
     let a = MatrixArg::new("a", a)?;
     Ok(pinv_and_cond(py, a.view(), rtol)?.0)
 }
 
 /// 2-norm condition number `s_max / s_min`, as `numpy.linalg.cond(a)` (inf when singular).
 #[pyfunction]
-fn cond(py: Python<'_>, a: &Bound<'_, PyAny>) -> PyResult<f64> {
+fn cond(py: Python<'_>, a: &Bound<'_, PyAny>) -> Result<f64> {
     let a = MatrixArg::new("a", a)?;
     Ok(decompose(py, "a", a.view())?.cond())
 }
@@ -140,7 +135,7 @@ fn pinv_cond<'py>(
     py: Python<'py>,
     a: &Bound<'py, PyAny>,
     rtol: Option<f64>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+) -> Result<(Bound<'py, PyArray2<f64>>, f64)> {
     let a = MatrixArg::new("a", a)?;
     pinv_and_cond(py, a.view(), rtol)
 }
@@ -150,7 +145,7 @@ fn pinv_cond<'py>(
 fn singular_values<'py>(
     py: Python<'py>,
     a: &Bound<'py, PyAny>,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+) -> Result<Bound<'py, PyArray1<f64>>> {
     let a = MatrixArg::new("a", a)?;
     let svd = decompose(py, "a", a.view())?;
     Ok(PyArray1::from_slice(py, svd.singular_values()))
@@ -213,12 +208,14 @@ impl PyJacobianEstimate {
     }
 }
 
+/// `L = dS dR^+` (paper eq. 13) from `n` exploratory motions: `ds` is `m x n` (feature changes,
+/// one column per motion), `dr` is `k x n` (the robot motions), `n >= k`.
 #[pyfunction]
 fn estimate_jacobian(
     py: Python<'_>,
     ds: &Bound<'_, PyAny>,
     dr: &Bound<'_, PyAny>,
-) -> PyResult<PyJacobianEstimate> {
+) -> Result<PyJacobianEstimate> {
     let (ds, dr) = (MatrixArg::new("ds", ds)?, MatrixArg::new("dr", dr)?);
     let (ds, dr) = (ds.view(), dr.view());
     let JacobianEstimate {
@@ -226,9 +223,7 @@ fn estimate_jacobian(
         cond,
         rank,
         singular_values,
-    } = py
-        .detach(|| linalg::estimate_jacobian(ds, dr))
-        .map_err(to_pyerr)?;
+    } = py.detach(|| linalg::estimate_jacobian(ds, dr))?;
     let matrix = matrix_to_numpy(py, &matrix);
     readonly(matrix.as_any())?;
     let singular_values = Array1::from(singular_values).into_pyarray(py);
@@ -250,10 +245,10 @@ fn broyden_update<'py>(
     ds: &Bound<'py, PyAny>,
     dr: &Bound<'py, PyAny>,
     alpha: f64,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> Result<Bound<'py, PyArray2<f64>>> {
     let l = MatrixArg::new("l", l)?;
     let (ds, dr) = (vector_f64("ds", ds)?, vector_f64("dr", dr)?);
-    let updated = linalg::broyden_update(l.view(), &ds, &dr, alpha).map_err(to_pyerr)?;
+    let updated = linalg::broyden_update(l.view(), &ds, &dr, alpha)?;
     Ok(matrix_to_numpy(py, &updated))
 }
 
@@ -281,12 +276,13 @@ impl PyHomography {
     }
 }
 
+/// The homography `dst ~ H src` from n >= 4 point pairs (n x 2 each).
 #[pyfunction]
 fn estimate_homography(
     py: Python<'_>,
     src: &Bound<'_, PyAny>,
     dst: &Bound<'_, PyAny>,
-) -> PyResult<PyHomography> {
+) -> Result<PyHomography> {
     let (src, dst) = (MatrixArg::new("src", src)?, MatrixArg::new("dst", dst)?);
     let (src, dst) = (src.view(), dst.view());
     let Homography {
@@ -294,9 +290,7 @@ fn estimate_homography(
         rms_px,
         max_px,
         iterations,
-    } = py
-        .detach(|| homography::estimate_homography(src, dst))
-        .map_err(to_pyerr)?;
+    } = py.detach(|| homography::estimate_homography(src, dst))?;
     let matrix = new_array(py, 3, 3, |out| {
         out.iter_mut()
             .enumerate()
@@ -314,29 +308,28 @@ fn estimate_homography(
 }
 
 /// `h` as a checked 3 x 3 matrix: a `Homography` or any 3 x 3 array-like.
-fn homography_arg(h: &Bound<'_, PyAny>) -> PyResult<Matrix3<f64>> {
+fn homography_arg(h: &Bound<'_, PyAny>) -> Result<Matrix3<f64>> {
     if let Ok(fitted) = h.cast::<PyHomography>() {
         return Ok(fitted.get().h);
     }
     let matrix = MatrixArg::new("h", h)?;
-    homography::homography_matrix("h", matrix.view()).map_err(to_pyerr)
+    Ok(homography::homography_matrix("h", matrix.view())?)
 }
 
 fn map_points<'py>(
     py: Python<'py>,
     h: Matrix3<f64>,
     points: &Bound<'py, PyAny>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> Result<Bound<'py, PyArray2<f64>>> {
     let points = MatrixArg::new("points", points)?;
     let points = points.view();
     let n = points.nrows();
     new_array(py, n, points.ncols(), |out| {
         if n >= DETACH_MIN_POINTS {
-            py.detach(|| homography::apply_into(&h, points, out))
+            Ok(py.detach(|| homography::apply_into(&h, points, out))?)
         } else {
-            homography::apply_into(&h, points, out)
+            Ok(homography::apply_into(&h, points, out)?)
         }
-        .map_err(to_pyerr)
     })
 }
 
@@ -346,7 +339,7 @@ fn apply_homography<'py>(
     py: Python<'py>,
     h: &Bound<'py, PyAny>,
     points: &Bound<'py, PyAny>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> Result<Bound<'py, PyArray2<f64>>> {
     map_points(py, homography_arg(h)?, points)
 }
 
@@ -356,8 +349,8 @@ fn apply_homography_inverse<'py>(
     py: Python<'py>,
     h: &Bound<'py, PyAny>,
     points: &Bound<'py, PyAny>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let inverse = homography::inverse(&homography_arg(h)?).map_err(to_pyerr)?;
+) -> Result<Bound<'py, PyArray2<f64>>> {
+    let inverse = homography::inverse(&homography_arg(h)?)?;
     map_points(py, inverse, points)
 }
 

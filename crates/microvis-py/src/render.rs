@@ -7,7 +7,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::convert::{matrix_f64, vector_f64};
-use crate::errors::to_pyerr;
+use crate::errors::Result;
 
 fn side(what: &str, v: i64) -> PyResult<usize> {
     usize::try_from(v)
@@ -29,7 +29,7 @@ fn fixed_vector<const N: usize>(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<
 }
 
 /// `(xc, yc, a, b, theta)` from a 5-sequence or from an object with those attributes.
-fn ellipse_arg(obj: &Bound<'_, PyAny>) -> PyResult<[f64; 5]> {
+fn ellipse_arg(obj: &Bound<'_, PyAny>) -> Result<[f64; 5]> {
     let names = ["xc", "yc", "a", "b", "theta"];
     if names.iter().all(|n| obj.hasattr(*n).unwrap_or(false)) {
         let mut out = [0.0; 5];
@@ -38,7 +38,7 @@ fn ellipse_arg(obj: &Bound<'_, PyAny>) -> PyResult<[f64; 5]> {
         }
         return Ok(out);
     }
-    fixed_vector::<5>("ellipse", obj)
+    Ok(fixed_vector::<5>("ellipse", obj)?)
 }
 
 /// The gradient and the output type, the two options that need converting.
@@ -46,7 +46,7 @@ fn gradient_and_output(
     gradient: Option<&Bound<'_, PyAny>>,
     bits: u32,
     float_output: bool,
-) -> PyResult<([f64; 2], Output)> {
+) -> Result<([f64; 2], Output)> {
     let gradient = match gradient {
         Some(g) => fixed_vector::<2>("gradient", g)?,
         None => [0.0, 0.0],
@@ -54,12 +54,12 @@ fn gradient_and_output(
     let output = if float_output {
         Output::Float
     } else {
-        Output::from_bits(bits).map_err(to_pyerr)?
+        Output::from_bits(bits)?
     };
     Ok((gradient, output))
 }
 
-pub fn to_numpy<'py>(py: Python<'py>, r: Rendered) -> PyResult<Bound<'py, PyAny>> {
+pub fn to_numpy<'py>(py: Python<'py>, r: Rendered) -> Result<Bound<'py, PyAny>> {
     let shape = (r.height, r.width);
     let err = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
     Ok(match r.pixels {
@@ -82,7 +82,7 @@ pub fn to_numpy<'py>(py: Python<'py>, r: Rendered) -> PyResult<Bound<'py, PyAny>
 #[pyfunction]
 #[pyo3(signature = (width, height, ellipse, *, inside=200.0, outside=50.0, blur_sigma=1.5,
     noise_sigma=0.0, gradient=None, seed=0, bits=8, rim_irregularity=0.0, float_output=false))]
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn render_ellipse_image<'py>(
     py: Python<'py>,
     width: i64,
@@ -97,7 +97,7 @@ fn render_ellipse_image<'py>(
     bits: u32,
     rim_irregularity: f64,
     float_output: bool,
-) -> PyResult<Bound<'py, PyAny>> {
+) -> Result<Bound<'py, PyAny>> {
     let (w, h) = (side("width", width)?, side("height", height)?);
     let e = ellipse_arg(ellipse)?;
     let (gradient, output) = gradient_and_output(gradient, bits, float_output)?;
@@ -110,9 +110,7 @@ fn render_ellipse_image<'py>(
         seed,
         output,
     };
-    let r = py
-        .detach(|| render::render_ellipse_image(w, h, e, rim_irregularity, &opts))
-        .map_err(to_pyerr)?;
+    let r = py.detach(|| render::render_ellipse_image(w, h, e, rim_irregularity, &opts))?;
     to_numpy(py, r)
 }
 
@@ -120,7 +118,7 @@ fn render_ellipse_image<'py>(
 #[pyfunction]
 #[pyo3(signature = (width, height, vertices, *, inside=200.0, outside=50.0, blur_sigma=1.5,
     noise_sigma=0.0, gradient=None, seed=0, bits=8, float_output=false))]
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn render_polygon_image<'py>(
     py: Python<'py>,
     width: i64,
@@ -134,7 +132,7 @@ fn render_polygon_image<'py>(
     seed: u64,
     bits: u32,
     float_output: bool,
-) -> PyResult<Bound<'py, PyAny>> {
+) -> Result<Bound<'py, PyAny>> {
     let (w, h) = (side("width", width)?, side("height", height)?);
     let m = matrix_f64("vertices", vertices)?;
     if m.ncols() != 2 {
@@ -142,7 +140,8 @@ fn render_polygon_image<'py>(
             "vertices: expected an n x 2 array of (x, y), got {} x {}",
             m.nrows(),
             m.ncols()
-        )));
+        ))
+        .into());
     }
     let verts: Vec<[f64; 2]> = m.row_iter().map(|r| [r[0], r[1]]).collect();
     let (gradient, output) = gradient_and_output(gradient, bits, float_output)?;
@@ -155,14 +154,12 @@ fn render_polygon_image<'py>(
         seed,
         output,
     };
-    let r = py
-        .detach(|| render::render_polygon_image(w, h, &verts, &opts))
-        .map_err(to_pyerr)?;
+    let r = py.detach(|| render::render_polygon_image(w, h, &verts, &opts))?;
     to_numpy(py, r)
 }
 
 /// One `(value, geometry)` entry of `shapes`: a 5-sequence is an ellipse, an n x 2 array a polygon.
-fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
+fn shape_arg(item: &Bound<'_, PyAny>) -> Result<(f64, Shape)> {
     let (value, geometry): (f64, Bound<'_, PyAny>) = item.extract().map_err(|_| {
         PyTypeError::new_err("shapes: expected a sequence of (value, ellipse or vertices) pairs")
     })?;
@@ -178,7 +175,8 @@ fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
                 "shapes: polygon vertices must be n x 2, got {} x {}",
                 m.nrows(),
                 m.ncols()
-            )));
+            ))
+            .into());
         }
         Ok((
             value,
@@ -193,7 +191,7 @@ fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
 #[pyfunction]
 #[pyo3(signature = (width, height, shapes, *, background, blur_sigma=0.0, noise_sigma=0.0,
     shot_gain=0.0, gradient=None, seed=0, bits=8, float_output=false))]
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn render_shapes<'py>(
     py: Python<'py>,
     width: i64,
@@ -207,13 +205,13 @@ fn render_shapes<'py>(
     seed: u64,
     bits: u32,
     float_output: bool,
-) -> PyResult<Bound<'py, PyAny>> {
+) -> Result<Bound<'py, PyAny>> {
     let (w, h) = (side("width", width)?, side("height", height)?);
     let shapes = shapes
         .try_iter()
         .map_err(|_| PyTypeError::new_err("shapes: expected a sequence of (value, geometry)"))?
         .map(|item| shape_arg(&item?))
-        .collect::<PyResult<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     let (gradient, output) = gradient_and_output(gradient, bits, float_output)?;
     let finish = Finish {
         gradient,
@@ -222,9 +220,7 @@ fn render_shapes<'py>(
         output,
         seed,
     };
-    let r = py
-        .detach(|| render::render_shapes(w, h, background, &shapes, blur_sigma, &finish))
-        .map_err(to_pyerr)?;
+    let r = py.detach(|| render::render_shapes(w, h, background, &shapes, blur_sigma, &finish))?;
     to_numpy(py, r)
 }
 
