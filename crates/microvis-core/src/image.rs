@@ -121,6 +121,17 @@ impl<'a, T: Pixel> ImageView<'a, T> {
     }
 }
 
+/// The view of `roi = [x0, y0, width, height]` (or the whole image) and its offset.
+pub fn roi_view<'a, T: Pixel>(
+    img: &ImageView<'a, T>,
+    roi: Option<[usize; 4]>,
+) -> CoreResult<(ImageView<'a, T>, f64, f64)> {
+    match roi {
+        None => Ok((*img, 0.0, 0.0)),
+        Some([x0, y0, w, h]) => Ok((img.sub_view(x0, y0, w, h)?, x0 as f64, y0 as f64)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

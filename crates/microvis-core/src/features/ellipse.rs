@@ -278,7 +278,7 @@ struct GaussNewtonScratch<const P: usize> {
 /// `max_step(params)` bounds each parameter's step (the step is clamped component-wise);
 /// `damping[k]` (per unit weight) is added to the normal equations' diagonal while iterating
 /// (Levenberg's damping of a nearly unobservable parameter; it does not move the solution).
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn robust_gauss_newton<const P: usize, C>(
     mut params: SVector<f64, P>,
     n: usize,

@@ -22,7 +22,7 @@ use crate::features::ellipse::{
     CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
-use crate::image::{ImageView, Pixel};
+use crate::image::{ImageView, Pixel, roi_view};
 
 /// Options of the image measurements.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -138,7 +138,6 @@ const WIDE_SITE_SPACING: f64 = 3.0;
 /// `sigma_e^2` of an edge without optical blur, px^2: the pixel box and the interpolation.
 const UNBLURRED_VARIANCE: f64 = 1.0 / 12.0 + INTERPOLATION_VARIANCE;
 
-#[allow(clippy::too_many_arguments)]
 fn measure_band<T: Pixel>(
     img: &ImageView<'_, T>,
     predicted: &Ellipse,
@@ -204,7 +203,7 @@ fn kernel_sigma(bias_variance: f64) -> f64 {
 }
 
 /// One band pass and its fit; errors say why the target was not found.
-#[allow(clippy::too_many_arguments)]
+#[expect(clippy::too_many_arguments)]
 fn band_fit<T: Pixel>(
     img: &ImageView<'_, T>,
     predicted: &Ellipse,
@@ -272,17 +271,6 @@ fn band_fit<T: Pixel>(
         strength: median_abs_f32(&mut band.strength),
         sites: counts.sites,
     })
-}
-
-/// The view of `roi = [x0, y0, width, height]` (or the whole image) and its offset.
-pub fn roi_view<'a, T: Pixel>(
-    img: &ImageView<'a, T>,
-    roi: Option<[usize; 4]>,
-) -> CoreResult<(ImageView<'a, T>, f64, f64)> {
-    match roi {
-        None => Ok((*img, 0.0, 0.0)),
-        Some([x0, y0, w, h]) => Ok((img.sub_view(x0, y0, w, h)?, x0 as f64, y0 as f64)),
-    }
 }
 
 fn shifted(e: &Ellipse, dx: f64, dy: f64) -> Ellipse {

@@ -112,7 +112,7 @@ pub struct Svd {
 }
 
 // The small variant is large on purpose: it keeps the 16 x 6 path on the stack, allocation-free.
-#[allow(clippy::large_enum_variant)]
+#[expect(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 enum Backend {
     Small(Svd16),
@@ -189,7 +189,11 @@ impl Svd {
         } else {
             let s = self.singular_values();
             let cutoff = rtol * s[0];
-            let smallest = s.iter().copied().filter(|&v| v > cutoff).fold(f64::INFINITY, f64::min);
+            let smallest = s
+                .iter()
+                .copied()
+                .filter(|&v| v > cutoff)
+                .fold(f64::INFINITY, f64::min);
             Err(CoreError::value(
                 "pinv",
                 format!(

@@ -237,7 +237,11 @@ impl Svd16 {
         // ones, so that a tiny kept singular value overflows neither M nor the reflections.
         let mut rows = [[0.0_f64; MAX_ROWS]; MAX_COLS];
         let mut row_exponent = [-self.exponent; MAX_COLS];
-        let smallest = f.sigma[..k].iter().copied().filter(|&s| kept(s)).fold(f64::INFINITY, f64::min);
+        let smallest = f.sigma[..k]
+            .iter()
+            .copied()
+            .filter(|&s| kept(s))
+            .fold(f64::INFINITY, f64::min);
         if smallest >= SAFE_INVERSE {
             // The common case, at full speed: 1 / sigma <= 2^900 needs no per-row exponent.
             let mut inv_s = [0.0; MAX_COLS];
@@ -282,7 +286,11 @@ impl Svd16 {
             for (c, &value) in row.iter().enumerate().take(p) {
                 let value = unscale.apply(value);
                 finite &= value.is_finite();
-                let index = if self.transposed { c * k + target } else { target * p + c };
+                let index = if self.transposed {
+                    c * k + target
+                } else {
+                    target * p + c
+                };
                 out[index] = value;
             }
         }

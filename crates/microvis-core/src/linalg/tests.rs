@@ -287,7 +287,7 @@ fn bad_matrices_are_refused_naming_the_argument() {
 }
 
 #[test]
-#[allow(clippy::approx_constant)] // published figures (-0.3180 is not 1/pi)
+#[expect(clippy::approx_constant)] // published figures (-0.3180 is not 1/pi)
 fn published_jacobians_are_ill_conditioned() {
     // paper.toml [jacobian] eq27_5dof; its comment quotes s ~ [463, 0.99, 0.26, 0.21, 0.0094]
     #[rustfmt::skip]
@@ -443,7 +443,10 @@ fn the_whole_range_of_finite_doubles_scales_exactly() {
             let sn = singular_values("a", (&an).into()).unwrap();
             let want: Vec<f64> = s.iter().map(|&v| ldexp(v, n)).collect();
             assert_eq!(sn, want, "{rows}x{cols} at 2^{n}");
-            assert_eq!(cond("a", (&an).into()).unwrap(), cond("a", (&a).into()).unwrap());
+            assert_eq!(
+                cond("a", (&an).into()).unwrap(),
+                cond("a", (&a).into()).unwrap()
+            );
         }
     }
 }
@@ -452,7 +455,11 @@ fn the_whole_range_of_finite_doubles_scales_exactly() {
 fn tiny_values_invert_as_numpy_does() {
     // numpy: pinv([[2.225e-308]]) = 4.49e307, pinv(1e-308 I) = 1e308 I
     let p = pinv("a", (&DMatrix::from_element(1, 1, 2.225e-308)).into(), None).unwrap();
-    assert!((p[(0, 0)] * 2.225e-308 - 1.0).abs() < 1e-15, "{}", p[(0, 0)]);
+    assert!(
+        (p[(0, 0)] * 2.225e-308 - 1.0).abs() < 1e-15,
+        "{}",
+        p[(0, 0)]
+    );
     for n in [3, 20] {
         let a = DMatrix::<f64>::identity(n, n) * 1e-308;
         let p = pinv("a", (&a).into(), None).unwrap();
@@ -485,7 +492,10 @@ fn graded_diagonals_keep_every_representable_singular_value() {
     // s(diag(1e300, 1e-300, 1)) was [1e300, 0, 0]: the square of 1 scaled by 2^-997 underflowed.
     // 1e-300 is 1e-600 of the largest value, below any double: it is 0, as in numpy.
     let a = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[1e300, 1e-300, 1.0]));
-    assert_eq!(singular_values("a", (&a).into()).unwrap(), vec![1e300, 1.0, 0.0]);
+    assert_eq!(
+        singular_values("a", (&a).into()).unwrap(),
+        vec![1e300, 1.0, 0.0]
+    );
     let a = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[1e300, 1e-5, 1.0]));
     let s = singular_values("a", (&a).into()).unwrap();
     assert_eq!(s, vec![1e300, 1.0, 1e-5]);
