@@ -188,13 +188,15 @@ def test_pinv_satisfies_the_penrose_conditions(a):
 unit_entries = hnp.arrays(
     np.float64,
     st.tuples(st.integers(1, 20), st.integers(1, 20)),
-    elements=st.floats(1.0, 2.0) | st.floats(-2.0, -1.0) | st.just(0.0),
+    elements=st.floats(1.0, 2.0, exclude_max=True) | st.floats(-2.0, -1.0, exclude_min=True) | st.just(0.0),
 )
 
 
+# (up to 2^1017: the singular values of a 20 x 20 matrix of such entries stay below 2^6)
 @settings(max_examples=60, deadline=None)
-@given(unit_entries, st.integers(-1074, 1023))
+@given(unit_entries, st.integers(-1074, 1017))
 @example(np.ones((1, 1)), -1022)
+@example(np.full((1, 1), 1.5), 1017)
 @example(np.eye(3), -1023)
 def test_the_whole_double_range_scales_exactly(a, n):
     # pinv(2^n A) = 2^-n pinv(A) and s(2^n A) = 2^n s(A) (the decomposition works on A scaled to a

@@ -36,7 +36,7 @@ def test_step_into_names_the_dtype_and_shape_it_expects():
         pi.step_into([1.0, 2.0], np.zeros(2, np.float32))
     with pytest.raises(ValueError, match=r"shape \(2,\), got shape \(3,\)"):
         pi.step_into([1.0, 2.0], np.zeros(3))
-    with pytest.raises(TypeError, match="out: expected .* got list"):
+    with pytest.raises(TypeError, match=r"out: expected .* got list"):
         pi.step_into([1.0, 2.0], [0.0, 0.0])
 
 
