@@ -137,43 +137,40 @@ impl PyEllipse {
 }
 
 /// A disc (the calibration sphere): centre and radius in px, `std` of `(xc, yc, radius)`.
-#[pyclass(frozen, name = "Sphere", module = "microvis_rs")]
-pub struct PySphere(CircleFit);
+#[pyclass(frozen, get_all, name = "Sphere", module = "microvis_rs")]
+pub struct PySphere {
+    xc: f64,
+    yc: f64,
+    radius: f64,
+    std: (f64, f64, f64),
+    inliers: usize,
+    rms_px: f64,
+}
+
+impl From<CircleFit> for PySphere {
+    fn from(fit: CircleFit) -> Self {
+        let [sx, sy, sr] = fit.std;
+        PySphere {
+            xc: fit.xc,
+            yc: fit.yc,
+            radius: fit.radius,
+            std: (sx, sy, sr),
+            inliers: fit.inliers,
+            rms_px: fit.rms_px,
+        }
+    }
+}
 
 #[pymethods]
 impl PySphere {
-    #[getter]
-    fn xc(&self) -> f64 {
-        self.0.xc
-    }
-    #[getter]
-    fn yc(&self) -> f64 {
-        self.0.yc
-    }
-    #[getter]
-    fn radius(&self) -> f64 {
-        self.0.radius
-    }
-    #[getter]
-    fn std(&self) -> (f64, f64, f64) {
-        (self.0.std[0], self.0.std[1], self.0.std[2])
-    }
-    #[getter]
-    fn inliers(&self) -> usize {
-        self.0.inliers
-    }
-    #[getter]
-    fn rms_px(&self) -> f64 {
-        self.0.rms_px
-    }
     /// `(xc, yc, radius)`.
     fn to_tuple(&self) -> (f64, f64, f64) {
-        (self.0.xc, self.0.yc, self.0.radius)
+        (self.xc, self.yc, self.radius)
     }
     fn __repr__(&self) -> String {
         format!(
             "Sphere(xc={:.4}, yc={:.4}, radius={:.4}, inliers={})",
-            self.0.xc, self.0.yc, self.0.radius, self.0.inliers
+            self.xc, self.yc, self.radius, self.inliers
         )
     }
 }
@@ -252,7 +249,7 @@ fn fit_sphere(
         &image,
         |view| on_pixels!(view, v => core_fit_sphere(v, roi, &p)),
     )?;
-    Ok(PySphere(fit))
+    Ok(PySphere::from(fit))
 }
 
 /// Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
