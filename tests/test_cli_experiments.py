@@ -42,6 +42,7 @@ def test_demo_help_names_its_options(capsys):
     [
         ("[run]\nplnt = 'scene'\n", "[run].plnt", "unknown key"),
         ("[run]\nplant = 'real'\n", "[run].plant", "expected one of"),
+        ("[run]\nmode = 'fast'\n", "[run].mode", "expected one of"),
         ("[run]\nsamples_per_step = 'two'\n", "[run].samples_per_step", "expected an integer"),
         ("[run]\nsamples_per_step = 0\n", "[run].samples_per_step", "in [1, 64]"),
         ("[run]\ntuned_model_error = 1.5\n", "[run].tuned_model_error", "in [0, 1)"),

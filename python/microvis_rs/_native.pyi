@@ -12,6 +12,7 @@ __all__ = [
     "BUILD_PROFILE",
     "FEATURE_NAMES",
     "FOCUS_METHODS",
+    "ContinuousServo",
     "Ellipse",
     "EllipseTracker",
     "FeatureNotFound",
@@ -411,6 +412,70 @@ class PeriodicThread:
     def period_s(self) -> float: ...
     @property
     def capacity(self) -> int: ...
+
+@final
+class ContinuousServo:
+    """The continuous visual servo loop on its own Rust thread: per tick, the newest frame triple
+    from a latest-wins mailbox (``push``), the 16 features in tracking mode, ``e = G (s* - s)``,
+    the error referred to the exposure time (``speeds``: latency compensation on), the PI step
+    with its per-tick clamp, and the new absolute target, published with the tick's timing
+    (``recv``). No command without a new frame; the loop halts itself after ``watchdog_periods``
+    without one or when a measurement fails (``failure``). GIL released in every blocking call."""
+
+    def __new__(
+        cls,
+        control: _Vector,
+        goal: _Vector,
+        kp: _Vector,
+        ki: _Vector,
+        limit: _Vector,
+        start_target: _Vector,
+        *,
+        period_s: float,
+        spin_s: float = ...,
+        priority: int | None = None,
+        speeds: _Vector | None = None,
+        command_delay_s: float = 0.0,
+        watchdog_periods: int = 3,
+        capacity: int = 1024,
+        roi1: tuple[int, int, int, int] | None = None,
+        roi2: tuple[int, int, int, int] | None = None,
+        roi3: tuple[int, int, int, int] | None = None,
+        polarity1: str | None = None,
+        polarity2: str | None = None,
+        polarity3: str | None = None,
+        blur_sigma: float | None = None,
+        range_px: float = 4.0,
+    ) -> ContinuousServo: ...
+    def push(
+        self,
+        img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img2: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
+        exposure_s: float,
+    ) -> int: ...
+    def recv(self, timeout_s: float | None = None) -> list[dict[str, Any]]: ...
+    def set_control(self, control: _Vector) -> None: ...
+    def stop(self) -> None: ...
+    def halt(self) -> None: ...
+    @property
+    def tick_stats(self) -> dict[str, float]: ...
+    @property
+    def decision_stats(self) -> dict[str, float]: ...
+    @property
+    def dof(self) -> int: ...
+    @property
+    def dropped(self) -> int: ...
+    @property
+    def pushed(self) -> int: ...
+    @property
+    def skipped(self) -> int: ...
+    @property
+    def running(self) -> bool: ...
+    @property
+    def halted(self) -> bool: ...
+    @property
+    def failure(self) -> str | None: ...
 
 # ---- render: exact pixel-area test images (crates/microvis-py/src/render.rs) ----
 # Pixel (r, c) covers [c-0.5, c+0.5] x [r-0.5, r+0.5]. Value before blur:

@@ -6,15 +6,19 @@
 //! Its own test binary, so that it can count every allocation with a global allocator; one test
 //! function, so that no other test allocates while it counts.
 
+use microvis_core::control::continuous::{
+    Compensation, ContinuousConfig, ContinuousServo, Next, Status,
+};
 use microvis_core::features::ellipse_track::{EllipseParams, EllipseTracker};
 use microvis_core::features::side_view::{
     SideViewOptions, SideViewScratch, fit_side_view, fit_side_view_reusing,
 };
 use microvis_core::features::vector::{AnyImage, FeatureOptions, FeatureTracker};
 use microvis_core::image::ImageView;
-use microvis_core::render::{
-    Output, Pixels, TestImage, render_ellipse_image, render_polygon_image,
-};
+use std::time::Duration;
+mod common;
+
+use common::{end_face, side_view};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
@@ -57,86 +61,6 @@ fn allocations<R>(f: impl FnOnce() -> R) -> (usize, usize, R) {
         CALLS.load(Relaxed) - calls,
         BYTES.load(Relaxed) - bytes,
         result,
-    )
-}
-
-const BACKGROUND: u8 = 50;
-
-/// A `width x height` frame of background with `patch` (rendered by `render`) pasted at
-/// `(x0, y0)`: the target is rendered exactly in a patch, not over the whole frame.
-fn frame(
-    width: usize,
-    height: usize,
-    x0: usize,
-    y0: usize,
-    patch: (usize, usize, Vec<u8>),
-) -> Vec<u8> {
-    let (pw, ph, pixels) = patch;
-    let mut data = vec![BACKGROUND; width * height];
-    for r in 0..ph {
-        data[(y0 + r) * width + x0..(y0 + r) * width + x0 + pw]
-            .copy_from_slice(&pixels[r * pw..(r + 1) * pw]);
-    }
-    data
-}
-
-fn options(inside: f64) -> TestImage {
-    TestImage {
-        inside,
-        outside: f64::from(BACKGROUND),
-        blur_sigma: 1.5,
-        noise_sigma: 2.0,
-        gradient: [0.0, 0.0],
-        seed: 3,
-        output: Output::Bits(8),
-    }
-}
-
-fn bytes(pixels: Pixels) -> Vec<u8> {
-    match pixels {
-        Pixels::U8(p) => p,
-        _ => unreachable!("8-bit output requested"),
-    }
-}
-
-/// An end face: a bright ellipse of semi-axes 180 x 150 px centred in the frame.
-fn end_face(width: usize, height: usize) -> Vec<u8> {
-    let size = 420;
-    let ellipse = [210.3, 209.6, 180.0, 150.0, 0.4];
-    let patch = render_ellipse_image(size, size, ellipse, 0.0, &options(200.0)).unwrap();
-    frame(
-        width,
-        height,
-        (width - size) / 2,
-        (height - size) / 2,
-        (size, size, bytes(patch.pixels)),
-    )
-}
-
-/// A side view: a dark strip of 900 x 200 px (slightly turned) centred in the frame.
-fn side_view(width: usize, height: usize) -> Vec<u8> {
-    let (pw, ph) = (1000, 300);
-    let (cx, cy, angle, len, wid) = (500.2, 150.4, 0.01f64, 900.0, 200.0);
-    let (u, n) = ([angle.cos(), angle.sin()], [-angle.sin(), angle.cos()]);
-    let corner = |s: f64, t: f64| {
-        [
-            cx + s * 0.5 * len * u[0] + t * 0.5 * wid * n[0],
-            cy + s * 0.5 * len * u[1] + t * 0.5 * wid * n[1],
-        ]
-    };
-    let polygon = [
-        corner(-1.0, -1.0),
-        corner(1.0, -1.0),
-        corner(1.0, 1.0),
-        corner(-1.0, 1.0),
-    ];
-    let patch = render_polygon_image(pw, ph, &polygon, &options(10.0)).unwrap();
-    frame(
-        width,
-        height,
-        (width - pw) / 2,
-        (height - ph) / 2,
-        (pw, ph, bytes(patch.pixels)),
     )
 }
 
@@ -216,6 +140,57 @@ fn tracking_steps(width: usize, height: usize) -> Step {
     }
 }
 
+/// Calls and bytes of `ticks` warm ticks of the continuous servo engine (its loop thread and the
+/// pushing and reading thread together), one new triple per tick.
+fn continuous_ticks(width: usize, height: usize, ticks: usize) -> (usize, usize) {
+    let (face, side) = (end_face(width, height), side_view(width, height));
+    let face = AnyImage::U8(ImageView::contiguous(&face, width, height).unwrap());
+    let side = AnyImage::U8(ImageView::contiguous(&side, width, height).unwrap());
+    let mut control = vec![0.0; 16];
+    control[0] = 1e-3;
+    let servo = ContinuousServo::start(ContinuousConfig {
+        period_ns: 5_000_000,
+        spin_ns: 100_000,
+        fifo_priority: None,
+        features: FeatureOptions::default(),
+        dof: 1,
+        control,
+        goal: [0.0; 16],
+        kp: vec![0.1],
+        ki: vec![0.5],
+        limit: vec![1.0],
+        start_target: vec![0.0],
+        compensation: Compensation::Commanded {
+            speeds: vec![1.0],
+            delay_ns: 0,
+        },
+        watchdog_periods: 1_000,
+        capacity: 64,
+    })
+    .unwrap();
+    let mut tick = |exposure_ns: i64| {
+        servo.mailbox().push([&face, &side, &face], exposure_ns);
+        loop {
+            match servo.recv_timeout(Duration::from_secs(10)) {
+                Next::Decision(d) if d.status == Status::NoFrame => continue,
+                Next::Decision(d) => return d.status,
+                other => panic!("engine stopped: {other:?} {:?}", servo.failure()),
+            }
+        }
+    };
+    assert_eq!(tick(1), Status::Acquired);
+    for k in 0..3 {
+        assert_eq!(tick(2 + k), Status::Command);
+    }
+    let (calls, bytes, ()) = allocations(|| {
+        for k in 0..ticks {
+            assert_eq!(tick(10 + k as i64), Status::Command);
+        }
+    });
+    servo.stop();
+    (calls, bytes)
+}
+
 #[test]
 fn tracking_allocates_nothing_proportional_to_the_frame() {
     let (width, height) = (2448, 2048);
@@ -235,4 +210,11 @@ fn tracking_allocates_nothing_proportional_to_the_frame() {
     assert!(full.side_one_shot.1 < frame_bytes / 50, "{full:?}");
     assert_eq!(full.features_parallel, half.features_parallel);
     assert!(full.features_parallel.1 < 4096, "{full:?}");
+    // The continuous servo's tick (mailbox swap, 16 features, error, compensation, PI, channel)
+    // and the frame pushes allocate nothing once warm.
+    assert_eq!(
+        continuous_ticks(width / 2, height / 2, 10),
+        (0, 0),
+        "continuous ticks"
+    );
 }

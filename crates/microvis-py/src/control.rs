@@ -19,7 +19,7 @@ use crate::errors::to_pyerr;
 /// Spin before each deadline: covers the wake-up latency of clock_nanosleep on a VM, whose tail
 /// reaches ~200 us (with a 100 us spin the Ticker's p99 lateness was 105-121 us on a quiet
 /// 2-vCPU VM). Costs a fifth of a core at 1 kHz; `spin_s` trades it back.
-const DEFAULT_SPIN_S: f64 = 200e-6;
+pub(crate) const DEFAULT_SPIN_S: f64 = 200e-6;
 const DEFAULT_CAPACITY: i64 = 4096;
 
 /// Runs `f` on the float64 values of `e`: in place for a contiguous 1-D float64 ndarray, from a
@@ -214,7 +214,7 @@ impl PyTick {
     }
 }
 
-fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("ticks", s.ticks)?;
     d.set_item("overruns", s.overruns)?;
@@ -231,7 +231,7 @@ fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> PyResult<Bound<'py, Py
 }
 
 /// Common constructor arguments of both loop kinds, checked and named.
-fn loop_args(
+pub(crate) fn loop_args(
     period_s: f64,
     overrun: &str,
     spin_s: f64,

@@ -3,6 +3,7 @@
 
 use pyo3::prelude::*;
 
+mod continuous;
 mod control;
 mod convert;
 mod errors;
@@ -19,6 +20,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     features::register(m)?;
     side_view::register(m)?;
     control::register(m)?;
+    continuous::register(m)?;
     render::register(m)?;
     linalg::register(m)?;
     Ok(())

@@ -380,7 +380,7 @@ impl PyFeatures {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn feature_options(
+pub(crate) fn feature_options(
     rois: [Option<(i64, i64, i64, i64)>; 3],
     polarities: [Option<&str>; 3],
     blur_sigma: Option<f64>,

@@ -12,6 +12,7 @@ import argparse
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +80,11 @@ def add_subcommands(sub: Any) -> None:
     )
     servo.add_argument("--gains", choices=(*GAIN_SETS, "both"), default="both", help="gain set(s)")
     servo.add_argument(
+        "--mode",
+        choices=("step", "continuous"),
+        help="look-then-move steps, or continuous at the camera rate (default: the config's run.mode)",
+    )
+    servo.add_argument(
         "--calibration", metavar="FILE", help="PBVC: a calibration.json to use instead of calibrating"
     )
     sweep = add(
@@ -105,6 +111,8 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     from ..io.rig import load_rig
 
     config = load_config(args.config, quick=args.quick)
+    if getattr(args, "mode", None):
+        config = replace(config, run=replace(config.run, mode=args.mode))
     rig = load_rig(args.rig)
     plant = getattr(args, "plant", None) or config.run.plant
     # A rig file that points at a real controller runs the hardware path whatever --plant says.
@@ -133,6 +141,7 @@ def _session(
             "argv": sys.argv[1:],
             "plant": plant,
             "quick": bool(args.quick),
+            "mode": config.run.mode,
             "experiments": list(experiments),
             "gain_sets": list(gain_sets),
             "config": {"source": args.config or "<defaults>", "raw": config.raw, "run": vars(config.run)},

@@ -51,6 +51,7 @@ class ExperimentConfigError(RigConfigError):
 class RunSettings:
     plant: str = "rendered"
     seed: int = 0
+    mode: str = "step"  # "step" (look-then-move) or "continuous" (servo/continuous.py)
     teach_samples: int = 4
     samples_per_step: int = 2
     exploration_samples: int = 2
@@ -64,6 +65,7 @@ class RunSettings:
         return StopCondition(self.tuned_stop_translation_um, self.tuned_stop_rotation_deg)
 
 
+MODES = ("step", "continuous")
 QUICK_DEFAULTS = {"teach_samples": 2, "samples_per_step": 1, "exploration_samples": 1, "max_steps": 20}
 
 
@@ -92,6 +94,10 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
             )
         values["plant"] = plant
         values["seed"] = _int(section, "seed", base.seed, 0, 2**31 - 1)
+    mode = section.get("mode", str, base.mode, what=f"one of {list(MODES)}")
+    if mode not in MODES:
+        raise ExperimentConfigError(f"{section.key('mode')}: expected one of {list(MODES)}, got {mode!r}")
+    values["mode"] = mode
     for key in ("teach_samples", "samples_per_step", "exploration_samples"):
         values[key] = _int(section, key, getattr(base, key), 1, 64)
     values["max_steps"] = _int(section, "max_steps", base.max_steps, 1, 1000)

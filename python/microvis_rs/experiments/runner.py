@@ -20,15 +20,18 @@ from ..servo import (
     PBVC,
     ExplorationPlan,
     Gains,
+    HexapodRig,
     JacobianModel,
     LoopSettings,
     Measurement,
     ServoError,
+    ServoResult,
     StopCondition,
     identify,
     teach,
     tune_gains,
 )
+from ..servo.continuous import run_continuous
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from .config import ExperimentConfig
@@ -152,6 +155,14 @@ class Session:
             raise failed or ServoError("not-calibrated", "PBVC needs the clear-plane calibration")
         return PBVC(self.calibration, goal, ex.dofs)
 
+    def drive(self, scheme: IBVC | PBVC, gains: Gains, stop: StopCondition, **kwargs: Any) -> ServoResult:
+        """One servo run in the configured mode."""
+        if self.config.run.mode == "step":
+            return scheme.run(self.rig.rig, gains, stop, settings=self.settings, **kwargs)
+        if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
+            raise ServoError("unsupported-mode", "continuous mode needs IBVC on a camera rig (HexapodRig)")
+        return run_continuous(self.rig.rig, scheme, gains, stop, **kwargs)
+
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
         started = time.monotonic()
@@ -162,6 +173,7 @@ class Session:
             "dofs": list(ex.dofs),
             "plant": self.rig.plant,
             "goal": list(ex.goal),
+            "mode": self.config.run.mode,
         }
         stop = self.stop(ex, which)
         record["stop"] = {"translation_um": stop.translation_um, "rotation_deg": stop.rotation_deg}
@@ -180,11 +192,10 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
-                result = scheme.run(
-                    self.rig.rig,
+                result = self.drive(
+                    scheme,
                     gains,
                     stop,
-                    settings=self.settings,
                     goal_pose=ex.goal,
                     log_path=log,
                     header={

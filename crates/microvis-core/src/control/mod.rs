@@ -3,9 +3,12 @@
 //! - [`pi`]: [`IncrementalPi`], allocation-free, up to [`MAX_DOF`] axes.
 //! - [`ticker`]: the absolute-deadline schedule, its overrun policies, the monotonic clock and
 //!   the lateness statistics shared by both loop kinds.
+//! - [`continuous`]: the continuous visual servo's tick (frames, features, error, PI) on a
+//!   [`PeriodicThread`], without Python.
 //! - [`periodic`]: a pure-Rust loop on its own OS thread that reports each tick through a
 //!   bounded channel (drop-and-count when full), for loops that must not touch Python.
 
+pub mod continuous;
 pub mod periodic;
 pub mod pi;
 pub mod ticker;

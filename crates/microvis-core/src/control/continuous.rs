@@ -1,0 +1,774 @@
+//! Continuous visual servoing: the control tick's hot work on its own Rust thread, paced by the
+//! loop clock ([`PeriodicThread`]), so that its timing does not depend on the Python interpreter.
+//!
+//! Python fills a latest-wins [`FrameMailbox`] with frame triples and sends the published targets
+//! to the hexapod; everything between runs here, per tick and without allocating once warm:
+//! take the newest complete triple (never one already used), track the 16 features, compute the
+//! error `e = G (s* - s)` through the control matrix `G` Python supplies, refer it to the exposure
+//! time (subtract the motion commanded since then, through a model of the hexapod's motion), run
+//! the incremental PI step with its per-tick clamp (the velocity bound) and publish the new
+//! absolute target with the tick's timing in a bounded channel.
+//!
+//! A tick without a new frame publishes no command (never a stale one); after
+//! `watchdog_periods` such ticks in a row, or on a measurement failure, the loop halts itself.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use super::periodic::{PeriodicConfig, PeriodicThread};
+use super::pi::{IncrementalPi, Limit, MAX_DOF};
+use super::ticker::{Clock, MonotonicClock, Overrun, Tick, TickStats};
+use crate::error::{CoreError, CoreResult};
+use crate::features::line::wrap_angle;
+use crate::features::vector::{AnyImage, FeatureOptions, FeatureTracker};
+use crate::image::{ImageView, Pixel};
+
+/// Number of features (paper eq. 11).
+pub const FEATURES: usize = 16;
+/// The angle features (theta1, theta2, alpha1, alpha2): their differences are wrapped (eq. 7).
+const ANGLE_FEATURES: [usize; 4] = [4, 9, 11, 13];
+/// Commanded segments kept for the latency compensation (many periods of history).
+const HISTORY: usize = 64;
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Pixels of one frame, owned; reused from push to push (reallocated only when the size grows).
+#[derive(Debug, Clone, PartialEq)]
+enum Pixels {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct FrameBuffer {
+    pixels: Pixels,
+    width: usize,
+    height: usize,
+}
+
+impl FrameBuffer {
+    fn empty() -> Self {
+        FrameBuffer {
+            pixels: Pixels::U8(Vec::new()),
+            width: 0,
+            height: 0,
+        }
+    }
+
+    /// Copies `image` row by row (its row stride may exceed its width).
+    fn fill(&mut self, image: &AnyImage<'_>) {
+        fn copy<T: Pixel>(dst: &mut Vec<T>, view: &ImageView<'_, T>) {
+            dst.clear();
+            for r in 0..view.height() {
+                dst.extend_from_slice(view.row(r));
+            }
+        }
+        match (image, &mut self.pixels) {
+            (AnyImage::U8(v), Pixels::U8(dst)) => copy(dst, v),
+            (AnyImage::U16(v), Pixels::U16(dst)) => copy(dst, v),
+            (AnyImage::U8(v), slot) => {
+                let mut dst = Vec::new();
+                copy(&mut dst, v);
+                *slot = Pixels::U8(dst);
+            }
+            (AnyImage::U16(v), slot) => {
+                let mut dst = Vec::new();
+                copy(&mut dst, v);
+                *slot = Pixels::U16(dst);
+            }
+        }
+        (self.width, self.height) = match image {
+            AnyImage::U8(v) => (v.width(), v.height()),
+            AnyImage::U16(v) => (v.width(), v.height()),
+        };
+    }
+
+    fn view(&self) -> CoreResult<AnyImage<'_>> {
+        Ok(match &self.pixels {
+            Pixels::U8(d) => AnyImage::U8(ImageView::contiguous(d, self.width, self.height)?),
+            Pixels::U16(d) => AnyImage::U16(ImageView::contiguous(d, self.width, self.height)?),
+        })
+    }
+}
+
+/// Three frames (microscopes 1, 2, 3) exposed together.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameTriple {
+    frames: [FrameBuffer; 3],
+    /// Mailbox sequence number, from 1 (0: never filled).
+    pub seq: u64,
+    /// When the triple was exposed (CLOCK_MONOTONIC ns; the mean of the three exposures).
+    pub exposure_ns: i64,
+}
+
+impl FrameTriple {
+    pub fn empty() -> Self {
+        FrameTriple {
+            frames: [
+                FrameBuffer::empty(),
+                FrameBuffer::empty(),
+                FrameBuffer::empty(),
+            ],
+            seq: 0,
+            exposure_ns: 0,
+        }
+    }
+    fn views(&self) -> CoreResult<[AnyImage<'_>; 3]> {
+        Ok([
+            self.frames[0].view()?,
+            self.frames[1].view()?,
+            self.frames[2].view()?,
+        ])
+    }
+}
+
+#[derive(Debug)]
+struct Ready {
+    triple: FrameTriple,
+    fresh: bool,
+}
+
+/// Latest-wins triple buffer: the producer fills its own buffer outside the shared lock, then
+/// swaps it with the ready one; the consumer swaps the ready one with its own. Locks are held for
+/// a swap only, so neither side waits on the other's copy or measurement. A ready triple replaced
+/// before it was taken is counted as skipped.
+#[derive(Debug)]
+pub struct FrameMailbox {
+    writer: Mutex<FrameTriple>,
+    ready: Mutex<Ready>,
+    pushed: AtomicU64,
+    skipped: AtomicU64,
+}
+
+impl Default for FrameMailbox {
+    fn default() -> Self {
+        FrameMailbox {
+            writer: Mutex::new(FrameTriple::empty()),
+            ready: Mutex::new(Ready {
+                triple: FrameTriple::empty(),
+                fresh: false,
+            }),
+            pushed: AtomicU64::new(0),
+            skipped: AtomicU64::new(0),
+        }
+    }
+}
+
+impl FrameMailbox {
+    /// Publishes a triple exposed at `exposure_ns`; returns its sequence number.
+    pub fn push(&self, images: [&AnyImage<'_>; 3], exposure_ns: i64) -> u64 {
+        let mut writer = lock(&self.writer);
+        for (buffer, image) in writer.frames.iter_mut().zip(images) {
+            buffer.fill(image);
+        }
+        let seq = self.pushed.fetch_add(1, Relaxed) + 1;
+        writer.seq = seq;
+        writer.exposure_ns = exposure_ns;
+        let mut ready = lock(&self.ready);
+        std::mem::swap(&mut *writer, &mut ready.triple);
+        if ready.fresh {
+            self.skipped.fetch_add(1, Relaxed);
+        }
+        ready.fresh = true;
+        seq
+    }
+
+    /// Swaps the newest untaken triple into `into`; false (and `into` untouched) when there is none.
+    pub fn take(&self, into: &mut FrameTriple) -> bool {
+        let mut ready = lock(&self.ready);
+        if !ready.fresh {
+            return false;
+        }
+        std::mem::swap(into, &mut ready.triple);
+        ready.fresh = false;
+        true
+    }
+
+    pub fn pushed(&self) -> u64 {
+        self.pushed.load(Relaxed)
+    }
+    /// Triples replaced before any tick took them.
+    pub fn skipped(&self) -> u64 {
+        self.skipped.load(Relaxed)
+    }
+}
+
+/// How the measured error is referred to the exposure time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Compensation {
+    /// Use the error as measured (the loop overshoots through its own delay).
+    Off,
+    /// Subtract the motion commanded since the exposure, the hexapod modelled as reaching each
+    /// target along a straight line at `speeds` per DOF (mm/s, deg/s; infinite: at once), all
+    /// axes arriving together, `delay_ns` after the decision (the command's transport).
+    Commanded { speeds: Vec<f64>, delay_ns: i64 },
+}
+
+/// A straight commanded move of the motion model, from `start` at `t0` to `end` at `t1`.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    t0: i64,
+    t1: i64,
+    start: [f64; MAX_DOF],
+    end: [f64; MAX_DOF],
+}
+
+impl Segment {
+    fn at(&self, t: i64, out: &mut [f64]) {
+        let s = if t < self.t0 {
+            0.0
+        } else if t >= self.t1 {
+            1.0
+        } else {
+            (t - self.t0) as f64 / (self.t1 - self.t0) as f64
+        };
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = self.start[i] + (self.end[i] - self.start[i]) * s;
+        }
+    }
+}
+
+/// The commanded trajectory through the motion model, in a fixed ring of segments.
+#[derive(Debug)]
+struct Trajectory {
+    dof: usize,
+    speeds: [f64; MAX_DOF],
+    delay_ns: i64,
+    ring: [Segment; HISTORY],
+    len: usize,
+    head: usize,
+}
+
+impl Trajectory {
+    fn new(dof: usize, speeds: &[f64], delay_ns: i64, start: &[f64], now: i64) -> Self {
+        let mut s = [f64::INFINITY; MAX_DOF];
+        s[..dof].copy_from_slice(speeds);
+        let mut p = [0.0; MAX_DOF];
+        p[..dof].copy_from_slice(start);
+        let rest = Segment {
+            t0: now,
+            t1: now,
+            start: p,
+            end: p,
+        };
+        Trajectory {
+            dof,
+            speeds: s,
+            delay_ns,
+            ring: [rest; HISTORY],
+            len: 1,
+            head: 0,
+        }
+    }
+
+    /// The modelled pose at `t` (the oldest kept segment's start before the history).
+    fn at(&self, t: i64, out: &mut [f64]) {
+        for back in 0..self.len {
+            let seg = &self.ring[(self.head + HISTORY - back) % HISTORY];
+            if seg.t0 <= t || back + 1 == self.len {
+                seg.at(t, &mut out[..self.dof]);
+                return;
+            }
+        }
+    }
+
+    /// A new target commanded at `decided_ns`: the model re-plans from where it is then.
+    fn command(&mut self, decided_ns: i64, target: &[f64]) {
+        let t0 = decided_ns + self.delay_ns;
+        let mut start = [0.0; MAX_DOF];
+        self.at(t0, &mut start[..self.dof]);
+        let mut end = [0.0; MAX_DOF];
+        end[..self.dof].copy_from_slice(target);
+        let duration_s = (0..self.dof)
+            .map(|i| (end[i] - start[i]).abs() / self.speeds[i])
+            .fold(0.0, f64::max);
+        let t1 = t0 + (duration_s * 1e9).min(1e15) as i64;
+        self.head = (self.head + 1) % HISTORY;
+        self.len = (self.len + 1).min(HISTORY);
+        self.ring[self.head] = Segment { t0, t1, start, end };
+    }
+}
+
+/// Everything the engine needs; `control` is `dof x 16`, row-major.
+#[derive(Debug, Clone)]
+pub struct ContinuousConfig {
+    pub period_ns: i64,
+    pub spin_ns: i64,
+    pub fifo_priority: Option<i32>,
+    pub features: FeatureOptions,
+    pub dof: usize,
+    pub control: Vec<f64>,
+    pub goal: [f64; FEATURES],
+    pub kp: Vec<f64>,
+    pub ki: Vec<f64>,
+    /// Per-tick clamp of each DOF's target change (the velocity bound times the period).
+    pub limit: Vec<f64>,
+    /// The absolute target the loop starts from (the hexapod's commanded pose, `dof` values).
+    pub start_target: Vec<f64>,
+    pub compensation: Compensation,
+    /// Consecutive ticks without a new frame after which the loop halts (>= 1).
+    pub watchdog_periods: u32,
+    /// Decision channel capacity.
+    pub capacity: usize,
+}
+
+/// What a tick decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// The first triple, measured by a full-frame search and not acted on.
+    Acquired,
+    /// A new absolute target to send.
+    Command,
+    /// No new frame since the last tick: nothing to send.
+    NoFrame,
+    /// The frame watchdog fired; the loop has halted.
+    Watchdog,
+    /// Measuring or controlling failed ([`ContinuousServo::failure`] says why); the loop has halted.
+    Failed,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Acquired => "acquired",
+            Status::Command => "command",
+            Status::NoFrame => "no-frame",
+            Status::Watchdog => "watchdog",
+            Status::Failed => "failed",
+        }
+    }
+}
+
+/// One tick's record. Times are CLOCK_MONOTONIC ns; durations ns. Arrays hold `dof` (or 16) values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub tick: Tick,
+    pub status: Status,
+    /// When the decision was published.
+    pub decided_ns: i64,
+    /// `decided_ns - deadline`: the lateness of the control decision.
+    pub lateness_ns: i64,
+    /// The decision came after the next deadline.
+    pub overrun: bool,
+    pub frame_seq: u64,
+    pub exposure_ns: i64,
+    /// Taking the frame from the mailbox; measuring the features; error, PI and clamp.
+    pub frame_wait_ns: i64,
+    pub features_ns: i64,
+    pub control_ns: i64,
+    /// Triples skipped by the mailbox so far (replaced before a tick took them).
+    pub skipped_frames: u64,
+    /// Ticks so far that found no new frame.
+    pub late_frames: u64,
+    pub dof: usize,
+    pub features: [f64; FEATURES],
+    /// `G (s* - s)` as measured, and referred to the latest target (what the PI sees).
+    pub error: [f64; MAX_DOF],
+    pub compensated: [f64; MAX_DOF],
+    pub du: [f64; MAX_DOF],
+    pub target: [f64; MAX_DOF],
+}
+
+/// The outcome of reading the decision channel (returned by value: reading allocates nothing).
+#[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)]
+pub enum Next {
+    Decision(Decision),
+    Empty,
+    Finished,
+}
+
+struct Shared {
+    mailbox: FrameMailbox,
+    control: Mutex<[f64; MAX_DOF * FEATURES]>,
+    halted: AtomicBool,
+    dropped: AtomicU64,
+    failure: Mutex<Option<String>>,
+    decision_stats: TickStats,
+}
+
+/// The per-tick state, owned by the loop thread.
+struct Engine {
+    shared: Arc<Shared>,
+    tx: SyncSender<Decision>,
+    tracker: FeatureTracker,
+    triple: FrameTriple,
+    pi: IncrementalPi,
+    compensation: Option<Trajectory>,
+    goal: [f64; FEATURES],
+    target: [f64; MAX_DOF],
+    dof: usize,
+    period_ns: i64,
+    watchdog: u32,
+    without_frame: u32,
+    late_frames: u64,
+    started: bool,
+}
+
+fn validate(config: &ContinuousConfig) -> CoreResult<()> {
+    let dof = config.dof;
+    if dof == 0 || dof > MAX_DOF {
+        return Err(CoreError::value(
+            "dof",
+            format!("expected 1 to {MAX_DOF}, got {dof}"),
+        ));
+    }
+    let lengths = [
+        ("control", config.control.len(), dof * FEATURES),
+        ("kp", config.kp.len(), dof),
+        ("start_target", config.start_target.len(), dof),
+        ("limit", config.limit.len(), dof),
+    ];
+    for (what, got, want) in lengths {
+        if got != want {
+            return Err(CoreError::shape(
+                what,
+                format!("{want} values"),
+                got.to_string(),
+            ));
+        }
+    }
+    for (what, values) in [
+        ("control", &config.control[..]),
+        ("start_target", &config.start_target[..]),
+        ("goal", &config.goal[..]),
+    ] {
+        crate::error::ensure_finite(what, values)?;
+    }
+    if config.watchdog_periods == 0 {
+        return Err(CoreError::value("watchdog_periods", "expected >= 1"));
+    }
+    if let Compensation::Commanded { speeds, delay_ns } = &config.compensation {
+        if speeds.len() != dof {
+            return Err(CoreError::shape(
+                "speeds",
+                format!("{dof} values"),
+                speeds.len().to_string(),
+            ));
+        }
+        if speeds.iter().any(|v| v.is_nan() || *v <= 0.0) {
+            return Err(CoreError::value(
+                "speeds",
+                "every speed must be > 0 (inf: instantaneous)",
+            ));
+        }
+        if *delay_ns < 0 {
+            return Err(CoreError::value("delay", "expected >= 0"));
+        }
+    }
+    Ok(())
+}
+
+impl Engine {
+    /// Publishes `d` as of now; returns that time.
+    fn publish(&self, mut d: Decision) -> i64 {
+        let now = MonotonicClock.now_ns();
+        d.decided_ns = now;
+        d.lateness_ns = now - d.tick.deadline_ns;
+        d.overrun = d.lateness_ns >= self.period_ns;
+        let start = d.tick.deadline_ns - d.tick.index as i64 * self.period_ns;
+        self.shared.decision_stats.record(
+            start,
+            &Tick {
+                wake_ns: now,
+                lateness_ns: d.lateness_ns,
+                missed: u64::from(d.overrun),
+                ..d.tick
+            },
+        );
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(d) {
+            self.shared.dropped.fetch_add(1, Relaxed);
+        }
+        now
+    }
+
+    fn fail(&self, d: Decision, status: Status, message: String) -> bool {
+        *lock(&self.shared.failure) = Some(message);
+        self.shared.halted.store(true, Relaxed);
+        self.publish(Decision { status, ..d });
+        false
+    }
+
+    /// One tick; false ends the loop.
+    fn tick(&mut self, tick: &Tick) -> bool {
+        if self.shared.halted.load(Relaxed) {
+            return false;
+        }
+        let mut d = Decision {
+            tick: *tick,
+            status: Status::NoFrame,
+            decided_ns: 0,
+            lateness_ns: 0,
+            overrun: false,
+            frame_seq: 0,
+            exposure_ns: 0,
+            frame_wait_ns: 0,
+            features_ns: 0,
+            control_ns: 0,
+            skipped_frames: 0,
+            late_frames: 0,
+            dof: self.dof,
+            features: [f64::NAN; FEATURES],
+            error: [f64::NAN; MAX_DOF],
+            compensated: [f64::NAN; MAX_DOF],
+            du: [0.0; MAX_DOF],
+            target: self.target,
+        };
+        let clock = MonotonicClock;
+        let t0 = clock.now_ns();
+        let fresh = self.shared.mailbox.take(&mut self.triple);
+        let t1 = clock.now_ns();
+        d.frame_wait_ns = t1 - t0;
+        d.skipped_frames = self.shared.mailbox.skipped();
+        if !fresh {
+            self.without_frame += 1;
+            self.late_frames += 1;
+            d.late_frames = self.late_frames;
+            if self.without_frame >= self.watchdog && self.started {
+                let message = format!(
+                    "frame watchdog: no new frame for {} periods",
+                    self.without_frame
+                );
+                return self.fail(d, Status::Watchdog, message);
+            }
+            self.publish(d);
+            return true;
+        }
+        self.without_frame = 0;
+        d.late_frames = self.late_frames;
+        d.frame_seq = self.triple.seq;
+        d.exposure_ns = self.triple.exposure_ns;
+        let measured = self
+            .triple
+            .views()
+            .and_then(|views| self.tracker.update([&views[0], &views[1], &views[2]]));
+        let t2 = clock.now_ns();
+        d.features_ns = t2 - t1;
+        let features = match measured {
+            Ok(f) => f,
+            Err(e) => return self.fail(d, Status::Failed, format!("tick {}: {e}", tick.index)),
+        };
+        d.features = features.vector();
+        if !self.started {
+            // The first triple is a full-frame acquisition: measured, never acted on, so that
+            // every commanded tick runs on the warm tracking path.
+            self.started = true;
+            d.status = Status::Acquired;
+            self.publish(d);
+            return true;
+        }
+        let n = self.dof;
+        let mut ds = [0.0; FEATURES];
+        for (j, v) in ds.iter_mut().enumerate() {
+            *v = self.goal[j] - d.features[j];
+        }
+        for j in ANGLE_FEATURES {
+            ds[j] = wrap_angle(ds[j]);
+        }
+        {
+            let g = lock(&self.shared.control);
+            for i in 0..n {
+                d.error[i] = (0..FEATURES).map(|j| g[i * FEATURES + j] * ds[j]).sum();
+            }
+        }
+        d.compensated = d.error;
+        if let Some(trajectory) = &self.compensation {
+            let mut seen = [0.0; MAX_DOF];
+            trajectory.at(d.exposure_ns, &mut seen[..n]);
+            for i in 0..n {
+                d.compensated[i] -= self.target[i] - seen[i];
+            }
+        }
+        if let Err(e) = self.pi.step(&d.compensated[..n], &mut d.du[..n]) {
+            return self.fail(d, Status::Failed, format!("tick {}: {e}", tick.index));
+        }
+        for i in 0..n {
+            self.target[i] += d.du[i];
+        }
+        d.target = self.target;
+        d.status = Status::Command;
+        d.control_ns = clock.now_ns() - t2;
+        let decided_ns = self.publish(d);
+        if let Some(trajectory) = &mut self.compensation {
+            trajectory.command(decided_ns, &self.target[..n]);
+        }
+        true
+    }
+}
+
+/// The continuous servo loop: a [`PeriodicThread`] running [`Engine::tick`].
+pub struct ContinuousServo {
+    shared: Arc<Shared>,
+    rx: Mutex<Receiver<Decision>>,
+    thread: PeriodicThread,
+    dof: usize,
+}
+
+impl ContinuousServo {
+    pub fn start(config: ContinuousConfig) -> CoreResult<Self> {
+        validate(&config)?;
+        let dof = config.dof;
+        let limit = config.limit.clone();
+        let pi = IncrementalPi::new(&config.kp, &config.ki, Limit::PerAxis(&limit))?;
+        if !(1..=super::periodic::MAX_CAPACITY).contains(&config.capacity) {
+            return Err(CoreError::value(
+                "capacity",
+                format!(
+                    "expected 1 to {} decisions, got {}",
+                    super::periodic::MAX_CAPACITY,
+                    config.capacity
+                ),
+            ));
+        }
+        let features = FeatureOptions {
+            // Scoped threads per update would allocate on every tick.
+            parallel: false,
+            ..config.features
+        };
+        let tracker = FeatureTracker::new(&features)?;
+        let mut control = [0.0; MAX_DOF * FEATURES];
+        control[..dof * FEATURES].copy_from_slice(&config.control);
+        let shared = Arc::new(Shared {
+            mailbox: FrameMailbox::default(),
+            control: Mutex::new(control),
+            halted: AtomicBool::new(false),
+            dropped: AtomicU64::new(0),
+            failure: Mutex::new(None),
+            decision_stats: TickStats::new(config.period_ns),
+        });
+        let (tx, rx) = mpsc::sync_channel(config.capacity);
+        let now = MonotonicClock.now_ns();
+        let compensation = match &config.compensation {
+            Compensation::Off => None,
+            Compensation::Commanded { speeds, delay_ns } => Some(Trajectory::new(
+                dof,
+                speeds,
+                *delay_ns,
+                &config.start_target,
+                now,
+            )),
+        };
+        let mut target = [0.0; MAX_DOF];
+        target[..dof].copy_from_slice(&config.start_target);
+        let mut engine = Engine {
+            shared: Arc::clone(&shared),
+            tx,
+            tracker,
+            triple: FrameTriple::empty(),
+            pi,
+            compensation,
+            goal: config.goal,
+            target,
+            dof,
+            period_ns: config.period_ns,
+            watchdog: config.watchdog_periods,
+            without_frame: 0,
+            late_frames: 0,
+            started: false,
+        };
+        let thread = PeriodicThread::spawn(
+            PeriodicConfig {
+                period_ns: config.period_ns,
+                // A late tick acts on the newest frame at once; missed deadlines are not replayed.
+                overrun: Overrun::Skip,
+                spin_ns: config.spin_ns,
+                count: None,
+                // The loop's own tick reports are not read: its statistics are what matter.
+                capacity: 1,
+                fifo_priority: config.fifo_priority,
+            },
+            move |tick| engine.tick(tick),
+        )?;
+        Ok(ContinuousServo {
+            shared,
+            rx: Mutex::new(rx),
+            thread,
+            dof,
+        })
+    }
+
+    pub fn dof(&self) -> usize {
+        self.dof
+    }
+    pub fn mailbox(&self) -> &FrameMailbox {
+        &self.shared.mailbox
+    }
+    /// Replaces the control matrix (`dof x 16`, row-major) from the next tick on (e.g. Broyden).
+    pub fn set_control(&self, control: &[f64]) -> CoreResult<()> {
+        if control.len() != self.dof * FEATURES {
+            return Err(CoreError::shape(
+                "control",
+                format!("{} values", self.dof * FEATURES),
+                control.len().to_string(),
+            ));
+        }
+        crate::error::ensure_finite("control", control)?;
+        lock(&self.shared.control)[..control.len()].copy_from_slice(control);
+        Ok(())
+    }
+    /// The loop clock's wake-up statistics.
+    pub fn tick_stats(&self) -> &TickStats {
+        self.thread.stats()
+    }
+    /// Lateness of the published decisions past their deadlines.
+    pub fn decision_stats(&self) -> &TickStats {
+        &self.shared.decision_stats
+    }
+    /// Decisions that did not fit in the channel.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Relaxed)
+    }
+    pub fn is_running(&self) -> bool {
+        self.thread.is_running()
+    }
+    pub fn halted(&self) -> bool {
+        self.shared.halted.load(Relaxed)
+    }
+    /// Why the loop halted itself, if it did.
+    pub fn failure(&self) -> Option<String> {
+        lock(&self.shared.failure).clone()
+    }
+    pub fn realtime(&self) -> Option<&Result<(), String>> {
+        self.thread.realtime()
+    }
+
+    /// The next decision within `timeout`. After [`Self::halt`] nothing more is returned.
+    pub fn recv_timeout(&self, timeout: Duration) -> Next {
+        let rx = lock(&self.rx);
+        match rx.recv_timeout(timeout) {
+            Ok(d) => Next::Decision(d),
+            Err(RecvTimeoutError::Timeout) => Next::Empty,
+            Err(RecvTimeoutError::Disconnected) => Next::Finished,
+        }
+    }
+
+    /// The next queued decision, without waiting.
+    pub fn try_recv(&self) -> Next {
+        let rx = lock(&self.rx);
+        match rx.try_recv() {
+            Ok(d) => Next::Decision(d),
+            Err(TryRecvError::Empty) => Next::Empty,
+            Err(TryRecvError::Disconnected) => Next::Finished,
+        }
+    }
+
+    /// Ends the loop and joins its thread; queued decisions stay readable.
+    pub fn stop(&self) {
+        self.thread.stop();
+    }
+
+    /// Ends the loop and discards every queued decision: no command leaves after a halt.
+    pub fn halt(&self) {
+        self.shared.halted.store(true, Relaxed);
+        self.thread.stop();
+        let rx = lock(&self.rx);
+        while rx.try_recv().is_ok() {}
+    }
+}
+
+#[cfg(test)]
+mod tests;
