@@ -15,7 +15,8 @@ the GIL but for the interpreter's switch interval (5 ms).
 Figure: the lateness of the control decision, the time the new target is known minus the tick's
 deadline (both loops timed on CLOCK_MONOTONIC; ours by the engine, the baseline by
 ``time.perf_counter()`` after its last native call). Also reported: ticks without a new frame,
-missed deadlines, decisions dropped.
+missed deadlines (counted from the first command: the first triple's full-frame acquisition
+overruns by design), decisions dropped.
 Run: python -m pytest benches/bench_continuous.py --benchmark-enable --benchmark-only -s
 Asserted with --benchmark-enable on a release build (goal of issue 13): ours p99 <= 1 ms at each
 rate, no missed deadline and no decision dropped. With --benchmark-disable each row runs 10 ticks.
@@ -124,7 +125,7 @@ def _run_continuous(triples, control, period_s, ticks):
         g, goal, [0.0] * 3, [0.5] * 3, [0.01] * 3, [0.0] * 3, period_s=period_s, watchdog_periods=1000
     )
     camera = Camera(triples, servo.push, period_s)
-    lateness, no_frame = [], 0
+    lateness, no_frame, missed = [], 0, 0
     try:
         while True:  # the deadline grid of the engine: from its first decision
             first = servo.recv(timeout_s=5.0)
@@ -140,11 +141,12 @@ def _run_continuous(triples, control, period_s, ticks):
                 if lateness or d["status"] == "command":  # count from the first command
                     lateness.append(d["lateness_s"])
                     no_frame += d["status"] == "no-frame"
+                    missed += d["missed"]
                 assert d["status"] in ("command", "no-frame"), servo.failure
     finally:
         camera.close()
         servo.stop()
-    return _summary(lateness[:ticks], no_frame, servo.tick_stats["overruns"], servo.dropped)
+    return _summary(lateness[:ticks], no_frame, missed, servo.dropped)
 
 
 def _run_python(triples, control, period_s, ticks):
@@ -161,7 +163,7 @@ def _run_python(triples, control, period_s, ticks):
     camera = Camera(triples, push, period_s)
     ticker = microvis_rs.Ticker(period_s, overrun="skip")
     target = np.zeros(3)
-    lateness, no_frame, clock = [], 0, time.perf_counter
+    lateness, no_frame, missed, clock = [], 0, 0, time.perf_counter
     push(*triples[0], time.monotonic())
     start = None
     try:
@@ -171,6 +173,8 @@ def _run_python(triples, control, period_s, ticks):
                 camera.start(start)
             with slot_lock:
                 newest, slot[0] = slot[0], None
+            if lateness:
+                missed += ticker.last.missed
             if newest is None:
                 if lateness:
                     no_frame += 1
@@ -183,7 +187,6 @@ def _run_python(triples, control, period_s, ticks):
                     lateness.append(clock() - (start + k * period_s))
             if len(lateness) >= ticks:
                 break
-        missed = ticker.stats()["overruns"]
     finally:
         camera.close()
     return _summary(lateness, no_frame, missed, 0)

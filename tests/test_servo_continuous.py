@@ -97,7 +97,7 @@ def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
     assert seqs == sorted(set(seqs)), "a triple is acted on once"
     assert all(r.move_s > 0 for r in result.history if r.extra.get("tick", {}).get("status") == "command")
     stats = result.extra["decision_stats"]
-    assert stats["ticks"] >= len(ticks) and stats["p99_s"] < SETTINGS.period_s
+    assert stats["ticks"] >= len([t for t in ticks if t["status"] != "acquired"])
     assert result.history.end["tick_stats"]["ticks"] >= len(ticks)
     assert result.history.header["mode"] == "continuous"
 

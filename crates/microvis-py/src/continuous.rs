@@ -227,6 +227,13 @@ impl PyContinuousServo {
         Ok(out)
     }
 
+    /// Reports that the command of tick ``index`` was sent at ``sent_s`` (``time.monotonic()``
+    /// seconds), for the latency compensation's model of the motion.
+    fn sent(&self, index: u64, sent_s: f64) -> PyResult<()> {
+        self.inner.sent(index, seconds_to_ns("sent_s", sent_s)?);
+        Ok(())
+    }
+
     /// Replaces the control matrix ``G`` (``dof x 16``) from the next tick on.
     fn set_control(&self, control: &Bound<'_, PyAny>) -> PyResult<()> {
         let g = matrix_f64("control", control)?;

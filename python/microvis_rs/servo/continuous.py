@@ -290,6 +290,7 @@ def run_continuous(
                     hexapod.move_absolute({GCS_AXES[i]: float(target[i]) for i in index}, wait=False)
                 except SafetyError as exc:
                     return finish("halted", "safety", f"tick {newest['index']}: {exc}", e)
+                engine.sent(newest["index"], time.monotonic())
                 commands += 1
                 newest_record.move_s = time.monotonic() - t0
                 reached = in_tolerance >= settings.in_tolerance_frames

@@ -276,6 +276,18 @@ impl Trajectory {
         }
     }
 
+    /// The newest command actually left at `sent_ns`: re-plan it from then (a late send would
+    /// otherwise make the model run ahead of the hexapod and the loop overshoot).
+    fn retime_last(&mut self, sent_ns: i64) {
+        if self.len < 2 {
+            return;
+        }
+        let end = self.ring[self.head].end;
+        self.head = (self.head + HISTORY - 1) % HISTORY;
+        self.len -= 1;
+        self.command(sent_ns, &end[..self.dof]);
+    }
+
     /// A new target commanded at `decided_ns`: the model re-plans from where it is then.
     fn command(&mut self, decided_ns: i64, target: &[f64]) {
         let t0 = decided_ns + self.delay_ns;
@@ -384,6 +396,8 @@ pub enum Next {
 
 struct Shared {
     mailbox: FrameMailbox,
+    /// (tick index + 1, send time) of the last command Python reports sent; 0: none yet.
+    sent: Mutex<(u64, i64)>,
     control: Mutex<[f64; MAX_DOF * FEATURES]>,
     halted: AtomicBool,
     dropped: AtomicU64,
@@ -407,6 +421,9 @@ struct Engine {
     without_frame: u32,
     late_frames: u64,
     started: bool,
+    /// Tick index + 1 of the last command, and whether its send time was applied.
+    last_command: u64,
+    retimed: bool,
 }
 
 fn validate(config: &ContinuousConfig) -> CoreResult<()> {
@@ -471,15 +488,18 @@ impl Engine {
         d.lateness_ns = now - d.tick.deadline_ns;
         d.overrun = d.lateness_ns >= self.period_ns;
         let start = d.tick.deadline_ns - d.tick.index as i64 * self.period_ns;
-        self.shared.decision_stats.record(
-            start,
-            &Tick {
-                wake_ns: now,
-                lateness_ns: d.lateness_ns,
-                missed: u64::from(d.overrun),
-                ..d.tick
-            },
-        );
+        // The acquisition searches whole frames once, before any control: not a decision.
+        if d.status != Status::Acquired {
+            self.shared.decision_stats.record(
+                start,
+                &Tick {
+                    wake_ns: now,
+                    lateness_ns: d.lateness_ns,
+                    missed: u64::from(d.overrun),
+                    ..d.tick
+                },
+            );
+        }
         if let Err(TrySendError::Full(_)) = self.tx.try_send(d) {
             self.shared.dropped.fetch_add(1, Relaxed);
         }
@@ -576,6 +596,15 @@ impl Engine {
             }
         }
         d.compensated = d.error;
+        if !self.retimed {
+            let (index, sent_ns) = *lock(&self.shared.sent);
+            if let Some(trajectory) = &mut self.compensation
+                && index == self.last_command
+            {
+                trajectory.retime_last(sent_ns);
+                self.retimed = true;
+            }
+        }
         if let Some(trajectory) = &self.compensation {
             let mut seen = [0.0; MAX_DOF];
             trajectory.at(d.exposure_ns, &mut seen[..n]);
@@ -596,6 +625,8 @@ impl Engine {
         if let Some(trajectory) = &mut self.compensation {
             trajectory.command(decided_ns, &self.target[..n]);
         }
+        self.last_command = tick.index + 1;
+        self.retimed = false;
         true
     }
 }
@@ -634,6 +665,7 @@ impl ContinuousServo {
         control[..dof * FEATURES].copy_from_slice(&config.control);
         let shared = Arc::new(Shared {
             mailbox: FrameMailbox::default(),
+            sent: Mutex::new((0, 0)),
             control: Mutex::new(control),
             halted: AtomicBool::new(false),
             dropped: AtomicU64::new(0),
@@ -669,6 +701,8 @@ impl ContinuousServo {
             without_frame: 0,
             late_frames: 0,
             started: false,
+            last_command: 0,
+            retimed: true,
         };
         let thread = PeriodicThread::spawn(
             PeriodicConfig {
@@ -710,11 +744,17 @@ impl ContinuousServo {
         lock(&self.shared.control)[..control.len()].copy_from_slice(control);
         Ok(())
     }
+    /// Reports that the command of tick `index` left at `sent_ns` (CLOCK_MONOTONIC): the latency
+    /// compensation re-plans that command from then, at the next tick.
+    pub fn sent(&self, index: u64, sent_ns: i64) {
+        *lock(&self.shared.sent) = (index + 1, sent_ns);
+    }
+
     /// The loop clock's wake-up statistics.
     pub fn tick_stats(&self) -> &TickStats {
         self.thread.stats()
     }
-    /// Lateness of the published decisions past their deadlines.
+    /// Lateness of the published decisions past their deadlines (the acquisition excluded).
     pub fn decision_stats(&self) -> &TickStats {
         &self.shared.decision_stats
     }

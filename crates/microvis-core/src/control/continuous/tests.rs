@@ -97,3 +97,15 @@ fn trajectory_keeps_a_bounded_history() {
         "older than the history: its oldest segment"
     );
 }
+
+#[test]
+fn a_late_send_replans_the_newest_command_from_then() {
+    let mut t = Trajectory::new(1, &[1.0], 0, &[0.0], 0);
+    t.command(1_000_000_000, &[1.0]);
+    t.retime_last(1_500_000_000);
+    let mut p = [0.0];
+    t.at(1_400_000_000, &mut p);
+    assert_eq!(p, [0.0], "not moving before the command left");
+    t.at(2_000_000_000, &mut p);
+    assert_eq!(p, [0.5]);
+}
