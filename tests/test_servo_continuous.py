@@ -74,7 +74,7 @@ def _go(rig, pose):
 
 def _overshoot(result):
     """How far the measured error went past zero, against the sign of the start error, per DOF."""
-    errors = np.array([r.error for r in result.history if r.error and "tick" in r.extra])
+    errors = np.array([r.error for r in result.history if r.extra.get("tick", {}).get("status") == "command"])
     return np.max(-errors * np.sign(errors[0]), axis=0)
 
 

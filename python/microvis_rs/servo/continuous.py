@@ -16,6 +16,7 @@ standstill, as in step mode; a failed verification resumes the loop.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -31,7 +32,7 @@ from ..errors import SafetyError
 from .gains import Gains
 from .log import History, StepRecord
 from .loop import ServoResult, measure_mean
-from .model import GCS_AXES, POSE_KEYS, StopCondition, pose_vector
+from .model import GCS_AXES, POSE_KEYS, StopCondition, feature_difference, pose_vector
 from .rig import HexapodRig, workspace_violation
 
 
@@ -251,14 +252,22 @@ def run_continuous(
                         cause = f"; camera: {feeder.error}" if feeder.error else ""
                         reason = "watchdog" if status == "watchdog" else "feature-lost"
                         return finish("halted", reason, f"{engine.failure}{cause}", e)
+                    # Same shapes as step mode's records (NaN where a tick computed nothing); the
+                    # position is not queried per tick (the loop sends, it does not poll), and the
+                    # truth is the simulator's when the decision was handled, for the logs only.
+                    truth = None if rig.truth is None else pose_vector(rig.truth(), "truth")
                     record = StepRecord(
                         step=ticks - 1,
                         time_s=d["decided_s"] - started,
                         features=d["features"],
-                        feature_error=[],
-                        error=d["error"] if status == "command" else [],
+                        feature_error=(
+                            -feature_difference(source.goal.s, np.asarray(d["features"]))
+                        ).tolist(),
+                        error=d["error"],
                         command=d["du"],
-                        position=[],
+                        position=[math.nan] * 6,
+                        truth=None if truth is None else truth.tolist(),
+                        truth_error=None if truth is None or goal is None else (truth - goal)[index].tolist(),
                         extra={
                             "tick": _tick_timing(d),
                             "target": d["target"],
