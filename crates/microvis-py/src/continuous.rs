@@ -1,6 +1,7 @@
 //! Binding of the continuous servo engine: `ContinuousServo`. Every blocking call (start, push,
 //! recv, stop, halt) releases the GIL; the tick itself never touches Python.
 
+use std::ffi::CString;
 use std::time::{Duration, Instant};
 
 use microvis_core::control::MAX_DOF;
@@ -8,7 +9,7 @@ use microvis_core::control::continuous::{
     Compensation, ContinuousConfig, ContinuousServo, Decision, FEATURES, Next,
 };
 use microvis_core::control::ticker::MAX_SLICE_NS;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -61,7 +62,8 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
 /// switches the latency compensation on: the motion commanded since each exposure, modelled as
 /// a straight move at those speeds starting ``command_delay_s`` after the decision, is
 /// subtracted from the error. ``watchdog_periods``: periods without a new frame before the loop
-/// halts itself. The feature keywords are those of ``FeatureTracker``.
+/// halts itself. ``priority`` requests SCHED_FIFO (1..99) for the loop thread (a RuntimeWarning if
+/// refused). The feature keywords are those of ``FeatureTracker``.
 #[pyclass(name = "ContinuousServo", module = "microvis_rs", frozen)]
 pub struct PyContinuousServo {
     inner: ContinuousServo,
@@ -154,6 +156,14 @@ impl PyContinuousServo {
         let inner = py
             .detach(|| ContinuousServo::start(config))
             .map_err(to_pyerr)?;
+        if let Some(Err(reason)) = inner.realtime() {
+            let message = format!(
+                "ContinuousServo: SCHED_FIFO priority {} refused ({reason}); running with normal scheduling",
+                priority.unwrap_or_default()
+            );
+            let message = CString::new(message).expect("message has no NUL");
+            PyErr::warn(py, &py.get_type::<PyRuntimeWarning>(), &message, 1)?;
+        }
         Ok(PyContinuousServo { inner })
     }
 

@@ -45,7 +45,9 @@ class ContinuousSettings:
     those velocities, ``command_delay_s`` after each decision); ``in_tolerance_frames``: N of the
     stop rule; ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this
     many consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
-    ``max_time_s``: give up after this long; ``feature_options``: ``FeatureTracker`` keywords."""
+    ``max_time_s``: give up after this long; ``priority``: SCHED_FIFO priority of the loop thread
+    (1-99, needs CAP_SYS_NICE; keeps other processes from delaying the tick on a busy machine);
+    ``feature_options``: ``FeatureTracker`` keywords."""
 
     period_s: float = 1 / 15
     velocity_mm_s: float | None = None
@@ -60,6 +62,7 @@ class ContinuousSettings:
     max_time_s: float = 30.0
     settle_timeout_s: float = 5.0
     verify_samples: int = 1
+    priority: int | None = None
     feature_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -230,6 +233,7 @@ def run_continuous(
                 speeds=None if speeds is None else speeds.tolist(),
                 command_delay_s=settings.command_delay_s,
                 watchdog_periods=settings.watchdog_periods,
+                priority=settings.priority,
                 **settings.feature_options,
             )
             feeder = FrameFeeder(rig.cameras, engine, settings.period_s, rig.frame_timeout_s).start()
