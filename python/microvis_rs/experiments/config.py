@@ -52,6 +52,10 @@ class RunSettings:
     plant: str = "rendered"
     seed: int = 0
     mode: str = "step"  # "step" (look-then-move) or "continuous" (servo/continuous.py)
+    # Continuous mode: the loop's period (the simulated cameras render on demand, 30-130 ms per
+    # triple on the shared 2-vCPU machine) and the frame watchdog's periods.
+    continuous_period_s: float = 0.1
+    watchdog_periods: int = 10
     teach_samples: int = 4
     samples_per_step: int = 2
     exploration_samples: int = 2
@@ -98,6 +102,15 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
     if mode not in MODES:
         raise ExperimentConfigError(f"{section.key('mode')}: expected one of {list(MODES)}, got {mode!r}")
     values["mode"] = mode
+    values["watchdog_periods"] = _int(section, "watchdog_periods", base.watchdog_periods, 1, 1000)
+    period = section.get(
+        "continuous_period_s", (int, float), base.continuous_period_s, what="a number in (0, 1]"
+    )
+    if not (math.isfinite(period) and 0 < period <= 1):
+        raise ExperimentConfigError(
+            f"{section.key('continuous_period_s')}: expected a number in (0, 1], got {period!r}"
+        )
+    values["continuous_period_s"] = float(period)
     for key in ("teach_samples", "samples_per_step", "exploration_samples"):
         values[key] = _int(section, key, getattr(base, key), 1, 64)
     values["max_steps"] = _int(section, "max_steps", base.max_steps, 1, 1000)

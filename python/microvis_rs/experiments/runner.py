@@ -31,7 +31,7 @@ from ..servo import (
     teach,
     tune_gains,
 )
-from ..servo.continuous import run_continuous
+from ..servo.continuous import ContinuousSettings, run_continuous
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from .config import ExperimentConfig
@@ -161,7 +161,9 @@ class Session:
             return scheme.run(self.rig.rig, gains, stop, settings=self.settings, **kwargs)
         if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
             raise ServoError("unsupported-mode", "continuous mode needs IBVC on a camera rig (HexapodRig)")
-        return run_continuous(self.rig.rig, scheme, gains, stop, **kwargs)
+        r = self.config.run
+        settings = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
+        return run_continuous(self.rig.rig, scheme, gains, stop, settings=settings, **kwargs)
 
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
