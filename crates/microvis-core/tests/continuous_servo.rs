@@ -68,15 +68,15 @@ fn next(servo: &ContinuousServo) -> Decision {
 }
 
 /// Pushes one triple per tick (waiting for each decision, exposed at `exposure_ns`, or now) until
-/// `ticks` decisions came; the decisions, in order.
+/// `ticks` of them were taken; every decision, in order.
 fn run(
     frames: &Frames,
     servo: &ContinuousServo,
     ticks: usize,
     exposure_ns: Option<i64>,
 ) -> Vec<Decision> {
-    let mut out = Vec::new();
-    while out.len() < ticks {
+    let mut out: Vec<Decision> = Vec::new();
+    while out.iter().filter(|d| d.status != Status::NoFrame).count() < ticks {
         frames.push(
             servo,
             exposure_ns.unwrap_or_else(|| MonotonicClock.now_ns()),

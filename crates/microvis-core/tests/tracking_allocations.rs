@@ -168,7 +168,7 @@ fn continuous_ticks(width: usize, height: usize, ticks: usize) -> (usize, usize)
         capacity: 64,
     })
     .unwrap();
-    let mut tick = |exposure_ns: i64| {
+    let tick = |exposure_ns: i64| {
         servo.mailbox().push([&face, &side, &face], exposure_ns);
         loop {
             match servo.recv_timeout(Duration::from_secs(10)) {

@@ -74,8 +74,10 @@ fn trajectory_models_a_synchronised_straight_move() {
     t.command(1_500_000_000, &[0.5, 0.0]);
     t.at(1_500_000_000, &mut p);
     assert_eq!(p, [0.5, 0.5]);
-    t.at(1_750_000_000, &mut p);
+    t.at(1_625_000_000, &mut p);
     assert_eq!(p, [0.5, 0.25], "0.5 mm on DOF 2 at 2 mm/s takes 0.25 s");
+    t.at(1_750_000_000, &mut p);
+    assert_eq!(p, [0.5, 0.0]);
     t.at(9_000_000_000, &mut p);
     assert_eq!(p, [0.5, 0.0]);
 }
