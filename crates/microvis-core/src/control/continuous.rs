@@ -608,8 +608,9 @@ impl Engine {
         if let Some(trajectory) = &self.compensation {
             let mut seen = [0.0; MAX_DOF];
             trajectory.at(d.exposure_ns, &mut seen[..n]);
-            for i in 0..n {
-                d.compensated[i] -= self.target[i] - seen[i];
+            let moves = self.target.iter().zip(&seen).map(|(t, s)| t - s);
+            for (c, commanded) in d.compensated[..n].iter_mut().zip(moves) {
+                *c -= commanded;
             }
         }
         if let Err(e) = self.pi.step(&d.compensated[..n], &mut d.du[..n]) {
