@@ -19,7 +19,7 @@ use crate::errors::Result;
 /// Spin before each deadline: covers the wake-up latency of clock_nanosleep on a VM, whose tail
 /// reaches ~200 us (with a 100 us spin the Ticker's p99 lateness was 105-121 us on a quiet
 /// 2-vCPU VM). Costs a fifth of a core at 1 kHz; `spin_s` trades it back.
-const DEFAULT_SPIN_S: f64 = 200e-6;
+pub(crate) const DEFAULT_SPIN_S: f64 = 200e-6;
 const DEFAULT_CAPACITY: i64 = 4096;
 
 /// Runs `f` on the float64 values of `e`: in place for a contiguous 1-D float64 ndarray, from a
@@ -210,7 +210,7 @@ impl PyTick {
     }
 }
 
-fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> Result<Bound<'py, PyDict>> {
+pub(crate) fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> Result<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("ticks", s.ticks)?;
     d.set_item("overruns", s.overruns)?;
@@ -227,7 +227,7 @@ fn stats_dict<'py>(py: Python<'py>, s: &StatsSnapshot) -> Result<Bound<'py, PyDi
 }
 
 /// Common constructor arguments of both loop kinds, checked and named.
-fn loop_args(
+pub(crate) fn loop_args(
     Real(period_s): Real,
     overrun: &str,
     Real(spin_s): Real,

@@ -3,6 +3,7 @@
 
 use pyo3::prelude::*;
 
+mod continuous;
 mod control;
 mod convert;
 mod errors;
@@ -21,6 +22,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     side_view::register(m)?;
     vector::register(m)?;
     control::register(m)?;
+    continuous::register(m)?;
     render::register(m)?;
     linalg::register(m)?;
     Ok(())
