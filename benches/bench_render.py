@@ -2,14 +2,14 @@
 numpy supersampling baseline a user would write (8x8 supersampled mask + cv2.GaussianBlur).
 
 Goal (asserted with --benchmark-enable on a release build): a full-resolution triple with noise in
-<= 60 ms (median).
+<= 60 ms (median), the plain scene and the ``realistic`` preset alike.
 """
 
 import cv2
 import microvis_rs as mv
 import numpy as np
 import pytest
-from microvis_rs.simulation.scene import Scene
+from microvis_rs.simulation.scene import scene_preset
 
 POSE = [0.7, 0.3, 0.1, 0.0, 0.0, 0.0]
 ELLIPSE = (320.37, 240.81, 151.2, 97.6, 0.47)
@@ -23,10 +23,11 @@ def skip_unless_release(benchmark):
 
 
 @pytest.mark.benchmark(group="render-triple-2448x2048")
+@pytest.mark.parametrize("preset", ["default", "realistic"])
 @pytest.mark.parametrize("noise", [True, False], ids=["noise", "no-noise"])
-def test_triple(benchmark, noise):
+def test_triple(benchmark, noise, preset):
     skip_unless_release(benchmark)
-    scene = Scene()
+    scene = scene_preset(preset)
 
     def triple():
         return [scene.render(i, POSE, seed=7, noise=noise) for i in (1, 2, 3)]

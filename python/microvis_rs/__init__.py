@@ -42,6 +42,7 @@ from ._native import (
     pinv_cond,
     render_ellipse_image,
     render_polygon_image,
+    render_realistic,
     render_shapes,
     singular_values,
 )
@@ -85,6 +86,7 @@ __all__ = [
     "pinv_cond",
     "render_ellipse_image",
     "render_polygon_image",
+    "render_realistic",
     "render_shapes",
     "singular_values",
 ]

@@ -469,6 +469,39 @@ def render_shapes(
     float_output: bool = False,
 ) -> npt.NDArray[Any]: ...
 
+
+# render_realistic = render_shapes plus what a real microscope adds, per pixel after the blur: the
+# end-face reflectance 1 + marks[0] sin(2 pi rho a / marks[1]) + mottle (seeded plane waves, RMS
+# `mottle`) + highlight[3] exp(-|(u, v) - highlight[:2]|^2 / (2 highlight[2]^2)) multiplying the
+# contrast above `background` near `face` (u, v face-normalised, rim at rho = 1); illumination
+# gain with `vignetting` (relative loss at the corners) and the shadows of `sensor_dust` (n x 4:
+# x, y, sigma px, attenuation); then noise, rounding and clamping (saturation); then
+# `hot_pixel_fraction` of the pixels (fixed by sensor_seed) set to hot_level.
+def render_realistic(
+    width: int,
+    height: int,
+    shapes: Sequence[tuple[float, Any]],
+    *,
+    background: float,
+    blur_sigma: float = 0.0,
+    noise_sigma: float = 0.0,
+    shot_gain: float = 0.0,
+    gradient: Sequence[float] | None = ...,
+    seed: int = 0,
+    bits: int = 8,
+    float_output: bool = False,
+    face: Sequence[float] | None = ...,
+    marks: tuple[float, float] = (0.0, 3.0),
+    mottle: float = 0.0,
+    highlight: tuple[float, float, float, float] = (0.0, 0.0, 0.3, 0.0),
+    texture_seed: int = 0,
+    vignetting: float = 0.0,
+    sensor_dust: npt.ArrayLike | None = ...,
+    hot_pixel_fraction: float = 0.0,
+    hot_level: float = 255.0,
+    sensor_seed: int = 0,
+) -> npt.NDArray[Any]: ...
+
 # ---- linalg: pinv / cond, Jacobian estimation, homographies ----
 
 _Float2D = npt.NDArray[np.float64]

@@ -8,6 +8,7 @@ mod convert;
 mod errors;
 mod features;
 mod linalg;
+mod realistic;
 mod render;
 mod side_view;
 
@@ -20,6 +21,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     side_view::register(m)?;
     control::register(m)?;
     render::register(m)?;
+    realistic::register(m)?;
     linalg::register(m)?;
     Ok(())
 }

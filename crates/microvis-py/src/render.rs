@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use crate::convert::{matrix_f64, vector_f64};
 use crate::errors::to_pyerr;
 
-fn side(what: &str, v: i64) -> PyResult<usize> {
+pub(crate) fn side(what: &str, v: i64) -> PyResult<usize> {
     usize::try_from(v)
         .ok()
         .filter(|&s| s > 0 && s <= render::MAX_SIDE)
@@ -21,7 +21,7 @@ fn side(what: &str, v: i64) -> PyResult<usize> {
         })
 }
 
-fn fixed_vector<const N: usize>(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<[f64; N]> {
+pub(crate) fn fixed_vector<const N: usize>(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<[f64; N]> {
     let v = vector_f64(what, obj)?;
     <[f64; N]>::try_from(v.as_slice()).map_err(|_| {
         PyValueError::new_err(format!("{what}: expected {N} numbers, got {}", v.len()))
@@ -42,7 +42,7 @@ fn ellipse_arg(obj: &Bound<'_, PyAny>) -> PyResult<[f64; 5]> {
 }
 
 /// The gradient and the output type, the two options that need converting.
-fn gradient_and_output(
+pub(crate) fn gradient_and_output(
     gradient: Option<&Bound<'_, PyAny>>,
     bits: u32,
     float_output: bool,
@@ -162,7 +162,7 @@ fn render_polygon_image<'py>(
 }
 
 /// One `(value, geometry)` entry of `shapes`: a 5-sequence is an ellipse, an n x 2 array a polygon.
-fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
+pub(crate) fn shape_arg(item: &Bound<'_, PyAny>) -> PyResult<(f64, Shape)> {
     let (value, geometry): (f64, Bound<'_, PyAny>) = item.extract().map_err(|_| {
         PyTypeError::new_err("shapes: expected a sequence of (value, ellipse or vertices) pairs")
     })?;

@@ -46,7 +46,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .._native import render_shapes
+from .._native import render_realistic, render_shapes
+from . import realistic
 
 Lighting = Literal["front", "back"]
 
@@ -126,6 +127,30 @@ class Scene:
     shot_gain: float = 0.03
     read_noise: float = 0.5
     polygon_vertices: int = 2048
+    # -- what a real microscope adds (all off here; the ``realistic`` preset, see realistic.py) --
+    #: relative amplitude of the concentric turning marks on the end faces, and their pitch (mm)
+    machining_marks: float = 0.0
+    machining_pitch_mm: float = 0.01
+    #: RMS of the low-frequency reflectance variation of the end faces
+    face_mottle: float = 0.0
+    #: peak of the end faces' specular highlight, relative to their contrast (saturates if high)
+    specular_highlight: float = 0.0
+    #: width of the rim chamfer (mm) and its grey level as a fraction of the face contrast
+    chamfer_mm: float = 0.0
+    chamfer_reflectance: float = 0.15
+    #: illumination gain 1 + gx (x - W/2)/W + gy (y - H/2)/H
+    illumination_gradient: tuple[float, float] = (0.0, 0.0)
+    #: relative illumination loss at the image corners
+    vignetting: float = 0.0
+    #: out-of-focus dust shadows fixed on each sensor, dust grains on each end face (move with it)
+    sensor_dust: int = 0
+    part_dust: int = 0
+    dust_seed: int = 0
+    #: fraction of each end-face rim hidden by the holder's jaw, centred at this angle in the face
+    occlusion_fraction: float = 0.0
+    occlusion_angle_deg: float = 90.0
+    #: fraction of each sensor's pixels stuck at full scale
+    hot_pixel_fraction: float = 0.0
 
     # -- geometry -----------------------------------------------------------------------
     def with_offset(self, target_offset: Any) -> Scene:
@@ -226,8 +251,9 @@ class Scene:
             rs = 0.5 * self.sphere_diameter_mm
             views = {i: self._sphere_ellipse(i, centre, rs) for i in (1, 2, 3)}
             return {"target_centre": centre, "rotation": rot, "sphere_ellipses": views}
-        ell1 = self._image_ellipse(1, self._end_face(1, centre, rot), r * e1, r * e2)
-        ell3 = self._image_ellipse(3, self._end_face(3, centre, rot), r * e1, r * e2)
+        rf = r - self.chamfer_mm  # the flat face the microscopes see inside the chamfer
+        ell1 = self._image_ellipse(1, self._end_face(1, centre, rot), rf * e1, rf * e2)
+        ell3 = self._image_ellipse(3, self._end_face(3, centre, rot), rf * e1, rf * e2)
         lines, _ = self._silhouette(2, self._end_face(1, centre, rot), self._end_face(3, centre, rot), r)
         edge_centres = self.project(
             2, np.array([self._end_face(1, centre, rot), self._end_face(3, centre, rot)])
@@ -318,11 +344,25 @@ class Scene:
             shapes.append((part, outline))
         else:
             face = self._end_face(index, centre, rot)
-            if self.rim_irregularity_mm > 0:
-                shapes.append((part, self._irregular_rim(index, face, r, e1, e2)))
-            else:
-                shapes.append((part, self._image_ellipse(index, face, r * e1, r * e2)))
+            rims = [(part, r)]
+            if self.chamfer_mm > 0:
+                rims = [(background + self.chamfer_reflectance * (part - background), r), (part, r - self.chamfer_mm)]
+            for value, radius in rims:
+                if self.rim_irregularity_mm > 0:
+                    shapes.append((value, self._irregular_rim(index, face, radius, e1, e2)))
+                else:
+                    shapes.append((value, self._image_ellipse(index, face, radius * e1, radius * e2)))
+            shapes += realistic.face_shapes(self, index, face, e1, e2, dark, bright)
         return background, shapes
+
+    def _face_ellipse(self, index: int, pose: Any) -> np.ndarray | None:
+        """The image ellipse of the whole end face microscope ``index`` sees (None: no end face)."""
+        if self.target != "cylinder" or index == 2:
+            return None
+        centre, rot = self._place(pose)
+        _, e1, e2 = self._axis_frame(rot)
+        r = 0.5 * self.cylinder_diameter_mm
+        return self._image_ellipse(index, self._end_face(index, centre, rot), r * e1, r * e2)
 
     def _irregular_rim(
         self, index: int, face: np.ndarray, r: float, e1: np.ndarray, e2: np.ndarray
@@ -351,18 +391,20 @@ class Scene:
         """Image of microscope ``index`` (1, 2, 3) at platform pose ``pose``."""
         background, shapes = self.shapes(index, pose)
         scale = 2.0 ** (self.bits - 8)
-        return render_shapes(
-            self.width,
-            self.height,
-            shapes,
-            background=background,
-            blur_sigma=self.defocus_sigma(index, pose),
-            noise_sigma=self.read_noise * scale if noise else 0.0,
-            shot_gain=self.shot_gain * scale if noise else 0.0,
-            seed=seed,
-            bits=self.bits,
-            float_output=float_output,
-        )
+        common: dict[str, Any] = {
+            "background": background,
+            "blur_sigma": self.defocus_sigma(index, pose),
+            "noise_sigma": self.read_noise * scale if noise else 0.0,
+            "shot_gain": self.shot_gain * scale if noise else 0.0,
+            "gradient": self.illumination_gradient,
+            "seed": seed,
+            "bits": self.bits,
+            "float_output": float_output,
+        }
+        if realistic.is_plain(self):
+            return render_shapes(self.width, self.height, shapes, **common)
+        extra = realistic.effects(self, index, self._face_ellipse(index, pose))
+        return render_realistic(self.width, self.height, shapes, **common, **extra)
 
 
 # The [scene] table of ``microvis hexapod-sim --config FILE``: key -> (what it must be, check). The
@@ -407,10 +449,35 @@ SCENE_KEYS: dict[str, tuple[str, Any]] = {
     "bright_level": ("a number >= 0 (8-bit grey levels)", _number(0.0)),
     "shot_gain": ("a number >= 0", _number(0.0)),
     "read_noise": ("a number >= 0", _number(0.0)),
+    "preset": ("'default' or 'realistic' (the other keys override it)", lambda v: v in SCENE_PRESETS),
+    "machining_marks": ("a number >= 0", _number(0.0)),
+    "machining_pitch_mm": ("a positive number", _number(0.0, positive=True)),
+    "face_mottle": ("a number >= 0", _number(0.0)),
+    "specular_highlight": ("a number >= 0", _number(0.0)),
+    "chamfer_mm": ("a number >= 0 (mm, less than the radius)", _number(0.0)),
+    "chamfer_reflectance": ("a number >= 0", _number(0.0)),
+    "illumination_gradient": (
+        "[gx, gy] finite numbers",
+        lambda v: isinstance(v, list | tuple) and len(v) == 2 and all(_number(-math.inf)(x) for x in v),
+    ),
+    "vignetting": ("a number in [0, 1)", lambda v: _number(0.0)(v) and v < 1.0),
+    "sensor_dust": ("an integer >= 0", _integer(0)),
+    "part_dust": ("an integer >= 0", _integer(0)),
+    "dust_seed": ("an integer >= 0", _integer(0)),
+    "occlusion_fraction": ("a number in [0, 0.5]", lambda v: _number(0.0)(v) and v <= 0.5),
+    "occlusion_angle_deg": ("a finite number (deg)", _number(-math.inf)),
+    "hot_pixel_fraction": ("a number in [0, 0.01]", lambda v: _number(0.0)(v) and v <= 0.01),
+    "focus_offset_mm": (
+        "[f1, f2, f3] finite numbers (mm, microscopes 1, 2, 3)",
+        lambda v: isinstance(v, list | tuple) and len(v) == 3 and all(_number(-math.inf)(x) for x in v),
+    ),
     "noise": ("true or false", lambda v: isinstance(v, bool)),
     "seed": ("an integer >= 0", _integer(0)),
 }
 _CAMERA_KEYS = ("noise", "seed")
+#: Named sets of scene keys: ``default`` is today's clean scene, ``realistic`` adds texture,
+#: chamfer, uneven light, dust, occlusion, defocus and sensor defects (``realistic.REALISTIC``).
+SCENE_PRESETS: dict[str, dict[str, Any]] = {"default": {}, "realistic": realistic.REALISTIC}
 
 
 def parse_scene_table(table: Any) -> tuple[Scene, dict[str, Any]]:
@@ -421,7 +488,11 @@ def parse_scene_table(table: Any) -> tuple[Scene, dict[str, Any]]:
         raise TypeError(f"[scene]: expected a table, got {type(table).__name__}")
     fields: dict[str, Any] = {}
     camera: dict[str, Any] = {}
-    for key, value in table.items():
+    microscopes: dict[str, Any] = {}
+    preset = table.get("preset", "default")
+    if preset not in SCENE_PRESETS:
+        raise ValueError(f"[scene].preset: expected one of {sorted(SCENE_PRESETS)}, got {preset!r}")
+    for key, value in {**SCENE_PRESETS[preset], **table}.items():
         if key not in SCENE_KEYS:
             raise ValueError(f"[scene].{key}: unknown key; expected one of {sorted(SCENE_KEYS)}")
         what, check = SCENE_KEYS[key]
@@ -431,13 +502,29 @@ def parse_scene_table(table: Any) -> tuple[Scene, dict[str, Any]]:
             camera[key] = value
         elif key == "target_centre":
             fields[key] = tuple(float(x) for x in value)
-        elif key == "lighting":
-            fields["microscopes"] = tuple(
-                replace(mic, lighting=light) for mic, light in zip(_default_microscopes(), value, strict=True)
-            )
+        elif key == "lighting" or key == "focus_offset_mm":
+            microscopes[key] = value
+        elif key == "preset":
+            continue
+        elif key == "illumination_gradient":
+            fields[key] = tuple(float(x) for x in value)
         else:
             fields[key] = value
+    if microscopes:
+        mics = _default_microscopes()
+        lights = microscopes.get("lighting", [m.lighting for m in mics])
+        focus = microscopes.get("focus_offset_mm", [m.focus_offset_mm for m in mics])
+        fields["microscopes"] = tuple(
+            replace(m, lighting=light, focus_offset_mm=float(f))
+            for m, light, f in zip(mics, lights, focus, strict=True)
+        )
     return Scene(**fields), camera
+
+
+def scene_preset(name: str, **overrides: Any) -> Scene:
+    """The scene of preset ``name`` (see :data:`SCENE_PRESETS`), with ``[scene]`` keys overridden."""
+    scene, _ = parse_scene_table({"preset": name, **overrides})
+    return scene
 
 
 def conic_to_ellipse(conic: np.ndarray) -> np.ndarray:

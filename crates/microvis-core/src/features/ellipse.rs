@@ -527,6 +527,21 @@ fn ellipse_residual(
     (r, grad)
 }
 
+/// Signed orthogonal distance of `q` from `e` (outward positive), px.
+pub fn orthogonal_distance(e: &Ellipse, q: [f64; 2]) -> f64 {
+    let (s, c) = e.theta.sin_cos();
+    let (dx, dy) = (q[0] - e.xc, q[1] - e.yc);
+    let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+    let unknown = Foot {
+        theta: e.theta,
+        ..Foot::UNKNOWN
+    };
+    let Foot { st, ct, .. } = foot_anomaly(e.a, e.b, u, v, unknown);
+    let (nu, nv) = (e.b * ct, e.a * st);
+    let norm = nu.hypot(nv);
+    (nu * (u - e.a * ct) + nv * (v - e.b * st)) / norm
+}
+
 fn finish(
     p: Vector5<f64>,
     cov: Matrix5<f64>,

@@ -22,6 +22,7 @@ use crate::features::ellipse::{
     CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
+use crate::features::noise_scale;
 use crate::image::{ImageView, Pixel};
 
 /// Options of the image measurements.
@@ -266,7 +267,7 @@ fn band_fit<T: Pixel>(
         )));
     }
     Ok(EllipseMeasurement {
-        fit,
+        fit: noise_scale::calibrated(fit, &band.points, &band.anomalies),
         outward_sign: sign,
         bias_variance,
         strength: median_abs_f32(&mut band.strength),

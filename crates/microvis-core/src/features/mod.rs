@@ -7,5 +7,6 @@ pub mod ellipse_track;
 pub mod focus;
 pub mod line;
 pub mod locate;
+pub mod noise_scale;
 pub mod side_view;
 pub mod vector;

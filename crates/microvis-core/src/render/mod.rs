@@ -11,11 +11,13 @@ pub mod blur;
 pub mod coverage;
 pub mod disc;
 pub mod noise;
+pub mod realistic;
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
 use blur::BlurKernel;
 use coverage::{CellMoments, Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
 use noise::{GaussianStream, Rng};
+use realistic::Effects;
 
 /// Largest accepted image side, in pixels.
 pub const MAX_SIDE: usize = 16384;
@@ -223,11 +225,22 @@ fn compose(
 }
 
 /// Gradient, noise and quantisation over the whole image.
-fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered {
+fn finish(
+    width: usize,
+    height: usize,
+    comp: &Composite,
+    f: &Finish,
+    effects: Option<&Effects>,
+) -> Rendered {
     let [gx, gy] = f.gradient;
-    let has_gradient = gx != 0.0 || gy != 0.0;
+    let has_gradient = gx != 0.0 || gy != 0.0 || effects.is_some_and(Effects::shades_field);
+    let face = effects.and_then(Effects::face_field);
+    let (row_vignetting, col_vignetting) = match effects {
+        Some(e) if e.vignetting != 0.0 => e.vignetting_terms(width, height),
+        _ => (vec![0.0; height], vec![0.0; width]),
+    };
     let col_gain: Vec<f64> = (0..width)
-        .map(|x| gx * (x as f64 - width as f64 / 2.0) / width as f64)
+        .map(|x| gx * (x as f64 - width as f64 / 2.0) / width as f64 + col_vignetting[x])
         .collect();
     let read_var = f.read_noise * f.read_noise;
     let sigma_of = |v: f64| (read_var + f.shot_gain * v.max(0.0)).sqrt();
@@ -263,7 +276,7 @@ fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered
             });
         let c1 = c0 + src.len();
         let row0 = y * width;
-        if !has_gradient && (!noisy || bg_lut.is_some()) {
+        if !has_gradient && face.is_none() && (!noisy || bg_lut.is_some()) {
             // Background runs by fill or lookup; per-pixel work only in the computed rectangle.
             for run in [row0..row0 + c0, row0 + c1..row0 + width] {
                 match &mut pixels {
@@ -282,14 +295,27 @@ fn finish(width: usize, height: usize, comp: &Composite, f: &Finish) -> Rendered
         }
         line.fill(bg);
         line[c0..c1].copy_from_slice(src);
+        if let Some(face) = &face {
+            face.apply_row(y, &mut line, bg);
+        }
         if has_gradient {
-            let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64;
+            let row_gain =
+                1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting[y];
             for (v, g) in line.iter_mut().zip(&col_gain) {
                 *v *= row_gain + g;
+            }
+            if let Some(e) = effects {
+                e.shade_dust_row(y, &mut line);
             }
         }
         add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
         store(&mut pixels, row0, &line, max);
+    }
+    if let Some(e) = effects.filter(|e| e.hot_pixel_fraction > 0.0) {
+        let hot = [e.hot_level];
+        for at in e.hot_pixels(width, height) {
+            store(&mut pixels, at, &hot, max);
+        }
     }
     Rendered {
         width,
@@ -349,6 +375,18 @@ pub fn render_layers(
     blur_sigma: f64,
     finish_with: &Finish,
 ) -> CoreResult<Rendered> {
+    render_layers_with(width, height, background, layers, blur_sigma, finish_with, None)
+}
+
+fn render_layers_with(
+    width: usize,
+    height: usize,
+    background: f64,
+    layers: &[Layer<'_>],
+    blur_sigma: f64,
+    finish_with: &Finish,
+    effects: Option<&Effects>,
+) -> CoreResult<Rendered> {
     check_size(width, height)?;
     check_blur(blur_sigma)?;
     ensure_finite("background", &[background])?;
@@ -357,7 +395,7 @@ pub fn render_layers(
     }
     check_finish(finish_with)?;
     let comp = compose(width, height, background, layers, blur_sigma);
-    Ok(finish(width, height, &comp, finish_with))
+    Ok(finish(width, height, &comp, finish_with, effects))
 }
 
 fn check_finish(f: &Finish) -> CoreResult<()> {
@@ -393,6 +431,18 @@ pub fn render_shapes(
     blur_sigma: f64,
     finish_with: &Finish,
 ) -> CoreResult<Rendered> {
+    render_shapes_with(width, height, background, shapes, blur_sigma, finish_with, None)
+}
+
+fn render_shapes_with(
+    width: usize,
+    height: usize,
+    background: f64,
+    shapes: &[(f64, Shape)],
+    blur_sigma: f64,
+    finish_with: &Finish,
+    effects: Option<&Effects>,
+) -> CoreResult<Rendered> {
     check_size(width, height)?;
     check_blur(blur_sigma)?;
     let window = coverage_window(width, height, blur_sigma);
@@ -422,7 +472,15 @@ pub fn render_shapes(
             value: *value,
         })
         .collect();
-    render_layers(width, height, background, &layers, blur_sigma, finish_with)
+    render_layers_with(
+        width,
+        height,
+        background,
+        &layers,
+        blur_sigma,
+        finish_with,
+        effects,
+    )
 }
 
 /// Options of the single-shape test images.

@@ -1,0 +1,127 @@
+//! The reported uncertainty of a rim fit, calibrated to the frame-to-frame scatter.
+//!
+//! The least-squares covariance scales with the residual variance, but a machined rim is not an
+//! exact ellipse: its smooth shape error (harmonics 3 and up, 0.6-0.8 px RMS for the scene's
+//! 2 um) dominates the residuals although, over the whole rim, it is orthogonal to the five
+//! ellipse parameters and moves none of them. Counting it as noise made the reported std 5-10x
+//! the scatter over repeated frames. The noise is measured instead from second differences of
+//! the residuals of sites `LAG` apart along the rim, which cancel a smooth shape but not the
+//! noise (for independent residuals `E[d^2] = 6 sigma^2`; the median makes dust and highlight
+//! outliers harmless).
+//!
+//! With a gap in the rim (occlusion by the holder, the image border, a large dust grain) the
+//! shape error no longer averages out and biases the fit: the conservative residual-based
+//! covariance is kept there, so a partly hidden rim is never reported as more precise than it is.
+
+use crate::features::ellipse::{EllipseFit, orthogonal_distance};
+use std::f64::consts::PI;
+
+/// Sites between the residuals of a second difference: beyond the probe's correlation length
+/// (about one site), far below the shortest rim harmonic's wavelength (>= 100 sites).
+const LAG: usize = 3;
+/// Largest gap between measured sites (eccentric anomaly, rad) for which the rim counts as whole.
+pub const MAX_WHOLE_RIM_GAP: f64 = 2.0 * PI * 0.02;
+/// Median of chi-square with one degree of freedom.
+const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_7;
+/// Fewest points for a noise estimate.
+const MIN_POINTS: usize = 64;
+
+/// Largest gap between successive `anomalies` (increasing, in [0, 2 pi)), wrapping around.
+pub fn largest_gap(anomalies: &[f64]) -> f64 {
+    let (Some(first), Some(last)) = (anomalies.first(), anomalies.last()) else {
+        return 2.0 * PI;
+    };
+    anomalies
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(2.0 * PI - last + first, f64::max)
+}
+
+/// `fit` with its covariance scaled to the noise measured on the rim (module documentation);
+/// unchanged when the rim has a gap or too few points. `points` are in site order along the rim,
+/// at eccentric anomalies `anomalies`. Never scales the covariance up.
+pub fn calibrated(fit: EllipseFit, points: &[[f64; 2]], anomalies: &[f64]) -> EllipseFit {
+    if points.len() < MIN_POINTS.max(2 * LAG + 1) || largest_gap(anomalies) > MAX_WHOLE_RIM_GAP {
+        return fit;
+    }
+    let r: Vec<f64> = points
+        .iter()
+        .map(|&q| orthogonal_distance(&fit.ellipse, q))
+        .collect();
+    let mut d2: Vec<f64> = r
+        .windows(2 * LAG + 1)
+        .map(|w| (w[0] - 2.0 * w[LAG] + w[2 * LAG]).powi(2))
+        .collect();
+    let mid = d2.len() / 2;
+    let median = *d2.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let noise_var = median / (6.0 * MEDIAN_CHI2_1);
+    let inliers = fit.inliers as f64;
+    let residual_var = fit.rms_px.powi(2) * inliers / (inliers - 5.0);
+    if !(noise_var.is_finite() && residual_var > 0.0) {
+        return fit;
+    }
+    let k = (noise_var / residual_var).min(1.0);
+    let mut out = fit;
+    for (row, std) in out.cov.iter_mut().zip(out.std.iter_mut()) {
+        row.iter_mut().for_each(|c| *c *= k);
+        *std *= k.sqrt();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::ellipse::{Ellipse, FitOptions, fit_geometric};
+    use crate::render::noise::Rng;
+
+    /// Points of a rim with a smooth shape error `shape` px and independent noise `noise` px.
+    fn rim(shape: f64, noise: f64, seed: u64, gap: f64) -> (Vec<[f64; 2]>, Vec<f64>, Ellipse) {
+        let e = Ellipse::new(200.0, 150.0, 120.0, 90.0, 0.4).unwrap();
+        let mut rng = Rng::new(seed);
+        let n = 660;
+        let (mut pts, mut ts) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let t = 2.0 * PI * i as f64 / n as f64;
+            if t < gap {
+                continue;
+            }
+            let d = shape * ((5.0 * t).sin() + 0.5 * (3.0 * t + 1.0).cos()) + noise * rng.normal();
+            let (p, nrm) = e.point_normal(t);
+            pts.push([p[0] + d * nrm[0], p[1] + d * nrm[1]]);
+            ts.push(t);
+        }
+        (pts, ts, e)
+    }
+
+    #[test]
+    fn the_std_follows_the_noise_not_the_rim_shape() {
+        let opts = FitOptions {
+            robust: false,
+            ..FitOptions::default()
+        };
+        let (mut xs, mut stds) = (Vec::new(), Vec::new());
+        for seed in 0..60 {
+            let (pts, ts, e) = rim(0.7, 0.05, seed, 0.0);
+            let fit = fit_geometric(&pts, Some(&ts), &e, &opts).unwrap();
+            let cal = calibrated(fit, &pts, &ts);
+            assert!(cal.std[0] < 0.2 * fit.std[0]);
+            xs.push(cal.ellipse.xc);
+            stds.push(cal.std[0]);
+        }
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let scatter = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 59.0).sqrt();
+        let reported = stds.iter().sum::<f64>() / stds.len() as f64;
+        let ratio = reported / scatter;
+        assert!((0.7..1.4).contains(&ratio), "reported/scatter = {ratio}");
+    }
+
+    #[test]
+    fn a_rim_with_a_gap_keeps_the_conservative_std() {
+        let (pts, ts, e) = rim(0.7, 0.05, 1, 0.6);
+        let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
+        assert_eq!(calibrated(fit, &pts, &ts), fit);
+        assert!((largest_gap(&ts) - 0.6).abs() < 0.02);
+        assert_eq!(largest_gap(&[]), 2.0 * PI);
+    }
+}

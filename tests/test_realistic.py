@@ -1,0 +1,141 @@
+"""The realistic scene preset and robust, honestly-uncertain ellipse fits on it."""
+
+import math
+
+import microvis_rs as mv
+import numpy as np
+import pytest
+from microvis_rs.simulation import realistic
+from microvis_rs.simulation.scene import SCENE_KEYS, Scene, parse_scene_table, scene_preset
+
+POSE = [0.02, 0.01, -0.01, 0.0, 0.0, 0.0]
+
+
+def centre_error(fit, truth):
+    return math.hypot(fit.xc - truth[0], fit.yc - truth[1])
+
+
+def fit_or_none(image):
+    try:
+        return mv.fit_ellipse(image, polarity="bright")
+    except mv.FeatureNotFound:
+        return None
+
+
+# -- the preset --------------------------------------------------------------------------------
+
+
+def test_every_realistic_key_is_a_scene_key_and_off_in_the_default_scene():
+    default = Scene()
+    for key in realistic.REALISTIC:
+        assert key in SCENE_KEYS
+    assert realistic.is_plain(default)
+    assert default.chamfer_mm == 0.0 and default.occlusion_fraction == 0.0 and default.part_dust == 0
+    scene = scene_preset("realistic", vignetting=0.0)
+    assert scene.vignetting == 0.0 and scene.machining_marks == 0.06
+    assert [m.focus_offset_mm for m in scene.microscopes] == [0.05, 0.0, -0.05]
+    with pytest.raises(ValueError, match=r"\[scene\]\.preset"):
+        parse_scene_table({"preset": "dirty"})
+    with pytest.raises(ValueError, match=r"\[scene\]\.vignetting"):
+        parse_scene_table({"vignetting": 1.5})
+
+
+@pytest.fixture(scope="module")
+def realistic_views():
+    scene = scene_preset("realistic")
+    return scene, [scene.render(i, POSE, seed=3) for i in (1, 2, 3)]
+
+
+def test_the_realistic_views_show_what_a_microscope_adds(realistic_views):
+    scene, (v1, v2, v3) = realistic_views
+    plain = Scene().render(2, POSE, seed=3)
+    for view in (v1, v3):
+        assert view.dtype == np.uint8 and view.shape == (2048, 2448)
+        assert (view == 255).sum() > 200  # the highlight saturates
+    # vignetting: the corners of the backlit view are darker than its centre
+    assert v2[:50, :50].mean() < 0.8 * v2[1000:1050, 200:250].mean()
+    assert plain[:50, :50].mean() > 0.95 * plain[1000:1050, 200:250].mean()
+    # hot pixels at full scale where the backlit background is dim (fraction 2e-4)
+    corner = v2[:300, :300]
+    assert 5 <= (corner == 255).sum() <= 40
+    # defocus follows the focal-plane offsets: 0.05 mm off a 0.43 mm depth of field
+    assert scene.defocus_sigma(1, np.zeros(6)) == pytest.approx(1.0 + 1.5 * 0.05 / 0.215)
+
+
+def test_twelve_bit_output_and_the_dust_moving_with_the_part():
+    scene = scene_preset("realistic", bits=12)
+    img = scene.render(3, POSE, seed=1)
+    assert img.dtype == np.uint16 and img.max() == 4095
+    _, here = scene.shapes(3, POSE)
+    _, moved = scene.shapes(3, [POSE[0] + 0.01, *POSE[1:]])
+    shift = np.array(moved[0][1]).mean(axis=0) - np.array(here[0][1]).mean(axis=0)
+    dust_here, dust_moved = here[2][1], moved[2][1]  # rim, chamfer ring's face, then the dust
+    assert np.allclose(np.subtract(dust_moved[:2], dust_here[:2]), shift, atol=1e-6)
+
+
+def test_the_face_the_microscopes_see_is_the_flat_inside_the_chamfer(realistic_views):
+    scene, (v1, _, v3) = realistic_views
+    truth = scene.ground_truth(POSE)
+    for view, key in ((v1, "ellipse1"), (v3, "ellipse3")):
+        fit = mv.fit_ellipse(view, polarity="bright")
+        true = truth[key]
+        assert centre_error(fit, true) < max(5 * math.hypot(*fit.std[:2]), 0.1)
+        assert abs(fit.a - true[2]) < 0.5 and abs(fit.b - true[3]) < 0.5
+
+
+# -- robust fits on the degraded generator -----------------------------------------------------
+
+
+def test_no_silent_wrong_answer_over_1000_degraded_images():
+    rng = np.random.default_rng(16)
+    wrong, found = [], 0
+    for k in range(1000):
+        degradation = realistic.DEGRADATIONS[k % len(realistic.DEGRADATIONS)]
+        image, truth = realistic.degraded_ellipse(rng, degradation, width=320, height=280,
+                                                  occlusion=rng.uniform(0.0, 0.3))
+        fit = fit_or_none(image)
+        if fit is None:
+            continue
+        found += 1
+        err = centre_error(fit, truth)
+        if err > 5 * math.hypot(*fit.std[:2]) and err > 0.1:
+            wrong.append((k, degradation, err, fit.std[:2]))
+    assert not wrong, wrong[:5]
+    assert found >= 950
+
+
+def test_fifteen_percent_of_the_rim_hidden_still_fits():
+    rng = np.random.default_rng(15)
+    results = [fit_or_none(realistic.degraded_ellipse(rng, "occlusion")[0]) for _ in range(100)]
+    assert sum(r is not None for r in results) >= 95
+
+
+def test_accuracy_with_texture_vignetting_and_dust():
+    rng = np.random.default_rng(3)
+    errs = []
+    for k in range(60):
+        degradation = ("texture", "vignetting", "dust")[k % 3]
+        image, truth = realistic.degraded_ellipse(rng, degradation)
+        fit = mv.fit_ellipse(image, polarity="bright")
+        errs.append([fit.xc - truth[0], fit.yc - truth[1], fit.a - truth[2], fit.b - truth[3]])
+    e = np.array(errs)
+    centre_rms = math.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))
+    axes_rms = np.sqrt(np.mean(e[:, 2:] ** 2, axis=0))
+    assert centre_rms <= 0.01, centre_rms
+    assert np.all(axes_rms <= 0.05), axes_rms
+
+
+@pytest.mark.parametrize("degradation", ["clean", "all"])
+def test_reported_std_is_within_2x_of_the_scatter(degradation):
+    """Same geometry and degradations, new pixel noise each frame (a static part filmed repeatedly)."""
+    fits = []
+    for noise_seed in range(80):
+        image, _ = realistic.degraded_ellipse(
+            np.random.default_rng(8), degradation, occlusion=0.0, noise_seed=noise_seed
+        )
+        fits.append(mv.fit_ellipse(image, polarity="bright"))
+    xy = np.array([[f.xc, f.yc] for f in fits])
+    scatter = xy.std(axis=0, ddof=1)
+    reported = np.array([f.std[:2] for f in fits]).mean(axis=0)
+    ratio = reported / scatter
+    assert np.all((ratio >= 0.5) & (ratio <= 2.0)), ratio
