@@ -138,7 +138,7 @@ def test_time_per_image(benchmark, method, degradation):
 
 @pytest.mark.parametrize("degradation", DEGRADATIONS)
 def test_three_times_the_accuracy_of_the_best_fast_peer(degradation):
-    ours, found, t_ours = accuracy("microvis_rs", degradation)
+    ours, found, _ = accuracy("microvis_rs", degradation)
     assert found >= 0.95
     peers = {m: accuracy(m, degradation) for m in ("opencv-otsu-fitEllipse", "opencv-canny-fitEllipseAMS")}
     best = min(rms for rms, frac, _ in peers.values() if frac >= 0.9)

@@ -91,8 +91,9 @@ def test_no_silent_wrong_answer_over_1000_degraded_images():
     wrong, found = [], 0
     for k in range(1000):
         degradation = realistic.DEGRADATIONS[k % len(realistic.DEGRADATIONS)]
-        image, truth = realistic.degraded_ellipse(rng, degradation, width=320, height=280,
-                                                  occlusion=rng.uniform(0.0, 0.3))
+        image, truth = realistic.degraded_ellipse(
+            rng, degradation, width=320, height=280, occlusion=rng.uniform(0.0, 0.3)
+        )
         fit = fit_or_none(image)
         if fit is None:
             continue

@@ -469,7 +469,6 @@ def render_shapes(
     float_output: bool = False,
 ) -> npt.NDArray[Any]: ...
 
-
 # render_realistic = render_shapes plus what a real microscope adds, per pixel after the blur: the
 # end-face reflectance 1 + marks[0] sin(2 pi rho a / marks[1]) + mottle (seeded plane waves, RMS
 # `mottle`) + highlight[3] exp(-|(u, v) - highlight[:2]|^2 / (2 highlight[2]^2)) multiplying the
@@ -490,7 +489,7 @@ def render_realistic(
     seed: int = 0,
     bits: int = 8,
     float_output: bool = False,
-    face: Sequence[float] | None = ...,
+    face: Sequence[float] | npt.ArrayLike | None = ...,
     marks: tuple[float, float] = (0.0, 3.0),
     mottle: float = 0.0,
     highlight: tuple[float, float, float, float] = (0.0, 0.0, 0.3, 0.0),

@@ -150,7 +150,8 @@ def degraded_ellipse(
     """A front-lit end face (random sub-pixel centre, axes 110-125 / 85-100 px, random angle) with
     one ``degradation`` of :data:`DEGRADATIONS` (``all``: every one, ``occlusion`` of the rim
     hidden), 2 DN read noise and shot noise (seeded by ``noise_seed`` if given, else by ``rng``:
-    the same ``rng`` state and a new ``noise_seed`` film the same part again). Returns (image, true ellipse (xc, yc, a, b, theta))."""
+    the same ``rng`` state and a new ``noise_seed`` film the same part again).
+    Returns (image, true ellipse (xc, yc, a, b, theta))."""
     from .._native import render_realistic
 
     if degradation not in DEGRADATIONS:

@@ -346,7 +346,10 @@ class Scene:
             face = self._end_face(index, centre, rot)
             rims = [(part, r)]
             if self.chamfer_mm > 0:
-                rims = [(background + self.chamfer_reflectance * (part - background), r), (part, r - self.chamfer_mm)]
+                rims = [
+                    (background + self.chamfer_reflectance * (part - background), r),
+                    (part, r - self.chamfer_mm),
+                ]
             for value, radius in rims:
                 if self.rim_irregularity_mm > 0:
                     shapes.append((value, self._irregular_rim(index, face, radius, e1, e2)))

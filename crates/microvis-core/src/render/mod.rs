@@ -263,6 +263,13 @@ fn finish(
         let sd = sigma_of(bg);
         gauss.lookup_table(|z| (bg + sd * z).clamp(0.0, max) + 0.5)
     });
+    // Realistic shading of a noisy quantised image: noise first (a background pixel is one float
+    // lookup), then the gain, so that a shaded pixel's noise is the unshaded one's times the gain.
+    let shade_lut =
+        (noisy && has_gradient && effects.is_some() && f.output != Output::Float).then(|| {
+            let sd = sigma_of(bg);
+            gauss.lookup_table(|z| bg + sd * z)
+        });
     let lut8: Vec<u8> = bg_lut.iter().flatten().map(|&v| v as u8).collect();
     let lut16: Vec<u16> = bg_lut.iter().flatten().map(|&v| v as u16).collect();
     let mut line = vec![0.0f64; width];
@@ -276,7 +283,7 @@ fn finish(
             });
         let c1 = c0 + src.len();
         let row0 = y * width;
-        if !has_gradient && face.is_none() && (!noisy || bg_lut.is_some()) {
+        if !has_gradient && (!noisy || bg_lut.is_some()) {
             // Background runs by fill or lookup; per-pixel work only in the computed rectangle.
             for run in [row0..row0 + c0, row0 + c1..row0 + width] {
                 match &mut pixels {
@@ -289,14 +296,28 @@ fn finish(
             }
             let mid = &mut line[..src.len()];
             mid.copy_from_slice(src);
+            if let Some(face) = &face {
+                face.apply_row(y, mid, c0, bg);
+            }
             add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
             store(&mut pixels, row0 + c0, mid, max);
             continue;
         }
-        line.fill(bg);
-        line[c0..c1].copy_from_slice(src);
-        if let Some(face) = &face {
-            face.apply_row(y, &mut line, bg);
+        if let Some(lut) = &shade_lut {
+            gauss.fill_from(&mut line[..c0], lut);
+            gauss.fill_from(&mut line[c1..], lut);
+            let mid = &mut line[c0..c1];
+            mid.copy_from_slice(src);
+            if let Some(face) = &face {
+                face.apply_row(y, mid, c0, bg);
+            }
+            add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
+        } else {
+            line.fill(bg);
+            line[c0..c1].copy_from_slice(src);
+            if let Some(face) = &face {
+                face.apply_row(y, &mut line, 0, bg);
+            }
         }
         if has_gradient {
             let row_gain =
@@ -308,7 +329,9 @@ fn finish(
                 e.shade_dust_row(y, &mut line);
             }
         }
-        add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
+        if shade_lut.is_none() {
+            add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
+        }
         store(&mut pixels, row0, &line, max);
     }
     if let Some(e) = effects.filter(|e| e.hot_pixel_fraction > 0.0) {
@@ -375,7 +398,15 @@ pub fn render_layers(
     blur_sigma: f64,
     finish_with: &Finish,
 ) -> CoreResult<Rendered> {
-    render_layers_with(width, height, background, layers, blur_sigma, finish_with, None)
+    render_layers_with(
+        width,
+        height,
+        background,
+        layers,
+        blur_sigma,
+        finish_with,
+        None,
+    )
 }
 
 fn render_layers_with(
@@ -431,7 +462,15 @@ pub fn render_shapes(
     blur_sigma: f64,
     finish_with: &Finish,
 ) -> CoreResult<Rendered> {
-    render_shapes_with(width, height, background, shapes, blur_sigma, finish_with, None)
+    render_shapes_with(
+        width,
+        height,
+        background,
+        shapes,
+        blur_sigma,
+        finish_with,
+        None,
+    )
 }
 
 fn render_shapes_with(

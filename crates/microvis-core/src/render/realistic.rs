@@ -48,7 +48,7 @@ pub struct Effects {
 /// Face-normalised plane waves of the mottle: (ku, kv, phase, amplitude).
 fn mottle_waves(tex: &FaceTexture) -> Vec<[f64; 4]> {
     let mut rng = Rng::new(tex.seed ^ 0x4D4F_5454_4C45);
-    let n = 4;
+    let n = MOTTLE_WAVES;
     // RMS of a sum of n unit-amplitude sines is sqrt(n/2).
     let amp = tex.mottle_amplitude / (n as f64 / 2.0).sqrt();
     (0..n)
@@ -65,10 +65,16 @@ fn mottle_waves(tex: &FaceTexture) -> Vec<[f64; 4]> {
 pub(super) struct FaceField {
     tex: FaceTexture,
     waves: Vec<[f64; 4]>,
+    marks: Vec<f64>,
     rows: (i64, i64),
     cols: (i64, i64),
     sin_cos: (f64, f64),
 }
+
+/// Entries of the tabulated period of the turning marks.
+const MARKS_TABLE: usize = 256;
+/// Plane waves of the mottle.
+const MOTTLE_WAVES: usize = 4;
 
 /// The reflectance reaches 20 % beyond the rim (where the contrast is only the blur tail).
 const FACE_MARGIN: f64 = 1.2;
@@ -82,45 +88,68 @@ impl FaceField {
         FaceField {
             tex: tex.clone(),
             waves: mottle_waves(tex),
+            marks: (0..MARKS_TABLE)
+                .map(|k| (2.0 * std::f64::consts::PI * (k as f64 + 0.5) / MARKS_TABLE as f64).sin())
+                .collect(),
             rows: ((yc - hy).floor() as i64, (yc + hy).ceil() as i64 + 1),
             cols: ((xc - hx).floor() as i64, (xc + hx).ceil() as i64 + 1),
             sin_cos: (s, c),
         }
     }
 
-    /// `line[x] = background + (line[x] - background) * reflectance(x, y)` near the face.
-    pub(super) fn apply_row(&self, y: usize, line: &mut [f64], background: f64) {
+    /// `line[i] = background + (line[i] - background) * reflectance(col0 + i, y)` near the face.
+    pub(super) fn apply_row(&self, y: usize, line: &mut [f64], col0: usize, background: f64) {
         let y = y as i64;
         if y < self.rows.0 || y >= self.rows.1 {
             return;
         }
-        let x0 = self.cols.0.clamp(0, line.len() as i64) as usize;
-        let x1 = self.cols.1.clamp(0, line.len() as i64) as usize;
+        let x0 = (self.cols.0 - col0 as i64).clamp(0, line.len() as i64) as usize;
+        let x1 = (self.cols.1 - col0 as i64).clamp(0, line.len() as i64) as usize;
         let [xc, yc, a, b, _] = self.tex.ellipse;
         let (s, c) = self.sin_cos;
         let [hu, hv, hs, hpeak] = self.tex.highlight;
-        let marks_k = 2.0 * std::f64::consts::PI * a / self.tex.marks_period_px;
+        if x0 >= x1 {
+            return;
+        }
+        // Marks: one period tabulated (rho -> phase -> table index), no sine per pixel.
+        let marks_per_rho = a / self.tex.marks_period_px * MARKS_TABLE as f64;
         let dy = y as f64 - yc;
-        for (x, v) in line.iter_mut().enumerate().take(x1).skip(x0) {
-            let dx = x as f64 - xc;
-            let u = (c * dx + s * dy) / a;
-            let w = (-s * dx + c * dy) / b;
+        let (du, dw) = (c / a, -s / b); // face coordinates per pixel along the row
+        let dx0 = (col0 + x0) as f64 - xc;
+        let (mut u, mut w) = ((c * dx0 + s * dy) / a, (-s * dx0 + c * dy) / b);
+        // The mottle's plane waves: (sin, cos) of each phase, rotated by its step per pixel.
+        let mut waves: [(f64, f64, f64, f64, f64); MOTTLE_WAVES] =
+            [(0.0, 1.0, 0.0, 1.0, 0.0); MOTTLE_WAVES];
+        for (state, [ku, kv, ph, amp]) in waves.iter_mut().zip(&self.waves) {
+            let (sn, cs) = (ku * u + kv * w + ph).sin_cos();
+            let (ss, cc) = (ku * du + kv * dw).sin_cos();
+            *state = (sn, cs, ss, cc, *amp);
+        }
+        let highlight_reach2 = 16.0 * hs * hs;
+        for v in &mut line[x0..x1] {
             let rho2 = u * u + w * w;
-            if rho2 > FACE_MARGIN * FACE_MARGIN {
-                continue;
+            if rho2 <= FACE_MARGIN * FACE_MARGIN {
+                let mut refl = 1.0;
+                if self.tex.marks_amplitude != 0.0 {
+                    let k = (rho2.sqrt() * marks_per_rho) as usize % MARKS_TABLE;
+                    refl += self.tex.marks_amplitude * self.marks[k];
+                }
+                for (sn, .., amp) in &waves {
+                    refl += amp * sn;
+                }
+                if hpeak != 0.0 {
+                    let d2 = (u - hu) * (u - hu) + (w - hv) * (w - hv);
+                    if d2 < highlight_reach2 {
+                        refl += hpeak * (-0.5 * d2 / (hs * hs)).exp();
+                    }
+                }
+                *v = background + (*v - background) * refl;
             }
-            let mut refl = 1.0;
-            if self.tex.marks_amplitude != 0.0 {
-                refl += self.tex.marks_amplitude * (marks_k * rho2.sqrt()).sin();
+            u += du;
+            w += dw;
+            for (sn, cs, ss, cc, _) in &mut waves {
+                (*sn, *cs) = (*sn * *cc + *cs * *ss, *cs * *cc - *sn * *ss);
             }
-            for [ku, kv, ph, amp] in &self.waves {
-                refl += amp * (ku * u + kv * w + ph).sin();
-            }
-            if hpeak != 0.0 {
-                let d2 = (u - hu) * (u - hu) + (w - hv) * (w - hv);
-                refl += hpeak * (-0.5 * d2 / (hs * hs)).exp();
-            }
-            *v = background + (*v - background) * refl;
         }
     }
 }
@@ -143,7 +172,10 @@ impl Effects {
                 ));
             }
         }
-        ensure_finite("hot_pixel_fraction", &[self.hot_pixel_fraction, self.hot_level])?;
+        ensure_finite(
+            "hot_pixel_fraction",
+            &[self.hot_pixel_fraction, self.hot_level],
+        )?;
         if !(0.0..=0.01).contains(&self.hot_pixel_fraction) {
             return Err(CoreError::value(
                 "hot_pixel_fraction",
