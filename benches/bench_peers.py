@@ -95,8 +95,10 @@ METHODS: dict[str, tuple[Fit, bool]] = {  # name -> (fit, available)
     "skimage-canny-ransac": (skimage_ransac, _installed("skimage")),
     "subpixel-edges-pae-AMS": (pae_ams, _installed("subpixel_edges")),
 }
-#: Images per degradation (the pure-Python peers take seconds per image).
-IMAGES = {"skimage-canny-ransac": 6, "subpixel-edges-pae-AMS": 3}
+#: Images per degradation (the pure-Python peers take 10-100 s per image on a loaded 2-core VM,
+#: so they run on the clean and fully degraded images only).
+IMAGES = {"skimage-canny-ransac": 2, "subpixel-edges-pae-AMS": 1}
+SLOW_PEER_DEGRADATIONS = ("clean", "all")
 DEFAULT_IMAGES = 24
 
 
@@ -153,9 +155,11 @@ def table() -> str:
     for d in DEGRADATIONS:
         cells = []
         for m, (_, ok) in METHODS.items():
-            if ok:
+            if ok and (m not in IMAGES or d in SLOW_PEER_DEGRADATIONS):
                 rms, frac, t = accuracy(m, d)
                 cells.append(f"{rms:.4f} px, {frac:.0%}, {t * 1e3:.1f} ms")
+            elif ok:
+                cells.append("—")
         lines.append(f"| {d} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -206,7 +206,8 @@ def degraded_ellipse(
         face=truth,
         marks=(0.06 if on["texture"] else 0.0, 3.2),
         mottle=0.08 if on["texture"] else 0.0,
-        highlight=(*HIGHLIGHT_AT, 0.6 if on["highlight"] else 0.0),
+        # saturates ~0.5 % of the image (a fit refuses more than 1 % at full scale)
+        highlight=(*HIGHLIGHT_AT, 0.35 if on["highlight"] else 0.0),
         texture_seed=int(rng.integers(2**31)),
         vignetting=0.3 if on["vignetting"] else 0.0,
         sensor_dust=dust,

@@ -10,8 +10,10 @@
 //! outliers harmless).
 //!
 //! With a gap in the rim (occlusion by the holder, the image border, a large dust grain) the
-//! shape error no longer averages out and biases the fit: the conservative residual-based
-//! covariance is kept there, so a partly hidden rim is never reported as more precise than it is.
+//! shape error no longer averages out and biases the fit: the shape part of the residual variance
+//! then counts as correlated over [`SHAPE_CORRELATION`] of the sites (the lowest rim harmonic, 3,
+//! keeps its sign over a sixth of the rim), which inflates the covariance so that a partly hidden
+//! irregular rim reports the bias it may carry.
 
 use crate::features::ellipse::{EllipseFit, orthogonal_distance};
 use std::f64::consts::PI;
@@ -23,6 +25,8 @@ const LAG: usize = 3;
 pub const MAX_WHOLE_RIM_GAP: f64 = 2.0 * PI * 0.02;
 /// Median of chi-square with one degree of freedom.
 const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_7;
+/// Fraction of the sites over which the rim's shape error is correlated (module documentation).
+const SHAPE_CORRELATION: f64 = 1.0 / 12.0;
 /// Fewest points for a noise estimate.
 const MIN_POINTS: usize = 64;
 
@@ -90,11 +94,11 @@ pub fn drop_gap_ends(
     strength.retain(|_| *k.next().unwrap_or(&true));
 }
 
-/// `fit` with its covariance scaled to the noise measured on the rim (module documentation);
-/// unchanged when the rim has a gap or too few points. `points` are in site order along the rim,
-/// at eccentric anomalies `anomalies`. Never scales the covariance up.
+/// `fit` with its covariance scaled to the noise measured on the rim, plus the rim's correlated
+/// shape error when the rim has a gap (module documentation); unchanged with too few points.
+/// `points` are in site order along the rim, at eccentric anomalies `anomalies`.
 pub fn calibrated(fit: EllipseFit, points: &[[f64; 2]], anomalies: &[f64]) -> EllipseFit {
-    if points.len() < MIN_POINTS.max(2 * LAG + 1) || largest_gap(anomalies) > MAX_WHOLE_RIM_GAP {
+    if points.len() < MIN_POINTS.max(2 * LAG + 1) {
         return fit;
     }
     let r: Vec<f64> = points
@@ -113,7 +117,13 @@ pub fn calibrated(fit: EllipseFit, points: &[[f64; 2]], anomalies: &[f64]) -> El
     if !(noise_var.is_finite() && residual_var > 0.0) {
         return fit;
     }
-    let k = (noise_var / residual_var).min(1.0);
+    let noise_var = noise_var.min(residual_var);
+    let k = if largest_gap(anomalies) > MAX_WHOLE_RIM_GAP {
+        let shape_var = residual_var - noise_var;
+        (noise_var + shape_var * SHAPE_CORRELATION * points.len() as f64) / residual_var
+    } else {
+        noise_var / residual_var
+    };
     let mut out = fit;
     for (row, std) in out.cov.iter_mut().zip(out.std.iter_mut()) {
         row.iter_mut().for_each(|c| *c *= k);
@@ -170,10 +180,17 @@ mod tests {
     }
 
     #[test]
-    fn a_rim_with_a_gap_keeps_the_conservative_std() {
+    fn a_rim_with_a_gap_reports_the_bias_its_shape_may_carry() {
         let (pts, ts, e) = rim(0.7, 0.05, 1, 0.6);
         let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
-        assert_eq!(calibrated(fit, &pts, &ts), fit);
+        let cal = calibrated(fit, &pts, &ts);
+        let err = (cal.ellipse.xc - e.xc).hypot(cal.ellipse.yc - e.yc);
+        assert!(
+            err < 5.0 * cal.std[0].hypot(cal.std[1]),
+            "{err} vs {:?}",
+            cal.std
+        );
+        assert!(cal.std[0] > 3.0 * fit.std[0]);
         assert!((largest_gap(&ts) - 0.6).abs() < 0.02);
         assert_eq!(largest_gap(&[]), 2.0 * PI);
     }
