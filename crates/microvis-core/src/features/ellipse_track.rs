@@ -239,14 +239,6 @@ fn band_fit<T: Pixel>(
             counts.sites
         )));
     }
-    let mean_radius = 0.5 * (predicted.a + predicted.b);
-    noise_scale::drop_gap_ends(
-        mean_radius,
-        &mut band.points,
-        &mut band.anomalies,
-        &mut band.width2,
-        &mut band.strength,
-    );
     let bias_variance = match bias_variance {
         Some(v) => v,
         None => (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE),

@@ -41,59 +41,6 @@ pub fn largest_gap(anomalies: &[f64]) -> f64 {
         .fold(2.0 * PI - last + first, f64::max)
 }
 
-/// Gaps longer than this (px of rim) hide part of the rim (holder, dust): their ends are trimmed.
-const MIN_GAP_PX: f64 = 8.0;
-/// Rim trimmed at each end of such a gap, px: what hides the rim crosses it at an angle, so the
-/// probes next to the gap find the occluder's own edge a few px off the rim.
-const GAP_END_MARGIN_PX: f64 = 12.0;
-
-/// Drops the points within [`GAP_END_MARGIN_PX`] of the ends of each gap longer than
-/// [`MIN_GAP_PX`] between successive `anomalies` (increasing, rad) of a rim of `mean_radius` px;
-/// `width2` and `strength` are the points' other per-site values, filtered alike.
-pub fn drop_gap_ends(
-    mean_radius: f64,
-    points: &mut Vec<[f64; 2]>,
-    anomalies: &mut Vec<f64>,
-    width2: &mut Vec<f64>,
-    strength: &mut Vec<f32>,
-) {
-    let n = anomalies.len();
-    if n < 2 || mean_radius <= 0.0 {
-        return;
-    }
-    let (min_gap, margin) = (MIN_GAP_PX / mean_radius, GAP_END_MARGIN_PX / mean_radius);
-    // Gap ends (start, end) in anomaly, the wrap-around gap included (end beyond 2 pi).
-    let mut gaps: Vec<(f64, f64)> = anomalies
-        .windows(2)
-        .filter(|w| w[1] - w[0] > min_gap)
-        .map(|w| (w[0], w[1]))
-        .collect();
-    let wrap = (anomalies[n - 1], anomalies[0] + 2.0 * PI);
-    if wrap.1 - wrap.0 > min_gap {
-        gaps.push(wrap);
-        gaps.push((wrap.0 - 2.0 * PI, wrap.1 - 2.0 * PI));
-    }
-    if gaps.is_empty() {
-        return;
-    }
-    let keep: Vec<bool> = anomalies
-        .iter()
-        .map(|&t| {
-            !gaps
-                .iter()
-                .any(|&(g0, g1)| (t <= g0 && g0 - t < margin) || (t >= g1 && t - g1 < margin))
-        })
-        .collect();
-    let mut k = keep.iter();
-    points.retain(|_| *k.next().unwrap_or(&true));
-    let mut k = keep.iter();
-    anomalies.retain(|_| *k.next().unwrap_or(&true));
-    let mut k = keep.iter();
-    width2.retain(|_| *k.next().unwrap_or(&true));
-    let mut k = keep.iter();
-    strength.retain(|_| *k.next().unwrap_or(&true));
-}
-
 /// `fit` with its covariance scaled to the noise measured on the rim, plus the rim's correlated
 /// shape error when the rim has a gap (module documentation); unchanged with too few points.
 /// `points` are in site order along the rim, at eccentric anomalies `anomalies`.
@@ -193,24 +140,5 @@ mod tests {
         assert!(cal.std[0] > 3.0 * fit.std[0]);
         assert!((largest_gap(&ts) - 0.6).abs() < 0.02);
         assert_eq!(largest_gap(&[]), 2.0 * PI);
-    }
-
-    #[test]
-    fn the_ends_of_a_gap_are_trimmed() {
-        let r = 100.0;
-        let mut ts: Vec<f64> = (0..628)
-            .map(|i| i as f64 * 0.01 + 0.005)
-            .filter(|t| !(1.0..2.0).contains(t))
-            .collect();
-        let n = ts.len();
-        let (mut pts, mut w2, mut st) = (vec![[0.0; 2]; n], vec![0.0; n], vec![0.0f32; n]);
-        drop_gap_ends(r, &mut pts, &mut ts, &mut w2, &mut st);
-        // 0.12 rad trimmed on each side of the gap, nothing elsewhere
-        assert_eq!(ts.len(), n - 24);
-        assert!(ts.iter().all(|t| !(0.875..2.125).contains(t)));
-        assert_eq!(
-            (pts.len(), w2.len(), st.len()),
-            (ts.len(), ts.len(), ts.len())
-        );
     }
 }
