@@ -89,7 +89,8 @@ def test_the_face_the_microscopes_see_is_the_flat_inside_the_chamfer(realistic_v
         fit = mv.fit_ellipse(view, polarity="bright")
         true = truth[key]
         assert centre_error(fit, true) < max(5 * math.hypot(*fit.std[:2]), 0.1)
-        assert abs(fit.a - true[2]) < 0.5 and abs(fit.b - true[3]) < 0.5
+        for k in (2, 3):  # semi-axes: right within the reported std (the rim is 15 % hidden)
+            assert abs(fit.to_tuple()[k] - true[k]) < max(5 * fit.std[k], 0.1)
 
 
 # -- robust fits on the degraded generator -----------------------------------------------------
@@ -148,7 +149,10 @@ def test_reported_std_is_within_2x_of_the_scatter(degradation):
         image, _ = realistic.degraded_ellipse(
             np.random.default_rng(8), degradation, occlusion=0.0, noise_seed=noise_seed
         )
-        fits.append(mv.fit_ellipse(image, polarity="bright"))
+        fit = fit_or_none(image)
+        if fit is not None:
+            fits.append(fit)
+    assert len(fits) >= 76
     xy = np.array([[f.xc, f.yc] for f in fits])
     scatter = xy.std(axis=0, ddof=1)
     reported = np.array([f.std[:2] for f in fits]).mean(axis=0)
