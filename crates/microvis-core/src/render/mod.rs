@@ -274,7 +274,8 @@ fn finish(
     let lut16: Vec<u16> = bg_lut.iter().flatten().map(|&v| v as u16).collect();
     let mut line = vec![0.0f64; width];
     let mut sd = vec![0.0f64; width];
-    for y in 0..height {
+    // One vignetting term per row (zeros without vignetting).
+    for (y, &row_vignetting) in row_vignetting.iter().enumerate() {
         let (c0, src) = comp
             .region
             .filter(|&(r0, _, _, h)| (r0..r0 + h).contains(&y))
@@ -321,7 +322,7 @@ fn finish(
         }
         if has_gradient {
             let row_gain =
-                1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting[y];
+                1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
             for (v, g) in line.iter_mut().zip(&col_gain) {
                 *v *= row_gain + g;
             }
