@@ -182,11 +182,7 @@ impl PyContinuousServo {
             ImageArg::extract("img3", img3)?,
         ];
         let pixels = args.each_ref().map(|a| a.pixels());
-        let views = [
-            pixels[0].view()?,
-            pixels[1].view()?,
-            pixels[2].view()?,
-        ];
+        let views = [pixels[0].view()?, pixels[1].view()?, pixels[2].view()?];
         let mailbox = self.inner.mailbox();
         Ok(py.detach(|| mailbox.push([&views[0], &views[1], &views[2]], exposure_ns)))
     }

@@ -9,6 +9,7 @@ mod convert;
 mod errors;
 mod features;
 mod linalg;
+mod realistic;
 mod render;
 mod side_view;
 mod vector;
@@ -24,6 +25,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     control::register(m)?;
     continuous::register(m)?;
     render::register(m)?;
+    realistic::register(m)?;
     linalg::register(m)?;
     Ok(())
 }
