@@ -14,6 +14,7 @@ max_steps = 30
 tuned_model_error = 0.1     # relative Jacobian uncertainty the tuned gains must tolerate, [0, 1)
 tuned_stop_translation_um = 2.5  # the tuned gains' stop condition (the paper's gains keep the
 tuned_stop_rotation_deg = 0.004  # paper's): the goal's 3 um / 0.005 deg less the estimate's noise
+precision = false           # tuned runs end with the final approach to the precision budget's floor
 
 [quick]                     # under --quick: these, else [run]'s, else the quick defaults
 samples_per_step = 1        # (teach 2, samples_per_step 1, exploration 1, max_steps 20)
@@ -58,6 +59,8 @@ class RunSettings:
     tuned_model_error: float = 0.1
     tuned_stop_translation_um: float = 2.5
     tuned_stop_rotation_deg: float = 0.004
+    # The tuned runs end with the final approach to the precision budget's floor (servo/approach.py).
+    precision: bool = False
 
     @property
     def tuned_stop(self) -> StopCondition:
@@ -101,6 +104,7 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
             f"{section.key('tuned_model_error')}: expected a number in [0, 1), got {error!r}"
         )
     values["tuned_model_error"] = float(error)
+    values["precision"] = section.get("precision", bool, base.precision, what="true or false")
     for key, hi in (("tuned_stop_translation_um", 1000.0), ("tuned_stop_rotation_deg", 3.0)):
         value = section.get(key, (int, float), getattr(base, key), what=f"a number in (0, {hi:g}]")
         if not (math.isfinite(value) and 0 < value <= hi):

@@ -14,6 +14,7 @@ from .. import paper
 from ..servo import EXPERIMENTS
 from ..servo.log import _jsonable
 from .figures import gains_text, make_figures, paper_final_error
+from .precision import budget_report_lines
 from .rundir import experiment_logs, read_json_lines, read_run
 from .runner import final_errors, final_estimate, format_vector
 
@@ -310,6 +311,7 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
             f"- {e['name']} ({e['gains']}): {e.get('status')}: {e.get('message') or e.get('reason')}"
             for e in failures
         ]
+    lines += budget_report_lines(summary)
     from .sweep import read_sweep, sweep_report_lines
 
     lines += sweep_report_lines(read_sweep(run))

@@ -9,7 +9,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +31,14 @@ from ..servo import (
     teach,
     tune_gains,
 )
+from ..servo.approach import FinalApproach
+from ..servo.budget import precision_budget
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
+from .precision import budget_entry
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -195,6 +198,12 @@ class Session:
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
+            budget = precision_budget(scheme, self.goal(ex.goal), self.rig.rig, self.config.run.teach_samples)
+            settings, approach = self.settings, None
+            if which == "tuned" and self.config.run.precision:  # the final approach (servo/approach.py)
+                approach = FinalApproach.from_budget(budget)
+                stop, settings = approach.handover, replace(settings, approach=approach)
+                record["precision"] = approach.header()
             result = None
             if views is not None:
                 views.start()
@@ -211,7 +220,7 @@ class Session:
                     self.rig.rig,
                     gains,
                     stop,
-                    settings=self.settings,
+                    settings=settings,
                     goal_pose=ex.goal,
                     log_path=log,
                     on_step=None if self.live is None else self.live.step,
@@ -242,6 +251,7 @@ class Session:
                 taught_errors = final_errors(result.history, taught)
                 record["final_error_taught_um"] = taught_errors["final_error_um"]
                 record["final_error_taught_deg"] = taught_errors["final_error_deg"]
+            record["budget"] = budget_entry(budget, approach, self.config.run.samples_per_step, record)
         except Exception as exc:
             if self.device_failed(exc):
                 raise  # a lost device ends the run (no further experiment drives the rig)

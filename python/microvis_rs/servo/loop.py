@@ -108,7 +108,8 @@ class LoopSettings:
     ``period_s``: the Ticker's pacing of the steps; ``samples_per_step``: measurements averaged at
     standstill before each step (noise on the estimated error falls as 1/sqrt(samples));
     ``dof_limits``: tighter clamps for single DOFs (pose keys -> mm or deg), e.g. a translation along
-    a microscope's optical axis kept within its depth of field."""
+    a microscope's optical axis kept within its depth of field; ``approach``: a final approach
+    (:class:`~.approach.FinalApproach`) run once ``stop`` holds, whose outcome ends the run."""
 
     max_steps: int = 30
     limit_mm: float = 1.0
@@ -117,6 +118,7 @@ class LoopSettings:
     divergence_steps: int = 3
     samples_per_step: int = 1
     dof_limits: Mapping[str, float] = field(default_factory=dict)
+    approach: Any = None
 
     def limits(self, dofs: Sequence[str]) -> np.ndarray:
         default = [self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs]
@@ -247,6 +249,20 @@ def run_servo(
                 compute_s=t2 - t1,
             )
             iterations += 1
+            if converged and settings.approach is not None:
+                history.append(record)
+                out = settings.approach.run(
+                    rig,
+                    source,
+                    history,
+                    first_step=k + 1,
+                    limits=limits,
+                    workspace=workspace,
+                    goal=goal,
+                    started=started,
+                )
+                moves, iterations = moves + out.moves, iterations + out.iterations
+                return finish(out.status, out.reason, out.message, out.error, out.truth_error)
             if converged:
                 history.append(record)
                 return finish("converged", "stop-condition", f"converged after {moves} moves", e, truth_error)

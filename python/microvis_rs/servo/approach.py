@@ -1,0 +1,190 @@
+"""The final approach to the rig's physical limit (step mode), after the PI loop has brought the
+error within a coarse hand-over tolerance.
+
+Why: a hexapod places a short move in one direction far better than its repeatability (which is
+dominated by reversal, i.e. hysteresis), and the features see a few nanometres. So, as metrology
+does, every axis is approached from one side: each iteration averages ``samples`` frames at
+standstill (chosen from the :class:`~.budget.PrecisionBudget`), stops when every estimated error is
+within the budget's floor, else corrects the whole estimated error in one step (the tuned gain is
+~1) with the last move on each axis in that axis's approach direction: an axis whose correction
+goes the other way first overshoots by ``overshoot`` (twice its repeatability, more than any
+reversal error) and then returns. The approach direction of an axis is that of the PI loop's last
+move on it, so that the hand-over itself is not a reversal.
+
+:func:`one_sided_moves` and :func:`approach_directions` are the building blocks for other modes
+(e.g. a continuous loop's final approach).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import SafetyError
+from .budget import PrecisionBudget
+from .log import History, StepRecord
+from .loop import ErrorSource, measure_mean
+from .model import POSE_KEYS, StopCondition, pose_vector
+from .rig import Rig, workspace_violation
+
+# The issue's goal for the final true error: 1 um, 0.002 deg.
+PRECISION_GOAL = StopCondition(1.0, 0.002)
+# The PI loop hands over here: one or two corrections from the goal.
+HANDOVER_STOP = StopCondition(10.0, 0.01)
+OVERSHOOT_REPEATABILITIES = 2.0
+
+
+def approach_directions(commands: Sequence[Sequence[float]], n: int) -> np.ndarray:
+    """+1 or -1 per DOF: the sign of the last non-zero move on it in ``commands`` (+1 if none)."""
+    direction = np.ones(n)
+    seen = np.zeros(n, bool)
+    for command in reversed(commands):
+        c = np.asarray(command, float)
+        fresh = (c != 0) & ~seen
+        direction[fresh] = np.sign(c[fresh])
+        seen |= fresh
+    return direction
+
+
+def one_sided_moves(du: np.ndarray, direction: np.ndarray, overshoot: np.ndarray) -> list[np.ndarray]:
+    """The relative moves that make ``du`` with the last move on every moved axis along
+    ``direction``: an axis whose ``du`` is against it goes ``overshoot`` further, then comes back."""
+    du = np.asarray(du, float)
+    against = du * direction < 0
+    if not against.any():
+        return [du]
+    back = np.where(against, np.asarray(overshoot, float) * direction, 0.0)
+    return [du - back, back]
+
+
+@dataclass(frozen=True)
+class FinalApproach:
+    """``samples`` frames per standstill, stop within ``tolerances`` (the budget's floor), at most
+    ``max_iterations`` iterations; ``budget`` kept for the log and the report."""
+
+    budget: PrecisionBudget
+    samples: int
+    tolerances: np.ndarray
+    overshoot: np.ndarray
+    max_iterations: int = 4
+    handover: StopCondition = HANDOVER_STOP
+
+    @classmethod
+    def from_budget(
+        cls, budget: PrecisionBudget, goal: StopCondition = PRECISION_GOAL, max_iterations: int = 4
+    ) -> FinalApproach:
+        samples = budget.samples_for(goal)
+        return cls(
+            budget,
+            samples,
+            budget.floor(samples),
+            OVERSHOOT_REPEATABILITIES * np.maximum(budget.repeatability, budget.min_increment),
+            max_iterations,
+        )
+
+    def header(self) -> dict[str, Any]:
+        return {
+            "samples": self.samples,
+            "tolerances": self.tolerances,
+            "overshoot": self.overshoot,
+            "handover": vars(self.handover),
+        }
+
+    def run(
+        self,
+        rig: Rig,
+        source: ErrorSource,
+        history: History,
+        *,
+        first_step: int,
+        limits: np.ndarray,
+        workspace: Mapping[str, tuple[float, float]] | None,
+        goal: np.ndarray | None,
+        started: float,
+    ) -> ApproachOutcome:
+        """Called by :func:`~.loop.run_servo` once the hand-over stop holds; logs its iterations
+        as steps (``extra.phase = "approach"``) in ``history``. Raises only what the rig raises."""
+        dofs = source.dofs
+        index = [POSE_KEYS.index(d) for d in dofs]
+        direction = approach_directions([r.command for r in history.records], len(dofs))
+        history.event(
+            "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
+        )
+        moves = 0
+        e: np.ndarray | None = None
+        truth_error: np.ndarray | None = None
+        for i in range(self.max_iterations):
+            t0 = time.monotonic()
+            measurement = measure_mean(rig, self.samples)
+            t1 = time.monotonic()
+            e, info = source.error(measurement)
+            position = pose_vector(rig.position(), "rig position")
+            truth = measurement.truth
+            truth_error = None if truth is None or goal is None else (truth - goal)[index]
+            done = bool(np.all(np.abs(e) <= self.tolerances))
+            last = i == self.max_iterations - 1
+            du = np.zeros(len(dofs)) if done or last else np.clip(e, -limits, limits)
+            record = StepRecord(
+                step=first_step + i,
+                time_s=t0 - started,
+                features=measurement.s.tolist(),
+                feature_error=list(info.get("feature_error", [])),
+                error=e.tolist(),
+                command=du.tolist(),
+                position=position.tolist(),
+                cond=info.get("cond"),
+                truth=None if truth is None else truth.tolist(),
+                truth_error=None if truth_error is None else truth_error.tolist(),
+                measure_s=t1 - t0,
+                compute_s=time.monotonic() - t1,
+                extra={"phase": "approach", "samples": self.samples},
+            )
+            if done or last:
+                history.append(record)
+                status = "converged" if done else "max-steps"
+                message = f"final approach: {'within' if done else 'not within'} the budget's floor"
+                return ApproachOutcome(
+                    status, "stop-condition" if done else "max-steps", message, moves, i + 1, e, truth_error
+                )
+            t2 = time.monotonic()
+            for move in one_sided_moves(du, direction, self.overshoot):
+                target = pose_vector(rig.position(), "rig position")
+                target[index] += move
+                problem = workspace_violation(workspace, target)
+                if problem is not None:
+                    history.append(record)
+                    return ApproachOutcome(
+                        "halted",
+                        "outside-workspace",
+                        f"approach: move refused, {problem}",
+                        moves,
+                        i + 1,
+                        e,
+                        truth_error,
+                    )
+                try:
+                    rig.move_relative({d: float(v) for d, v in zip(dofs, move, strict=True) if v})
+                except SafetyError as exc:
+                    history.append(record)
+                    return ApproachOutcome(
+                        "halted", "safety", f"approach: {exc}", moves, i + 1, e, truth_error
+                    )
+                moves += 1
+            record.move_s = time.monotonic() - t2
+            history.append(record)
+        raise AssertionError("unreachable: the last iteration returns")  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class ApproachOutcome:
+    status: str
+    reason: str
+    message: str
+    moves: int
+    iterations: int
+    error: np.ndarray | None
+    truth_error: np.ndarray | None
