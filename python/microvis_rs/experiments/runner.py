@@ -32,7 +32,7 @@ from ..servo import (
     tune_gains,
 )
 from ..servo.approach import FinalApproach
-from ..servo.budget import precision_budget
+from ..servo.budget import precision_budget, standstill_frames
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.model import POSE_KEYS
@@ -76,6 +76,7 @@ class Session:
 
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
+        self.standstill: dict[tuple[float, ...], list[Measurement]] = {}
         self.models: dict[tuple[str, ...], JacobianModel] = {}
         # A phase that failed is not retried for every experiment that needs it.
         self.failures: dict[str, ServoError] = {}
@@ -97,6 +98,7 @@ class Session:
         if key not in self.goals:
             self.rig.move_to(pose)
             self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
+            self.standstill[key] = standstill_frames(self.rig.rig)  # the precision budget's noise
         return self.goals[key]
 
     def device_failed(self, exc: BaseException) -> bool:
@@ -198,7 +200,8 @@ class Session:
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
-            budget = precision_budget(scheme, self.goal(ex.goal), self.rig.rig, self.config.run.teach_samples)
+            frames = self.standstill[tuple(ex.goal)]  # taken with the goal, by self.scheme
+            budget = precision_budget(scheme, frames, self.rig.rig, self.config.run.teach_samples)
             settings, approach = self.settings, None
             if which == "tuned" and self.config.run.precision:  # the final approach (servo/approach.py)
                 approach = FinalApproach.from_budget(budget)

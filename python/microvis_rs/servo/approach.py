@@ -70,14 +70,15 @@ class FinalApproach:
     samples: int
     tolerances: np.ndarray
     overshoot: np.ndarray
-    max_iterations: int = 4
+    max_iterations: int = 3
     handover: StopCondition = HANDOVER_STOP
 
     @classmethod
     def from_budget(
-        cls, budget: PrecisionBudget, goal: StopCondition = PRECISION_GOAL, max_iterations: int = 4
+        cls, budget: PrecisionBudget, goal: StopCondition = PRECISION_GOAL, max_iterations: int = 3
     ) -> FinalApproach:
         samples = budget.samples_for(goal)
+        # max_iterations: measurements after the hand-over's correction
         return cls(
             budget,
             samples,
@@ -99,79 +100,80 @@ class FinalApproach:
         rig: Rig,
         source: ErrorSource,
         history: History,
+        handover: StepRecord,
+        e: np.ndarray,
         *,
-        first_step: int,
         limits: np.ndarray,
         workspace: Mapping[str, tuple[float, float]] | None,
         goal: np.ndarray | None,
         started: float,
     ) -> ApproachOutcome:
-        """Called by :func:`~.loop.run_servo` once the hand-over stop holds; logs its iterations
-        as steps (``extra.phase = "approach"``) in ``history``. Raises only what the rig raises."""
+        """Called by :func:`~.loop.run_servo` once the hand-over stop holds on ``e``: the first
+        correction is made from it and logged in ``handover`` (the loop's record of that
+        measurement); each further iteration is logged as a step with ``extra.phase =
+        "approach"``. Raises only what the rig raises."""
         dofs = source.dofs
         index = [POSE_KEYS.index(d) for d in dofs]
         direction = approach_directions([r.command for r in history.records], len(dofs))
         history.event(
             "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
         )
-        moves = 0
-        e: np.ndarray | None = None
-        truth_error: np.ndarray | None = None
-        for i in range(self.max_iterations):
-            t0 = time.monotonic()
-            measurement = measure_mean(rig, self.samples)
-            t1 = time.monotonic()
-            e, info = source.error(measurement)
-            position = pose_vector(rig.position(), "rig position")
-            truth = measurement.truth
-            truth_error = None if truth is None or goal is None else (truth - goal)[index]
-            done = bool(np.all(np.abs(e) <= self.tolerances))
-            last = i == self.max_iterations - 1
-            du = np.zeros(len(dofs)) if done or last else np.clip(e, -limits, limits)
-            record = StepRecord(
-                step=first_step + i,
-                time_s=t0 - started,
-                features=measurement.s.tolist(),
-                feature_error=list(info.get("feature_error", [])),
-                error=e.tolist(),
-                command=du.tolist(),
-                position=position.tolist(),
-                cond=info.get("cond"),
-                truth=None if truth is None else truth.tolist(),
-                truth_error=None if truth_error is None else truth_error.tolist(),
-                measure_s=t1 - t0,
-                compute_s=time.monotonic() - t1,
-                extra={"phase": "approach", "samples": self.samples},
-            )
-            if done or last:
-                history.append(record)
-                status = "converged" if done else "max-steps"
-                message = f"final approach: {'within' if done else 'not within'} the budget's floor"
-                return ApproachOutcome(
-                    status, "stop-condition" if done else "max-steps", message, moves, i + 1, e, truth_error
+        record, moves, truth_error = handover, 0, None
+        record.extra["phase"] = "handover"
+        for i in range(self.max_iterations + 1):
+            if i > 0:
+                t0 = time.monotonic()
+                measurement = measure_mean(rig, self.samples)
+                t1 = time.monotonic()
+                e, info = source.error(measurement)
+                truth = measurement.truth
+                truth_error = None if truth is None or goal is None else (truth - goal)[index]
+                record = StepRecord(
+                    step=handover.step + i,
+                    time_s=t0 - started,
+                    features=measurement.s.tolist(),
+                    feature_error=list(info.get("feature_error", [])),
+                    error=e.tolist(),
+                    command=[0.0] * len(dofs),
+                    position=pose_vector(rig.position(), "rig position").tolist(),
+                    cond=info.get("cond"),
+                    truth=None if truth is None else truth.tolist(),
+                    truth_error=None if truth_error is None else truth_error.tolist(),
+                    measure_s=t1 - t0,
+                    compute_s=time.monotonic() - t1,
+                    extra={"phase": "approach", "samples": self.samples},
                 )
+                if np.all(np.abs(e) <= self.tolerances) or i == self.max_iterations:
+                    history.append(record)
+                    done = bool(np.all(np.abs(e) <= self.tolerances))
+                    return ApproachOutcome(
+                        "converged" if done else "max-steps",
+                        "stop-condition" if done else "max-steps",
+                        f"final approach: {'within' if done else 'not within'} the budget's floor after "
+                        f"{i} iterations",
+                        moves,
+                        i,
+                        e,
+                        truth_error,
+                    )
+            du = np.clip(e, -limits, limits)
+            record.command = du.tolist()
             t2 = time.monotonic()
             for move in one_sided_moves(du, direction, self.overshoot):
                 target = pose_vector(rig.position(), "rig position")
                 target[index] += move
                 problem = workspace_violation(workspace, target)
-                if problem is not None:
+                failure = None if problem is None else ("outside-workspace", f"move refused, {problem}")
+                if failure is None:
+                    try:
+                        rig.move_relative({d: float(v) for d, v in zip(dofs, move, strict=True) if v})
+                    except SafetyError as exc:
+                        failure = ("safety", str(exc))
+                if failure is not None:
+                    record.command = [0.0] * len(dofs) if moves == 0 else record.command
                     history.append(record)
                     return ApproachOutcome(
-                        "halted",
-                        "outside-workspace",
-                        f"approach: move refused, {problem}",
-                        moves,
-                        i + 1,
-                        e,
-                        truth_error,
-                    )
-                try:
-                    rig.move_relative({d: float(v) for d, v in zip(dofs, move, strict=True) if v})
-                except SafetyError as exc:
-                    history.append(record)
-                    return ApproachOutcome(
-                        "halted", "safety", f"approach: {exc}", moves, i + 1, e, truth_error
+                        "halted", failure[0], f"approach: {failure[1]}", moves, i, e, truth_error
                     )
                 moves += 1
             record.move_s = time.monotonic() - t2

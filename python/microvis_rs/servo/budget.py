@@ -3,11 +3,9 @@ finely it places (the hexapod's minimum increment), and the floor they set for t
 
 Per servoed axis ``i`` (mm or deg):
 
-- ``sigma_i``, the pose noise of one frame: the per-feature std of the goal measurement
-  (:attr:`Measurement.std`, the tracker's own estimate, per frame) mapped to the pose through
-  ``G = L^+`` (IBVC: ``sqrt(diag(G S G^T))``, ``S = diag(std^2)``) or through the reconstruction
-  and the calibration (PBVC: the same propagation with the finite-difference Jacobian of the
-  reconstructed pose error with respect to the ellipse and end-edge centres);
+- ``sigma_i``, the pose noise of one frame: the features' scatter over frames at standstill mapped
+  to the pose by the scheme itself, i.e. the std of its error estimate over those frames (through
+  ``L^+`` for IBVC, through the reconstruction and the calibration for PBVC);
 - the estimated error after averaging ``N`` frames at standstill, against a goal taught from
   ``N_t`` frames, scatters by ``sigma_i sqrt(1/N + 1/N_t)`` (the goal's part is one fixed offset
   for the whole run);
@@ -23,7 +21,6 @@ assumption for a hexapod of the paper's class, not a measurement of this one).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,9 +29,9 @@ from typing import Any
 import numpy as np
 
 from .. import paper
-from .ibvc import IBVC
-from .model import POSE_KEYS, Measurement, StopCondition, is_rotation
-from .pbvc import PBVC
+from .loop import ErrorSource
+from .model import POSE_KEYS, Measurement, StopCondition, feature_difference, is_rotation
+from .rig import Rig
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment
 # 0.1 um / 1e-4 deg (assumption; PI quotes 0.1-0.5 um for this class). Used when the rig does not
@@ -49,7 +46,10 @@ ASSUMED_HEXAPOD = {
 }
 # Frames averaged at most at one standstill (the budget's sample count is capped here).
 MAX_SAMPLES = 32
-_FD_STEP_PX = 1e-3  # finite-difference step of the PBVC propagation (the reconstruction is smooth)
+# Frames whose scatter gives the noise (std to ~20 %). The tracker's own per-feature std is no
+# measure of it: on the rendered rig it is ~15 times the frame-to-frame scatter of the ellipse
+# centres (it includes the rim's fixed irregularity), so the budget measures the scatter.
+SCATTER_FRAMES = 12
 
 
 @dataclass(frozen=True)
@@ -77,34 +77,25 @@ def hexapod_resolution(rig: Any) -> HexapodResolution:
     )
 
 
-def ibvc_pose_noise(scheme: IBVC, std: np.ndarray) -> np.ndarray:
-    """Per-DOF pose noise of one frame with per-feature noise ``std``: ``sqrt(diag(G S G^T))``."""
-    g = scheme.model.control_matrix
-    return np.sqrt((g**2) @ (np.asarray(std, float) ** 2))
+def standstill_frames(rig: Rig, frames: int = SCATTER_FRAMES) -> list[Measurement]:
+    """``frames`` single measurements at standstill, for :func:`measured_pose_noise`."""
+    if frames < 2:
+        raise ValueError(f"frames: expected >= 2 to measure a scatter, got {frames}")
+    return [rig.measure() for _ in range(frames)]
 
 
-def pbvc_pose_noise(scheme: PBVC, at: Measurement, std: np.ndarray) -> np.ndarray:
-    """Per-DOF pose noise of one frame at ``at``: the reconstruction's Jacobian with respect to the
-    ellipse centres (noise of x1 y1, x2 y2) and the two end-edge centres (each sqrt(2) times the noise
-    of their mean x0 y0), propagated as for IBVC."""
-    std = np.asarray(std, float)
-    sigma = np.array([std[0], std[1], std[5], std[6], *(np.array([std[14], std[15]] * 2) * math.sqrt(2.0))])
-    index = [POSE_KEYS.index(d) for d in scheme.dofs]
-    base = np.concatenate([at.ellipse_centres.ravel(), at.edge_centres.ravel()])
+def measured_pose_noise(scheme: ErrorSource, frames: Sequence[Measurement]) -> np.ndarray:
+    """Per-DOF pose noise of one frame: the scatter (std) of the scheme's error estimate over
+    ``frames`` taken at standstill, i.e. the features' scatter mapped through ``L^+`` (IBVC) or the
+    reconstruction and the calibration (PBVC)."""
+    if len(frames) < 2:
+        raise ValueError(f"frames: expected >= 2 to measure a scatter, got {len(frames)}")
+    return np.std([scheme.error(f)[0] for f in frames], axis=0, ddof=1)
 
-    def error(inputs: np.ndarray) -> np.ndarray:
-        m = dataclasses.replace(
-            at, ellipse_centres=inputs[:4].reshape(2, 2), edge_centres=inputs[4:].reshape(2, 2)
-        )
-        return scheme.pose_error(scheme.reconstruct(m))[index]
 
-    columns = []
-    for k in range(8):
-        step = np.zeros(8)
-        step[k] = _FD_STEP_PX
-        columns.append((error(base + step) - error(base - step)) / (2 * _FD_STEP_PX))
-    jacobian = np.array(columns).T
-    return np.sqrt((jacobian**2) @ (sigma**2))
+def feature_scatter(frames: Sequence[Measurement]) -> np.ndarray:
+    """Per-feature std over ``frames`` (angle features as wrapped differences from the first)."""
+    return np.std([feature_difference(f.s, frames[0].s) for f in frames], axis=0, ddof=1)
 
 
 @dataclass(frozen=True)
@@ -117,6 +108,8 @@ class PrecisionBudget:
     repeatability: np.ndarray
     teach_samples: int
     resolution_source: str
+    scatter_frames: int
+    feature_scatter: np.ndarray  # 16, px and rad
 
     def estimate_noise(self, samples: int) -> np.ndarray:
         """1 sigma of the estimated error after averaging ``samples`` frames (goal noise included)."""
@@ -152,6 +145,8 @@ class PrecisionBudget:
         out: dict[str, Any] = {
             "dofs": list(self.dofs),
             "units": ["deg" if is_rotation(d) else "um" for d in self.dofs],
+            "feature_scatter": [round(float(v), 7) for v in self.feature_scatter],
+            "scatter_frames": self.scatter_frames,
             "pose_noise_per_frame": shown(self.pose_noise),
             "samples": samples,
             "teach_samples": self.teach_samples,
@@ -165,18 +160,14 @@ class PrecisionBudget:
         return out
 
 
-def precision_budget(scheme: IBVC | PBVC, goal: Measurement, rig: Any, teach_samples: int) -> PrecisionBudget:
-    """The budget of ``scheme`` at its taught ``goal`` (the mean of ``teach_samples`` frames, whose
-    std is per-frame std / sqrt(teach_samples)) on ``rig``."""
+def precision_budget(
+    scheme: ErrorSource, frames: Sequence[Measurement], rig: Any, teach_samples: int
+) -> PrecisionBudget:
+    """The budget of ``scheme`` on ``rig`` from ``frames`` taken at standstill (near the goal) and a
+    goal taught from ``teach_samples`` frames."""
     if teach_samples < 1:
         raise ValueError(f"teach_samples: expected >= 1, got {teach_samples}")
-    std = goal.std * math.sqrt(teach_samples)
-    if isinstance(scheme, IBVC):
-        noise = ibvc_pose_noise(scheme, std)
-    elif isinstance(scheme, PBVC):
-        noise = pbvc_pose_noise(scheme, goal, std)
-    else:
-        raise TypeError(f"scheme: expected IBVC or PBVC, got {type(scheme).__name__}")
+    noise = measured_pose_noise(scheme, frames)
     resolution = hexapod_resolution(rig)
     index = [POSE_KEYS.index(d) for d in scheme.dofs]
     return PrecisionBudget(
@@ -186,4 +177,6 @@ def precision_budget(scheme: IBVC | PBVC, goal: Measurement, rig: Any, teach_sam
         np.asarray(resolution.repeatability, float)[index],
         teach_samples,
         resolution.source,
+        len(frames),
+        feature_scatter(frames),
     )

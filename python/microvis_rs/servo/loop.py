@@ -249,13 +249,13 @@ def run_servo(
                 compute_s=t2 - t1,
             )
             iterations += 1
-            if converged and settings.approach is not None:
-                history.append(record)
+            if converged and settings.approach is not None:  # it logs this record with its first move
                 out = settings.approach.run(
                     rig,
                     source,
                     history,
-                    first_step=k + 1,
+                    record,
+                    e,
                     limits=limits,
                     workspace=workspace,
                     goal=goal,
