@@ -3,14 +3,22 @@ optional final approach (``[run] precision = true``, servo/approach.py)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..servo.approach import FinalApproach
-from ..servo.budget import PrecisionBudget
+from ..servo.approach import PRECISION_GOAL, FinalApproach
+from ..servo.budget import PrecisionBudget, precision_budget
 from ..servo.model import POSE_KEYS
+
+if TYPE_CHECKING:
+    from .runner import Session
+
+# The issue's iteration budget for the precision goal (step mode).
+MAX_ITERATIONS = 8
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:
@@ -83,3 +91,72 @@ def within_floor(entry: Mapping[str, Any], factor: float = 2.0) -> bool | None:
     if error is None:
         return None
     return bool(np.all(np.abs(error) <= factor * np.asarray(budget["predicted_floor"])))
+
+
+PRECISION_SWEEP_EXPERIMENTS = ("ibvc-5dof", "pbvc-5dof")
+
+
+def precision_sweep(
+    session: Session, poses: int, seed: int, report: Callable[[str], None] | None = None
+) -> list[dict[str, Any]]:
+    """Both 5-DOF schemes with tuned gains and the final approach from the sweep's random starts
+    (:func:`~.sweep.random_starts`); one row per run: iterations, the true error against the taught
+    pose and the floor (dofs order, mm and deg), and the wall seconds the approach added after the
+    first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004 deg)."""
+    from .sweep import random_starts
+
+    if session.rig.scene is None:
+        raise ValueError(
+            "the precision sweep draws start poses in the simulated depth of field: simulation only"
+        )
+    starts = random_starts(session.rig.scene, poses, seed, getattr(session.rig.rig, "workspace", None))
+    rows = []
+    for name in PRECISION_SWEEP_EXPERIMENTS:
+        ex = session.config.experiments[name]
+        scheme = session.scheme(ex)
+        gains = session.gains(ex, "tuned")
+        frames = session.standstill[tuple(ex.goal)]
+        approach = FinalApproach.from_budget(
+            precision_budget(scheme, frames, session.rig.rig, session.config.run.teach_samples)
+        )
+        settings = replace(session.settings, approach=approach)
+        taught = session.goal(ex.goal).truth
+        index = [POSE_KEYS.index(d) for d in ex.dofs]
+        tuned_tolerance = session.config.run.tuned_stop.tolerances(ex.dofs)
+        for start in starts:
+            session.rig.move_to(start.tolist())
+            started = time.monotonic()
+            result = scheme.run(
+                session.rig.rig, gains, approach.handover, settings=settings, goal_pose=ex.goal
+            )
+            wall = time.monotonic() - started
+            last = result.history.records[-1]
+            coarse = next(r for r in result.history.records if np.all(np.abs(r.error) < tuned_tolerance))
+            error = None if taught is None or last.truth is None else (np.asarray(last.truth) - taught)[index]
+            rows.append(
+                {
+                    "name": name,
+                    "dofs": list(ex.dofs),
+                    "start": [round(float(v), 6) for v in start],
+                    "status": result.status,
+                    "iterations": result.iterations,
+                    "error": None if error is None else error.tolist(),
+                    "floor": approach.tolerances.tolist(),
+                    "samples": approach.samples,
+                    "wall_time_s": round(wall, 3),
+                    "approach_s": round(last.time_s - coarse.time_s, 3),
+                }
+            )
+        done = [r for r in rows if r["name"] == name]
+        if report is not None:
+            report(f"precision sweep {name}: {sum(meets_goal(r) for r in done)}/{len(done)} within the goal")
+    return rows
+
+
+def meets_goal(row: Mapping[str, Any]) -> bool:
+    """Converged within the precision goal (1 um, 0.002 deg) and twice the floor, in <= 8 iterations."""
+    if row["status"] != "converged" or row["error"] is None or row["iterations"] > MAX_ITERATIONS:
+        return False
+    error = np.abs(row["error"])
+    goal = PRECISION_GOAL.tolerances(row["dofs"])
+    return bool(np.all(error <= goal) and np.all(error <= 2.0 * np.asarray(row["floor"])))

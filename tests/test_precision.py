@@ -1,0 +1,166 @@
+"""The precision budget (servo/budget.py) and the final approach (servo/approach.py): their
+arithmetic, one-sided moves on the emulated hexapod's reversal error, both schemes to the
+sub-micrometre goal on the rendered rig, and (slow) the 50-start sweep at that goal."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
+from microvis_rs.experiments.rigs import open_experiment_rig
+from microvis_rs.experiments.rundir import RunDirectory
+from microvis_rs.experiments.runner import Session
+from microvis_rs.io import open_hexapod
+from microvis_rs.io.rig import load_rig
+from microvis_rs.servo.approach import PRECISION_GOAL, approach_directions, one_sided_moves
+from microvis_rs.servo.budget import (
+    ASSUMED_HEXAPOD,
+    MAX_SAMPLES,
+    PrecisionBudget,
+    hexapod_resolution,
+    measured_pose_noise,
+)
+from microvis_rs.servo.model import Measurement
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+
+CLI = [sys.executable, "-m", "microvis_rs.cli"]
+DOFS = ("tx", "ty", "tz", "rx", "rz")
+
+
+def _budget(noise_um=0.01, noise_deg=1e-4, teach=4):
+    noise = np.array([noise_um * 1e-3] * 3 + [noise_deg] * 2)
+    return PrecisionBudget(DOFS, noise, np.full(5, 1e-4), np.full(5, 2e-3), teach, "test", 12, np.zeros(16))
+
+
+def test_the_floor_is_three_sigma_of_the_averaged_estimate_and_the_rounding():
+    b = _budget()
+    expected = 3 * math.sqrt((1e-5) ** 2 * (1 / 2 + 1 / 4) + (1e-4) ** 2 / 12)
+    assert b.floor(2)[0] == pytest.approx(expected)
+    # 0.01 um of noise: one frame keeps twice the floor within the goal (the increment dominates).
+    assert b.samples_for(PRECISION_GOAL) == 1
+    # 0.4 um per frame: the 4-frame goal's noise alone, 3 * 0.4 / 2 = 0.6 um, is more than half the goal.
+    noisy = _budget(noise_um=0.4)
+    assert noisy.samples_for(PRECISION_GOAL) == MAX_SAMPLES
+    assert not noisy.reachable(PRECISION_GOAL, MAX_SAMPLES)
+    # 0.15 um per frame: the fewest frames that do it.
+    mid = _budget(noise_um=0.15)
+    n = mid.samples_for(PRECISION_GOAL)
+    assert mid.reachable(PRECISION_GOAL, n) and not mid.reachable(PRECISION_GOAL, n - 1)
+    with pytest.raises(ValueError, match="samples"):
+        b.floor(0)
+
+
+def test_measured_pose_noise_is_the_scatter_of_the_schemes_estimate():
+    rng = np.random.default_rng(1)
+
+    class Linear:
+        dofs = ("tx", "rz")
+
+        def error(self, m):
+            return np.array([m.s[0] * 2e-3, m.s[1] * 1e-4]), {}
+
+    frames = [
+        Measurement(np.r_[rng.normal(0, 1, 2), np.zeros(14)], np.ones(16), np.zeros((2, 2)), np.zeros((2, 2)))
+        for _ in range(4000)
+    ]
+    noise = measured_pose_noise(Linear(), frames)
+    assert noise == pytest.approx([2e-3, 1e-4], rel=0.05)
+    with pytest.raises(ValueError, match="frames"):
+        measured_pose_noise(Linear(), frames[:1])
+
+
+def test_one_sided_moves_end_every_axis_in_its_direction():
+    direction = np.array([1.0, -1.0, 1.0])
+    overshoot = np.array([4e-3, 4e-3, 1e-3])
+    (only,) = one_sided_moves(np.array([1e-3, -2e-3, 0.0]), direction, overshoot)
+    assert only.tolist() == [1e-3, -2e-3, 0.0]
+    first, back = one_sided_moves(np.array([-1e-3, 2e-3, 3e-4]), direction, overshoot)
+    assert (first + back).tolist() == pytest.approx([-1e-3, 2e-3, 3e-4])
+    assert back.tolist() == [4e-3, -4e-3, 0.0]  # the axes that went against it come back along it
+    assert approach_directions([[1, -1, 0], [0, 2, 0]], 3).tolist() == [1.0, 1.0, 1.0]
+    assert approach_directions([[-1, 0, 0], [0, -2, 0]], 3).tolist() == [-1.0, -1.0, 1.0]
+
+
+def test_the_resolution_comes_from_the_emulator_config_or_a_named_assumption():
+    config = HexapodConfig.preset("fast", min_increment=(2e-4,) * 6)
+    hexapod = open_hexapod("sim://", emulator_config=config)
+    try:
+        resolution = hexapod_resolution(type("R", (), {"hexapod": hexapod})())
+    finally:
+        hexapod.close()
+    assert resolution.min_increment == (2e-4,) * 6 and resolution.source == "emulator configuration"
+    assumed = hexapod_resolution(object())
+    assert assumed.min_increment == ASSUMED_HEXAPOD["min_increment"] and assumed.source.startswith(
+        "assumption"
+    )
+
+
+def test_a_correction_against_the_last_direction_lands_only_when_made_from_the_same_side():
+    """On the emulator's reversal model (h = 0.25 * 2 um in X): a 1 um correction back lands 2 h
+    off, the same correction made with overshoot and return lands within an increment."""
+    config = HexapodConfig.preset("fast", seed=3)
+    hexapod = open_hexapod("sim://", emulator_config=config)
+    true_pose = hexapod.emulator.true_pose
+    try:
+        h = config.reversal_fraction * config.repeatability[0]
+        hexapod.move_absolute({"X": 0.5})
+        hexapod.move_relative({"X": 0.01})  # the approach direction of X is now +
+        before = true_pose()[0]
+        hexapod.move_relative({"X": -1e-3})  # reversed
+        reversed_error = true_pose()[0] - before + 1e-3
+        hexapod.move_relative({"X": 0.01})
+        before = true_pose()[0]
+        for move in one_sided_moves(np.array([-1e-3]), np.array([1.0]), np.array([4e-3])):
+            hexapod.move_relative({"X": float(move[0])})
+        one_sided_error = true_pose()[0] - before + 1e-3
+    finally:
+        hexapod.close()
+    assert abs(reversed_error + 2 * h) < 0.2e-3
+    assert abs(one_sided_error) <= config.min_increment[0] + 0.1e-3
+
+
+def test_precision_is_off_by_default_and_checked():
+    assert load_config(None).run.precision is False
+    assert parse_config({"run": {"precision": True}}).run.precision is True
+    with pytest.raises(ExperimentConfigError, match=r"\[run\]\.precision: expected true or false, got 1"):
+        parse_config({"run": {"precision": 1}})
+
+
+@pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])
+def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path, experiment):
+    """5 DOF, tuned gains, final approach, rendered rig (the realistic image preset does not exist
+    yet): within 1 um and 0.002 deg of the taught pose, within twice the predicted floor, in at most
+    8 iterations."""
+    config = tmp_path / "precision.toml"
+    config.write_text("[run]\nprecision = true\n[quick]\nprecision = true\n")
+    out = tmp_path / "run"
+    args = ["servo", "--experiment", experiment, "--gains", "tuned", "--quick", "--config", str(config)]
+    done = subprocess.run([*CLI, *args, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    (entry,) = json.loads((out / "summary.json").read_text())["experiments"]
+    assert entry["converged"] and entry["budget"]["final_approach"], entry
+    error = np.abs(entry["budget"]["final_true_error"])
+    assert np.all(error[:3] <= 1.0) and np.all(error[3:] <= 0.002), entry["budget"]
+    assert within_floor(entry), entry["budget"]
+    assert entry["iterations"] <= MAX_ITERATIONS, entry
+    assert "## Precision budget" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
+    rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
+    try:
+        session = Session(rig, RunDirectory(tmp_path, {"command": "test"}), load_config(None), quick=False)
+        session.calibrate()
+        rows = precision_sweep(session, 50, seed=0, report=print)
+    finally:
+        rig.close()
+    (tmp_path / "precision-sweep.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for name in ("ibvc-5dof", "pbvc-5dof"):
+        runs = [r for r in rows if r["name"] == name]
+        assert len(runs) == 50
+        assert sum(meets_goal(r) for r in runs) >= 48, [r for r in runs if not meets_goal(r)]
