@@ -10,15 +10,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..servo.approach import PRECISION_GOAL, FinalApproach
+from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
 from ..servo.budget import PrecisionBudget, precision_budget
 from ..servo.model import POSE_KEYS
 
 if TYPE_CHECKING:
     from .runner import Session
-
-# The iteration budget for the precision goal (step mode).
-MAX_ITERATIONS = 8
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:

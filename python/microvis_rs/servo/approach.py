@@ -7,8 +7,9 @@ does, every axis is approached from one side: each iteration averages ``samples`
 standstill (chosen from the :class:`~.budget.PrecisionBudget`), stops when every estimated error is
 within the budget's floor, else corrects the whole estimated error in one step (the tuned gain is
 ~1) with the last move on each axis in that axis's approach direction: an axis whose correction
-goes the other way first overshoots by ``overshoot`` (twice its repeatability, more than any
-reversal error) and then returns. The approach direction of an axis is that of the PI loop's last
+goes the other way first overshoots by ``overshoot`` (its repeatability, more than the span of
+its reversal error) and then returns; a longer overshoot would only renew more of the random
+arrival error. The approach direction of an axis is that of the PI loop's last
 move on it, so that the hand-over itself is not a reversal.
 
 :func:`one_sided_moves` and :func:`approach_directions` are the building blocks for other modes
@@ -35,7 +36,9 @@ from .rig import Rig, workspace_violation
 PRECISION_GOAL = StopCondition(1.0, 0.002)
 # The PI loop hands over here: one or two corrections from the goal.
 HANDOVER_STOP = StopCondition(10.0, 0.01)
-OVERSHOOT_REPEATABILITIES = 2.0
+OVERSHOOT_REPEATABILITIES = 1.0
+# The issue's iteration budget (step mode): the approach stops measuring when the run reaches it.
+MAX_ITERATIONS = 8
 
 
 def approach_directions(commands: Sequence[Sequence[float]], n: int) -> np.ndarray:
@@ -63,22 +66,25 @@ def one_sided_moves(du: np.ndarray, direction: np.ndarray, overshoot: np.ndarray
 
 @dataclass(frozen=True)
 class FinalApproach:
-    """``samples`` frames per standstill, stop within ``tolerances`` (the budget's floor), at most
-    ``max_iterations`` iterations; ``budget`` kept for the log and the report."""
+    """``samples`` frames per standstill, stop within ``tolerances`` (the budget's floor), the run
+    ending after at most ``max_iterations`` iterations in all (at least one measurement after the
+    hand-over's correction); ``budget`` kept for the log and the report."""
 
     budget: PrecisionBudget
     samples: int
     tolerances: np.ndarray
     overshoot: np.ndarray
-    max_iterations: int = 3
+    max_iterations: int = MAX_ITERATIONS
     handover: StopCondition = HANDOVER_STOP
 
     @classmethod
     def from_budget(
-        cls, budget: PrecisionBudget, goal: StopCondition = PRECISION_GOAL, max_iterations: int = 3
+        cls,
+        budget: PrecisionBudget,
+        goal: StopCondition = PRECISION_GOAL,
+        max_iterations: int = MAX_ITERATIONS,
     ) -> FinalApproach:
         samples = budget.samples_for(goal)
-        # max_iterations: measurements after the hand-over's correction
         return cls(
             budget,
             samples,
@@ -119,8 +125,9 @@ class FinalApproach:
             "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
         )
         record, moves, truth_error = handover, 0, None
+        measurements = max(1, self.max_iterations - (handover.step + 1))
         record.extra["phase"] = "handover"
-        for i in range(self.max_iterations + 1):
+        for i in range(measurements + 1):
             if i > 0:
                 t0 = time.monotonic()
                 measurement = measure_mean(rig, self.samples)
@@ -143,7 +150,7 @@ class FinalApproach:
                     compute_s=time.monotonic() - t1,
                     extra={"phase": "approach", "samples": self.samples},
                 )
-                if np.all(np.abs(e) <= self.tolerances) or i == self.max_iterations:
+                if np.all(np.abs(e) <= self.tolerances) or i == measurements:
                     history.append(record)
                     done = bool(np.all(np.abs(e) <= self.tolerances))
                     return ApproachOutcome(
