@@ -63,15 +63,15 @@ def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
         " averaged estimate against the taught goal and of the increment's rounding) and the measured"
         " final error against the taught pose (truth, where there is any).",
         "",
-        "| experiment | gains | noise / frame | samples | min increment | floor | final true error |",
-        "|---|---|---|---|---|---|---|",
+        "| run | noise / frame | samples | min increment | floor | final true error |",
+        "|---|---|---|---|---|---|",
     ]
     for e in entries:
         b = e["budget"]
         units = b["units"]
         gains = e["gains"] + (" + final approach" if b.get("final_approach") else "")
         lines.append(
-            f"| {e['name']} | {gains} | {_cells(b['pose_noise_per_frame'], units)} | {b['samples']} "
+            f"| {e['name']} ({gains}) | {_cells(b['pose_noise_per_frame'], units)} | {b['samples']} "
             f"| {_cells(b['min_increment'], units)} | {_cells(b['predicted_floor'], units)} "
             f"| {_cells(b.get('final_true_error'), units)} |"
         )
