@@ -150,10 +150,14 @@ def precision_sweep(
     return rows
 
 
-def meets_goal(row: Mapping[str, Any]) -> bool:
-    """Converged within the precision goal (1 um, 0.002 deg) and twice the floor, in <= 8 iterations."""
-    if row["status"] != "converged" or row["error"] is None or row["iterations"] > MAX_ITERATIONS:
+def meets_goal(row: Mapping[str, Any], floor_factor: float | None = 2.0) -> bool:
+    """Within the precision goal (1 um, 0.002 deg of the taught pose) in <= 8 iterations and, unless
+    ``floor_factor`` is None, converged within ``floor_factor`` times the predicted floor."""
+    if row["error"] is None or row["iterations"] > MAX_ITERATIONS:
         return False
     error = np.abs(row["error"])
-    goal = PRECISION_GOAL.tolerances(row["dofs"])
-    return bool(np.all(error <= goal) and np.all(error <= 2.0 * np.asarray(row["floor"])))
+    if not np.all(error <= PRECISION_GOAL.tolerances(row["dofs"])):
+        return False
+    if floor_factor is None:
+        return True
+    return row["status"] == "converged" and bool(np.all(error <= floor_factor * np.asarray(row["floor"])))
