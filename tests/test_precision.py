@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -155,7 +156,9 @@ def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path
 def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
     rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
     try:
-        session = Session(rig, RunDirectory(tmp_path, {"command": "test"}), load_config(None), quick=False)
+        config = load_config(None)
+        config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
+        session = Session(rig, RunDirectory(tmp_path, {"command": "test"}), config, quick=False)
         session.calibrate()
         rows = precision_sweep(session, 50, seed=0, report=print)
     finally:

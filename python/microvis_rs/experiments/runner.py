@@ -28,13 +28,13 @@ from ..servo import (
     ServoError,
     StopCondition,
     identify,
-    teach,
     tune_gains,
 )
 from ..servo.approach import FinalApproach
 from ..servo.budget import precision_budget, standstill_frames
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
+from ..servo.loop import average_measurements
 from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
@@ -97,8 +97,13 @@ class Session:
         key = tuple(pose)
         if key not in self.goals:
             self.rig.move_to(pose)
-            self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
-            self.standstill[key] = standstill_frames(self.rig.rig)  # the precision budget's noise
+            # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
+            # with more of them for the final approach.
+            frames = [self.rig.rig.measure() for _ in range(self.config.run.teach_samples)]
+            self.goals[key] = average_measurements(frames)
+            if self.config.run.precision:
+                frames += standstill_frames(self.rig.rig)
+            self.standstill[key] = frames
         return self.goals[key]
 
     def device_failed(self, exc: BaseException) -> bool:
@@ -201,9 +206,13 @@ class Session:
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
             frames = self.standstill[tuple(ex.goal)]  # taken with the goal, by self.scheme
-            budget = precision_budget(scheme, frames, self.rig.rig, self.config.run.teach_samples)
+            budget = None
+            if len(frames) >= 2:  # a scatter needs two frames
+                budget = precision_budget(scheme, frames, self.rig.rig, self.config.run.teach_samples)
             settings, approach = self.settings, None
-            if which == "tuned" and self.config.run.precision:  # the final approach (servo/approach.py)
+            if (
+                budget is not None and which == "tuned" and self.config.run.precision
+            ):  # the final approach (servo/approach.py)
                 approach = FinalApproach.from_budget(budget)
                 stop, settings = approach.handover, replace(settings, approach=approach)
                 record["precision"] = approach.header()
@@ -254,7 +263,11 @@ class Session:
                 taught_errors = final_errors(result.history, taught)
                 record["final_error_taught_um"] = taught_errors["final_error_um"]
                 record["final_error_taught_deg"] = taught_errors["final_error_deg"]
-            record["budget"] = budget_entry(budget, approach, self.config.run.samples_per_step, record)
+            record["budget"] = (
+                None
+                if budget is None
+                else budget_entry(budget, approach, self.config.run.samples_per_step, record)
+            )
         except Exception as exc:
             if self.device_failed(exc):
                 raise  # a lost device ends the run (no further experiment drives the rig)

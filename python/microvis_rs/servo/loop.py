@@ -133,7 +133,14 @@ def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
     first = rig.measure()
     if samples == 1:
         return first
-    measurements = [first, *(rig.measure() for _ in range(samples - 1))]
+    return average_measurements([first, *(rig.measure() for _ in range(samples - 1))])
+
+
+def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
+    """The mean of measurements at standstill, as :func:`measure_mean` takes it."""
+    first, samples = measurements[0], len(measurements)
+    if samples == 1:
+        return first
     return Measurement(
         s=first.s + np.mean([feature_difference(m.s, first.s) for m in measurements], axis=0),
         std=np.mean([m.std for m in measurements], axis=0) / np.sqrt(samples),
