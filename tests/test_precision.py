@@ -155,14 +155,16 @@ def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path
 @pytest.mark.slow
 def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
     rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
+    run = RunDirectory(tmp_path, {"command": "test"})
     try:
         config = load_config(None)
         config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
-        session = Session(rig, RunDirectory(tmp_path, {"command": "test"}), config, quick=False)
+        session = Session(rig, run, config, quick=False)
         session.calibrate()
         rows = precision_sweep(session, 50, seed=0, report=print)
     finally:
         rig.close()
+        run.finish(status="finished")
     (tmp_path / "precision-sweep.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     runs = {name: [r for r in rows if r["name"] == name] for name in ("ibvc-5dof", "pbvc-5dof")}
     assert [len(r) for r in runs.values()] == [50, 50]
