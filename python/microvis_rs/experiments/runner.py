@@ -9,7 +9,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,15 +30,18 @@ from ..servo import (
     ServoResult,
     StopCondition,
     identify,
-    teach,
     tune_gains,
 )
+from ..servo.approach import FinalApproach
+from ..servo.budget import precision_budget, standstill_frames
 from ..servo.continuous import ContinuousSettings, run_continuous
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
+from ..servo.loop import average_measurements
 from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
+from .precision import budget_entry
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -76,6 +79,7 @@ class Session:
 
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
+        self.standstill: dict[tuple[float, ...], list[Measurement]] = {}
         self.models: dict[tuple[str, ...], JacobianModel] = {}
         # A phase that failed is not retried for every experiment that needs it.
         self.failures: dict[str, ServoError] = {}
@@ -96,7 +100,13 @@ class Session:
         key = tuple(pose)
         if key not in self.goals:
             self.rig.move_to(pose)
-            self.goals[key] = teach(self.rig.rig, samples=self.config.run.teach_samples)
+            # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
+            # with more of them for the final approach.
+            frames = [self.rig.rig.measure() for _ in range(self.config.run.teach_samples)]
+            self.goals[key] = average_measurements(frames)
+            if self.config.run.precision:
+                frames += standstill_frames(self.rig.rig)
+            self.standstill[key] = frames
         return self.goals[key]
 
     def device_failed(self, exc: BaseException) -> bool:
@@ -177,15 +187,25 @@ class Session:
             raise failed or ServoError("not-calibrated", "PBVC needs the clear-plane calibration")
         return PBVC(self.calibration, goal, ex.dofs)
 
-    def drive(self, scheme: IBVC | PBVC, gains: Gains, stop: StopCondition, **kwargs: Any) -> ServoResult:
-        """One servo run in the configured mode."""
+    def drive(
+        self,
+        scheme: IBVC | PBVC,
+        gains: Gains,
+        stop: StopCondition,
+        *,
+        settings: LoopSettings | None = None,
+        **kwargs: Any,
+    ) -> ServoResult:
+        """One servo run in the configured mode (``settings``: the step loop's, default the session's)."""
         if self.config.run.mode == "step":
-            return scheme.run(self.rig.rig, gains, stop, settings=self.settings, **kwargs)
+            return scheme.run(self.rig.rig, gains, stop, settings=settings or self.settings, **kwargs)
         if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
             raise ServoError("unsupported-mode", "continuous mode needs IBVC on a camera rig (HexapodRig)")
+        if settings is not None and settings.approach is not None:
+            raise ServoError("unsupported-mode", "the precision approach ([run] precision) is step mode only")
         r = self.config.run
-        settings = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
-        return run_continuous(self.rig.rig, scheme, gains, stop, settings=settings, **kwargs)
+        continuous = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
+        return run_continuous(self.rig.rig, scheme, gains, stop, settings=continuous, **kwargs)
 
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
@@ -212,6 +232,17 @@ class Session:
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
+            frames = self.standstill[tuple(ex.goal)]  # taken with the goal, by self.scheme
+            budget = None
+            if len(frames) >= 2:  # a scatter needs two frames
+                budget = precision_budget(scheme, frames, self.rig.rig, self.config.run.teach_samples)
+            settings, approach = self.settings, None
+            if (
+                budget is not None and which == "tuned" and self.config.run.precision
+            ):  # the final approach (servo/approach.py)
+                approach = FinalApproach.from_budget(budget)
+                stop, settings = approach.handover, replace(settings, approach=approach)
+                record["precision"] = approach.header()
             result = None
             if views is not None:
                 views.start()
@@ -228,6 +259,7 @@ class Session:
                     scheme,
                     gains,
                     stop,
+                    settings=settings,
                     goal_pose=ex.goal,
                     log_path=log,
                     on_step=None if self.live is None else self.live.step,
@@ -260,6 +292,11 @@ class Session:
                 taught_errors = final_errors(result.history, taught)
                 record["final_error_taught_um"] = taught_errors["final_error_um"]
                 record["final_error_taught_deg"] = taught_errors["final_error_deg"]
+            record["budget"] = (
+                None
+                if budget is None
+                else budget_entry(budget, approach, self.config.run.samples_per_step, record)
+            )
         except Exception as exc:
             if self.device_failed(exc):
                 raise  # a lost device ends the run (no further experiment drives the rig)

@@ -113,7 +113,8 @@ class LoopSettings:
     ``period_s``: the Ticker's pacing of the steps; ``samples_per_step``: measurements averaged at
     standstill before each step (noise on the estimated error falls as 1/sqrt(samples));
     ``dof_limits``: tighter clamps for single DOFs (pose keys -> mm or deg), e.g. a translation along
-    a microscope's optical axis kept within its depth of field."""
+    a microscope's optical axis kept within its depth of field; ``approach``: a final approach
+    (:class:`~.approach.FinalApproach`) run once ``stop`` holds, whose outcome ends the run."""
 
     max_steps: int = 30
     limit_mm: float = 1.0
@@ -122,6 +123,7 @@ class LoopSettings:
     divergence_steps: int = 3
     samples_per_step: int = 1
     dof_limits: Mapping[str, float] = field(default_factory=dict)
+    approach: Any = None
 
     def limits(self, dofs: Sequence[str]) -> np.ndarray:
         default = [self.limit_deg if d.startswith("r") else self.limit_mm for d in dofs]
@@ -136,7 +138,14 @@ def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
     first = rig.measure()
     if samples == 1:
         return first
-    measurements = [first, *(rig.measure() for _ in range(samples - 1))]
+    return average_measurements([first, *(rig.measure() for _ in range(samples - 1))])
+
+
+def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
+    """The mean of measurements at standstill, as :func:`measure_mean` takes it."""
+    first, samples = measurements[0], len(measurements)
+    if samples == 1:
+        return first
     return Measurement(
         s=first.s + np.mean([feature_difference(m.s, first.s) for m in measurements], axis=0),
         std=np.mean([m.std for m in measurements], axis=0) / np.sqrt(samples),
@@ -290,6 +299,20 @@ def run_servo(
                 communication_s=_delta(computed, measured, "communication_s"),
             )
             iterations += 1
+            if converged and settings.approach is not None:  # it logs this record with its first move
+                out = settings.approach.run(
+                    rig,
+                    source,
+                    history,
+                    record,
+                    e,
+                    limits=limits,
+                    workspace=workspace,
+                    goal=goal,
+                    started=started,
+                )
+                moves, iterations = moves + out.moves, iterations + out.iterations
+                return finish(out.status, out.reason, out.message, out.error, out.truth_error)
             if converged:
                 history.append(record)
                 return finish("converged", "stop-condition", f"converged after {moves} moves", e, truth_error)

@@ -1,0 +1,163 @@
+"""Every run's precision budget (servo/budget.py) in its result and the report, and the tuned runs'
+optional final approach (``[run] precision = true``, servo/approach.py)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
+from ..servo.budget import PrecisionBudget, precision_budget
+from ..servo.model import POSE_KEYS
+
+if TYPE_CHECKING:
+    from .runner import Session
+
+
+def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:
+    """The result's error against the taught pose (truth), mm and deg in ``dofs`` order; None
+    without ground truth."""
+    um, deg = record.get("final_error_taught_um"), record.get("final_error_taught_deg")
+    if not um or not deg or None in um or None in deg:
+        return None
+    pose = [*(v * 1e-3 for v in um), *deg]
+    return [pose[POSE_KEYS.index(d)] for d in dofs]
+
+
+def budget_entry(
+    budget: PrecisionBudget, approach: FinalApproach | None, samples_per_step: int, record: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The budget of one result at the samples its last stop used, with the measured true error."""
+    samples = samples_per_step if approach is None else approach.samples
+    entry = budget.as_dict(samples, final_true_error(record, list(budget.dofs)))
+    entry["final_approach"] = approach is not None
+    return entry
+
+
+def _cells(values: list[float | None] | None, units: list[str]) -> str:
+    if values is None:
+        return "-"
+    return ", ".join(
+        "-" if v is None else (f"{v:.4f}" if u == "um" else f"{v:.5f}")
+        for v, u in zip(values, units, strict=True)
+    )
+
+
+def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The report's precision-budget section (empty when no result has a budget)."""
+    entries = [e for e in summary["experiments"] if e.get("budget")]
+    if not entries:
+        return []
+    lines = [
+        "",
+        "## Precision budget",
+        "",
+        "Per servoed axis (um for translations, deg for rotations): the pose noise of one frame (the"
+        " features' scatter over frames at standstill at the goal, through L^+ for IBVC, through the"
+        " reconstruction and calibration for PBVC), the frames averaged"
+        " at the last stop, the hexapod's minimum increment, the predicted floor (3 sigma of the"
+        " averaged estimate against the taught goal and of the increment's rounding) and the measured"
+        " final error against the taught pose (truth, where there is any).",
+        "",
+        "| run | noise / frame | samples | min increment | floor | final true error |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in entries:
+        b = e["budget"]
+        units = b["units"]
+        gains = e["gains"] + (" + final approach" if b.get("final_approach") else "")
+        lines.append(
+            f"| {e['name']} ({gains}) | {_cells(b['pose_noise_per_frame'], units)} | {b['samples']} "
+            f"| {_cells(b['min_increment'], units)} | {_cells(b['predicted_floor'], units)} "
+            f"| {_cells(b.get('final_true_error'), units)} |"
+        )
+    sources = sorted({e["budget"]["resolution_source"] for e in entries})
+    lines += ["", f"Minimum increment from: {'; '.join(sources)}."]
+    return lines
+
+
+def within_floor(entry: Mapping[str, Any], factor: float = 2.0) -> bool | None:
+    """Is the final true error within ``factor`` times the predicted floor on every axis (None
+    without ground truth)?"""
+    budget = entry.get("budget") or {}
+    error = budget.get("final_true_error")
+    if error is None:
+        return None
+    return bool(np.all(np.abs(error) <= factor * np.asarray(budget["predicted_floor"])))
+
+
+PRECISION_SWEEP_EXPERIMENTS = ("ibvc-5dof", "pbvc-5dof")
+
+
+def precision_sweep(
+    session: Session, poses: int, seed: int, report: Callable[[str], None] | None = None
+) -> list[dict[str, Any]]:
+    """Both 5-DOF schemes with tuned gains and the final approach from the sweep's random starts
+    (:func:`~.sweep.random_starts`); one row per run: iterations, the true error against the taught
+    pose and the floor (dofs order, mm and deg), and the wall seconds the approach added after the
+    first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004 deg)."""
+    from .sweep import random_starts
+
+    if session.rig.scene is None:
+        raise ValueError(
+            "the precision sweep draws start poses in the simulated depth of field: simulation only"
+        )
+    starts = random_starts(session.rig.scene, poses, seed, getattr(session.rig.rig, "workspace", None))
+    rows = []
+    for name in PRECISION_SWEEP_EXPERIMENTS:
+        ex = session.config.experiments[name]
+        scheme = session.scheme(ex)
+        gains = session.gains(ex, "tuned")
+        frames = session.standstill[tuple(ex.goal)]
+        approach = FinalApproach.from_budget(
+            precision_budget(scheme, frames, session.rig.rig, session.config.run.teach_samples)
+        )
+        settings = replace(session.settings, approach=approach)
+        taught = session.goal(ex.goal).truth
+        index = [POSE_KEYS.index(d) for d in ex.dofs]
+        tuned_tolerance = session.config.run.tuned_stop.tolerances(ex.dofs)
+        for start in starts:
+            session.rig.move_to(start.tolist())
+            started = time.monotonic()
+            result = scheme.run(
+                session.rig.rig, gains, approach.handover, settings=settings, goal_pose=ex.goal
+            )
+            wall = time.monotonic() - started
+            last = result.history.records[-1]
+            coarse = next(r for r in result.history.records if np.all(np.abs(r.error) < tuned_tolerance))
+            error = None if taught is None or last.truth is None else (np.asarray(last.truth) - taught)[index]
+            rows.append(
+                {
+                    "name": name,
+                    "dofs": list(ex.dofs),
+                    "start": [round(float(v), 6) for v in start],
+                    "status": result.status,
+                    "iterations": result.iterations,
+                    "error": None if error is None else error.tolist(),
+                    "floor": approach.tolerances.tolist(),
+                    "samples": approach.samples,
+                    "wall_time_s": round(wall, 3),
+                    "approach_s": round(last.time_s - coarse.time_s, 3),
+                }
+            )
+        done = [r for r in rows if r["name"] == name]
+        if report is not None:
+            report(f"precision sweep {name}: {sum(meets_goal(r) for r in done)}/{len(done)} within the goal")
+    return rows
+
+
+def meets_goal(row: Mapping[str, Any], floor_factor: float | None = 2.0) -> bool:
+    """Within the precision goal (1 um, 0.002 deg of the taught pose) in <= 8 iterations and, unless
+    ``floor_factor`` is None, converged within ``floor_factor`` times the predicted floor."""
+    if row["error"] is None or row["iterations"] > MAX_ITERATIONS:
+        return False
+    error = np.abs(row["error"])
+    if not np.all(error <= PRECISION_GOAL.tolerances(row["dofs"])):
+        return False
+    if floor_factor is None:
+        return True
+    return row["status"] == "converged" and bool(np.all(error <= floor_factor * np.asarray(row["floor"])))
