@@ -111,6 +111,8 @@ struct Band {
     width2: Vec<f64>,
     strength: Vec<f32>,
     scratch: Vec<f32>,
+    /// The residuals behind the calibrated std (noise_scale).
+    residuals: Vec<f64>,
     fit: FitScratch,
 }
 
@@ -266,7 +268,7 @@ fn band_fit<T: Pixel>(
         )));
     }
     Ok(EllipseMeasurement {
-        fit: noise_scale::calibrated(fit, &band.points, &band.anomalies),
+        fit: noise_scale::calibrated(fit, &band.points, &band.anomalies, &mut band.residuals),
         outward_sign: sign,
         bias_variance,
         strength: median_abs_f32(&mut band.strength),

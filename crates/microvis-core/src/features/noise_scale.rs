@@ -43,19 +43,25 @@ pub fn largest_gap(anomalies: &[f64]) -> f64 {
 
 /// `fit` with its covariance scaled to the noise measured on the rim, plus the rim's correlated
 /// shape error when the rim has a gap (module documentation); unchanged with too few points.
-/// `points` are in site order along the rim, at eccentric anomalies `anomalies`.
-pub fn calibrated(fit: EllipseFit, points: &[[f64; 2]], anomalies: &[f64]) -> EllipseFit {
+/// `points` are in site order along the rim, at eccentric anomalies `anomalies`; `scratch` is
+/// reused for the residuals (the tracking step allocates nothing once warm).
+pub fn calibrated(
+    fit: EllipseFit,
+    points: &[[f64; 2]],
+    anomalies: &[f64],
+    scratch: &mut Vec<f64>,
+) -> EllipseFit {
     if points.len() < MIN_POINTS.max(2 * LAG + 1) {
         return fit;
     }
-    let r: Vec<f64> = points
-        .iter()
-        .map(|&q| orthogonal_distance(&fit.ellipse, q))
-        .collect();
-    let mut d2: Vec<f64> = r
-        .windows(2 * LAG + 1)
-        .map(|w| (w[0] - 2.0 * w[LAG] + w[2 * LAG]).powi(2))
-        .collect();
+    scratch.clear();
+    scratch.extend(points.iter().map(|&q| orthogonal_distance(&fit.ellipse, q)));
+    // Second differences in place: entry i only needs entries i, i + LAG and i + 2 LAG.
+    let d2 = scratch;
+    for i in 0..d2.len() - 2 * LAG {
+        d2[i] = (d2[i] - 2.0 * d2[i + LAG] + d2[i + 2 * LAG]).powi(2);
+    }
+    d2.truncate(d2.len() - 2 * LAG);
     let mid = d2.len() / 2;
     let median = *d2.select_nth_unstable_by(mid, f64::total_cmp).1;
     let noise_var = median / (6.0 * MEDIAN_CHI2_1);
@@ -114,7 +120,7 @@ mod tests {
         for seed in 0..60 {
             let (pts, ts, e) = rim(0.7, 0.05, seed, 0.0);
             let fit = fit_geometric(&pts, Some(&ts), &e, &opts).unwrap();
-            let cal = calibrated(fit, &pts, &ts);
+            let cal = calibrated(fit, &pts, &ts, &mut Vec::new());
             assert!(cal.std[0] < 0.2 * fit.std[0]);
             xs.push(cal.ellipse.xc);
             stds.push(cal.std[0]);
@@ -130,7 +136,7 @@ mod tests {
     fn a_rim_with_a_gap_reports_the_bias_its_shape_may_carry() {
         let (pts, ts, e) = rim(0.7, 0.05, 1, 0.6);
         let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
-        let cal = calibrated(fit, &pts, &ts);
+        let cal = calibrated(fit, &pts, &ts, &mut Vec::new());
         let err = (cal.ellipse.xc - e.xc).hypot(cal.ellipse.yc - e.yc);
         assert!(
             err < 5.0 * cal.std[0].hypot(cal.std[1]),
