@@ -67,7 +67,8 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments:
         choices=("virtual", "wall"),
         default="virtual",
         help="rig clock of the in-process simulated rig: virtual (default; waiting is simulated, "
-        "results in rig seconds) or wall (real time); other rigs always run on the wall clock",
+        "results in rig seconds) or wall (real time); other rigs, and continuous mode (its loop "
+        "runs on the real-time Ticker), always run on the wall clock",
     )
     if plant:
         parser.add_argument(
@@ -286,7 +287,9 @@ def _session(
     code, status, fields = EXIT_ERROR, "error", {}
     try:
         in_process = rig_spec.hexapod_address.startswith("sim://")
-        clock = VirtualClock() if args.clock == "virtual" and in_process else WALL_CLOCK
+        # Continuous mode paces itself on the real-time Ticker: its rig must run in real time too.
+        virtual = args.clock == "virtual" and in_process and config.run.mode == "step"
+        clock = VirtualClock() if virtual else WALL_CLOCK
         try:
             rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
         except SafetyError as exc:

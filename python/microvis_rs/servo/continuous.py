@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -152,11 +152,13 @@ def run_continuous(
     workspace: Mapping[str, tuple[float, float]] | None = None,
     log_path: str | Path | None = None,
     header: Mapping[str, Any] | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
 ) -> ServoResult:
     """Drive ``rig`` continuously with an IBVC ``source`` (its ``model.control_matrix`` and
     ``goal``) until the stop rule holds and the pose is verified at standstill, a bad situation
     halts it, or ``settings.max_time_s`` passes. Every tick is logged (``extra["tick"]``: its
-    timing); the end line carries the loop clock's and the decisions' statistics."""
+    timing); the end line carries the loop clock's and the decisions' statistics. ``on_step`` gets
+    each tick's record once it is logged (e.g. the live view)."""
     settings = settings or ContinuousSettings()
     dofs = tuple(source.dofs)
     if tuple(gains.dofs) != dofs:
@@ -190,6 +192,7 @@ def run_continuous(
             "latency_compensation": settings.latency_compensation,
             **(header or {}),
         },
+        on_step=on_step,
     )
     started = time.monotonic()
     ticks = commands = 0

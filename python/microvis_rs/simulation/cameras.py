@@ -217,6 +217,13 @@ class SimCamera:
         return self.clock.now(), np.asarray(sample, dtype=float).reshape(6), None
 
     def _render(self, scene: Scene, times: np.ndarray, poses: np.ndarray, seed: int) -> tuple[Any, dict]:
+        span = float(times[-1] - times[0])
+        if span > self._exposure_s > 0.0:
+            # The samples came late (a busy process on the wall clock): keep their mean pose but
+            # scale their spread to the exposure, so the blur is velocity x exposure, not x delay.
+            mid = poses.mean(axis=0)
+            poses = mid + (poses - mid) * (self._exposure_s / span)
+            times = times[0] + (times - times[0]) * (self._exposure_s / span)
         motion = image_motion_px(scene, self.index, poses)
         if motion < BLUR_STEP_PX:
             pose = poses.mean(axis=0)
