@@ -32,7 +32,9 @@ EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
 # Slow enough that the 1.3 mm start error takes several frame periods to travel.
 VELOCITY_MM_S = 2.0
-SETTINGS = ContinuousSettings(period_s=0.1, watchdog_periods=10, max_time_s=20.0)
+# The watchdog is tested on its own below (3 periods); here it only must not cut a run short when
+# the in-process renderer, sharing 2 cores with the servo and the emulator, is late by seconds.
+SETTINGS = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=20.0)
 
 
 class Stallable:
@@ -117,7 +119,10 @@ def test_latency_compensation_removes_the_overshoot(setup):
     for compensate in (True, False):
         _go(rig, EX.start)
         settings = ContinuousSettings(
-            period_s=SETTINGS.period_s, watchdog_periods=10, max_time_s=20.0, latency_compensation=compensate
+            period_s=SETTINGS.period_s,
+            watchdog_periods=SETTINGS.watchdog_periods,
+            max_time_s=20.0,
+            latency_compensation=compensate,
         )
         result = run_continuous(rig, ibvc, gains, STOP, settings=settings, goal_pose=EX.goal)
         assert result.status in ("converged", "halted", "max-time"), result.message
