@@ -9,8 +9,8 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
+import psutil
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import load_config
@@ -267,14 +267,12 @@ def test_an_interrupted_sweep_is_reported_and_resumed(tmp_path, reference):
 def _workers_of(pid):
     """The pool's worker processes (spawned children of ``pid``, not its resource tracker)."""
     found = []
-    for proc in Path("/proc").iterdir():
+    for child in psutil.Process(pid).children():
         try:
-            stat = (proc / "stat").read_text()
-            cmdline = (proc / "cmdline").read_bytes()
-        except OSError:
+            if any("spawn_main" in part for part in child.cmdline()):
+                found.append(child.pid)
+        except psutil.Error:  # gone meanwhile
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
-            found.append(int(proc.name))
     return found
 
 
