@@ -37,8 +37,8 @@ import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs import _native
-from microvis_rs.servo.model import feature_difference
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import feature_difference
 
 RATES_HZ = (15, 30, 100)
 TICKS = 200

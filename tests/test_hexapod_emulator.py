@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import (
-    AXES,
     KEYS,
     HexapodConfig,
     HexapodController,
     HexapodEmulator,
 )
+from microvis_rs.vocabulary import GCS_AXES as AXES
 from pipython import GCSError, gcserror, pitools
 from test_gcs_framing import FAST
 

@@ -25,8 +25,8 @@ from microvis_rs.servo.budget import (
     hexapod_resolution,
     measured_pose_noise,
 )
-from microvis_rs.servo.model import Measurement
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.vocabulary import Measurement
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 DOFS = ("tx", "ty", "tz", "rx", "rz")

@@ -27,9 +27,7 @@ from typing import Any
 
 import numpy as np
 
-import microvis_rs
-
-from .. import __version__
+from .. import __version__, _native
 
 _X, _Y, _Z = np.eye(3)
 # Nominal viewing axis and image axes (robot frame) per microscope; paper III.A: X_ei along robot
@@ -105,7 +103,7 @@ class CameraCalibration:
 
     def to_plane(self, pixels: np.ndarray) -> np.ndarray:
         """Eq. 18: pixels (n x 2) -> plane coordinates (n x 2, mm)."""
-        return np.asarray(microvis_rs.apply_homography_inverse(self.homography, np.atleast_2d(pixels)), float)
+        return np.asarray(_native.apply_homography_inverse(self.homography, np.atleast_2d(pixels)), float)
 
     def to_robot(self, pixels: np.ndarray) -> np.ndarray:
         """Eqs. 18, 19, 21: pixels (n x 2) -> the imaged points of the plane, robot frame (n x 3)."""
@@ -146,7 +144,7 @@ def calibrate_camera(
     axes = nominal_axes @ _minimal_rotation(nominal_view, normal).T
     origin = points[0] - (((points[0] - reference) @ abc - 1.0) / (abc @ abc)) * abc  # onto the plane
     plane_xy = (points - origin) @ axes.T
-    fitted = microvis_rs.estimate_homography(plane_xy, pixels)
+    fitted = _native.estimate_homography(plane_xy, pixels)
     h = np.asarray(fitted.matrix, float)
     h = h / h[2, 2]
     if not fitted.rms_px <= max_rms_px:

@@ -15,13 +15,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-import microvis_rs
-
+from .. import _native
+from ..vocabulary import DOF_MASKS
 from .planes import Calibration, CalibrationError, calibrate_camera, provenance
 
 # Viewing axis and the two lateral axes of each microscope, as hexapod pose keys.
 SWEEP_AXES = {"m1": ("ty", ("tz", "tx")), "m2": ("tz", ("ty", "tx")), "m3": ("ty", ("tz", "tx"))}
-_KEYS = ("tx", "ty", "tz")
+_KEYS = DOF_MASKS["3dof"]
 
 
 class SphereRig(Protocol):
@@ -102,7 +102,7 @@ def acquire_plane(
 
 
 def _default_locate(image: Any) -> Sequence[float]:
-    sphere = microvis_rs.fit_sphere(image)
+    sphere = _native.fit_sphere(image)
     return (sphere.xc, sphere.yc)
 
 
@@ -120,7 +120,7 @@ def calibrate_with_sphere(
     """Calibrate the three microscopes; ``centres[camera]`` is the hexapod pose (tx, ty, tz) that puts
     the sphere near the middle of that microscope's view. Any failure halts the hexapod and raises
     (a fit that does not fit raises :class:`CalibrationError`)."""
-    focus = focus or microvis_rs.focus_measure
+    focus = focus or _native.focus_measure
     locate = locate or _default_locate
     cameras = {}
     try:

@@ -22,7 +22,7 @@ from matplotlib.ticker import MaxNLocator
 
 from ..servo import EXPERIMENTS
 from ..servo.log import StepRecord
-from ..servo.model import FEATURE_NAMES
+from ..vocabulary import FEATURE_NAMES, POSE_KEYS
 from .rundir import experiment_logs
 
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -93,8 +93,7 @@ def paper_final_error(entry: Mapping[str, Any]) -> list[tuple[int | None, np.nda
     """The paper's final pose minus the goal, in the experiment's DOF order (mm, deg), with the
     step index at which the paper reports it (None: at the end of a segment after a push)."""
     ex = EXPERIMENTS[entry["name"]]
-    keys = ("tx", "ty", "tz", "rx", "ry", "rz")
-    index = [keys.index(d) for d in entry["dofs"]]
+    index = [POSE_KEYS.index(d) for d in entry["dofs"]]
     goal = np.asarray(ex.goal, float)[index]
     step = None if ex.reported_steps is None else ex.reported_steps - 1
     out = []

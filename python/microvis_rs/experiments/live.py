@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..servo.log import StepRecord
-from ..servo.model import FEATURE_NAMES, Measurement, feature_difference
+from ..vocabulary import FEATURE_NAMES, Measurement, feature_difference
 from .views import Capture, overlay
 
 # Frames go into the recording at half size: a full 2448 x 2048 triple per step would make a demo's

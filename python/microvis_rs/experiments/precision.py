@@ -12,7 +12,7 @@ import numpy as np
 
 from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
 from ..servo.budget import PrecisionBudget, precision_budget
-from ..servo.model import POSE_KEYS
+from ..vocabulary import POSE_KEYS
 
 if TYPE_CHECKING:
     from .runner import Session

@@ -28,12 +28,11 @@ from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
-from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
-from ..servo.rig import pose_dict
+from ..vocabulary import DOF_MASKS, GCS_AXES, POSE_KEYS, Measurement, pose_dict
 from .views import TRACK_RANGE_PX, ViewTap
 
-_T = ("tx", "ty", "tz")
+_T = DOF_MASKS["3dof"]
 # The rendered rig's ellipse and sphere fits fail intermittently on some noise realisations (a
 # known issue of the features, being fixed): a failed frame is grabbed again, up to this many
 # times, and every re-grab is counted in the results. A real rig profits from the same tolerance

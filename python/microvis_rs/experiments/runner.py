@@ -38,7 +38,7 @@ from ..servo.continuous import ContinuousSettings, run_continuous
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.loop import average_measurements
-from ..servo.model import POSE_KEYS
+from ..vocabulary import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
 from .precision import budget_entry

@@ -14,7 +14,7 @@ import numpy as np
 
 import microvis_rs
 
-from ..servo.model import ANGLE_FEATURES, FEATURE_NAMES
+from ..vocabulary import ANGLE_FEATURES, FEATURE_NAMES
 from .views import MICROSCOPES, View, draw_view, fit_each, views_of
 
 

@@ -37,7 +37,8 @@ import numpy as np
 from .. import _native
 from ..errors import SafetyError
 from ..servo import IBVC, PBVC
-from ..servo.model import POSE_KEYS, ServoError
+from ..servo.model import ServoError
+from ..vocabulary import POSE_KEYS
 from .runner import Session, final_errors
 
 SWEEP_EXPERIMENTS = ("ibvc-5dof", "pbvc-5dof")

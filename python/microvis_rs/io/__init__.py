@@ -8,11 +8,9 @@ from .camera import Camera, FrameSet, grab_all, open_camera
 from .frames import Frame
 from .hexapod import Hexapod, open_hexapod
 from .rig import CameraSpec, Rig, load_rig, parse_rig
-from .safety import AXES, POSE_KEYS, SafetyLimits, Watchdog
+from .safety import SafetyLimits, Watchdog
 
 __all__ = [
-    "AXES",
-    "POSE_KEYS",
     "Camera",
     "CameraSpec",
     "Frame",

@@ -33,7 +33,8 @@ from ..errors import (
     MotionTimeoutError,
     SafetyError,
 )
-from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
+from ..vocabulary import GCS_AXES
+from .safety import SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
 
 log = logging.getLogger(__name__)
 
@@ -129,13 +130,13 @@ class Hexapod:
         dev = self._dev
         idn = str(dev.qIDN()).strip()
         axes = [str(a) for a in dev.qSAI()]
-        missing = [a for a in AXES if a not in axes]
+        missing = [a for a in GCS_AXES if a not in axes]
         if missing:
             raise SafetyError(f"controller {idn!r} lacks hexapod axes {missing} (SAI? gave {axes})")
         # Everything is checked before the servo goes on or anything moves.
-        tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
+        tmn, tmx = dev.qTMN(list(GCS_AXES)), dev.qTMX(list(GCS_AXES))
         self.limits = self._requested_limits.within(tmn, tmx)
-        referenced = all(dev.qFRF(list(AXES)).values())
+        referenced = all(dev.qFRF(list(GCS_AXES)).values())
         if not referenced:
             if not self._reference:
                 raise SafetyError("the hexapod is not referenced and reference=False; refusing to drive it")
@@ -151,12 +152,12 @@ class Hexapod:
                     f"the soft workspace of {', '.join(outside)}; refusing to reference (reference it by "
                     "hand, or make the soft workspace contain 0)"
                 )
-        servo = dev.qSVO(list(AXES))
+        servo = dev.qSVO(list(GCS_AXES))
         if not all(servo.values()):
-            dev.SVO(list(AXES), [True] * len(AXES))
+            dev.SVO(list(GCS_AXES), [True] * len(GCS_AXES))
         if not referenced:
             self._event("startup", "referencing (FRF)")
-            dev.FRF(list(AXES))
+            dev.FRF(list(GCS_AXES))
             self._wait_referenced()
         has_vmo = getattr(dev, "HasqVMO", None)
         supported = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
@@ -172,7 +173,7 @@ class Hexapod:
             "address": self.address,
             "idn": idn,
             "axes": axes,
-            "controller_limits": {a: (float(tmn[a]), float(tmx[a])) for a in AXES},
+            "controller_limits": {a: (float(tmn[a]), float(tmx[a])) for a in GCS_AXES},
             "soft_limits": dict(self.limits.workspace),
             "max_step_mm": self.limits.max_step_mm,
             "max_step_deg": self.limits.max_step_deg,
@@ -204,7 +205,7 @@ class Hexapod:
     def _wait_referenced(self) -> None:
         deadline = self.clock.now() + self._reference_timeout_s
         while self.clock.now() < deadline:
-            if self._dev.IsControllerReady() and all(self._dev.qFRF(list(AXES)).values()):
+            if self._dev.IsControllerReady() and all(self._dev.qFRF(list(GCS_AXES)).values()):
                 return
             self.clock.sleep(0.05)
         raise MotionTimeoutError(f"referencing did not finish in {self._reference_timeout_s} s")
@@ -221,7 +222,7 @@ class Hexapod:
         for attempt in range(self._reconnect_attempts):
             try:
                 self._dev = self._connect()
-                referenced = self._dev.qFRF(list(AXES))
+                referenced = self._dev.qFRF(list(GCS_AXES))
             except Exception as exc:
                 last = exc
                 self._drop_link()
@@ -308,7 +309,7 @@ class Hexapod:
                 self._reconnect()
             self._moving = False
             self._fault = None
-            if not all(self._call("qFRF", list(AXES)).values()):
+            if not all(self._call("qFRF", list(GCS_AXES)).values()):
                 self._latch("the hexapod is not referenced")
                 self._require_enabled()
             self._event("enabled", "motion enabled")
@@ -316,13 +317,13 @@ class Hexapod:
     # ------------------------------------------------------------------ queries
     def position(self) -> dict[str, float]:
         """Actual position ``{"X": mm, ..., "W": deg}`` (GCS ``POS?``)."""
-        answer = self._call("qPOS", list(AXES))
-        return {a: float(answer[a]) for a in AXES}
+        answer = self._call("qPOS", list(GCS_AXES))
+        return {a: float(answer[a]) for a in GCS_AXES}
 
     def target(self) -> dict[str, float]:
         """Commanded target (GCS ``MOV?``), the base of the next relative move."""
-        answer = self._call("qMOV", list(AXES))
-        return {a: float(answer[a]) for a in AXES}
+        answer = self._call("qMOV", list(GCS_AXES))
+        return {a: float(answer[a]) for a in GCS_AXES}
 
     @property
     def velocity(self) -> float:
@@ -348,7 +349,7 @@ class Hexapod:
         self.limits.check_target(command)
         with self._lock:
             # Axes left out keep the controller's target (MOV?, not a cache: see move_relative).
-            base = command if len(command) == len(AXES) else {**self.target(), **command}
+            base = command if len(command) == len(GCS_AXES) else {**self.target(), **command}
             self._check_reachable(base)
             self._move("MOV", command, wait, timeout_s)
 
@@ -409,7 +410,7 @@ class Hexapod:
     def wait_on_target(self, axes: list[str] | None = None, timeout_s: float | None = None) -> None:
         """Poll ``ONT?`` until ``axes`` (default all) are on target; halt and latch on timeout, fault or
         any exception (Ctrl-C included)."""
-        axes = axes or list(AXES)
+        axes = axes or list(GCS_AXES)
         timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
         started = self.clock.now()
         deadline = started + timeout_s

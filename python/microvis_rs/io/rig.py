@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CameraError, RigConfigError
+from ..vocabulary import GCS_AXES
 from .camera import FEATURES, Camera, check_camera_address, open_camera
 from .hexapod import Hexapod, open_hexapod, parse_hexapod_address
-from .safety import AXES, SafetyLimits
+from .safety import SafetyLimits
 
 CAMERA_NAMES = ("m1", "m2", "m3")
 
@@ -245,9 +246,9 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
             f"{hexapod.key('velocity')}: {velocity} mm/s exceeds [safety].max_velocity = {max_velocity} mm/s"
         )
     workspace: dict[str, tuple[float, float]] = {}
-    limits = safety.table("workspace", None, AXES)
+    limits = safety.table("workspace", None, GCS_AXES)
     if limits is not None:
-        for axis in AXES:
+        for axis in GCS_AXES:
             pair = limits.get(axis, list, None, what="[min, max] numbers with min < max")
             if pair is None:
                 continue

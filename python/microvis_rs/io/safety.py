@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import SafetyError
+from ..vocabulary import GCS_AXES, POSE_KEYS
 
-AXES = ("X", "Y", "Z", "U", "V", "W")
-POSE_KEYS = ("tx", "ty", "tz", "rx", "ry", "rz")
 TRANSLATIONS = frozenset("XYZ")
-_KEY_TO_AXIS = {**{a: a for a in AXES}, **dict(zip(POSE_KEYS, AXES, strict=True))}
+_KEY_TO_AXIS = {**{a: a for a in GCS_AXES}, **dict(zip(POSE_KEYS, GCS_AXES, strict=True))}
 
 
 def unit_of(axis: str) -> str:
@@ -39,7 +38,7 @@ def normalize_command(command: Mapping[str, Any], what: str) -> dict[str, float]
     for key, value in command.items():
         axis = _KEY_TO_AXIS.get(key) if isinstance(key, str) else None
         if axis is None:
-            raise ValueError(f"{what}: unknown axis {key!r}; expected one of {AXES} or {POSE_KEYS}")
+            raise ValueError(f"{what}: unknown axis {key!r}; expected one of {GCS_AXES} or {POSE_KEYS}")
         if axis in out:
             raise ValueError(f"{what}: axis {axis} given twice (as {key!r} and its other name)")
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -50,7 +49,7 @@ def normalize_command(command: Mapping[str, Any], what: str) -> dict[str, float]
         out[axis] = value
     if not out:
         raise ValueError(f"{what}: no axis given")
-    return {a: out[a] for a in AXES if a in out}
+    return {a: out[a] for a in GCS_AXES if a in out}
 
 
 @dataclass(frozen=True)
@@ -77,8 +76,8 @@ class SafetyLimits:
                 f"SafetyLimits.max_velocity: expected a positive number, got {self.max_velocity}"
             )
         for key, (lo, hi) in self.workspace.items():
-            if key not in AXES:
-                raise ValueError(f"SafetyLimits.workspace: unknown axis {key!r}; expected one of {AXES}")
+            if key not in GCS_AXES:
+                raise ValueError(f"SafetyLimits.workspace: unknown axis {key!r}; expected one of {GCS_AXES}")
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(
                     f"SafetyLimits.workspace[{key!r}]: expected finite min < max, got {(lo, hi)}"
@@ -92,7 +91,7 @@ class SafetyLimits:
     ) -> SafetyLimits:
         """These limits with every controller axis filled in; refuse soft limits outside the controller's."""
         workspace: dict[str, tuple[float, float]] = {}
-        for axis in AXES:
+        for axis in GCS_AXES:
             if axis not in controller_min or axis not in controller_max:
                 continue
             cmin, cmax = float(controller_min[axis]), float(controller_max[axis])

@@ -8,6 +8,7 @@ Typical use (the same code on the simulated rig and a real one)::
     result = IBVC(model, goal).run(rig, gains, stop, log_path="run/steps.jsonl")
 """
 
+from ..vocabulary import DOF_MASKS, FEATURE_NAMES, POSE_KEYS, Measurement
 from .gains import (
     EXPERIMENTS,
     PAPER_EXPERIMENTS,
@@ -31,16 +32,7 @@ from .ibvc import (
 )
 from .log import History, StepRecord, read_history
 from .loop import LoopSettings, ServoResult, check_goal, run_servo
-from .model import (
-    DOF_MASKS,
-    FEATURE_NAMES,
-    POSE_KEYS,
-    GoalOutsideWorkspace,
-    JacobianRejected,
-    Measurement,
-    ServoError,
-    StopCondition,
-)
+from .model import GoalOutsideWorkspace, JacobianRejected, ServoError, StopCondition
 from .pbvc import PBVC
 from .rig import HexapodRig, Rig
 

@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import SafetyError
+from ..vocabulary import POSE_KEYS, pose_vector, workspace_violation
 from .budget import PrecisionBudget
 from .log import History, StepRecord
 from .loop import ErrorSource, measure_mean
-from .model import POSE_KEYS, StopCondition, pose_vector
-from .rig import Rig, workspace_violation
+from .model import StopCondition
+from .rig import Rig
 
 # The goal for the final true error: 1 um, 0.002 deg.
 PRECISION_GOAL = StopCondition(1.0, 0.002)

@@ -29,8 +29,9 @@ from typing import Any
 import numpy as np
 
 from .. import paper
+from ..vocabulary import POSE_KEYS, Measurement, feature_difference, is_rotation
 from .loop import ErrorSource
-from .model import POSE_KEYS, Measurement, StopCondition, feature_difference, is_rotation
+from .model import StopCondition
 from .rig import Rig
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment

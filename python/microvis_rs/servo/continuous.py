@@ -29,11 +29,12 @@ import numpy as np
 
 from .. import _native
 from ..errors import SafetyError
+from ..vocabulary import GCS_AXES, POSE_KEYS, feature_difference, pose_vector, workspace_violation
 from .gains import Gains
 from .log import History, StepRecord
 from .loop import ServoResult, measure_mean
-from .model import GCS_AXES, POSE_KEYS, StopCondition, feature_difference, pose_vector
-from .rig import HexapodRig, workspace_violation
+from .model import StopCondition
+from .rig import HexapodRig
 
 
 @dataclass(frozen=True)

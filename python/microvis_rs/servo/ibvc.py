@@ -18,20 +18,11 @@ from typing import Any
 
 import numpy as np
 
-import microvis_rs
-
+from .. import _native
+from ..vocabulary import ANGLE_FEATURES, FEATURE_NAMES, Measurement, feature_difference, is_rotation
 from .log import History
 from .loop import Scheme, measure_mean
-from .model import (
-    ANGLE_FEATURES,
-    FEATURE_NAMES,
-    JacobianRejected,
-    Measurement,
-    StopCondition,
-    feature_difference,
-    is_rotation,
-    resolve_dofs,
-)
+from .model import JacobianRejected, StopCondition, resolve_dofs
 from .rig import Rig
 
 # Largest exploratory amplitude per DOF (mm, deg): inside the 0.43 mm depth of field of microscopes
@@ -131,7 +122,7 @@ class JacobianModel:
         """``G = T pinv(L_n) W`` (k x 16, zero columns for dropped features)."""
         g = np.zeros((len(self.dofs), 16))
         g[:, self.selected] = (
-            self.tolerances[:, None] * microvis_rs.pinv(self.normalised) / self.std[None, self.selected]
+            self.tolerances[:, None] * _native.pinv(self.normalised) / self.std[None, self.selected]
         )
         return g
 
@@ -174,7 +165,7 @@ def jacobian_from_exploration(
     usable = _select_features(std, gate)
     dr_n = exploration.dr / tol[:, None]
     weighted = exploration.ds / np.where(usable, std, 1.0)[:, None]
-    estimate = microvis_rs.estimate_jacobian(weighted[usable], dr_n)
+    estimate = _native.estimate_jacobian(weighted[usable], dr_n)
     ln = np.asarray(estimate.matrix, float)
     # Unobservable for this mask: the feature hardly moves for any DOF.
     observable = np.max(np.abs(ln), axis=1) >= gate.min_row_snr
@@ -182,7 +173,7 @@ def jacobian_from_exploration(
     selected[np.flatnonzero(usable)[~observable]] = False
     if not selected.any():
         raise JacobianRejected(f"no feature is both precise and observable for {dofs}")
-    estimate = microvis_rs.estimate_jacobian(weighted[selected], dr_n)
+    estimate = _native.estimate_jacobian(weighted[selected], dr_n)
     ln = np.asarray(estimate.matrix, float)
     _gate(estimate, dofs, gate, "estimated Jacobian")
     residual = weighted[selected] - ln @ dr_n
@@ -289,8 +280,8 @@ class IBVC(Scheme):
         m = self.model
         sel, tol = m.selected, m.tolerances
         ds_w = feature_difference(after.s, before.s)[sel] / m.std[sel]
-        updated = microvis_rs.broyden_update(m.normalised, ds_w, du / tol, self.broyden_alpha)
-        trial = microvis_rs.estimate_jacobian(updated, np.eye(len(self.dofs)))
+        updated = _native.broyden_update(m.normalised, ds_w, du / tol, self.broyden_alpha)
+        trial = _native.estimate_jacobian(updated, np.eye(len(self.dofs)))
         try:
             _gate(trial, self.dofs, m.gate, "Broyden update")
         except JacobianRejected as exc:

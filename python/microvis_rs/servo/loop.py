@@ -20,17 +20,11 @@ import numpy as np
 from .. import _native
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
+from ..vocabulary import POSE_KEYS, Measurement, feature_difference, pose_vector, workspace_violation
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
-from .model import (
-    POSE_KEYS,
-    GoalOutsideWorkspace,
-    Measurement,
-    StopCondition,
-    feature_difference,
-    pose_vector,
-)
-from .rig import Rig, workspace_violation
+from .model import GoalOutsideWorkspace, StopCondition
+from .rig import Rig
 
 
 class ErrorSource(Protocol):

@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from ..calibration.planes import Calibration, TargetPose, rotation_error_deg
+from ..vocabulary import POSE_KEYS, Measurement
 from .loop import Scheme
-from .model import POSE_KEYS, Measurement, resolve_dofs
+from .model import resolve_dofs
 
 
 class PBVC(Scheme):

@@ -23,8 +23,7 @@ from .. import paper
 from .._native import FeatureNotFound
 from ..clock import WALL_CLOCK, RigClock
 from ..errors import SafetyError
-from .model import POSE_KEYS, Measurement, pose_vector
-from .rig import pose_dict, workspace_violation
+from ..vocabulary import POSE_KEYS, Measurement, pose_dict, pose_vector, workspace_violation
 
 # The paper's normalised homographies (eq. 26): clear imaging plane (mm) -> image (px). Read-only,
 # shared by every plant: each plant works on its own copy.

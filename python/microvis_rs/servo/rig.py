@@ -12,7 +12,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..clock import WALL_CLOCK, RigClock
-from .model import GCS_AXES, POSE_KEYS, Measurement, pose_vector
+from ..vocabulary import GCS_AXES, POSE_KEYS, Measurement, pose_dict, pose_vector
 
 #: The rig-clock time a rig spends, by cause (cumulative seconds in :attr:`HexapodRig.timing`).
 RIG_TIME_PARTS = ("frames_s", "motion_s", "settling_s", "communication_s")
@@ -36,21 +36,6 @@ class Rig(Protocol):
         ...
 
     def halt(self) -> None: ...
-
-
-def pose_dict(pose: Sequence[float] | np.ndarray) -> dict[str, float]:
-    return {k: float(v) for k, v in zip(POSE_KEYS, pose, strict=True)}
-
-
-def workspace_violation(workspace: Mapping[str, tuple[float, float]] | None, pose: np.ndarray) -> str | None:
-    """A message naming the first axis of ``pose`` outside ``workspace`` (pose keys -> (lo, hi))."""
-    if not workspace:
-        return None
-    for key, (lo, hi) in workspace.items():
-        value = pose[POSE_KEYS.index(key)]
-        if not lo <= value <= hi:
-            return f"{key} = {value:.6g} is outside [{lo:.6g}, {hi:.6g}]"
-    return None
 
 
 class HexapodRig:

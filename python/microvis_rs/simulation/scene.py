@@ -48,6 +48,7 @@ import numpy as np
 
 from .. import paper
 from .._native import render_realistic, render_shapes
+from ..vocabulary import FEATURE_NAMES
 from . import realistic
 
 Lighting = Literal["front", "back"]
@@ -56,10 +57,6 @@ Lighting = Literal["front", "back"]
 PAPER_H = tuple(paper.HOMOGRAPHIES[f"m{i}"] for i in (1, 2, 3))
 #: Robot axes (x_w, y_w, depth) of each microscope's plane coordinates.
 PLANE_AXES = ((0, 2, 1), (1, 0, 2), (0, 2, 1))
-FEATURE_NAMES = (
-    "x1", "y1", "a1", "b1", "theta1", "x2", "y2", "a2", "b2", "theta2",
-    "rho1", "alpha1", "rho2", "alpha2", "x0", "y0",
-)  # fmt: skip
 
 
 def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:

@@ -36,7 +36,7 @@ Behaviour, and the choices made where PI's documentation is not at hand:
   render from, in this process or, through :mod:`..pose_channel`, in another one.
 """
 
-from .config import AXES, KEYS, PIVOT_COORDINATES, PRESETS, HexapodConfig, config_toml
+from .config import KEYS, PIVOT_COORDINATES, PRESETS, HexapodConfig, config_toml
 from .controller import HexapodController
 from .faults import FaultInjection, FaultSettings
 from .motion import MotionModel
@@ -44,7 +44,6 @@ from .server import _OUTGOING_LIMIT, LOG_LENGTH, HexapodEmulator, LogEntry, serv
 from .workspace import max_travel
 
 __all__ = [
-    "AXES",
     "KEYS",
     "LOG_LENGTH",
     "PIVOT_COORDINATES",

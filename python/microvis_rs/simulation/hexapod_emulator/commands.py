@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from ... import __version__
+from ...vocabulary import GCS_AXES
 from ..gcs_protocol import (
     GcsCommandError,
     GcsErrorCode,
@@ -23,7 +24,7 @@ from ..gcs_protocol import (
     parse_number,
     parse_pairs,
 )
-from .config import AXES, PIVOT_COORDINATES
+from .config import PIVOT_COORDINATES
 from .workspace import max_travel, toward_zero, within_travel
 
 if TYPE_CHECKING:
@@ -86,13 +87,13 @@ def no_args(args: list[str], reply: list[str]) -> list[str]:
 
 
 def per_axis(args: list[str], value: Callable[[int], str]) -> list[str]:
-    return [f"{axis}={value(AXES.index(axis))}" for axis in parse_names(args, AXES)]
+    return [f"{axis}={value(GCS_AXES.index(axis))}" for axis in parse_names(args, GCS_AXES)]
 
 
 def target_pose(c: HexapodController, args: list[str], *, relative: bool) -> list[float]:
     target = list(c.target)
-    for axis, text in parse_pairs(args, AXES):
-        index = AXES.index(axis)
+    for axis, text in parse_pairs(args, GCS_AXES):
+        index = GCS_AXES.index(axis)
         value = parse_number(text)
         target[index] = target[index] + value if relative else value
     return target
@@ -115,7 +116,7 @@ def _q_moving(c: HexapodController, args: list[str], now: float) -> list[str]:
 def _q_axes(c: HexapodController, args: list[str], now: float) -> list[str]:
     if args not in ([], ["ALL"]):
         raise GcsCommandError(GcsErrorCode.PARAM_SYNTAX, "SAI? takes nothing or ALL")
-    return list(AXES)
+    return list(GCS_AXES)
 
 
 def _q_position(c: HexapodController, args: list[str], now: float) -> list[str]:
@@ -134,17 +135,17 @@ def _q_pivot(c: HexapodController, args: list[str], now: float) -> list[str]:
 
 
 def _q_travel(c: HexapodController, args: list[str], now: float) -> list[str]:
-    pairs = parse_pairs(args, AXES)
+    pairs = parse_pairs(args, GCS_AXES)
     direction = [0.0] * 6
     for axis, text in pairs:
-        direction[AXES.index(axis)] = parse_number(text)
+        direction[GCS_AXES.index(axis)] = parse_number(text)
     if not any(direction):
         raise GcsCommandError(GcsErrorCode.PARAM_OUT_OF_RANGE, "the direction vector is zero")
     reach = max_travel(c.config, c.trajectory.encoder(now, c.motion), direction)
     printed = [round(value, 6) for value in reach]
     if not within_travel(c.config, printed):
         printed = [toward_zero(value) for value in reach]
-    return [f"{axis}={format_number(printed[AXES.index(axis)])}" for axis, _ in pairs]
+    return [f"{axis}={format_number(printed[GCS_AXES.index(axis)])}" for axis, _ in pairs]
 
 
 def _q_virtual_move(c: HexapodController, args: list[str], now: float) -> list[str]:
@@ -164,12 +165,12 @@ def _move(c: HexapodController, args: list[str], now: float, *, relative: bool) 
 
 
 def _reference(c: HexapodController, args: list[str], now: float) -> None:
-    parse_names(args, AXES)
+    parse_names(args, GCS_AXES)
     c.reference(now)
 
 
 def _halt(c: HexapodController, args: list[str], now: float) -> None:
-    parse_names(args, AXES)
+    parse_names(args, GCS_AXES)
     c.halt(now)
 
 
@@ -179,7 +180,7 @@ def _stop(c: HexapodController, args: list[str], now: float) -> None:
 
 
 def _set_servo(c: HexapodController, args: list[str], now: float) -> None:
-    states = [parse_bool(text) for _axis, text in parse_pairs(args, AXES)]
+    states = [parse_bool(text) for _axis, text in parse_pairs(args, GCS_AXES)]
     c.set_servo(states[-1], now)  # one platform: the last pair wins
 
 

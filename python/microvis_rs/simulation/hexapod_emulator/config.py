@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ... import paper
+from ...vocabulary import GCS_AXES
 from ..scene import SCENE_KEYS, parse_scene_table
 from ._checks import _check_count, _check_real, _check_vector
 from .faults import FaultSettings
 from .workspace import within_travel
 
-AXES = ("X", "Y", "Z", "U", "V", "W")
 PIVOT_COORDINATES = ("R", "S", "T")
 
 
@@ -95,7 +95,7 @@ class HexapodConfig:
         ):
             object.__setattr__(self, name, _check_vector(name, getattr(self, name), 6))
         object.__setattr__(self, "pivot", _check_vector("pivot", self.pivot, 3))
-        for axis, low, high in zip(AXES, self.travel_min, self.travel_max, strict=True):
+        for axis, low, high in zip(GCS_AXES, self.travel_min, self.travel_max, strict=True):
             if not low <= 0.0 <= high or low == high:
                 raise ValueError(
                     f"travel range of {axis} must contain 0 and be non-empty, got [{low}, {high}]"
