@@ -6,6 +6,9 @@ re-exported here; devices, simulation, servo schemes and experiments are Python 
 """
 
 from . import _native
+
+# The simulated rig's sim:// devices register into io (io itself never imports the simulation).
+from . import simulation as simulation
 from ._native import *  # noqa: F403 (the names of _native.__all__: the stub's one list)
 from .errors import SafetyError
 

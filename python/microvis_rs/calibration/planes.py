@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__, _native
+from .. import _native
+from .._native import __version__
 
 _X, _Y, _Z = np.eye(3)
 # Nominal viewing axis and image axes (robot frame) per microscope; paper III.A: X_ei along robot

@@ -20,8 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
-from .._native import BUILD_PROFILE
+from .._native import BUILD_PROFILE, __version__
 from ..servo.log import History, _jsonable, read_history
 
 RUN_FORMAT = "microvis-run"

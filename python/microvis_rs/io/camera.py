@@ -24,7 +24,7 @@ from urllib.parse import parse_qs
 
 import numpy as np
 
-from ..errors import CameraError, CameraNotFoundError
+from ..errors import CameraError
 from .frames import Frame
 
 FrameListener = Callable[[Frame], object]
@@ -408,16 +408,40 @@ def grab_all(cameras: Sequence[Camera], timeout_s: float = 1.0) -> FrameSet:
     return FrameSet(tuple(c._wait(m, deadline, timeout_s) for c, m in zip(cameras, marks, strict=True)))
 
 
-SCHEMES = ("sim", "genicam", "aravis", "opencv", "file")
-# Which backends have exposure, gain and ROI (the others raise CameraError when they are set).
-FEATURES = {
-    "genicam": ("exposure_us", "gain_db", "roi"),
-    "aravis": ("exposure_us", "gain_db", "roi"),
-    "sim": ("exposure_us", "fps"),
-}
+@dataclass(frozen=True)
+class CameraBackend:
+    """How :func:`open_camera` opens one address scheme.
+
+    ``check(address, rest)`` checks an address completely without opening anything (``rest`` is the
+    part after ``SCHEME://``; ValueError naming what is wrong); ``open(address, rest, **options)``
+    opens it; ``features`` names the settable properties the backend has (of ``exposure_us``,
+    ``gain_db``, ``roi``, ``fps``; the others raise :class:`CameraError`).
+    """
+
+    check: Callable[[str, str], None]
+    open: Callable[..., Camera]
+    features: tuple[str, ...] = ()
 
 
-def _bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callable[[str], Any]:
+_BACKENDS: dict[str, CameraBackend] = {}
+
+
+def register_camera_backend(scheme: str, backend: CameraBackend) -> None:
+    """Make ``SCHEME://...`` addresses open through ``backend`` (the simulated rig registers
+    ``sim://`` this way; a second registration of a scheme replaces the first)."""
+    if not (isinstance(scheme, str) and scheme.isidentifier()):
+        raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
+    _BACKENDS[scheme] = backend
+
+
+def camera_backends() -> dict[str, CameraBackend]:
+    """The registered backends by scheme, in registration order."""
+    return dict(_BACKENDS)
+
+
+def bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callable[[str], Any]:
+    """An address option's parser: ``kind(text)``, refused outside ``[lo, hi]``."""
+
     def parse(text: str) -> Any:
         value = kind(text)
         if not lo <= value <= hi:  # also refuses nan
@@ -427,19 +451,8 @@ def _bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callab
     return parse
 
 
-SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
-    "pose": str,
-    "timeout_ms": _bounded(1, 60_000, int),
-    "seed": _bounded(0, 2**32 - 1, int),
-    "noise": parse_bool,
-    "drop_rate": _bounded(0.0, 1.0),
-    "delay_s": _bounded(0.0, 10.0),
-    "fps": _bounded(0.1, 1000.0),
-    "exposure_us": _bounded(1.0, 1e7),
-    "trigger": str,  # "free" or "software", checked by the simulated camera
-}
 GENICAM_OPTIONS: dict[str, Callable[[str], Any]] = {"serial": str, "pixel_format": str}
-FILE_OPTIONS: dict[str, Callable[[str], Any]] = {"loop": parse_bool, "fps": _bounded(0.0, 1000.0)}
+FILE_OPTIONS: dict[str, Callable[[str], Any]] = {"loop": parse_bool, "fps": bounded(0.0, 1000.0)}
 
 
 def split_file_query(rest: str) -> tuple[str, str]:
@@ -457,48 +470,14 @@ def check_camera_address(address: str) -> str:
     if not isinstance(address, str):
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
     scheme, sep, rest = address.partition("://")
-    if not sep or scheme not in SCHEMES:
+    if not sep or scheme not in _BACKENDS:
+        schemes = ", ".join(s + "://" for s in _BACKENDS)
         raise ValueError(
-            f"camera address {address!r}: unknown scheme {scheme if sep else address!r}; "
-            f"expected one of {', '.join(s + '://' for s in SCHEMES)}"
+            f"camera address {address!r}: unknown scheme {scheme if sep else address!r} "
+            f"(no camera backend registered for it); expected one of {schemes}"
         )
-    if scheme == "sim":
-        sim_number(address, rest)
-        options = parse_options(rest.partition("?")[2], SIM_OPTIONS, address)
-        if "pose" in options:
-            from ..simulation.pose_channel import parse_pose_address
-
-            try:
-                parse_pose_address(options["pose"])
-            except ValueError as exc:
-                pose = options["pose"]
-                raise ValueError(f"camera address {address!r}: option pose={pose!r}: {exc}") from None
-        elif "timeout_ms" in options:
-            raise ValueError(f"camera address {address!r}: timeout_ms needs a pose=tcp://... channel")
-    elif scheme == "genicam":
-        cti, _, query = rest.partition("?")
-        parse_options(query, GENICAM_OPTIONS, address)
-        if not cti.endswith(".cti"):
-            raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
-    elif scheme == "file":
-        spec, query = split_file_query(rest)
-        parse_options(query, FILE_OPTIONS, address)
-        if not spec:
-            raise ValueError(f"camera address {address!r}: expected file://FOLDER-OR-GLOB")
-    elif not rest:
-        form = "aravis://DEVICE-ID" if scheme == "aravis" else "opencv://INDEX or opencv://PATH"
-        raise ValueError(f"camera address {address!r}: expected {form}")
+    _BACKENDS[scheme].check(address, rest)
     return scheme
-
-
-def sim_number(address: str, rest: str) -> int:
-    """The microscope number N of ``sim://N[?...]`` (1, 2 or 3)."""
-    number = rest.partition("?")[0]
-    if not number.isdigit() or int(number) not in (1, 2, 3):
-        raise CameraNotFoundError(
-            f"{address}: the simulated rig has microscopes sim://1, sim://2 and sim://3"
-        )
-    return int(number)
 
 
 def open_camera(address: str, **options: Any) -> Camera:
@@ -506,26 +485,66 @@ def open_camera(address: str, **options: Any) -> Camera:
 
     ``sim://N`` (simulated microscope N; ``options`` go to the simulator; ``sim://N?pose=tcp://HOST:PORT``
     renders from an emulator in another process), ``genicam://PATH.cti?serial=S``,
-    ``aravis://DEVICE-ID``, ``opencv://INDEX-OR-PATH``, ``file://FOLDER-OR-GLOB[?loop=1&fps=F]``.
+    ``aravis://DEVICE-ID``, ``opencv://INDEX-OR-PATH``, ``file://FOLDER-OR-GLOB[?loop=1&fps=F]``;
+    any other scheme a backend registered (:func:`register_camera_backend`).
     """
     scheme = check_camera_address(address)
-    rest = address.partition("://")[2]
-    if scheme == "file":
-        from .cameras.replay import FileCamera
+    return _BACKENDS[scheme].open(address, address.partition("://")[2], **options)
 
-        return FileCamera(address, rest)
-    if scheme == "opencv":
-        from .cameras.opencv import OpenCVCamera
 
-        return OpenCVCamera(address, rest)
-    if scheme == "genicam":
-        from .cameras.genicam import GenICamCamera
+# The live and recorded backends of this package; each imports its driver only when opened.
+def _check_genicam(address: str, rest: str) -> None:
+    cti, _, query = rest.partition("?")
+    parse_options(query, GENICAM_OPTIONS, address)
+    if not cti.endswith(".cti"):
+        raise ValueError(f"camera address {address!r}: expected genicam://PATH.cti?serial=S")
 
-        return GenICamCamera(address, rest)
-    if scheme == "aravis":
-        from .cameras.aravis import AravisCamera
 
-        return AravisCamera(address, rest)
-    from .cameras.sim import SimulatedCamera
+def _check_file(address: str, rest: str) -> None:
+    spec, query = split_file_query(rest)
+    parse_options(query, FILE_OPTIONS, address)
+    if not spec:
+        raise ValueError(f"camera address {address!r}: expected file://FOLDER-OR-GLOB")
 
-    return SimulatedCamera(address, rest, **options)
+
+def _check_device(form: str) -> Callable[[str, str], None]:
+    def check(address: str, rest: str) -> None:
+        if not rest:
+            raise ValueError(f"camera address {address!r}: expected {form}")
+
+    return check
+
+
+def _open_genicam(address: str, rest: str) -> Camera:
+    from .cameras.genicam import GenICamCamera
+
+    return GenICamCamera(address, rest)
+
+
+def _open_aravis(address: str, rest: str) -> Camera:
+    from .cameras.aravis import AravisCamera
+
+    return AravisCamera(address, rest)
+
+
+def _open_opencv(address: str, rest: str) -> Camera:
+    from .cameras.opencv import OpenCVCamera
+
+    return OpenCVCamera(address, rest)
+
+
+def _open_file(address: str, rest: str) -> Camera:
+    from .cameras.replay import FileCamera
+
+    return FileCamera(address, rest)
+
+
+_LIVE_FEATURES = ("exposure_us", "gain_db", "roi")
+register_camera_backend("genicam", CameraBackend(_check_genicam, _open_genicam, _LIVE_FEATURES))
+register_camera_backend(
+    "aravis", CameraBackend(_check_device("aravis://DEVICE-ID"), _open_aravis, _LIVE_FEATURES)
+)
+register_camera_backend(
+    "opencv", CameraBackend(_check_device("opencv://INDEX or opencv://PATH"), _open_opencv)
+)
+register_camera_backend("file", CameraBackend(_check_file, _open_file))

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import SplitResult, parse_qs, urlsplit
 
 from ..clock import WALL_CLOCK, RigClock
 from ..errors import (
@@ -512,7 +512,7 @@ def _pipython_device(gateway: Any) -> Any:
     return GCSDevice(gateway=gateway)
 
 
-def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
+def tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
     from .gateways import SocketGateway
 
     def connect() -> Any:
@@ -529,12 +529,13 @@ def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
 
 PI_USB_VENDOR_ID = 0x1A72
 _HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\]")
-ADDRESS_FORMS = "gcs+tcp://HOST:PORT, gcs+serial://DEVICE?baud=N, gcs+usb://SERIAL[?pid=0xPID] or sim://"
+_GCS_FORMS = ("gcs+tcp://HOST:PORT", "gcs+serial://DEVICE?baud=N", "gcs+usb://SERIAL[?pid=0xPID]")
 
 
 @dataclass(frozen=True)
 class HexapodAddress:
-    """A checked hexapod address (nothing opened): ``scheme`` is tcp, serial, usb or sim."""
+    """A checked hexapod address (nothing opened): ``scheme`` is tcp, serial, usb or the scheme of a
+    registered backend (:func:`register_hexapod_backend`); ``seed`` is a simulated controller's."""
 
     text: str
     scheme: str
@@ -548,7 +549,39 @@ class HexapodAddress:
     timeout_ms: int = 7000
 
 
-def _int_option(address: str, query: dict[str, str], key: str, lo: int, hi: int, default: Any) -> Any:
+@dataclass(frozen=True)
+class HexapodBackend:
+    """How :func:`open_hexapod` opens an address scheme other than PI's GCS links.
+
+    ``parse(address, parts, query)`` checks the address (``parts``: its ``urlsplit``; ``query``: its
+    options, from which it pops those it takes, e.g. with :func:`int_option`) without opening
+    anything and returns the :class:`HexapodAddress` fields it sets; ``open(spec, limits=...,
+    **options)`` opens the checked ``spec``; ``form`` is how its addresses are written (messages).
+    """
+
+    form: str
+    parse: Callable[[str, SplitResult, dict[str, str]], Mapping[str, Any]]
+    open: Callable[..., Hexapod]
+
+
+_BACKENDS: dict[str, HexapodBackend] = {}
+
+
+def register_hexapod_backend(scheme: str, backend: HexapodBackend) -> None:
+    """Make ``SCHEME://...`` addresses open through ``backend`` (the simulated rig registers
+    ``sim://`` this way; a second registration of a scheme replaces the first)."""
+    if not (isinstance(scheme, str) and scheme.isidentifier()):
+        raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
+    _BACKENDS[scheme] = backend
+
+
+def _address_forms() -> str:
+    forms = [*_GCS_FORMS, *(backend.form for backend in _BACKENDS.values())]
+    return ", ".join(forms[:-1]) + " or " + forms[-1]
+
+
+def int_option(address: str, query: dict[str, str], key: str, lo: int, hi: int, default: Any) -> Any:
+    """Pop option ``key`` of an address's ``query``: an integer in ``[lo, hi]``, else ``default``."""
     if key not in query:
         return default
     text = query.pop(key)
@@ -572,21 +605,20 @@ def parse_hexapod_address(address: str) -> HexapodAddress:
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
     if not address.isprintable() or any(c.isspace() for c in address):
         raise ValueError(
-            f"address {address!r}: contains spaces or control characters; expected {ADDRESS_FORMS}"
+            f"address {address!r}: contains spaces or control characters; expected {_address_forms()}"
         )
     parts = urlsplit(address)
     if parts.fragment:
-        raise ValueError(f"address {address!r}: unexpected '#...'; expected {ADDRESS_FORMS}")
+        raise ValueError(f"address {address!r}: unexpected '#...'; expected {_address_forms()}")
     raw_query = parse_qs(parts.query, keep_blank_values=True)
     query = {k: v[-1] for k, v in raw_query.items()}
-    timeout_ms = _int_option(address, query, "timeout_ms", 1, 600_000, 7000)
+    timeout_ms = int_option(address, query, "timeout_ms", 1, 600_000, 7000)
     scheme = parts.scheme
     found: HexapodAddress
-    if scheme == "sim":
-        if parts.netloc or parts.path not in ("", "/"):
-            raise ValueError(f"address {address!r}: expected sim:// or sim://?seed=N")
-        seed = _int_option(address, query, "seed", 0, 2**32 - 1, None)
-        found = HexapodAddress(address, "sim", seed=seed, timeout_ms=timeout_ms)
+    if scheme in _BACKENDS:
+        found = HexapodAddress(
+            address, scheme, timeout_ms=timeout_ms, **_BACKENDS[scheme].parse(address, parts, query)
+        )
     elif scheme == "gcs+tcp":
         netloc = parts.netloc
         host, sep, port_text = netloc.rpartition(":")
@@ -603,15 +635,15 @@ def parse_hexapod_address(address: str) -> HexapodAddress:
         device = parts.netloc + parts.path
         if not device:
             raise ValueError(f"address {address!r}: expected gcs+serial://DEVICE?baud=N")
-        baud = _int_option(address, query, "baud", 50, 4_000_000, 115200)
+        baud = int_option(address, query, "baud", 50, 4_000_000, 115200)
         found = HexapodAddress(address, "serial", device=device, baud=baud, timeout_ms=timeout_ms)
     elif scheme == "gcs+usb":
         if not parts.netloc or parts.path not in ("", "/"):
             raise ValueError(f"address {address!r}: expected gcs+usb://SERIAL[?pid=0xPID]")
-        pid = _int_option(address, query, "pid", 1, 0xFFFF, None)
+        pid = int_option(address, query, "pid", 1, 0xFFFF, None)
         found = HexapodAddress(address, "usb", serial_number=parts.netloc, pid=pid, timeout_ms=timeout_ms)
     else:
-        raise ValueError(f"address {address!r}: unknown scheme {scheme!r}; expected {ADDRESS_FORMS}")
+        raise ValueError(f"address {address!r}: unknown scheme {scheme!r}; expected {_address_forms()}")
     if query:
         raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
     return found
@@ -638,45 +670,22 @@ def _usb_connector(serial_number: str, pid: int | None) -> Connector:
     return connect
 
 
-def open_hexapod(
-    address: str = "sim://",
-    *,
-    limits: SafetyLimits | None = None,
-    emulator_config: Any = None,
-    **options: Any,
-) -> Hexapod:
+def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None, **options: Any) -> Hexapod:
     """Open, start up (servo on, reference if needed) and return a :class:`Hexapod`.
 
     Addresses (see :func:`parse_hexapod_address`): ``gcs+tcp://HOST:PORT`` (C-887 default port
-    50000), ``gcs+serial://DEVICE?baud=N``, ``gcs+usb://SERIAL[?pid=0xPID]``, ``sim://`` (an
-    in-process emulator on loopback; ``sim://?seed=N``). Optional query ``timeout_ms=`` (GCS read
-    timeout). ``emulator_config`` goes to the emulator of ``sim://`` (its ``HexapodEmulator(config)``);
-    ``options`` go to :class:`Hexapod` (its ``clock``
-    also drives the ``sim://`` emulator's motion).
+    50000), ``gcs+serial://DEVICE?baud=N``, ``gcs+usb://SERIAL[?pid=0xPID]``, or the scheme of a
+    registered backend: ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``; its
+    ``emulator_config`` option is the emulator's ``HexapodEmulator(config)``). Optional query
+    ``timeout_ms=`` (GCS read timeout). ``options`` go to :class:`Hexapod` (its ``clock`` also drives
+    the ``sim://`` emulator's motion).
     """
     spec = parse_hexapod_address(address)
-    if spec.scheme == "sim":
-        try:
-            from ..simulation.hexapod_emulator import HexapodEmulator
-        except ImportError as exc:
-            raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        emulator = HexapodEmulator(emulator_config, seed=spec.seed, clock=options.get("clock", WALL_CLOCK))
-        host, port = emulator.start(host="127.0.0.1", port=0)
-        try:
-            hexapod = Hexapod(
-                _tcp_connector(host, port, spec.timeout_ms),
-                address=address,
-                limits=limits,
-                on_close=emulator.stop,
-                **options,
-            )
-        except BaseException:
-            emulator.stop()
-            raise
-        hexapod.emulator = emulator
-        return hexapod
+    backend = _BACKENDS.get(spec.scheme)
+    if backend is not None:
+        return backend.open(spec, limits=limits, **options)
     if spec.scheme == "tcp":
-        connector = _tcp_connector(spec.host, spec.port, spec.timeout_ms)
+        connector = tcp_connector(spec.host, spec.port, spec.timeout_ms)
     elif spec.scheme == "serial":
         from .gateways import SerialGateway
 

@@ -19,7 +19,7 @@ from typing import Any
 
 from ..errors import CameraError, RigConfigError
 from ..vocabulary import GCS_AXES
-from .camera import FEATURES, Camera, check_camera_address, open_camera
+from .camera import Camera, camera_backends, check_camera_address, open_camera
 from .hexapod import Hexapod, open_hexapod, parse_hexapod_address
 from .safety import SafetyLimits
 
@@ -189,9 +189,10 @@ def _camera(spec: _Section, name: str) -> CameraSpec:
         gain_db=spec.number("gain_db", None),
         roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
     )
+    backends = camera_backends()
     for feature in ("exposure_us", "fps", "gain_db", "roi"):
-        if getattr(camera, feature) is not None and feature not in FEATURES.get(scheme, ()):
-            having = " and ".join(f"{s}://" for s, features in FEATURES.items() if feature in features)
+        if getattr(camera, feature) is not None and feature not in backends[scheme].features:
+            having = " and ".join(f"{s}://" for s, b in backends.items() if feature in b.features)
             raise RigConfigError(
                 f"{spec.key(feature)}: a {scheme}:// camera has no {feature}; only {having} cameras do"
             )

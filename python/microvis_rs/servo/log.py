@@ -18,7 +18,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .. import __version__
+from .._native import __version__
 
 
 @dataclass

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from ... import __version__
+from ..._native import __version__
 from ...vocabulary import GCS_AXES
 from ..gcs_protocol import (
     GcsCommandError,

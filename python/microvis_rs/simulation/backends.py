@@ -1,4 +1,11 @@
-"""``sim://N``: microscope N (1, 2 or 3) of the simulated rig, rendered by
+"""The simulated rig's ``sim://`` devices, registered into :mod:`microvis_rs.io` when this package
+is imported: ``open_hexapod("sim://")`` and ``open_camera("sim://N")`` then open them like any other.
+
+``sim://`` (hexapod): a :class:`~microvis_rs.simulation.hexapod_emulator.HexapodEmulator` in this
+process on loopback, driven through PI's GCS like a real controller (``sim://?seed=N``; the
+``emulator_config`` option is its configuration).
+
+``sim://N``: microscope N (1, 2 or 3) of the simulated rig, rendered by
 ``microvis_rs.simulation.cameras.SimCamera(scene, index, pose_source, ...)``.
 
 Rendering a 2448 x 2048 frame costs real CPU, so this camera renders on demand: one frame per grab,
@@ -26,12 +33,68 @@ it, read out one frame period after its exposure, with ``exposure_start``/``expo
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
+from urllib.parse import SplitResult
 
-from ...errors import CameraError, CameraNotFoundError
-from ..camera import SIM_OPTIONS, Camera, parse_options, sim_number
-from ..frames import Frame
+from ..clock import WALL_CLOCK
+from ..errors import CameraError, CameraNotFoundError
+from ..io.camera import (
+    Camera,
+    CameraBackend,
+    bounded,
+    parse_bool,
+    parse_options,
+    register_camera_backend,
+)
+from ..io.frames import Frame
+from ..io.hexapod import (
+    Hexapod,
+    HexapodAddress,
+    HexapodBackend,
+    int_option,
+    register_hexapod_backend,
+    tcp_connector,
+)
+from ..io.safety import SafetyLimits
+
+SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
+    "pose": str,
+    "timeout_ms": bounded(1, 60_000, int),
+    "seed": bounded(0, 2**32 - 1, int),
+    "noise": parse_bool,
+    "drop_rate": bounded(0.0, 1.0),
+    "delay_s": bounded(0.0, 10.0),
+    "fps": bounded(0.1, 1000.0),
+    "exposure_us": bounded(1.0, 1e7),
+    "trigger": str,  # "free" or "software", checked by the simulated camera
+}
+
+
+def sim_number(address: str, rest: str) -> int:
+    """The microscope number N of ``sim://N[?...]`` (1, 2 or 3)."""
+    number = rest.partition("?")[0]
+    if not number.isdigit() or int(number) not in (1, 2, 3):
+        raise CameraNotFoundError(
+            f"{address}: the simulated rig has microscopes sim://1, sim://2 and sim://3"
+        )
+    return int(number)
+
+
+def check_camera_address(address: str, rest: str) -> None:
+    """``sim://N[?options]``: the microscope number, the options and the pose channel's address."""
+    from .pose_channel import parse_pose_address
+
+    sim_number(address, rest)
+    options = parse_options(rest.partition("?")[2], SIM_OPTIONS, address)
+    if "pose" in options:
+        try:
+            parse_pose_address(options["pose"])
+        except ValueError as exc:
+            pose = options["pose"]
+            raise ValueError(f"camera address {address!r}: option pose={pose!r}: {exc}") from None
+    elif "timeout_ms" in options:
+        raise ValueError(f"camera address {address!r}: timeout_ms needs a pose=tcp://... channel")
 
 
 def _at_rest() -> Sequence[float]:
@@ -45,12 +108,11 @@ class SimulatedCamera(Camera):
         super().__init__(address)
         self.index = sim_number(address, rest)
         query = rest.partition("?")[2]
-        try:
-            from ...simulation import pose_channel
-            from ...simulation.cameras import SimCamera
-            from ...simulation.scene import Scene, parse_scene_table
-        except ImportError as exc:
-            raise CameraError(f"{address}: the simulated cameras are not available ({exc})") from exc
+        # The renderer loads when a camera opens, not when the package registers its backends.
+        from . import pose_channel
+        from .cameras import SimCamera
+        from .scene import Scene, parse_scene_table
+
         self._channel_errors: tuple[type[Exception], ...] = (pose_channel.PoseChannelError,)
         settings = {**parse_options(query, SIM_OPTIONS, address), **options}
         remote, timeout_ms = settings.pop("pose", None), settings.pop("timeout_ms", None)
@@ -111,3 +173,38 @@ class SimulatedCamera(Camera):
         self._camera.close()
         if self._client is not None:
             self._client.close()
+
+
+def parse_hexapod_address(address: str, parts: SplitResult, query: dict[str, str]) -> Mapping[str, Any]:
+    """``sim://`` or ``sim://?seed=N``."""
+    if parts.netloc or parts.path not in ("", "/"):
+        raise ValueError(f"address {address!r}: expected sim:// or sim://?seed=N")
+    return {"seed": int_option(address, query, "seed", 0, 2**32 - 1, None)}
+
+
+def open_hexapod(
+    spec: HexapodAddress, *, limits: SafetyLimits | None = None, emulator_config: Any = None, **options: Any
+) -> Hexapod:
+    """A :class:`Hexapod` on a fresh in-process emulator (``emulator_config``: its configuration;
+    ``options['clock']`` also drives its motion), which stops when the hexapod is closed."""
+    from .hexapod_emulator import HexapodEmulator
+
+    emulator = HexapodEmulator(emulator_config, seed=spec.seed, clock=options.get("clock", WALL_CLOCK))
+    host, port = emulator.start(host="127.0.0.1", port=0)
+    try:
+        hexapod = Hexapod(
+            tcp_connector(host, port, spec.timeout_ms),
+            address=spec.text,
+            limits=limits,
+            on_close=emulator.stop,
+            **options,
+        )
+    except BaseException:
+        emulator.stop()
+        raise
+    hexapod.emulator = emulator
+    return hexapod
+
+
+register_hexapod_backend("sim", HexapodBackend("sim://", parse_hexapod_address, open_hexapod))
+register_camera_backend("sim", CameraBackend(check_camera_address, SimulatedCamera, ("exposure_us", "fps")))
