@@ -8,7 +8,7 @@ import time
 
 import pytest
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
-from microvis_rs.simulation.hexapod_emulator import _OUTGOING_LIMIT, HexapodEmulator
+from microvis_rs.simulation.hexapod_emulator import OUTGOING_LIMIT, HexapodEmulator
 from microvis_rs.simulation.hexapod_emulator.commands import COMMANDS
 
 # The emulator tests' controller: referenced at once, fast motion, no latency (shared by
@@ -293,7 +293,7 @@ def test_a_client_that_does_not_read_is_throttled_not_dropped(emulator) -> None:
         reply = query(sock, b"POS?\n")
         # More replies than the emulator's buffer plus the largest send buffer the kernel may grow
         # the emulator's socket to (tcp_wmem max) plus our receive buffer, with margin.
-        buffered = _OUTGOING_LIMIT + _tcp_wmem_max() + 2 * 32768
+        buffered = OUTGOING_LIMIT + _tcp_wmem_max() + 2 * 32768
         count = int(1.5 * buffered / len(reply)) + 1
         sock.sendall(b"POS?\n" * count)
         time.sleep(0.3)

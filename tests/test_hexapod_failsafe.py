@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from microvis_rs.errors import CannotConnectError, FaultLatchedError, SafetyError
 from microvis_rs.io import Camera, SafetyLimits
-from microvis_rs.io.hexapod import Hexapod, _tcp_connector
+from microvis_rs.io.hexapod import Hexapod, tcp_connector
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
 from pipython import pitools
@@ -33,7 +33,7 @@ def emulator(request: pytest.FixtureRequest) -> Iterator[HexapodEmulator]:
 def open_on(emulator: HexapodEmulator, limits: SafetyLimits, **options: object) -> Hexapod:
     assert emulator.address is not None
     host, port = emulator.address
-    return Hexapod(_tcp_connector(host, port, 2000), address="gcs+tcp://emulator", limits=limits, **options)
+    return Hexapod(tcp_connector(host, port, 2000), address="gcs+tcp://emulator", limits=limits, **options)
 
 
 def motion_received(emulator: HexapodEmulator) -> list[str]:
@@ -72,7 +72,7 @@ def test_a_connection_that_never_opened_is_cannot_connect() -> None:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     with pytest.raises(CannotConnectError, match=f"cannot connect to gcs\\+tcp://127.0.0.1:{port}"):
-        Hexapod(_tcp_connector("127.0.0.1", port, 500), address=f"gcs+tcp://127.0.0.1:{port}")
+        Hexapod(tcp_connector("127.0.0.1", port, 500), address=f"gcs+tcp://127.0.0.1:{port}")
 
 
 def test_a_relative_move_is_checked_against_the_target_another_client_set(emulator: HexapodEmulator) -> None:

@@ -220,7 +220,7 @@ def test_usb_without_pid_takes_the_pid_of_the_device_with_that_serial(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     from microvis_rs.errors import CannotConnectError
-    from microvis_rs.io.hexapod import _usb_connector
+    from microvis_rs.io.hexapod import usb_connector
     from pipython.pidevice.interfaces import piusb
 
     listed = [{"SerialNumber": "0815", "PID": "0x1234"}, {"SerialNumber": "119012345", "PID": "0x1008"}]
@@ -233,7 +233,7 @@ def test_usb_without_pid_takes_the_pid_of_the_device_with_that_serial(
 
     monkeypatch.setattr(piusb.PIUSB, "connect", refuse)
     with pytest.raises(OSError, match="no such device"):
-        _usb_connector("119012345", None)()
+        usb_connector("119012345", None)()
     assert connected == [("119012345", 0x1008, 0x1A72)]
     with pytest.raises(CannotConnectError, match="no PI USB device with that serial number"):
-        _usb_connector("999", None)()
+        usb_connector("999", None)()

@@ -119,3 +119,14 @@ def test_an_import_up_the_layers_is_found(module, source, target):
 def test_every_module_has_a_layer():
     with pytest.raises(AssertionError, match=r"microvis_rs\.newmodule: no layer"):
         layer_of("microvis_rs.newmodule")
+
+
+def test_no_module_imports_a_private_name_of_another():
+    """A name shared between modules is public (``_native`` is the extension module itself)."""
+    private = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                names = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                private += [f"{module_name(path)}:{node.lineno} imports {n}" for n in names if n != "_native"]
+    assert not private, "\n".join(private)

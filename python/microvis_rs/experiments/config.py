@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import RigConfigError
-from ..io.rig import _Section
+from ..io.rig import TomlTable
 from ..servo import EXPERIMENTS, StopCondition
 from ..servo.gains import PaperExperiment
 
@@ -87,14 +87,14 @@ class ExperimentConfig:
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
-def _int(section: _Section, key: str, default: int, lo: int, hi: int) -> int:
+def _int(section: TomlTable, key: str, default: int, lo: int, hi: int) -> int:
     value = section.get(key, int, default, what=f"an integer in [{lo}, {hi}]")
     if not lo <= value <= hi:
         raise ExperimentConfigError(f"{section.key(key)}: expected an integer in [{lo}, {hi}], got {value!r}")
     return int(value)
 
 
-def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSettings:
+def _run_settings(section: TomlTable, base: RunSettings, *, quick: bool) -> RunSettings:
     values: dict[str, Any] = {}
     if not quick:
         plant = section.get("plant", str, base.plant, what=f"one of {list(PLANTS)}")
@@ -138,7 +138,7 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
     return replace(base, **values)
 
 
-def _gain_list(section: _Section, key: str, default: tuple[float, ...]) -> tuple[float, ...]:
+def _gain_list(section: TomlTable, key: str, default: tuple[float, ...]) -> tuple[float, ...]:
     n = len(default)
     what = f"{n} numbers (one per DOF)"
     value = section.get(key, list, None, what=what)
@@ -153,7 +153,7 @@ def _gain_list(section: _Section, key: str, default: tuple[float, ...]) -> tuple
     return tuple(float(v) for v in value)
 
 
-def _experiment(section: _Section, ex: PaperExperiment) -> tuple[PaperExperiment, bool]:
+def _experiment(section: TomlTable, ex: PaperExperiment) -> tuple[PaperExperiment, bool]:
     paper = ex.gains
     kp = _gain_list(section, "kp", paper.kp)
     ki = _gain_list(section, "ki", paper.ki)
@@ -177,11 +177,11 @@ def _experiment(section: _Section, ex: PaperExperiment) -> tuple[PaperExperiment
 def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = False) -> ExperimentConfig:
     """Validate a parsed configuration; raise :class:`ExperimentConfigError` naming the first bad key."""
     try:
-        root = _Section(data, "")
+        root = TomlTable(data, "")
         run = _run_settings(
-            _Section(root.get("run", dict, {}, what="a [run] table"), "[run]"), RunSettings(), quick=False
+            TomlTable(root.get("run", dict, {}, what="a [run] table"), "[run]"), RunSettings(), quick=False
         )
-        quick_table = _Section(root.get("quick", dict, {}, what="a [quick] table"), "[quick]")
+        quick_table = TomlTable(root.get("quick", dict, {}, what="a [quick] table"), "[quick]")
         # Under --quick: [quick], else what [run] sets, else the quick defaults.
         run_keys = data.get("run", {})
         quick_overrides: dict[str, Any] = {k: v for k, v in QUICK_DEFAULTS.items() if k not in run_keys}
@@ -197,7 +197,7 @@ def parse_config(data: dict[str, Any], source: str = "<dict>", *, quick: bool = 
                 raise ExperimentConfigError(
                     f"[experiment.{name}]: unknown experiment; expected one of {sorted(EXPERIMENTS)}"
                 )
-            experiments[name], on = _experiment(_Section(value, f"[experiment.{name}]"), experiments[name])
+            experiments[name], on = _experiment(TomlTable(value, f"[experiment.{name}]"), experiments[name])
             if not on:
                 enabled.remove(name)
         root.seen.add("experiment")

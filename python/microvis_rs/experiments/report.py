@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import paper
 from ..servo import EXPERIMENTS
-from ..servo.log import _jsonable
+from ..servo.log import jsonable
 from .figures import gains_text, make_figures, paper_final_error
 from .precision import budget_report_lines
 from .rundir import experiment_logs, read_json_lines, read_run
@@ -388,7 +388,7 @@ def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:
     run = Path(run)
     summary = build_summary(run)
     (run / "summary.json").write_text(
-        json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8"
+        json.dumps(jsonable(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )
     made = make_figures(run, summary) if figures else []
     write_report(run, summary, made)

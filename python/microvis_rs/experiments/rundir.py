@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .._native import BUILD_PROFILE, __version__
-from ..servo.log import History, _jsonable, read_history
+from ..servo.log import History, jsonable, read_history
 
 RUN_FORMAT = "microvis-run"
 
@@ -33,7 +33,7 @@ RUN_JSON_RESERVE = 4096
 
 def _write_atomic(path: Path, data: Any, *, reserve: int = 0) -> None:
     """Write a temporary file and rename it over ``path``; a failed write leaves no ``.tmp`` behind."""
-    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n" + " " * reserve
+    text = json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n" + " " * reserve
     tmp = path.with_suffix(path.suffix + ".tmp")
     try:
         with tmp.open("w", encoding="utf-8") as file:
@@ -48,7 +48,7 @@ def _write_atomic(path: Path, data: Any, *, reserve: int = 0) -> None:
 def _write_in_place(path: Path, data: Any) -> None:
     """Overwrite ``path`` within its present size (no new disk blocks), blank-padded; ValueError if
     the text does not fit."""
-    text = (json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n").encode("utf-8")
+    text = (json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n").encode("utf-8")
     size = path.stat().st_size
     if len(text) > size:
         raise ValueError(f"{path}: {len(text)} bytes do not fit in the {size} reserved")
@@ -120,7 +120,7 @@ class RunDirectory:
         return self.path / "logs" / f"{name}.{gains}.{segment}.jsonl"
 
     def append_result(self, record: Mapping[str, Any]) -> None:
-        self._results.write(json.dumps(_jsonable(record), allow_nan=False) + "\n")
+        self._results.write(json.dumps(jsonable(record), allow_nan=False) + "\n")
         self._results.flush()
 
     def finish(self, **fields: Any) -> None:

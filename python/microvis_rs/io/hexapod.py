@@ -649,7 +649,7 @@ def parse_hexapod_address(address: str) -> HexapodAddress:
     return found
 
 
-def _usb_connector(serial_number: str, pid: int | None) -> Connector:
+def usb_connector(serial_number: str, pid: int | None) -> Connector:
     def connect() -> Any:
         from pipython.pidevice.interfaces.piusb import PIUSB
 
@@ -693,5 +693,5 @@ def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None,
             return _pipython_device(SerialGateway(spec.device, spec.baud, timeout_ms=spec.timeout_ms))
 
     else:
-        connector = _usb_connector(spec.serial_number, spec.pid)
+        connector = usb_connector(spec.serial_number, spec.pid)
     return Hexapod(connector, address=address, limits=limits, **options)

@@ -105,7 +105,7 @@ RANGES = {
 }
 
 
-class _Section:
+class TomlTable:
     """Typed reads from one TOML table. ``keys``: the valid keys, so that an unknown key (a typo) is
     named, with the nearest valid one, before any "missing" message for the key it displaced."""
 
@@ -150,9 +150,9 @@ class _Section:
             raise RigConfigError(f"{self.key(key)}: expected {what}, got {value!r}")
         return float(value)
 
-    def table(self, key: str, default: Any = ..., keys: Iterable[str] | None = None) -> _Section | None:
+    def table(self, key: str, default: Any = ..., keys: Iterable[str] | None = None) -> TomlTable | None:
         value = self.get(key, dict, default, what="a table")
-        return None if value is None else _Section(value, f"[{self.name.strip('[]')}.{key}]", keys)
+        return None if value is None else TomlTable(value, f"[{self.name.strip('[]')}.{key}]", keys)
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.seen)
@@ -168,7 +168,7 @@ def parse_rig(data: dict[str, Any], source: str = "<dict>") -> Rig:
         raise RigConfigError(f"{exc} (in {source})") from None
 
 
-def _camera(spec: _Section, name: str) -> CameraSpec:
+def _camera(spec: TomlTable, name: str) -> CameraSpec:
     address = spec.get("address", str, what="a camera address such as 'sim://1'")
     try:
         scheme = check_camera_address(address)
@@ -200,9 +200,9 @@ def _camera(spec: _Section, name: str) -> CameraSpec:
 
 
 def _parse(data: dict[str, Any], source: str) -> Rig:
-    root = _Section(data, "", ("hexapod", "cameras", "target", "safety"))
+    root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety"))
 
-    hexapod = _Section(
+    hexapod = TomlTable(
         root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
     )
     address = hexapod.get("address", str, what="an address such as 'sim://' or 'gcs+tcp://HOST:PORT'")
@@ -213,16 +213,16 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
     reference = hexapod.get("reference", bool, True, what="true or false")
     velocity = hexapod.number("velocity", None)
 
-    cameras_table = _Section(
+    cameras_table = TomlTable(
         root.get("cameras", dict, what="a [cameras] table with m1, m2, m3"), "[cameras]", CAMERA_NAMES
     )
     cameras: dict[str, CameraSpec] = {}
     for name in CAMERA_NAMES:
         table = cameras_table.get(name, dict, what=f"a [cameras.{name}] table")
-        spec = _Section(table, f"[cameras.{name}]", ("address", "exposure_us", "fps", "gain_db", "roi"))
+        spec = TomlTable(table, f"[cameras.{name}]", ("address", "exposure_us", "fps", "gain_db", "roi"))
         cameras[name] = _camera(spec, name)
 
-    target = _Section(
+    target = TomlTable(
         root.get("target", dict, what="a [target] table"), "[target]", ("diameter_mm", "length_mm")
     )
     diameter = target.number("diameter_mm")
@@ -236,7 +236,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
         "max_velocity",
         "workspace",
     )
-    safety = _Section(root.get("safety", dict, what="a [safety] table"), "[safety]", safety_keys)
+    safety = TomlTable(root.get("safety", dict, what="a [safety] table"), "[safety]", safety_keys)
     max_step_mm = safety.number("max_step_mm")
     max_step_deg = safety.number("max_step_deg")
     frame_timeout_s = safety.number("frame_timeout_s", 1.0)

@@ -89,17 +89,17 @@ def time_to_position(records: list[StepRecord]) -> tuple[float, dict[str, float]
     return total, parts
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return _jsonable(value.item())
+        return jsonable(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None  # JSON has no inf/nan
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     return value
 
 
@@ -126,7 +126,7 @@ class History:
 
     def _write(self, obj: Mapping[str, Any]) -> None:
         if self._file is not None:
-            self._file.write(json.dumps(_jsonable(obj), allow_nan=False) + "\n")
+            self._file.write(json.dumps(jsonable(obj), allow_nan=False) + "\n")
             self._file.flush()
 
     def append(self, record: StepRecord) -> None:

@@ -89,7 +89,7 @@ def face_shapes(
             phi = rng.uniform(0.0, 2.0 * math.pi)
             size = rng.uniform(*PART_DUST_RADIUS_MM)
             at = face + rad * (math.cos(phi) * e1 + math.sin(phi) * e2)
-            shapes.append((0.8 * dark, scene._image_ellipse(index, at, size * e1, size * e2)))
+            shapes.append((0.8 * dark, scene.image_ellipse(index, at, size * e1, size * e2)))
     if scene.occlusion_fraction > 0.0:
         # The jaw's edge is the chord that hides the arc |t - t0| < pi * fraction of the rim.
         t0 = math.radians(scene.occlusion_angle_deg)

@@ -196,7 +196,7 @@ class Scene:
         hom = np.column_stack([xy, np.ones(len(xy))]) @ self._homography(index).T
         return hom[:, :2] / hom[:, 2:3]
 
-    def _image_ellipse(self, index: int, centre: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    def image_ellipse(self, index: int, centre: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
         """Exact image ellipse (xc, yc, a, b, theta) of the 3-D ellipse centre + e1 cos + e2 sin."""
         mic = self.microscopes[index - 1]
         sel = list(mic.axes[:2])
@@ -245,8 +245,8 @@ class Scene:
             views = {i: self._sphere_ellipse(i, centre, rs) for i in (1, 2, 3)}
             return {"target_centre": centre, "rotation": rot, "sphere_ellipses": views}
         rf = r - self.chamfer_mm  # the flat face the microscopes see inside the chamfer
-        ell1 = self._image_ellipse(1, self._end_face(1, centre, rot), rf * e1, rf * e2)
-        ell3 = self._image_ellipse(3, self._end_face(3, centre, rot), rf * e1, rf * e2)
+        ell1 = self.image_ellipse(1, self._end_face(1, centre, rot), rf * e1, rf * e2)
+        ell3 = self.image_ellipse(3, self._end_face(3, centre, rot), rf * e1, rf * e2)
         lines, _ = self._silhouette(2, self._end_face(1, centre, rot), self._end_face(3, centre, rot), r)
         edge_centres = self.project(
             2, np.array([self._end_face(1, centre, rot), self._end_face(3, centre, rot)])
@@ -271,7 +271,7 @@ class Scene:
         mic = self.microscopes[index - 1]
         u, v = np.zeros(3), np.zeros(3)
         u[mic.axes[0]], v[mic.axes[1]] = radius, radius
-        return self._image_ellipse(index, centre, u, v)
+        return self.image_ellipse(index, centre, u, v)
 
     def _silhouette(
         self, index: int, p1: np.ndarray, p2: np.ndarray, radius: float
@@ -347,7 +347,7 @@ class Scene:
                 if self.rim_irregularity_mm > 0:
                     shapes.append((value, self._irregular_rim(index, face, radius, e1, e2)))
                 else:
-                    shapes.append((value, self._image_ellipse(index, face, radius * e1, radius * e2)))
+                    shapes.append((value, self.image_ellipse(index, face, radius * e1, radius * e2)))
             shapes += realistic.face_shapes(self, index, face, e1, e2, dark, bright)
         return background, shapes
 
@@ -358,7 +358,7 @@ class Scene:
         centre, rot = self._place(pose)
         _, e1, e2 = self._axis_frame(rot)
         r = 0.5 * self.cylinder_diameter_mm
-        return self._image_ellipse(index, self._end_face(index, centre, rot), r * e1, r * e2)
+        return self.image_ellipse(index, self._end_face(index, centre, rot), r * e1, r * e2)
 
     def _irregular_rim(
         self, index: int, face: np.ndarray, r: float, e1: np.ndarray, e2: np.ndarray

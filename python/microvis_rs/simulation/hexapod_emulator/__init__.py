@@ -40,15 +40,15 @@ from .config import KEYS, PIVOT_COORDINATES, PRESETS, HexapodConfig, config_toml
 from .controller import HexapodController
 from .faults import FaultInjection, FaultSettings
 from .motion import MotionModel
-from .server import _OUTGOING_LIMIT, LOG_LENGTH, HexapodEmulator, LogEntry, serve_forever
+from .server import LOG_LENGTH, OUTGOING_LIMIT, HexapodEmulator, LogEntry, serve_forever
 from .workspace import max_travel
 
 __all__ = [
     "KEYS",
     "LOG_LENGTH",
+    "OUTGOING_LIMIT",
     "PIVOT_COORDINATES",
     "PRESETS",
-    "_OUTGOING_LIMIT",
     "FaultInjection",
     "FaultSettings",
     "HexapodConfig",

@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 from ... import paper
 from ...vocabulary import GCS_AXES
 from ..scene import SCENE_KEYS, parse_scene_table
-from ._checks import _check_count, _check_real, _check_vector
+from .checks import check_count, check_real, check_vector
 from .faults import FaultSettings
 from .workspace import within_travel
 
@@ -93,8 +93,8 @@ class HexapodConfig:
             "drift",
             "vibration",
         ):
-            object.__setattr__(self, name, _check_vector(name, getattr(self, name), 6))
-        object.__setattr__(self, "pivot", _check_vector("pivot", self.pivot, 3))
+            object.__setattr__(self, name, check_vector(name, getattr(self, name), 6))
+        object.__setattr__(self, "pivot", check_vector("pivot", self.pivot, 3))
         for axis, low, high in zip(GCS_AXES, self.travel_min, self.travel_max, strict=True):
             if not low <= 0.0 <= high or low == high:
                 raise ValueError(
@@ -108,36 +108,34 @@ class HexapodConfig:
             raise ValueError(f"vibration must be >= 0, got {self.vibration}")
         if any(abs(value) > 0.01 for value in self.scale_error_fixed):
             raise ValueError(f"scale_error_fixed must be within +/-0.01 (1 %), got {self.scale_error_fixed}")
-        _check_real("reversal_fraction", self.reversal_fraction, minimum=0.0, maximum=1.0)
-        _check_real("scale_error_sigma", self.scale_error_sigma, minimum=0.0, maximum=0.01)
-        _check_real("error_correlation_mm", self.error_correlation_mm, minimum=1e-9, maximum=1e3)
+        check_real("reversal_fraction", self.reversal_fraction, minimum=0.0, maximum=1.0)
+        check_real("scale_error_sigma", self.scale_error_sigma, minimum=0.0, maximum=0.01)
+        check_real("error_correlation_mm", self.error_correlation_mm, minimum=1e-9, maximum=1e3)
         if any(value <= 0 for value in self.on_target_tolerance):
             raise ValueError(f"on_target_tolerance must be > 0, got {self.on_target_tolerance}")
         if not within_travel(self, self.initial_pose):
             raise ValueError(f"initial_pose {self.initial_pose} is outside the travel range")
-        _check_real("max_velocity_mm_s", self.max_velocity_mm_s, maximum=1e3, minimum=0.0, open_minimum=True)
-        _check_real(
+        check_real("max_velocity_mm_s", self.max_velocity_mm_s, maximum=1e3, minimum=0.0, open_minimum=True)
+        check_real(
             "velocity_mm_s",
             self.velocity_mm_s,
             maximum=self.max_velocity_mm_s,
             minimum=0.0,
             open_minimum=True,
         )
-        _check_real(
+        check_real(
             "rotation_deg_per_mm", self.rotation_deg_per_mm, maximum=1e3, minimum=0.0, open_minimum=True
         )
-        _check_real(
-            "acceleration_mm_s2", self.acceleration_mm_s2, maximum=1e9, minimum=0.0, open_minimum=True
-        )
-        _check_real("jerk_mm_s3", self.jerk_mm_s3, maximum=1e12, minimum=0.0, open_minimum=True)
-        _check_real("servo_overshoot", self.servo_overshoot, minimum=1e-6, maximum=0.5)
-        _check_real("servo_settling_time_s", self.servo_settling_time_s, minimum=1e-5, maximum=10.0)
-        _check_real("on_target_dwell_s", self.on_target_dwell_s, minimum=0.0, maximum=10.0)
-        _check_real("reference_time_s", self.reference_time_s, minimum=0.0, maximum=3600.0)
-        _check_real("command_latency_s", self.command_latency_s, minimum=0.0, maximum=1.0)
-        _check_real("idle_timeout_s", self.idle_timeout_s, maximum=86400.0, minimum=0.0, open_minimum=True)
+        check_real("acceleration_mm_s2", self.acceleration_mm_s2, maximum=1e9, minimum=0.0, open_minimum=True)
+        check_real("jerk_mm_s3", self.jerk_mm_s3, maximum=1e12, minimum=0.0, open_minimum=True)
+        check_real("servo_overshoot", self.servo_overshoot, minimum=1e-6, maximum=0.5)
+        check_real("servo_settling_time_s", self.servo_settling_time_s, minimum=1e-5, maximum=10.0)
+        check_real("on_target_dwell_s", self.on_target_dwell_s, minimum=0.0, maximum=10.0)
+        check_real("reference_time_s", self.reference_time_s, minimum=0.0, maximum=3600.0)
+        check_real("command_latency_s", self.command_latency_s, minimum=0.0, maximum=1.0)
+        check_real("idle_timeout_s", self.idle_timeout_s, maximum=86400.0, minimum=0.0, open_minimum=True)
         for name in ("seed", "max_clients", "max_line_length"):
-            _check_count(name, getattr(self, name))
+            check_count(name, getattr(self, name))
         if self.max_clients < 1 or self.max_line_length < 1:
             raise ValueError("max_clients and max_line_length must be >= 1")
         for name in ("model", "serial_number", "firmware"):
@@ -193,7 +191,7 @@ class HexapodConfig:
                     values[key.field] = value
                 else:
                     values.setdefault(key.field, list(getattr(base, key.field)))
-                    values[key.field][3 * key.half : 3 * key.half + 3] = _check_vector(
+                    values[key.field][3 * key.half : 3 * key.half + 3] = check_vector(
                         f"[{section}].{name}", value, 3
                     )
         return dataclasses.replace(

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from ...clock import WALL_CLOCK, RigClock
 from ..gcs_protocol import GcsCommandError, GcsErrorCode
 from ..pose_channel import PoseSample
-from ._checks import _check_vector
+from .checks import check_vector
 from .commands import run_command
 from .config import HexapodConfig
 from .errors import MoveErrors
@@ -85,7 +85,7 @@ class HexapodController:
     def push(self, delta: Sequence[float]) -> list[float]:
         """Move the target by ``delta`` (a pose increment) behind the controller's back; returns the
         total push. It stays until pushed back: the controller's own positions never include it."""
-        step = _check_vector("delta", delta, 6)
+        step = check_vector("delta", delta, 6)
         with self._lock:
             total = [value + d for value, d in zip(self._push, step, strict=True)]
             if not all(math.isfinite(value) for value in total):

@@ -6,7 +6,7 @@ import random
 import threading
 from dataclasses import dataclass
 
-from ._checks import _check_count, _check_real
+from .checks import check_count, check_real
 
 
 @dataclass(frozen=True)
@@ -19,10 +19,10 @@ class FaultSettings:
     disconnect_after_commands: int = 0  # 0 = never
 
     def __post_init__(self) -> None:
-        _check_real("faults.reply_delay_ms", self.reply_delay_ms, minimum=0.0)
-        _check_real("faults.drop_probability", self.drop_probability, minimum=0.0, maximum=1.0)
-        _check_count("faults.drop_next", self.drop_next)
-        _check_count("faults.disconnect_after_commands", self.disconnect_after_commands)
+        check_real("faults.reply_delay_ms", self.reply_delay_ms, minimum=0.0)
+        check_real("faults.drop_probability", self.drop_probability, minimum=0.0, maximum=1.0)
+        check_count("faults.drop_next", self.drop_next)
+        check_count("faults.disconnect_after_commands", self.disconnect_after_commands)
 
 
 class FaultInjection:
@@ -38,26 +38,26 @@ class FaultInjection:
 
     def set_reply_delay(self, milliseconds: float) -> None:
         """Delay every reply by this many ms (replies stay in order)."""
-        _check_real("milliseconds", milliseconds, minimum=0.0)
+        check_real("milliseconds", milliseconds, minimum=0.0)
         with self._lock:
             self._delay_s = milliseconds / 1000
 
     def set_drop_probability(self, probability: float) -> None:
         """Drop each reply with this probability (the command is still executed)."""
-        _check_real("probability", probability, minimum=0.0, maximum=1.0)
+        check_real("probability", probability, minimum=0.0, maximum=1.0)
         with self._lock:
             self._drop_probability = probability
 
     def drop_next(self, count: int) -> None:
         """Drop the next ``count`` replies."""
-        _check_count("count", count)
+        check_count("count", count)
         with self._lock:
             self._drop_next = count
 
     def disconnect_after(self, commands: int) -> None:
         """Close the connection right after executing the ``commands``-th next command, before
         its reply (0 cancels)."""
-        _check_count("commands", commands)
+        check_count("commands", commands)
         with self._lock:
             self._disconnect_countdown = commands
 

@@ -34,13 +34,13 @@ from ...clock import WALL_CLOCK, RigClock
 from ..gcs_protocol import CODEPAGE, GcsErrorCode, RequestParser, format_reply
 from ..loopback import LoopbackServer
 from ..pose_channel import PoseSample, PoseServer
-from ._checks import _check_count
+from .checks import check_count
 from .config import HexapodConfig, coerce_config, config_toml
 from .controller import HexapodController
 from .faults import FaultInjection
 
 LOG_LENGTH = 2000
-_OUTGOING_LIMIT = 1 << 20  # bytes of unsent replies per connection
+OUTGOING_LIMIT = 1 << 20  # bytes of unsent replies per connection
 
 
 class LogEntry(NamedTuple):
@@ -83,7 +83,7 @@ class HexapodEmulator(LoopbackServer):
         super().__init__()
         self.config = coerce_config(config)
         if seed is not None:
-            _check_count("seed", seed)
+            check_count("seed", seed)
         if not isinstance(clock, RigClock):
             raise TypeError(f"clock must be a RigClock, got {type(clock).__name__}")
         self.seed = self.config.seed if seed is None else seed
@@ -105,7 +105,7 @@ class HexapodEmulator(LoopbackServer):
         """Bind, listen and serve in a background thread; returns the bound (host, port)."""
         if not isinstance(host, str):
             raise TypeError(f"host must be a str, got {type(host).__name__}")
-        _check_count("port", port)
+        check_count("port", port)
         if port > 65535:
             raise ValueError(f"port must be in [0, 65535], got {port}")
         return self._listen(host, port, what="emulator", thread_name="hexapod-emulator")
@@ -325,7 +325,7 @@ class HexapodEmulator(LoopbackServer):
         del connection.outgoing[:sent]
         # a client that does not read its replies is not read either, as a controller whose
         # output buffer is full stops taking commands
-        events = selectors.EVENT_READ if len(connection.outgoing) < _OUTGOING_LIMIT else 0
+        events = selectors.EVENT_READ if len(connection.outgoing) < OUTGOING_LIMIT else 0
         if connection.outgoing:
             events |= selectors.EVENT_WRITE
         if events != connection.events:

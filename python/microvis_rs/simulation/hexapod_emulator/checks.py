@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 
-def _check_vector(name: str, value: Any, length: int) -> tuple[float, ...]:
+def check_vector(name: str, value: Any, length: int) -> tuple[float, ...]:
     if isinstance(value, str | bytes) or not isinstance(value, Sequence):
         raise TypeError(f"{name} must be a sequence of {length} numbers, got {type(value).__name__}")
     if len(value) != length:
@@ -22,7 +22,7 @@ def _check_vector(name: str, value: Any, length: int) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _check_real(
+def check_real(
     name: str, value: Any, *, minimum: float, maximum: float = math.inf, open_minimum: bool = False
 ) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -33,7 +33,7 @@ def _check_real(
         raise ValueError(f"{name} must be in {bracket}{minimum}, {maximum}], got {value}")
 
 
-def _check_count(name: str, value: Any) -> None:
+def check_count(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
     if value < 0:
