@@ -15,8 +15,9 @@ import math
 import microvis_rs
 import numpy as np
 import pytest
-from microvis_rs.servo import IBVC, JacobianModel, Measurement
+from microvis_rs.servo import IBVC, JacobianModel
 from microvis_rs.servo.ibvc import GateSettings
+from microvis_rs.vocabulary import Measurement
 
 DOFS = ("tx", "ty", "tz", "rx", "rz")
 RNG = np.random.default_rng(0)

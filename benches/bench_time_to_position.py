@@ -15,11 +15,11 @@ Run: python -m pytest benches/bench_time_to_position.py --benchmark-enable --ben
 import pytest
 from microvis_rs.clock import VirtualClock
 from microvis_rs.experiments.config import load_config
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session, run_experiments
 from microvis_rs.io import load_rig
-from microvis_rs.servo import EXPERIMENTS
 from microvis_rs.servo.log import TIME_PARTS
 
 

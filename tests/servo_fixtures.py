@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 from microvis_rs import paper
 from microvis_rs.calibration import SweepPlan, calibrate_from_points, calibrate_with_sphere
-from microvis_rs.servo.plant import CylinderPlant
+from microvis_rs.simulation.plants import CylinderPlant
 
 # Eqs. 27 (5-DOF IBVC) and 25 (3-DOF) of the paper: rows in the order of eq. 11, columns the DOFs.
 EQ27 = paper.JACOBIANS["eq27_5dof"]

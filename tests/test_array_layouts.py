@@ -11,7 +11,7 @@ import microvis_rs as mv
 import numpy as np
 import pytest
 from microvis_rs import paper
-from microvis_rs.servo.plant import CylinderPlant
+from microvis_rs.simulation.plants import CylinderPlant
 from servo_fixtures import truth_calibration
 
 PAPER_H = paper.HOMOGRAPHIES["m1"]

@@ -22,7 +22,8 @@ from microvis_rs.calibration import (
 )
 from microvis_rs.calibration.planes import NOMINAL_FRAMES
 from microvis_rs.experiments.runner import sweep_plan
-from microvis_rs.servo.plant import CylinderPlant, rotation_matrix
+from microvis_rs.simulation.plants import CylinderPlant
+from microvis_rs.simulation.scene import rotation_matrix
 from servo_fixtures import plane_observations, truth_calibration
 
 

@@ -12,8 +12,8 @@ import pytest
 from microvis_rs import paper
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.report import REPORTED_FINAL
-from microvis_rs.servo import PAPER_EXPERIMENTS
 
 SUBCOMMANDS = ("demo", "calibrate", "explore", "servo", "sweep", "report", "hexapod-sim", "info")
 

@@ -5,7 +5,7 @@ import tomllib
 from importlib import resources
 
 from microvis_rs.experiments.config import RunSettings, load_config
-from microvis_rs.servo import EXPERIMENTS
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 
 EXAMPLE = resources.files("microvis_rs") / "rigs" / "experiment.example.toml"
 

@@ -16,10 +16,10 @@ import microvis_rs
 import pytest
 from microvis_rs import cli
 from microvis_rs.calibration import CalibrationError
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.experiments.rigs import REGRABS, ExperimentRig, open_experiment_rig
 from microvis_rs.experiments.runner import sweep_plan
 from microvis_rs.io.rig import load_rig
-from microvis_rs.servo import EXPERIMENTS
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 NAMES = list(EXPERIMENTS)

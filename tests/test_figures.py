@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from matplotlib.ticker import MaxNLocator
 from microvis_rs.experiments.figures import gains_text, paper_final_error, pose_error_axes
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.experiments.report import REPORTED_FINAL
-from microvis_rs.servo import EXPERIMENTS
 
 DOFS = ["tx", "ty", "tz", "rx", "rz"]
 

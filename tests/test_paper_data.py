@@ -8,10 +8,10 @@ import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs import paper
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.report import REPORTED_FINAL
-from microvis_rs.servo import PAPER_EXPERIMENTS
-from microvis_rs.servo.plant import PAPER_HOMOGRAPHIES, CylinderPlant
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.simulation.plants import PAPER_HOMOGRAPHIES, CylinderPlant
 from microvis_rs.simulation.scene import Scene
 
 

@@ -5,10 +5,11 @@ import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs.clock import WALL_CLOCK, VirtualClock
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.io import load_rig, open_hexapod, parse_rig
 from microvis_rs.io.safety import SafetyLimits
-from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, HexapodRig, StopCondition, teach, tune_gains
+from microvis_rs.servo import PBVC, HexapodRig, StopCondition, teach, tune_gains
 from microvis_rs.servo.log import TIME_PARTS, read_history
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig

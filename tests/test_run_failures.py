@@ -13,9 +13,10 @@ import pytest
 from microvis_rs.cli import main
 from microvis_rs.errors import CameraError, ConnectionLostError
 from microvis_rs.experiments import rundir
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.rundir import RunDirectory, read_run
-from microvis_rs.servo import IBVC, PAPER_EXPERIMENTS, ServoError, identify, read_history, teach
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.servo import IBVC, ServoError, identify, read_history, teach
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 

@@ -11,18 +11,10 @@ import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs import _native
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.safety import SafetyLimits
-from microvis_rs.servo import (
-    IBVC,
-    PAPER_EXPERIMENTS,
-    ExplorationPlan,
-    HexapodRig,
-    StopCondition,
-    identify,
-    teach,
-    tune_gains,
-)
+from microvis_rs.servo import IBVC, ExplorationPlan, HexapodRig, StopCondition, identify, teach, tune_gains
 from microvis_rs.servo.continuous import ContinuousSettings, exposure_time, run_continuous
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig

@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.servo import (
     IBVC,
-    PAPER_EXPERIMENTS,
     GateSettings,
     GoalOutsideWorkspace,
     History,
@@ -18,7 +18,7 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-from microvis_rs.servo.plant import CylinderPlant, LinearPlant, SyntheticRig
+from microvis_rs.simulation.plants import CylinderPlant, LinearPlant, SyntheticRig
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 from microvis_rs import paper
-from microvis_rs.servo import PAPER_EXPERIMENTS, closed_loop_poles, paper_gains, steps_to_converge, tune_gains
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS, paper_gains
+from microvis_rs.servo import closed_loop_poles, steps_to_converge, tune_gains
 from microvis_rs.servo.gains import simulate_error, spectral_radius
 
 

@@ -6,19 +6,11 @@ measurement is the scene geometry at the emulator's true pose plus noise (no ima
 import numpy as np
 import pytest
 from microvis_rs import io
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.io.safety import SafetyLimits
-from microvis_rs.servo import (
-    IBVC,
-    PAPER_EXPERIMENTS,
-    PBVC,
-    HexapodRig,
-    StopCondition,
-    identify,
-    teach,
-    tune_gains,
-)
-from microvis_rs.servo.plant import CylinderPlant
+from microvis_rs.servo import IBVC, PBVC, HexapodRig, StopCondition, identify, teach, tune_gains
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.simulation.plants import CylinderPlant
 from servo_fixtures import truth_calibration
 
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]

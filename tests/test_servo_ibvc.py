@@ -2,13 +2,10 @@
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS, PAPER_EXPERIMENTS
 from microvis_rs.experiments.rigs import SCENE_NOISE_PX
 from microvis_rs.servo import (
-    DOF_MASKS,
-    EXPERIMENTS,
     IBVC,
-    PAPER_EXPERIMENTS,
-    POSE_KEYS,
     ExplorationPlan,
     JacobianRejected,
     StopCondition,
@@ -18,7 +15,8 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-from microvis_rs.servo.plant import CylinderPlant, LinearPlant, SyntheticRig
+from microvis_rs.simulation.plants import CylinderPlant, LinearPlant, SyntheticRig
+from microvis_rs.vocabulary import DOF_MASKS, POSE_KEYS
 from servo_fixtures import EQ25, EQ27, plant_jacobian
 
 

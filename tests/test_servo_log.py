@@ -4,8 +4,9 @@ import json
 
 import numpy as np
 import pytest
-from microvis_rs.servo import IBVC, PAPER_EXPERIMENTS, History, StepRecord, identify, read_history, teach
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
+from microvis_rs.servo import IBVC, History, StepRecord, identify, read_history, teach
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
 
 
 def _record(step, **extra):

@@ -4,9 +4,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.rigs import SCENE_NOISE_PX
-from microvis_rs.servo import PAPER_EXPERIMENTS, PBVC, StopCondition, teach, tune_gains
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig, rotation_matrix
+from microvis_rs.servo import PBVC, StopCondition, teach, tune_gains
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
+from microvis_rs.simulation.scene import rotation_matrix
 from servo_fixtures import truth_calibration
 
 

@@ -7,6 +7,7 @@ irregularity."""
 import microvis_rs
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.runner import sweep_plan
 from microvis_rs.io import open_hexapod
@@ -14,7 +15,6 @@ from microvis_rs.io.rig import load_rig
 from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
-    PAPER_EXPERIMENTS,
     PBVC,
     ExplorationPlan,
     HexapodRig,

@@ -6,20 +6,20 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.servo import (
     IBVC,
-    PAPER_EXPERIMENTS,
     ExplorationPlan,
     GateSettings,
     HexapodRig,
-    Measurement,
     Rig,
     StopCondition,
     explore,
     identify,
     teach,
 )
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
+from microvis_rs.vocabulary import Measurement
 
 
 class FakeHexapod:

@@ -7,18 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from microvis_rs.servo import (
-    IBVC,
-    PAPER_EXPERIMENTS,
-    PBVC,
-    LoopSettings,
-    StopCondition,
-    identify,
-    teach,
-    tune_gains,
-)
-from microvis_rs.servo.plant import PAPER_HOMOGRAPHIES, CylinderPlant, ScenePlant, SyntheticRig
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
+from microvis_rs.servo import IBVC, PBVC, LoopSettings, StopCondition, identify, teach, tune_gains
 from microvis_rs.simulation import scene as scene_module
+from microvis_rs.simulation.plants import PAPER_HOMOGRAPHIES, CylinderPlant, ScenePlant, SyntheticRig
 from servo_fixtures import scene_truth_calibration
 
 STOP = StopCondition(3.0, 0.02)

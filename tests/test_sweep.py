@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.experiments.sweep import (
     GOAL_DEG,
     GOAL_UM,
@@ -15,8 +16,8 @@ from microvis_rs.experiments.sweep import (
     random_starts,
     sweep_statistics,
 )
-from microvis_rs.servo import EXPERIMENTS, POSE_KEYS
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import POSE_KEYS
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 

@@ -28,9 +28,9 @@ from ..errors import (
     RigConfigError,
     SafetyError,
 )
-from ..servo import EXPERIMENTS
 from .config import PLANTS, ExperimentConfig, load_config
 from .live import LiveView, LiveViewError
+from .paper_experiments import EXPERIMENTS
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
 from .rundir import RunDirectory

@@ -41,8 +41,8 @@ from typing import Any
 
 from ..errors import RigConfigError
 from ..io.rig import TomlTable
-from ..servo import EXPERIMENTS, StopCondition
-from ..servo.gains import PaperExperiment
+from ..servo import StopCondition
+from .paper_experiments import EXPERIMENTS, PaperExperiment
 
 PLANTS = ("rendered", "scene")
 

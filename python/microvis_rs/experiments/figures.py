@@ -20,9 +20,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.ticker import MaxNLocator
 
-from ..servo import EXPERIMENTS
 from ..servo.log import StepRecord
 from ..vocabulary import FEATURE_NAMES, POSE_KEYS
+from .paper_experiments import EXPERIMENTS
 from .rundir import experiment_logs
 
 _COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]

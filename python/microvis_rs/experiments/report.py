@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from .. import paper
-from ..servo import EXPERIMENTS
 from ..servo.log import jsonable
 from .figures import gains_text, make_figures, paper_final_error
+from .paper_experiments import EXPERIMENTS
 from .precision import budget_report_lines
 from .rundir import experiment_logs, read_json_lines, read_run
 from .runner import final_errors, final_estimate, format_vector

@@ -28,7 +28,7 @@ from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
-from ..servo.plant import ScenePlant, SyntheticRig
+from ..simulation.plants import ScenePlant, SyntheticRig
 from ..vocabulary import DOF_MASKS, GCS_AXES, POSE_KEYS, Measurement, pose_dict
 from .views import TRACK_RANGE_PX, ViewTap
 

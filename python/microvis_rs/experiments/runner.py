@@ -25,7 +25,6 @@ from ..servo import (
     HexapodRig,
     JacobianModel,
     LoopSettings,
-    Measurement,
     ServoError,
     ServoResult,
     StopCondition,
@@ -35,12 +34,12 @@ from ..servo import (
 from ..servo.approach import FinalApproach
 from ..servo.budget import precision_budget, standstill_frames
 from ..servo.continuous import ContinuousSettings, run_continuous
-from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.loop import average_measurements
-from ..vocabulary import POSE_KEYS
+from ..vocabulary import POSE_KEYS, Measurement
 from .config import ExperimentConfig
 from .live import LiveView
+from .paper_experiments import PaperExperiment
 from .precision import budget_entry
 from .rigs import ExperimentRig
 from .rundir import RunDirectory

@@ -4,21 +4,11 @@ Typical use (the same code on the simulated rig and a real one)::
 
     goal = teach(rig)                                   # at the goal pose
     model = identify(rig, "5dof", stop)                 # exploration + gate (raises JacobianRejected)
-    gains, _ = tune_gains(model.dofs, model_error=0.1)  # or paper_gains("ibvc-5dof")
+    gains, _ = tune_gains(model.dofs, model_error=0.1)  # or experiments.paper_experiments.paper_gains
     result = IBVC(model, goal).run(rig, gains, stop, log_path="run/steps.jsonl")
 """
 
-from ..vocabulary import DOF_MASKS, FEATURE_NAMES, POSE_KEYS, Measurement
-from .gains import (
-    EXPERIMENTS,
-    PAPER_EXPERIMENTS,
-    Gains,
-    PaperExperiment,
-    closed_loop_poles,
-    paper_gains,
-    steps_to_converge,
-    tune_gains,
-)
+from .gains import Gains, closed_loop_poles, steps_to_converge, tune_gains
 from .ibvc import (
     IBVC,
     ExplorationPlan,
@@ -37,13 +27,8 @@ from .pbvc import PBVC
 from .rig import HexapodRig, Rig
 
 __all__ = [
-    "DOF_MASKS",
-    "EXPERIMENTS",
-    "FEATURE_NAMES",
     "IBVC",
-    "PAPER_EXPERIMENTS",
     "PBVC",
-    "POSE_KEYS",
     "ExplorationPlan",
     "Gains",
     "GateSettings",
@@ -53,8 +38,6 @@ __all__ = [
     "JacobianModel",
     "JacobianRejected",
     "LoopSettings",
-    "Measurement",
-    "PaperExperiment",
     "Rig",
     "ServoError",
     "ServoResult",
@@ -66,7 +49,6 @@ __all__ = [
     "identify",
     "jacobian_from_exploration",
     "jacobian_from_matrix",
-    "paper_gains",
     "read_history",
     "run_servo",
     "steps_to_converge",

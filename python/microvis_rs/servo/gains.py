@@ -21,14 +21,10 @@ and -0.155: 7 moves from 1.3 mm to 10 um (the paper reports 8).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
-
-from .. import paper
-from .model import StopCondition
 
 
 @dataclass(frozen=True)
@@ -47,75 +43,6 @@ class Gains:
             )
         if not all(np.isfinite(self.kp)) or not all(np.isfinite(self.ki)):
             raise ValueError(f"Gains: expected finite gains, got kp={self.kp}, ki={self.ki}")
-
-
-@dataclass(frozen=True)
-class PaperExperiment:
-    name: str
-    scheme: str
-    dofs: tuple[str, ...]
-    start: tuple[float, ...]
-    goal: tuple[float, ...]
-    gains_kp_ki: tuple[tuple[float, float], ...]
-    stop: StopCondition
-    reported_steps: int | None
-    disturbances: tuple[tuple[float, ...], ...] = ()
-
-    @property
-    def gains(self) -> Gains:
-        kp, ki = zip(*self.gains_kp_ki, strict=True)
-        return Gains(self.dofs, tuple(kp), tuple(ki), source=f"paper:{self.name}")
-
-
-def _paper_experiment(table: Mapping[str, Any]) -> PaperExperiment:
-    """One ``[[experiment]]`` of the shipped paper figures (the disturbances are printed as robot
-    positions tx ty tz; the rotations stay 0)."""
-    dofs = tuple(table["dofs"])
-    return PaperExperiment(
-        table["name"],
-        table["scheme"],
-        dofs,
-        tuple(float(v) for v in table["start"]),
-        tuple(float(v) for v in table["goal"]),
-        tuple((float(kp), float(ki)) for kp, ki in table["gains_kp_ki"]),
-        StopCondition(
-            float(table["stop_translation_um"]),
-            float(table.get("stop_rotation_deg", StopCondition.rotation_deg)),
-        ),
-        table.get("reported_steps"),
-        disturbances=tuple(
-            tuple(float(v) for v in (*d, 0.0, 0.0, 0.0)) for d in table.get("disturbances", ())
-        ),
-    )
-
-
-# Section IV of the paper, from the shipped copy of its figures (microvis_rs/data/paper.toml).
-PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
-    e["name"]: _paper_experiment(e) for e in paper.EXPERIMENT_TABLE
-}
-
-
-# The paper ran the disturbance experiment with IBVC as well ("similar experiments based on the
-# IBVC scheme were also carried out", section IV.D) without printing it: the same start, goal and
-# pushes, with the IBVC 3-DOF gains and stop condition.
-_DISTURBANCE = PAPER_EXPERIMENTS["pbvc-3dof-disturbance"]
-EXPERIMENTS: dict[str, PaperExperiment] = {
-    **PAPER_EXPERIMENTS,
-    "ibvc-3dof-disturbance": replace(
-        _DISTURBANCE,
-        name="ibvc-3dof-disturbance",
-        scheme="ibvc",
-        gains_kp_ki=PAPER_EXPERIMENTS["ibvc-3dof"].gains_kp_ki,
-        stop=PAPER_EXPERIMENTS["ibvc-3dof"].stop,
-    ),
-}
-
-
-def paper_gains(experiment: str) -> Gains:
-    """The paper's PI gains for one of its experiments (names as in paper.toml)."""
-    if experiment not in EXPERIMENTS:
-        raise ValueError(f"experiment: expected one of {sorted(EXPERIMENTS)}, got {experiment!r}")
-    return EXPERIMENTS[experiment].gains
 
 
 def _companions(kp: np.ndarray, ki: np.ndarray, gamma: np.ndarray, delay: int) -> np.ndarray:

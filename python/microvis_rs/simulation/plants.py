@@ -6,8 +6,9 @@
   features of eq. 11, the ellipse and end-edge centres PBVC needs, and their standard deviations.
 - :class:`ScenePlant`: the renderer's scene geometry (ground-truth features, no images).
 - :class:`LinearPlant`: ``s = s0 + L pose``, exact for step-count tests.
-- :class:`SyntheticRig`: a :class:`~microvis_rs.servo.rig.Rig` around either plant, with feature
-  noise, a measurement delay, an actuator deadband and scale error, feature loss and a workspace.
+- :class:`SyntheticRig`: a rig the servo drives (:class:`~microvis_rs.servo.rig.ServoRig`) around
+  either plant, with feature noise, a measurement delay, an actuator deadband and scale error,
+  feature loss and a workspace.
 """
 
 from __future__ import annotations
@@ -24,20 +25,12 @@ from .._native import FeatureNotFound
 from ..clock import WALL_CLOCK, RigClock
 from ..errors import SafetyError
 from ..vocabulary import POSE_KEYS, Measurement, pose_dict, pose_vector, workspace_violation
+from .scene import rotation_matrix
 
 # The paper's normalised homographies (eq. 26): clear imaging plane (mm) -> image (px). Read-only,
 # shared by every plant: each plant works on its own copy.
 PAPER_HOMOGRAPHIES = paper.HOMOGRAPHIES
 _X, _Y, _Z = np.eye(3)
-
-
-def rotation_matrix(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
-    """GCS order: U about X, then V about Y, then W about Z (fixed axes): ``Rz Ry Rx``."""
-    a, b, c = np.radians([rx_deg, ry_deg, rz_deg])
-    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def map_homography(h: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -238,7 +231,8 @@ class LinearPlant:
 
 
 class SyntheticRig:
-    """A :class:`~microvis_rs.servo.rig.Rig` around a plant's ``measure(pose) -> Measurement``.
+    """A servo rig (:class:`~microvis_rs.servo.rig.ServoRig`) around a plant's
+    ``measure(pose) -> Measurement``.
 
     ``noise`` scales Gaussian noise of each feature's std (0: noise-free); ``delay`` measures the
     pose of ``delay`` moves ago; ``deadband`` (per pose key) ignores smaller moves on that axis (a
