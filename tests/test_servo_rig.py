@@ -12,7 +12,7 @@ from microvis_rs.servo import (
     ExplorationPlan,
     GateSettings,
     HexapodRig,
-    Rig,
+    ServoRig,
     StopCondition,
     explore,
     identify,
@@ -53,7 +53,7 @@ def test_hexapod_rig_maps_pose_keys_to_gcs_axes_and_assembles_measurements():
                for t in (1.0, 3.0, 2.0)]  # fmt: skip
     seen = []
     rig = HexapodRig(hexapod, cameras, lambda a, b, c: seen.append((a, b, c)) or _features())
-    assert isinstance(rig, Rig)
+    assert isinstance(rig, ServoRig)
     rig.move_relative({"tx": 0.01, "rz": -0.02})
     rig.move_absolute({"ty": 1.0})
     rig.halt()

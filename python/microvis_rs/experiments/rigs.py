@@ -6,7 +6,7 @@
   ``ScenePlant``): no images, no GCS, fast.
 - a rig file whose hexapod is not ``sim://``: the real devices (no ground truth).
 
-Each gives a servo :class:`~microvis_rs.servo.Rig`, absolute moves, the disturbance push, and a
+Each gives a :class:`~microvis_rs.servo.ServoRig`, absolute moves, the disturbance push, and a
 sphere rig for the clear-plane calibration, and has a rig clock (:attr:`ExperimentRig.clock`): the
 rendered rig in process runs on a :class:`~microvis_rs.clock.VirtualClock` by default (waiting for
 motion, settling and frames is simulated, not slept; compute time passes as measured), hardware and
@@ -26,7 +26,7 @@ import microvis_rs
 
 from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..clock import WALL_CLOCK, RigClock, VirtualClock
-from ..io.rig import Rig as RigSpec
+from ..io.rig import RigSpec
 from ..servo import HexapodRig
 from ..simulation.plants import ScenePlant, SyntheticRig
 from ..vocabulary import DOF_MASKS, GCS_AXES, POSE_KEYS, Measurement, pose_dict
@@ -273,11 +273,12 @@ def open_experiment_rig(
             ScenePlant(scene, **SCENE_NOISE_PX),
             seed=seed,
             workspace=_workspace(spec) or None,
+            max_step={
+                k: spec.safety.max_step_deg if k.startswith("r") else spec.safety.max_step_mm
+                for k in POSE_KEYS
+            },
             clock=clock or WALL_CLOCK,
         )
-        synthetic.max_step = {  # type: ignore[attr-defined]
-            k: spec.safety.max_step_deg if k.startswith("r") else spec.safety.max_step_mm for k in POSE_KEYS
-        }
         return ExperimentRig(synthetic, "scene", scene=scene)
     from ..simulation.cameras import SimCamera
     from ..simulation.hexapod_emulator import HexapodConfig

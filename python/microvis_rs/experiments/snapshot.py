@@ -30,7 +30,7 @@ class Snapshot:
 
 
 def grab_triple(spec: Any) -> tuple[np.ndarray, ...]:
-    """One image per microscope (m1, m2, m3) of the rig ``spec`` (a ``microvis_rs.io.Rig``)."""
+    """One image per microscope (m1, m2, m3) of the rig ``spec`` (a ``microvis_rs.io.RigSpec``)."""
     if spec.hexapod_address.startswith("sim://"):
         from .rigs import open_experiment_rig
 

@@ -9,7 +9,7 @@ that needs them, so ``import microvis_rs.io`` works without any of them. Backend
 from .camera import Camera, CameraBackend, FrameSet, grab_all, open_camera, register_camera_backend
 from .frames import Frame
 from .hexapod import Hexapod, HexapodBackend, open_hexapod, register_hexapod_backend
-from .rig import CameraSpec, Rig, load_rig, parse_rig
+from .rig import CameraSpec, RigSpec, load_rig, parse_rig
 from .safety import SafetyLimits, Watchdog
 
 __all__ = [
@@ -20,7 +20,7 @@ __all__ = [
     "FrameSet",
     "Hexapod",
     "HexapodBackend",
-    "Rig",
+    "RigSpec",
     "SafetyLimits",
     "Watchdog",
     "grab_all",

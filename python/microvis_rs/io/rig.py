@@ -53,7 +53,7 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
-class Rig:
+class RigSpec:
     hexapod_address: str
     reference: bool
     velocity: float | None
@@ -160,7 +160,7 @@ class TomlTable:
             raise RigConfigError(f"{self.key(unknown[0])}: unknown key")
 
 
-def parse_rig(data: dict[str, Any], source: str = "<dict>") -> Rig:
+def parse_rig(data: dict[str, Any], source: str = "<dict>") -> RigSpec:
     """Validate a parsed rig file; raise :class:`RigConfigError` naming the first bad key."""
     try:
         return _parse(data, source)
@@ -199,7 +199,7 @@ def _camera(spec: TomlTable, name: str) -> CameraSpec:
     return camera
 
 
-def _parse(data: dict[str, Any], source: str) -> Rig:
+def _parse(data: dict[str, Any], source: str) -> RigSpec:
     root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety"))
 
     hexapod = TomlTable(
@@ -263,7 +263,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
                     f"{limits.key(axis)}: expected [min, max] numbers with min < max, got {pair!r}"
                 )
             workspace[axis] = (float(pair[0]), float(pair[1]))
-    return Rig(
+    return RigSpec(
         hexapod_address=address,
         reference=reference,
         velocity=velocity,
@@ -297,7 +297,7 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise RigConfigError(f"{source}: not valid TOML: tables or arrays nested too deeply") from None
 
 
-def load_rig(path: str | Path | None = None) -> Rig:
+def load_rig(path: str | Path | None = None) -> RigSpec:
     """Read and validate a rig file; ``None`` loads the simulated rig shipped with the package."""
     if path is None:
         text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")

@@ -24,7 +24,7 @@ from .log import History, StepRecord, read_history
 from .loop import LoopSettings, ServoResult, check_goal, run_servo
 from .model import GoalOutsideWorkspace, JacobianRejected, ServoError, StopCondition
 from .pbvc import PBVC
-from .rig import HexapodRig, Rig
+from .rig import HexapodRig, ServoRig
 
 __all__ = [
     "IBVC",
@@ -38,9 +38,9 @@ __all__ = [
     "JacobianModel",
     "JacobianRejected",
     "LoopSettings",
-    "Rig",
     "ServoError",
     "ServoResult",
+    "ServoRig",
     "StepRecord",
     "StopCondition",
     "check_goal",

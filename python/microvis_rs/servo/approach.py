@@ -31,7 +31,7 @@ from .budget import PrecisionBudget
 from .log import History, StepRecord
 from .loop import ErrorSource, measure_mean
 from .model import StopCondition
-from .rig import Rig
+from .rig import ServoRig
 
 # The goal for the final true error: 1 um, 0.002 deg.
 PRECISION_GOAL = StopCondition(1.0, 0.002)
@@ -104,7 +104,7 @@ class FinalApproach:
 
     def run(
         self,
-        rig: Rig,
+        rig: ServoRig,
         source: ErrorSource,
         history: History,
         handover: StepRecord,

@@ -32,7 +32,7 @@ from .. import paper
 from ..vocabulary import POSE_KEYS, Measurement, feature_difference, is_rotation
 from .loop import ErrorSource
 from .model import StopCondition
-from .rig import Rig
+from .rig import ServoRig
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment
 # 0.1 um / 1e-4 deg (assumption; PI quotes 0.1-0.5 um for this class). Used when the rig does not
@@ -78,7 +78,7 @@ def hexapod_resolution(rig: Any) -> HexapodResolution:
     )
 
 
-def standstill_frames(rig: Rig, frames: int = SCATTER_FRAMES) -> list[Measurement]:
+def standstill_frames(rig: ServoRig, frames: int = SCATTER_FRAMES) -> list[Measurement]:
     """``frames`` single measurements at standstill, for :func:`measured_pose_noise`."""
     if frames < 2:
         raise ValueError(f"frames: expected >= 2 to measure a scatter, got {frames}")

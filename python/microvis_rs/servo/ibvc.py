@@ -23,14 +23,14 @@ from ..vocabulary import ANGLE_FEATURES, FEATURE_NAMES, Measurement, feature_dif
 from .log import History
 from .loop import Scheme, measure_mean
 from .model import JacobianRejected, StopCondition, resolve_dofs
-from .rig import Rig
+from .rig import ServoRig
 
 # Largest exploratory amplitude per DOF (mm, deg): inside the 0.43 mm depth of field of microscopes
 # 1 and 3 (they look along Y) and well inside the fields of view.
 DEFAULT_BOUNDS = {"tx": 0.3, "ty": 0.15, "tz": 0.3, "rx": 0.3, "ry": 0.3, "rz": 0.3}
 
 
-def teach(rig: Rig, samples: int = 1) -> Measurement:
+def teach(rig: ServoRig, samples: int = 1) -> Measurement:
     """Teach-by-showing: the features at the current pose (the mean of ``samples`` measurements)."""
     return measure_mean(rig, samples)
 
@@ -63,7 +63,7 @@ class Exploration:
     dofs: tuple[str, ...]
 
 
-def explore(rig: Rig, dofs: Sequence[str], plan: ExplorationPlan, round_index: int = 0) -> Exploration:
+def explore(rig: ServoRig, dofs: Sequence[str], plan: ExplorationPlan, round_index: int = 0) -> Exploration:
     """Exploratory motions about the current pose (the rig ends where it started)."""
     dofs = resolve_dofs(dofs)
     ds, dr, stds = [], [], [measure_mean(rig, plan.samples).std]
@@ -219,7 +219,7 @@ def jacobian_from_matrix(
 
 
 def identify(
-    rig: Rig,
+    rig: ServoRig,
     dofs: Sequence[str] | str,
     stop: StopCondition,
     *,

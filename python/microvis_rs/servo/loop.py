@@ -24,7 +24,7 @@ from ..vocabulary import POSE_KEYS, Measurement, feature_difference, pose_vector
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
 from .model import GoalOutsideWorkspace, StopCondition
-from .rig import Rig
+from .rig import ServoRig
 
 
 class ErrorSource(Protocol):
@@ -60,7 +60,7 @@ class Scheme(ABC):
 
     def run(
         self,
-        rig: Rig,
+        rig: ServoRig,
         gains: Gains,
         stop: StopCondition,
         *,
@@ -124,7 +124,7 @@ class LoopSettings:
         return np.array([min(v, self.dof_limits.get(d, v)) for d, v in zip(dofs, default, strict=True)])
 
 
-def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
+def measure_mean(rig: ServoRig, samples: int = 1) -> Measurement:
     """The mean of ``samples`` measurements at standstill (angle features averaged as wrapped
     differences from the first); its stds are divided by sqrt(samples)."""
     if samples < 1:
@@ -163,7 +163,7 @@ def check_goal(
 
 
 def run_servo(
-    rig: Rig,
+    rig: ServoRig,
     source: ErrorSource,
     gains: Gains,
     stop: StopCondition,
@@ -200,9 +200,8 @@ def run_servo(
             on_step=on_step,
         )
     limits = settings.limits(dofs)
-    rig_steps = getattr(rig, "max_step", None)  # the rig's own per-move safety limit, if it has one
-    if rig_steps:
-        limits = np.minimum(limits, [rig_steps[d] for d in dofs])
+    if rig.max_step:  # the rig's own per-move safety limit
+        limits = np.minimum(limits, [rig.max_step[d] for d in dofs])
     pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), limits.tolist())
     tolerances = stop.tolerances(dofs)
     growing, previous_size = 0, np.inf

@@ -1,7 +1,10 @@
-"""The plant the schemes drive: the same servo code runs on a simulated rig and on a real one.
+"""The rig the schemes drive: the same servo code runs on a simulated rig and on a real one.
 
-A :class:`Rig` measures the 16 features and moves the hexapod by relative steps. Poses and moves use
-the pose keys ``tx..rz`` (mm, degrees); :class:`HexapodRig` maps them onto the GCS axes ``X..W``.
+A :class:`ServoRig` measures the 16 features and moves the hexapod by relative steps. Poses and
+moves use the pose keys ``tx..rz`` (mm, degrees); :class:`HexapodRig`, the servo rig of real (or
+emulated) devices, maps them onto the GCS axes ``X..W``. (The rig *file*, the devices' addresses
+and safety limits, is :class:`microvis_rs.io.RigSpec`; what the experiments open around a servo rig
+is :class:`microvis_rs.experiments.rigs.ExperimentRig`.)
 """
 
 from __future__ import annotations
@@ -19,9 +22,13 @@ RIG_TIME_PARTS = ("frames_s", "motion_s", "settling_s", "communication_s")
 
 
 @runtime_checkable
-class Rig(Protocol):
-    """Optionally also ``clock`` (a :class:`~microvis_rs.clock.RigClock`, default the wall clock)
-    and ``timing`` (cumulative seconds by :data:`RIG_TIME_PARTS`), which the servo loop reads."""
+class ServoRig(Protocol):
+    """What a servo scheme drives. ``max_step`` (pose keys -> mm or degrees, or None) is the rig's
+    own per-move limit, which caps the servo's clamp so that the loop halts cleanly instead of having
+    a move refused. Optionally also ``clock`` (a :class:`~microvis_rs.clock.RigClock`, default the
+    wall clock) and ``timing`` (cumulative seconds by :data:`RIG_TIME_PARTS`), which the loop reads."""
+
+    max_step: dict[str, float] | None
 
     def measure(self) -> Measurement:
         """Features of the current images; raises ``microvis_rs.FeatureNotFound`` when one is lost."""

@@ -238,8 +238,9 @@ class SyntheticRig:
     pose of ``delay`` moves ago; ``deadband`` (per pose key) ignores smaller moves on that axis (a
     minimum increment); ``actuator_scale`` multiplies every move (a model error); ``lose_feature_after``
     raises ``FeatureNotFound`` from that many measurements on; ``workspace`` refuses moves outside it
-    (like the hexapod's soft limits, with ``SafetyError``). ``clock``: the rig clock (no time model:
-    moves and measurements take only the time computing them takes).
+    (like the hexapod's soft limits, with ``SafetyError``); ``max_step`` (pose keys -> mm or degrees)
+    is the per-move limit it reports to the servo, which clamps its moves to it. ``clock``: the rig
+    clock (no time model: moves and measurements take only the time computing them takes).
     """
 
     def __init__(
@@ -254,9 +255,11 @@ class SyntheticRig:
         actuator_scale: float | Sequence[float] = 1.0,
         lose_feature_after: int | None = None,
         workspace: Mapping[str, tuple[float, float]] | None = None,
+        max_step: Mapping[str, float] | None = None,
         clock: RigClock = WALL_CLOCK,
     ) -> None:
         self.clock = clock
+        self.max_step = dict(max_step) if max_step else None
         self._measure = plant.measure if hasattr(plant, "measure") else plant
         self.pose = pose_vector(pose)
         self.noise = noise
