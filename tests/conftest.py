@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import threading
 from collections.abc import Callable, Iterator
 
 import pytest
+from emulator_fixtures import EMULATOR_TOML, FAST, EmulatorProcess, emulator_process_on
 from hypothesis import settings
+from microvis_rs.simulation.hexapod_emulator import HexapodEmulator
 
 # CI replays the same examples on every run, so a failure there always reproduces; local runs keep
 # exploring new ones.
@@ -39,3 +42,27 @@ def send_ctrl_c() -> Iterator[Callable[[float], threading.Timer]]:
         timer.cancel()
         timer.join()
     signal.signal(signal.SIGINT, previous)
+
+
+@pytest.fixture
+def emulator() -> Iterator[HexapodEmulator]:
+    """An in-process emulator with the fast controller (a test file may override it)."""
+    with HexapodEmulator(FAST) as emu:
+        yield emu
+
+
+@pytest.fixture
+def raw(emulator: HexapodEmulator) -> Iterator[socket.socket]:
+    """A raw TCP connection to ``emulator``'s GCS port."""
+    with socket.create_connection(emulator.address) as sock:
+        yield sock
+
+
+@pytest.fixture(scope="module")
+def emulator_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
+    """``microvis hexapod-sim`` in its own process with its true-pose channel (``EMULATOR_TOML``),
+    shared by the tests of a module."""
+    config = tmp_path_factory.mktemp("sim") / "emulator.toml"
+    config.write_text(EMULATOR_TOML)
+    with emulator_process_on(config) as process:
+        yield process

@@ -5,44 +5,28 @@ from __future__ import annotations
 
 import io
 import json
-import signal
 import sys
-from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
+from emulator_fixtures import EmulatorProcess
 from microvis_rs.calibration import Calibration
 from microvis_rs.cli import main
 from microvis_rs.experiments.figures import calibration_residuals
-from test_sim_processes import EMULATOR_TOML, EmulatorProcess, listening_address, run_cli
-
-
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
-    config = tmp_path_factory.mktemp("sim") / "emulator.toml"
-    config.write_text(EMULATOR_TOML)
-    process = run_cli("--port", "0", "--pose-port", "0", "--config", str(config))
-    try:
-        assert process.stdout is not None
-        gcs_line, pose_line = process.stdout.readline(), process.stdout.readline()
-        yield EmulatorProcess(process, listening_address(gcs_line), listening_address(pose_line))
-        process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=5) == 0
-    finally:
-        process.kill()
-        process.communicate()
 
 
 @pytest.fixture(scope="module")
 def hardware_run(
-    emulator: EmulatorProcess, tmp_path_factory: pytest.TempPathFactory
+    emulator_process: EmulatorProcess, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, str, str]:
     """``microvis servo`` on the shipped separate-process rig: the hardware path."""
     text = resources.files("microvis_rs").joinpath("rigs/sim-processes.toml").read_text(encoding="utf-8")
-    address = "{}:{}".format(*emulator.gcs)
-    text = text.replace("127.0.0.1:50000", address).replace("tcp://127.0.0.1:50001", emulator.pose_url)
+    address = "{}:{}".format(*emulator_process.gcs)
+    text = text.replace("127.0.0.1:50000", address).replace(
+        "tcp://127.0.0.1:50001", emulator_process.pose_url
+    )
     folder = tmp_path_factory.mktemp("hardware")
     rig = folder / "rig.toml"
     rig.write_text(text)

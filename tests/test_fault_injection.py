@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from emulator_fixtures import listening_address, run_hexapod_sim
 from microvis_rs.experiments.rundir import read_run
 from microvis_rs.servo import read_history
 from microvis_rs.simulation.gcs_client import connect
@@ -126,19 +127,14 @@ def microvis(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def address_of(line: str) -> tuple[str, int]:
-    host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
-    return host, int(port)
-
-
 class Rig:
     def __init__(self, tmp_path: Path) -> None:
         config = tmp_path / "emulator.toml"
         config.write_text(EMULATOR_TOML)
-        self.emulator = microvis("hexapod-sim", "--port", "0", "--pose-port", "0", "--config", str(config))
+        self.emulator = run_hexapod_sim("--port", "0", "--pose-port", "0", "--config", str(config))
         assert self.emulator.stdout is not None
-        self.gcs = address_of(self.emulator.stdout.readline())
-        pose = address_of(self.emulator.stdout.readline())
+        self.gcs = listening_address(self.emulator.stdout.readline())
+        pose = listening_address(self.emulator.stdout.readline())
         self.proxy = LoggingProxy(self.gcs)
         self.rig_file = tmp_path / "rig.toml"
         self.rig_file.write_text(RIG.format(gcs=self.proxy.port, pose=pose[1]))

@@ -13,6 +13,7 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from emulator_fixtures import FAST, ManualClock, run_hexapod_sim
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import (
     KEYS,
@@ -22,7 +23,6 @@ from microvis_rs.simulation.hexapod_emulator import (
 )
 from microvis_rs.vocabulary import GCS_AXES as AXES
 from pipython import GCSError, gcserror, pitools
-from test_gcs_framing import FAST
 
 POLL = {"polldelay": 0.005}
 REPEATABILITY = HexapodConfig().repeatability
@@ -243,24 +243,6 @@ def test_a_move_continues_when_its_client_disconnects(emulator) -> None:
 # --- the motion model with a hand-driven clock ---
 
 
-class ManualClock:
-    """A RigClock the test moves by hand (``clock.t += dt``); sleeping advances it."""
-
-    virtual = True
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += max(0.0, seconds)
-
-    def sleep_until(self, deadline: float) -> None:
-        self.t = max(self.t, deadline)
-
-
 def referenced_controller(**motion: float) -> tuple[HexapodController, ManualClock]:
     clock = ManualClock()
     config = HexapodConfig.from_mapping({"controller": {"reference_time_s": 0.5}, "motion": motion})
@@ -447,13 +429,8 @@ def test_bad_start_arguments() -> None:
         HexapodEmulator(3)  # type: ignore[arg-type]
 
 
-def run_cli(*args: str) -> subprocess.Popen[str]:
-    command = [sys.executable, "-m", "microvis_rs.cli", "hexapod-sim", *args]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 def test_cli_serves_on_a_free_port_until_sigterm() -> None:
-    process = run_cli("--port", "0")
+    process = run_hexapod_sim("--port", "0")
     try:
         assert process.stdout is not None
         line = process.stdout.readline()
@@ -470,7 +447,7 @@ def test_cli_serves_on_a_free_port_until_sigterm() -> None:
 
 
 def test_cli_reports_a_port_in_use(emulator) -> None:
-    process = run_cli("--port", str(emulator.address[1]))
+    process = run_hexapod_sim("--port", str(emulator.address[1]))
     _out, err = process.communicate(timeout=10)
     assert process.returncode == 1
     assert f"port {emulator.address[1]} on 127.0.0.1 is already in use" in err
@@ -479,7 +456,7 @@ def test_cli_reports_a_port_in_use(emulator) -> None:
 def test_cli_refuses_a_bad_config(tmp_path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[motion]\nvelocity_mm_s = -1\n")
-    process = run_cli("--port", "0", "--config", str(path))
+    process = run_hexapod_sim("--port", "0", "--config", str(path))
     _out, err = process.communicate(timeout=10)
     assert process.returncode == 2
     assert "bad config" in err and "velocity_mm_s" in err

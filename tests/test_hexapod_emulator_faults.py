@@ -6,16 +6,10 @@ import socket
 import time
 
 import pytest
+from emulator_fixtures import FAST
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import FaultInjection, FaultSettings, HexapodEmulator
 from pipython import GCSError, gcserror, pitools
-from test_gcs_framing import FAST
-
-
-@pytest.fixture
-def emulator():
-    with HexapodEmulator(FAST) as emu:
-        yield emu
 
 
 def receive_exactly(sock: socket.socket, count: int) -> bytes:

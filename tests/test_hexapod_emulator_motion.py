@@ -14,12 +14,12 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from emulator_fixtures import ManualClock
 from microvis_rs.clock import VirtualClock
 from microvis_rs.errors import MotionStoppedError
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator, MotionModel
 from pipython import GCSError, pitools
-from test_hexapod_emulator import ManualClock
 
 REALISTIC = HexapodConfig(command_latency_s=0.0)  # latency has its own test
 MODEL = MotionModel(REALISTIC)

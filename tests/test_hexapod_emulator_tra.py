@@ -3,25 +3,12 @@
 from __future__ import annotations
 
 import math
-import socket
 
 import pytest
+from emulator_fixtures import assert_silent, query, reference
 from microvis_rs.simulation.gcs_client import connect
-from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator, max_travel
+from microvis_rs.simulation.hexapod_emulator import HexapodConfig, max_travel
 from pipython import pitools
-from test_gcs_framing import FAST, assert_silent, query, reference
-
-
-@pytest.fixture
-def emulator():
-    with HexapodEmulator(FAST) as emu:
-        yield emu
-
-
-@pytest.fixture
-def raw(emulator):
-    with socket.create_connection(emulator.address) as sock:
-        yield sock
 
 
 def test_travel_along_one_axis_reaches_its_limit(raw) -> None:

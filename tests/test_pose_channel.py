@@ -3,10 +3,7 @@
 
 from __future__ import annotations
 
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -17,6 +14,7 @@ from importlib import resources
 import microvis_rs
 import numpy as np
 import pytest
+from emulator_fixtures import EmulatorProcess, run_hexapod_sim
 from microvis_rs.errors import CameraError, CameraNotFoundError
 from microvis_rs.io import grab_all, open_camera, open_hexapod, parse_rig
 from microvis_rs.simulation.cameras import SimCamera
@@ -26,61 +24,12 @@ from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
 from microvis_rs.simulation.scene import Scene, parse_scene_table
 from pipython import pitools
 
-# A smaller sensor renders faster; seeing it in the frames proves the cameras took the emulator's scene.
+# The scene of emulator_fixtures.EMULATOR_TOML (a smaller sensor renders faster; seeing it in the
+# frames proves the cameras took the emulator's scene).
 SCENE = {"width": 1224, "height": 1024, "noise": False, "rim_irregularity_mm": 0.0}
-EMULATOR_TOML = """
-preset = "fast"  # quick settling: the poses at rest compare to 1e-12
-[controller]
-reference_time_s = 0.0
-max_clients = 2  # the tests' pipython device and the rig's hexapod at once
-[motion]
-velocity_mm_s = 20.0
-max_velocity_mm_s = 20.0
-[scene]
-width = 1224
-height = 1024
-noise = false
-rim_irregularity_mm = 0.0
-"""
 REPEATABILITY = HexapodConfig().repeatability
 POLL = {"polldelay": 0.005}
 CENTRE_PX = 0.05
-
-
-class EmulatorProcess:
-    def __init__(self, process: subprocess.Popen[str], gcs: tuple[str, int], pose: tuple[str, int]) -> None:
-        self.process, self.gcs, self.pose = process, gcs, pose
-
-    @property
-    def pose_url(self) -> str:
-        return f"tcp://{self.pose[0]}:{self.pose[1]}"
-
-
-def listening_address(line: str) -> tuple[str, int]:
-    host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
-    return host, int(port)
-
-
-def run_cli(*args: str) -> subprocess.Popen[str]:
-    command = [sys.executable, "-m", "microvis_rs.cli", "hexapod-sim", *args]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-@pytest.fixture(scope="module")
-def emulator_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmulatorProcess]:
-    config = tmp_path_factory.mktemp("sim") / "emulator.toml"
-    config.write_text(EMULATOR_TOML)
-    process = run_cli("--port", "0", "--pose-port", "0", "--config", str(config))
-    try:
-        assert process.stdout is not None
-        gcs_line, pose_line = process.stdout.readline(), process.stdout.readline()
-        assert "listening on" in gcs_line and pose_line.startswith("true-pose channel listening on")
-        yield EmulatorProcess(process, listening_address(gcs_line), listening_address(pose_line))
-        process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=5) == 0
-    finally:
-        process.kill()
-        process.communicate()
 
 
 @pytest.fixture(scope="module")
@@ -410,7 +359,7 @@ def test_scene_lighting_and_camera_options_from_the_table() -> None:
 
 
 def test_cli_reports_a_pose_port_in_use(emulator_process) -> None:
-    process = run_cli("--port", "0", "--pose-port", str(emulator_process.pose[1]))
+    process = run_hexapod_sim("--port", "0", "--pose-port", str(emulator_process.pose[1]))
     _out, err = process.communicate(timeout=10)
     assert process.returncode == 1
     assert f"port {emulator_process.pose[1]} on 127.0.0.1 is already in use" in err

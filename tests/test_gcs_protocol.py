@@ -7,14 +7,10 @@ import socket
 import time
 
 import pytest
+from emulator_fixtures import FAST, assert_silent, query, read_bytes, reference
 from microvis_rs.simulation.gcs_protocol import RequestParser, format_reply
 from microvis_rs.simulation.hexapod_emulator import OUTGOING_LIMIT, HexapodEmulator
 from microvis_rs.simulation.hexapod_emulator.commands import COMMANDS
-
-# The emulator tests' controller: referenced at once, fast motion, no latency (shared by
-# test_hexapod_emulator*.py).
-FAST = {"preset": "fast"}
-
 
 # --- the parser and the reply framing, no network ---
 
@@ -60,58 +56,6 @@ def test_multi_line_replies_end_all_but_the_last_line_with_space_lf() -> None:
 
 
 # --- raw sockets against the emulator ---
-
-
-def read_reply(sock: socket.socket, timeout: float = 2.0) -> bytes:
-    """One reply by pipython's completeness rule: ends in LF not preceded by a space."""
-    sock.settimeout(timeout)
-    buffer = b""
-    while not (len(buffer) >= 2 and buffer.endswith(b"\n") and buffer[-2:-1] != b" "):
-        chunk = sock.recv(4096)
-        if not chunk:
-            raise ConnectionError(f"closed after {buffer!r}")
-        buffer += chunk
-    return buffer
-
-
-def read_bytes(sock: socket.socket, count: int, timeout: float = 2.0) -> bytes:
-    sock.settimeout(timeout)
-    buffer = b""
-    while len(buffer) < count:
-        chunk = sock.recv(count - len(buffer))
-        if not chunk:
-            raise ConnectionError(f"closed after {buffer!r}")
-        buffer += chunk
-    return buffer
-
-
-def assert_silent(sock: socket.socket, seconds: float = 0.15) -> None:
-    sock.settimeout(seconds)
-    with pytest.raises(TimeoutError):
-        data = sock.recv(4096)
-        pytest.fail(f"expected no reply, got {data!r}")
-
-
-@pytest.fixture
-def emulator():
-    with HexapodEmulator(FAST) as emu:
-        yield emu
-
-
-@pytest.fixture
-def raw(emulator):
-    with socket.create_connection(emulator.address) as sock:
-        yield sock
-
-
-def query(sock: socket.socket, text: bytes) -> bytes:
-    sock.sendall(text)
-    return read_reply(sock)
-
-
-def reference(sock: socket.socket) -> None:
-    sock.sendall(b"FRF\nSVO X 1\n")
-    assert query(sock, b"ERR?\n") == b"0\n"
 
 
 def test_multi_line_answer_for_all_axes(raw) -> None:
