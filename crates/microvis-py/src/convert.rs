@@ -1,7 +1,8 @@
 //! Conversion of Python arguments into core types, in one place, with errors that name the
 //! argument: float64 matrices and vectors, borrowed uint8/uint16 images (read in place when rows
-//! are unit-strided), and the extractors parsed once at the boundary (as polars' `Wrap<T>`):
-//! [`Real`], [`Roi`], `Wrap<Polarity>`, `Wrap<FocusMethod>` and the feature options.
+//! are unit-strided), the extractors parsed once at the boundary (as polars' `Wrap<T>`):
+//! [`Real`], [`Roi`], `Wrap<Polarity>`, `Wrap<FocusMethod>` and the feature options; and the
+//! other way, [`NdArray`]: a result's array field as Python reads it.
 
 use crate::errors::{Error, Result};
 use microvis_core::CoreResult;
@@ -14,7 +15,7 @@ use microvis_core::image::{ImageView, Pixel};
 use nalgebra::DMatrix;
 use numpy::ndarray::Dimension;
 use numpy::{
-    Element, PyArray, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1,
+    Element, IntoPyArray, PyArray, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1,
     PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods, ToPyArray,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -299,6 +300,31 @@ fn real_array<'py>(
 
 fn ensure_finite(what: &str, values: &[f64]) -> Result<()> {
     Ok(microvis_core::error::ensure_finite(what, values)?)
+}
+
+/// A result class's float64 array field (`[f64; N]` or `[[f64; C]; R]`): Python reads it as a
+/// fresh numpy array, a copy of its own to write to, and the result stays as it was computed.
+#[derive(Clone, Copy, Debug)]
+pub struct NdArray<A>(pub A);
+
+impl<'py, const N: usize> IntoPyObject<'py> for &NdArray<[f64; N]> {
+    type Target = numpy::PyArray1<f64>;
+    type Output = Bound<'py, Self::Target>;
+    type Error = std::convert::Infallible;
+
+    fn into_pyobject(self, py: Python<'py>) -> std::result::Result<Self::Output, Self::Error> {
+        Ok(numpy::PyArray1::from_slice(py, &self.0))
+    }
+}
+
+impl<'py, const R: usize, const C: usize> IntoPyObject<'py> for &NdArray<[[f64; C]; R]> {
+    type Target = PyArray2<f64>;
+    type Output = Bound<'py, Self::Target>;
+    type Error = std::convert::Infallible;
+
+    fn into_pyobject(self, py: Python<'py>) -> std::result::Result<Self::Output, Self::Error> {
+        Ok(numpy::ndarray::arr2(&self.0).into_pyarray(py))
+    }
 }
 
 /// A numpy array (row-major) holding a copy of `m`.

@@ -2,7 +2,7 @@
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
 //! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
 
-use crate::convert::{ImageArg, Roi, Wrap, detached, matrix_f64, matrix_to_numpy, on_pixels};
+use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, matrix_f64, on_pixels};
 use crate::errors::{Result, lock};
 use microvis_core::features::edges::{EdgeParams, EdgePoint, detect};
 use microvis_core::features::ellipse::{CircleFit, Ellipse, EllipseFit, FitOptions, fit_points};
@@ -12,11 +12,9 @@ use microvis_core::features::ellipse_track::{
 };
 use microvis_core::features::locate::Polarity;
 use microvis_core::image::roi_view;
-use nalgebra::DMatrix;
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
 use std::sync::Mutex;
 
 /// The five numbers `(xc, yc, a, b, theta)` of an ellipse, or their standard deviations.
@@ -25,25 +23,62 @@ type Parameters = (f64, f64, f64, f64, f64);
 /// An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
 /// from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
 /// the same five numbers (zeros for a given ellipse), `inliers` the supporting edge points.
-#[pyclass(frozen, name = "Ellipse", module = "microvis_rs")]
+#[pyclass(frozen, get_all, name = "Ellipse", module = "microvis_rs")]
 #[derive(Clone)]
-pub struct PyEllipse(pub EllipseFit);
+pub struct PyEllipse {
+    xc: f64,
+    yc: f64,
+    a: f64,
+    b: f64,
+    theta: f64,
+    /// Standard deviations of `(xc, yc, a, b, theta)`.
+    std: Parameters,
+    /// 5x5 covariance of `(xc, yc, a, b, theta)`.
+    cov: NdArray<[[f64; 5]; 5]>,
+    inliers: usize,
+    rms_px: f64,
+}
 
-fn given(e: Ellipse) -> EllipseFit {
-    EllipseFit {
-        ellipse: e,
+impl From<EllipseFit> for PyEllipse {
+    fn from(fit: EllipseFit) -> Self {
+        let Ellipse {
+            xc,
+            yc,
+            a,
+            b,
+            theta,
+        } = fit.ellipse;
+        let [s0, s1, s2, s3, s4] = fit.std;
+        PyEllipse {
+            xc,
+            yc,
+            a,
+            b,
+            theta,
+            std: (s0, s1, s2, s3, s4),
+            cov: NdArray(fit.cov),
+            inliers: fit.inliers,
+            rms_px: fit.rms_px,
+        }
+    }
+}
+
+/// A given ellipse: no uncertainty, no supporting points.
+fn given(ellipse: Ellipse) -> PyEllipse {
+    PyEllipse::from(EllipseFit {
+        ellipse,
         std: [0.0; 5],
         cov: [[0.0; 5]; 5],
         inliers: 0,
         rms_px: 0.0,
-    }
+    })
 }
 
 #[pymethods]
 impl PyEllipse {
     #[new]
     fn new(xc: f64, yc: f64, a: f64, b: f64, theta: f64) -> Result<Self> {
-        Ok(Self(given(Ellipse::new(xc, yc, a, b, theta)?)))
+        Ok(given(Ellipse::new(xc, yc, a, b, theta)?))
     }
 
     /// From OpenCV's `fitEllipse` result `((cx, cy), (width, height), angle_deg)`: full axes,
@@ -52,64 +87,23 @@ impl PyEllipse {
     fn from_opencv(rect: ((f64, f64), (f64, f64), f64)) -> Result<Self> {
         let ((cx, cy), (w, h), angle) = rect;
         let theta = angle.to_radians() - std::f64::consts::FRAC_PI_2;
-        Ok(Self(given(Ellipse::new(cx, cy, 0.5 * h, 0.5 * w, theta)?)))
+        Ok(given(Ellipse::new(cx, cy, 0.5 * h, 0.5 * w, theta)?))
     }
 
-    #[getter]
-    fn xc(&self) -> f64 {
-        self.0.ellipse.xc
-    }
-    #[getter]
-    fn yc(&self) -> f64 {
-        self.0.ellipse.yc
-    }
-    #[getter]
-    fn a(&self) -> f64 {
-        self.0.ellipse.a
-    }
-    #[getter]
-    fn b(&self) -> f64 {
-        self.0.ellipse.b
-    }
-    #[getter]
-    fn theta(&self) -> f64 {
-        self.0.ellipse.theta
-    }
-    /// Standard deviations of `(xc, yc, a, b, theta)`.
-    #[getter]
-    fn std(&self) -> Parameters {
-        let s = self.0.std;
-        (s[0], s[1], s[2], s[3], s[4])
-    }
-    /// 5x5 covariance of `(xc, yc, a, b, theta)`.
-    #[getter]
-    fn cov<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        matrix_to_numpy(py, &DMatrix::from_fn(5, 5, |i, j| self.0.cov[i][j]))
-    }
-    #[getter]
-    fn inliers(&self) -> usize {
-        self.0.inliers
-    }
-    #[getter]
-    fn rms_px(&self) -> f64 {
-        self.0.rms_px
-    }
     /// `(xc, yc, a, b, theta)`.
     fn to_tuple(&self) -> Parameters {
-        let e = self.0.ellipse;
-        (e.xc, e.yc, e.a, e.b, e.theta)
+        (self.xc, self.yc, self.a, self.b, self.theta)
     }
     /// OpenCV's `RotatedRect` form `((cx, cy), (2 b, 2 a), angle of the minor axis in degrees)`.
     fn to_opencv(&self) -> ((f64, f64), (f64, f64), f64) {
-        let e = self.0.ellipse;
-        let angle = (e.theta + std::f64::consts::FRAC_PI_2)
+        let angle = (self.theta + std::f64::consts::FRAC_PI_2)
             .to_degrees()
             .rem_euclid(180.0);
-        ((e.xc, e.yc), (2.0 * e.b, 2.0 * e.a), angle)
+        ((self.xc, self.yc), (2.0 * self.b, 2.0 * self.a), angle)
     }
     fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        PyTuple::new(py, self.0.ellipse.to_array())?
-            .as_any()
+        self.to_tuple()
+            .into_pyobject(py)?
             .try_iter()
             .map(|it| it.into_any())
     }
@@ -119,19 +113,19 @@ impl PyEllipse {
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         other
             .cast::<PyEllipse>()
-            .is_ok_and(|o| o.get().0.ellipse == self.0.ellipse)
+            .is_ok_and(|o| o.get().to_tuple() == self.to_tuple())
     }
     fn __hash__(&self) -> u64 {
         use std::hash::{Hash, Hasher};
+        let (xc, yc, a, b, theta) = self.to_tuple();
         let mut h = std::collections::hash_map::DefaultHasher::new();
-        self.0.ellipse.to_array().map(f64::to_bits).hash(&mut h);
+        [xc, yc, a, b, theta].map(f64::to_bits).hash(&mut h);
         h.finish()
     }
     fn __repr__(&self) -> String {
-        let e = self.0.ellipse;
         format!(
             "Ellipse(xc={:.4}, yc={:.4}, a={:.4}, b={:.4}, theta={:.5}, inliers={}, rms_px={:.4})",
-            e.xc, e.yc, e.a, e.b, e.theta, self.0.inliers, self.0.rms_px
+            self.xc, self.yc, self.a, self.b, self.theta, self.inliers, self.rms_px
         )
     }
 }
@@ -212,7 +206,7 @@ fn fit_ellipse(
         &image,
         |view| on_pixels!(view, v => core_fit_ellipse(v, roi, &p)),
     )?;
-    Ok(PyEllipse(m.fit))
+    Ok(PyEllipse::from(m.fit))
 }
 
 /// The ellipse through n x 2 points `(x, y)` (n >= 5; with exactly 5 the std are NaN): Taubin's
@@ -229,7 +223,7 @@ fn fit_ellipse_points(
         robust,
         ..FitOptions::default()
     };
-    Ok(PyEllipse(py.detach(|| fit_points(&pts, &options))?))
+    Ok(PyEllipse::from(py.detach(|| fit_points(&pts, &options))?))
 }
 
 /// Centre and radius of the calibration sphere's disc.
@@ -288,7 +282,7 @@ impl PyEllipseTracker {
             guard.1 = matches!(out, Ok((_, true)));
             Ok::<_, crate::errors::Error>(out?)
         })?;
-        Ok(PyEllipse(m.fit))
+        Ok(PyEllipse::from(m.fit))
     }
 
     /// Forgets the target: the next update searches the whole frame.

@@ -153,15 +153,11 @@ fn singular_values<'py>(
 
 /// `L = dS dR^+` (paper eq. 13) with its condition number, rank and singular values. Unpacks as
 /// `L, cond, rank = estimate_jacobian(ds, dr)`.
-#[pyclass(frozen, name = "JacobianEstimate", module = "microvis_rs")]
+#[pyclass(frozen, get_all, name = "JacobianEstimate", module = "microvis_rs")]
 struct PyJacobianEstimate {
-    #[pyo3(get)]
     matrix: Py<PyArray2<f64>>,
-    #[pyo3(get)]
     cond: f64,
-    #[pyo3(get)]
     rank: usize,
-    #[pyo3(get)]
     singular_values: Py<PyArray1<f64>>,
 }
 
@@ -253,16 +249,11 @@ fn broyden_update<'py>(
 }
 
 /// A fitted homography `dst ~ H src` (normalised DLT + Levenberg-Marquardt).
-#[pyclass(frozen, name = "Homography", module = "microvis_rs")]
+#[pyclass(frozen, get_all, name = "Homography", module = "microvis_rs")]
 struct PyHomography {
-    h: Matrix3<f64>,
-    #[pyo3(get)]
     matrix: Py<PyArray2<f64>>,
-    #[pyo3(get)]
     rms_px: f64,
-    #[pyo3(get)]
     max_px: f64,
-    #[pyo3(get)]
     iterations: usize,
 }
 
@@ -299,7 +290,6 @@ fn estimate_homography(
     })?;
     readonly(matrix.as_any())?;
     Ok(PyHomography {
-        h,
         matrix: matrix.unbind(),
         rms_px,
         max_px,
@@ -307,11 +297,10 @@ fn estimate_homography(
     })
 }
 
-/// `h` as a checked 3 x 3 matrix: a `Homography` or any 3 x 3 array-like.
+/// `h` as a checked 3 x 3 matrix: a `Homography` (its `matrix`) or any 3 x 3 array-like.
 fn homography_arg(h: &Bound<'_, PyAny>) -> Result<Matrix3<f64>> {
-    if let Ok(fitted) = h.cast::<PyHomography>() {
-        return Ok(fitted.get().h);
-    }
+    let fitted = h.cast::<PyHomography>().ok();
+    let h = fitted.map_or(h, |fitted| fitted.get().matrix.bind(h.py()).as_any());
     let matrix = MatrixArg::new("h", h)?;
     Ok(homography::homography_matrix("h", matrix.view())?)
 }

@@ -1,7 +1,7 @@
 //! Bindings of the side-view measurements: `Line`, `fit_line_points`, `SideView`,
 //! `fit_side_view`, `focus_measure`.
 
-use crate::convert::{ImageArg, Roi, Wrap, detached, on_pixels};
+use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, on_pixels};
 use crate::errors::Result;
 use crate::features::points_xy;
 use microvis_core::features::focus::{FocusMethod, focus_measure as core_focus};
@@ -11,8 +11,6 @@ use microvis_core::features::side_view::{
     SideView, SideViewOptions, fit_side_view as core_fit_side_view,
 };
 use microvis_core::image::roi_view;
-use numpy::ndarray::arr2;
-use numpy::{IntoPyArray, PyArray1, PyArray2};
 use pyo3::prelude::*;
 
 fn polarity_name(p: Polarity) -> &'static str {
@@ -26,79 +24,78 @@ fn polarity_name(p: Polarity) -> &'static str {
 type Span = ((f64, f64), (f64, f64));
 
 /// A straight line `x cos(alpha) + y sin(alpha) = rho` (px, radians), canonical sign
-/// `rho >= 0`, `alpha` in `(-pi, pi]`.
+/// `rho >= 0`, `alpha` in `(-pi, pi]`. The core's line stays alongside its Python fields (not
+/// `get_all`, which would expose it too) for `distance` and `intersection`.
 #[pyclass(frozen, name = "Line", module = "microvis_rs")]
 #[derive(Clone)]
-pub struct PyLine(pub Line);
+pub struct PyLine {
+    line: Line,
+    #[pyo3(get)]
+    rho: f64,
+    #[pyo3(get)]
+    alpha: f64,
+    /// `(std_rho, std_alpha)`: rho about the image origin, px; alpha, rad.
+    #[pyo3(get)]
+    std: (f64, f64),
+    /// Covariance matrix of `(rho, alpha)`.
+    #[pyo3(get)]
+    cov: NdArray<[[f64; 2]; 2]>,
+    #[pyo3(get)]
+    inliers: usize,
+    #[pyo3(get)]
+    rms_px: f64,
+    /// The two extreme supporting points projected on the line, `((x, y), (x, y))`; None for a
+    /// line that was given, not fitted.
+    #[pyo3(get)]
+    span: Option<Span>,
+    /// Unit normal `(cos alpha, sin alpha)`.
+    #[pyo3(get)]
+    normal: (f64, f64),
+    /// Unit direction `(-sin alpha, cos alpha)`.
+    #[pyo3(get)]
+    direction: (f64, f64),
+}
+
+impl From<Line> for PyLine {
+    fn from(line: Line) -> Self {
+        let [a, b] = line.span;
+        let ([nx, ny], [dx, dy]) = (line.normal(), line.direction());
+        PyLine {
+            line,
+            rho: line.rho,
+            alpha: line.alpha,
+            std: (line.std_rho, line.std_alpha),
+            cov: NdArray([
+                [line.std_rho * line.std_rho, line.cov_rho_alpha],
+                [line.cov_rho_alpha, line.std_alpha * line.std_alpha],
+            ]),
+            inliers: line.inliers,
+            rms_px: line.rms_px,
+            span: a[0].is_finite().then_some(((a[0], a[1]), (b[0], b[1]))),
+            normal: (nx, ny),
+            direction: (dx, dy),
+        }
+    }
+}
 
 #[pymethods]
 impl PyLine {
     #[new]
     fn new(rho: f64, alpha: f64) -> Result<Self> {
-        Ok(PyLine(Line::new(rho, alpha)?))
-    }
-    #[getter]
-    fn rho(&self) -> f64 {
-        self.0.rho
-    }
-    #[getter]
-    fn alpha(&self) -> f64 {
-        self.0.alpha
-    }
-    /// `(std_rho, std_alpha)`: rho about the image origin, px; alpha, rad.
-    #[getter]
-    fn std(&self) -> (f64, f64) {
-        (self.0.std_rho, self.0.std_alpha)
-    }
-    /// Covariance matrix of `(rho, alpha)`.
-    #[getter]
-    fn cov<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let l = &self.0;
-        arr2(&[
-            [l.std_rho * l.std_rho, l.cov_rho_alpha],
-            [l.cov_rho_alpha, l.std_alpha * l.std_alpha],
-        ])
-        .into_pyarray(py)
-    }
-    #[getter]
-    fn inliers(&self) -> usize {
-        self.0.inliers
-    }
-    #[getter]
-    fn rms_px(&self) -> f64 {
-        self.0.rms_px
-    }
-    /// The two extreme supporting points projected on the line, `((x, y), (x, y))`; None for a
-    /// line that was given, not fitted.
-    #[getter]
-    fn span(&self) -> Option<Span> {
-        let [a, b] = self.0.span;
-        a[0].is_finite().then_some(((a[0], a[1]), (b[0], b[1])))
-    }
-    /// Unit normal `(cos alpha, sin alpha)`.
-    #[getter]
-    fn normal(&self) -> (f64, f64) {
-        let [x, y] = self.0.normal();
-        (x, y)
-    }
-    /// Unit direction `(-sin alpha, cos alpha)`.
-    #[getter]
-    fn direction(&self) -> (f64, f64) {
-        let [x, y] = self.0.direction();
-        (x, y)
+        Ok(PyLine::from(Line::new(rho, alpha)?))
     }
     /// Signed orthogonal distance of `(x, y)` in px, positive on the side away from the origin.
     fn distance(&self, x: f64, y: f64) -> f64 {
-        self.0.distance(x, y)
+        self.line.distance(x, y)
     }
     /// The intersection `(x, y)` with `other`, or None when parallel.
     fn intersection(&self, other: &PyLine) -> Option<(f64, f64)> {
-        self.0.intersection(&other.0).map(|[x, y]| (x, y))
+        self.line.intersection(&other.line).map(|[x, y]| (x, y))
     }
     fn __repr__(&self) -> String {
         format!(
             "Line(rho={:.6}, alpha={:.9}, std=({:.2e}, {:.2e}), inliers={})",
-            self.0.rho, self.0.alpha, self.0.std_rho, self.0.std_alpha, self.0.inliers
+            self.rho, self.alpha, self.std.0, self.std.1, self.inliers
         )
     }
 }
@@ -109,107 +106,94 @@ impl PyLine {
 #[pyo3(signature = (points, *, robust = false))]
 fn fit_line_points(py: Python<'_>, points: &Bound<'_, PyAny>, robust: bool) -> Result<PyLine> {
     let pts = points_xy("points", points)?;
-    Ok(PyLine(py.detach(|| core_fit_line(&pts, robust))?))
+    Ok(PyLine::from(py.detach(|| core_fit_line(&pts, robust))?))
 }
 
-/// The side view: two silhouette lines and two end-edge centres (see `fit_side_view`).
+/// The side view: two silhouette lines and two end-edge centres (see `fit_side_view`). The
+/// core's result stays alongside its Python fields (not `get_all`, which would expose it too):
+/// tracking from `previous` reads it.
 #[pyclass(frozen, name = "SideView", module = "microvis_rs")]
 #[derive(Clone)]
-pub struct PySideView(pub SideView);
+pub struct PySideView {
+    side: SideView,
+    /// The two silhouette lines, nearer the image origin first.
+    #[pyo3(get)]
+    lines: (PyLine, PyLine),
+    /// The two end-edge centres as a 2 x 2 array of rows (x, y), first along the axis first.
+    #[pyo3(get)]
+    edges: NdArray<[[f64; 2]; 2]>,
+    /// Standard deviations of `edges` (same layout).
+    #[pyo3(get)]
+    edges_std: NdArray<[[f64; 2]; 2]>,
+    /// Semi-axis along the cylinder axis of the end faces' thin ellipses, px (0: flat ends).
+    #[pyo3(get)]
+    bulge: f64,
+    /// Numbers of edge points used for the two end edges.
+    #[pyo3(get)]
+    edge_points: (usize, usize),
+    #[pyo3(get)]
+    x0: f64,
+    #[pyo3(get)]
+    y0: f64,
+    /// `(std_x0, std_y0)`.
+    #[pyo3(get)]
+    std_center: (f64, f64),
+    /// `[rho1, alpha1, rho2, alpha2, x0, y0]`, the side-view part of the feature vector.
+    #[pyo3(get)]
+    s: NdArray<[f64; 6]>,
+    /// Standard deviations of `s`.
+    #[pyo3(get)]
+    std: NdArray<[f64; 6]>,
+    /// `"dark"` (part darker than the background) or `"bright"`.
+    #[pyo3(get)]
+    polarity: &'static str,
+    /// Optical blur sigma of the edges, px (estimated unless given).
+    #[pyo3(get)]
+    blur: f64,
+    /// Grey-level step between part and background.
+    #[pyo3(get)]
+    contrast: f64,
+    /// True when tracked from `previous`, False after a full-frame detection.
+    #[pyo3(get)]
+    tracked: bool,
+}
 
-impl PySideView {
-    /// `[rho1, alpha1, rho2, alpha2, x0, y0]` (docs/conventions.md order) and their standard deviations.
-    pub fn features_and_std(&self) -> ([f64; 6], [f64; 6]) {
-        let s = &self.0;
-        let [l0, l1] = s.lines;
-        (
-            [l0.rho, l0.alpha, l1.rho, l1.alpha, s.x0, s.y0],
-            [
+impl From<SideView> for PySideView {
+    fn from(side: SideView) -> Self {
+        let [l0, l1] = side.lines;
+        let [e0, e1] = side.edges;
+        PySideView {
+            side,
+            lines: (PyLine::from(l0), PyLine::from(l1)),
+            edges: NdArray([[e0.x, e0.y], [e1.x, e1.y]]),
+            edges_std: NdArray([[e0.std_x, e0.std_y], [e1.std_x, e1.std_y]]),
+            bulge: side.bulge,
+            edge_points: (e0.points, e1.points),
+            x0: side.x0,
+            y0: side.y0,
+            std_center: (side.std_x0, side.std_y0),
+            // docs/conventions.md order.
+            s: NdArray([l0.rho, l0.alpha, l1.rho, l1.alpha, side.x0, side.y0]),
+            std: NdArray([
                 l0.std_rho,
                 l0.std_alpha,
                 l1.std_rho,
                 l1.std_alpha,
-                s.std_x0,
-                s.std_y0,
-            ],
-        )
+                side.std_x0,
+                side.std_y0,
+            ]),
+            polarity: polarity_name(side.polarity),
+            blur: side.blur,
+            contrast: side.contrast,
+            tracked: side.tracked,
+        }
     }
 }
 
 #[pymethods]
 impl PySideView {
-    /// The two silhouette lines, nearer the image origin first.
-    #[getter]
-    fn lines(&self) -> (PyLine, PyLine) {
-        (PyLine(self.0.lines[0]), PyLine(self.0.lines[1]))
-    }
-    /// The two end-edge centres as a 2 x 2 array of rows (x, y), first along the axis first.
-    #[getter]
-    fn edges<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let [a, b] = self.0.edges;
-        arr2(&[[a.x, a.y], [b.x, b.y]]).into_pyarray(py)
-    }
-    /// Standard deviations of `edges` (same layout).
-    #[getter]
-    fn edges_std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let [a, b] = self.0.edges;
-        arr2(&[[a.std_x, a.std_y], [b.std_x, b.std_y]]).into_pyarray(py)
-    }
-    /// Semi-axis along the cylinder axis of the end faces' thin ellipses, px (0: flat ends).
-    #[getter]
-    fn bulge(&self) -> f64 {
-        self.0.bulge
-    }
-    /// Numbers of edge points used for the two end edges.
-    #[getter]
-    fn edge_points(&self) -> (usize, usize) {
-        (self.0.edges[0].points, self.0.edges[1].points)
-    }
-    #[getter]
-    fn x0(&self) -> f64 {
-        self.0.x0
-    }
-    #[getter]
-    fn y0(&self) -> f64 {
-        self.0.y0
-    }
-    /// `(std_x0, std_y0)`.
-    #[getter]
-    fn std_center(&self) -> (f64, f64) {
-        (self.0.std_x0, self.0.std_y0)
-    }
-    /// `[rho1, alpha1, rho2, alpha2, x0, y0]`, the side-view part of the feature vector.
-    #[getter]
-    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.features_and_std().0.to_vec().into_pyarray(py)
-    }
-    /// Standard deviations of `s`.
-    #[getter]
-    fn std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.features_and_std().1.to_vec().into_pyarray(py)
-    }
-    /// `"dark"` (part darker than the background) or `"bright"`.
-    #[getter]
-    fn polarity(&self) -> &'static str {
-        polarity_name(self.0.polarity)
-    }
-    /// Optical blur sigma of the edges, px (estimated unless given).
-    #[getter]
-    fn blur(&self) -> f64 {
-        self.0.blur
-    }
-    /// Grey-level step between part and background.
-    #[getter]
-    fn contrast(&self) -> f64 {
-        self.0.contrast
-    }
-    /// True when tracked from `previous`, False after a full-frame detection.
-    #[getter]
-    fn tracked(&self) -> bool {
-        self.0.tracked
-    }
     fn __repr__(&self) -> String {
-        let [l0, l1] = self.0.lines;
+        let (l0, l1) = (&self.lines.0, &self.lines.1);
         format!(
             "SideView(lines=[(rho={:.4}, alpha={:.6}), (rho={:.4}, alpha={:.6})], x0={:.4}, \
              y0={:.4}, tracked={})",
@@ -217,9 +201,9 @@ impl PySideView {
             l0.alpha,
             l1.rho,
             l1.alpha,
-            self.0.x0,
-            self.0.y0,
-            if self.0.tracked { "True" } else { "False" }
+            self.x0,
+            self.y0,
+            if self.tracked { "True" } else { "False" }
         )
     }
 }
@@ -251,13 +235,13 @@ fn fit_side_view(
         blur_sigma,
         range_px,
     };
-    let previous = previous.map(|p| p.0);
+    let previous = previous.map(|p| p.side);
     let side = detached(
         py,
         &image,
         |view| on_pixels!(view, v => core_fit_side_view(v, roi, &options, previous.as_ref())),
     )?;
-    Ok(PySideView(side))
+    Ok(PySideView::from(side))
 }
 
 /// Sharpness score of `image` (or its `roi`): larger is sharper, 0 for a constant image.

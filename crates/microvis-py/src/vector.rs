@@ -1,7 +1,7 @@
 //! Bindings of the 16-feature vector of eq. 11: `Features`, `measure_features` and
 //! `FeatureTracker` (the control loop's path), which share one set of options.
 
-use crate::convert::{FeatureArgs, ImageArg};
+use crate::convert::{FeatureArgs, ImageArg, NdArray};
 use crate::errors::{Result, lock};
 use crate::features::PyEllipse;
 use crate::side_view::PySideView;
@@ -9,61 +9,65 @@ use microvis_core::CoreResult;
 use microvis_core::features::vector::{
     AnyImage, FEATURE_NAMES, FeatureTracker, Features, measure_features as core_measure_features,
 };
-use numpy::{IntoPyArray, PyArray1};
 use pyo3::exceptions::PyKeyError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::Mutex;
 
 /// The 16 features of eq. 11 from the three views, with their standard deviations and parts.
+/// The core's result stays alongside its Python fields (not `get_all`, which would expose it
+/// too): tracking from `previous` reads it.
 #[pyclass(frozen, name = "Features", module = "microvis_rs")]
 #[derive(Clone)]
-pub struct PyFeatures(pub Features);
+pub struct PyFeatures {
+    features: Features,
+    /// `[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`.
+    #[pyo3(get)]
+    s: NdArray<[f64; 16]>,
+    /// Standard deviations of `s`.
+    #[pyo3(get)]
+    std: NdArray<[f64; 16]>,
+    /// The names of the entries of `s` (`FEATURE_NAMES`).
+    #[pyo3(get)]
+    names: &'static [&'static str],
+    /// The end-face ellipse of microscope 1.
+    #[pyo3(get)]
+    ellipse1: PyEllipse,
+    /// The end-face ellipse of microscope 3.
+    #[pyo3(get)]
+    ellipse2: PyEllipse,
+    /// Microscope 2's side view (both lines and both end-edge centres).
+    #[pyo3(get)]
+    side: PySideView,
+    /// Per view (1, 2, 3): True when searched over the whole frame instead of tracked.
+    #[pyo3(get)]
+    reacquired: (bool, bool, bool),
+}
+
+impl From<Features> for PyFeatures {
+    fn from(features: Features) -> Self {
+        let [r1, r2, r3] = features.reacquired;
+        PyFeatures {
+            features,
+            s: NdArray(features.vector()),
+            std: NdArray(features.std()),
+            names: &FEATURE_NAMES,
+            ellipse1: PyEllipse::from(features.ellipses[0].fit),
+            ellipse2: PyEllipse::from(features.ellipses[1].fit),
+            side: PySideView::from(features.side),
+            reacquired: (r1, r2, r3),
+        }
+    }
+}
 
 #[pymethods]
 impl PyFeatures {
-    /// `[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`.
-    #[getter]
-    fn s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.0.vector().to_vec().into_pyarray(py)
-    }
-    /// Standard deviations of `s`.
-    #[getter]
-    fn std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.0.std().to_vec().into_pyarray(py)
-    }
-    /// The names of the entries of `s` (`FEATURE_NAMES`).
-    #[getter]
-    fn names(&self) -> Vec<&'static str> {
-        FEATURE_NAMES.to_vec()
-    }
-    /// The end-face ellipse of microscope 1.
-    #[getter]
-    fn ellipse1(&self) -> PyEllipse {
-        PyEllipse(self.0.ellipses[0].fit)
-    }
-    /// The end-face ellipse of microscope 3.
-    #[getter]
-    fn ellipse2(&self) -> PyEllipse {
-        PyEllipse(self.0.ellipses[1].fit)
-    }
-    /// Microscope 2's side view (both lines and both end-edge centres).
-    #[getter]
-    fn side(&self) -> PySideView {
-        PySideView(self.0.side)
-    }
-    /// Per view (1, 2, 3): True when searched over the whole frame instead of tracked.
-    #[getter]
-    fn reacquired(&self) -> (bool, bool, bool) {
-        let [a, b, c] = self.0.reacquired;
-        (a, b, c)
-    }
     /// The feature called `name` (one of `FEATURE_NAMES`).
     fn __getitem__(&self, name: &str) -> PyResult<f64> {
         FEATURE_NAMES
             .iter()
             .position(|n| *n == name)
-            .map(|i| self.0.vector()[i])
+            .map(|i| self.s.0[i])
             .ok_or_else(|| {
                 PyKeyError::new_err(format!(
                     "{name:?}: not a feature, expected one of {FEATURE_NAMES:?}"
@@ -74,10 +78,9 @@ impl PyFeatures {
         FEATURE_NAMES.len()
     }
     fn __repr__(&self) -> String {
-        let s = self.0.vector();
         let body: Vec<String> = FEATURE_NAMES
             .iter()
-            .zip(s)
+            .zip(self.s.0)
             .map(|(n, v)| format!("{n}={v:.4}"))
             .collect();
         format!("Features({})", body.join(", "))
@@ -121,11 +124,11 @@ fn measure_features(
     options: Option<&Bound<'_, PyDict>>,
 ) -> Result<PyFeatures> {
     let options = FeatureArgs::parse("measure_features", options)?;
-    let previous = previous.map(|p| p.0);
+    let previous = previous.map(|p| p.features);
     let features = detached3(py, [img1, img2, img3], |views| {
         Ok(core_measure_features(views, &options, previous.as_ref())?)
     })?;
-    Ok(PyFeatures(features))
+    Ok(PyFeatures::from(features))
 }
 
 /// Tracks the three views from one `update(img1, img2, img3)` to the next (the control loop's
@@ -168,7 +171,7 @@ impl PyFeatureTracker {
             guard.1 = Some(features);
             Ok(features)
         })?;
-        Ok(PyFeatures(features))
+        Ok(PyFeatures::from(features))
     }
 
     /// Forgets the targets: the next update searches the whole frames.
@@ -182,7 +185,7 @@ impl PyFeatureTracker {
     /// The last features measured, or None.
     #[getter]
     fn last(&self) -> Result<Option<PyFeatures>> {
-        Ok(lock(TRACKER, &self.inner)?.1.map(PyFeatures))
+        Ok(lock(TRACKER, &self.inner)?.1.map(PyFeatures::from))
     }
 }
 
