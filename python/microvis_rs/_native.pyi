@@ -2,7 +2,7 @@
 
 from collections.abc import Iterator, Sequence
 from types import TracebackType
-from typing import Any, Literal, final
+from typing import Any, Literal, TypedDict, Unpack, final
 
 import numpy as np
 import numpy.typing as npt
@@ -621,36 +621,61 @@ class ContinuousServo:
 # n x 2 vertices) entries in order over `background`, with read noise (noise_sigma) and shot
 # noise (variance shot_gain * value); the GIL is released while rendering.
 
+# The keywords are `**options` at runtime; these TypedDicts declare them once, with the defaults.
+class _Output(TypedDict, total=False):
+    """What every renderer takes: `gradient` (gx, gy) (None: flat), `seed` (0) of the noise,
+    `bits` 8, 12 or 16 (8), `float_output` (False).
+    """
+
+    gradient: Sequence[float] | None
+    seed: int
+    bits: int
+    float_output: bool
+
+class _TestImageOptions(_Output, total=False):
+    """`inside` (200), `outside` (50), `blur_sigma` (1.5), `noise_sigma` (0)."""
+
+    inside: float
+    outside: float
+    blur_sigma: float
+    noise_sigma: float
+
+class _EllipseImageOptions(_TestImageOptions, total=False):
+    """`rim_irregularity` (0)."""
+
+    rim_irregularity: float
+
+class _ShapesOptions(_Output, total=False):
+    """`blur_sigma`, `noise_sigma` (read noise), `shot_gain` (all 0)."""
+
+    blur_sigma: float
+    noise_sigma: float
+    shot_gain: float
+
+class _RealisticOptions(_ShapesOptions, total=False):
+    """The effects (none by default): `face` (xc, yc, a, b, theta) or None, `marks` (0, 3),
+    `mottle` (0), `highlight` (0, 0, 0.3, 0), `texture_seed` (0), `vignetting` (0), `sensor_dust`
+    (None), `hot_pixel_fraction` (0), `hot_level` (255), `sensor_seed` (0).
+    """
+
+    face: Sequence[float] | npt.ArrayLike | None
+    marks: tuple[float, float]
+    mottle: float
+    highlight: tuple[float, float, float, float]
+    texture_seed: int
+    vignetting: float
+    sensor_dust: npt.ArrayLike | None
+    hot_pixel_fraction: float
+    hot_level: float
+    sensor_seed: int
+
 def render_ellipse_image(
-    width: int,
-    height: int,
-    ellipse: Any,
-    *,
-    inside: float = 200.0,
-    outside: float = 50.0,
-    blur_sigma: float = 1.5,
-    noise_sigma: float = 0.0,
-    gradient: Sequence[float] | None = ...,
-    seed: int = 0,
-    bits: int = 8,
-    rim_irregularity: float = 0.0,
-    float_output: bool = False,
+    width: int, height: int, ellipse: Any, **options: Unpack[_EllipseImageOptions]
 ) -> npt.NDArray[Any]:
     """A filled ellipse on a uniform background, with exact pixel-area coverage (see the stub)."""
 
 def render_polygon_image(
-    width: int,
-    height: int,
-    vertices: npt.ArrayLike,
-    *,
-    inside: float = 200.0,
-    outside: float = 50.0,
-    blur_sigma: float = 1.5,
-    noise_sigma: float = 0.0,
-    gradient: Sequence[float] | None = ...,
-    seed: int = 0,
-    bits: int = 8,
-    float_output: bool = False,
+    width: int, height: int, vertices: npt.ArrayLike, **options: Unpack[_TestImageOptions]
 ) -> npt.NDArray[Any]:
     """A filled simple polygon on a uniform background, with exact pixel-area coverage."""
 
@@ -660,13 +685,7 @@ def render_shapes(
     shapes: Sequence[tuple[float, Any]],
     *,
     background: float,
-    blur_sigma: float = 0.0,
-    noise_sigma: float = 0.0,
-    shot_gain: float = 0.0,
-    gradient: Sequence[float] | None = ...,
-    seed: int = 0,
-    bits: int = 8,
-    float_output: bool = False,
+    **options: Unpack[_ShapesOptions],
 ) -> npt.NDArray[Any]:
     """Several shapes painted in order over a background, blurred, with read and shot noise."""
 
@@ -677,31 +696,15 @@ def render_shapes(
 # gain with `vignetting` (relative loss at the corners) and the shadows of `sensor_dust` (n x 4:
 # x, y, sigma px, attenuation); then noise, rounding and clamping (saturation); then
 # `hot_pixel_fraction` of the pixels (fixed by sensor_seed) set to hot_level.
-# Defaults: marks (0, 3), highlight (0, 0, 0.3, 0) (no marks, no highlight).
 def render_realistic(
     width: int,
     height: int,
     shapes: Sequence[tuple[float, Any]],
     *,
     background: float,
-    blur_sigma: float = 0.0,
-    noise_sigma: float = 0.0,
-    shot_gain: float = 0.0,
-    gradient: Sequence[float] | None = ...,
-    seed: int = 0,
-    bits: int = 8,
-    float_output: bool = False,
-    face: Sequence[float] | npt.ArrayLike | None = ...,
-    marks: tuple[float, float] = ...,
-    mottle: float = 0.0,
-    highlight: tuple[float, float, float, float] = ...,
-    texture_seed: int = 0,
-    vignetting: float = 0.0,
-    sensor_dust: npt.ArrayLike | None = ...,
-    hot_pixel_fraction: float = 0.0,
-    hot_level: float = 255.0,
-    sensor_seed: int = 0,
-) -> npt.NDArray[Any]: ...
+    **options: Unpack[_RealisticOptions],
+) -> npt.NDArray[Any]:
+    """`render_shapes` plus face texture, vignetting, sensor dust and hot pixels (see the stub)."""
 
 # ---- linalg: pinv / cond, Jacobian estimation, homographies ----
 

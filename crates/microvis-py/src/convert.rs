@@ -1,7 +1,8 @@
 //! Conversion of Python arguments into core types, in one place, with errors that name the
 //! argument: float64 matrices and vectors, borrowed uint8/uint16 images (read in place when rows
 //! are unit-strided), the extractors parsed once at the boundary (as polars' `Wrap<T>`):
-//! [`Real`], [`Roi`], `Wrap<Polarity>`, `Wrap<FocusMethod>` and the feature options; and the
+//! [`Real`], [`Roi`], `Wrap<Polarity>`, `Wrap<FocusMethod>`, the `**options` of the feature
+//! and render functions ([`Keywords`]) and the render arguments they share; and the
 //! other way, [`NdArray`]: a result's array field as Python reads it.
 
 use crate::errors::{Error, Result};
@@ -12,6 +13,7 @@ use microvis_core::features::locate::Polarity;
 use microvis_core::features::side_view::SideViewOptions;
 use microvis_core::features::vector::FeatureOptions;
 use microvis_core::image::{ImageView, Pixel};
+use microvis_core::render::{self, Finish, Output, Shape, TestImage};
 use nalgebra::DMatrix;
 use numpy::ndarray::Dimension;
 use numpy::{
@@ -81,39 +83,70 @@ impl Roi {
     }
 }
 
+/// The `**options` of `function`, taken keyword by keyword as PyO3 takes declared ones: a value
+/// of the wrong type is a TypeError naming its keyword, and [`Keywords::finish`] refuses what no
+/// one took, as Python refuses an unexpected keyword.
+pub struct Keywords<'py> {
+    function: &'static str,
+    given: Vec<(String, Bound<'py, PyAny>)>,
+}
+
+impl<'py> Keywords<'py> {
+    pub fn new(function: &'static str, options: Option<&Bound<'py, PyDict>>) -> PyResult<Self> {
+        let given = options
+            .into_iter()
+            .flat_map(|d| d.iter())
+            .map(|(key, value)| Ok((key.extract::<String>()?, value)))
+            .collect::<PyResult<_>>()?;
+        Ok(Self { function, given })
+    }
+
+    /// The value of keyword `name`, or `default` when it was not given.
+    pub fn take<T: for<'a> FromPyObject<'a, 'py>>(
+        &mut self,
+        name: &str,
+        default: T,
+    ) -> PyResult<T> {
+        match self.given.iter().position(|(key, _)| key == name) {
+            None => Ok(default),
+            Some(i) => keyword(name, &self.given.remove(i).1),
+        }
+    }
+
+    /// A TypeError for a keyword that no [`Keywords::take`] asked for.
+    pub fn finish(self) -> PyResult<()> {
+        match self.given.first() {
+            None => Ok(()),
+            Some((key, _)) => Err(PyTypeError::new_err(format!(
+                "{}() got an unexpected keyword argument '{key}'",
+                self.function
+            ))),
+        }
+    }
+}
+
 /// The keyword arguments shared by `measure_features` and `FeatureTracker`, parsed once into
 /// the core's [`FeatureOptions`]: `roi1..3`, `polarity1..3` (views 1, 2, 3), `blur_sigma`,
 /// `range_px` (both tracking bands) and `parallel`.
 pub struct FeatureArgs;
 
 impl FeatureArgs {
-    /// Parses `options` (the `**options` of `function`): a TypeError for an unknown keyword, as
-    /// Python gives, and each value checked as its own keyword would be.
-    pub fn parse(function: &str, options: Option<&Bound<'_, PyDict>>) -> Result<FeatureOptions> {
+    /// Parses `options` (the `**options` of `function`).
+    pub fn parse(
+        function: &'static str,
+        options: Option<&Bound<'_, PyDict>>,
+    ) -> Result<FeatureOptions> {
+        let mut kw = Keywords::new(function, options)?;
         let mut rois = [None; 3];
         let mut polarities = [Polarity::Any; 3];
-        let (mut blur_sigma, mut range_px, mut parallel) = (None, 4.0, true);
-        for (key, value) in options.into_iter().flat_map(|d| d.iter()) {
-            let key: String = key.extract()?;
-            let view = |prefix: &str| key.strip_prefix(prefix).and_then(view_index);
-            if let Some(i) = view("roi") {
-                rois[i] = Roi::bounds(keyword(&key, &value)?);
-            } else if let Some(i) = view("polarity") {
-                polarities[i] = Wrap::or_any(keyword(&key, &value)?);
-            } else {
-                match key.as_str() {
-                    "blur_sigma" => blur_sigma = keyword(&key, &value)?,
-                    "range_px" => range_px = keyword::<Real>(&key, &value)?.0,
-                    "parallel" => parallel = keyword(&key, &value)?,
-                    _ => {
-                        return Err(PyTypeError::new_err(format!(
-                            "{function}() got an unexpected keyword argument '{key}'"
-                        ))
-                        .into());
-                    }
-                }
-            }
+        for (i, (roi, polarity)) in rois.iter_mut().zip(&mut polarities).enumerate() {
+            *roi = Roi::bounds(kw.take(&format!("roi{}", i + 1), None)?);
+            *polarity = Wrap::or_any(kw.take(&format!("polarity{}", i + 1), None)?);
         }
+        let blur_sigma = kw.take("blur_sigma", None)?;
+        let range_px = kw.take("range_px", Real(4.0))?.0;
+        let parallel = kw.take("parallel", true)?;
+        kw.finish()?;
         let ellipse = |polarity| {
             let params = EllipseParams {
                 polarity,
@@ -136,16 +169,6 @@ impl FeatureArgs {
     }
 }
 
-/// "1", "2", "3" as the view's index.
-fn view_index(digit: &str) -> Option<usize> {
-    match digit {
-        "1" => Some(0),
-        "2" => Some(1),
-        "3" => Some(2),
-        _ => None,
-    }
-}
-
 /// A keyword's value, a TypeError naming the keyword as PyO3 names a declared one.
 fn keyword<'py, T: for<'a> FromPyObject<'a, 'py>>(
     name: &str,
@@ -159,6 +182,154 @@ fn keyword<'py, T: for<'a> FromPyObject<'a, 'py>>(
             err
         }
     })
+}
+
+/// The arguments `render_shapes` and `render_realistic` share: the frame, the `(value, ellipse
+/// or vertices)` shapes painted in order over `background`, and the keywords `blur_sigma`,
+/// `noise_sigma` (read noise), `shot_gain` (all 0 by default) and those of [`take_output`].
+pub struct ShapesArgs {
+    pub width: usize,
+    pub height: usize,
+    pub background: f64,
+    pub shapes: Vec<(f64, Shape)>,
+    pub blur_sigma: f64,
+    pub finish: Finish,
+}
+
+impl ShapesArgs {
+    pub fn take(
+        width: i64,
+        height: i64,
+        shapes: &Bound<'_, PyAny>,
+        background: f64,
+        kw: &mut Keywords<'_>,
+    ) -> Result<Self> {
+        let (width, height) = (side("width", width)?, side("height", height)?);
+        let shapes = shapes
+            .try_iter()
+            .map_err(|_| PyTypeError::new_err("shapes: expected a sequence of (value, geometry)"))?
+            .map(|item| shape_arg(&item?))
+            .collect::<Result<_>>()?;
+        let blur_sigma = kw.take("blur_sigma", 0.0)?;
+        let read_noise = kw.take("noise_sigma", 0.0)?;
+        let shot_gain = kw.take("shot_gain", 0.0)?;
+        let (gradient, seed, output) = take_output(kw)?;
+        Ok(Self {
+            width,
+            height,
+            background,
+            shapes,
+            blur_sigma,
+            finish: Finish {
+                gradient,
+                read_noise,
+                shot_gain,
+                output,
+                seed,
+            },
+        })
+    }
+}
+
+/// The keywords of `render_ellipse_image` and `render_polygon_image`: `inside` (200),
+/// `outside` (50), `blur_sigma` (1.5), `noise_sigma` (0) and those of [`take_output`].
+pub fn take_test_image(kw: &mut Keywords<'_>) -> Result<TestImage> {
+    let inside = kw.take("inside", 200.0)?;
+    let outside = kw.take("outside", 50.0)?;
+    let blur_sigma = kw.take("blur_sigma", 1.5)?;
+    let noise_sigma = kw.take("noise_sigma", 0.0)?;
+    let (gradient, seed, output) = take_output(kw)?;
+    Ok(TestImage {
+        inside,
+        outside,
+        blur_sigma,
+        noise_sigma,
+        gradient,
+        seed,
+        output,
+    })
+}
+
+/// The keywords every renderer takes: `gradient` `(gx, gy)` (None: flat), `seed` (0) and the
+/// output, `bits` 8, 12 or 16 (8) unless `float_output` (False).
+fn take_output(kw: &mut Keywords<'_>) -> Result<([f64; 2], u64, Output)> {
+    let gradient = match kw.take::<Option<Bound<'_, PyAny>>>("gradient", None)? {
+        Some(g) => fixed_vector::<2>("gradient", &g)?,
+        None => [0.0, 0.0],
+    };
+    let seed = kw.take("seed", 0)?;
+    let bits = kw.take("bits", 8)?;
+    let output = if kw.take("float_output", false)? {
+        Output::Float
+    } else {
+        Output::from_bits(bits)?
+    };
+    Ok((gradient, seed, output))
+}
+
+/// A frame side `what` in pixels, 1 to the renderer's largest.
+pub fn side(what: &str, v: i64) -> PyResult<usize> {
+    usize::try_from(v)
+        .ok()
+        .filter(|&s| s > 0 && s <= render::MAX_SIDE)
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "{what}: expected 1..={} pixels, got {v}",
+                render::MAX_SIDE
+            ))
+        })
+}
+
+/// Exactly `N` real numbers.
+pub fn fixed_vector<const N: usize>(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<[f64; N]> {
+    let v = vector_f64(what, obj)?;
+    <[f64; N]>::try_from(v.as_slice()).map_err(|_| {
+        PyValueError::new_err(format!("{what}: expected {N} numbers, got {}", v.len()))
+    })
+}
+
+/// `(xc, yc, a, b, theta)` from a 5-sequence or from an object with those attributes.
+pub fn ellipse_arg(obj: &Bound<'_, PyAny>) -> Result<[f64; 5]> {
+    let names = ["xc", "yc", "a", "b", "theta"];
+    if names.iter().all(|n| obj.hasattr(*n).unwrap_or(false)) {
+        let mut out = [0.0; 5];
+        for (o, n) in out.iter_mut().zip(names) {
+            *o = obj.getattr(n)?.extract()?;
+        }
+        return Ok(out);
+    }
+    Ok(fixed_vector::<5>("ellipse", obj)?)
+}
+
+/// One `(value, geometry)` entry of `shapes`: a 5-sequence is an ellipse, an n x 2 array a polygon.
+fn shape_arg(item: &Bound<'_, PyAny>) -> Result<(f64, Shape)> {
+    let (value, geometry): (f64, Bound<'_, PyAny>) = item.extract().map_err(|_| {
+        PyTypeError::new_err("shapes: expected a sequence of (value, ellipse or vertices) pairs")
+    })?;
+    let ndim: usize = item
+        .py()
+        .import("numpy")?
+        .call_method1("ndim", (&geometry,))?
+        .extract()?;
+    Ok(if ndim == 2 {
+        (value, Shape::Polygon(points_xy("shapes", &geometry)?))
+    } else {
+        (value, Shape::Ellipse(ellipse_arg(&geometry)?))
+    })
+}
+
+/// The `(x, y)` rows of an n x 2 array-like of points.
+pub fn points_xy(what: &str, points: &Bound<'_, PyAny>) -> Result<Vec<[f64; 2]>> {
+    let m = matrix_f64(what, points)?;
+    if m.ncols() != 2 {
+        return Err(microvis_core::CoreError::shape(
+            what,
+            "an n x 2 array of (x, y)",
+            format!("({}, {})", m.nrows(), m.ncols()),
+        )
+        .into());
+    }
+    Ok(m.row_iter().map(|r| [r[0], r[1]]).collect())
 }
 
 /// A real-number argument that refuses `bool` (Python would pass `True` as 1.0: `Ticker(True)`

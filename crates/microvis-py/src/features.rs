@@ -2,7 +2,7 @@
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
 //! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
 
-use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, matrix_f64, on_pixels};
+use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, on_pixels, points_xy};
 use crate::errors::{Result, lock};
 use microvis_core::features::edges::{EdgeParams, EdgePoint, detect};
 use microvis_core::features::ellipse::{CircleFit, Ellipse, EllipseFit, FitOptions, fit_points};
@@ -349,20 +349,6 @@ fn detect_edges<'py>(
         }
     });
     Ok(arr.into_pyarray(py))
-}
-
-/// The `(x, y)` rows of an n x 2 array-like of points.
-pub fn points_xy(what: &str, points: &Bound<'_, PyAny>) -> Result<Vec<[f64; 2]>> {
-    let m = matrix_f64(what, points)?;
-    if m.ncols() != 2 {
-        return Err(microvis_core::CoreError::shape(
-            what,
-            "an n x 2 array of (x, y)",
-            format!("({}, {})", m.nrows(), m.ncols()),
-        )
-        .into());
-    }
-    Ok((0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)]]).collect())
 }
 
 const TRACKER: &str = "EllipseTracker";

@@ -1,63 +1,55 @@
-//! Bindings of the realistic renderer (`render::realistic`): argument conversion only.
+//! Bindings of the realistic renderer (`render::realistic`): argument conversion only. The
+//! keywords are `render_shapes`' (taken by the shared [`ShapesArgs`]) plus the effects below.
 
 use microvis_core::render::realistic::{Effects, FaceTexture, render_realistic as core_render};
-use microvis_core::render::{Finish, Shape};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
-use crate::convert::matrix_f64;
+use crate::convert::{Keywords, ShapesArgs, fixed_vector, matrix_f64};
 use crate::errors::Result;
-use crate::render::{fixed_vector, gradient_and_output, shape_arg, side, to_numpy};
+use crate::render::to_numpy;
 
 /// `render_shapes` plus face texture, vignetting, sensor dust and hot pixels (see the stub).
 #[pyfunction]
-#[pyo3(signature = (width, height, shapes, *, background, blur_sigma=0.0, noise_sigma=0.0,
-    shot_gain=0.0, gradient=None, seed=0, bits=8, float_output=false, face=None,
-    marks=(0.0, 3.0), mottle=0.0, highlight=(0.0, 0.0, 0.3, 0.0), texture_seed=0,
-    vignetting=0.0, sensor_dust=None, hot_pixel_fraction=0.0, hot_level=255.0, sensor_seed=0))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (width, height, shapes, *, background, **options))]
 fn render_realistic<'py>(
     py: Python<'py>,
     width: i64,
     height: i64,
     shapes: &Bound<'py, PyAny>,
     background: f64,
-    blur_sigma: f64,
-    noise_sigma: f64,
-    shot_gain: f64,
-    gradient: Option<&Bound<'py, PyAny>>,
-    seed: u64,
-    bits: u32,
-    float_output: bool,
-    face: Option<&Bound<'py, PyAny>>,
-    marks: (f64, f64),
-    mottle: f64,
-    highlight: (f64, f64, f64, f64),
-    texture_seed: u64,
-    vignetting: f64,
-    sensor_dust: Option<&Bound<'py, PyAny>>,
-    hot_pixel_fraction: f64,
-    hot_level: f64,
-    sensor_seed: u64,
+    options: Option<&Bound<'py, PyDict>>,
 ) -> Result<Bound<'py, PyAny>> {
-    let (w, h) = (side("width", width)?, side("height", height)?);
-    let shapes: Vec<(f64, Shape)> = shapes
-        .try_iter()
-        .map_err(|_| PyTypeError::new_err("shapes: expected a sequence of (value, geometry)"))?
-        .map(|item| shape_arg(&item?))
-        .collect::<Result<_>>()?;
-    let (gradient, output) = gradient_and_output(gradient, bits, float_output)?;
-    let finish = Finish {
-        gradient,
-        read_noise: noise_sigma,
-        shot_gain,
-        output,
-        seed,
-    };
+    let mut kw = Keywords::new("render_realistic", options)?;
+    let scene = ShapesArgs::take(width, height, shapes, background, &mut kw)?;
+    let effects = take_effects(&mut kw)?;
+    kw.finish()?;
+    let r = py.detach(|| {
+        core_render(
+            scene.width,
+            scene.height,
+            scene.background,
+            &scene.shapes,
+            scene.blur_sigma,
+            &scene.finish,
+            &effects,
+        )
+    })?;
+    to_numpy(py, r)
+}
+
+/// The effects' keywords (defaults in the stub).
+fn take_effects(kw: &mut Keywords<'_>) -> Result<Effects> {
+    let face: Option<Bound<'_, PyAny>> = kw.take("face", None)?;
+    let marks: (f64, f64) = kw.take("marks", (0.0, 3.0))?;
+    let mottle = kw.take("mottle", 0.0)?;
+    let highlight: (f64, f64, f64, f64) = kw.take("highlight", (0.0, 0.0, 0.3, 0.0))?;
+    let texture_seed = kw.take("texture_seed", 0)?;
     let face = face
         .map(|f| -> PyResult<FaceTexture> {
             Ok(FaceTexture {
-                ellipse: fixed_vector::<5>("face", f)?,
+                ellipse: fixed_vector::<5>("face", &f)?,
                 marks_amplitude: marks.0,
                 marks_period_px: marks.1,
                 mottle_amplitude: mottle,
@@ -66,10 +58,10 @@ fn render_realistic<'py>(
             })
         })
         .transpose()?;
-    let sensor_dust = match sensor_dust {
+    let sensor_dust = match kw.take::<Option<Bound<'_, PyAny>>>("sensor_dust", None)? {
         None => Vec::new(),
         Some(d) => {
-            let m = matrix_f64("sensor_dust", d)?;
+            let m = matrix_f64("sensor_dust", &d)?;
             if m.nrows() > 0 && m.ncols() != 4 {
                 return Err(PyValueError::new_err(format!(
                     "sensor_dust: expected n x 4 (x, y, sigma, attenuation), got {} x {}",
@@ -81,16 +73,14 @@ fn render_realistic<'py>(
             m.row_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect()
         }
     };
-    let effects = Effects {
+    Ok(Effects {
         face,
-        vignetting,
+        vignetting: kw.take("vignetting", 0.0)?,
         sensor_dust,
-        hot_pixel_fraction,
-        hot_level,
-        sensor_seed,
-    };
-    let r = py.detach(|| core_render(w, h, background, &shapes, blur_sigma, &finish, &effects))?;
-    to_numpy(py, r)
+        hot_pixel_fraction: kw.take("hot_pixel_fraction", 0.0)?,
+        hot_level: kw.take("hot_level", 255.0)?,
+        sensor_seed: kw.take("sensor_seed", 0)?,
+    })
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

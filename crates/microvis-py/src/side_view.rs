@@ -1,9 +1,8 @@
 //! Bindings of the side-view measurements: `Line`, `fit_line_points`, `SideView`,
 //! `fit_side_view`, `focus_measure`.
 
-use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, on_pixels};
+use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, on_pixels, points_xy};
 use crate::errors::Result;
-use crate::features::points_xy;
 use microvis_core::features::focus::{FocusMethod, focus_measure as core_focus};
 use microvis_core::features::line::{Line, fit_line_points as core_fit_line};
 use microvis_core::features::locate::Polarity;
