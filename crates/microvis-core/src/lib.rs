@@ -11,5 +11,7 @@ pub mod features;
 pub mod image;
 pub mod linalg;
 pub mod render;
+#[doc(hidden)]
+pub mod testing;
 
 pub use error::{CoreError, CoreResult};

@@ -1,86 +1,33 @@
-//! Rendered test frames shared by the integration tests: an end face and a side view pasted
-//! into a frame of background.
+//! The integration tests' frames: an end face and a side view, each rendered in a patch pasted
+//! into the middle of a frame of background (not over the whole frame: that is slow).
 
-use microvis_core::render::{
-    Output, Pixels, TestImage, render_ellipse_image, render_polygon_image,
-};
+use microvis_core::testing::{ellipse_frame, look, strip_frame};
 
-pub const BACKGROUND: u8 = 50;
+const BACKGROUND: u8 = 50;
 
-/// A `width x height` frame of background with `patch` (rendered by `render`) pasted at
-/// `(x0, y0)`: the target is rendered exactly in a patch, not over the whole frame.
-pub fn frame(
-    width: usize,
-    height: usize,
-    x0: usize,
-    y0: usize,
-    patch: (usize, usize, Vec<u8>),
-) -> Vec<u8> {
-    let (pw, ph, pixels) = patch;
+/// A `width x height` frame of background with the `patch_width x patch_height` `patch` pasted
+/// in its middle.
+fn centred(width: usize, height: usize, patch_width: usize, patch: Vec<u8>) -> Vec<u8> {
+    let patch_height = patch.len() / patch_width;
+    let (x0, y0) = ((width - patch_width) / 2, (height - patch_height) / 2);
     let mut data = vec![BACKGROUND; width * height];
-    for r in 0..ph {
-        data[(y0 + r) * width + x0..(y0 + r) * width + x0 + pw]
-            .copy_from_slice(&pixels[r * pw..(r + 1) * pw]);
+    for (r, row) in patch.chunks_exact(patch_width).enumerate() {
+        let start = (y0 + r) * width + x0;
+        data[start..start + patch_width].copy_from_slice(row);
     }
     data
 }
 
-fn options(inside: f64) -> TestImage {
-    TestImage {
-        inside,
-        outside: f64::from(BACKGROUND),
-        blur_sigma: 1.5,
-        noise_sigma: 2.0,
-        gradient: [0.0, 0.0],
-        seed: 3,
-        output: Output::Bits(8),
-    }
-}
-
-fn bytes(pixels: Pixels) -> Vec<u8> {
-    match pixels {
-        Pixels::U8(p) => p,
-        _ => unreachable!("8-bit output requested"),
-    }
-}
-
 /// An end face: a bright ellipse of semi-axes 180 x 150 px centred in the frame.
 pub fn end_face(width: usize, height: usize) -> Vec<u8> {
-    let size = 420;
-    let ellipse = [210.3, 209.6, 180.0, 150.0, 0.4];
-    let patch = render_ellipse_image(size, size, ellipse, 0.0, &options(200.0)).unwrap();
-    frame(
-        width,
-        height,
-        (width - size) / 2,
-        (height - size) / 2,
-        (size, size, bytes(patch.pixels)),
-    )
+    let face = [210.3, 209.6, 180.0, 150.0, 0.4];
+    let patch = ellipse_frame(420, 420, face, &look(200.0, f64::from(BACKGROUND), 3));
+    centred(width, height, 420, patch)
 }
 
 /// A side view: a dark strip of 900 x 200 px (slightly turned) centred in the frame.
 pub fn side_view(width: usize, height: usize) -> Vec<u8> {
-    let (pw, ph) = (1000, 300);
-    let (cx, cy, angle, len, wid) = (500.2, 150.4, 0.01f64, 900.0, 200.0);
-    let (u, n) = ([angle.cos(), angle.sin()], [-angle.sin(), angle.cos()]);
-    let corner = |s: f64, t: f64| {
-        [
-            cx + s * 0.5 * len * u[0] + t * 0.5 * wid * n[0],
-            cy + s * 0.5 * len * u[1] + t * 0.5 * wid * n[1],
-        ]
-    };
-    let polygon = [
-        corner(-1.0, -1.0),
-        corner(1.0, -1.0),
-        corner(1.0, 1.0),
-        corner(-1.0, 1.0),
-    ];
-    let patch = render_polygon_image(pw, ph, &polygon, &options(10.0)).unwrap();
-    frame(
-        width,
-        height,
-        (width - pw) / 2,
-        (height - ph) / 2,
-        (pw, ph, bytes(patch.pixels)),
-    )
+    let look = look(10.0, f64::from(BACKGROUND), 3);
+    let patch = strip_frame(1000, 300, [500.2, 150.4], 0.01, 900.0, 200.0, &look);
+    centred(width, height, 1000, patch)
 }
