@@ -173,8 +173,28 @@ def focus_measure(
 ) -> float:
     """Sharpness score of `image` (or its `roi`): larger is sharper, 0 for a constant image."""
 
-# --- 16-feature vector of eq. 11 (crates/microvis-py/src/side_view.rs) ---
+# --- 16-feature vector of eq. 11 (crates/microvis-py/src/vector.rs) ---
 FEATURE_NAMES: list[str]
+
+class _ViewOptions(TypedDict, total=False):
+    """The views' keywords (all None by default): `roi1..3` `(x, y, width, height)` and
+    `polarity1..3` ("dark", "bright"; None: either) of views 1, 2, 3, `blur_sigma` (None:
+    estimated); and `range_px` (4.0), the half-width of both tracking bands.
+    """
+
+    roi1: tuple[int, int, int, int] | None
+    roi2: tuple[int, int, int, int] | None
+    roi3: tuple[int, int, int, int] | None
+    polarity1: str | None
+    polarity2: str | None
+    polarity3: str | None
+    blur_sigma: float | None
+    range_px: float
+
+class _FeatureOptions(_ViewOptions, total=False):
+    """`parallel` (True): the three views measured on three threads."""
+
+    parallel: bool
 
 @final
 class Features:
@@ -209,19 +229,7 @@ class FeatureTracker:
     path): narrow bands around the last result, full-frame search at the start, after `reset()`
     and on loss.
     """
-    def __new__(
-        cls,
-        *,
-        roi1: tuple[int, int, int, int] | None = None,
-        roi2: tuple[int, int, int, int] | None = None,
-        roi3: tuple[int, int, int, int] | None = None,
-        polarity1: str | None = None,
-        polarity2: str | None = None,
-        polarity3: str | None = None,
-        blur_sigma: float | None = None,
-        range_px: float = 4.0,
-        parallel: bool = True,
-    ) -> FeatureTracker: ...
+    def __new__(cls, **options: Unpack[_FeatureOptions]) -> FeatureTracker: ...
     def update(
         self,
         img1: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
@@ -241,15 +249,7 @@ def measure_features(
     img3: npt.NDArray[np.uint8] | npt.NDArray[np.uint16],
     *,
     previous: Features | None = None,
-    roi1: tuple[int, int, int, int] | None = None,
-    roi2: tuple[int, int, int, int] | None = None,
-    roi3: tuple[int, int, int, int] | None = None,
-    polarity1: str | None = None,
-    polarity2: str | None = None,
-    polarity3: str | None = None,
-    blur_sigma: float | None = None,
-    range_px: float = 4.0,
-    parallel: bool = True,
+    **options: Unpack[_FeatureOptions],
 ) -> Features:
     """The 16-element feature vector from microscopes 1, 2, 3 (`img1`, `img2`, `img3`); with
     `previous`, each view is tracked from it (full-frame search on loss).
@@ -266,24 +266,8 @@ class Ellipse:
     def __new__(cls, xc: float, yc: float, a: float, b: float, theta: float) -> Ellipse: ...
     @staticmethod
     def from_opencv(rect: tuple[tuple[float, float], tuple[float, float], float]) -> Ellipse:
-        """staticmethod(function) -> method
-
-        Convert a function to be a static method.
-
-        A static method does not receive an implicit first argument.
-        To declare a static method, use this idiom:
-
-             class C:
-                 @staticmethod
-                 def f(arg1, arg2, argN):
-                     ...
-
-        It can be called either on the class (e.g. C.f()) or on an instance
-        (e.g. C().f()). Both the class and the instance are ignored, and
-        neither is passed implicitly as the first argument to the method.
-
-        Static methods in Python are similar to those found in Java or C++.
-        For a more advanced concept, see the classmethod builtin.
+        """From OpenCV's `fitEllipse` result `((cx, cy), (width, height), angle_deg)`: full axes,
+        the angle of the `width` side in degrees.
         """
     @property
     def xc(self) -> float: ...
@@ -568,14 +552,7 @@ class ContinuousServo:
         command_delay_s: float = 0.0,
         watchdog_periods: int = 3,
         capacity: int = 1024,
-        roi1: tuple[int, int, int, int] | None = None,
-        roi2: tuple[int, int, int, int] | None = None,
-        roi3: tuple[int, int, int, int] | None = None,
-        polarity1: str | None = None,
-        polarity2: str | None = None,
-        polarity3: str | None = None,
-        blur_sigma: float | None = None,
-        range_px: float = 4.0,
+        **options: Unpack[_ViewOptions],
     ) -> ContinuousServo: ...
     def push(
         self,

@@ -1,6 +1,6 @@
 //! Bindings of the end-face measurements: `Ellipse`, `fit_ellipse`, `fit_ellipse_points`,
 //! `EllipseTracker`, `Sphere`, `fit_sphere`, `detect_edges`. Image arguments go through the
-//! shared conversion of `side_view.rs` (uint8/uint16, strided views read in place).
+//! shared conversion of `convert.rs` (uint8/uint16, strided views read in place).
 
 use crate::convert::{ImageArg, NdArray, Roi, Wrap, detached, on_pixels, points_xy};
 use crate::errors::{Result, lock};
