@@ -1,6 +1,8 @@
 """Exact pixel-area test images: coverage, blur, gradient, noise, quantisation, validation."""
 
+import ast
 import math
+from pathlib import Path
 
 import microvis_rs as mv
 import numpy as np
@@ -248,3 +250,45 @@ def test_render_shapes_refuses_bad_entries():
         mv.render_shapes(10, 10, [(1.0, (1.0, 2.0, 3.0))], background=0.0)
     with pytest.raises(ValueError, match="shot_gain"):
         mv.render_shapes(10, 10, [], background=0.0, shot_gain=-1.0)
+
+
+def _stub_keywords() -> dict[str, set[str]]:
+    """The keywords the stub declares for each renderer's ``**options`` (its TypedDicts)."""
+    tree = ast.parse((Path(mv.__file__).parent / "_native.pyi").read_text())
+    classes = {node.name: node for node in tree.body if isinstance(node, ast.ClassDef)}
+
+    def keys(name: str) -> set[str]:
+        node = classes[name]
+        own = {item.target.id for item in node.body if isinstance(item, ast.AnnAssign)}
+        bases = {base.id for base in node.bases if isinstance(base, ast.Name) and base.id in classes}
+        return own.union(*map(keys, bases))
+
+    return {
+        node.name: keys(node.args.kwarg.annotation.slice.id)
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef) and node.name.startswith("render_") and node.args.kwarg
+    }
+
+
+RENDER_CALLS = {
+    "render_ellipse_image": lambda **kw: mv.render_ellipse_image(16, 16, (8.0, 8.0, 4.0, 3.0, 0.0), **kw),
+    "render_polygon_image": lambda **kw: mv.render_polygon_image(
+        16, 16, [[2.0, 2.0], [9.0, 2.0], [2.0, 9.0]], **kw
+    ),
+    "render_shapes": lambda **kw: mv.render_shapes(16, 16, [], background=10.0, **kw),
+    "render_realistic": lambda **kw: mv.render_realistic(16, 16, [], background=10.0, **kw),
+}
+
+
+def test_the_stub_declares_the_keywords_each_renderer_takes():
+    declared = _stub_keywords()
+    assert set(declared) == set(RENDER_CALLS)
+    assert declared["render_realistic"] > declared["render_shapes"] >= {"blur_sigma", "seed", "bits"}
+    for name, call in RENDER_CALLS.items():
+        for key in declared[name]:
+            # A declared keyword is taken and its value checked: the error names it, as declared.
+            with pytest.raises(TypeError, match=key) as refused:
+                call(**{key: object()})
+            assert "unexpected" not in str(refused.value)
+        with pytest.raises(TypeError, match=rf"{name}\(\) got an unexpected keyword argument 'colour'"):
+            call(colour=1)
