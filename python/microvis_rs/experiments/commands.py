@@ -29,6 +29,7 @@ from ..errors import (
     SafetyError,
 )
 from ..servo import EXPERIMENTS
+from ..simulation.scene import SCENE_PRESETS
 from .config import PLANTS, ExperimentConfig, load_config
 from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
@@ -70,6 +71,13 @@ def _common(parser: argparse.ArgumentParser, *, plant: bool = True, experiments:
         "results in rig seconds) or wall (real time); other rigs, and continuous mode (its loop "
         "runs on the real-time Ticker), always run on the wall clock",
     )
+    parser.add_argument(
+        "--scene",
+        choices=tuple(SCENE_PRESETS),
+        help="what the in-process simulated rig's microscopes see: 'realistic' adds texture, chamfer, "
+        "uneven light, dust, occlusion, defocus and sensor defects (simulation/realistic.py); the rig "
+        "file's [scene] keys override it (default: the rig file's [scene], else clean images)",
+    )
     if plant:
         parser.add_argument(
             "--plant",
@@ -89,6 +97,15 @@ def _live(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _record(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--record-frames",
+        action="store_true",
+        help="keep every frame triple the servo measures, lossless, with its metadata and features, in "
+        "DIR/frames/ (rigs with cameras; `microvis replay DIR` re-runs the features on them)",
+    )
+
+
 def add_subcommands(sub: Any) -> None:
     def add(
         name: str, help_text: str, func: Callable[[argparse.Namespace], int], epilog: str = EXIT_CODES
@@ -102,6 +119,7 @@ def add_subcommands(sub: Any) -> None:
     )
     _common(demo)
     _live(demo)
+    _record(demo)
     calibrate = add(
         "calibrate",
         "calibrate the clear imaging planes with the sphere (PBVC)",
@@ -112,12 +130,14 @@ def add_subcommands(sub: Any) -> None:
     _common(calibrate, experiments=False)
     explore = add("explore", "estimate and gate the image Jacobian by exploratory motions (IBVC)", _explore)
     _common(explore)
+    _record(explore)
     explore.add_argument(
         "--dofs", choices=("3dof", "5dof", "both"), default="both", help="DOF set(s) to explore"
     )
     servo = add("servo", "run servo experiments of one scheme", _servo)
     _common(servo)
     _live(servo)
+    _record(servo)
     servo.add_argument("--scheme", choices=("ibvc", "pbvc"), help="control scheme (implied by --experiment)")
     servo.add_argument(
         "--experiment",
@@ -162,6 +182,15 @@ def add_subcommands(sub: Any) -> None:
     sweep.add_argument(
         "--resume", metavar="DIR", type=Path, help="complete the interrupted sweep in DIR (its own settings)"
     )
+    replay = add(
+        "replay",
+        "re-run the feature pipeline on the frames a run recorded (--record-frames) and compare the "
+        "features with the recorded ones, bit for bit",
+        _replay,
+        "exit codes: 0 every triple gives the recorded features, 1 some differ (listed), 2 no usable "
+        "recording in DIR",
+    )
+    replay.add_argument("run", metavar="DIR", type=Path, help="run directory recorded with --record-frames")
     report = add(
         "report", "rebuild summary, figures and report of a run directory (also an interrupted one)", _report
     )
@@ -189,10 +218,18 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     config = load_config(args.config, quick=args.quick)
     if getattr(args, "mode", None):
         config = replace(config, run=replace(config.run, mode=args.mode))
-    rig = load_rig(args.rig)
+    rig = _with_scene(load_rig(args.rig), args)
     plant = getattr(args, "plant", None) or config.run.plant
     # A rig file that points at a real controller runs the hardware path whatever --plant says.
-    return config, rig, plant if rig.hexapod_address.startswith("sim://") else "hardware"
+    plant = plant if rig.hexapod_address.startswith("sim://") else "hardware"
+    if getattr(args, "record_frames", False) and plant == "scene":
+        raise _UsageError("--record-frames: the scene plant has no images to record (use --plant rendered)")
+    return config, rig, plant
+
+
+def _with_scene(rig: Any, args: argparse.Namespace) -> Any:
+    """The rig with ``--scene``'s preset, if given."""
+    return rig if getattr(args, "scene", None) is None else rig.with_scene(args.scene)
 
 
 def _load_calibration(args: argparse.Namespace, command: str, plant: str) -> Calibration | None:
@@ -275,7 +312,7 @@ def _session(
                 "experiments": list(experiments),
                 "gain_sets": list(gain_sets),
                 "config": {"source": args.config or "<defaults>", "raw": config.raw, "run": vars(config.run)},
-                "rig": {"source": rig_spec.source, "raw": rig_spec.raw},
+                "rig": {"source": rig_spec.source, "raw": rig_spec.raw, "scene": rig_spec.scene},
                 **(info or {}),
             },
         )
@@ -298,6 +335,8 @@ def _session(
             code = EXIT_USAGE  # the rig file asks for what the controller refuses; nothing moved
             raise
         try:
+            if getattr(args, "record_frames", False):
+                rig.record_frames(out / "frames")
             with _watchdog(rig, rig_spec.frame_timeout_s):
                 session = Session(rig, run, config, bool(args.quick), calibration, live)
                 if live is not None and rig.views is not None:
@@ -473,7 +512,7 @@ def _sweep(args: argparse.Namespace) -> int:
         grid.update(parse_vary(args.vary))
         if args.scheduler is not None:
             check_cluster()
-        rig_spec = load_rig(args.rig)
+        rig_spec = _with_scene(load_rig(args.rig), args)
     except (RigConfigError, ClusterUnavailable, ValueError, OSError) as exc:
         print(f"microvis sweep: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -523,6 +562,21 @@ def _report(args: argparse.Namespace) -> int:
         return EXIT_ERROR
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
     return EXIT_OK if all_converged(summary) else EXIT_FAILED
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from .replay import ReplayError, replay, report_lines
+
+    try:
+        result = replay(args.run)
+    except ReplayError as exc:
+        print(f"microvis replay: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"microvis replay: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    print("\n".join(report_lines(result)))
+    return EXIT_OK if result.identical else EXIT_FAILED
 
 
 def _snapshot(args: argparse.Namespace) -> int:

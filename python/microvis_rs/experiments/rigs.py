@@ -16,7 +16,8 @@ the separate-process simulated rig on the wall clock.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -31,6 +32,7 @@ from ..servo import HexapodRig
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
+from .replay import FrameRecorder
 from .views import TRACK_RANGE_PX, ViewTap
 
 _T = ("tx", "ty", "tz")
@@ -43,6 +45,8 @@ REGRABS = 4
 # by at the 5-DOF goal (20 frames: ellipse centres and axes 0.0025-0.0037 px, end-edge centres
 # 0.005-0.008 px), so that the fast plant is not kinder than the rendered one.
 SCENE_NOISE_PX = {"centre_std_px": 0.012, "edge_std_px": 0.03}
+# The options of the rigs' FeatureTracker (recorded with the frames, for the replay).
+TRACKER_OPTIONS: dict[str, Any] = {"range_px": TRACK_RANGE_PX}
 
 
 def _workspace(spec: RigSpec) -> dict[str, tuple[float, float]]:
@@ -169,6 +173,16 @@ class ExperimentRig:
     views: ViewTap | None = None  # the frames the servo measured (rigs with images)
     # The last calibration's sphere centres: camera -> {"points_mm": n x 3, "pixels": n x 2}.
     calibration_points: dict[str, Any] | None = None
+    recorder: FrameRecorder | None = None  # --record-frames
+
+    def record_frames(self, folder: str | Path) -> FrameRecorder:
+        """Record every triple the servo measures from now on into ``folder`` (see :mod:`.replay`)."""
+        if self.views is None or not isinstance(self.rig, HexapodRig):
+            raise ValueError(f"recording frames needs a rig with cameras; the {self.plant} plant has none")
+        self.recorder = FrameRecorder(folder, self.views.tracker, TRACKER_OPTIONS)
+        self.views.tracker = self.recorder
+        self.rig.on_frames = self.recorder.frames
+        return self.recorder
 
     @property
     def clock(self) -> RigClock:
@@ -207,7 +221,7 @@ class ExperimentRig:
             raise RuntimeError("calibration on hardware needs the sphere mounted and a sphere camera set")
         # The scene plant has no images to fit: its sphere centres are the scene's exact projections
         # (its model of a measurement, as its features are; never a stand-in for a failed fit).
-        scene_sphere = _Observed(_SceneSphere(self.scene.__class__(target="sphere")), lambda img: img.pixel)
+        scene_sphere = _Observed(_SceneSphere(replace(self.scene, target="sphere")), lambda img: img.pixel)
         calibration = calibrate_with_sphere(
             scene_sphere,
             centres,
@@ -220,14 +234,18 @@ class ExperimentRig:
         return calibration
 
     def close(self) -> None:
-        if self.plant == "hardware":
-            for camera in self.rig.cameras:
-                camera.close()
-        if self.sphere_cameras:
-            for camera in self.sphere_cameras.values():
-                camera.close()
-        if self.hexapod is not None:
-            self.hexapod.close()
+        try:
+            if self.plant == "hardware":
+                for camera in self.rig.cameras:
+                    camera.close()
+            if self.sphere_cameras:
+                for camera in self.sphere_cameras.values():
+                    camera.close()
+            if self.hexapod is not None:
+                self.hexapod.close()
+        finally:  # the recorded frames are written even when a device fails to close
+            if self.recorder is not None:
+                self.recorder.close()
 
 
 def open_experiment_rig(
@@ -236,8 +254,6 @@ def open_experiment_rig(
     """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig.
     ``clock``: the rig clock of the in-process simulated rig (default: a new VirtualClock); any other
     rig runs on the wall clock."""
-    from ..simulation.scene import Scene
-
     in_process = spec.hexapod_address.startswith("sim://")
     if not in_process and clock is not None and clock.virtual:
         raise ValueError(
@@ -253,7 +269,7 @@ def open_experiment_rig(
                 camera.close()
             raise
         try:
-            tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
+            tracker = microvis_rs.FeatureTracker(**TRACKER_OPTIONS)
             tap = ViewTap(tracker)
             rig = RegrabbingRig(
                 hexapod,
@@ -268,7 +284,8 @@ def open_experiment_rig(
                 camera.close()
             raise
         return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap)
-    scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
+    # The rig's [scene] (default: the part, 1 mm x 3 mm with a 2 um irregular rim, on clean images).
+    scene, camera_options = spec.simulated_scene()
     if plant == "scene":
         synthetic = SyntheticRig(
             ScenePlant(scene, **SCENE_NOISE_PX),
@@ -295,12 +312,16 @@ def open_experiment_rig(
         }
         for name, c in spec.cameras.items()
     }
-    views = [SimCamera(scene, i, true_pose, seed=seed * 10 + i, **timing[f"m{i}"]) for i in (1, 2, 3)]
-    sphere = Scene(target="sphere")
+    noise = {"noise": camera_options["noise"]} if "noise" in camera_options else {}
+    views = [
+        SimCamera(scene, i, true_pose, seed=seed * 10 + i, **noise, **timing[f"m{i}"]) for i in (1, 2, 3)
+    ]
+    sphere = replace(scene, target="sphere")  # the same optics and sensor image the sphere
     sphere_cameras = {
-        f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i, **timing[f"m{i}"]) for i in (1, 2, 3)
+        f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i, **noise, **timing[f"m{i}"])
+        for i in (1, 2, 3)
     }
-    tracker = microvis_rs.FeatureTracker(range_px=TRACK_RANGE_PX)
+    tracker = microvis_rs.FeatureTracker(**TRACKER_OPTIONS)
     tap = ViewTap(tracker)
     rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset, clock=clock)
     return ExperimentRig(

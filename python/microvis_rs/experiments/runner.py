@@ -99,6 +99,7 @@ class Session:
         """Teach-by-showing at ``pose`` (once per goal pose)."""
         key = tuple(pose)
         if key not in self.goals:
+            self.label_frames(f"teach {list(pose)}")
             self.rig.move_to(pose)
             # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
             # with more of them for the final approach.
@@ -108,6 +109,11 @@ class Session:
                 frames += standstill_frames(self.rig.rig)
             self.standstill[key] = frames
         return self.goals[key]
+
+    def label_frames(self, label: str) -> None:
+        """Note what the next recorded frames (--record-frames) are measured for."""
+        if self.rig.recorder is not None:
+            self.rig.recorder.label = label
 
     def device_failed(self, exc: BaseException) -> bool:
         """``exc`` is a device or I/O failure, or it left the hexapod latched: the run must end."""
@@ -141,6 +147,7 @@ class Session:
             raise self.failures[f"explore-{label}"]
         if ex.dofs not in self.models:
             self.goal(ex.goal)
+            self.label_frames(f"explore-{label}")
             history = History(
                 self.run.path / "logs" / f"explore-{label}.jsonl", {"phase": "explore", "dofs": ex.dofs}
             )
@@ -255,6 +262,7 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
+                self.label_frames(f"logs/{log.name}")
                 result = self.drive(
                     scheme,
                     gains,

@@ -632,6 +632,7 @@ def resumed_arguments(args: Any) -> Any:
         "out": args.resume,
         "config": config,
         "rig": rig,
+        "scene": info["rig"].get("scene", {}).get("preset"),
         "quick": info["quick"],
         "plant": info["plant"],
         "poses": sweep["poses"],

@@ -12,7 +12,7 @@ import difflib
 import math
 import tomllib
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -63,6 +63,19 @@ class Rig:
     frame_timeout_s: float
     source: str = "<builtin sim>"
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: The in-process simulated rig's ``[scene]`` table (``simulation.scene.SCENE_KEYS``; validated).
+    scene: dict[str, Any] = field(default_factory=dict)
+
+    def with_scene(self, preset: str) -> Rig:
+        """This rig with its scene on ``preset`` (the ``[scene]`` table's other keys still override it)."""
+        return _checked_scene(replace(self, scene={**self.scene, "preset": preset}), "--scene")
+
+    def simulated_scene(self) -> tuple[Any, dict[str, Any]]:
+        """The in-process simulated rig's :class:`~microvis_rs.simulation.scene.Scene` and the camera
+        options (``noise``, ``seed``) its ``[scene]`` gives."""
+        from ..simulation.scene import parse_scene_table
+
+        return parse_scene_table(self.scene)
 
     def open_hexapod(self, **options: Any) -> Hexapod:
         hexapod = open_hexapod(self.hexapod_address, limits=self.safety, reference=self.reference, **options)
@@ -198,7 +211,7 @@ def _camera(spec: _Section, name: str) -> CameraSpec:
 
 
 def _parse(data: dict[str, Any], source: str) -> Rig:
-    root = _Section(data, "", ("hexapod", "cameras", "target", "safety"))
+    root = _Section(data, "", ("hexapod", "cameras", "target", "safety", "scene"))
 
     hexapod = _Section(
         root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
@@ -261,7 +274,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
                     f"{limits.key(axis)}: expected [min, max] numbers with min < max, got {pair!r}"
                 )
             workspace[axis] = (float(pair[0]), float(pair[1]))
-    return Rig(
+    rig = Rig(
         hexapod_address=address,
         reference=reference,
         velocity=velocity,
@@ -272,7 +285,33 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
         frame_timeout_s=frame_timeout_s,
         source=source,
         raw=data,
+        scene=root.get("scene", dict, {}, what="a [scene] table"),
     )
+    return _checked_scene(rig, "[scene]")
+
+
+def _checked_scene(rig: Rig, what: str) -> Rig:
+    """``rig`` once its scene is valid; a scene needs the in-process simulated rig (the emulator in
+    another process has its own ``--config`` ``[scene]``, a real rig none)."""
+    from ..simulation.scene import parse_scene_table
+
+    if not rig.scene:
+        return rig
+    if not rig.hexapod_address.startswith("sim://"):
+        raise RigConfigError(
+            f"{what}: a scene is rendered by the in-process simulated rig (hexapod 'sim://') only; "
+            f"{rig.hexapod_address} images its own (an emulator in another process: its --config [scene])"
+        )
+    if "seed" in rig.scene:
+        raise RigConfigError(
+            f"{what}: `seed`: the in-process rig's noise is seeded by the experiment configuration's "
+            "[run] seed"
+        )
+    try:
+        parse_scene_table(rig.scene)
+    except (TypeError, ValueError) as exc:
+        raise RigConfigError(str(exc) if what == "[scene]" else f"{what}: {exc}") from None
+    return rig
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:

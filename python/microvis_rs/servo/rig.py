@@ -99,6 +99,8 @@ class HexapodRig:
             workspace = {POSE_KEYS[GCS_AXES.index(a)]: (lo, hi) for a, (lo, hi) in limits.workspace.items()}
         self.workspace = dict(workspace) if workspace else None
         self.max_step: dict[str, float] | None = None
+        #: Called with each grabbed triple's frames before they are measured (e.g. a frame recorder).
+        self.on_frames: Callable[[Sequence[Any]], None] | None = None
         if limits is not None:
             self.max_step = {
                 k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
@@ -119,6 +121,8 @@ class HexapodRig:
         started = self.clock.now()
         frames = self._grab()
         self.timing["frames_s"] += self.clock.now() - started
+        if self.on_frames is not None:
+            self.on_frames(frames)
         features = self.measure_images(*(frame.image for frame in frames))
         e1, e2 = features.ellipse1, features.ellipse2
         return Measurement(
