@@ -171,6 +171,17 @@ def test_a_dof_that_stays_invisible_is_refused_and_nothing_moves_after():
     assert moves == 3 * sum(len(ExplorationPlan().amplitudes(d, 0)) * 3 for d in DOF_MASKS["5dof"])
 
 
+def test_the_larger_exploration_rounds_stay_within_the_rigs_per_move_limit():
+    """Round 3's 0.4 deg amplitude would ask a -0.8 deg move of a rig that allows 0.5 deg: the
+    amplitude is held at half the limit, so that no exploratory move is refused."""
+    rig = SyntheticRig(_backlash_plant(10.0), noise=0.0)
+    rig.max_step = {k: 0.5 if k.startswith("r") else 1.0 for k in POSE_KEYS}
+    with pytest.raises(JacobianRejected, match="after 3 exploration rounds"):
+        identify(rig, "5dof", StopCondition(15, 0.02))
+    largest = {k: max(abs(m.get(k, 0.0)) for m in rig.moves) for k in DOF_MASKS["5dof"]}
+    assert largest == {"tx": 0.4, "ty": 0.3, "tz": 0.4, "rx": 0.5, "rz": 0.5}, largest
+
+
 def test_converges_again_after_each_disturbance():
     """The paper's two pushes (section IV.D, run there with PBVC; "similar" IBVC runs not printed)."""
     ex = EXPERIMENTS["ibvc-3dof-disturbance"]

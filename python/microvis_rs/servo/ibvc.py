@@ -76,8 +76,12 @@ def explore(rig: Rig, dofs: Sequence[str], plan: ExplorationPlan, round_index: i
     """Exploratory motions about the current pose (the rig ends where it started)."""
     dofs = resolve_dofs(dofs)
     ds, dr, stds = [], [], [measure_mean(rig, plan.samples).std]
+    max_step = getattr(rig, "max_step", None) or {}  # the rig's per-move limit: the -2a move within it
     for j, dof in enumerate(dofs):
-        for a in plan.amplitudes(dof, round_index):
+        amplitudes = plan.amplitudes(dof, round_index)
+        if dof in max_step:
+            amplitudes = sorted({min(a, 0.5 * max_step[dof]) for a in amplitudes})
+        for a in amplitudes:
             rig.move_relative({dof: a})
             plus = measure_mean(rig, plan.samples)
             rig.move_relative({dof: -2 * a})
