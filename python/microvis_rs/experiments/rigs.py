@@ -29,6 +29,7 @@ from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
+from ..servo.focus import FocusGate
 from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
@@ -278,6 +279,7 @@ def open_experiment_rig(
                 frame_timeout_s=spec.frame_timeout_s,
                 reset=tracker.reset,
             )
+            rig.focus_gate = FocusGate()
         except BaseException:
             hexapod.close()
             for camera in cameras.values():
@@ -324,6 +326,7 @@ def open_experiment_rig(
     tracker = microvis_rs.FeatureTracker(**TRACKER_OPTIONS)
     tap = ViewTap(tracker)
     rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset, clock=clock)
+    rig.focus_gate = FocusGate()
     return ExperimentRig(
         rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras, views=tap
     )

@@ -80,6 +80,7 @@ class Session:
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
         self.standstill: dict[tuple[float, ...], list[Measurement]] = {}
+        self.focus: dict[tuple[float, ...], list[float]] = {}  # the views' sharpness at each goal
         self.models: dict[tuple[str, ...], JacobianModel] = {}
         # A phase that failed is not retried for every experiment that needs it.
         self.failures: dict[str, ServoError] = {}
@@ -98,16 +99,23 @@ class Session:
     def goal(self, pose: Sequence[float]) -> Measurement:
         """Teach-by-showing at ``pose`` (once per goal pose)."""
         key = tuple(pose)
+        gate = getattr(self.rig.rig, "focus_gate", None)  # the views' sharpness is taught with the goal
         if key not in self.goals:
             self.label_frames(f"teach {list(pose)}")
             self.rig.move_to(pose)
+            if gate is not None:
+                gate.reference = None
             # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
             # with more of them for the final approach.
             frames = [self.rig.rig.measure() for _ in range(self.config.run.teach_samples)]
             self.goals[key] = average_measurements(frames)
+            if gate is not None:
+                self.focus[key] = list(gate.last)
             if self.config.run.precision:
                 frames += standstill_frames(self.rig.rig)
             self.standstill[key] = frames
+        if gate is not None:
+            gate.teach(self.focus[key])
         return self.goals[key]
 
     def label_frames(self, label: str) -> None:

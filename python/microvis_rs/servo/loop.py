@@ -20,6 +20,7 @@ import numpy as np
 from .. import _native
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
+from .focus import ViewDefocused
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
 from .model import (
@@ -265,6 +266,8 @@ def run_servo(
                 measurement = measure_mean(rig, samples)
             except _native.FeatureNotFound as exc:
                 return finish("halted", "feature-lost", f"step {k}: {exc}", e, truth_error)
+            except ViewDefocused as exc:
+                return finish("halted", exc.reason, f"step {k}: {exc}", e, truth_error)
             t1, measured = clock.now(), spent()
             # the frame time (rigs without frame timestamps, e.g. the synthetic plants, give 0)
             frame_time = measurement.timestamp or t1

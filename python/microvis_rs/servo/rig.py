@@ -12,6 +12,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..clock import WALL_CLOCK, RigClock
+from .focus import FocusGate
 from .model import GCS_AXES, POSE_KEYS, Measurement, pose_vector
 
 #: The rig-clock time a rig spends, by cause (cumulative seconds in :attr:`HexapodRig.timing`).
@@ -101,6 +102,8 @@ class HexapodRig:
         self.max_step: dict[str, float] | None = None
         #: Called with each grabbed triple's frames before they are measured (e.g. a frame recorder).
         self.on_frames: Callable[[Sequence[Any]], None] | None = None
+        #: Refuses views too defocused to trust (:class:`~.focus.FocusGate`; None: no gating).
+        self.focus_gate: FocusGate | None = None
         if limits is not None:
             self.max_step = {
                 k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
@@ -123,7 +126,10 @@ class HexapodRig:
         self.timing["frames_s"] += self.clock.now() - started
         if self.on_frames is not None:
             self.on_frames(frames)
-        features = self.measure_images(*(frame.image for frame in frames))
+        images = [frame.image for frame in frames]
+        features = self.measure_images(*images)
+        if self.focus_gate is not None:
+            self.focus_gate.check(images, features)
         e1, e2 = features.ellipse1, features.ellipse2
         return Measurement(
             s=np.asarray(features.s, dtype=float),
