@@ -218,3 +218,36 @@ def test_nested_and_non_utf8_files_are_one_line_errors(tmp_path: Path) -> None:
     latin.write_bytes("# r\xe9glage\n".encode("latin-1"))
     with pytest.raises(RigConfigError, match=f"rig file '{latin}' is not UTF-8 text"):
         load_rig(latin)
+
+
+def test_the_in_process_rigs_scene_table_and_the_scene_option() -> None:
+    data = sim_rig()
+    data["scene"] = {"preset": "realistic", "occlusion_fraction": 0.0, "noise": False}
+    rig = parse_rig(data, "rig.toml")
+    scene, camera = rig.simulated_scene()
+    assert scene.occlusion_fraction == 0.0 and scene.vignetting == 0.3 and camera == {"noise": False}
+    assert load_rig().simulated_scene()[0].vignetting == 0.0  # no [scene]: today's clean images
+    assert load_rig().with_scene("realistic").simulated_scene()[0].occlusion_fraction == 0.15
+    assert rig.with_scene("default").simulated_scene()[0].occlusion_fraction == 0.0  # the table still wins
+    with pytest.raises(RigConfigError, match=r"^--scene: \[scene\].preset: expected one of"):
+        load_rig().with_scene("studio")
+    for table, message in (
+        (
+            {"vignetting": 1.5},
+            r"^\[scene\].vignetting: expected a number in \[0, 1\), got 1.5 \(in rig.toml\)",
+        ),
+        ({"dust": 3}, r"^\[scene\].dust: unknown key"),
+        ({"seed": 3}, r"^\[scene\]: `seed`: the in-process rig's noise is seeded by the experiment"),
+    ):
+        with pytest.raises(RigConfigError, match=message):
+            parse_rig({**sim_rig(), "scene": table}, "rig.toml")
+    real = sim_rig()
+    real["hexapod"]["address"] = "gcs+tcp://192.0.2.10:50000"
+    with pytest.raises(
+        RigConfigError, match=r"^\[scene\]: a scene is rendered by the in-process simulated rig"
+    ):
+        parse_rig({**real, "scene": {"preset": "realistic"}}, "lab.toml")
+    with pytest.raises(
+        RigConfigError, match=r"^--scene: a scene is rendered by the in-process simulated rig"
+    ):
+        parse_rig(real, "lab.toml").with_scene("realistic")
