@@ -1,0 +1,47 @@
+"""The tuned 5-DOF servo on the realistic preset (rendered rig, --quick), without the one
+degradation that breaks each scheme (BENCHMARKS.md, "The servo on the realistic preset"):
+
+- IBVC: the holder's occlusion. With 15 % of each rim hidden the ellipse fits report a std of
+  ~0.2 px, 60-80 times their scatter; weighted by it, the five DOF are not observable enough and
+  the exploration's gate refuses the Jacobian (cond(W L T) ~3000 > 1000). Nothing moves after.
+- PBVC: the illumination gradient and the vignetting. On the back-lit microscope 2 the sphere of
+  the clear-plane calibration is no longer found (its blob touches the border; no elliptical rim).
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import pytest
+from microvis_rs.cli import main
+
+GOAL_UM, GOAL_DEG = 3.0, 0.005  # the issue's goal for the tuned gains
+
+
+def rig_file(tmp_path, scene: str):
+    text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")
+    path = tmp_path / "rig.toml"
+    path.write_text(text + '\n[scene]\npreset = "realistic"\n' + scene + "\n", encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("experiment", "scene"),
+    [
+        ("ibvc-5dof", "occlusion_fraction = 0.0"),
+        ("pbvc-5dof", "illumination_gradient = [0.0, 0.0]\nvignetting = 0.0\nocclusion_fraction = 0.0"),
+    ],
+)
+def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experiment, scene):
+    out = tmp_path / "run"
+    argv = ["servo", "--rig", str(rig_file(tmp_path, scene)), "--experiment", experiment, "--gains", "tuned"]
+    assert main([*argv, "--quick", "--out", str(out)]) == 0
+    (result,) = [
+        json.loads(line) for line in (out / "results.jsonl").read_text(encoding="utf-8").splitlines()
+    ]
+    assert result["converged"], result["message"]
+    assert max(abs(v) for v in result["final_error_um"]) <= GOAL_UM, result["final_error_um"]
+    assert max(abs(v) for v in result["final_error_deg"]) <= GOAL_DEG, result["final_error_deg"]
+    run = json.loads((out / "run.json").read_text(encoding="utf-8"))
+    assert run["rig"]["scene"]["preset"] == "realistic"
