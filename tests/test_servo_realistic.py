@@ -45,3 +45,32 @@ def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experime
     assert max(abs(v) for v in result["final_error_deg"]) <= GOAL_DEG, result["final_error_deg"]
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert run["rig"]["scene"]["preset"] == "realistic"
+
+
+def test_the_precision_mode_positions_ibvc_below_a_micrometre_on_the_realistic_preset(tmp_path):
+    """Issue 18's goal, IBVC 5 DOF, tuned gains, [run] precision: <= 1 um and <= 0.002 deg from the
+    taught goal (the true pose the servo was shown), within 2x the predicted floor, <= 8 iterations."""
+    config = tmp_path / "precision.toml"
+    config.write_text("[run]\nprecision = true\n", encoding="utf-8")
+    out = tmp_path / "run"
+    rig = rig_file(tmp_path, "occlusion_fraction = 0.0")
+    argv = [
+        "servo",
+        "--rig",
+        str(rig),
+        "--config",
+        str(config),
+        "--experiment",
+        "ibvc-5dof",
+        "--gains",
+        "tuned",
+    ]
+    assert main([*argv, "--quick", "--out", str(out)]) == 0
+    (result,) = [
+        json.loads(line) for line in (out / "results.jsonl").read_text(encoding="utf-8").splitlines()
+    ]
+    budget = result["budget"]
+    assert result["converged"] and budget["final_approach"] and result["iterations"] <= 8, result["message"]
+    error, floor = budget["final_true_error"], budget["predicted_floor"]  # um for tx..tz, deg for rx, rz
+    assert max(abs(v) for v in error[:3]) <= 1.0 and max(abs(v) for v in error[3:]) <= 0.002, error
+    assert all(abs(e) <= 2.0 * f for e, f in zip(error, floor, strict=True)), (error, floor)
