@@ -86,7 +86,7 @@ def test_a_bad_run_directory_is_refused_with_a_clear_error(recorded, tmp_path, c
     shutil.copytree(recorded, run)
     first = run / "frames" / triples(run)[0]["frames"][1]["file"]
     first.unlink()
-    with pytest.raises(ReplayError, match=r"1 recorded m2 frame\(s\) missing, the first .*000000\.m2\.png"):
+    with pytest.raises(ReplayError, match=r"1 recorded m2 frame\(s\) missing, the first .*000000\.m2\.tif"):
         replay(run)
     (run / "frames" / FRAMES_FILE).write_text('{"kind": "step"}\n', encoding="utf-8")
     assert main(["replay", str(run)]) == 2

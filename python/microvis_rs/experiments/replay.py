@@ -1,11 +1,12 @@
 """Record the frames a run measured, and replay the feature pipeline on them offline.
 
-``--record-frames`` (demo, servo, explore, calibrate) keeps every triple the servo's feature
-tracker measures in ``RUN_DIR/frames/``: the three images as lossless PNGs (8 or 16 bit, as
-grabbed), and one line per triple in ``frames.jsonl`` with each frame's timestamp, index, camera
-and metadata, the image's SHA-256, the tracking state (tracked from the previous triple, or a
-full-frame search after a start, reset or loss), the tracker's options, and the features measured
-(``s``, ``std`` as exact hexadecimal floats, the views searched again) or the ``FeatureNotFound``
+``--record-frames`` (demo, servo, explore) keeps every triple the servo's feature tracker measures
+in ``RUN_DIR/frames/``: the three images as uncompressed TIFFs (lossless, 8 or 16 bit as grabbed; a
+PNG's compression took ~0.4 s an image, stolen from the servo), and one line per triple in
+``frames.jsonl`` with each frame's timestamp, index, camera and metadata, the image's SHA-256, the
+tracking state (tracked from the previous triple, or a full-frame search after a start, reset or
+loss), the tracker's options, and the features measured (``s``, ``std`` as exact hexadecimal floats,
+the views searched again) or the ``FeatureNotFound``
 message. The clear-plane calibration's sphere frames are not the feature pipeline's and are not kept.
 
 ``microvis replay RUN_DIR`` (:func:`replay`) plays the images back through ``file://`` cameras into a
@@ -117,7 +118,7 @@ class FrameRecorder:
             "label": self.label,
             "tracked": self.tracker.last is not None,
             "frames": [
-                {"file": f"{index:06d}.{m}.png", **({} if frames is None else _frame_meta(f))}
+                {"file": f"{index:06d}.{m}.tif", **({} if frames is None else _frame_meta(f))}
                 for m, f in zip(MICROSCOPES, frames or [None] * 3, strict=True)
             ],
         }
@@ -151,7 +152,7 @@ class FrameRecorder:
                 for image, entry in zip(images, record["frames"], strict=True):
                     entry.update(sha256=_digest(image), dtype=str(image.dtype), shape=list(image.shape))
                     path = self.folder / entry["file"]
-                    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+                    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_TIFF_COMPRESSION, 1]):
                         raise OSError(f"cannot write {path}")
                 self._write_line(record)
             except BaseException as exc:  # noted, raised by the next update or by close()
@@ -202,7 +203,7 @@ def read_recording(run_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, 
     if not path.is_file():
         raise ReplayError(
             f"{run}: no recorded frames ({FRAMES_DIR}/{FRAMES_FILE} is missing); "
-            "record them with --record-frames (demo, servo, explore, calibrate)"
+            "record them with --record-frames (demo, servo, explore)"
         )
     lines = path.read_text(encoding="utf-8").splitlines()
     try:
@@ -238,7 +239,7 @@ def _outcome(result: Mapping[str, Any] | str) -> str:
 
 
 def _cameras(folder: Path, triples: Sequence[Mapping[str, Any]]) -> list[Any]:
-    """One ``file://`` camera per microscope over the recorded PNGs, checked against the record."""
+    """One ``file://`` camera per microscope over the recorded images, checked against the record."""
     from ..io.camera import open_camera
 
     cameras: list[Any] = []
@@ -250,7 +251,7 @@ def _cameras(folder: Path, triples: Sequence[Mapping[str, Any]]) -> list[Any]:
                 raise ReplayError(
                     f"{folder}: {len(missing)} recorded {m} frame(s) missing, the first {missing[0]}"
                 )
-            camera = open_camera(f"file://{folder}/*.{m}.png")
+            camera = open_camera(f"file://{folder}/*.{m}.tif")
             if list(camera.paths) != expected:  # type: ignore[attr-defined]
                 camera.close()
                 raise ReplayError(f"{folder}: {m} frames that the recording does not list")
