@@ -1,4 +1,5 @@
-"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, sweep, report, snapshot.
+"""The experiment subcommands of ``microvis``: demo, calibrate, explore, servo, sweep, report, replay,
+snapshot.
 
 Exit codes (scripts rely on them): 0 everything asked for succeeded (every experiment converged);
 1 something ran but did not succeed (an experiment did not converge, the calibration did not fit,
