@@ -79,6 +79,7 @@ class Session:
     def __post_init__(self) -> None:
         self.goals: dict[tuple[float, ...], Measurement] = {}
         self.standstill: dict[tuple[float, ...], list[Measurement]] = {}
+        self.focus: dict[tuple[float, ...], list[float]] = {}  # the views' sharpness at each goal
         self.models: dict[tuple[str, ...], JacobianModel] = {}
         # A phase that failed is not retried for every experiment that needs it.
         self.failures: dict[str, ServoError] = {}
@@ -97,16 +98,29 @@ class Session:
     def goal(self, pose: Sequence[float]) -> Measurement:
         """Teach-by-showing at ``pose`` (once per goal pose)."""
         key = tuple(pose)
+        gate = getattr(self.rig.rig, "focus_gate", None)  # the views' sharpness is taught with the goal
         if key not in self.goals:
+            self.label_frames(f"teach {list(pose)}")
             self.rig.move_to(pose)
+            if gate is not None:
+                gate.reference = None
             # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
             # with more of them for the final approach.
             frames = [self.rig.rig.measure() for _ in range(self.config.run.teach_samples)]
             self.goals[key] = average_measurements(frames)
+            if gate is not None:
+                self.focus[key] = list(gate.last)
             if self.config.run.precision:
                 frames += standstill_frames(self.rig.rig)
             self.standstill[key] = frames
+        if gate is not None:
+            gate.teach(self.focus[key])
         return self.goals[key]
+
+    def label_frames(self, label: str) -> None:
+        """Note what the next recorded frames (--record-frames) are measured for."""
+        if self.rig.recorder is not None:
+            self.rig.recorder.label = label
 
     def device_failed(self, exc: BaseException) -> bool:
         """``exc`` is a device or I/O failure, or it left the hexapod latched: the run must end."""
@@ -140,6 +154,7 @@ class Session:
             raise self.failures[f"explore-{label}"]
         if ex.dofs not in self.models:
             self.goal(ex.goal)
+            self.label_frames(f"explore-{label}")
             history = History(
                 self.run.path / "logs" / f"explore-{label}.jsonl", {"phase": "explore", "dofs": ex.dofs}
             )
@@ -254,6 +269,7 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
+                self.label_frames(f"logs/{log.name}")
                 result = self.drive(
                     scheme,
                     gains,

@@ -556,12 +556,16 @@ class HexapodBackend:
     ``parse(address, parts, query)`` checks the address (``parts``: its ``urlsplit``; ``query``: its
     options, from which it pops those it takes, e.g. with :func:`int_option`) without opening
     anything and returns the :class:`HexapodAddress` fields it sets; ``open(spec, limits=...,
-    **options)`` opens the checked ``spec``; ``form`` is how its addresses are written (messages).
+    **options)`` opens the checked ``spec``; ``form`` is how its addresses are written (messages);
+    ``scene(table)``, for a backend that renders its own cameras in-process, parses a rig file's
+    ``[scene]`` table into (the scene, the camera options it gives), raising ``TypeError`` or
+    ``ValueError`` naming the bad key.
     """
 
     form: str
     parse: Callable[[str, SplitResult, dict[str, str]], Mapping[str, Any]]
     open: Callable[..., Hexapod]
+    scene: Callable[[Any], tuple[Any, dict[str, Any]]] | None = None
 
 
 _BACKENDS: dict[str, HexapodBackend] = {}
@@ -573,6 +577,11 @@ def register_hexapod_backend(scheme: str, backend: HexapodBackend) -> None:
     if not (isinstance(scheme, str) and scheme.isidentifier()):
         raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
     _BACKENDS[scheme] = backend
+
+
+def hexapod_backend(address: str) -> HexapodBackend | None:
+    """The registered backend that opens ``address`` (None: PI's GCS links or an unknown scheme)."""
+    return _BACKENDS.get(address.partition("://")[0])
 
 
 def _address_forms() -> str:

@@ -11,8 +11,8 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ from typing import Any
 from ..errors import CameraError, RigConfigError
 from ..vocabulary import GCS_AXES
 from .camera import Camera, camera_backends, check_camera_address, open_camera
-from .hexapod import Hexapod, open_hexapod, parse_hexapod_address
+from .hexapod import Hexapod, hexapod_backend, open_hexapod, parse_hexapod_address
 from .safety import SafetyLimits
 
 CAMERA_NAMES = ("m1", "m2", "m3")
@@ -64,6 +64,17 @@ class RigSpec:
     frame_timeout_s: float
     source: str = "<builtin sim>"
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: The in-process simulated rig's ``[scene]`` table (``simulation.scene.SCENE_KEYS``; validated).
+    scene: dict[str, Any] = field(default_factory=dict)
+
+    def with_scene(self, preset: str) -> RigSpec:
+        """This rig with its scene on ``preset`` (the ``[scene]`` table's other keys still override it)."""
+        return _checked_scene(replace(self, scene={**self.scene, "preset": preset}), "--scene")
+
+    def simulated_scene(self) -> tuple[Any, dict[str, Any]]:
+        """The in-process simulated rig's :class:`~microvis_rs.simulation.scene.Scene` and the camera
+        options (``noise``, ``seed``) its ``[scene]`` gives."""
+        return _scene_parser(self)(self.scene)
 
     def open_hexapod(self, **options: Any) -> Hexapod:
         hexapod = open_hexapod(self.hexapod_address, limits=self.safety, reference=self.reference, **options)
@@ -200,7 +211,7 @@ def _camera(spec: TomlTable, name: str) -> CameraSpec:
 
 
 def _parse(data: dict[str, Any], source: str) -> RigSpec:
-    root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety"))
+    root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety", "scene"))
 
     hexapod = TomlTable(
         root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
@@ -263,7 +274,7 @@ def _parse(data: dict[str, Any], source: str) -> RigSpec:
                     f"{limits.key(axis)}: expected [min, max] numbers with min < max, got {pair!r}"
                 )
             workspace[axis] = (float(pair[0]), float(pair[1]))
-    return RigSpec(
+    rig = RigSpec(
         hexapod_address=address,
         reference=reference,
         velocity=velocity,
@@ -274,7 +285,39 @@ def _parse(data: dict[str, Any], source: str) -> RigSpec:
         frame_timeout_s=frame_timeout_s,
         source=source,
         raw=data,
+        scene=root.get("scene", dict, {}, what="a [scene] table"),
     )
+    return _checked_scene(rig, "[scene]")
+
+
+def _checked_scene(rig: RigSpec, what: str) -> RigSpec:
+    """``rig`` once its scene is valid; a scene needs the in-process simulated rig (the emulator in
+    another process has its own ``--config`` ``[scene]``, a real rig none)."""
+    if not rig.scene:
+        return rig
+    parse_scene_table = _scene_parser(rig, what)
+    if "seed" in rig.scene:
+        raise RigConfigError(
+            f"{what}: `seed`: the in-process rig's noise is seeded by the experiment configuration's "
+            "[run] seed"
+        )
+    try:
+        parse_scene_table(rig.scene)
+    except (TypeError, ValueError) as exc:
+        raise RigConfigError(str(exc) if what == "[scene]" else f"{what}: {exc}") from None
+    return rig
+
+
+def _scene_parser(rig: RigSpec, what: str = "[scene]") -> Callable[[Any], tuple[Any, dict[str, Any]]]:
+    """How ``rig``'s hexapod backend parses a ``[scene]`` table; only a backend that renders its
+    cameras in-process (the simulated rig, ``sim://``) has one."""
+    backend = hexapod_backend(rig.hexapod_address)
+    if backend is None or backend.scene is None:
+        raise RigConfigError(
+            f"{what}: a scene is rendered by the in-process simulated rig (hexapod 'sim://') only; "
+            f"{rig.hexapod_address} images its own (an emulator in another process: its --config [scene])"
+        )
+    return backend.scene
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:

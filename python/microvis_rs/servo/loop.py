@@ -21,6 +21,7 @@ from .. import _native
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from ..vocabulary import POSE_KEYS, Measurement, feature_difference, pose_vector, workspace_violation
+from .focus import ViewDefocused
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
 from .model import GoalOutsideWorkspace, StopCondition
@@ -258,6 +259,8 @@ def run_servo(
                 measurement = measure_mean(rig, samples)
             except _native.FeatureNotFound as exc:
                 return finish("halted", "feature-lost", f"step {k}: {exc}", e, truth_error)
+            except ViewDefocused as exc:
+                return finish("halted", exc.reason, f"step {k}: {exc}", e, truth_error)
             t1, measured = clock.now(), spent()
             # the frame time (rigs without frame timestamps, e.g. the synthetic plants, give 0)
             frame_time = measurement.timestamp or t1

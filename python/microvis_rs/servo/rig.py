@@ -16,6 +16,7 @@ import numpy as np
 
 from ..clock import WALL_CLOCK, RigClock
 from ..vocabulary import GCS_AXES, POSE_KEYS, Measurement, pose_dict, pose_vector
+from .focus import FocusGate
 
 #: The rig-clock time a rig spends, by cause (cumulative seconds in :attr:`HexapodRig.timing`).
 RIG_TIME_PARTS = ("frames_s", "motion_s", "settling_s", "communication_s")
@@ -91,6 +92,10 @@ class HexapodRig:
             workspace = {POSE_KEYS[GCS_AXES.index(a)]: (lo, hi) for a, (lo, hi) in limits.workspace.items()}
         self.workspace = dict(workspace) if workspace else None
         self.max_step: dict[str, float] | None = None
+        #: Called with each grabbed triple's frames before they are measured (e.g. a frame recorder).
+        self.on_frames: Callable[[Sequence[Any]], None] | None = None
+        #: Refuses views too defocused to trust (:class:`~.focus.FocusGate`; None: no gating).
+        self.focus_gate: FocusGate | None = None
         if limits is not None:
             self.max_step = {
                 k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
@@ -111,7 +116,12 @@ class HexapodRig:
         started = self.clock.now()
         frames = self._grab()
         self.timing["frames_s"] += self.clock.now() - started
-        features = self.measure_images(*(frame.image for frame in frames))
+        if self.on_frames is not None:
+            self.on_frames(frames)
+        images = [frame.image for frame in frames]
+        features = self.measure_images(*images)
+        if self.focus_gate is not None:
+            self.focus_gate.check(images, features)
         e1, e2 = features.ellipse1, features.ellipse2
         return Measurement(
             s=np.asarray(features.s, dtype=float),

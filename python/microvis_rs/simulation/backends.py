@@ -57,6 +57,7 @@ from ..io.hexapod import (
     tcp_connector,
 )
 from ..io.safety import SafetyLimits
+from .scene import parse_scene_table
 
 SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "pose": str,
@@ -206,5 +207,7 @@ def open_hexapod(
     return hexapod
 
 
-register_hexapod_backend("sim", HexapodBackend("sim://", parse_hexapod_address, open_hexapod))
+register_hexapod_backend(
+    "sim", HexapodBackend("sim://", parse_hexapod_address, open_hexapod, scene=parse_scene_table)
+)
 register_camera_backend("sim", CameraBackend(check_camera_address, SimulatedCamera, ("exposure_us", "fps")))
