@@ -16,7 +16,7 @@ from typing import Any
 
 import microvis_rs as mv
 import numpy as np
-from microvis_rs.servo import EXPERIMENTS
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.simulation.realistic import REALISTIC
 from microvis_rs.simulation.scene import parse_scene_table
 

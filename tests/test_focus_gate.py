@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.io.rig import load_rig
-from microvis_rs.servo import EXPERIMENTS, Gains, StopCondition, run_servo
+from microvis_rs.servo import Gains, StopCondition, run_servo
 from microvis_rs.servo.focus import FocusGate, ViewDefocused
 
 GOAL = np.array(EXPERIMENTS["ibvc-3dof"].goal, float)

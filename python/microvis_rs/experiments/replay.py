@@ -33,8 +33,8 @@ import microvis_rs
 
 from .. import __version__
 from .._native import BUILD_PROFILE
-from ..servo.log import _jsonable
-from ..servo.model import FEATURE_NAMES
+from ..servo.log import jsonable
+from ..vocabulary import FEATURE_NAMES
 
 FRAMES_DIR = "frames"
 FRAMES_FILE = "frames.jsonl"
@@ -138,7 +138,7 @@ class FrameRecorder:
         self._queue.put((images, record))
 
     def _write_line(self, record: Mapping[str, Any]) -> None:
-        self._file.write(json.dumps(_jsonable(record), allow_nan=False) + "\n")
+        self._file.write(json.dumps(jsonable(record), allow_nan=False) + "\n")
         self._file.flush()
 
     def _write_loop(self) -> None:

@@ -21,8 +21,7 @@ from typing import Any
 
 import numpy as np
 
-import microvis_rs
-
+from .. import _native
 from .model import ServoError
 
 MICROSCOPES = ("microscope 1 (end face 1)", "microscope 2 (side)", "microscope 3 (end face 2)")
@@ -75,7 +74,7 @@ class FocusGate:
     def scores(self, images: Sequence[np.ndarray], features: Any) -> list[float]:
         rois = focus_rois(features, [np.shape(i) for i in images])
         self.last = [
-            microvis_rs.focus_measure(image, roi, method=self.method)
+            _native.focus_measure(image, roi, method=self.method)
             for image, roi in zip(images, rois, strict=True)
         ]
         return self.last
