@@ -1,6 +1,7 @@
 """The precision budget (servo/budget.py) and the final approach (servo/approach.py): their
-arithmetic, one-sided moves on the emulated hexapod's reversal error, both schemes to the
-sub-micrometre goal on the rendered rig, and (slow) the 50-start sweep at that goal."""
+arithmetic, one-sided moves on the emulated hexapod's reversal error, PBVC in the platform's frame
+(servo/pbvc.py), both schemes to the sub-micrometre goal on the rendered rig, the first 12 of the
+sweep's starts for PBVC, and (slow) the 50-start sweep at that goal."""
 
 import json
 import math
@@ -10,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from microvis_rs.calibration.planes import rotation_error_deg
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
 from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
 from microvis_rs.experiments.rigs import open_experiment_rig
@@ -17,6 +19,7 @@ from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
+from microvis_rs.servo import PAPER_EXPERIMENTS, teach
 from microvis_rs.servo.approach import PRECISION_GOAL, approach_directions, one_sided_moves
 from microvis_rs.servo.budget import (
     ASSUMED_HEXAPOD,
@@ -25,8 +28,12 @@ from microvis_rs.servo.budget import (
     hexapod_resolution,
     measured_pose_noise,
 )
+from microvis_rs.servo.loop import measure_mean
 from microvis_rs.servo.model import Measurement
+from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
+from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from servo_fixtures import truth_calibration
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 DOFS = ("tx", "ty", "tz", "rx", "rz")
@@ -124,6 +131,43 @@ def test_a_correction_against_the_last_direction_lands_only_when_made_from_the_s
     assert abs(one_sided_error) <= config.min_increment[0] + 0.1e-3
 
 
+def test_a_platform_move_takes_back_what_its_rotation_does_to_the_part():
+    lever = np.array([0.5, -1.0, 30.0])
+    dp, dr_deg = np.array([1e-3, -2e-3, 0.5e-3]), np.array([2e-3, 0.0, -1e-3])
+    move = platform_move(np.r_[dp, dr_deg], lever)
+    # The platform's translation plus the rotation's displacement of the part is the part's move.
+    assert move[:3] + np.cross(np.radians(dr_deg), lever) == pytest.approx(dp, abs=1e-15)
+    assert move[3:].tolist() == dr_deg.tolist()
+
+
+def test_pbvc_in_the_platforms_frame_sees_a_rotation_as_the_hexapod_makes_it_truth_calibration():
+    """The lever measured by the reconstruction is the plant's rod (15 mm); with it, a rotation of
+    the platform about X is a PBVC error in rx alone, where the part's pose error carries the rod's
+    15 mm x rx in ty (what made PBVC's true ty miss its budget)."""
+    ex = PAPER_EXPERIMENTS["pbvc-5dof"]
+    plant = CylinderPlant(centre_std_px=0.003, edge_std_px=0.01)
+    rig = SyntheticRig(plant, ex.goal, seed=4)
+    part = PBVC(truth_calibration(plant), teach(rig, samples=4), ex.dofs)
+    lever = measure_lever(rig, part)
+    goal = np.asarray(ex.goal, float)
+    rod = sum(plant.end_centres(goal)[:2]) / 2 - plant.pivot - goal[:3]  # the rotated rod
+    assert lever == pytest.approx(rod, abs=0.05)  # mm; the rod is 15 mm
+    platform = part.with_lever(lever)
+    rig.move_absolute(ex.goal)
+    rig.move_relative({"rx": 0.01})
+    measurement = measure_mean(rig, 8)
+    ty_from_rod = 15.0 * math.radians(0.01)  # 2.6 um
+    assert part.error(measurement)[0][1] == pytest.approx(ty_from_rod, rel=0.05)
+    e = platform.error(measurement)[0]
+    # The rotation as the plant's axes show it, to the reconstruction's 3 % (seen: 0.0003 deg in rz).
+    turned_axis = plant.end_centres(goal + np.array([0, 0, 0, 0.01, 0, 0]))[2]
+    turned = rotation_error_deg(turned_axis, plant.end_centres(goal)[2])
+    assert e[3:] == pytest.approx(turned[[0, 2]], abs=4e-4)
+    assert np.all(np.abs(e[:3]) < 0.05 * ty_from_rod)
+    with pytest.raises(ValueError, match="lever"):
+        part.with_lever([0.0, 1.0])
+
+
 def test_precision_is_off_by_default_and_checked():
     assert load_config(None).run.precision is False
     assert parse_config({"run": {"precision": True}}).run.precision is True
@@ -146,32 +190,46 @@ def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path
     assert entry["converged"] and entry["budget"]["final_approach"], entry
     error = np.abs(entry["budget"]["final_true_error"])
     assert np.all(error[:3] <= 1.0) and np.all(error[3:] <= 0.002), entry["budget"]
-    if experiment == "ibvc-5dof":  # PBVC's ty estimate carries a systematic error (test below)
-        assert within_floor(entry), entry["budget"]
+    assert within_floor(entry), entry["budget"]
     assert entry["iterations"] <= MAX_ITERATIONS, entry
     assert "## Precision budget" in (out / "report.md").read_text()
 
 
-@pytest.mark.slow
-def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
+def _sweep_session(tmp_path):
     rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
     run = RunDirectory(tmp_path, {"command": "test"})
+    config = load_config(None)
+    config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
+    session = Session(rig, run, config, quick=False)
+    session.calibrate()
+    return session
+
+
+def test_pbvc_stops_within_its_budget_from_the_sweeps_first_twelve_starts(tmp_path):
+    """PBVC, rendered rig, the first 12 of the sweep's starts: every run converges within twice
+    its floor (measured 12/12; before PBVC worked in the platform's frame, 10/12: two runs with the
+    rod's rx x 30 mm in ty, or never within the part-frame floor in 8 iterations)."""
+    session = _sweep_session(tmp_path)
     try:
-        config = load_config(None)
-        config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
-        session = Session(rig, run, config, quick=False)
-        session.calibrate()
+        rows = precision_sweep(session, 12, seed=0, experiments=("pbvc-5dof",))
+    finally:
+        session.rig.close()
+        session.run.finish(status="finished")
+    assert sum(meets_goal(r) for r in rows) == 12, [(r["status"], r["error"], r["floor"]) for r in rows]
+
+
+@pytest.mark.slow
+def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
+    session = _sweep_session(tmp_path)
+    try:
         rows = precision_sweep(session, 50, seed=0, report=print)
     finally:
-        rig.close()
-        run.finish(status="finished")
+        session.rig.close()
+        session.run.finish(status="finished")
     (tmp_path / "precision-sweep.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     runs = {name: [r for r in rows if r["name"] == name] for name in ("ibvc-5dof", "pbvc-5dof")}
     assert [len(r) for r in runs.values()] == [50, 50]
-    # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations (measured: 50/50 each).
+    # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations, stopped within the
+    # budget's floor, the true error within twice it: >= 95 % (measured: 50/50 each).
     for name, done in runs.items():
-        assert sum(meets_goal(r, floor_factor=None) for r in done) >= 48, name
-    # IBVC also stops within its budget's floor, the true error within twice it (measured: 50/50).
-    # PBVC does not (30/50, BENCHMARKS.md): its ty estimate is off the truth by up to ~0.4 um, a
-    # systematic error that the noise budget does not hold.
-    assert sum(meets_goal(r) for r in runs["ibvc-5dof"]) >= 48
+        assert sum(meets_goal(r) for r in done) >= 48, name

@@ -12,10 +12,27 @@ import numpy as np
 
 from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
 from ..servo.budget import PrecisionBudget, precision_budget
+from ..servo.ibvc import IBVC
 from ..servo.model import POSE_KEYS
+from ..servo.pbvc import PBVC, measure_lever
 
 if TYPE_CHECKING:
+    from .config import PaperExperiment
     from .runner import Session
+
+
+def precision_scheme(session: Session, ex: PaperExperiment, scheme: IBVC | PBVC) -> IBVC | PBVC:
+    """The scheme the final approach runs: IBVC as it is (its error is in the hexapod's pose frame),
+    PBVC in the platform's frame with its lever measured once per goal at the goal (see
+    servo/pbvc.py: the true pose error, its budget and the one-step corrections are in that frame)."""
+    if not isinstance(scheme, PBVC):
+        return scheme
+    key = tuple(ex.goal)
+    if key not in session.levers:
+        session.goal(ex.goal)
+        session.rig.move_to(ex.goal)
+        session.levers[key] = measure_lever(session.rig.rig, scheme)
+    return scheme.with_lever(session.levers[key])
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:
@@ -94,12 +111,17 @@ PRECISION_SWEEP_EXPERIMENTS = ("ibvc-5dof", "pbvc-5dof")
 
 
 def precision_sweep(
-    session: Session, poses: int, seed: int, report: Callable[[str], None] | None = None
+    session: Session,
+    poses: int,
+    seed: int,
+    report: Callable[[str], None] | None = None,
+    experiments: tuple[str, ...] = PRECISION_SWEEP_EXPERIMENTS,
 ) -> list[dict[str, Any]]:
-    """Both 5-DOF schemes with tuned gains and the final approach from the sweep's random starts
-    (:func:`~.sweep.random_starts`); one row per run: iterations, the true error against the taught
-    pose and the floor (dofs order, mm and deg), and the wall seconds the approach added after the
-    first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004 deg)."""
+    """The 5-DOF ``experiments`` (default both schemes) with tuned gains and the final approach from
+    the first ``poses`` of the sweep's random starts (:func:`~.sweep.random_starts`); one row per
+    run: iterations, the true error against the taught pose and the floor (dofs order, mm and deg),
+    and the wall seconds the approach added after the first iteration whose estimate met the tuned
+    stop (the 3 um goal's 2.5 um / 0.004 deg)."""
     from .sweep import random_starts
 
     if session.rig.scene is None:
@@ -108,9 +130,9 @@ def precision_sweep(
         )
     starts = random_starts(session.rig.scene, poses, seed, getattr(session.rig.rig, "workspace", None))
     rows = []
-    for name in PRECISION_SWEEP_EXPERIMENTS:
+    for name in experiments:
         ex = session.config.experiments[name]
-        scheme = session.scheme(ex)
+        scheme = precision_scheme(session, ex, session.scheme(ex))
         gains = session.gains(ex, "tuned")
         frames = session.standstill[tuple(ex.goal)]
         approach = FinalApproach.from_budget(

@@ -41,7 +41,7 @@ from ..servo.loop import average_measurements
 from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
-from .precision import budget_entry
+from .precision import budget_entry, precision_scheme
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -81,6 +81,7 @@ class Session:
         self.goals: dict[tuple[float, ...], Measurement] = {}
         self.standstill: dict[tuple[float, ...], list[Measurement]] = {}
         self.models: dict[tuple[str, ...], JacobianModel] = {}
+        self.levers: dict[tuple[float, ...], np.ndarray] = {}  # PBVC's, per goal (experiments/precision.py)
         # A phase that failed is not retried for every experiment that needs it.
         self.failures: dict[str, ServoError] = {}
 
@@ -230,6 +231,8 @@ class Session:
         record["clock"] = "virtual" if self.rig.clock.virtual else "wall"
         try:
             scheme = self.scheme(ex)
+            if which == "tuned" and self.config.run.precision:
+                scheme = precision_scheme(self, ex, scheme)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
             frames = self.standstill[tuple(ex.goal)]  # taken with the goal, by self.scheme

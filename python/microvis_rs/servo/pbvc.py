@@ -5,6 +5,13 @@ the robot frame, and the rotation vector taking the current cylinder axis onto t
 (eqs. 22-24). Rotation about the cylinder's own axis (about Y) is unobservable, so ``ry`` cannot
 be controlled; the hexapod rotates about its pivot, so a rotation also moves the target, which the
 translation loop then corrects (the paper's connecting rod).
+
+With a measured ``lever`` (the part's centre from the pivot, :func:`measure_lever`), the error is
+instead the platform move that makes that pose change (:func:`platform_move`), in the hexapod's
+pose frame like IBVC's: what the precision approach corrects in one step and what its budget and
+the true pose error are expressed in. Without it, a rotation error ``dr`` left at the stop is a
+platform translation error ``dr x lever`` that the part's pose does not show (on the rendered rig,
+0.3 mdeg about X through the 30 mm rod is 0.16 um in Y).
 """
 
 from __future__ import annotations
@@ -15,12 +22,33 @@ from typing import Any
 import numpy as np
 
 from ..calibration.planes import Calibration, TargetPose, rotation_error_deg
-from .loop import Scheme
+from .loop import Scheme, measure_mean
 from .model import POSE_KEYS, Measurement, resolve_dofs
+from .rig import Rig
+
+# The lever's rotation: +-0.05 deg moves a part 30 mm from the pivot by +-26 um (within the depths of
+# field), so that the hexapod's arrival error (~1 um) costs the lever ~2 %.
+LEVER_STEP_DEG = 0.05
+LEVER_SAMPLES = 4
+
+
+def platform_move(pose_error: np.ndarray, lever: np.ndarray) -> np.ndarray:
+    """The platform move ``[dtx, dty, dtz, drx, dry, drz]`` (mm, deg) that changes the part's pose by
+    ``pose_error`` (its centre's displacement and rotation vector, robot frame): the rotation about
+    the pivot also moves the centre by ``dr x lever``, which the translation takes back."""
+    pose_error = np.asarray(pose_error, float)
+    dr = np.radians(pose_error[3:])
+    return np.concatenate([pose_error[:3] - np.cross(dr, np.asarray(lever, float)), pose_error[3:]])
 
 
 class PBVC(Scheme):
-    def __init__(self, calibration: Calibration, goal: Measurement, dofs: Sequence[str] | str) -> None:
+    def __init__(
+        self,
+        calibration: Calibration,
+        goal: Measurement,
+        dofs: Sequence[str] | str,
+        lever: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
         self.dofs = resolve_dofs(dofs)
         if "ry" in self.dofs:
             raise ValueError("dofs: ry (rotation about the cylinder's own axis) is unobservable for PBVC")
@@ -34,8 +62,16 @@ class PBVC(Scheme):
             "ellipse_std_px": float(max(std[0], std[1], std[5], std[6])),
             "edge_std_px": float(std[14] * np.sqrt(2.0)),  # x0 is the mean of the two edges
         }
+        self.goal_measurement = goal
         self.goal = self.reconstruct(goal)
         self._index = [POSE_KEYS.index(d) for d in self.dofs]
+        self.lever = None if lever is None else np.asarray(lever, float)
+        if self.lever is not None and (self.lever.shape != (3,) or not np.all(np.isfinite(self.lever))):
+            raise ValueError(f"lever: expected 3 finite numbers (mm), got {lever!r}")
+
+    def with_lever(self, lever: Sequence[float] | np.ndarray) -> PBVC:
+        """The same scheme (calibration, goal, DOFs) with its error in the platform's frame."""
+        return PBVC(self.calibration, self.goal_measurement, self.dofs, lever)
 
     def reconstruct(self, measurement: Measurement) -> TargetPose:
         return self.calibration.reconstruct(
@@ -50,7 +86,10 @@ class PBVC(Scheme):
 
     def error(self, measurement: Measurement) -> tuple[np.ndarray, dict[str, Any]]:
         current = self.reconstruct(measurement)
-        e = self.pose_error(current)[self._index]
+        pose_error = self.pose_error(current)
+        if self.lever is not None:
+            pose_error = platform_move(pose_error, self.lever)
+        e = pose_error[self._index]
         return e, {"feature_error": [], "cond": None, "position": current.position.tolist()}
 
     def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
@@ -62,4 +101,34 @@ class PBVC(Scheme):
             "goal_position_mm": self.goal.position,
             "goal_axis": self.goal.axis,
             "calibration": self.calibration.provenance,
+            "lever_mm": self.lever,
         }
+
+
+def measure_lever(
+    rig: Rig, scheme: PBVC, step_deg: float = LEVER_STEP_DEG, samples: int = LEVER_SAMPLES
+) -> np.ndarray:
+    """The part's centre from the hexapod's pivot (mm, robot frame), seen by the reconstruction: each
+    servoed rotation ``k`` (rx, rz) by ``+-step_deg`` about the pivot moves the reconstructed centre
+    by ``+-step e_k x lever``; the least-squares lever of those central differences (components no
+    servoed rotation sees are 0: they move nothing). Leaves the rig where it was (up to the moves'
+    arrival errors); ``samples`` frames averaged per standstill."""
+    if not step_deg > 0:
+        raise ValueError(f"step_deg: expected > 0, got {step_deg}")
+    rotations = [d for d in ("rx", "rz") if d in scheme.dofs]
+    if not rotations:
+        return np.zeros(3)
+    rows, displacements = [], []
+    for dof in rotations:
+        axis = np.eye(3)[POSE_KEYS.index(dof) - 3]
+        seen = []
+        for move in (step_deg, -2.0 * step_deg):
+            rig.move_relative({dof: move})
+            seen.append(scheme.reconstruct(measure_mean(rig, samples)).position)
+        rig.move_relative({dof: step_deg})
+        # e_k x lever = K lever with K the cross-product matrix of e_k.
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rows.append(2.0 * np.radians(step_deg) * k)
+        displacements.append(seen[0] - seen[1])
+    lever, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(displacements), rcond=None)
+    return np.asarray(lever, float)
