@@ -24,12 +24,15 @@ from microvis_rs.servo.approach import PRECISION_GOAL, approach_directions, one_
 from microvis_rs.servo.budget import (
     ASSUMED_HEXAPOD,
     MAX_SAMPLES,
+    SIDE_VIEW_EDGE,
     PrecisionBudget,
+    calibrated_std,
+    feature_scatter,
     hexapod_resolution,
     measured_pose_noise,
 )
 from microvis_rs.servo.loop import measure_mean
-from microvis_rs.servo.model import Measurement
+from microvis_rs.servo.model import FEATURE_NAMES, Measurement
 from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
@@ -152,7 +155,7 @@ def test_pbvc_in_the_platforms_frame_sees_a_rotation_as_the_hexapod_makes_it_tru
     goal = np.asarray(ex.goal, float)
     rod = sum(plant.end_centres(goal)[:2]) / 2 - plant.pivot - goal[:3]  # the rotated rod
     assert lever == pytest.approx(rod, abs=0.05)  # mm; the rod is 15 mm
-    platform = part.with_lever(lever)
+    platform = part.refined(lever)
     rig.move_absolute(ex.goal)
     rig.move_relative({"rx": 0.01})
     measurement = measure_mean(rig, 8)
@@ -165,7 +168,31 @@ def test_pbvc_in_the_platforms_frame_sees_a_rotation_as_the_hexapod_makes_it_tru
     assert e[3:] == pytest.approx(turned[[0, 2]], abs=4e-4)
     assert np.all(np.abs(e[:3]) < 0.05 * ty_from_rod)
     with pytest.raises(ValueError, match="lever"):
-        part.with_lever([0.0, 1.0])
+        part.refined([0.0, 1.0])
+    with pytest.raises(ValueError, match="edge_std_px"):
+        part.refined(lever, 0.0)
+
+
+def test_the_side_views_calibrated_std_is_its_scatter_where_the_reported_one_is_not():
+    """Rendered rig at the 5-DOF goal: x0 and the end-edge centres, calibrated from 16 frames at
+    standstill, are within 2x of their scatter over 24 further frames; the tracker's x0 std is
+    > 5x it (measured ~15x), while its rim-fit stds stay within 2x (measured 1.1-1.8x)."""
+    rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
+    try:
+        rig.move_to(PAPER_EXPERIMENTS["pbvc-5dof"].goal)
+        std = calibrated_std([rig.rig.measure() for _ in range(16)])
+        fresh = [rig.rig.measure() for _ in range(24)]
+    finally:
+        rig.close()
+    scatter = feature_scatter(fresh)
+    x0 = SIDE_VIEW_EDGE
+    assert 0.5 <= std.features[x0] / scatter[x0] <= 2.0, (std.features[x0], scatter[x0])
+    edges = np.std([f.edge_centres.ravel() for f in fresh], axis=0, ddof=1)
+    assert 0.5 <= std.edge_centre_px / np.sqrt(np.mean(edges**2)) <= 2.0
+    reported = np.median([f.std for f in fresh], axis=0)
+    assert reported[x0] > 5.0 * scatter[x0]
+    rims = [FEATURE_NAMES.index(n) for n in ("x1", "y1", "x2", "y2")]
+    assert np.all(reported[rims] <= 2.0 * scatter[rims])
 
 
 def test_precision_is_off_by_default_and_checked():

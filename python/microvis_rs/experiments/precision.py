@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
-from ..servo.budget import PrecisionBudget, precision_budget
+from ..servo.budget import PrecisionBudget, calibrated_std, precision_budget
 from ..servo.ibvc import IBVC
 from ..servo.model import POSE_KEYS
 from ..servo.pbvc import PBVC, measure_lever
@@ -22,17 +22,20 @@ if TYPE_CHECKING:
 
 
 def precision_scheme(session: Session, ex: PaperExperiment, scheme: IBVC | PBVC) -> IBVC | PBVC:
-    """The scheme the final approach runs: IBVC as it is (its error is in the hexapod's pose frame),
-    PBVC in the platform's frame with its lever measured once per goal at the goal (see
-    servo/pbvc.py: the true pose error, its budget and the one-step corrections are in that frame)."""
-    if not isinstance(scheme, PBVC):
-        return scheme
+    """The scheme of a precision run (the PI loop and the final approach), weighted by the features'
+    noise measured at standstill at the goal (:func:`~..servo.budget.calibrated_std`: the side
+    view's reported std is ~15x its scatter); PBVC also in the platform's frame, its lever measured
+    once per goal at the goal (see servo/pbvc.py: the true pose error, its budget and the one-step
+    corrections are in that frame)."""
+    std = calibrated_std(session.standstill[tuple(ex.goal)])
+    if isinstance(scheme, IBVC):
+        model = replace(scheme.model, std=std.features, matrix=scheme.model.matrix.copy())
+        return IBVC(model, scheme.goal, broyden_alpha=scheme.broyden_alpha)
     key = tuple(ex.goal)
     if key not in session.levers:
-        session.goal(ex.goal)
         session.rig.move_to(ex.goal)
         session.levers[key] = measure_lever(session.rig.rig, scheme)
-    return scheme.with_lever(session.levers[key])
+    return scheme.refined(session.levers[key], std.edge_centre_px)
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:
@@ -120,7 +123,7 @@ def precision_sweep(
     """The 5-DOF ``experiments`` (default both schemes) with tuned gains and the final approach from
     the first ``poses`` of the sweep's random starts (:func:`~.sweep.random_starts`); one row per
     run: iterations, the true error against the taught pose and the floor (dofs order, mm and deg),
-    and the wall seconds the approach added after the first iteration whose estimate met the tuned
+    and the rig seconds the approach added after the first iteration whose estimate met the tuned
     stop (the 3 um goal's 2.5 um / 0.004 deg)."""
     from .sweep import random_starts
 

@@ -18,17 +18,17 @@ move on it, so that the hand-over itself is not a reversal.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from .budget import PrecisionBudget
 from .log import History, StepRecord
-from .loop import ErrorSource, measure_mean
+from .loop import ErrorSource, _delta, measure_mean
 from .model import POSE_KEYS, StopCondition, pose_vector
 from .rig import Rig, workspace_violation
 
@@ -113,13 +113,21 @@ class FinalApproach:
         workspace: Mapping[str, tuple[float, float]] | None,
         goal: np.ndarray | None,
         started: float,
+        first_frame: float,
     ) -> ApproachOutcome:
         """Called by :func:`~.loop.run_servo` once the hand-over stop holds on ``e``: the first
         correction is made from it and logged in ``handover`` (the loop's record of that
         measurement); each further iteration is logged as a step with ``extra.phase =
-        "approach"``. Raises only what the rig raises."""
+        "approach"``. Times are on the rig's clock like the loop's (``started``: the run's start,
+        ``first_frame``: its first frame's time), so that ``time_to_position_s`` counts the
+        approach. Raises only what the rig raises."""
         dofs = source.dofs
         index = [POSE_KEYS.index(d) for d in dofs]
+        clock = getattr(rig, "clock", WALL_CLOCK)
+
+        def spent() -> dict[str, float]:
+            return dict(getattr(rig, "timing", {}))
+
         direction = approach_directions([r.command for r in history.records], len(dofs))
         history.event(
             "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
@@ -129,9 +137,9 @@ class FinalApproach:
         record.extra["phase"] = "handover"
         for i in range(measurements + 1):
             if i > 0:
-                t0 = time.monotonic()
+                t0, before = clock.now(), spent()
                 measurement = measure_mean(rig, self.samples)
-                t1 = time.monotonic()
+                t1, measured = clock.now(), spent()
                 e, info = source.error(measurement)
                 truth = measurement.truth
                 truth_error = None if truth is None or goal is None else (truth - goal)[index]
@@ -147,7 +155,10 @@ class FinalApproach:
                     truth=None if truth is None else truth.tolist(),
                     truth_error=None if truth_error is None else truth_error.tolist(),
                     measure_s=t1 - t0,
-                    compute_s=time.monotonic() - t1,
+                    compute_s=clock.now() - t1,
+                    rig_time_s=(measurement.timestamp or t1) - first_frame,
+                    frame_wait_s=_delta(measured, before, "frames_s"),
+                    communication_s=_delta(spent(), measured, "communication_s"),
                     extra={"phase": "approach", "samples": self.samples},
                 )
                 if np.all(np.abs(e) <= self.tolerances) or i == measurements:
@@ -165,7 +176,7 @@ class FinalApproach:
                     )
             du = np.clip(e, -limits, limits)
             record.command = du.tolist()
-            t2 = time.monotonic()
+            t2, computed = clock.now(), spent()
             for move in one_sided_moves(du, direction, self.overshoot):
                 target = pose_vector(rig.position(), "rig position")
                 target[index] += move
@@ -183,7 +194,11 @@ class FinalApproach:
                         "halted", failure[0], f"approach: {failure[1]}", moves, i, e, truth_error
                     )
                 moves += 1
-            record.move_s = time.monotonic() - t2
+            moved = spent()
+            record.move_s = clock.now() - t2
+            record.motion_s = _delta(moved, computed, "motion_s")
+            record.settling_s = _delta(moved, computed, "settling_s")
+            record.communication_s += _delta(moved, computed, "communication_s")
             history.append(record)
         raise AssertionError("unreachable: the last iteration returns")  # pragma: no cover
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import paper
 from .loop import ErrorSource
-from .model import POSE_KEYS, Measurement, StopCondition, feature_difference, is_rotation
+from .model import FEATURE_NAMES, POSE_KEYS, Measurement, StopCondition, feature_difference, is_rotation
 from .rig import Rig
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment
@@ -50,6 +50,10 @@ MAX_SAMPLES = 32
 # measure of it: on the rendered rig it is ~15 times the frame-to-frame scatter of the ellipse
 # centres (it includes the rim's fixed irregularity), so the budget measures the scatter.
 SCATTER_FRAMES = 12
+# The tracker's reported std is calibrated to the frame-to-frame scatter for the rim fits (within
+# 1.1-1.8x on the rendered rig), not for the side view's end edges: their line fits count the edges'
+# irregularity as noise (x0's reported std is ~15x its scatter at standstill).
+SIDE_VIEW_EDGE = FEATURE_NAMES.index("x0")
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,28 @@ def measured_pose_noise(scheme: ErrorSource, frames: Sequence[Measurement]) -> n
 def feature_scatter(frames: Sequence[Measurement]) -> np.ndarray:
     """Per-feature std over ``frames`` (angle features as wrapped differences from the first)."""
     return np.std([feature_difference(f.s, frames[0].s) for f in frames], axis=0, ddof=1)
+
+
+@dataclass(frozen=True)
+class CalibratedStd:
+    """The features' noise for the weights: ``features`` (16, px and rad) is the tracker's reported
+    std (median over the frames) with the side view's x0 replaced by its scatter; ``edge_centre_px``
+    is one end-edge centre's scatter (rms over both edges and both coordinates), what PBVC weights
+    the side view by."""
+
+    features: np.ndarray
+    edge_centre_px: float
+
+
+def calibrated_std(frames: Sequence[Measurement]) -> CalibratedStd:
+    """The side view's noise measured as its scatter over ``frames`` at standstill (see
+    :data:`SIDE_VIEW_EDGE`), the other features' as the tracker reports it."""
+    if len(frames) < 2:
+        raise ValueError(f"frames: expected >= 2 to measure a scatter, got {len(frames)}")
+    std = np.median([f.std for f in frames], axis=0)
+    std[SIDE_VIEW_EDGE] = feature_scatter(frames)[SIDE_VIEW_EDGE]
+    edges = np.std([f.edge_centres.ravel() for f in frames], axis=0, ddof=1)
+    return CalibratedStd(std, float(np.sqrt(np.mean(edges**2))))
 
 
 @dataclass(frozen=True)

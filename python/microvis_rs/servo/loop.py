@@ -310,6 +310,7 @@ def run_servo(
                     workspace=workspace,
                     goal=goal,
                     started=started,
+                    first_frame=first_frame,
                 )
                 moves, iterations = moves + out.moves, iterations + out.iterations
                 return finish(out.status, out.reason, out.message, out.error, out.truth_error)

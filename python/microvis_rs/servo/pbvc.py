@@ -48,6 +48,7 @@ class PBVC(Scheme):
         goal: Measurement,
         dofs: Sequence[str] | str,
         lever: Sequence[float] | np.ndarray | None = None,
+        edge_std_px: float | None = None,
     ) -> None:
         self.dofs = resolve_dofs(dofs)
         if "ry" in self.dofs:
@@ -57,10 +58,15 @@ class PBVC(Scheme):
         # noise estimate, the reconstruction would be a different function of the features at
         # every step, and any disagreement between the views' calibrations (about 1 um on the
         # rendered rig) would show as a pose change (seen: 0.005 deg about Z at the goal).
+        # ``edge_std_px``: one end-edge centre's noise measured at standstill (budget.calibrated_std);
+        # by default the goal's reported one, conservative (it counts the edges' irregularity).
         std = goal.std
+        if edge_std_px is not None and not edge_std_px > 0:
+            raise ValueError(f"edge_std_px: expected > 0, got {edge_std_px!r}")
         self._weights = {
             "ellipse_std_px": float(max(std[0], std[1], std[5], std[6])),
-            "edge_std_px": float(std[14] * np.sqrt(2.0)),  # x0 is the mean of the two edges
+            # x0 is the mean of the two edges
+            "edge_std_px": float(std[14] * np.sqrt(2.0)) if edge_std_px is None else float(edge_std_px),
         }
         self.goal_measurement = goal
         self.goal = self.reconstruct(goal)
@@ -69,9 +75,10 @@ class PBVC(Scheme):
         if self.lever is not None and (self.lever.shape != (3,) or not np.all(np.isfinite(self.lever))):
             raise ValueError(f"lever: expected 3 finite numbers (mm), got {lever!r}")
 
-    def with_lever(self, lever: Sequence[float] | np.ndarray) -> PBVC:
-        """The same scheme (calibration, goal, DOFs) with its error in the platform's frame."""
-        return PBVC(self.calibration, self.goal_measurement, self.dofs, lever)
+    def refined(self, lever: Sequence[float] | np.ndarray, edge_std_px: float | None = None) -> PBVC:
+        """The same scheme (calibration, goal, DOFs) with its error in the platform's frame and, if
+        given, the side view weighted by its measured noise."""
+        return PBVC(self.calibration, self.goal_measurement, self.dofs, lever, edge_std_px)
 
     def reconstruct(self, measurement: Measurement) -> TargetPose:
         return self.calibration.reconstruct(
