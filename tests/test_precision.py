@@ -9,6 +9,7 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs.calibration.planes import rotation_error_deg
@@ -19,8 +20,24 @@ from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
-from microvis_rs.servo import PAPER_EXPERIMENTS, teach
-from microvis_rs.servo.approach import PRECISION_GOAL, approach_directions, one_sided_moves
+from microvis_rs.io.safety import SafetyLimits
+from microvis_rs.servo import (
+    IBVC,
+    PAPER_EXPERIMENTS,
+    ExplorationPlan,
+    HexapodRig,
+    StopCondition,
+    identify,
+    teach,
+    tune_gains,
+)
+from microvis_rs.servo.approach import (
+    PRECISION_GOAL,
+    FinalApproach,
+    approach_after,
+    approach_directions,
+    one_sided_moves,
+)
 from microvis_rs.servo.budget import (
     ASSUMED_HEXAPOD,
     MAX_SAMPLES,
@@ -30,12 +47,16 @@ from microvis_rs.servo.budget import (
     feature_scatter,
     hexapod_resolution,
     measured_pose_noise,
+    precision_budget,
 )
-from microvis_rs.servo.loop import measure_mean
-from microvis_rs.servo.model import FEATURE_NAMES, Measurement
+from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
+from microvis_rs.servo.loop import LoopSettings, average_measurements, measure_mean
+from microvis_rs.servo.model import FEATURE_NAMES, POSE_KEYS, Measurement
 from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
+from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.simulation.scene import Scene
 from servo_fixtures import truth_calibration
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
@@ -193,6 +214,56 @@ def test_the_side_views_calibrated_std_is_its_scatter_where_the_reported_one_is_
     assert reported[x0] > 5.0 * scatter[x0]
     rims = [FEATURE_NAMES.index(n) for n in ("x1", "y1", "x2", "y2")]
     assert np.all(reported[rims] <= 2.0 * scatter[rims])
+
+
+def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(tmp_path):
+    """IBVC 3 DOF, continuous to the tuned 2.5 um stop on the rendered rig (a hexapod that reaches
+    its speed at once, as in test_servo_continuous.py), then the averaged standstill measurements and
+    one-sided corrections: within 1 um of the taught pose and twice the floor, logged in the
+    approach's own history, timed on top of the continuous phase."""
+    ex = PAPER_EXPERIMENTS["ibvc-3dof"]
+    config = HexapodConfig(
+        velocity_mm_s=2.0, max_velocity_mm_s=2.0, acceleration_mm_s2=1e6, jerk_mm_s3=1e11, seed=4
+    )
+    hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
+    try:
+        true_pose = hexapod.emulator.true_pose
+        cameras = [SimCamera(Scene(), i, true_pose, seed=i, exposure_us=50.0) for i in (1, 2, 3)]
+        tracker = microvis_rs.FeatureTracker()
+        rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+        rig.move_absolute(dict(zip(POSE_KEYS, ex.goal, strict=True)))
+        frames = [rig.measure() for _ in range(16)]
+        goal = average_measurements(frames[:4])
+        plan = ExplorationPlan(translation_mm=(0.05,))
+        ibvc = IBVC(identify(rig, ex.dofs, StopCondition(5.0), plan=plan), goal)
+        approach = FinalApproach.from_budget(precision_budget(ibvc, frames, rig, teach_samples=4))
+        gains, _ = tune_gains(ibvc.dofs)
+        rig.move_absolute(dict(zip(POSE_KEYS, ex.start, strict=True)))
+        settings = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=20.0)
+        coarse = run_continuous(rig, ibvc, gains, StopCondition(2.5), settings=settings, goal_pose=ex.goal)
+        result = approach_after(
+            approach,
+            rig,
+            ibvc,
+            coarse,
+            limits=LoopSettings().limits(ibvc.dofs),
+            goal_pose=ex.goal,
+            log_path=tmp_path / "approach.jsonl",
+        )
+    finally:
+        hexapod.close()
+    assert coarse.converged, coarse.message
+    assert result.converged, result.message
+    taught = goal.truth
+    error = np.abs(np.asarray(result.history.records[-1].truth)[:3] - taught[:3])
+    assert np.all(error <= 1e-3) and np.all(error <= 2 * approach.tolerances), (error, approach.tolerances)
+    lines = (tmp_path / "approach.jsonl").read_text().splitlines()
+    phases = [json.loads(line).get("extra", {}).get("phase") for line in lines]
+    assert phases.count("handover") == 1 and phases.count("approach") >= 1
+    # The continuous engine does not time itself yet: the approach's own rig seconds only.
+    assert coarse.time_to_position_s is None and result.time_to_position_s is None
+    assert result.extra["approach_s"] > 0
+    assert result.iterations > coarse.iterations and result.steps >= coarse.steps + 1
 
 
 def test_precision_is_off_by_default_and_checked():

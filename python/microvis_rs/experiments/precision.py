@@ -17,7 +17,7 @@ from ..servo.model import POSE_KEYS
 from ..servo.pbvc import PBVC, measure_lever
 
 if TYPE_CHECKING:
-    from .config import PaperExperiment
+    from ..servo.gains import PaperExperiment
     from .runner import Session
 
 
@@ -123,8 +123,9 @@ def precision_sweep(
     """The 5-DOF ``experiments`` (default both schemes) with tuned gains and the final approach from
     the first ``poses`` of the sweep's random starts (:func:`~.sweep.random_starts`); one row per
     run: iterations, the true error against the taught pose and the floor (dofs order, mm and deg),
-    and the rig seconds the approach added after the first iteration whose estimate met the tuned
-    stop (the 3 um goal's 2.5 um / 0.004 deg)."""
+    ``time_to_position_s`` (rig seconds, converged runs) and the rig seconds the approach added
+    after the first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004
+    deg)."""
     from .sweep import random_starts
 
     if session.rig.scene is None:
@@ -167,6 +168,7 @@ def precision_sweep(
                     "samples": approach.samples,
                     "wall_time_s": round(wall, 3),
                     "approach_s": round(last.time_s - coarse.time_s, 3),
+                    "time_to_position_s": result.time_to_position_s,
                 }
             )
         done = [r for r in rows if r["name"] == name]

@@ -32,7 +32,7 @@ from ..servo import (
     identify,
     tune_gains,
 )
-from ..servo.approach import FinalApproach
+from ..servo.approach import FinalApproach, approach_after
 from ..servo.budget import precision_budget, standstill_frames
 from ..servo.continuous import ContinuousSettings, run_continuous
 from ..servo.gains import PaperExperiment
@@ -202,11 +202,25 @@ class Session:
             return scheme.run(self.rig.rig, gains, stop, settings=settings or self.settings, **kwargs)
         if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
             raise ServoError("unsupported-mode", "continuous mode needs IBVC on a camera rig (HexapodRig)")
-        if settings is not None and settings.approach is not None:
-            raise ServoError("unsupported-mode", "the precision approach ([run] precision) is step mode only")
         r = self.config.run
         continuous = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
-        return run_continuous(self.rig.rig, scheme, gains, stop, settings=continuous, **kwargs)
+        approach = None if settings is None else settings.approach
+        if approach is None:
+            return run_continuous(self.rig.rig, scheme, gains, stop, settings=continuous, **kwargs)
+        # Precision: continuous to the 3 um stop, then the final approach at standstill.
+        assert settings is not None
+        result = run_continuous(self.rig.rig, scheme, gains, r.tuned_stop, settings=continuous, **kwargs)
+        log = kwargs.get("log_path")
+        return approach_after(
+            approach,
+            self.rig.rig,
+            scheme,
+            result,
+            limits=settings.limits(scheme.dofs),
+            goal_pose=kwargs.get("goal_pose"),
+            log_path=None if log is None else Path(log).with_suffix(".approach.jsonl"),
+            header=kwargs.get("header"),
+        )
 
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
@@ -274,6 +288,8 @@ class Session:
                         "goal": list(ex.goal),
                     },
                 )
+                if result.extra.get("approach_log"):  # continuous mode's final approach
+                    logs.append(Path(result.extra["approach_log"]).name)
                 times.append(result.time_to_position_s)
                 breakdowns.extend([result.time_breakdown] if result.time_breakdown else [])
                 if not result.converged:

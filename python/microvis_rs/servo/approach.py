@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,8 +28,8 @@ import numpy as np
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from .budget import PrecisionBudget
-from .log import History, StepRecord
-from .loop import ErrorSource, _delta, measure_mean
+from .log import History, StepRecord, time_to_position
+from .loop import ErrorSource, ServoResult, _delta, measure_mean
 from .model import POSE_KEYS, StopCondition, pose_vector
 from .rig import Rig, workspace_violation
 
@@ -114,13 +115,15 @@ class FinalApproach:
         goal: np.ndarray | None,
         started: float,
         first_frame: float,
+        direction: np.ndarray | None = None,
     ) -> ApproachOutcome:
         """Called by :func:`~.loop.run_servo` once the hand-over stop holds on ``e``: the first
         correction is made from it and logged in ``handover`` (the loop's record of that
         measurement); each further iteration is logged as a step with ``extra.phase =
         "approach"``. Times are on the rig's clock like the loop's (``started``: the run's start,
         ``first_frame``: its first frame's time), so that ``time_to_position_s`` counts the
-        approach. Raises only what the rig raises."""
+        approach. ``direction``: each DOF's approach direction (default: that of the last move in
+        ``history``). Raises only what the rig raises."""
         dofs = source.dofs
         index = [POSE_KEYS.index(d) for d in dofs]
         clock = getattr(rig, "clock", WALL_CLOCK)
@@ -128,7 +131,8 @@ class FinalApproach:
         def spent() -> dict[str, float]:
             return dict(getattr(rig, "timing", {}))
 
-        direction = approach_directions([r.command for r in history.records], len(dofs))
+        if direction is None:
+            direction = approach_directions([r.command for r in history.records], len(dofs))
         history.event(
             "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
         )
@@ -212,3 +216,109 @@ class ApproachOutcome:
     iterations: int
     error: np.ndarray | None
     truth_error: np.ndarray | None
+
+
+def approach_after(
+    approach: FinalApproach,
+    rig: Rig,
+    source: ErrorSource,
+    result: ServoResult,
+    *,
+    limits: np.ndarray,
+    goal_pose: Sequence[float] | None = None,
+    workspace: Mapping[str, tuple[float, float]] | None = None,
+    log_path: str | Path | None = None,
+    header: Mapping[str, Any] | None = None,
+) -> ServoResult:
+    """The final approach after a run that ended at standstill (continuous mode: converged to its
+    stop and verified at standstill): the first correction from that run's last estimate, then the
+    averaged standstill measurements and one-sided corrections of :meth:`FinalApproach.run`, each
+    axis approached in the direction of its last move in ``result``. Logged in its own history
+    (``log_path``; the run's is finished); the result adds both phases' moves, iterations and rig
+    seconds (the approach's, from the hand-over frame, also as ``extra["approach_s"]``; no total
+    when the run has no ``time_to_position_s``). A run that did not converge is returned as it is.
+    ``limits``: the approach's per-move clamp (mm, deg in ``source.dofs`` order), capped by the
+    rig's own ``max_step``."""
+    if not result.converged:
+        return result
+    dofs = tuple(source.dofs)
+    rig_steps = getattr(rig, "max_step", None)
+    limits = np.asarray(limits, float)
+    if rig_steps:
+        limits = np.minimum(limits, [rig_steps[d] for d in dofs])
+    last = result.history.records[-1]
+    history = History(
+        log_path, {"phase": "approach", "after": "continuous", "dofs": list(dofs), **(header or {})}
+    )
+    handover = StepRecord(
+        step=0,
+        time_s=0.0,
+        features=list(last.features),
+        feature_error=list(last.feature_error),
+        error=list(last.error),
+        command=[0.0] * len(dofs),
+        position=list(last.position),
+        cond=last.cond,
+        truth=last.truth,
+        truth_error=last.truth_error,
+        measure_s=0.0,
+        compute_s=0.0,
+    )
+    clock = getattr(rig, "clock", WALL_CLOCK)
+    goal = None if goal_pose is None else pose_vector(goal_pose, "goal_pose")
+    now = clock.now()
+    try:
+        out = approach.run(
+            rig,
+            source,
+            history,
+            handover,
+            np.asarray(last.error, float),
+            limits=limits,
+            workspace=workspace,
+            goal=goal,
+            started=now,
+            first_frame=now,
+            direction=approach_directions([r.command for r in result.history.records], len(dofs)),
+        )
+    except BaseException:
+        rig.halt()
+        history.finish("aborted", "exception", steps=0)
+        raise
+    seconds = breakdown = added = None
+    if out.status == "converged":
+        added, parts = time_to_position(history.records)
+        if result.time_to_position_s is not None:  # a run that times itself (step mode's do)
+            seconds = result.time_to_position_s + added
+            before = result.time_breakdown or {}
+            breakdown = {k: before.get(k, 0.0) + v for k, v in parts.items()}
+    else:
+        rig.halt()
+    history.finish(
+        out.status,
+        out.reason,
+        message=out.message,
+        steps=out.moves,
+        iterations=out.iterations,
+        time_to_position_s=seconds,
+        time_breakdown=breakdown,
+        approach_s=added,
+    )
+    return ServoResult(
+        out.status,
+        out.reason,
+        result.steps + out.moves,
+        dofs,
+        history,
+        out.error,
+        out.truth_error,
+        out.message,
+        extra={
+            **result.extra,
+            "approach_log": None if log_path is None else str(log_path),
+            "approach_s": added,
+        },
+        iterations=result.iterations + out.iterations,
+        time_to_position_s=seconds,
+        time_breakdown=breakdown,
+    )
