@@ -281,9 +281,11 @@ def approach_after(
             first_frame=now,
             direction=approach_directions([r.command for r in result.history.records], len(dofs)),
         )
-    except BaseException:
-        rig.halt()
-        history.finish("aborted", "exception", steps=0)
+    except BaseException as exc:
+        try:
+            rig.halt()
+        finally:  # the log ends even when the halt fails
+            history.finish("aborted", type(exc).__name__, message=str(exc))
         raise
     seconds = breakdown = added = None
     if out.status == "converged":
