@@ -50,7 +50,8 @@ from microvis_rs.servo.budget import (
     precision_budget,
 )
 from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
-from microvis_rs.servo.loop import LoopSettings, average_measurements, measure_mean
+from microvis_rs.servo.log import History
+from microvis_rs.servo.loop import LoopSettings, ServoResult, average_measurements, measure_mean
 from microvis_rs.servo.model import FEATURE_NAMES, POSE_KEYS, Measurement
 from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
 from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
@@ -264,6 +265,16 @@ def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_flo
     assert coarse.time_to_position_s is None and result.time_to_position_s is None
     assert result.extra["approach_s"] > 0
     assert result.iterations > coarse.iterations and result.steps >= coarse.steps + 1
+
+
+def test_no_final_approach_after_a_run_that_did_not_converge():
+    halted = ServoResult("halted", "watchdog", 3, ("tx",), History())
+
+    class Untouchable:  # any call on the rig fails the test
+        def __getattr__(self, name):
+            raise AssertionError(f"rig.{name} used")
+
+    assert approach_after(None, Untouchable(), None, halted, limits=np.ones(1)) is halted
 
 
 def test_precision_is_off_by_default_and_checked():

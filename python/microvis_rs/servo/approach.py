@@ -238,10 +238,11 @@ def approach_after(
     seconds (the approach's, from the hand-over frame, also as ``extra["approach_s"]``; no total
     when the run has no ``time_to_position_s``). A run that did not converge is returned as it is.
     ``limits``: the approach's per-move clamp (mm, deg in ``source.dofs`` order), capped by the
-    rig's own ``max_step``."""
+    rig's own ``max_step``; ``workspace`` (default the rig's) is checked before every move."""
     if not result.converged:
         return result
     dofs = tuple(source.dofs)
+    workspace = workspace if workspace is not None else getattr(rig, "workspace", None)
     rig_steps = getattr(rig, "max_step", None)
     limits = np.asarray(limits, float)
     if rig_steps:
