@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from microvis_rs.calibration.planes import rotation_error_deg
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
@@ -23,7 +24,6 @@ from microvis_rs.io.rig import load_rig
 from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
-    PAPER_EXPERIMENTS,
     ExplorationPlan,
     HexapodRig,
     StopCondition,
@@ -52,12 +52,12 @@ from microvis_rs.servo.budget import (
 from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
 from microvis_rs.servo.log import History
 from microvis_rs.servo.loop import LoopSettings, ServoResult, average_measurements, measure_mean
-from microvis_rs.servo.model import FEATURE_NAMES, POSE_KEYS, Measurement
 from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
-from microvis_rs.servo.plant import CylinderPlant, SyntheticRig
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import FEATURE_NAMES, POSE_KEYS, Measurement
 from servo_fixtures import truth_calibration
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]

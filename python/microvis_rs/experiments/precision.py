@@ -13,11 +13,11 @@ import numpy as np
 from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
 from ..servo.budget import PrecisionBudget, calibrated_std, precision_budget
 from ..servo.ibvc import IBVC
-from ..servo.model import POSE_KEYS
 from ..servo.pbvc import PBVC, measure_lever
+from ..vocabulary import POSE_KEYS
 
 if TYPE_CHECKING:
-    from ..servo.gains import PaperExperiment
+    from .paper_experiments import PaperExperiment
     from .runner import Session
 
 

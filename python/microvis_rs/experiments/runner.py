@@ -25,7 +25,6 @@ from ..servo import (
     HexapodRig,
     JacobianModel,
     LoopSettings,
-    Measurement,
     ServoError,
     ServoResult,
     StopCondition,
@@ -35,12 +34,12 @@ from ..servo import (
 from ..servo.approach import FinalApproach, approach_after
 from ..servo.budget import precision_budget, standstill_frames
 from ..servo.continuous import ContinuousSettings, run_continuous
-from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.loop import average_measurements
-from ..servo.model import POSE_KEYS
+from ..vocabulary import POSE_KEYS, Measurement
 from .config import ExperimentConfig
 from .live import LiveView
+from .paper_experiments import PaperExperiment
 from .precision import budget_entry, precision_scheme
 from .rigs import ExperimentRig
 from .rundir import RunDirectory

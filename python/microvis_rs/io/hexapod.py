@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import SplitResult, parse_qs, urlsplit
 
 from ..clock import WALL_CLOCK, RigClock
 from ..errors import (
@@ -33,7 +33,8 @@ from ..errors import (
     MotionTimeoutError,
     SafetyError,
 )
-from .safety import AXES, SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
+from ..vocabulary import GCS_AXES
+from .safety import SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
 
 log = logging.getLogger(__name__)
 
@@ -129,13 +130,13 @@ class Hexapod:
         dev = self._dev
         idn = str(dev.qIDN()).strip()
         axes = [str(a) for a in dev.qSAI()]
-        missing = [a for a in AXES if a not in axes]
+        missing = [a for a in GCS_AXES if a not in axes]
         if missing:
             raise SafetyError(f"controller {idn!r} lacks hexapod axes {missing} (SAI? gave {axes})")
         # Everything is checked before the servo goes on or anything moves.
-        tmn, tmx = dev.qTMN(list(AXES)), dev.qTMX(list(AXES))
+        tmn, tmx = dev.qTMN(list(GCS_AXES)), dev.qTMX(list(GCS_AXES))
         self.limits = self._requested_limits.within(tmn, tmx)
-        referenced = all(dev.qFRF(list(AXES)).values())
+        referenced = all(dev.qFRF(list(GCS_AXES)).values())
         if not referenced:
             if not self._reference:
                 raise SafetyError("the hexapod is not referenced and reference=False; refusing to drive it")
@@ -151,12 +152,12 @@ class Hexapod:
                     f"the soft workspace of {', '.join(outside)}; refusing to reference (reference it by "
                     "hand, or make the soft workspace contain 0)"
                 )
-        servo = dev.qSVO(list(AXES))
+        servo = dev.qSVO(list(GCS_AXES))
         if not all(servo.values()):
-            dev.SVO(list(AXES), [True] * len(AXES))
+            dev.SVO(list(GCS_AXES), [True] * len(GCS_AXES))
         if not referenced:
             self._event("startup", "referencing (FRF)")
-            dev.FRF(list(AXES))
+            dev.FRF(list(GCS_AXES))
             self._wait_referenced()
         has_vmo = getattr(dev, "HasqVMO", None)
         supported = bool(has_vmo()) if has_vmo is not None else hasattr(dev, "qVMO")
@@ -172,7 +173,7 @@ class Hexapod:
             "address": self.address,
             "idn": idn,
             "axes": axes,
-            "controller_limits": {a: (float(tmn[a]), float(tmx[a])) for a in AXES},
+            "controller_limits": {a: (float(tmn[a]), float(tmx[a])) for a in GCS_AXES},
             "soft_limits": dict(self.limits.workspace),
             "max_step_mm": self.limits.max_step_mm,
             "max_step_deg": self.limits.max_step_deg,
@@ -204,7 +205,7 @@ class Hexapod:
     def _wait_referenced(self) -> None:
         deadline = self.clock.now() + self._reference_timeout_s
         while self.clock.now() < deadline:
-            if self._dev.IsControllerReady() and all(self._dev.qFRF(list(AXES)).values()):
+            if self._dev.IsControllerReady() and all(self._dev.qFRF(list(GCS_AXES)).values()):
                 return
             self.clock.sleep(0.05)
         raise MotionTimeoutError(f"referencing did not finish in {self._reference_timeout_s} s")
@@ -221,7 +222,7 @@ class Hexapod:
         for attempt in range(self._reconnect_attempts):
             try:
                 self._dev = self._connect()
-                referenced = self._dev.qFRF(list(AXES))
+                referenced = self._dev.qFRF(list(GCS_AXES))
             except Exception as exc:
                 last = exc
                 self._drop_link()
@@ -308,7 +309,7 @@ class Hexapod:
                 self._reconnect()
             self._moving = False
             self._fault = None
-            if not all(self._call("qFRF", list(AXES)).values()):
+            if not all(self._call("qFRF", list(GCS_AXES)).values()):
                 self._latch("the hexapod is not referenced")
                 self._require_enabled()
             self._event("enabled", "motion enabled")
@@ -316,13 +317,13 @@ class Hexapod:
     # ------------------------------------------------------------------ queries
     def position(self) -> dict[str, float]:
         """Actual position ``{"X": mm, ..., "W": deg}`` (GCS ``POS?``)."""
-        answer = self._call("qPOS", list(AXES))
-        return {a: float(answer[a]) for a in AXES}
+        answer = self._call("qPOS", list(GCS_AXES))
+        return {a: float(answer[a]) for a in GCS_AXES}
 
     def target(self) -> dict[str, float]:
         """Commanded target (GCS ``MOV?``), the base of the next relative move."""
-        answer = self._call("qMOV", list(AXES))
-        return {a: float(answer[a]) for a in AXES}
+        answer = self._call("qMOV", list(GCS_AXES))
+        return {a: float(answer[a]) for a in GCS_AXES}
 
     @property
     def velocity(self) -> float:
@@ -348,7 +349,7 @@ class Hexapod:
         self.limits.check_target(command)
         with self._lock:
             # Axes left out keep the controller's target (MOV?, not a cache: see move_relative).
-            base = command if len(command) == len(AXES) else {**self.target(), **command}
+            base = command if len(command) == len(GCS_AXES) else {**self.target(), **command}
             self._check_reachable(base)
             self._move("MOV", command, wait, timeout_s)
 
@@ -409,7 +410,7 @@ class Hexapod:
     def wait_on_target(self, axes: list[str] | None = None, timeout_s: float | None = None) -> None:
         """Poll ``ONT?`` until ``axes`` (default all) are on target; halt and latch on timeout, fault or
         any exception (Ctrl-C included)."""
-        axes = axes or list(AXES)
+        axes = axes or list(GCS_AXES)
         timeout_s = self.limits.move_timeout_s if timeout_s is None else timeout_s
         started = self.clock.now()
         deadline = started + timeout_s
@@ -511,7 +512,7 @@ def _pipython_device(gateway: Any) -> Any:
     return GCSDevice(gateway=gateway)
 
 
-def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
+def tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
     from .gateways import SocketGateway
 
     def connect() -> Any:
@@ -528,12 +529,13 @@ def _tcp_connector(host: str, port: int, timeout_ms: int) -> Connector:
 
 PI_USB_VENDOR_ID = 0x1A72
 _HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\]")
-ADDRESS_FORMS = "gcs+tcp://HOST:PORT, gcs+serial://DEVICE?baud=N, gcs+usb://SERIAL[?pid=0xPID] or sim://"
+_GCS_FORMS = ("gcs+tcp://HOST:PORT", "gcs+serial://DEVICE?baud=N", "gcs+usb://SERIAL[?pid=0xPID]")
 
 
 @dataclass(frozen=True)
 class HexapodAddress:
-    """A checked hexapod address (nothing opened): ``scheme`` is tcp, serial, usb or sim."""
+    """A checked hexapod address (nothing opened): ``scheme`` is tcp, serial, usb or the scheme of a
+    registered backend (:func:`register_hexapod_backend`); ``seed`` is a simulated controller's."""
 
     text: str
     scheme: str
@@ -547,7 +549,39 @@ class HexapodAddress:
     timeout_ms: int = 7000
 
 
-def _int_option(address: str, query: dict[str, str], key: str, lo: int, hi: int, default: Any) -> Any:
+@dataclass(frozen=True)
+class HexapodBackend:
+    """How :func:`open_hexapod` opens an address scheme other than PI's GCS links.
+
+    ``parse(address, parts, query)`` checks the address (``parts``: its ``urlsplit``; ``query``: its
+    options, from which it pops those it takes, e.g. with :func:`int_option`) without opening
+    anything and returns the :class:`HexapodAddress` fields it sets; ``open(spec, limits=...,
+    **options)`` opens the checked ``spec``; ``form`` is how its addresses are written (messages).
+    """
+
+    form: str
+    parse: Callable[[str, SplitResult, dict[str, str]], Mapping[str, Any]]
+    open: Callable[..., Hexapod]
+
+
+_BACKENDS: dict[str, HexapodBackend] = {}
+
+
+def register_hexapod_backend(scheme: str, backend: HexapodBackend) -> None:
+    """Make ``SCHEME://...`` addresses open through ``backend`` (the simulated rig registers
+    ``sim://`` this way; a second registration of a scheme replaces the first)."""
+    if not (isinstance(scheme, str) and scheme.isidentifier()):
+        raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
+    _BACKENDS[scheme] = backend
+
+
+def _address_forms() -> str:
+    forms = [*_GCS_FORMS, *(backend.form for backend in _BACKENDS.values())]
+    return ", ".join(forms[:-1]) + " or " + forms[-1]
+
+
+def int_option(address: str, query: dict[str, str], key: str, lo: int, hi: int, default: Any) -> Any:
+    """Pop option ``key`` of an address's ``query``: an integer in ``[lo, hi]``, else ``default``."""
     if key not in query:
         return default
     text = query.pop(key)
@@ -571,21 +605,20 @@ def parse_hexapod_address(address: str) -> HexapodAddress:
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
     if not address.isprintable() or any(c.isspace() for c in address):
         raise ValueError(
-            f"address {address!r}: contains spaces or control characters; expected {ADDRESS_FORMS}"
+            f"address {address!r}: contains spaces or control characters; expected {_address_forms()}"
         )
     parts = urlsplit(address)
     if parts.fragment:
-        raise ValueError(f"address {address!r}: unexpected '#...'; expected {ADDRESS_FORMS}")
+        raise ValueError(f"address {address!r}: unexpected '#...'; expected {_address_forms()}")
     raw_query = parse_qs(parts.query, keep_blank_values=True)
     query = {k: v[-1] for k, v in raw_query.items()}
-    timeout_ms = _int_option(address, query, "timeout_ms", 1, 600_000, 7000)
+    timeout_ms = int_option(address, query, "timeout_ms", 1, 600_000, 7000)
     scheme = parts.scheme
     found: HexapodAddress
-    if scheme == "sim":
-        if parts.netloc or parts.path not in ("", "/"):
-            raise ValueError(f"address {address!r}: expected sim:// or sim://?seed=N")
-        seed = _int_option(address, query, "seed", 0, 2**32 - 1, None)
-        found = HexapodAddress(address, "sim", seed=seed, timeout_ms=timeout_ms)
+    if scheme in _BACKENDS:
+        found = HexapodAddress(
+            address, scheme, timeout_ms=timeout_ms, **_BACKENDS[scheme].parse(address, parts, query)
+        )
     elif scheme == "gcs+tcp":
         netloc = parts.netloc
         host, sep, port_text = netloc.rpartition(":")
@@ -602,21 +635,21 @@ def parse_hexapod_address(address: str) -> HexapodAddress:
         device = parts.netloc + parts.path
         if not device:
             raise ValueError(f"address {address!r}: expected gcs+serial://DEVICE?baud=N")
-        baud = _int_option(address, query, "baud", 50, 4_000_000, 115200)
+        baud = int_option(address, query, "baud", 50, 4_000_000, 115200)
         found = HexapodAddress(address, "serial", device=device, baud=baud, timeout_ms=timeout_ms)
     elif scheme == "gcs+usb":
         if not parts.netloc or parts.path not in ("", "/"):
             raise ValueError(f"address {address!r}: expected gcs+usb://SERIAL[?pid=0xPID]")
-        pid = _int_option(address, query, "pid", 1, 0xFFFF, None)
+        pid = int_option(address, query, "pid", 1, 0xFFFF, None)
         found = HexapodAddress(address, "usb", serial_number=parts.netloc, pid=pid, timeout_ms=timeout_ms)
     else:
-        raise ValueError(f"address {address!r}: unknown scheme {scheme!r}; expected {ADDRESS_FORMS}")
+        raise ValueError(f"address {address!r}: unknown scheme {scheme!r}; expected {_address_forms()}")
     if query:
         raise ValueError(f"address {address!r}: unknown option(s) {sorted(query)}")
     return found
 
 
-def _usb_connector(serial_number: str, pid: int | None) -> Connector:
+def usb_connector(serial_number: str, pid: int | None) -> Connector:
     def connect() -> Any:
         from pipython.pidevice.interfaces.piusb import PIUSB
 
@@ -637,45 +670,22 @@ def _usb_connector(serial_number: str, pid: int | None) -> Connector:
     return connect
 
 
-def open_hexapod(
-    address: str = "sim://",
-    *,
-    limits: SafetyLimits | None = None,
-    emulator_config: Any = None,
-    **options: Any,
-) -> Hexapod:
+def open_hexapod(address: str = "sim://", *, limits: SafetyLimits | None = None, **options: Any) -> Hexapod:
     """Open, start up (servo on, reference if needed) and return a :class:`Hexapod`.
 
     Addresses (see :func:`parse_hexapod_address`): ``gcs+tcp://HOST:PORT`` (C-887 default port
-    50000), ``gcs+serial://DEVICE?baud=N``, ``gcs+usb://SERIAL[?pid=0xPID]``, ``sim://`` (an
-    in-process emulator on loopback; ``sim://?seed=N``). Optional query ``timeout_ms=`` (GCS read
-    timeout). ``emulator_config`` goes to the emulator of ``sim://`` (its ``HexapodEmulator(config)``);
-    ``options`` go to :class:`Hexapod` (its ``clock``
-    also drives the ``sim://`` emulator's motion).
+    50000), ``gcs+serial://DEVICE?baud=N``, ``gcs+usb://SERIAL[?pid=0xPID]``, or the scheme of a
+    registered backend: ``sim://`` (an in-process emulator on loopback; ``sim://?seed=N``; its
+    ``emulator_config`` option is the emulator's ``HexapodEmulator(config)``). Optional query
+    ``timeout_ms=`` (GCS read timeout). ``options`` go to :class:`Hexapod` (its ``clock`` also drives
+    the ``sim://`` emulator's motion).
     """
     spec = parse_hexapod_address(address)
-    if spec.scheme == "sim":
-        try:
-            from ..simulation.hexapod_emulator import HexapodEmulator
-        except ImportError as exc:
-            raise ValueError(f"address {address!r}: the hexapod emulator is not available ({exc})") from exc
-        emulator = HexapodEmulator(emulator_config, seed=spec.seed, clock=options.get("clock", WALL_CLOCK))
-        host, port = emulator.start(host="127.0.0.1", port=0)
-        try:
-            hexapod = Hexapod(
-                _tcp_connector(host, port, spec.timeout_ms),
-                address=address,
-                limits=limits,
-                on_close=emulator.stop,
-                **options,
-            )
-        except BaseException:
-            emulator.stop()
-            raise
-        hexapod.emulator = emulator
-        return hexapod
+    backend = _BACKENDS.get(spec.scheme)
+    if backend is not None:
+        return backend.open(spec, limits=limits, **options)
     if spec.scheme == "tcp":
-        connector = _tcp_connector(spec.host, spec.port, spec.timeout_ms)
+        connector = tcp_connector(spec.host, spec.port, spec.timeout_ms)
     elif spec.scheme == "serial":
         from .gateways import SerialGateway
 
@@ -683,5 +693,5 @@ def open_hexapod(
             return _pipython_device(SerialGateway(spec.device, spec.baud, timeout_ms=spec.timeout_ms))
 
     else:
-        connector = _usb_connector(spec.serial_number, spec.pid)
+        connector = usb_connector(spec.serial_number, spec.pid)
     return Hexapod(connector, address=address, limits=limits, **options)

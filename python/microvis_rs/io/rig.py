@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CameraError, RigConfigError
-from .camera import FEATURES, Camera, check_camera_address, open_camera
+from ..vocabulary import GCS_AXES
+from .camera import Camera, camera_backends, check_camera_address, open_camera
 from .hexapod import Hexapod, open_hexapod, parse_hexapod_address
-from .safety import AXES, SafetyLimits
+from .safety import SafetyLimits
 
 CAMERA_NAMES = ("m1", "m2", "m3")
 
@@ -52,7 +53,7 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
-class Rig:
+class RigSpec:
     hexapod_address: str
     reference: bool
     velocity: float | None
@@ -104,7 +105,7 @@ RANGES = {
 }
 
 
-class _Section:
+class TomlTable:
     """Typed reads from one TOML table. ``keys``: the valid keys, so that an unknown key (a typo) is
     named, with the nearest valid one, before any "missing" message for the key it displaced."""
 
@@ -149,9 +150,9 @@ class _Section:
             raise RigConfigError(f"{self.key(key)}: expected {what}, got {value!r}")
         return float(value)
 
-    def table(self, key: str, default: Any = ..., keys: Iterable[str] | None = None) -> _Section | None:
+    def table(self, key: str, default: Any = ..., keys: Iterable[str] | None = None) -> TomlTable | None:
         value = self.get(key, dict, default, what="a table")
-        return None if value is None else _Section(value, f"[{self.name.strip('[]')}.{key}]", keys)
+        return None if value is None else TomlTable(value, f"[{self.name.strip('[]')}.{key}]", keys)
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.seen)
@@ -159,7 +160,7 @@ class _Section:
             raise RigConfigError(f"{self.key(unknown[0])}: unknown key")
 
 
-def parse_rig(data: dict[str, Any], source: str = "<dict>") -> Rig:
+def parse_rig(data: dict[str, Any], source: str = "<dict>") -> RigSpec:
     """Validate a parsed rig file; raise :class:`RigConfigError` naming the first bad key."""
     try:
         return _parse(data, source)
@@ -167,7 +168,7 @@ def parse_rig(data: dict[str, Any], source: str = "<dict>") -> Rig:
         raise RigConfigError(f"{exc} (in {source})") from None
 
 
-def _camera(spec: _Section, name: str) -> CameraSpec:
+def _camera(spec: TomlTable, name: str) -> CameraSpec:
     address = spec.get("address", str, what="a camera address such as 'sim://1'")
     try:
         scheme = check_camera_address(address)
@@ -188,19 +189,20 @@ def _camera(spec: _Section, name: str) -> CameraSpec:
         gain_db=spec.number("gain_db", None),
         roi=None if roi is None else (roi[0], roi[1], roi[2], roi[3]),
     )
+    backends = camera_backends()
     for feature in ("exposure_us", "fps", "gain_db", "roi"):
-        if getattr(camera, feature) is not None and feature not in FEATURES.get(scheme, ()):
-            having = " and ".join(f"{s}://" for s, features in FEATURES.items() if feature in features)
+        if getattr(camera, feature) is not None and feature not in backends[scheme].features:
+            having = " and ".join(f"{s}://" for s, b in backends.items() if feature in b.features)
             raise RigConfigError(
                 f"{spec.key(feature)}: a {scheme}:// camera has no {feature}; only {having} cameras do"
             )
     return camera
 
 
-def _parse(data: dict[str, Any], source: str) -> Rig:
-    root = _Section(data, "", ("hexapod", "cameras", "target", "safety"))
+def _parse(data: dict[str, Any], source: str) -> RigSpec:
+    root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety"))
 
-    hexapod = _Section(
+    hexapod = TomlTable(
         root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
     )
     address = hexapod.get("address", str, what="an address such as 'sim://' or 'gcs+tcp://HOST:PORT'")
@@ -211,16 +213,16 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
     reference = hexapod.get("reference", bool, True, what="true or false")
     velocity = hexapod.number("velocity", None)
 
-    cameras_table = _Section(
+    cameras_table = TomlTable(
         root.get("cameras", dict, what="a [cameras] table with m1, m2, m3"), "[cameras]", CAMERA_NAMES
     )
     cameras: dict[str, CameraSpec] = {}
     for name in CAMERA_NAMES:
         table = cameras_table.get(name, dict, what=f"a [cameras.{name}] table")
-        spec = _Section(table, f"[cameras.{name}]", ("address", "exposure_us", "fps", "gain_db", "roi"))
+        spec = TomlTable(table, f"[cameras.{name}]", ("address", "exposure_us", "fps", "gain_db", "roi"))
         cameras[name] = _camera(spec, name)
 
-    target = _Section(
+    target = TomlTable(
         root.get("target", dict, what="a [target] table"), "[target]", ("diameter_mm", "length_mm")
     )
     diameter = target.number("diameter_mm")
@@ -234,7 +236,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
         "max_velocity",
         "workspace",
     )
-    safety = _Section(root.get("safety", dict, what="a [safety] table"), "[safety]", safety_keys)
+    safety = TomlTable(root.get("safety", dict, what="a [safety] table"), "[safety]", safety_keys)
     max_step_mm = safety.number("max_step_mm")
     max_step_deg = safety.number("max_step_deg")
     frame_timeout_s = safety.number("frame_timeout_s", 1.0)
@@ -245,9 +247,9 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
             f"{hexapod.key('velocity')}: {velocity} mm/s exceeds [safety].max_velocity = {max_velocity} mm/s"
         )
     workspace: dict[str, tuple[float, float]] = {}
-    limits = safety.table("workspace", None, AXES)
+    limits = safety.table("workspace", None, GCS_AXES)
     if limits is not None:
-        for axis in AXES:
+        for axis in GCS_AXES:
             pair = limits.get(axis, list, None, what="[min, max] numbers with min < max")
             if pair is None:
                 continue
@@ -261,7 +263,7 @@ def _parse(data: dict[str, Any], source: str) -> Rig:
                     f"{limits.key(axis)}: expected [min, max] numbers with min < max, got {pair!r}"
                 )
             workspace[axis] = (float(pair[0]), float(pair[1]))
-    return Rig(
+    return RigSpec(
         hexapod_address=address,
         reference=reference,
         velocity=velocity,
@@ -295,7 +297,7 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise RigConfigError(f"{source}: not valid TOML: tables or arrays nested too deeply") from None
 
 
-def load_rig(path: str | Path | None = None) -> Rig:
+def load_rig(path: str | Path | None = None) -> RigSpec:
     """Read and validate a rig file; ``None`` loads the simulated rig shipped with the package."""
     if path is None:
         text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")

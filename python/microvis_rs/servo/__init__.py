@@ -4,20 +4,11 @@ Typical use (the same code on the simulated rig and a real one)::
 
     goal = teach(rig)                                   # at the goal pose
     model = identify(rig, "5dof", stop)                 # exploration + gate (raises JacobianRejected)
-    gains, _ = tune_gains(model.dofs, model_error=0.1)  # or paper_gains("ibvc-5dof")
+    gains, _ = tune_gains(model.dofs, model_error=0.1)  # or experiments.paper_experiments.paper_gains
     result = IBVC(model, goal).run(rig, gains, stop, log_path="run/steps.jsonl")
 """
 
-from .gains import (
-    EXPERIMENTS,
-    PAPER_EXPERIMENTS,
-    Gains,
-    PaperExperiment,
-    closed_loop_poles,
-    paper_gains,
-    steps_to_converge,
-    tune_gains,
-)
+from .gains import Gains, closed_loop_poles, steps_to_converge, tune_gains
 from .ibvc import (
     IBVC,
     ExplorationPlan,
@@ -31,27 +22,13 @@ from .ibvc import (
 )
 from .log import History, StepRecord, read_history
 from .loop import LoopSettings, ServoResult, check_goal, run_servo
-from .model import (
-    DOF_MASKS,
-    FEATURE_NAMES,
-    POSE_KEYS,
-    GoalOutsideWorkspace,
-    JacobianRejected,
-    Measurement,
-    ServoError,
-    StopCondition,
-)
+from .model import GoalOutsideWorkspace, JacobianRejected, ServoError, StopCondition
 from .pbvc import PBVC
-from .rig import HexapodRig, Rig
+from .rig import HexapodRig, ServoRig
 
 __all__ = [
-    "DOF_MASKS",
-    "EXPERIMENTS",
-    "FEATURE_NAMES",
     "IBVC",
-    "PAPER_EXPERIMENTS",
     "PBVC",
-    "POSE_KEYS",
     "ExplorationPlan",
     "Gains",
     "GateSettings",
@@ -61,11 +38,9 @@ __all__ = [
     "JacobianModel",
     "JacobianRejected",
     "LoopSettings",
-    "Measurement",
-    "PaperExperiment",
-    "Rig",
     "ServoError",
     "ServoResult",
+    "ServoRig",
     "StepRecord",
     "StopCondition",
     "check_goal",
@@ -74,7 +49,6 @@ __all__ = [
     "identify",
     "jacobian_from_exploration",
     "jacobian_from_matrix",
-    "paper_gains",
     "read_history",
     "run_servo",
     "steps_to_converge",

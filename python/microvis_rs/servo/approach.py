@@ -27,11 +27,12 @@ import numpy as np
 
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
+from ..vocabulary import POSE_KEYS, pose_vector, workspace_violation
 from .budget import PrecisionBudget
 from .log import History, StepRecord, time_to_position
-from .loop import ErrorSource, ServoResult, _delta, measure_mean
-from .model import POSE_KEYS, StopCondition, pose_vector
-from .rig import Rig, workspace_violation
+from .loop import ErrorSource, ServoResult, measure_mean, timing_delta
+from .model import StopCondition
+from .rig import ServoRig
 
 # The goal for the final true error: 1 um, 0.002 deg.
 PRECISION_GOAL = StopCondition(1.0, 0.002)
@@ -104,7 +105,7 @@ class FinalApproach:
 
     def run(
         self,
-        rig: Rig,
+        rig: ServoRig,
         source: ErrorSource,
         history: History,
         handover: StepRecord,
@@ -161,8 +162,8 @@ class FinalApproach:
                     measure_s=t1 - t0,
                     compute_s=clock.now() - t1,
                     rig_time_s=(measurement.timestamp or t1) - first_frame,
-                    frame_wait_s=_delta(measured, before, "frames_s"),
-                    communication_s=_delta(spent(), measured, "communication_s"),
+                    frame_wait_s=timing_delta(measured, before, "frames_s"),
+                    communication_s=timing_delta(spent(), measured, "communication_s"),
                     extra={"phase": "approach", "samples": self.samples},
                 )
                 if np.all(np.abs(e) <= self.tolerances) or i == measurements:
@@ -200,9 +201,9 @@ class FinalApproach:
                 moves += 1
             moved = spent()
             record.move_s = clock.now() - t2
-            record.motion_s = _delta(moved, computed, "motion_s")
-            record.settling_s = _delta(moved, computed, "settling_s")
-            record.communication_s += _delta(moved, computed, "communication_s")
+            record.motion_s = timing_delta(moved, computed, "motion_s")
+            record.settling_s = timing_delta(moved, computed, "settling_s")
+            record.communication_s += timing_delta(moved, computed, "communication_s")
             history.append(record)
         raise AssertionError("unreachable: the last iteration returns")  # pragma: no cover
 
@@ -220,7 +221,7 @@ class ApproachOutcome:
 
 def approach_after(
     approach: FinalApproach,
-    rig: Rig,
+    rig: ServoRig,
     source: ErrorSource,
     result: ServoResult,
     *,
@@ -243,10 +244,9 @@ def approach_after(
         return result
     dofs = tuple(source.dofs)
     workspace = workspace if workspace is not None else getattr(rig, "workspace", None)
-    rig_steps = getattr(rig, "max_step", None)
     limits = np.asarray(limits, float)
-    if rig_steps:
-        limits = np.minimum(limits, [rig_steps[d] for d in dofs])
+    if rig.max_step:
+        limits = np.minimum(limits, [rig.max_step[d] for d in dofs])
     last = result.history.records[-1]
     history = History(
         log_path, {"phase": "approach", "after": "continuous", "dofs": list(dofs), **(header or {})}

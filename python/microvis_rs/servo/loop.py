@@ -20,17 +20,11 @@ import numpy as np
 from .. import _native
 from ..clock import WALL_CLOCK
 from ..errors import SafetyError
+from ..vocabulary import POSE_KEYS, Measurement, feature_difference, pose_vector, workspace_violation
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
-from .model import (
-    POSE_KEYS,
-    GoalOutsideWorkspace,
-    Measurement,
-    StopCondition,
-    feature_difference,
-    pose_vector,
-)
-from .rig import Rig, workspace_violation
+from .model import GoalOutsideWorkspace, StopCondition
+from .rig import ServoRig
 
 
 class ErrorSource(Protocol):
@@ -66,7 +60,7 @@ class Scheme(ABC):
 
     def run(
         self,
-        rig: Rig,
+        rig: ServoRig,
         gains: Gains,
         stop: StopCondition,
         *,
@@ -130,7 +124,7 @@ class LoopSettings:
         return np.array([min(v, self.dof_limits.get(d, v)) for d, v in zip(dofs, default, strict=True)])
 
 
-def measure_mean(rig: Rig, samples: int = 1) -> Measurement:
+def measure_mean(rig: ServoRig, samples: int = 1) -> Measurement:
     """The mean of ``samples`` measurements at standstill (angle features averaged as wrapped
     differences from the first); its stds are divided by sqrt(samples)."""
     if samples < 1:
@@ -156,7 +150,8 @@ def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
     )
 
 
-def _delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+def timing_delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+    """How much of the rig's cumulative ``timing`` ``part`` went by between two snapshots."""
     return after.get(part, 0.0) - before.get(part, 0.0)
 
 
@@ -169,7 +164,7 @@ def check_goal(
 
 
 def run_servo(
-    rig: Rig,
+    rig: ServoRig,
     source: ErrorSource,
     gains: Gains,
     stop: StopCondition,
@@ -206,9 +201,8 @@ def run_servo(
             on_step=on_step,
         )
     limits = settings.limits(dofs)
-    rig_steps = getattr(rig, "max_step", None)  # the rig's own per-move safety limit, if it has one
-    if rig_steps:
-        limits = np.minimum(limits, [rig_steps[d] for d in dofs])
+    if rig.max_step:  # the rig's own per-move safety limit
+        limits = np.minimum(limits, [rig.max_step[d] for d in dofs])
     pi = _native.IncrementalPI(list(gains.kp), list(gains.ki), limits.tolist())
     tolerances = stop.tolerances(dofs)
     growing, previous_size = 0, np.inf
@@ -295,8 +289,8 @@ def run_servo(
                 measure_s=t1 - t0,
                 compute_s=t2 - t1,
                 rig_time_s=frame_time - first_frame,
-                frame_wait_s=_delta(measured, before, "frames_s"),
-                communication_s=_delta(computed, measured, "communication_s"),
+                frame_wait_s=timing_delta(measured, before, "frames_s"),
+                communication_s=timing_delta(computed, measured, "communication_s"),
             )
             iterations += 1
             if converged and settings.approach is not None:  # it logs this record with its first move
@@ -344,9 +338,9 @@ def run_servo(
             moves += 1
             moved = spent()
             record.move_s = clock.now() - t2
-            record.motion_s = _delta(moved, computed, "motion_s")
-            record.settling_s = _delta(moved, computed, "settling_s")
-            record.communication_s += _delta(moved, computed, "communication_s")
+            record.motion_s = timing_delta(moved, computed, "motion_s")
+            record.settling_s = timing_delta(moved, computed, "settling_s")
+            record.communication_s += timing_delta(moved, computed, "communication_s")
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:

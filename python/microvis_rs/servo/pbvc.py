@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from ..calibration.planes import Calibration, TargetPose, rotation_error_deg
+from ..vocabulary import POSE_KEYS, Measurement
 from .loop import Scheme, measure_mean
-from .model import POSE_KEYS, Measurement, resolve_dofs
-from .rig import Rig
+from .model import resolve_dofs
+from .rig import ServoRig
 
 # The lever's rotation: +-0.05 deg moves a part 30 mm from the pivot by +-26 um (within the depths of
 # field), so that the hexapod's arrival error (~1 um) costs the lever ~2 %.
@@ -113,7 +114,7 @@ class PBVC(Scheme):
 
 
 def measure_lever(
-    rig: Rig, scheme: PBVC, step_deg: float = LEVER_STEP_DEG, samples: int = LEVER_SAMPLES
+    rig: ServoRig, scheme: PBVC, step_deg: float = LEVER_STEP_DEG, samples: int = LEVER_SAMPLES
 ) -> np.ndarray:
     """The part's centre from the hexapod's pivot (mm, robot frame), seen by the reconstruction: each
     servoed rotation ``k`` (rx, rz) by ``+-step_deg`` about the pivot moves the reconstructed centre
