@@ -339,7 +339,7 @@ def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
     runs = {name: [r for r in rows if r["name"] == name] for name in ("ibvc-5dof", "pbvc-5dof")}
     assert [len(r) for r in runs.values()] == [50, 50]
     # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations, stopped within the
-    # budget's floor, the true error within twice it: >= 95 % (measured: IBVC 49/50, its miss
-    # within twice the floor but never stopped within it in 8 iterations; PBVC 50/50).
+    # budget's floor, the true error within twice it: >= 95 % (measured: 50/50 each; IBVC 49/50 on
+    # an earlier main, its miss within twice the floor but never stopped within it in 8 iterations).
     for name, done in runs.items():
         assert sum(meets_goal(r) for r in done) >= 48, name
