@@ -78,7 +78,8 @@ def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
         "",
         "Per servoed axis (um for translations, deg for rotations): the pose noise of one frame (the"
         " features' scatter over frames at standstill at the goal, through L^+ for IBVC, through the"
-        " reconstruction and calibration for PBVC), the frames averaged"
+        " reconstruction and calibration for PBVC, in the platform's frame for a final approach),"
+        " the frames averaged"
         " at the last stop, the hexapod's minimum increment, the predicted floor (3 sigma of the"
         " averaged estimate against the taught goal and of the increment's rounding) and the measured"
         " final error against the taught pose (truth, where there is any).",
