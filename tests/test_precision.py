@@ -1,6 +1,7 @@
 """The precision budget (servo/budget.py) and the final approach (servo/approach.py): their
-arithmetic, one-sided moves on the emulated hexapod's reversal error, both schemes to the
-sub-micrometre goal on the rendered rig, and (slow) the 50-start sweep at that goal."""
+arithmetic, one-sided moves on the emulated hexapod's reversal error, PBVC in the platform's frame
+(servo/pbvc.py), both schemes to the sub-micrometre goal on the rendered rig, the first 12 of the
+sweep's starts for PBVC, and (slow) the 50-start sweep at that goal."""
 
 import json
 import math
@@ -8,25 +9,56 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import microvis_rs
 import numpy as np
 import pytest
+from microvis_rs.calibration.planes import rotation_error_deg
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
+from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
-from microvis_rs.servo.approach import PRECISION_GOAL, approach_directions, one_sided_moves
+from microvis_rs.io.safety import SafetyLimits
+from microvis_rs.servo import (
+    IBVC,
+    ExplorationPlan,
+    HexapodRig,
+    StopCondition,
+    identify,
+    teach,
+    tune_gains,
+)
+from microvis_rs.servo.approach import (
+    PRECISION_GOAL,
+    FinalApproach,
+    approach_after,
+    approach_directions,
+    one_sided_moves,
+)
 from microvis_rs.servo.budget import (
     ASSUMED_HEXAPOD,
     MAX_SAMPLES,
+    SIDE_VIEW_EDGE,
     PrecisionBudget,
+    calibrated_std,
+    feature_scatter,
     hexapod_resolution,
     measured_pose_noise,
+    precision_budget,
 )
+from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
+from microvis_rs.servo.log import History
+from microvis_rs.servo.loop import LoopSettings, ServoResult, average_measurements, measure_mean
+from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
+from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
-from microvis_rs.vocabulary import Measurement
+from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
+from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import FEATURE_NAMES, POSE_KEYS, Measurement
+from servo_fixtures import truth_calibration
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
 DOFS = ("tx", "ty", "tz", "rx", "rz")
@@ -124,6 +156,127 @@ def test_a_correction_against_the_last_direction_lands_only_when_made_from_the_s
     assert abs(one_sided_error) <= config.min_increment[0] + 0.1e-3
 
 
+def test_a_platform_move_takes_back_what_its_rotation_does_to_the_part():
+    lever = np.array([0.5, -1.0, 30.0])
+    dp, dr_deg = np.array([1e-3, -2e-3, 0.5e-3]), np.array([2e-3, 0.0, -1e-3])
+    move = platform_move(np.r_[dp, dr_deg], lever)
+    # The platform's translation plus the rotation's displacement of the part is the part's move.
+    assert move[:3] + np.cross(np.radians(dr_deg), lever) == pytest.approx(dp, abs=1e-15)
+    assert move[3:].tolist() == dr_deg.tolist()
+
+
+def test_pbvc_in_the_platforms_frame_sees_a_rotation_as_the_hexapod_makes_it_truth_calibration():
+    """The lever measured by the reconstruction is the plant's rod (15 mm); with it, a rotation of
+    the platform about X is a PBVC error in rx alone, where the part's pose error carries the rod's
+    15 mm x rx in ty (what made PBVC's true ty miss its budget)."""
+    ex = PAPER_EXPERIMENTS["pbvc-5dof"]
+    plant = CylinderPlant(centre_std_px=0.003, edge_std_px=0.01)
+    rig = SyntheticRig(plant, ex.goal, seed=4)
+    part = PBVC(truth_calibration(plant), teach(rig, samples=4), ex.dofs)
+    lever = measure_lever(rig, part)
+    goal = np.asarray(ex.goal, float)
+    rod = sum(plant.end_centres(goal)[:2]) / 2 - plant.pivot - goal[:3]  # the rotated rod
+    assert lever == pytest.approx(rod, abs=0.05)  # mm; the rod is 15 mm
+    platform = part.refined(lever)
+    rig.move_absolute(ex.goal)
+    rig.move_relative({"rx": 0.01})
+    measurement = measure_mean(rig, 8)
+    ty_from_rod = 15.0 * math.radians(0.01)  # 2.6 um
+    assert part.error(measurement)[0][1] == pytest.approx(ty_from_rod, rel=0.05)
+    e = platform.error(measurement)[0]
+    # The rotation as the plant's axes show it, to the reconstruction's 3 % (seen: 0.0003 deg in rz).
+    turned_axis = plant.end_centres(goal + np.array([0, 0, 0, 0.01, 0, 0]))[2]
+    turned = rotation_error_deg(turned_axis, plant.end_centres(goal)[2])
+    assert e[3:] == pytest.approx(turned[[0, 2]], abs=4e-4)
+    assert np.all(np.abs(e[:3]) < 0.05 * ty_from_rod)
+    with pytest.raises(ValueError, match="lever"):
+        part.refined([0.0, 1.0])
+    with pytest.raises(ValueError, match="edge_std_px"):
+        part.refined(lever, 0.0)
+
+
+def test_the_side_views_calibrated_std_is_its_scatter_where_the_reported_one_is_not():
+    """Rendered rig at the 5-DOF goal: x0 and the end-edge centres, calibrated from 16 frames at
+    standstill, are within 2x of their scatter over 24 further frames; the tracker's x0 std is
+    > 5x it (measured ~15x), while its rim-fit stds stay within 2x (measured 1.1-1.8x)."""
+    rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
+    try:
+        rig.move_to(PAPER_EXPERIMENTS["pbvc-5dof"].goal)
+        std = calibrated_std([rig.rig.measure() for _ in range(16)])
+        fresh = [rig.rig.measure() for _ in range(24)]
+    finally:
+        rig.close()
+    scatter = feature_scatter(fresh)
+    x0 = SIDE_VIEW_EDGE
+    assert 0.5 <= std.features[x0] / scatter[x0] <= 2.0, (std.features[x0], scatter[x0])
+    edges = np.std([f.edge_centres.ravel() for f in fresh], axis=0, ddof=1)
+    assert 0.5 <= std.edge_centre_px / np.sqrt(np.mean(edges**2)) <= 2.0
+    reported = np.median([f.std for f in fresh], axis=0)
+    assert reported[x0] > 5.0 * scatter[x0]
+    rims = [FEATURE_NAMES.index(n) for n in ("x1", "y1", "x2", "y2")]
+    assert np.all(reported[rims] <= 2.0 * scatter[rims])
+
+
+def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(tmp_path):
+    """IBVC 3 DOF, continuous to the tuned 2.5 um stop on the rendered rig (a hexapod that reaches
+    its speed at once, as in test_servo_continuous.py), then the averaged standstill measurements and
+    one-sided corrections: within 1 um of the taught pose and twice the floor, logged in the
+    approach's own history, timed on top of the continuous phase."""
+    ex = PAPER_EXPERIMENTS["ibvc-3dof"]
+    config = HexapodConfig(
+        velocity_mm_s=2.0, max_velocity_mm_s=2.0, acceleration_mm_s2=1e6, jerk_mm_s3=1e11, seed=4
+    )
+    hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
+    try:
+        true_pose = hexapod.emulator.true_pose
+        cameras = [SimCamera(Scene(), i, true_pose, seed=i, exposure_us=50.0) for i in (1, 2, 3)]
+        tracker = microvis_rs.FeatureTracker()
+        rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+        rig.move_absolute(dict(zip(POSE_KEYS, ex.goal, strict=True)))
+        frames = [rig.measure() for _ in range(16)]
+        goal = average_measurements(frames[:4])
+        plan = ExplorationPlan(translation_mm=(0.05,))
+        ibvc = IBVC(identify(rig, ex.dofs, StopCondition(5.0), plan=plan), goal)
+        approach = FinalApproach.from_budget(precision_budget(ibvc, frames, rig, teach_samples=4))
+        gains, _ = tune_gains(ibvc.dofs)
+        rig.move_absolute(dict(zip(POSE_KEYS, ex.start, strict=True)))
+        settings = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=20.0)
+        coarse = run_continuous(rig, ibvc, gains, StopCondition(2.5), settings=settings, goal_pose=ex.goal)
+        result = approach_after(
+            approach,
+            rig,
+            ibvc,
+            coarse,
+            limits=LoopSettings().limits(ibvc.dofs),
+            goal_pose=ex.goal,
+            log_path=tmp_path / "approach.jsonl",
+        )
+    finally:
+        hexapod.close()
+    assert coarse.converged, coarse.message
+    assert result.converged, result.message
+    taught = goal.truth
+    error = np.abs(np.asarray(result.history.records[-1].truth)[:3] - taught[:3])
+    assert np.all(error <= 1e-3) and np.all(error <= 2 * approach.tolerances), (error, approach.tolerances)
+    lines = (tmp_path / "approach.jsonl").read_text().splitlines()
+    phases = [json.loads(line).get("extra", {}).get("phase") for line in lines]
+    assert phases.count("handover") == 1 and phases.count("approach") >= 1
+    # The continuous engine does not time itself yet: the approach's own rig seconds only.
+    assert coarse.time_to_position_s is None and result.time_to_position_s is None
+    assert result.extra["approach_s"] > 0
+    assert result.iterations > coarse.iterations and result.steps >= coarse.steps + 1
+
+
+def test_no_final_approach_after_a_run_that_did_not_converge():
+    halted = ServoResult("halted", "watchdog", 3, ("tx",), History())
+
+    class Untouchable:  # any call on the rig fails the test
+        def __getattr__(self, name):
+            raise AssertionError(f"rig.{name} used")
+
+    assert approach_after(None, Untouchable(), None, halted, limits=np.ones(1)) is halted
+
+
 def test_precision_is_off_by_default_and_checked():
     assert load_config(None).run.precision is False
     assert parse_config({"run": {"precision": True}}).run.precision is True
@@ -146,32 +299,47 @@ def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path
     assert entry["converged"] and entry["budget"]["final_approach"], entry
     error = np.abs(entry["budget"]["final_true_error"])
     assert np.all(error[:3] <= 1.0) and np.all(error[3:] <= 0.002), entry["budget"]
-    if experiment == "ibvc-5dof":  # PBVC's ty estimate carries a systematic error (test below)
-        assert within_floor(entry), entry["budget"]
+    assert within_floor(entry), entry["budget"]
     assert entry["iterations"] <= MAX_ITERATIONS, entry
     assert "## Precision budget" in (out / "report.md").read_text()
 
 
-@pytest.mark.slow
-def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
+def _sweep_session(tmp_path):
     rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
     run = RunDirectory(tmp_path, {"command": "test"})
+    config = load_config(None)
+    config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
+    session = Session(rig, run, config, quick=False)
+    session.calibrate()
+    return session
+
+
+def test_pbvc_stops_within_its_budget_from_the_sweeps_first_twelve_starts(tmp_path):
+    """PBVC, rendered rig, the first 12 of the sweep's starts: every run converges within twice
+    its floor (measured 12/12; before PBVC worked in the platform's frame, 10/12: two runs with the
+    rod's rx x 30 mm in ty, or never within the part-frame floor in 8 iterations)."""
+    session = _sweep_session(tmp_path)
     try:
-        config = load_config(None)
-        config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
-        session = Session(rig, run, config, quick=False)
-        session.calibrate()
+        rows = precision_sweep(session, 12, seed=0, experiments=("pbvc-5dof",))
+    finally:
+        session.rig.close()
+        session.run.finish(status="finished")
+    assert sum(meets_goal(r) for r in rows) == 12, [(r["status"], r["error"], r["floor"]) for r in rows]
+
+
+@pytest.mark.slow
+def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
+    session = _sweep_session(tmp_path)
+    try:
         rows = precision_sweep(session, 50, seed=0, report=print)
     finally:
-        rig.close()
-        run.finish(status="finished")
+        session.rig.close()
+        session.run.finish(status="finished")
     (tmp_path / "precision-sweep.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     runs = {name: [r for r in rows if r["name"] == name] for name in ("ibvc-5dof", "pbvc-5dof")}
     assert [len(r) for r in runs.values()] == [50, 50]
-    # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations (measured: 50/50 each).
+    # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations, stopped within the
+    # budget's floor, the true error within twice it: >= 95 % (measured: 50/50 each; IBVC 49/50 on
+    # an earlier main, its miss within twice the floor but never stopped within it in 8 iterations).
     for name, done in runs.items():
-        assert sum(meets_goal(r, floor_factor=None) for r in done) >= 48, name
-    # IBVC also stops within its budget's floor, the true error within twice it (measured: 50/50).
-    # PBVC does not (30/50, BENCHMARKS.md): its ty estimate is off the truth by up to ~0.4 um, a
-    # systematic error that the noise budget does not hold.
-    assert sum(meets_goal(r) for r in runs["ibvc-5dof"]) >= 48
+        assert sum(meets_goal(r) for r in done) >= 48, name

@@ -11,11 +11,31 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
-from ..servo.budget import PrecisionBudget, precision_budget
+from ..servo.budget import PrecisionBudget, calibrated_std, precision_budget
+from ..servo.ibvc import IBVC
+from ..servo.pbvc import PBVC, measure_lever
 from ..vocabulary import POSE_KEYS
 
 if TYPE_CHECKING:
+    from .paper_experiments import PaperExperiment
     from .runner import Session
+
+
+def precision_scheme(session: Session, ex: PaperExperiment, scheme: IBVC | PBVC) -> IBVC | PBVC:
+    """The scheme of a precision run (the PI loop and the final approach), weighted by the features'
+    noise measured at standstill at the goal (:func:`~..servo.budget.calibrated_std`: the side
+    view's reported std is ~15x its scatter); PBVC also in the platform's frame, its lever measured
+    once per goal at the goal (see servo/pbvc.py: the true pose error, its budget and the one-step
+    corrections are in that frame)."""
+    std = calibrated_std(session.standstill[tuple(ex.goal)])
+    if isinstance(scheme, IBVC):
+        model = replace(scheme.model, std=std.features, matrix=scheme.model.matrix.copy())
+        return IBVC(model, scheme.goal, broyden_alpha=scheme.broyden_alpha)
+    key = tuple(ex.goal)
+    if key not in session.levers:
+        session.rig.move_to(ex.goal)
+        session.levers[key] = measure_lever(session.rig.rig, scheme)
+    return scheme.refined(session.levers[key], std.edge_centre_px)
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:
@@ -58,7 +78,8 @@ def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
         "",
         "Per servoed axis (um for translations, deg for rotations): the pose noise of one frame (the"
         " features' scatter over frames at standstill at the goal, through L^+ for IBVC, through the"
-        " reconstruction and calibration for PBVC), the frames averaged"
+        " reconstruction and calibration for PBVC, in the platform's frame for a final approach),"
+        " the frames averaged"
         " at the last stop, the hexapod's minimum increment, the predicted floor (3 sigma of the"
         " averaged estimate against the taught goal and of the increment's rounding) and the measured"
         " final error against the taught pose (truth, where there is any).",
@@ -94,12 +115,18 @@ PRECISION_SWEEP_EXPERIMENTS = ("ibvc-5dof", "pbvc-5dof")
 
 
 def precision_sweep(
-    session: Session, poses: int, seed: int, report: Callable[[str], None] | None = None
+    session: Session,
+    poses: int,
+    seed: int,
+    report: Callable[[str], None] | None = None,
+    experiments: tuple[str, ...] = PRECISION_SWEEP_EXPERIMENTS,
 ) -> list[dict[str, Any]]:
-    """Both 5-DOF schemes with tuned gains and the final approach from the sweep's random starts
-    (:func:`~.sweep.random_starts`); one row per run: iterations, the true error against the taught
-    pose and the floor (dofs order, mm and deg), and the wall seconds the approach added after the
-    first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004 deg)."""
+    """The 5-DOF ``experiments`` (default both schemes) with tuned gains and the final approach from
+    the first ``poses`` of the sweep's random starts (:func:`~.sweep.random_starts`); one row per
+    run: iterations, the true error against the taught pose and the floor (dofs order, mm and deg),
+    ``time_to_position_s`` (rig seconds, converged runs) and the rig seconds the approach added
+    after the first iteration whose estimate met the tuned stop (the 3 um goal's 2.5 um / 0.004
+    deg)."""
     from .sweep import random_starts
 
     if session.rig.scene is None:
@@ -108,9 +135,9 @@ def precision_sweep(
         )
     starts = random_starts(session.rig.scene, poses, seed, getattr(session.rig.rig, "workspace", None))
     rows = []
-    for name in PRECISION_SWEEP_EXPERIMENTS:
+    for name in experiments:
         ex = session.config.experiments[name]
-        scheme = session.scheme(ex)
+        scheme = precision_scheme(session, ex, session.scheme(ex))
         gains = session.gains(ex, "tuned")
         frames = session.standstill[tuple(ex.goal)]
         approach = FinalApproach.from_budget(
@@ -142,6 +169,7 @@ def precision_sweep(
                     "samples": approach.samples,
                     "wall_time_s": round(wall, 3),
                     "approach_s": round(last.time_s - coarse.time_s, 3),
+                    "time_to_position_s": result.time_to_position_s,
                 }
             )
         done = [r for r in rows if r["name"] == name]

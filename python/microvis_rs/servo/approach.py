@@ -18,18 +18,19 @@ move on it, so that the hand-over itself is not a reversal.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from ..vocabulary import POSE_KEYS, pose_vector, workspace_violation
 from .budget import PrecisionBudget
-from .log import History, StepRecord
-from .loop import ErrorSource, measure_mean
+from .log import History, StepRecord, time_to_position
+from .loop import ErrorSource, ServoResult, measure_mean, timing_delta
 from .model import StopCondition
 from .rig import ServoRig
 
@@ -114,14 +115,25 @@ class FinalApproach:
         workspace: Mapping[str, tuple[float, float]] | None,
         goal: np.ndarray | None,
         started: float,
+        first_frame: float,
+        direction: np.ndarray | None = None,
     ) -> ApproachOutcome:
         """Called by :func:`~.loop.run_servo` once the hand-over stop holds on ``e``: the first
         correction is made from it and logged in ``handover`` (the loop's record of that
         measurement); each further iteration is logged as a step with ``extra.phase =
-        "approach"``. Raises only what the rig raises."""
+        "approach"``. Times are on the rig's clock like the loop's (``started``: the run's start,
+        ``first_frame``: its first frame's time), so that ``time_to_position_s`` counts the
+        approach. ``direction``: each DOF's approach direction (default: that of the last move in
+        ``history``). Raises only what the rig raises."""
         dofs = source.dofs
         index = [POSE_KEYS.index(d) for d in dofs]
-        direction = approach_directions([r.command for r in history.records], len(dofs))
+        clock = getattr(rig, "clock", WALL_CLOCK)
+
+        def spent() -> dict[str, float]:
+            return dict(getattr(rig, "timing", {}))
+
+        if direction is None:
+            direction = approach_directions([r.command for r in history.records], len(dofs))
         history.event(
             "approach", **self.header(), direction=direction, budget=self.budget.as_dict(self.samples)
         )
@@ -130,9 +142,9 @@ class FinalApproach:
         record.extra["phase"] = "handover"
         for i in range(measurements + 1):
             if i > 0:
-                t0 = time.monotonic()
+                t0, before = clock.now(), spent()
                 measurement = measure_mean(rig, self.samples)
-                t1 = time.monotonic()
+                t1, measured = clock.now(), spent()
                 e, info = source.error(measurement)
                 truth = measurement.truth
                 truth_error = None if truth is None or goal is None else (truth - goal)[index]
@@ -148,7 +160,10 @@ class FinalApproach:
                     truth=None if truth is None else truth.tolist(),
                     truth_error=None if truth_error is None else truth_error.tolist(),
                     measure_s=t1 - t0,
-                    compute_s=time.monotonic() - t1,
+                    compute_s=clock.now() - t1,
+                    rig_time_s=(measurement.timestamp or t1) - first_frame,
+                    frame_wait_s=timing_delta(measured, before, "frames_s"),
+                    communication_s=timing_delta(spent(), measured, "communication_s"),
                     extra={"phase": "approach", "samples": self.samples},
                 )
                 if np.all(np.abs(e) <= self.tolerances) or i == measurements:
@@ -166,7 +181,7 @@ class FinalApproach:
                     )
             du = np.clip(e, -limits, limits)
             record.command = du.tolist()
-            t2 = time.monotonic()
+            t2, computed = clock.now(), spent()
             for move in one_sided_moves(du, direction, self.overshoot):
                 target = pose_vector(rig.position(), "rig position")
                 target[index] += move
@@ -184,7 +199,11 @@ class FinalApproach:
                         "halted", failure[0], f"approach: {failure[1]}", moves, i, e, truth_error
                     )
                 moves += 1
-            record.move_s = time.monotonic() - t2
+            moved = spent()
+            record.move_s = clock.now() - t2
+            record.motion_s = timing_delta(moved, computed, "motion_s")
+            record.settling_s = timing_delta(moved, computed, "settling_s")
+            record.communication_s += timing_delta(moved, computed, "communication_s")
             history.append(record)
         raise AssertionError("unreachable: the last iteration returns")  # pragma: no cover
 
@@ -198,3 +217,111 @@ class ApproachOutcome:
     iterations: int
     error: np.ndarray | None
     truth_error: np.ndarray | None
+
+
+def approach_after(
+    approach: FinalApproach,
+    rig: ServoRig,
+    source: ErrorSource,
+    result: ServoResult,
+    *,
+    limits: np.ndarray,
+    goal_pose: Sequence[float] | None = None,
+    workspace: Mapping[str, tuple[float, float]] | None = None,
+    log_path: str | Path | None = None,
+    header: Mapping[str, Any] | None = None,
+) -> ServoResult:
+    """The final approach after a run that ended at standstill (continuous mode: converged to its
+    stop and verified at standstill): the first correction from that run's last estimate, then the
+    averaged standstill measurements and one-sided corrections of :meth:`FinalApproach.run`, each
+    axis approached in the direction of its last move in ``result``. Logged in its own history
+    (``log_path``; the run's is finished); the result adds both phases' moves, iterations and rig
+    seconds (the approach's, from the hand-over frame, also as ``extra["approach_s"]``; no total
+    when the run has no ``time_to_position_s``). A run that did not converge is returned as it is.
+    ``limits``: the approach's per-move clamp (mm, deg in ``source.dofs`` order), capped by the
+    rig's own ``max_step``; ``workspace`` (default the rig's) is checked before every move."""
+    if not result.converged:
+        return result
+    dofs = tuple(source.dofs)
+    workspace = workspace if workspace is not None else getattr(rig, "workspace", None)
+    limits = np.asarray(limits, float)
+    if rig.max_step:
+        limits = np.minimum(limits, [rig.max_step[d] for d in dofs])
+    last = result.history.records[-1]
+    history = History(
+        log_path, {"phase": "approach", "after": "continuous", "dofs": list(dofs), **(header or {})}
+    )
+    handover = StepRecord(
+        step=0,
+        time_s=0.0,
+        features=list(last.features),
+        feature_error=list(last.feature_error),
+        error=list(last.error),
+        command=[0.0] * len(dofs),
+        position=list(last.position),
+        cond=last.cond,
+        truth=last.truth,
+        truth_error=last.truth_error,
+        measure_s=0.0,
+        compute_s=0.0,
+    )
+    clock = getattr(rig, "clock", WALL_CLOCK)
+    goal = None if goal_pose is None else pose_vector(goal_pose, "goal_pose")
+    now = clock.now()
+    try:
+        out = approach.run(
+            rig,
+            source,
+            history,
+            handover,
+            np.asarray(last.error, float),
+            limits=limits,
+            workspace=workspace,
+            goal=goal,
+            started=now,
+            first_frame=now,
+            direction=approach_directions([r.command for r in result.history.records], len(dofs)),
+        )
+    except BaseException as exc:
+        try:
+            rig.halt()
+        finally:  # the log ends even when the halt fails
+            history.finish("aborted", type(exc).__name__, message=str(exc))
+        raise
+    seconds = breakdown = added = None
+    if out.status == "converged":
+        added, parts = time_to_position(history.records)
+        if result.time_to_position_s is not None:  # a run that times itself (step mode's do)
+            seconds = result.time_to_position_s + added
+            before = result.time_breakdown or {}
+            breakdown = {k: before.get(k, 0.0) + v for k, v in parts.items()}
+    else:
+        rig.halt()
+    history.finish(
+        out.status,
+        out.reason,
+        message=out.message,
+        steps=out.moves,
+        iterations=out.iterations,
+        time_to_position_s=seconds,
+        time_breakdown=breakdown,
+        approach_s=added,
+    )
+    return ServoResult(
+        out.status,
+        out.reason,
+        result.steps + out.moves,
+        dofs,
+        history,
+        out.error,
+        out.truth_error,
+        out.message,
+        extra={
+            **result.extra,
+            "approach_log": None if log_path is None else str(log_path),
+            "approach_s": added,
+        },
+        iterations=result.iterations + out.iterations,
+        time_to_position_s=seconds,
+        time_breakdown=breakdown,
+    )

@@ -151,7 +151,8 @@ def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
     )
 
 
-def _delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+def timing_delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+    """How much of the rig's cumulative ``timing`` ``part`` went by between two snapshots."""
     return after.get(part, 0.0) - before.get(part, 0.0)
 
 
@@ -291,8 +292,8 @@ def run_servo(
                 measure_s=t1 - t0,
                 compute_s=t2 - t1,
                 rig_time_s=frame_time - first_frame,
-                frame_wait_s=_delta(measured, before, "frames_s"),
-                communication_s=_delta(computed, measured, "communication_s"),
+                frame_wait_s=timing_delta(measured, before, "frames_s"),
+                communication_s=timing_delta(computed, measured, "communication_s"),
             )
             iterations += 1
             if converged and settings.approach is not None:  # it logs this record with its first move
@@ -306,6 +307,7 @@ def run_servo(
                     workspace=workspace,
                     goal=goal,
                     started=started,
+                    first_frame=first_frame,
                 )
                 moves, iterations = moves + out.moves, iterations + out.iterations
                 return finish(out.status, out.reason, out.message, out.error, out.truth_error)
@@ -339,9 +341,9 @@ def run_servo(
             moves += 1
             moved = spent()
             record.move_s = clock.now() - t2
-            record.motion_s = _delta(moved, computed, "motion_s")
-            record.settling_s = _delta(moved, computed, "settling_s")
-            record.communication_s += _delta(moved, computed, "communication_s")
+            record.motion_s = timing_delta(moved, computed, "motion_s")
+            record.settling_s = timing_delta(moved, computed, "settling_s")
+            record.communication_s += timing_delta(moved, computed, "communication_s")
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:
