@@ -63,7 +63,7 @@ def test_velocity_acceleration_and_jerk_stay_within_the_limits(rig) -> None:
     assert np.max(np.abs(acceleration)) <= REALISTIC.acceleration_mm_s2 + 4 * PRINTED / dt**2
     assert np.max(np.abs(jerk)) <= REALISTIC.jerk_mm_s3 + 8 * PRINTED / dt**3
     # and the profile uses them: the cruise is at VLS less the servo's overshoot margin
-    assert np.max(velocity) >= 0.99 * REALISTIC.velocity_mm_s / MODEL.servo.gain
+    assert np.max(velocity) >= 0.99 * REALISTIC.velocity_mm_s / MODEL.servo_gain
     assert x[-1] == pytest.approx(1.0, abs=1e-6)
 
 

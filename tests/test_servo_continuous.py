@@ -1,8 +1,11 @@
-"""Continuous mode on the rendered simulated rig (GCS emulator, three ``SimCamera``): IBVC converges
-with the tick in Rust, the latency compensation removes the overshoot the loop's own delay causes,
-a stalled camera halts the hexapod within the watchdog's periods, and the engine's tick records
-obey its contract (one command per new triple, none without one)."""
+"""Continuous mode on the rendered simulated rig (GCS emulator on the realistic motion profile, three
+``SimCamera``): IBVC and PBVC converge with the tick in Rust, the latency compensation (the motion
+law the emulator runs) removes the overshoot the loop's own delay causes, Broyden corrects a wrong
+Jacobian, the adaptive gain follows its schedule, a stalled camera halts the hexapod within the
+watchdog's periods, and the engine's tick records obey its contract (one command per new triple,
+none without one)."""
 
+import copy
 import json
 import threading
 import time
@@ -11,11 +14,14 @@ import microvis_rs
 import numpy as np
 import pytest
 from microvis_rs import _native
+from microvis_rs.experiments.rigs import ExperimentRig
+from microvis_rs.experiments.runner import sweep_plan
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
     IBVC,
     PAPER_EXPERIMENTS,
+    PBVC,
     ExplorationPlan,
     HexapodRig,
     StopCondition,
@@ -30,8 +36,6 @@ from microvis_rs.simulation.scene import Scene
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
-# Slow enough that the 1.3 mm start error takes several frame periods to travel.
-VELOCITY_MM_S = 2.0
 # The watchdog is tested on its own below (3 periods); here it only must not cut a run short when
 # the in-process renderer, sharing 2 cores with the servo and the emulator, is late by seconds.
 SETTINGS = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=20.0)
@@ -52,20 +56,13 @@ class Stallable:
 
 @pytest.fixture(scope="module")
 def setup():
-    # The latency compensation models a retargeted move as a straight one at the set speed: a rig
-    # whose acceleration and jerk reach that speed at once. On the realistic profile (20 mm/s^2)
-    # it does not hold yet (the note of issue 13: it must follow the commanded profile).
-    config = HexapodConfig(
-        velocity_mm_s=VELOCITY_MM_S,
-        max_velocity_mm_s=VELOCITY_MM_S,
-        acceleration_mm_s2=1e6,
-        jerk_mm_s3=1e11,
-        reference_time_s=0.01,
-        seed=4,
-    )
+    # The realistic M-810 profile (1 mm/s, 20 mm/s^2, 5000 mm/s^3, a 30 ms servo, 2 ms command
+    # latency): the 1.3 mm start error takes many frame periods to travel. Only the referencing
+    # is quick, for the test's time.
+    config = HexapodConfig(reference_time_s=0.01, seed=4)
     hexapod = open_hexapod("sim://", limits=SafetyLimits(max_step_mm=1.0), emulator_config=config)
     true_pose = hexapod.emulator.true_pose
-    # A 50 us exposure: no motion blur to render at 2 mm/s, so a triple renders within a period.
+    # A 50 us exposure: no motion blur to render at 1 mm/s, so a triple renders within a period.
     cameras = [Stallable(SimCamera(Scene(), i, true_pose, seed=i, exposure_us=50.0)) for i in (1, 2, 3)]
     tracker = microvis_rs.FeatureTracker()
     rig = HexapodRig(
@@ -77,6 +74,8 @@ def setup():
     gains, _ = tune_gains(model.dofs)
     yield rig, IBVC(model, goal), gains
     hexapod.close()
+    for camera in cameras:
+        camera.camera.close()
 
 
 def _go(rig, pose):
@@ -84,9 +83,10 @@ def _go(rig, pose):
 
 
 def _overshoot(result):
-    """How far the measured error went past zero, against the sign of the start error, per DOF."""
-    errors = np.array([r.error for r in result.history if r.extra.get("tick", {}).get("status") == "command"])
-    return np.max(-errors * np.sign(errors[0]), axis=0)
+    """How far the true pose went past the goal, against the sign of the start error, per DOF (the
+    simulator's truth, sampled as each tick's decision was handled)."""
+    errors = np.array([r.truth_error for r in result.history if "tick" in r.extra])
+    return np.max(errors * np.sign(errors[0]) * -1, axis=0)
 
 
 def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
@@ -127,13 +127,80 @@ def test_latency_compensation_removes_the_overshoot(setup):
         result = run_continuous(rig, ibvc, gains, STOP, settings=settings, goal_pose=EX.goal)
         assert result.status in ("converged", "halted", "max-time"), result.message
         overshoot[compensate] = _overshoot(result)
-    tx = 0  # the DOF of the largest start error (1.3 mm)
+    tx = 0  # the DOF of the largest start error (1.3 mm): its overshoot is the loop's delay's
     tol_mm = STOP.translation_um * 1e-3
-    # Measured on the timed rig (15 fps cameras, settling, 2 ms latency): ~0.03 mm with, ~0.26 mm
-    # without; the compensation's constant-speed model of a retarget leaves the rest (issue 13).
-    assert overshoot[True][tx] < 10 * tol_mm, overshoot
-    assert overshoot[False][tx] > 10 * tol_mm, overshoot
-    assert overshoot[False][tx] > 5 * overshoot[True][tx], overshoot
+    # Measured on the realistic profile (10 fps here, 2 ms command latency, decisions up to 0.1 s
+    # late on the loaded machine): tx within 0.3 um with the compensation, 0.24-0.27 mm without.
+    assert overshoot[True][tx] < tol_mm, overshoot
+    assert overshoot[False][tx] > 40 * tol_mm, overshoot
+    # The other DOFs start 0.4 and 0.2 mm off. ty still passes its goal by 15-50 um with the
+    # compensation: not the delay but the Jacobian's cross-coupling while tx travels 1.3 mm (the
+    # error it predicts for ty is off by that much until tx arrives); 0.25 mm without.
+    assert np.all(overshoot[True] < 0.1), overshoot
+    assert np.all(overshoot[False] > 0.15), overshoot
+
+
+def test_the_adaptive_gain_is_high_near_the_goal_and_lower_far_from_it(setup):
+    rig, ibvc, gains = setup
+    _go(rig, EX.start)
+    schedule = (1.0, 0.25, 3.0)
+    settings = ContinuousSettings(
+        period_s=SETTINGS.period_s, watchdog_periods=40, max_time_s=20.0, adaptive_gain=schedule
+    )
+    result = run_continuous(rig, ibvc, gains, STOP, settings=settings, goal_pose=EX.goal)
+    assert result.converged, result.message
+    ticks = [r.extra for r in result.history if r.extra.get("tick", {}).get("status") == "command"]
+    size = np.array([np.max(np.abs(t["compensated"])) for t in ticks])
+    gain = np.array([t["gain"] for t in ticks])
+    assert np.all((gain >= schedule[1]) & (gain <= schedule[0])), gain
+    order = np.argsort(size)
+    assert np.all(np.diff(gain[order]) <= 1e-12), "the gain falls as the error grows"
+    # 1.3 mm of start error: close to the far gain; within the tolerance: the near one.
+    assert gain[np.argmax(size)] < schedule[1] + 0.1 * (schedule[0] - schedule[1])
+    assert np.all(gain[size < STOP.translation_um * 1e-3] > 0.98 * schedule[0])
+
+
+def test_broyden_corrects_a_wrong_jacobian_in_continuous_mode(setup):
+    rig, ibvc, gains = setup
+    wrong = copy.deepcopy(ibvc.model)
+    wrong.matrix[:, 0] *= 1.8  # tx seen 1.8 times as large: G under-drives it
+    wrong.matrix[:, 1] *= 0.6
+    source = IBVC(wrong, ibvc.goal, broyden_alpha=0.5)
+    start, before = wrong.matrix.copy(), source.model.control_matrix.copy()
+    _go(rig, EX.start)
+    settings = ContinuousSettings(period_s=SETTINGS.period_s, watchdog_periods=40, max_time_s=25.0)
+    result = run_continuous(rig, source, gains, STOP, settings=settings, goal_pose=EX.goal)
+    assert result.converged, result.message
+    assert result.extra["broyden_updates"] >= 1, result.extra
+    assert np.abs(source.model.control_matrix - before).max() > 1e-3 * np.abs(before).max()
+    # The updated L is nearer the identified one than the wrong start was.
+    assert np.linalg.norm(wrong.matrix - ibvc.model.matrix) < np.linalg.norm(start - ibvc.model.matrix)
+    assert np.all(np.abs(result.final_truth_error) < STOP.tolerances(EX.dofs) + 3e-3)
+
+
+def test_pbvc_converges_in_continuous_mode(setup):
+    """PBVC with the quick clear-plane calibration measured on this rig's rendered sphere."""
+    rig, _ibvc, _gains = setup
+    ex = PAPER_EXPERIMENTS["pbvc-3dof"]
+    true_pose = rig.hexapod.emulator.true_pose
+    sphere = {f"m{i}": SimCamera(Scene(target="sphere"), i, true_pose, seed=i) for i in (1, 2, 3)}
+    try:
+        calibration = ExperimentRig(rig, "rendered", sphere_cameras=sphere).calibrate(sweep_plan(quick=True))
+    finally:
+        for camera in sphere.values():
+            camera.close()
+    _go(rig, ex.goal)
+    pbvc = PBVC(calibration, teach(rig, samples=2), ex.dofs)
+    gains, _ = tune_gains(pbvc.dofs, model_error=0.1)
+    stop = StopCondition(3.0, 0.005)
+    _go(rig, ex.start)
+    settings = ContinuousSettings(period_s=SETTINGS.period_s, watchdog_periods=40, max_time_s=30.0)
+    result = run_continuous(rig, pbvc, gains, stop, settings=settings, goal_pose=ex.goal)
+    assert result.converged, result.message
+    assert result.history.records[-1].extra["verify"]
+    # The true error, repeatability (2, 2, 0.5 um; 3, 3, 15 urad) on top of the 3 um / 0.005 deg stop.
+    tolerance = stop.tolerances(ex.dofs) + np.array([0.002 if d.startswith("t") else 0.001 for d in ex.dofs])
+    assert np.all(np.abs(result.final_truth_error) < tolerance), result.final_truth_error
 
 
 def test_a_stalled_camera_halts_within_the_watchdog_periods(setup):
@@ -142,7 +209,7 @@ def test_a_stalled_camera_halts_within_the_watchdog_periods(setup):
     settings = ContinuousSettings(period_s=0.1, watchdog_periods=3, max_time_s=20.0)
 
     def stall_soon():
-        time.sleep(0.4)  # mid-motion: 1.3 mm at 2 mm/s takes 0.65 s
+        time.sleep(0.4)  # mid-motion: 1.3 mm at 1 mm/s takes over 1.3 s
         for camera in rig.cameras:
             camera.stalled = True
 
@@ -187,9 +254,33 @@ def test_engine_refuses_bad_arguments():
         _native.ContinuousServo(g, np.zeros(15), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.1)
     with pytest.raises(ValueError, match="period_s"):
         _native.ContinuousServo(g, np.zeros(16), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.0)
-    with pytest.raises(ValueError, match="speeds"):
+    law = _native.MotionModel(
+        acceleration_mm_s2=20.0,
+        jerk_mm_s3=5000.0,
+        servo_overshoot=0.05,
+        servo_settling_time_s=0.03,
+        rotation_deg_per_mm=1.375,
+    )
+    with pytest.raises(ValueError, match="motion, axes and velocity_mm_s"):
         _native.ContinuousServo(
-            g, np.zeros(16), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.1, speeds=[0, 1, 1]
+            g, np.zeros(16), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.1, motion=law
+        )
+    with pytest.raises(ValueError, match="axes: expected distinct"):
+        _native.ContinuousServo(
+            g,
+            np.zeros(16),
+            [0] * 3,
+            [0.5] * 3,
+            [1] * 3,
+            [0] * 3,
+            period_s=0.1,
+            motion=law,
+            axes=[0, 0, 5],
+            velocity_mm_s=1.0,
+        )
+    with pytest.raises(ValueError, match="adaptive gain"):
+        _native.ContinuousServo(
+            g, np.zeros(16), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.1, adaptive_gain=(0.1, 1.0, 1.0)
         )
     servo = _native.ContinuousServo(g, np.zeros(16), [0] * 3, [0.5] * 3, [1] * 3, [0] * 3, period_s=0.01)
     with pytest.raises(TypeError, match="img2"):

@@ -22,6 +22,8 @@ __all__ = [
     "IncrementalPI",
     "JacobianEstimate",
     "Line",
+    "MotionModel",
+    "MotionProfile",
     "PeriodicThread",
     "SideView",
     "Sphere",
@@ -544,13 +546,64 @@ class PeriodicThread:
     def capacity(self) -> int: ...
 
 @final
+@final
+class MotionProfile:
+    """One planned motion of :class:`MotionModel` (immutable); times in the planner's seconds."""
+
+    @property
+    def start(self) -> float: ...
+    @property
+    def profile_end(self) -> float: ...
+    @property
+    def end(self) -> list[float]: ...
+    @property
+    def moving_axes(self) -> list[bool]: ...
+    @property
+    def rest_at(self) -> float: ...
+    def moving(self, now: float) -> bool: ...
+
+@final
+class MotionModel:
+    """The hexapod's motion law: jerk-limited straight moves in pose space through a second-order
+    position servo (the emulator's motion and the continuous servo's latency compensation).
+    Poses are 6 values X..W (mm, deg)."""
+
+    def __new__(
+        cls,
+        *,
+        acceleration_mm_s2: float,
+        jerk_mm_s3: float,
+        servo_overshoot: float,
+        servo_settling_time_s: float,
+        rotation_deg_per_mm: float,
+    ) -> MotionModel: ...
+    @property
+    def servo_gain(self) -> float: ...
+    @property
+    def rotation_deg_per_mm(self) -> float: ...
+    @property
+    def zeta(self) -> float: ...
+    @property
+    def natural_frequency(self) -> float: ...
+    def limits(self, velocity: float) -> tuple[float, float, float]: ...
+    def path_length(self, start: _Vector, end: _Vector) -> float: ...
+    def move_duration(self, start: _Vector, end: _Vector, velocity: float) -> float: ...
+    def at_rest(self, pose: _Vector, now: float) -> MotionProfile: ...
+    def retarget(
+        self, current: MotionProfile, now: float, end: _Vector, velocity: float
+    ) -> MotionProfile: ...
+    def brake(self, current: MotionProfile, now: float, velocity: float) -> MotionProfile: ...
+    def encoder(self, profile: MotionProfile, now: float) -> list[float]: ...
+    def settled_after(self, profile: MotionProfile, tolerance: _Vector) -> list[float]: ...
+
 class ContinuousServo:
     """The continuous visual servo loop on its own Rust thread: per tick, the newest frame triple
     from a latest-wins mailbox (``push``), the 16 features in tracking mode, ``e = G (s* - s)``,
-    the error referred to the exposure time (``speeds``: latency compensation on), the PI step
-    with its per-tick clamp, and the new absolute target, published with the tick's timing
-    (``recv``). No command without a new frame; the loop halts itself after ``watchdog_periods``
-    without one or when a measurement fails (``failure``). GIL released in every blocking call."""
+    the error referred to the exposure time (``motion``: latency compensation on, through that
+    motion law), the PI step (times the ``adaptive_gain`` schedule's factor) with its per-tick
+    clamp, and the new absolute target, published with the tick's timing (``recv``). No command
+    without a new frame; the loop halts itself after ``watchdog_periods`` without one or when a
+    measurement fails (``failure``). GIL released in every blocking call."""
 
     def __new__(
         cls,
@@ -564,8 +617,11 @@ class ContinuousServo:
         period_s: float,
         spin_s: float = ...,
         priority: int | None = None,
-        speeds: _Vector | None = None,
+        motion: MotionModel | None = None,
+        axes: Sequence[int] | None = None,
+        velocity_mm_s: float | None = None,
         command_delay_s: float = 0.0,
+        adaptive_gain: tuple[float, float, float] | None = None,
         watchdog_periods: int = 3,
         capacity: int = 1024,
         roi1: tuple[int, int, int, int] | None = None,

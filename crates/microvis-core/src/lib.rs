@@ -3,6 +3,7 @@
 //! - [`linalg`]: pseudo-inverse, condition number, Jacobian estimation, homographies.
 //! - [`control`]: the incremental PI law and the fixed-rate loop clock.
 //! - [`features`]: sub-pixel edges, ellipses, lines, the 16-element feature vector.
+//! - [`motion`]: the hexapod's motion law (jerk-limited profiles, the servo's response).
 //! - [`render`]: exact pixel-area rendering of the simulated microscopes.
 
 pub mod control;
@@ -10,6 +11,7 @@ pub mod error;
 pub mod features;
 pub mod image;
 pub mod linalg;
+pub mod motion;
 pub mod render;
 
 pub use error::{CoreError, CoreResult};

@@ -12,6 +12,7 @@ use microvis_core::control::continuous::{
 use microvis_core::control::{Clock, MonotonicClock};
 use microvis_core::features::vector::{AnyImage, FeatureOptions};
 use microvis_core::image::ImageView;
+use microvis_core::motion::MotionParams;
 
 const W: usize = 1224;
 const H: usize = 1024;
@@ -57,13 +58,14 @@ fn config(x1: f64, compensation: Compensation) -> ContinuousConfig {
         compensation,
         watchdog_periods: 5,
         capacity: 256,
+        adaptive_gain: None,
     }
 }
 
 fn next(servo: &ContinuousServo) -> Decision {
     match servo.recv_timeout(Duration::from_secs(5)) {
         Next::Decision(d) => d,
-        other => panic!("expected a decision, got {other:?}"),
+        other => panic!("expected a decision, got {other:?}: {:?}", servo.failure()),
     }
 }
 
@@ -110,6 +112,18 @@ fn commands_follow_new_frames_and_compensation_removes_the_commanded_motion() {
     // 0.01 mm. Without compensation the target ramps on (the loop keeps asking for motion it has
     // already commanded); referred to the exposure time, with instantaneous motion, the motion
     // commanded since is subtracted and the target settles at start + 0.01 mm.
+    let instant = Compensation::Profile {
+        params: MotionParams {
+            acceleration_mm_s2: 1e9,
+            jerk_mm_s3: 1e12,
+            servo_overshoot: 0.05,
+            servo_settling_time_s: 1e-5,
+            path_scale: [1.0; 6],
+        },
+        axes: vec![0],
+        velocity: 1e3,
+        delay_ns: 0,
+    };
     let targets = |compensation| {
         let exposure = MonotonicClock.now_ns();
         let servo = ContinuousServo::start(config(x1, compensation)).unwrap();
@@ -138,10 +152,7 @@ fn commands_follow_new_frames_and_compensation_removes_the_commanded_motion() {
         commands.iter().map(|d| d.target[0]).collect::<Vec<f64>>()
     };
     let plain = targets(Compensation::Off);
-    let compensated = targets(Compensation::Commanded {
-        speeds: vec![f64::INFINITY],
-        delay_ns: 0,
-    });
+    let compensated = targets(instant);
     let n = plain.len();
     assert!(n >= 10, "{n} commands");
     assert!(
@@ -232,13 +243,28 @@ fn refuses_bad_configs() {
     let mut bad = config(0.0, Compensation::Off);
     bad.watchdog_periods = 0;
     assert!(ContinuousServo::start(bad).is_err());
-    let bad = config(
-        0.0,
-        Compensation::Commanded {
-            speeds: vec![0.0],
+    let mut profile = MotionParams {
+        acceleration_mm_s2: 20.0,
+        jerk_mm_s3: 5000.0,
+        servo_overshoot: 0.05,
+        servo_settling_time_s: 0.03,
+        path_scale: [1.0; 6],
+    };
+    let with = |params, axes, velocity| {
+        let compensation = Compensation::Profile {
+            params,
+            axes,
+            velocity,
             delay_ns: 0,
-        },
-    );
-    let err = ContinuousServo::start(bad).err().unwrap();
-    assert!(err.to_string().starts_with("speeds:"), "{err}");
+        };
+        let err = ContinuousServo::start(config(0.0, compensation))
+            .err()
+            .unwrap();
+        err.to_string()
+    };
+    assert!(with(profile, vec![0], 0.0).starts_with("velocity:"));
+    assert!(with(profile, vec![6], 1.0).starts_with("axes: expected distinct"));
+    assert!(with(profile, vec![0, 1], 1.0).starts_with("axes: expected 1 values"));
+    profile.servo_overshoot = 0.0;
+    assert!(with(profile, vec![0], 1.0).starts_with("servo_overshoot:"));
 }

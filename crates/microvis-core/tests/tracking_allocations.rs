@@ -6,6 +6,7 @@
 //! Its own test binary, so that it can count every allocation with a global allocator; one test
 //! function, so that no other test allocates while it counts.
 
+use microvis_core::control::AdaptiveGain;
 use microvis_core::control::continuous::{
     Compensation, ContinuousConfig, ContinuousServo, Next, Status,
 };
@@ -15,6 +16,7 @@ use microvis_core::features::side_view::{
 };
 use microvis_core::features::vector::{AnyImage, FeatureOptions, FeatureTracker};
 use microvis_core::image::ImageView;
+use microvis_core::motion::MotionParams;
 use std::time::Duration;
 mod common;
 
@@ -160,12 +162,21 @@ fn continuous_ticks(width: usize, height: usize, ticks: usize) -> (usize, usize)
         ki: vec![0.5],
         limit: vec![1.0],
         start_target: vec![0.0],
-        compensation: Compensation::Commanded {
-            speeds: vec![1.0],
+        compensation: Compensation::Profile {
+            params: MotionParams {
+                acceleration_mm_s2: 20.0,
+                jerk_mm_s3: 5000.0,
+                servo_overshoot: 0.05,
+                servo_settling_time_s: 0.03,
+                path_scale: [1.0; 6],
+            },
+            axes: vec![0],
+            velocity: 1.0,
             delay_ns: 0,
         },
         watchdog_periods: 1_000,
         capacity: 64,
+        adaptive_gain: Some(AdaptiveGain::new(2.0, 0.5, 10.0).unwrap()),
     })
     .unwrap();
     let tick = |exposure_ns: i64| {

@@ -4,11 +4,11 @@
 use std::ffi::CString;
 use std::time::{Duration, Instant};
 
-use microvis_core::control::MAX_DOF;
 use microvis_core::control::continuous::{
     Compensation, ContinuousConfig, ContinuousServo, Decision, FEATURES, Next,
 };
 use microvis_core::control::ticker::MAX_SLICE_NS;
+use microvis_core::control::{AdaptiveGain, MAX_DOF};
 use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -16,6 +16,7 @@ use pyo3::types::PyDict;
 use crate::control::{DEFAULT_SPIN_S, loop_args, stats_dict};
 use crate::convert::{FeatureArgs, ImageArg, Real, matrix_f64, vector_f64};
 use crate::errors::Result;
+use crate::motion::PyMotionModel;
 
 fn seconds_to_ns(what: &str, seconds: f64) -> PyResult<i64> {
     if !seconds.is_finite() || seconds.abs() > 9.0e9 {
@@ -46,10 +47,16 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
     out.set_item("skipped_frames", d.skipped_frames)?;
     out.set_item("late_frames", d.late_frames)?;
     out.set_item("features", d.features.to_vec())?;
+    out.set_item(
+        "edges",
+        [[d.edges[0], d.edges[1]], [d.edges[2], d.edges[3]]],
+    )?;
+    out.set_item("exposure_pose", d.exposure_pose[..n].to_vec())?;
     out.set_item("error", d.error[..n].to_vec())?;
     out.set_item("compensated", d.compensated[..n].to_vec())?;
     out.set_item("du", d.du[..n].to_vec())?;
     out.set_item("target", d.target[..n].to_vec())?;
+    out.set_item("gain", d.gain)?;
     Ok(out)
 }
 
@@ -57,10 +64,12 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
 ///
 /// ``control``: ``dof x 16`` matrix ``G`` with ``e = G (s* - s)`` (mm, deg); ``goal``: ``s*``;
 /// ``kp``, ``ki``: PI gains for the period; ``limit``: per-tick clamp of each DOF's target change;
-/// ``start_target``: the hexapod's commanded pose for the DOFs. ``speeds`` (mm/s, deg/s per DOF)
-/// switches the latency compensation on: the motion commanded since each exposure, modelled as
-/// a straight move at those speeds starting ``command_delay_s`` after the decision, is
-/// subtracted from the error. ``watchdog_periods``: periods without a new frame before the loop
+/// ``start_target``: the hexapod's commanded pose for the DOFs. ``motion`` (a ``MotionModel``)
+/// switches the latency compensation on: the motion commanded since each exposure, planned by
+/// that law at system velocity ``velocity_mm_s`` from ``command_delay_s`` after each command
+/// left, is subtracted from the error; ``axes`` names each DOF's pose axis (0..5, X..W).
+/// ``adaptive_gain`` ``(gain_at_zero, gain_at_infinity, slope_at_zero)`` multiplies each PI step
+/// by ViSP's ``vpAdaptiveGain`` law of the compensated error's infinity norm (mm, deg). ``watchdog_periods``: periods without a new frame before the loop
 /// halts itself. ``priority`` requests SCHED_FIFO (1..99) for the loop thread (a RuntimeWarning if
 /// refused). The feature keywords are those of ``FeatureTracker``.
 #[pyclass(name = "ContinuousServo", module = "microvis_rs", frozen)]
@@ -74,11 +83,12 @@ impl PyContinuousServo {
     #[pyo3(
         signature = (
         control, goal, kp, ki, limit, start_target, *, period_s, spin_s = DEFAULT_SPIN_S,
-        priority = None, speeds = None, command_delay_s = 0.0, watchdog_periods = 3,
-        capacity = 1024, **options
+        priority = None, motion = None, axes = None, velocity_mm_s = None, command_delay_s = 0.0,
+        adaptive_gain = None, watchdog_periods = 3, capacity = 1024, **options
     ),
     text_signature = "(control, goal, kp, ki, limit, start_target, *, period_s, spin_s=..., \
-        priority=None, speeds=None, command_delay_s=0.0, watchdog_periods=3, capacity=1024, \
+        priority=None, motion=None, axes=None, velocity_mm_s=None, command_delay_s=0.0, \
+        adaptive_gain=None, watchdog_periods=3, capacity=1024, \
         roi1=None, roi2=None, roi3=None, polarity1=None, polarity2=None, polarity3=None, \
         blur_sigma=None, range_px=4.0)")]
     #[allow(clippy::too_many_arguments)]
@@ -93,8 +103,11 @@ impl PyContinuousServo {
         period_s: f64,
         spin_s: f64,
         priority: Option<i32>,
-        speeds: Option<&Bound<'_, PyAny>>,
+        motion: Option<PyRef<'_, PyMotionModel>>,
+        axes: Option<Vec<usize>>,
+        velocity_mm_s: Option<f64>,
         command_delay_s: f64,
+        adaptive_gain: Option<(Real, Real, Real)>,
         watchdog_periods: u32,
         capacity: usize,
         options: Option<&Bound<'_, PyDict>>,
@@ -130,12 +143,21 @@ impl PyContinuousServo {
                 goal_values.len()
             ))
         })?;
-        let compensation = match speeds {
-            None => Compensation::Off,
-            Some(v) => Compensation::Commanded {
-                speeds: vector_f64("speeds", v)?,
+        let compensation = match (motion, axes, velocity_mm_s) {
+            (None, None, None) => Compensation::Off,
+            (Some(model), Some(axes), Some(velocity)) => Compensation::Profile {
+                params: *model.model().params(),
+                axes,
+                velocity,
                 delay_ns: seconds_to_ns("command_delay_s", command_delay_s)?,
             },
+            _ => {
+                return Err(PyValueError::new_err(
+                    "motion, axes and velocity_mm_s: the latency compensation needs all three \
+                     (or none: off)",
+                )
+                .into());
+            }
         };
         let config = ContinuousConfig {
             period_ns,
@@ -150,6 +172,9 @@ impl PyContinuousServo {
             limit: vector_f64("limit", limit)?,
             start_target: vector_f64("start_target", start_target)?,
             compensation,
+            adaptive_gain: adaptive_gain
+                .map(|(zero, infinity, slope)| AdaptiveGain::new(zero.0, infinity.0, slope.0))
+                .transpose()?,
             watchdog_periods,
             capacity,
         };

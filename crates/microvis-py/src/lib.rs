@@ -9,6 +9,7 @@ mod convert;
 mod errors;
 mod features;
 mod linalg;
+mod motion;
 mod realistic;
 mod render;
 mod side_view;
@@ -27,5 +28,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     render::register(m)?;
     realistic::register(m)?;
     linalg::register(m)?;
+    motion::register(m)?;
     Ok(())
 }

@@ -135,17 +135,16 @@ class FinalApproach:
                 e, info = source.error(measurement)
                 truth = measurement.truth
                 truth_error = None if truth is None or goal is None else (truth - goal)[index]
-                record = StepRecord(
-                    step=handover.step + i,
-                    time_s=t0 - started,
-                    features=measurement.s.tolist(),
-                    feature_error=list(info.get("feature_error", [])),
-                    error=e.tolist(),
-                    command=[0.0] * len(dofs),
-                    position=pose_vector(rig.position(), "rig position").tolist(),
-                    cond=info.get("cond"),
-                    truth=None if truth is None else truth.tolist(),
-                    truth_error=None if truth_error is None else truth_error.tolist(),
+                record = StepRecord.from_measurement(
+                    handover.step + i,
+                    t0 - started,
+                    measurement.s,
+                    e,
+                    np.zeros(len(dofs)),
+                    pose_vector(rig.position(), "rig position"),
+                    info=info,
+                    truth=truth,
+                    truth_error=truth_error,
                     measure_s=t1 - t0,
                     compute_s=time.monotonic() - t1,
                     extra={"phase": "approach", "samples": self.samples},

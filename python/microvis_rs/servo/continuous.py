@@ -7,6 +7,18 @@ exposure time, PI step, per-tick clamp, new absolute target. Python only feeds f
 thread grabbing the three cameras) and sends each newest target as a ``MOV`` without waiting (a
 retarget), so the decision's timing does not depend on the interpreter.
 
+The error: IBVC's ``G`` is its control matrix, refreshed after each accepted Broyden update (from
+consecutive decisions' feature changes and the motion law's poses at their exposures, gated like
+step mode's). PBVC's error is the pose reconstructed from the calibrated planes; the tick keeps
+``e = G (s* - s)`` and Python refreshes ``G`` after every decision with
+:meth:`~.pbvc.PBVC.control_matrix_at`, the reconstruction linearised at the newest features (its
+Jacobian plus a secant term that makes ``G (s* - s)`` the PBVC error exactly there). Why not the
+reconstruction in the tick: it is Python (calibration planes, weighted closest points) and would
+need a second, Rust implementation; linearised, the tick stays allocation-free and GIL-free, the
+error is zero exactly at the goal, first-order exact near the newest features, and a refresh a
+decision late costs only a second-order error. The stop is verified at standstill with the full
+reconstruction either way.
+
 Per tick, Python also checks what only it can: the workspace before each ``MOV``, divergence, and
 a frame watchdog of its own (no decision for ``watchdog_periods``: ``HLT``). ``HLT`` is sent on any
 exit but convergence, on any exception and on Ctrl-C. Stop: ``in_tolerance_frames`` consecutive
@@ -16,7 +28,6 @@ standstill, as in step mode; a failed verification resumes the loop.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -33,6 +44,7 @@ from .gains import Gains
 from .log import History, StepRecord
 from .loop import ServoResult, measure_mean
 from .model import GCS_AXES, POSE_KEYS, StopCondition, feature_difference, pose_vector
+from .pbvc import PBVC
 from .rig import HexapodRig, workspace_violation
 
 
@@ -41,10 +53,16 @@ class ContinuousSettings:
     """``period_s``: the loop's period, the camera frame period or a multiple of it;
     ``velocity_mm_s`` / ``velocity_deg_s``: the per-tick motion bound (times the period; default
     the hexapod's ``VLS?`` and ``VLS * rotation_deg_per_mm``); ``latency_compensation``: refer the
-    error to the exposure time through the commanded trajectory (the hexapod modelled as moving at
-    those velocities, ``command_delay_s`` after each decision); ``in_tolerance_frames``: N of the
-    stop rule; ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this
-    many consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
+    error to the exposure time through the commanded motion, planned by ``motion`` (a
+    :class:`microvis_rs.MotionModel`, the hexapod's motion law; default the in-process emulator's,
+    a real rig must give its own) at ``VLS``, each command taking effect ``command_delay_s`` after
+    it left (default the emulator's command latency, else 0); ``adaptive_gain``: ``(gain_at_zero,
+    gain_at_infinity, slope_at_zero)`` of ViSP's ``vpAdaptiveGain`` law of the error's infinity
+    norm (mm, deg), multiplying the PI step (None: constant gains); ``broyden_min_motion``: IBVC
+    with ``broyden_alpha`` updates its Jacobian once the motion since the last update reaches this
+    many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule;
+    ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this many
+    consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
     ``max_time_s``: give up after this long; ``priority``: SCHED_FIFO priority of the loop thread
     (1-99, needs CAP_SYS_NICE; keeps other processes from delaying the tick on a busy machine);
     ``feature_options``: ``FeatureTracker`` keywords."""
@@ -52,9 +70,11 @@ class ContinuousSettings:
     period_s: float = 1 / 15
     velocity_mm_s: float | None = None
     velocity_deg_s: float | None = None
-    rotation_deg_per_mm: float = 1.0
     latency_compensation: bool = True
-    command_delay_s: float = 0.0
+    motion: Any = None
+    command_delay_s: float | None = None
+    adaptive_gain: tuple[float, float, float] | None = None
+    broyden_min_motion: float = 10.0
     in_tolerance_frames: int = 3
     watchdog_periods: int = 3
     divergence_ticks: int = 10
@@ -72,6 +92,72 @@ class ContinuousSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+        if self.motion is not None and not isinstance(self.motion, _native.MotionModel):
+            raise TypeError(f"motion: expected a microvis_rs.MotionModel, got {type(self.motion).__name__}")
+        if self.command_delay_s is not None and not (0 <= self.command_delay_s < 1):
+            raise ValueError(f"command_delay_s: expected seconds in [0, 1), got {self.command_delay_s!r}")
+        if self.adaptive_gain is not None and len(self.adaptive_gain) != 3:
+            raise ValueError(
+                "adaptive_gain: expected (gain_at_zero, gain_at_infinity, slope_at_zero), "
+                f"got {self.adaptive_gain!r}"
+            )
+        if not (np.isfinite(self.broyden_min_motion) and self.broyden_min_motion > 0):
+            raise ValueError(f"broyden_min_motion: expected a number > 0, got {self.broyden_min_motion!r}")
+
+
+def _motion_law(rig: HexapodRig, settings: ContinuousSettings) -> tuple[Any, float]:
+    """The hexapod's motion law and command delay: the settings', else the in-process emulator's
+    (None when neither is known)."""
+    emulator = getattr(rig.hexapod, "emulator", None)
+    law = settings.motion if settings.motion is not None else getattr(emulator, "motion_law", None)
+    delay = settings.command_delay_s
+    if delay is None:
+        delay = emulator.config.command_latency_s if emulator is not None and settings.motion is None else 0.0
+    return law, float(delay)
+
+
+class _ControlMatrix:
+    """The ``G`` of ``e = G (s* - s)`` and ``s*`` for a scheme, refreshed from the decisions: IBVC's
+    control matrix after accepted Broyden updates, PBVC's linearised reconstruction after every
+    decision. :meth:`refresh` returns a new ``G`` or None."""
+
+    def __init__(self, source: Any, tolerances: np.ndarray, min_motion: float) -> None:
+        self.source, self.tolerances, self.min_motion = source, tolerances, min_motion
+        self.pbvc = isinstance(source, PBVC)
+        self.broyden = not self.pbvc and getattr(source, "broyden_alpha", None) is not None
+        self.goal = np.asarray(source.goal_features if self.pbvc else source.goal.s, float)
+        self.updates = self.rollbacks = 0
+        self._before: Mapping[str, Any] | None = None
+
+    def initial(self) -> np.ndarray:
+        """``G`` for a new engine (whose poses start afresh: no Broyden pair across engines)."""
+        self._before = None
+        if self.pbvc:  # at the goal the secant term vanishes: the reconstruction's Jacobian there
+            return self.source.control_matrix_at(self.goal, self.source.goal_edge_centres)
+        return np.asarray(self.source.model.control_matrix, float)
+
+    def refresh(self, d: Mapping[str, Any], history: History) -> np.ndarray | None:
+        if d["status"] not in ("acquired", "command"):
+            return None
+        if self.pbvc:
+            return self.source.control_matrix_at(np.asarray(d["features"]), np.asarray(d["edges"]))
+        if not self.broyden or d["status"] != "command":
+            return None
+        if self._before is None:
+            self._before = d
+            return None
+        dr = np.asarray(d["exposure_pose"]) - np.asarray(self._before["exposure_pose"])
+        if not np.max(np.abs(dr) / self.tolerances) >= self.min_motion:
+            return None
+        ds = feature_difference(np.asarray(d["features"]), np.asarray(self._before["features"]))
+        self._before = d
+        refused = self.source.broyden_update(ds, dr)
+        if refused is not None:
+            self.rollbacks += 1
+            history.event("model", step=d["index"], message=refused)
+            return None
+        self.updates += 1
+        return np.asarray(self.source.model.control_matrix, float)
 
 
 def exposure_time(frame: Any) -> float:
@@ -154,11 +240,11 @@ def run_continuous(
     header: Mapping[str, Any] | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
 ) -> ServoResult:
-    """Drive ``rig`` continuously with an IBVC ``source`` (its ``model.control_matrix`` and
-    ``goal``) until the stop rule holds and the pose is verified at standstill, a bad situation
-    halts it, or ``settings.max_time_s`` passes. Every tick is logged (``extra["tick"]``: its
-    timing); the end line carries the loop clock's and the decisions' statistics. ``on_step`` gets
-    each tick's record once it is logged (e.g. the live view)."""
+    """Drive ``rig`` continuously with an IBVC or PBVC ``source`` until the stop rule holds and the
+    pose is verified at standstill, a bad situation halts it, or ``settings.max_time_s`` passes.
+    Every tick is logged (``extra["tick"]``: its timing); the end line carries the loop clock's and
+    the decisions' statistics. ``on_step`` gets each tick's record once it is logged (e.g. the live
+    view)."""
     settings = settings or ContinuousSettings()
     dofs = tuple(source.dofs)
     if tuple(gains.dofs) != dofs:
@@ -167,17 +253,30 @@ def run_continuous(
     goal = None if goal_pose is None else pose_vector(goal_pose, "goal_pose")
     workspace = workspace if workspace is not None else rig.workspace
     hexapod = rig.hexapod
+    law, delay = _motion_law(rig, settings)
+    if settings.latency_compensation and law is None:
+        raise ValueError(
+            "ContinuousSettings.motion: the latency compensation needs the hexapod's motion law "
+            "(a microvis_rs.MotionModel); only the in-process emulator's is known without it"
+        )
+    tolerances = stop.tolerances(dofs)
+    control = _ControlMatrix(source, tolerances, settings.broyden_min_motion)
+    if control.broyden and not settings.latency_compensation:
+        raise ValueError(
+            "Broyden in continuous mode needs the latency compensation (the pose at each exposure)"
+        )
     vls = float(hexapod.velocity)
     v_mm = settings.velocity_mm_s or vls
-    v_deg = settings.velocity_deg_s or vls * settings.rotation_deg_per_mm
+    if settings.velocity_deg_s is None and law is None and any(d.startswith("r") for d in dofs):
+        raise ValueError("velocity_deg_s: needed for rotations when no motion law gives rotation_deg_per_mm")
+    v_deg = settings.velocity_deg_s or vls * (law.rotation_deg_per_mm if law is not None else 1.0)
     velocity = np.array([v_deg if d.startswith("r") else v_mm for d in dofs])
     limit = velocity * settings.period_s
     if rig.max_step:
         limit = np.minimum(limit, [rig.max_step[d] for d in dofs])
-    speeds = None
+    compensation: dict[str, Any] = {}
     if settings.latency_compensation:
-        speeds = np.array([vls * settings.rotation_deg_per_mm if d.startswith("r") else vls for d in dofs])
-    tolerances = stop.tolerances(dofs)
+        compensation = {"motion": law, "axes": index, "velocity_mm_s": vls, "command_delay_s": delay}
     history = History(
         log_path,
         {
@@ -190,6 +289,9 @@ def run_continuous(
             "period_s": settings.period_s,
             "velocity_bound": velocity.tolist(),
             "latency_compensation": settings.latency_compensation,
+            "command_delay_s": delay,
+            "adaptive_gain": None if settings.adaptive_gain is None else list(settings.adaptive_gain),
+            "broyden": control.broyden,
             **(header or {}),
         },
         on_step=on_step,
@@ -210,6 +312,8 @@ def run_continuous(
             stats.update(tick_stats=engine.tick_stats, decision_stats=engine.decision_stats)
             stats.update(dropped=engine.dropped, pushed=engine.pushed, skipped=engine.skipped)
             engine = None
+        if control.broyden:
+            stats.update(broyden_updates=control.updates, broyden_rollbacks=control.rollbacks)
 
     def finish(status: str, reason: str, message: str, e: np.ndarray | None) -> ServoResult:
         if status != "converged":
@@ -226,15 +330,15 @@ def run_continuous(
         while True:
             base = pose_vector(hexapod.target(), "hexapod target")
             engine = _native.ContinuousServo(
-                source.model.control_matrix,
-                source.goal.s,
+                control.initial(),
+                control.goal,
                 list(gains.kp),
                 list(gains.ki),
                 limit.tolist(),
                 base[index].tolist(),
                 period_s=settings.period_s,
-                speeds=None if speeds is None else speeds.tolist(),
-                command_delay_s=settings.command_delay_s,
+                **compensation,
+                adaptive_gain=settings.adaptive_gain,
                 watchdog_periods=settings.watchdog_periods,
                 priority=settings.priority,
                 **settings.feature_options,
@@ -263,25 +367,27 @@ def run_continuous(
                     # position is not queried per tick (the loop sends, it does not poll), and the
                     # truth is the simulator's when the decision was handled, for the logs only.
                     truth = None if rig.truth is None else pose_vector(rig.truth(), "truth")
-                    record = StepRecord(
-                        step=ticks - 1,
-                        time_s=d["decided_s"] - started,
-                        features=d["features"],
-                        feature_error=(
-                            -feature_difference(source.goal.s, np.asarray(d["features"]))
-                        ).tolist(),
-                        error=d["error"],
-                        command=d["du"],
-                        position=[math.nan] * 6,
-                        truth=None if truth is None else truth.tolist(),
-                        truth_error=None if truth is None or goal is None else (truth - goal)[index].tolist(),
+                    record = StepRecord.from_measurement(
+                        ticks - 1,
+                        d["decided_s"] - started,
+                        d["features"],
+                        d["error"],
+                        d["du"],
+                        None,
+                        info={"feature_error": -feature_difference(control.goal, np.asarray(d["features"]))},
+                        truth=truth,
+                        truth_error=None if truth is None or goal is None else (truth - goal)[index],
                         extra={
                             "tick": _tick_timing(d),
                             "target": d["target"],
                             "compensated": d["compensated"],
+                            "gain": d["gain"],
                         },
                     )
                     history.append(record)
+                    refreshed = control.refresh(d, history)
+                    if refreshed is not None:
+                        engine.set_control(refreshed)
                     if status != "command":
                         continue
                     newest, newest_record = d, record
@@ -317,17 +423,16 @@ def run_continuous(
             e, info = source.error(measurement)
             truth = measurement.truth
             history.append(
-                StepRecord(
-                    step=ticks,
-                    time_s=t0 - started,
-                    features=measurement.s.tolist(),
-                    feature_error=list(info.get("feature_error", [])),
-                    error=e.tolist(),
-                    command=[0.0] * len(dofs),
-                    position=pose_vector(rig.position(), "rig position").tolist(),
-                    cond=info.get("cond"),
-                    truth=None if truth is None else truth.tolist(),
-                    truth_error=None if truth is None or goal is None else (truth - goal)[index].tolist(),
+                StepRecord.from_measurement(
+                    ticks,
+                    t0 - started,
+                    measurement.s,
+                    e,
+                    np.zeros(len(dofs)),
+                    pose_vector(rig.position(), "rig position"),
+                    info=info,
+                    truth=truth,
+                    truth_error=None if truth is None or goal is None else (truth - goal)[index],
                     measure_s=time.monotonic() - t0,
                     extra={"verify": True, "met": stop.met(e, dofs)},
                 )

@@ -286,10 +286,16 @@ class IBVC(Scheme):
     def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
         if self.broyden_alpha is None or not np.any(du):
             return None
+        return self.broyden_update(feature_difference(after.s, before.s), du)
+
+    def broyden_update(self, ds: np.ndarray, dr: np.ndarray) -> str | None:
+        """Broyden's update of ``L`` from a feature change ``ds`` and the motion ``dr`` (DOFs) that
+        caused it; None when accepted, else why it was rolled back (the gate refused it)."""
+        assert self.broyden_alpha is not None
         m = self.model
         sel, tol = m.selected, m.tolerances
-        ds_w = feature_difference(after.s, before.s)[sel] / m.std[sel]
-        updated = microvis_rs.broyden_update(m.normalised, ds_w, du / tol, self.broyden_alpha)
+        ds_w = ds[sel] / m.std[sel]
+        updated = microvis_rs.broyden_update(m.normalised, ds_w, dr / tol, self.broyden_alpha)
         trial = microvis_rs.estimate_jacobian(updated, np.eye(len(self.dofs)))
         try:
             _gate(trial, self.dofs, m.gate, "Broyden update")

@@ -57,6 +57,43 @@ class StepRecord:
     communication_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_measurement(
+        cls,
+        step: int,
+        time_s: float,
+        features: Any,
+        error: Any,
+        command: Any,
+        position: Any | None,
+        *,
+        info: Mapping[str, Any] | None = None,
+        truth: Any | None = None,
+        truth_error: Any | None = None,
+        **fields: Any,
+    ) -> StepRecord:
+        """A step's record from what it measured and did: arrays become lists; ``position`` None:
+        not queried (NaN); ``info``: the scheme's ``feature_error`` and ``cond``; ``fields``: the
+        times and ``extra``."""
+        info = info or {}
+
+        def values(x: Any) -> list[float]:
+            return np.asarray(x, dtype=float).tolist()
+
+        return cls(
+            step=step,
+            time_s=time_s,
+            features=values(features),
+            feature_error=list(info.get("feature_error", [])),
+            error=values(error),
+            command=values(command),
+            position=[math.nan] * 6 if position is None else values(position),
+            cond=info.get("cond"),
+            truth=None if truth is None else values(truth),
+            truth_error=None if truth_error is None else values(truth_error),
+            **fields,
+        )
+
 
 #: The parts of :func:`time_to_position`'s breakdown.
 TIME_PARTS = ("motion_s", "settling_s", "frames_s", "compute_s", "communication_s", "other_s")

@@ -281,17 +281,16 @@ def run_servo(
             converged = stop.met(e, dofs)
             du = np.zeros(len(dofs)) if converged or k == settings.max_steps else pi.step(e)
             t2, computed = clock.now(), spent()
-            record = StepRecord(
-                step=k,
-                time_s=t0 - started,
-                features=measurement.s.tolist(),
-                feature_error=list(info.get("feature_error", [])),
-                error=e.tolist(),
-                command=du.tolist(),
-                position=position.tolist(),
-                cond=info.get("cond"),
-                truth=None if truth is None else truth.tolist(),
-                truth_error=None if truth_error is None else truth_error.tolist(),
+            record = StepRecord.from_measurement(
+                k,
+                t0 - started,
+                measurement.s,
+                e,
+                du,
+                position,
+                info=info,
+                truth=truth,
+                truth_error=truth_error,
                 measure_s=t1 - t0,
                 compute_s=t2 - t1,
                 rig_time_s=frame_time - first_frame,

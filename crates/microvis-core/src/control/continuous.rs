@@ -17,6 +17,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use super::adaptive::AdaptiveGain;
 use super::periodic::{PeriodicConfig, PeriodicThread};
 use super::pi::{IncrementalPi, Limit, MAX_DOF};
 use super::ticker::{Clock, MonotonicClock, Overrun, Tick, TickStats};
@@ -24,13 +25,14 @@ use crate::error::{CoreError, CoreResult};
 use crate::features::line::wrap_angle;
 use crate::features::vector::{AnyImage, FeatureOptions, FeatureTracker};
 use crate::image::{ImageView, Pixel};
+use crate::motion::{AXES, MotionModel, MotionParams, Profile};
 
 /// Number of features (paper eq. 11).
 pub const FEATURES: usize = 16;
 /// The angle features (theta1, theta2, alpha1, alpha2): their differences are wrapped (eq. 7).
 const ANGLE_FEATURES: [usize; 4] = [4, 9, 11, 13];
-/// Commanded segments kept for the latency compensation (many periods of history).
-const HISTORY: usize = 64;
+/// Commanded plans kept for the latency compensation (about two seconds at 15 Hz).
+const HISTORY: usize = 32;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -202,75 +204,75 @@ impl FrameMailbox {
 pub enum Compensation {
     /// Use the error as measured (the loop overshoots through its own delay).
     Off,
-    /// Subtract the motion commanded since the exposure, the hexapod modelled as reaching each
-    /// target along a straight line at `speeds` per DOF (mm/s, deg/s; infinite: at once), all
-    /// axes arriving together, `delay_ns` after the decision (the command's transport).
-    Commanded { speeds: Vec<f64>, delay_ns: i64 },
+    /// Subtract the motion commanded since the exposure: each target re-plans the hexapod's
+    /// motion law ([`MotionModel`], the one the emulator runs) at system velocity `velocity`
+    /// (mm/s), `delay_ns` after the command leaves (the controller's processing). DOF `i` is
+    /// the law's pose axis `axes[i]` (0..6, X..W).
+    Profile {
+        params: MotionParams,
+        axes: Vec<usize>,
+        velocity: f64,
+        delay_ns: i64,
+    },
 }
 
-/// A straight commanded move of the motion model, from `start` at `t0` to `end` at `t1`.
-#[derive(Debug, Clone, Copy)]
-struct Segment {
-    t0: i64,
-    t1: i64,
-    start: [f64; MAX_DOF],
-    end: [f64; MAX_DOF],
-}
-
-impl Segment {
-    fn at(&self, t: i64, out: &mut [f64]) {
-        let s = if t < self.t0 {
-            0.0
-        } else if t >= self.t1 {
-            1.0
-        } else {
-            (t - self.t0) as f64 / (self.t1 - self.t0) as f64
-        };
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = self.start[i] + (self.end[i] - self.start[i]) * s;
-        }
-    }
-}
-
-/// The commanded trajectory through the motion model, in a fixed ring of segments.
+/// The commanded motion through the motion law: the newest plans in a fixed ring, each valid
+/// from its start on. Times are seconds since `epoch_ns`.
 #[derive(Debug)]
-struct Trajectory {
+struct Commanded {
+    model: MotionModel,
+    axes: [usize; AXES],
     dof: usize,
-    speeds: [f64; MAX_DOF],
+    velocity: f64,
     delay_ns: i64,
-    ring: [Segment; HISTORY],
+    epoch_ns: i64,
+    ring: Vec<Profile>,
     len: usize,
     head: usize,
 }
 
-impl Trajectory {
-    fn new(dof: usize, speeds: &[f64], delay_ns: i64, start: &[f64], now: i64) -> Self {
-        let mut s = [f64::INFINITY; MAX_DOF];
-        s[..dof].copy_from_slice(speeds);
-        let mut p = [0.0; MAX_DOF];
-        p[..dof].copy_from_slice(start);
-        let rest = Segment {
-            t0: now,
-            t1: now,
-            start: p,
-            end: p,
-        };
-        Trajectory {
-            dof,
-            speeds: s,
+impl Commanded {
+    fn new(
+        model: MotionModel,
+        axes: &[usize],
+        velocity: f64,
+        delay_ns: i64,
+        start: &[f64],
+        now: i64,
+    ) -> Self {
+        let mut map = [0; AXES];
+        map[..axes.len()].copy_from_slice(axes);
+        let mut pose = [0.0; AXES];
+        for (i, v) in start.iter().enumerate() {
+            pose[map[i]] = *v;
+        }
+        Commanded {
+            model,
+            axes: map,
+            dof: axes.len(),
+            velocity,
             delay_ns,
-            ring: [rest; HISTORY],
+            epoch_ns: now,
+            ring: vec![model.at_rest(&pose, 0.0); HISTORY],
             len: 1,
             head: 0,
         }
     }
 
-    /// The modelled pose at `t` (the oldest kept segment's start before the history).
-    fn at(&self, t: i64, out: &mut [f64]) {
+    fn seconds(&self, t_ns: i64) -> f64 {
+        (t_ns - self.epoch_ns) as f64 * 1e-9
+    }
+
+    /// The modelled pose at `t_ns` (the oldest kept plan's before the history).
+    fn at(&self, t_ns: i64, out: &mut [f64]) {
+        let t = self.seconds(t_ns);
         for back in 0..self.len {
-            let seg = &self.ring[(self.head + HISTORY - back) % HISTORY];
-            if seg.t0 <= t || back + 1 == self.len {
-                seg.at(t, &mut out[..self.dof]);
+            let plan = &self.ring[(self.head + HISTORY - back) % HISTORY];
+            if plan.start <= t || back + 1 == self.len {
+                let pose = self.model.encoder(plan, t);
+                for (o, axis) in out.iter_mut().zip(&self.axes[..self.dof]) {
+                    *o = pose[*axis];
+                }
                 return;
             }
         }
@@ -285,23 +287,26 @@ impl Trajectory {
         let end = self.ring[self.head].end;
         self.head = (self.head + HISTORY - 1) % HISTORY;
         self.len -= 1;
-        self.command(sent_ns, &end[..self.dof]);
+        self.plan(sent_ns, &end);
     }
 
-    /// A new target commanded at `decided_ns`: the model re-plans from where it is then.
-    fn command(&mut self, decided_ns: i64, target: &[f64]) {
-        let t0 = decided_ns + self.delay_ns;
-        let mut start = [0.0; MAX_DOF];
-        self.at(t0, &mut start[..self.dof]);
-        let mut end = [0.0; MAX_DOF];
-        end[..self.dof].copy_from_slice(target);
-        let duration_s = (0..self.dof)
-            .map(|i| (end[i] - start[i]).abs() / self.speeds[i])
-            .fold(0.0, f64::max);
-        let t1 = t0 + (duration_s * 1e9).min(1e15) as i64;
+    /// A new target commanded at `sent_ns`: the law re-plans from the motion's state then.
+    fn command(&mut self, sent_ns: i64, target: &[f64]) {
+        let mut end = self.ring[self.head].end;
+        for (v, axis) in target.iter().zip(&self.axes[..self.dof]) {
+            end[*axis] = *v;
+        }
+        self.plan(sent_ns, &end);
+    }
+
+    fn plan(&mut self, sent_ns: i64, end: &[f64; AXES]) {
+        let t = self.seconds(sent_ns + self.delay_ns);
+        let plan = self
+            .model
+            .retarget(&self.ring[self.head], t, end, self.velocity);
         self.head = (self.head + 1) % HISTORY;
         self.len = (self.len + 1).min(HISTORY);
-        self.ring[self.head] = Segment { t0, t1, start, end };
+        self.ring[self.head] = plan;
     }
 }
 
@@ -322,6 +327,8 @@ pub struct ContinuousConfig {
     /// The absolute target the loop starts from (the hexapod's commanded pose, `dof` values).
     pub start_target: Vec<f64>,
     pub compensation: Compensation,
+    /// Multiplies the PI step by `lambda(||e||_inf)` of the compensated error (mm, deg).
+    pub adaptive_gain: Option<AdaptiveGain>,
     /// Consecutive ticks without a new frame after which the loop halts (>= 1).
     pub watchdog_periods: u32,
     /// Decision channel capacity.
@@ -378,11 +385,17 @@ pub struct Decision {
     pub late_frames: u64,
     pub dof: usize,
     pub features: [f64; FEATURES],
+    /// Microscope 2's two end-edge centres `[x, y, x, y]` (px), for a reconstruction of the pose.
+    pub edges: [f64; 4],
+    /// The motion law's pose of the DOFs at the exposure (NaN without the latency compensation).
+    pub exposure_pose: [f64; MAX_DOF],
     /// `G (s* - s)` as measured, and referred to the latest target (what the PI sees).
     pub error: [f64; MAX_DOF],
     pub compensated: [f64; MAX_DOF],
     pub du: [f64; MAX_DOF],
     pub target: [f64; MAX_DOF],
+    /// The adaptive gain's factor of this step (1 without one).
+    pub gain: f64,
 }
 
 /// The outcome of reading the decision channel (returned by value: reading allocates nothing).
@@ -412,7 +425,8 @@ struct Engine {
     tracker: FeatureTracker,
     triple: FrameTriple,
     pi: IncrementalPi,
-    compensation: Option<Trajectory>,
+    compensation: Option<Commanded>,
+    adaptive_gain: Option<AdaptiveGain>,
     goal: [f64; FEATURES],
     target: [f64; MAX_DOF],
     dof: usize,
@@ -459,18 +473,35 @@ fn validate(config: &ContinuousConfig) -> CoreResult<()> {
     if config.watchdog_periods == 0 {
         return Err(CoreError::value("watchdog_periods", "expected >= 1"));
     }
-    if let Compensation::Commanded { speeds, delay_ns } = &config.compensation {
-        if speeds.len() != dof {
+    if let Compensation::Profile {
+        axes,
+        velocity,
+        delay_ns,
+        ..
+    } = &config.compensation
+    {
+        if axes.len() != dof {
             return Err(CoreError::shape(
-                "speeds",
+                "axes",
                 format!("{dof} values"),
-                speeds.len().to_string(),
+                axes.len().to_string(),
             ));
         }
-        if speeds.iter().any(|v| v.is_nan() || *v <= 0.0) {
+        for (i, a) in axes.iter().enumerate() {
+            if *a >= AXES || axes[..i].contains(a) {
+                return Err(CoreError::value(
+                    "axes",
+                    format!(
+                        "expected distinct pose axes 0 to {}, got {axes:?}",
+                        AXES - 1
+                    ),
+                ));
+            }
+        }
+        if !(velocity.is_finite() && *velocity > 0.0) {
             return Err(CoreError::value(
-                "speeds",
-                "every speed must be > 0 (inf: instantaneous)",
+                "velocity",
+                format!("the system velocity must be finite and > 0, got {velocity}"),
             ));
         }
         if *delay_ns < 0 {
@@ -533,10 +564,13 @@ impl Engine {
             late_frames: 0,
             dof: self.dof,
             features: [f64::NAN; FEATURES],
+            edges: [f64::NAN; 4],
+            exposure_pose: [f64::NAN; MAX_DOF],
             error: [f64::NAN; MAX_DOF],
             compensated: [f64::NAN; MAX_DOF],
             du: [0.0; MAX_DOF],
             target: self.target,
+            gain: 1.0,
         };
         let clock = MonotonicClock;
         let t0 = clock.now_ns();
@@ -573,6 +607,8 @@ impl Engine {
             Err(e) => return self.fail(d, Status::Failed, format!("tick {}: {e}", tick.index)),
         };
         d.features = features.vector();
+        let [e0, e1] = features.side.edges;
+        d.edges = [e0.x, e0.y, e1.x, e1.y];
         if !self.started {
             // The first triple is a full-frame acquisition: measured, never acted on, so that
             // every commanded tick runs on the warm tracking path.
@@ -606,14 +642,22 @@ impl Engine {
             }
         }
         if let Some(trajectory) = &self.compensation {
-            let mut seen = [0.0; MAX_DOF];
-            trajectory.at(d.exposure_ns, &mut seen[..n]);
-            let moves = self.target.iter().zip(&seen).map(|(t, s)| t - s);
+            trajectory.at(d.exposure_ns, &mut d.exposure_pose[..n]);
+            let moves = self.target.iter().zip(&d.exposure_pose).map(|(t, s)| t - s);
             for (c, commanded) in d.compensated[..n].iter_mut().zip(moves) {
                 *c -= commanded;
             }
         }
-        if let Err(e) = self.pi.step(&d.compensated[..n], &mut d.du[..n]) {
+        if let Some(adaptive) = &self.adaptive_gain {
+            let size = d.compensated[..n]
+                .iter()
+                .fold(0.0, |m: f64, v| m.max(v.abs()));
+            d.gain = adaptive.value(size);
+        }
+        if let Err(e) = self
+            .pi
+            .step_scaled(&d.compensated[..n], &mut d.du[..n], d.gain)
+        {
             return self.fail(d, Status::Failed, format!("tick {}: {e}", tick.index));
         }
         for i in 0..n {
@@ -677,9 +721,15 @@ impl ContinuousServo {
         let now = MonotonicClock.now_ns();
         let compensation = match &config.compensation {
             Compensation::Off => None,
-            Compensation::Commanded { speeds, delay_ns } => Some(Trajectory::new(
-                dof,
-                speeds,
+            Compensation::Profile {
+                params,
+                axes,
+                velocity,
+                delay_ns,
+            } => Some(Commanded::new(
+                MotionModel::new(*params)?,
+                axes,
+                *velocity,
                 *delay_ns,
                 &config.start_target,
                 now,
@@ -694,6 +744,7 @@ impl ContinuousServo {
             triple: FrameTriple::empty(),
             pi,
             compensation,
+            adaptive_gain: config.adaptive_gain,
             goal: config.goal,
             target,
             dof,

@@ -92,6 +92,12 @@ impl IncrementalPi {
     /// One control step: writes `du(k)` into `du` and remembers `e` as `e(k-1)`.
     /// On error (wrong length, non-finite `e`) the state is left unchanged.
     pub fn step(&mut self, e: &[f64], du: &mut [f64]) -> CoreResult<()> {
+        self.step_scaled(e, du, 1.0)
+    }
+
+    /// [`Self::step`] with both gains multiplied by `scale` for this step (an adaptive gain),
+    /// before the clamp.
+    pub fn step_scaled(&mut self, e: &[f64], du: &mut [f64], scale: f64) -> CoreResult<()> {
         let n = self.dof;
         if e.len() != n {
             return Err(CoreError::shape(
@@ -109,7 +115,7 @@ impl IncrementalPi {
         }
         ensure_finite("e", e)?;
         for i in 0..n {
-            let raw = self.kp[i] * (e[i] - self.previous_error[i]) + self.ki[i] * e[i];
+            let raw = scale * (self.kp[i] * (e[i] - self.previous_error[i]) + self.ki[i] * e[i]);
             // min/max order matches the plain-Python reference `min(max(du, -l), l)` exactly.
             du[i] = if self.clamped {
                 raw.max(-self.limit[i]).min(self.limit[i])

@@ -39,7 +39,7 @@ Behaviour, and the choices made where PI's documentation is not at hand:
 from .config import AXES, KEYS, PIVOT_COORDINATES, PRESETS, HexapodConfig, config_toml
 from .controller import HexapodController
 from .faults import FaultInjection, FaultSettings
-from .motion import MotionModel
+from .motion import MotionModel, motion_law
 from .server import _OUTGOING_LIMIT, LOG_LENGTH, HexapodEmulator, LogEntry, serve_forever
 from .workspace import max_travel
 
@@ -59,5 +59,6 @@ __all__ = [
     "MotionModel",
     "config_toml",
     "max_travel",
+    "motion_law",
     "serve_forever",
 ]

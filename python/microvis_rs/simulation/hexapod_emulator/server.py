@@ -121,6 +121,12 @@ class HexapodEmulator(LoopbackServer):
         """Monotonic time, true pose and pivot sampled together: what the simulated cameras render."""
         return self.controller.pose_sample()
 
+    @property
+    def motion_law(self) -> Any:
+        """The motion law (``microvis_rs.MotionModel``) the platform moves by: what a continuous
+        servo's latency compensation plans the commanded motion with."""
+        return self.controller.motion.law
+
     def push(self, delta: Sequence[float]) -> list[float]:
         """Push the target by ``delta`` = [dX, dY, dZ] mm + [dU, dV, dW] deg (the paper's disturbance
         by hand): the true pose and every camera see it, ``POS?`` does not. Returns the total push."""

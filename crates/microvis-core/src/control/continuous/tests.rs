@@ -60,54 +60,97 @@ fn mailbox_rows_are_copied_without_their_stride() {
     );
 }
 
+fn law() -> MotionModel {
+    MotionModel::new(MotionParams {
+        acceleration_mm_s2: 20.0,
+        jerk_mm_s3: 5000.0,
+        servo_overshoot: 0.05,
+        servo_settling_time_s: 0.03,
+        path_scale: [1.0; AXES],
+    })
+    .unwrap()
+}
+
+const S: i64 = 1_000_000_000;
+
 #[test]
-fn trajectory_models_a_synchronised_straight_move() {
-    // Two DOFs at 1 mm/s and 2 mm/s: a (1, 1) move takes 1 s, both arriving together.
-    let mut t = Trajectory::new(2, &[1.0, 2.0], 0, &[0.0, 0.0], 0);
-    t.command(1_000_000_000, &[1.0, 1.0]);
+fn the_commanded_motion_follows_the_motion_law() {
+    // Two DOFs (X, Y) at 1 mm/s: what the law plans, shifted by the epoch and the delay.
+    let model = law();
+    let delay = 2_000_000;
+    let mut c = Commanded::new(model, &[0, 1], 1.0, delay, &[0.0, 0.0], 5 * S);
+    c.command(6 * S, &[1.0, 0.5]);
+    let plan = model.retarget(
+        &model.at_rest(&[0.0; AXES], 0.0),
+        1.002,
+        &[1.0, 0.5, 0.0, 0.0, 0.0, 0.0],
+        1.0,
+    );
     let mut p = [0.0; 2];
-    t.at(500_000_000, &mut p);
+    c.at(5 * S + 500_000_000, &mut p);
     assert_eq!(p, [0.0, 0.0], "at rest before the command");
-    t.at(1_500_000_000, &mut p);
-    assert_eq!(p, [0.5, 0.5]);
-    // Re-planned from where it is at the new command.
-    t.command(1_500_000_000, &[0.5, 0.0]);
-    t.at(1_500_000_000, &mut p);
-    assert_eq!(p, [0.5, 0.5]);
-    t.at(1_625_000_000, &mut p);
-    assert_eq!(p, [0.5, 0.25], "0.5 mm on DOF 2 at 2 mm/s takes 0.25 s");
-    t.at(1_750_000_000, &mut p);
-    assert_eq!(p, [0.5, 0.0]);
-    t.at(9_000_000_000, &mut p);
-    assert_eq!(p, [0.5, 0.0]);
+    for t in [1.1, 1.5, 2.0] {
+        c.at(5 * S + (t * 1e9) as i64, &mut p);
+        let want = model.encoder(&plan, t);
+        assert!(
+            (p[0] - want[0]).abs() < 1e-9 && (p[1] - want[1]).abs() < 1e-9,
+            "{t}: {p:?}"
+        );
+        assert!(
+            (p[1] - 0.5 * p[0]).abs() < 1e-3,
+            "a straight line: both axes together"
+        );
+    }
+    // Re-planned from its state at the new command: continuous there.
+    c.at(5 * S + 1_400_000_000 + delay, &mut p);
+    let before = p;
+    c.command(5 * S + 1_400_000_000, &[0.0, 0.0]);
+    c.at(5 * S + 1_400_000_000 + delay, &mut p);
+    assert!((p[0] - before[0]).abs() < 1e-12 && (p[1] - before[1]).abs() < 1e-12);
+    c.at(60 * S, &mut p);
+    assert_eq!(p, [0.0, 0.0]);
 }
 
 #[test]
-fn trajectory_keeps_a_bounded_history() {
-    let mut t = Trajectory::new(1, &[f64::INFINITY], 1_000, &[0.0], 0);
+fn the_commanded_motion_keeps_a_bounded_history() {
+    let mut c = Commanded::new(law(), &[0], 1.0, 0, &[0.0], 0);
     for k in 1..=(2 * HISTORY as i64) {
-        t.command(k * 10_000, &[k as f64]);
+        c.command(k * S, &[k as f64 * 1e-3]);
     }
     let mut p = [0.0];
-    // Instantaneous moves: the pose is the target commanded last before t (plus the delay).
-    t.at(2 * HISTORY as i64 * 10_000 - 5_000, &mut p);
-    assert_eq!(p, [2.0 * HISTORY as f64 - 1.0]);
-    t.at(0, &mut p);
-    assert_eq!(
-        p,
-        [HISTORY as f64],
-        "older than the history: its oldest segment"
+    // One second apart: each small move is over and settled before the next.
+    c.at(2 * HISTORY as i64 * S - S / 10, &mut p);
+    assert!(
+        (p[0] - (2.0 * HISTORY as f64 - 1.0) * 1e-3).abs() < 1e-12,
+        "{p:?}"
+    );
+    c.at(0, &mut p);
+    assert!(
+        (p[0] - HISTORY as f64 * 1e-3).abs() < 1e-12,
+        "older than the history: its oldest plan, {p:?}"
     );
 }
 
 #[test]
 fn a_late_send_replans_the_newest_command_from_then() {
-    let mut t = Trajectory::new(1, &[1.0], 0, &[0.0], 0);
-    t.command(1_000_000_000, &[1.0]);
-    t.retime_last(1_500_000_000);
+    let mut c = Commanded::new(law(), &[0], 1.0, 0, &[0.0], 0);
+    c.command(S, &[1.0]);
+    c.retime_last(S + S / 2);
     let mut p = [0.0];
-    t.at(1_400_000_000, &mut p);
+    c.at(S + 2 * S / 5, &mut p);
     assert_eq!(p, [0.0], "not moving before the command left");
-    t.at(2_000_000_000, &mut p);
-    assert_eq!(p, [0.5]);
+    c.at(10 * S, &mut p);
+    assert_eq!(p, [1.0]);
+    let model = law();
+    let plan = model.retarget(
+        &model.at_rest(&[0.0; AXES], 0.0),
+        0.5,
+        &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        1.0,
+    );
+    c.at(2 * S, &mut p);
+    assert!(
+        (p[0] - model.encoder(&plan, 1.0)[0]).abs() < 1e-12,
+        "the law shifted to the send"
+    );
 }
