@@ -199,8 +199,8 @@ class Session:
         """One servo run in the configured mode (``settings``: the step loop's, default the session's)."""
         if self.config.run.mode == "step":
             return scheme.run(self.rig.rig, gains, stop, settings=settings or self.settings, **kwargs)
-        if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
-            raise ServoError("unsupported-mode", "continuous mode needs IBVC on a camera rig (HexapodRig)")
+        if not isinstance(self.rig.rig, HexapodRig):
+            raise ServoError("unsupported-mode", "continuous mode needs a camera rig (HexapodRig)")
         if settings is not None and settings.approach is not None:
             raise ServoError("unsupported-mode", "the precision approach ([run] precision) is step mode only")
         r = self.config.run

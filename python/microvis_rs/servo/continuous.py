@@ -65,7 +65,15 @@ class ContinuousSettings:
     consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
     ``max_time_s``: give up after this long; ``priority``: SCHED_FIFO priority of the loop thread
     (1-99, needs CAP_SYS_NICE; keeps other processes from delaying the tick on a busy machine);
-    ``feature_options``: ``FeatureTracker`` keywords."""
+    ``feature_options``: ``FeatureTracker`` keywords.
+
+    Tuned for time to position on the realistic emulated rig (ibvc-3dof, 1.3 mm start error, 1 mm/s
+    VLS; BENCHMARKS.md): the gains to pass are ``tune_gains``' (the incremental PI placed for the
+    sampling period, nearly deadbeat: ``ki`` ~ 1 per tick), the clamp at the hexapod's own velocity
+    and no adaptive gain. Far from the goal the clamp, not the gain, sets the pace (the target
+    leads the platform by one period's travel), so a gain that is lower there only slows the run
+    (3.5-4.2 s to the tolerance against 3.0-3.5 s); a clamp at twice VLS gains nothing (the
+    profile is already at its cruise velocity); near the goal the full gain is what ends the run."""
 
     period_s: float = 1 / 15
     velocity_mm_s: float | None = None
