@@ -546,7 +546,6 @@ class PeriodicThread:
     def capacity(self) -> int: ...
 
 @final
-@final
 class MotionProfile:
     """One planned motion of :class:`MotionModel` (immutable); times in the planner's seconds."""
 
@@ -596,6 +595,7 @@ class MotionModel:
     def encoder(self, profile: MotionProfile, now: float) -> list[float]: ...
     def settled_after(self, profile: MotionProfile, tolerance: _Vector) -> list[float]: ...
 
+@final
 class ContinuousServo:
     """The continuous visual servo loop on its own Rust thread: per tick, the newest frame triple
     from a latest-wins mailbox (``push``), the 16 features in tracking mode, ``e = G (s* - s)``,
