@@ -79,7 +79,7 @@ class ContinuousSettings:
     velocity_mm_s: float | None = None
     velocity_deg_s: float | None = None
     latency_compensation: bool = True
-    motion: Any = None
+    motion: _native.MotionModel | None = None
     command_delay_s: float | None = None
     adaptive_gain: tuple[float, float, float] | None = None
     broyden_min_motion: float = 10.0
@@ -145,8 +145,7 @@ class _ControlMatrix:
         return np.asarray(self.source.model.control_matrix, float)
 
     def refresh(self, d: Mapping[str, Any], history: History) -> np.ndarray | None:
-        if d["status"] not in ("acquired", "command"):
-            return None
+        """After the newest measured decision ``d`` (acquired or command) of a batch."""
         if self.pbvc:
             return self.source.control_matrix_at(np.asarray(d["features"]), np.asarray(d["edges"]))
         if not self.broyden or d["status"] != "command":
@@ -364,6 +363,7 @@ def run_continuous(
                     return finish("halted", "watchdog", "no decision from the loop in time", e)
                 newest: dict[str, Any] | None = None
                 newest_record: StepRecord | None = None
+                measured: dict[str, Any] | None = None
                 for d in decisions:
                     ticks += 1
                     status = d["status"]
@@ -393,9 +393,8 @@ def run_continuous(
                         },
                     )
                     history.append(record)
-                    refreshed = control.refresh(d, history)
-                    if refreshed is not None:
-                        engine.set_control(refreshed)
+                    if status in ("acquired", "command"):
+                        measured = d
                     if status != "command":
                         continue
                     newest, newest_record = d, record
@@ -408,6 +407,10 @@ def run_continuous(
                     previous_size = size
                     if growing >= settings.divergence_ticks:
                         return finish("halted", "diverging", f"error grew for {growing} consecutive ticks", e)
+                # G from the newest features, for the next tick (set before the command is sent)
+                refreshed = None if measured is None else control.refresh(measured, history)
+                if refreshed is not None:
+                    engine.set_control(refreshed)
                 if newest is None or newest_record is None:
                     continue
                 target = base.copy()
