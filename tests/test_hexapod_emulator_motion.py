@@ -260,3 +260,28 @@ def test_the_shared_virtual_clock_skips_the_motion_instead_of_waiting() -> None:
         )
         assert dev.qONT("X")["X"] and dev.qPOS("X")["X"] == pytest.approx(1.0, abs=1e-4)
         assert time.monotonic() - started < 0.5  # 1.2 s of motion on the rig, skipped on the wall
+
+
+def test_the_motion_law_refuses_bad_arguments_by_name() -> None:
+    from microvis_rs import MotionModel as Law
+
+    good = dict(
+        acceleration_mm_s2=20.0,
+        jerk_mm_s3=5000.0,
+        servo_overshoot=0.05,
+        servo_settling_time_s=0.03,
+        rotation_deg_per_mm=1.375,
+    )
+    for name, bad in (("servo_overshoot", 1.0), ("jerk_mm_s3", float("nan")), ("rotation_deg_per_mm", 0.0)):
+        with pytest.raises(ValueError, match=name):
+            Law(**{**good, name: bad})
+    law = Law(**good)
+    rest = law.at_rest(HOME, 0.0)
+    with pytest.raises(ValueError, match="end: expected 6 values"):
+        law.retarget(rest, 0.0, [1.0, 0.0], 1.0)
+    with pytest.raises(ValueError, match="velocity"):
+        law.retarget(rest, 0.0, [1.0, 0, 0, 0, 0, 0], 0.0)
+    with pytest.raises(ValueError, match="now"):
+        law.encoder(rest, float("inf"))
+    # the emulator's model is this law: the same durations
+    assert law.move_duration(HOME, [1, 0, 0, 0, 0, 0], 1.0) == MODEL.move_duration(HOME, [1, 0, 0, 0, 0, 0])

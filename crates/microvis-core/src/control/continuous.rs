@@ -5,9 +5,10 @@
 //! to the hexapod; everything between runs here, per tick and without allocating once warm:
 //! take the newest complete triple (never one already used), track the 16 features, compute the
 //! error `e = G (s* - s)` through the control matrix `G` Python supplies, refer it to the exposure
-//! time (subtract the motion commanded since then, through a model of the hexapod's motion), run
-//! the incremental PI step with its per-tick clamp (the velocity bound) and publish the new
-//! absolute target with the tick's timing in a bounded channel.
+//! time (subtract the motion commanded since then, planned by the hexapod's motion law,
+//! [`crate::motion`]), run the incremental PI step (times an optional [`AdaptiveGain`]) with its
+//! per-tick clamp (the velocity bound) and publish the new absolute target with the tick's timing
+//! in a bounded channel.
 //!
 //! A tick without a new frame publishes no command (never a stale one); after
 //! `watchdog_periods` such ticks in a row, or on a measurement failure, the loop halts itself.
