@@ -332,6 +332,12 @@ def run_continuous(
             status, reason, commands, dofs, history, e, truth, message, extra=dict(stats), iterations=ticks
         )
 
+    def refresh_control(measured: Mapping[str, Any] | None) -> None:
+        """G from the newest features, for the next tick (after the command: it does not wait)."""
+        refreshed = None if measured is None else control.refresh(measured, history)
+        if refreshed is not None:
+            engine.set_control(refreshed)
+
     e: np.ndarray | None = None
     try:
         while True:
@@ -407,11 +413,8 @@ def run_continuous(
                     previous_size = size
                     if growing >= settings.divergence_ticks:
                         return finish("halted", "diverging", f"error grew for {growing} consecutive ticks", e)
-                # G from the newest features, for the next tick (set before the command is sent)
-                refreshed = None if measured is None else control.refresh(measured, history)
-                if refreshed is not None:
-                    engine.set_control(refreshed)
                 if newest is None or newest_record is None:
+                    refresh_control(measured)
                     continue
                 target = base.copy()
                 target[index] = newest["target"]
@@ -426,6 +429,7 @@ def run_continuous(
                 engine.sent(newest["index"], time.monotonic())
                 commands += 1
                 newest_record.move_s = time.monotonic() - t0
+                refresh_control(measured)
                 reached = in_tolerance >= settings.in_tolerance_frames
             close_engine()
             hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
