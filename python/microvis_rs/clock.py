@@ -4,6 +4,8 @@ A real rig, and the simulated rig as separate processes, run on :class:`WallCloc
 simulated rig may run on a :class:`VirtualClock`: waiting (for motion, settling, the next frame)
 advances simulated time at once instead of sleeping, while the time spent computing still passes as
 measured, so a result on the virtual clock means what it would mean on the wall clock, only sooner.
+A VirtualClock with ``measured_compute=False`` lets only the waits pass: computing takes no rig
+time, so a run's results depend on its seed alone, not on the machine's speed or load (the sweep's).
 """
 
 from __future__ import annotations
@@ -61,21 +63,27 @@ class VirtualClock:
     ``now() = start + (perf_counter() - origin) + skipped``. A sleep adds to ``skipped`` and returns
     at once; it is thread-safe, and a thread that sleeps while another computes advances the shared
     clock for both, which is right for the simulated rig, where one servo thread drives everything.
+    With ``measured_compute=False``, ``now() = start + skipped``: a deterministic clock on which only
+    waiting takes time.
     """
 
     virtual = True
 
-    def __init__(self, start: float = 0.0) -> None:
+    def __init__(self, start: float = 0.0, measured_compute: bool = True) -> None:
         if not math.isfinite(start):
             raise ValueError(f"VirtualClock: start must be finite, got {start!r}")
         self._origin = time.perf_counter()
         self._start = float(start)
         self._skipped = 0.0
         self._lock = threading.Lock()
+        self.measured_compute = measured_compute
+
+    def _elapsed(self) -> float:
+        return time.perf_counter() - self._origin if self.measured_compute else 0.0
 
     def now(self) -> float:
         with self._lock:
-            return self._start + (time.perf_counter() - self._origin) + self._skipped
+            return self._start + self._elapsed() + self._skipped
 
     @property
     def skipped_s(self) -> float:
@@ -97,7 +105,7 @@ class VirtualClock:
         if math.isinf(deadline) and deadline > 0:
             raise ValueError("VirtualClock: an infinite sleep would never return")
         with self._lock:
-            now = self._start + (time.perf_counter() - self._origin) + self._skipped
+            now = self._start + self._elapsed() + self._skipped
             if deadline > now:
                 self._skipped += deadline - now
 

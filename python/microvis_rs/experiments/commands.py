@@ -289,7 +289,8 @@ def _session(
         in_process = rig_spec.hexapod_address.startswith("sim://")
         # Continuous mode paces itself on the real-time Ticker: its rig must run in real time too.
         virtual = args.clock == "virtual" and in_process and config.run.mode == "step"
-        clock = VirtualClock() if virtual else WALL_CLOCK
+        # A sweep learns its models on a clock where computing takes no time: the same every time.
+        clock = VirtualClock(measured_compute=command != "sweep") if virtual else WALL_CLOCK
         try:
             rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
         except SafetyError as exc:

@@ -6,10 +6,10 @@ completion order; the caller writes the rows. A run whose worker died is run aga
 (:data:`RETRIES`); a second death is yielded as the exception, so the run is counted once either way.
 
 - serial (``workers=1``): in this process.
-- local (``workers>1``): a ``ProcessPoolExecutor`` of spawned processes (the parent may hold threads
-  of the simulated rig, which ``fork`` would copy mid-state); the context goes to each worker once.
-  A killed worker breaks the whole pool (``BrokenProcessPool``): every run in flight is retried on
-  a fresh pool, as the pool cannot say which run was on the dead worker.
+- local (``workers>1``): spawned worker processes, started once for the whole sweep and sent the
+  context once each; tasks go to them in chunks and rows come back one by one, as each run ends, so
+  a worker never waits for the parent. A killed worker loses only its run in progress (the first
+  it has not answered): that run is retried once and the rest of its chunk is sent elsewhere.
 - Dask (``scheduler``): each run a task on a running ``dask.distributed`` scheduler, the context
   scattered to every worker once. The scheduler reschedules a dead worker's task itself up to its
   ``distributed.scheduler.allowed-failures``; what still fails (``KilledWorker``) is retried once.
@@ -18,14 +18,15 @@ completion order; the caller writes the rows. A run whose worker died is run aga
 from __future__ import annotations
 
 import collections
+import contextlib
 import multiprocessing
 import os
+import pickle
 import signal
 import sys
 import time
 from collections.abc import Callable, Generator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.connection import Connection, wait
 from typing import Any, TextIO
 
 RETRIES = 1
@@ -67,69 +68,117 @@ def execute(
     return _local(function, context, tasks, workers)
 
 
-_WORKER: tuple[Callable[[Any, Any], dict[str, Any]], Any] | None = None
+# Runs a worker is sent ahead of time: at least one, at most MAX_CHUNK; the remaining runs over
+# CHUNKS_PER_WORKER x workers, so that chunks shrink towards the end and the workers finish together.
+MAX_CHUNK, CHUNKS_PER_WORKER = 16, 4
 
 
-def _init_worker(function: Callable[[Any, Any], dict[str, Any]], context: Any) -> None:
-    global _WORKER
+def chunk_size(remaining: int, workers: int) -> int:
+    return max(1, min(MAX_CHUNK, -(-remaining // (CHUNKS_PER_WORKER * workers))))
+
+
+def _serve(connection: Connection, payload: bytes) -> None:
+    """A worker: unpickle ``(function, context)`` once, say so, then run every chunk of tasks it is
+    sent, sending each row back as soon as it is made; ``None`` ends it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    _WORKER = (function, context)
+    function, context = pickle.loads(payload)
+    connection.send(None)
+    while (chunk := connection.recv()) is not None:
+        for task in chunk:
+            connection.send((task.index, function(context, task)))
 
 
-def _call(task: Any) -> dict[str, Any]:
-    assert _WORKER is not None, "worker not initialised"
-    function, context = _WORKER
-    return function(context, task)
+class _Worker:
+    """A spawned worker process (the parent may hold threads of the simulated rig, which ``fork``
+    would copy mid-state) and the runs it was sent and has not answered yet, in order: it runs them
+    one after the other, so the first is the one in progress."""
+
+    def __init__(self, spawn: Any, payload: bytes) -> None:
+        self.connection, child = spawn.Pipe()
+        self.process = spawn.Process(target=_serve, args=(child, payload), daemon=True)
+        self.process.start()
+        child.close()
+        self.ready = False
+        self.sent: collections.deque[Any] = collections.deque()
+
+    def send(self, chunk: list[Any]) -> None:
+        self.connection.send(chunk)
+        self.sent.extend(chunk)
+
+    def receive(self) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        """The rows that have arrived, and whether the worker is still alive (asked first: what a
+        dead worker sent is all there to read)."""
+        alive = self.process.is_alive()
+        rows = []
+        try:
+            while self.connection.poll():
+                message = self.connection.recv()
+                if message is None:
+                    self.ready = True
+                    continue
+                index, row = message
+                task = self.sent.popleft()
+                assert task.index == index, f"worker answered run {index} for run {task.index}"
+                rows.append((task, row))
+        except (EOFError, OSError):  # gone (a torn last message is not a row)
+            return rows, False
+        return rows, alive
+
+    def stop(self, wait: bool) -> None:
+        if wait:
+            with contextlib.suppress(OSError):
+                self.connection.send(None)
+            self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(timeout=10)
+        self.connection.close()
 
 
 def _local(
     function: Callable[[Any, Any], dict[str, Any]], context: Any, tasks: Sequence[Any], workers: int
 ) -> Generator[Outcome, None, None]:
+    """Workers started once and kept: the context is pickled once and sent once to each, the tasks
+    in chunks, the rows back one at a time. A worker that dies loses only the run in progress: it
+    is run again once (:data:`RETRIES`) and the rest of its chunks go back to the queue."""
     pending = collections.deque(tasks)
-    attempts: collections.Counter[int] = collections.Counter()
+    attempts: collections.Counter[int] = collections.Counter()  # deaths while running each run
     spawn = multiprocessing.get_context("spawn")
-    while pending:
-        pool = ProcessPoolExecutor(
-            workers, mp_context=spawn, initializer=_init_worker, initargs=(function, context)
-        )
-        inflight: dict[Future[dict[str, Any]], Any] = {}
-        broken = False
-        finished = False
-
-        def refill(pool: ProcessPoolExecutor = pool, inflight: dict[Future[Any], Any] = inflight) -> None:
-            # At most one run per worker in flight: a broken pool then retries only those.
-            while pending and len(inflight) < workers:
-                task = pending.popleft()
-                attempts[task.index] += 1
-                inflight[pool.submit(_call, task)] = task
-
-        try:
-            while pending or inflight:
-                if not broken:
-                    refill()
-                if not inflight:
-                    break
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                ready: list[Outcome] = []
-                for future in done:
-                    task = inflight.pop(future)
-                    try:
-                        ready.append((task, future.result(), attempts[task.index]))
-                    except BrokenProcessPool as exc:
-                        broken = True
-                        if attempts[task.index] > RETRIES:
-                            ready.append((task, exc, attempts[task.index]))
-                        else:
-                            pending.appendleft(task)
-                if not broken:  # before handing the rows on: no worker waits while they are written
-                    refill()
-                yield from ready
-            finished = True
-        finally:
-            pool.shutdown(wait=finished, cancel_futures=True)
-            if not finished:  # interrupted: stop the runs in flight too (nothing more is written)
-                for child in multiprocessing.active_children():
-                    child.terminate()
+    payload = pickle.dumps((function, context))
+    pool: list[_Worker] = []
+    finished = False
+    try:
+        pool = [_Worker(spawn, payload) for _ in range(min(workers, len(pending)))]
+        while pending or any(w.sent for w in pool):
+            for worker in pool:
+                size = chunk_size(len(pending), len(pool))
+                if worker.ready and pending and len(worker.sent) < size:
+                    worker.send([pending.popleft() for _ in range(min(size, len(pending)))])
+            wait([w.connection for w in pool] + [w.process.sentinel for w in pool])
+            for worker in list(pool):
+                rows, alive = worker.receive()
+                yield from ((task, row, attempts[task.index] + 1) for task, row in rows)
+                if alive:
+                    continue
+                code = worker.process.exitcode
+                if not worker.ready:
+                    raise RuntimeError(f"a sweep worker failed to start (exit code {code})")
+                pool.remove(worker)
+                worker.stop(wait=False)
+                if worker.sent:
+                    lost = worker.sent.popleft()
+                    attempts[lost.index] += 1
+                    pending.extendleft(reversed(worker.sent))
+                    if attempts[lost.index] > RETRIES:
+                        yield lost, ChildProcessError(f"worker exit code {code}"), attempts[lost.index]
+                    else:
+                        pending.appendleft(lost)
+                if pending:
+                    pool.append(_Worker(spawn, payload))
+        finished = True
+    finally:  # interrupted (or closed early): stop the runs in flight too (nothing more is written)
+        for worker in pool:
+            worker.stop(wait=finished)
 
 
 def _dask(
@@ -194,8 +243,9 @@ class Progress:
         self.done += 1
         self.failed += not success
         if self.bar is not None:
+            if not success:  # the bar redraws itself at most every 0.1 s; a postfix would redraw it
+                self.bar.set_postfix(failed=self.failed, refresh=False)
             self.bar.update(1)
-            self.bar.set_postfix(failed=self.failed)
             return
         now = time.monotonic()
         if now - self.last >= self.every_s or self.done == self.total:

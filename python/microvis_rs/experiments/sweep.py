@@ -12,7 +12,7 @@
 Every run is a :class:`SweepTask` run by :func:`run_task` on a fresh rig seeded by the task alone,
 from the calibration, Jacobians and goals in a :class:`SweepContext` learnt once: so a run gives the
 same row wherever and in whichever order it runs (:mod:`.parallel`). Each row is appended to
-``sweep.jsonl`` as it arrives (flushed and fsync'd); its step log is ``logs/sweep.NAME.CASE.jsonl``.
+``sweep.jsonl`` as it arrives (flushed); its step log is ``logs/sweep.NAME.CASE.jsonl``.
 What depends on the wall clock (``timing``) and on where a run ran (``execution``) is kept apart
 from the results (:func:`comparable`). The report's section and figures are rebuilt from the lines.
 """
@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .. import _native
+from ..clock import VirtualClock
 from ..errors import SafetyError
 from ..servo import IBVC, PBVC
 from ..servo.model import POSE_KEYS, ServoError
@@ -362,8 +363,10 @@ def run_task(context: SweepContext, task: SweepTask, live: Any = None) -> dict[s
     try:
         factors = dict(task.factors)
         scheme = _scheme(context, task.name, factors)
+        # Computing takes no rig time: the row depends on the task alone, not on the worker's load.
+        clock = VirtualClock(measured_compute=False) if context.plant == "rendered" else None
         rig = open_experiment_rig(
-            context.rig_spec, context.plant, seed=rig_seed(context.seed, task.noise_key)
+            context.rig_spec, context.plant, seed=rig_seed(context.seed, task.noise_key), clock=clock
         )
         if "noise" in factors:
             rig.rig.noise = factors["noise"]  # the scene plant's SyntheticRig (checked by check_plant)
@@ -455,24 +458,35 @@ def time_to_position(row: Mapping[str, Any]) -> float | None:
 
 
 class SweepFile:
-    """``sweep.jsonl``, appended one whole line per run: flushed and fsync'd, so a crash loses at most
-    the line being written; a torn last line (an interrupted write) is cut before appending."""
+    """``sweep.jsonl``, appended one whole line per run and flushed at once, so a killed sweep loses
+    at most the line being written; fsync'd at most every ``sync_s`` and on closing (an fsync a line
+    cost ~2 ms, a quarter of a scene-plant run), so a power cut loses at most that much more. A torn
+    last line (an interrupted write) is cut before appending."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, sync_s: float = 1.0) -> None:
         if path.exists():
             data = path.read_bytes()
             if data and not data.endswith(b"\n"):
                 with path.open("r+b") as f:
                     f.truncate(data.rfind(b"\n") + 1)
         self.file = path.open("a", encoding="utf-8")
+        self.sync_s = sync_s
+        self.synced = time.monotonic()
 
     def append(self, row: Mapping[str, Any]) -> None:
         self.file.write(json.dumps(row, allow_nan=False) + "\n")
         self.file.flush()
+        if time.monotonic() - self.synced >= self.sync_s:
+            self.sync()
+
+    def sync(self) -> None:
         os.fsync(self.file.fileno())
+        self.synced = time.monotonic()
 
     def close(self) -> None:
-        self.file.close()
+        if not self.file.closed:
+            self.sync()
+            self.file.close()
 
 
 def read_sweep(run: str | Path) -> list[dict[str, Any]]:

@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 import microvis_rs
 
@@ -210,6 +208,10 @@ def _display_pixels(crop: np.ndarray) -> tuple[np.ndarray, int]:
 def draw_view(view: View, path: str | Path, title: str = "") -> Path:
     """Write ``view`` as an annotated PNG: the frame (cropped about the features, in full-frame
     pixel coordinates) with the fit, its axes or end edges, and the tracking band."""
+    # imported here: the rigs import this module, and a sweep worker never draws (~0.3 s saved)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     path = Path(path)
     image = np.asarray(view.image)
     x0, x1, y0, y1 = _crop(view, image.shape)
