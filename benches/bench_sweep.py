@@ -1,27 +1,36 @@
 """Sweep throughput (issue 15): runs per minute of the same seeded sweep serially, in 2 local worker
-processes and on 1 and 2 local Dask workers, in one run; the context (calibration, Jacobian, goals)
-is learnt once, outside the timing, so only the runs are timed (worker start-up included).
+processes and on 1 and 2 local Dask workers, in one run. The sweep is the issue's 1,000 starts on
+the scene plant (2,005 runs, ~20 s serially on an idle machine), so that the workers' start-up
+(~1 s each: Python, numpy and the package) weighs in it as in a real sweep. The context (calibration,
+Jacobian, goals) is learnt once, outside the timing; the timing covers what ``microvis sweep`` does
+after it: starting the workers, the runs, and writing each row to ``sweep.jsonl`` with the progress.
 
 Run: python -m pytest benches/bench_sweep.py --benchmark-enable --benchmark-only -s
 The long sweeps (1,000 starts x both schemes on the scene plant, 200 starts on the rendered plant,
 each within 10 minutes on 2 workers) are marked slow: python -m pytest benches/bench_sweep.py -m slow -s
 """
 
+import io
 import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 from microvis_rs.experiments.config import load_config
-from microvis_rs.experiments.parallel import execute
+from microvis_rs.experiments.parallel import Progress, execute
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session
 from microvis_rs.experiments.sweep import (
     SWEEP_EXPERIMENTS,
+    SWEEP_FILE,
+    SweepFile,
     build_tasks,
+    comparable,
     prepare_context,
     random_starts,
     run_task,
@@ -29,12 +38,13 @@ from microvis_rs.experiments.sweep import (
 from microvis_rs.io.rig import load_rig
 
 SPEED_UP_GOAL = 1.7
+DASK_RATES: dict[int, float] = {}  # Dask workers -> runs per minute, this run
 
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory, request):
-    """(context, tasks) of a scene-plant sweep: 200 starts (405 runs) when measuring, 3 as a smoke test."""
-    poses = 200 if request.config.getoption("benchmark_enable") else 3
+    """(context, tasks) of a scene-plant sweep: 1,000 starts (2,005 runs) when measuring, 3 to smoke-test."""
+    poses = 1000 if request.config.getoption("benchmark_enable") else 3
     spec, config = load_rig(None), load_config(None, quick=True)
     rig = open_experiment_rig(spec, "scene", seed=config.run.seed)
     run = RunDirectory(tmp_path_factory.mktemp("bench"), {"command": "bench"})
@@ -53,7 +63,19 @@ def sweep(tmp_path_factory, request):
 
 
 def _rows(context, tasks, **where):
-    return sorted((row for _, row, _ in execute(run_task, context, tasks, **where)), key=lambda r: r["index"])
+    """The sweep's rows as ``microvis sweep`` collects them: each written to ``sweep.jsonl`` as it
+    arrives, the progress counted (plain lines: not a terminal)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as directory:
+        file, bar = SweepFile(Path(directory) / SWEEP_FILE), Progress(len(tasks), stream=io.StringIO())
+        try:
+            for _, row, _ in execute(run_task, context, tasks, **where):
+                file.append(row)
+                bar.update(row["success"])
+                rows.append(row)
+        finally:
+            file.close()
+    return sorted(rows, key=lambda r: r["index"])
 
 
 def _rate(tasks, seconds):
@@ -68,7 +90,7 @@ def test_throughput_serial_against_two_workers(benchmark, sweep):
     t0 = time.perf_counter()
     parallel = benchmark.pedantic(_rows, args=(context, tasks), kwargs={"workers": 2}, rounds=1, iterations=1)
     parallel_s = time.perf_counter() - t0
-    assert [r["success"] for r in parallel] == [r["success"] for r in serial]
+    assert [comparable(r) for r in parallel] == [comparable(r) for r in serial]
     speed_up = serial_s / parallel_s
     print(
         f"\n{len(tasks)} runs: serial {_rate(tasks, serial_s):.0f} runs/min, --workers 2 "
@@ -94,7 +116,12 @@ def test_throughput_on_local_dask_workers(benchmark, sweep, workers):
             iterations=1,
         )
         seconds = time.perf_counter() - t0
-    print(f"\n{len(tasks)} runs on {workers} Dask worker(s): {_rate(tasks, seconds):.0f} runs/min")
+    DASK_RATES[workers] = _rate(tasks, seconds)
+    scaling = f", x{DASK_RATES[2] / DASK_RATES[1]:.2f} of 1 worker" if len(DASK_RATES) == 2 else ""
+    print(
+        f"\n{len(tasks)} runs on {workers} Dask worker(s): {DASK_RATES[workers]:.0f} runs/min{scaling} "
+        f"(load {os.getloadavg()[0]:.1f})"
+    )
 
 
 def _cli_sweep(tmp_path, *args):

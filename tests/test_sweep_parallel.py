@@ -5,16 +5,18 @@ classes in the report; an interrupted sweep resumed; a worker killed mid-sweep."
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 
 import psutil
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.config import load_config
-from microvis_rs.experiments.parallel import ClusterUnavailable, Progress, check_cluster
+from microvis_rs.experiments.parallel import ClusterUnavailable, Progress, check_cluster, chunk_size, execute
 from microvis_rs.experiments.rundir import read_json_lines
 from microvis_rs.experiments.sweep import (
     FAILURE_CLASSES,
@@ -62,6 +64,69 @@ def test_two_workers_give_the_serial_rows_and_report(serial, tmp_path):
     assert len(rows) == RUNS
     assert [comparable(r) for r in rows] == [comparable(r) for r in read_sweep(serial)]
     assert _section(out) == _section(serial)
+
+
+def test_report_rebuilds_a_completed_sweep_and_exits_0_though_runs_failed(serial, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(serial, out)
+    before = _section(out)
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0  # failed runs are the sweep's data
+    assert _section(out) == before
+    assert "did not complete" not in capsys.readouterr().err
+
+
+def test_two_workers_give_the_serial_rows_on_the_rendered_plant(tmp_path):
+    """The rendered rig's virtual clock lets no measured compute time into a sweep's results: the
+    learnt models and every row are the same in one process and on two workers."""
+    rendered = [sys.executable, "-m", "microvis_rs.cli", "sweep", "--quick", "--poses", "1"]
+    rows = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        done = subprocess.run(
+            [*rendered, "--workers", str(workers), "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr
+        rows[workers] = [comparable(r) for r in read_sweep(out)]
+    assert len(rows[1]) == 2 + 5
+    assert rows[2] == rows[1]
+    assert _section(tmp_path / "w2") == _section(tmp_path / "w1")
+
+
+@dataclass(frozen=True)
+class _Task:
+    index: int
+
+
+def _dies_on(context, task):
+    """A run that kills its worker: once for the tasks in ``context["once"]``, always for those in
+    ``context["always"]``."""
+    marker = context["dir"] / str(task.index)
+    if task.index in context["always"] or (task.index in context["once"] and not marker.exists()):
+        marker.touch()
+        os._exit(1)
+    return {"index": task.index, "pid": os.getpid()}
+
+
+def test_a_dying_run_is_retried_once_and_counted_once_and_workers_are_reused(tmp_path):
+    tasks = [_Task(i) for i in range(60)]
+    context = {"dir": tmp_path, "once": {5, 33}, "always": {20}}
+    outcomes = list(execute(_dies_on, context, tasks, workers=2))
+    assert sorted(t.index for t, _, _ in outcomes) == list(range(60)), "each run once"
+    by_index = {t.index: (outcome, attempts) for t, outcome, attempts in outcomes}
+    assert isinstance(by_index[20][0], ChildProcessError) and by_index[20][1] == 2
+    assert {i for i, (_, attempts) in by_index.items() if attempts == 2} == {5, 20, 33}
+    rows = [o for o, _ in by_index.values() if isinstance(o, dict)]
+    assert all(r["index"] == i for i, (r, _) in by_index.items() if isinstance(r, dict))
+    # two workers for the sweep, plus one started for each of the 4 that died
+    assert len({r["pid"] for r in rows}) <= 2 + 4
+
+
+def test_chunks_shrink_towards_the_end_of_the_sweep():
+    assert [chunk_size(n, 2) for n in (1000, 100, 24, 8, 3, 1)] == [16, 13, 3, 1, 1, 1]
 
 
 def test_a_dask_cluster_gives_the_serial_rows_and_report(serial, tmp_path):
@@ -244,10 +309,15 @@ def test_an_interrupted_sweep_is_reported_and_resumed(tmp_path, reference):
     assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
     lines = read_json_lines(out / "sweep.jsonl")
     assert 6 <= len(lines) < len(reference)
-    assert (
-        subprocess.run([sys.executable, "-m", "microvis_rs.cli", "report", str(out)], timeout=60).returncode
-        < 2
+    report = subprocess.run(
+        [sys.executable, "-m", "microvis_rs.cli", "report", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
+    assert report.returncode == 1, report.stderr
+    assert f"the sweep did not complete (interrupted, {len(lines)} of {len(reference)} runs" in report.stderr
+    assert f"microvis sweep --resume {out}" in report.stderr
     assert f"| ibvc-5dof | {sum(r['name'] == 'ibvc-5dof' for r in lines)}/" in _section(out)
     with (out / "sweep.jsonl").open("a") as f:
         f.write('{"run_id": "sweep/ibvc-5dof/0')  # a line torn by a crash mid-write
@@ -262,6 +332,7 @@ def test_an_interrupted_sweep_is_reported_and_resumed(tmp_path, reference):
     assert raw[: len(lines)] == lines
     assert [comparable(r) for r in read_sweep(out)] == reference
     assert json.loads((out / "run.json").read_text())["sweep"]["resumed"] == 1
+    assert main(["report", str(out), "--no-figures"]) == 0, "the resumed sweep is complete"
 
 
 def _workers_of(pid):

@@ -33,7 +33,7 @@ from .config import PLANTS, ExperimentConfig, load_config
 from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
-from .rundir import RunDirectory
+from .rundir import RunDirectory, read_run
 from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -523,6 +523,14 @@ def _report(args: argparse.Namespace) -> int:
         )
         return EXIT_ERROR
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
+    info = read_run(args.run)
+    if info.get("command") == "sweep":  # a sweep's runs are data: failed runs are in its report
+        from .sweep import unfinished
+
+        problem = unfinished(args.run, info)
+        if problem is not None:
+            print(f"microvis report: {problem}", file=sys.stderr)
+        return EXIT_OK if problem is None else EXIT_FAILED
     return EXIT_OK if all_converged(summary) else EXIT_FAILED
 
 

@@ -10,9 +10,10 @@ completion order; the caller writes the rows. A run whose worker died is run aga
   context once each; tasks go to them in chunks and rows come back one by one, as each run ends, so
   a worker never waits for the parent. A killed worker loses only its run in progress (the first
   it has not answered): that run is retried once and the rest of its chunk is sent elsewhere.
-- Dask (``scheduler``): each run a task on a running ``dask.distributed`` scheduler, the context
-  scattered to every worker once. The scheduler reschedules a dead worker's task itself up to its
-  ``distributed.scheduler.allowed-failures``; what still fails (``KilledWorker``) is retried once.
+- Dask (``scheduler``): chunks of runs as tasks on a running ``dask.distributed`` scheduler, the
+  context scattered to every worker once. The scheduler reschedules a dead worker's task itself up
+  to its ``distributed.scheduler.allowed-failures``; a chunk that still fails (``KilledWorker``) has
+  each of its runs retried once alone.
 """
 
 from __future__ import annotations
@@ -181,9 +182,29 @@ def _local(
             worker.stop(wait=finished)
 
 
+def chunks(tasks: Sequence[Any], workers: int) -> list[list[Any]]:
+    """``tasks`` cut in chunks of :func:`chunk_size`, shrinking towards the end."""
+    out, start = [], 0
+    while start < len(tasks):
+        size = chunk_size(len(tasks) - start, workers)
+        out.append(list(tasks[start : start + size]))
+        start += size
+    return out
+
+
+def _run_chunk(
+    function: Callable[[Any, Any], dict[str, Any]], context: Any, chunk: Sequence[Any]
+) -> list[dict[str, Any]]:
+    return [function(context, task) for task in chunk]
+
+
 def _dask(
     function: Callable[[Any, Any], dict[str, Any]], context: Any, tasks: Sequence[Any], scheduler: str
 ) -> Generator[Outcome, None, None]:
+    """Chunks of runs as Dask tasks (a task costs the scheduler ~ms, a scene-plant run ~10 ms); a
+    chunk's rows arrive when all of it is done. A chunk that fails (its worker died more often than
+    the scheduler retries) is split and each of its runs retried once alone, so that one run that
+    kills its worker loses only itself."""
     check_cluster()
     from distributed import Client, as_completed
 
@@ -191,30 +212,28 @@ def _dask(
         client = Client(scheduler, timeout=10)
     except OSError as exc:
         raise ClusterUnavailable(f"--scheduler {scheduler}: no Dask scheduler there ({exc})") from None
-    futures: dict[Any, Any] = {}
+    futures: dict[Any, tuple[list[Any], int]] = {}
     try:
         shared = client.scatter(context, broadcast=True)
         prefix = f"microvis-sweep-{context.digest()}-{os.getpid()}-{time.time_ns()}"
-        attempts: collections.Counter[int] = collections.Counter()
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
 
-        def submit(task: Any) -> Any:
-            attempts[task.index] += 1
-            future = client.submit(
-                function, shared, task, key=f"{prefix}-{task.index}-{attempts[task.index]}"
-            )
-            futures[future] = task
+        def submit(chunk: list[Any], attempt: int) -> Any:
+            key = f"{prefix}-{chunk[0].index}-{len(chunk)}-{attempt}"
+            future = client.submit(_run_chunk, function, shared, chunk, key=key)
+            futures[future] = (chunk, attempt)
             return future
 
-        running = as_completed([submit(t) for t in tasks])
+        running = as_completed([submit(chunk, 1) for chunk in chunks(tasks, workers)])
         for future in running:
-            task = futures.pop(future)
+            chunk, attempt = futures.pop(future)
             if future.status == "finished":
-                yield task, future.result(), attempts[task.index]
-                continue
-            if attempts[task.index] > RETRIES:
-                yield task, future.exception(), attempts[task.index]
+                yield from ((task, row, attempt) for task, row in zip(chunk, future.result(), strict=True))
+            elif attempt > RETRIES:
+                yield from ((task, future.exception(), attempt) for task in chunk)
             else:
-                running.add(submit(task))
+                for task in chunk:
+                    running.add(submit([task], attempt + 1))
     finally:
         client.cancel(list(futures))
         client.close()

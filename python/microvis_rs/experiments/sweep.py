@@ -499,6 +499,20 @@ def read_sweep(run: str | Path) -> list[dict[str, Any]]:
     return sorted(rows.values(), key=lambda r: r.get("index", 0))
 
 
+def unfinished(run: str | Path, info: Mapping[str, Any]) -> str | None:
+    """Why the sweep in ``run`` (``info``: its run.json) is not complete, or None when it is: it
+    finished and ``sweep.jsonl`` holds every one of its runs."""
+    done, runs = len(read_sweep(run)), info.get("sweep", {}).get("runs")
+    status = info.get("status")
+    if status != "finished" or (runs is not None and done < runs):
+        of = "" if runs is None else f" of {runs}"
+        return (
+            f"the sweep did not complete ({status or 'no status'}, {done}{of} runs in {SWEEP_FILE}): "
+            f"complete it with microvis sweep --resume {run}"
+        )
+    return None
+
+
 def sweep_statistics(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per scheme: runs, successes, failures per class, and median / 95th percentile / max of the
     absolute final error per axis (um for tx ty tz, deg for rx rz) and of the iterations, over
@@ -697,7 +711,7 @@ def run_sweep(
             f"{session.run.path}: the calibration, Jacobian or goals learnt now differ from the interrupted "
             "sweep's (software or configuration changed): start a new sweep"
         )
-    session.run.note("sweep", {**noted, "context": context.digest()})
+    session.run.note("sweep", {**noted, "context": context.digest(), "runs": len(tasks)})
     remaining = [t for t in tasks if t.run_id not in done]
     where = f"Dask scheduler {scheduler}" if scheduler else f"{workers} worker process(es)"
     report(f"sweep: {len(remaining)} of {len(tasks)} runs to do ({len(done)} done) on {where}")
