@@ -628,7 +628,12 @@ def sweep_report_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     lines += [
         "",
         f"Time to position: {len(timed)} of the runs report it"
-        + (" (its distribution is in the figure; it depends on the machine's speed)." if timed else "."),
+        + (
+            " (its distribution is in the figure; on the rendered plant it is virtual rig time, on which"
+            " computing takes none, so it does not depend on the machine; on the scene plant wall time)."
+            if timed
+            else "."
+        ),
     ]
     return lines
 
