@@ -125,6 +125,32 @@ def test_a_dying_run_is_retried_once_and_counted_once_and_workers_are_reused(tmp
     assert len({r["pid"] for r in rows}) <= 2 + 4
 
 
+class _DyingContext(dict):
+    def digest(self):
+        return "dying"
+
+
+def test_a_dask_chunk_whose_worker_died_has_each_run_retried_once_alone(tmp_path):
+    """Dask told to give up on a task at its first dead worker: the chunks that were on it (the
+    dying run's and any queued there) are run again run by run, each once, nothing lost."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    tasks = [_Task(i) for i in range(12)]
+    context = _DyingContext(dir=tmp_path, once={2}, always=set())
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+    ):
+        outcomes = list(execute(_dies_on, context, tasks, scheduler=cluster.scheduler_address))
+    assert sorted(t.index for t, _, _ in outcomes) == list(range(12)), "each run once"
+    assert all(isinstance(o, dict) and o["index"] == t.index for t, o, _ in outcomes), "nothing lost"
+    retried = {t.index for t, _, attempts in outcomes if attempts == 2}
+    assert 2 in retried and 3 in retried, "the dying run's chunk (2, 3), run again run by run"
+
+
 def test_chunks_shrink_towards_the_end_of_the_sweep():
     assert [chunk_size(n, 2) for n in (1000, 100, 24, 8, 3, 1)] == [16, 13, 3, 1, 1, 1]
 

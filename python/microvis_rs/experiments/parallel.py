@@ -214,13 +214,15 @@ def _dask(
         raise ClusterUnavailable(f"--scheduler {scheduler}: no Dask scheduler there ({exc})") from None
     futures: dict[Any, tuple[list[Any], int]] = {}
     try:
-        shared = client.scatter(context, broadcast=True)
+        shared = [client.scatter(context, broadcast=True)]
         prefix = f"microvis-sweep-{context.digest()}-{os.getpid()}-{time.time_ns()}"
         workers = max(1, len(client.scheduler_info().get("workers", {})))
 
         def submit(chunk: list[Any], attempt: int) -> Any:
+            if shared[0].status != "finished":  # every worker holding it died: scatter it again
+                shared[0] = client.scatter(context, broadcast=True)
             key = f"{prefix}-{chunk[0].index}-{len(chunk)}-{attempt}"
-            future = client.submit(_run_chunk, function, shared, chunk, key=key)
+            future = client.submit(_run_chunk, function, shared[0], chunk, key=key)
             futures[future] = (chunk, attempt)
             return future
 
@@ -230,7 +232,11 @@ def _dask(
             if future.status == "finished":
                 yield from ((task, row, attempt) for task, row in zip(chunk, future.result(), strict=True))
             elif attempt > RETRIES:
-                yield from ((task, future.exception(), attempt) for task in chunk)
+                try:
+                    error = future.exception()
+                except BaseException as exc:  # cancelled (its data lost with its workers)
+                    error = exc
+                yield from ((task, error, attempt) for task in chunk)
             else:
                 for task in chunk:
                     running.add(submit([task], attempt + 1))
