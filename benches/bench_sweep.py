@@ -105,7 +105,7 @@ def test_throughput_on_local_dask_workers(benchmark, sweep, workers):
     distributed = pytest.importorskip("distributed")
     context, tasks = sweep
     with distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0"
     ) as cluster:
         t0 = time.perf_counter()
         benchmark.pedantic(

@@ -89,6 +89,24 @@ def _serve(connection: Connection, payload: bytes) -> None:
             connection.send((task.index, function(context, task)))
 
 
+# Read by numpy's BLAS when it loads. The runs' matrices are tiny, and idle OpenBLAS threads spin:
+# two workers with a thread per core each ran no faster than one process (x0.95 against x1.6 with
+# one thread each, 2,005 scene runs). Dask's nanny sets the same for its workers.
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Generator[None, None, None]:
+    """The environment a worker is spawned with: one BLAS thread, unless the user chose."""
+    added = [name for name in BLAS_THREADS if name not in os.environ]
+    os.environ.update(dict.fromkeys(added, "1"))
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
 class _Worker:
     """A spawned worker process (the parent may hold threads of the simulated rig, which ``fork``
     would copy mid-state) and the runs it was sent and has not answered yet, in order: it runs them
@@ -97,7 +115,8 @@ class _Worker:
     def __init__(self, spawn: Any, payload: bytes) -> None:
         self.connection, child = spawn.Pipe()
         self.process = spawn.Process(target=_serve, args=(child, payload), daemon=True)
-        self.process.start()
+        with _one_blas_thread():
+            self.process.start()
         child.close()
         self.ready = False
         self.sent: collections.deque[Any] = collections.deque()
