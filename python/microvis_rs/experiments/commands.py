@@ -35,7 +35,7 @@ from .live import LiveView, LiveViewError
 from .paper_experiments import EXPERIMENTS
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
-from .rundir import RunDirectory
+from .rundir import RunDirectory, read_run
 from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -327,7 +327,8 @@ def _session(
         in_process = rig_spec.hexapod_address.startswith("sim://")
         # Continuous mode paces itself on the real-time Ticker: its rig must run in real time too.
         virtual = args.clock == "virtual" and in_process and config.run.mode == "step"
-        clock = VirtualClock() if virtual else WALL_CLOCK
+        # A sweep learns its models on a clock where computing takes no time: the same every time.
+        clock = VirtualClock(measured_compute=command != "sweep") if virtual else WALL_CLOCK
         try:
             rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
         except SafetyError as exc:
@@ -562,6 +563,14 @@ def _report(args: argparse.Namespace) -> int:
         )
         return EXIT_ERROR
     progress(f"report: {args.run / 'report.md'} ({len(summary['experiments'])} experiments)")
+    info = read_run(args.run)
+    if info.get("command") == "sweep":  # a sweep's runs are data: failed runs are in its report
+        from .sweep import unfinished
+
+        problem = unfinished(args.run, info)
+        if problem is not None:
+            print(f"microvis report: {problem}", file=sys.stderr)
+        return EXIT_OK if problem is None else EXIT_FAILED
     return EXIT_OK if all_converged(summary) else EXIT_FAILED
 
 

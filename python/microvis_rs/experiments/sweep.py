@@ -12,7 +12,7 @@
 Every run is a :class:`SweepTask` run by :func:`run_task` on a fresh rig seeded by the task alone,
 from the calibration, Jacobians and goals in a :class:`SweepContext` learnt once: so a run gives the
 same row wherever and in whichever order it runs (:mod:`.parallel`). Each row is appended to
-``sweep.jsonl`` as it arrives (flushed and fsync'd); its step log is ``logs/sweep.NAME.CASE.jsonl``.
+``sweep.jsonl`` as it arrives (flushed); its step log is ``logs/sweep.NAME.CASE.jsonl``.
 What depends on the wall clock (``timing``) and on where a run ran (``execution``) is kept apart
 from the results (:func:`comparable`). The report's section and figures are rebuilt from the lines.
 """
@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .. import _native
+from ..clock import VirtualClock
 from ..errors import SafetyError
 from ..servo import IBVC, PBVC
 from ..servo.model import ServoError
@@ -363,8 +364,10 @@ def run_task(context: SweepContext, task: SweepTask, live: Any = None) -> dict[s
     try:
         factors = dict(task.factors)
         scheme = _scheme(context, task.name, factors)
+        # Computing takes no rig time: the row depends on the task alone, not on the worker's load.
+        clock = VirtualClock(measured_compute=False) if context.plant == "rendered" else None
         rig = open_experiment_rig(
-            context.rig_spec, context.plant, seed=rig_seed(context.seed, task.noise_key)
+            context.rig_spec, context.plant, seed=rig_seed(context.seed, task.noise_key), clock=clock
         )
         if "noise" in factors:
             rig.rig.noise = factors["noise"]  # the scene plant's SyntheticRig (checked by check_plant)
@@ -456,24 +459,35 @@ def time_to_position(row: Mapping[str, Any]) -> float | None:
 
 
 class SweepFile:
-    """``sweep.jsonl``, appended one whole line per run: flushed and fsync'd, so a crash loses at most
-    the line being written; a torn last line (an interrupted write) is cut before appending."""
+    """``sweep.jsonl``, appended one whole line per run and flushed at once, so a killed sweep loses
+    at most the line being written; fsync'd at most every ``sync_s`` and on closing (an fsync a line
+    cost ~2 ms, a quarter of a scene-plant run), so a power cut loses at most that much more. A torn
+    last line (an interrupted write) is cut before appending."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, sync_s: float = 1.0) -> None:
         if path.exists():
             data = path.read_bytes()
             if data and not data.endswith(b"\n"):
                 with path.open("r+b") as f:
                     f.truncate(data.rfind(b"\n") + 1)
         self.file = path.open("a", encoding="utf-8")
+        self.sync_s = sync_s
+        self.synced = time.monotonic()
 
     def append(self, row: Mapping[str, Any]) -> None:
         self.file.write(json.dumps(row, allow_nan=False) + "\n")
         self.file.flush()
+        if time.monotonic() - self.synced >= self.sync_s:
+            self.sync()
+
+    def sync(self) -> None:
         os.fsync(self.file.fileno())
+        self.synced = time.monotonic()
 
     def close(self) -> None:
-        self.file.close()
+        if not self.file.closed:
+            self.sync()
+            self.file.close()
 
 
 def read_sweep(run: str | Path) -> list[dict[str, Any]]:
@@ -484,6 +498,20 @@ def read_sweep(run: str | Path) -> list[dict[str, Any]]:
     for n, row in enumerate(read_json_lines(Path(run) / SWEEP_FILE)):
         rows.setdefault(row.get("run_id", str(n)), row)
     return sorted(rows.values(), key=lambda r: r.get("index", 0))
+
+
+def unfinished(run: str | Path, info: Mapping[str, Any]) -> str | None:
+    """Why the sweep in ``run`` (``info``: its run.json) is not complete, or None when it is: it
+    finished and ``sweep.jsonl`` holds every one of its runs."""
+    done, runs = len(read_sweep(run)), info.get("sweep", {}).get("runs")
+    status = info.get("status")
+    if status != "finished" or (runs is not None and done < runs):
+        of = "" if runs is None else f" of {runs}"
+        return (
+            f"the sweep did not complete ({status or 'no status'}, {done}{of} runs in {SWEEP_FILE}): "
+            f"complete it with microvis sweep --resume {run}"
+        )
+    return None
 
 
 def sweep_statistics(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -601,7 +629,12 @@ def sweep_report_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     lines += [
         "",
         f"Time to position: {len(timed)} of the runs report it"
-        + (" (its distribution is in the figure; it depends on the machine's speed)." if timed else "."),
+        + (
+            " (its distribution is in the figure; on the rendered plant it is virtual rig time, on which"
+            " computing takes none, so it does not depend on the machine; on the scene plant wall time)."
+            if timed
+            else "."
+        ),
     ]
     return lines
 
@@ -685,7 +718,7 @@ def run_sweep(
             f"{session.run.path}: the calibration, Jacobian or goals learnt now differ from the interrupted "
             "sweep's (software or configuration changed): start a new sweep"
         )
-    session.run.note("sweep", {**noted, "context": context.digest()})
+    session.run.note("sweep", {**noted, "context": context.digest(), "runs": len(tasks)})
     remaining = [t for t in tasks if t.run_id not in done]
     where = f"Dask scheduler {scheduler}" if scheduler else f"{workers} worker process(es)"
     report(f"sweep: {len(remaining)} of {len(tasks)} runs to do ({len(done)} done) on {where}")
