@@ -96,7 +96,6 @@ def test_the_face_the_microscopes_see_is_the_flat_inside_the_chamfer(realistic_v
 # -- robust fits on the degraded generator -----------------------------------------------------
 
 
-@pytest.mark.xfail(reason="5 of 952 fits (all on 'all' images) 0.10-0.24 px off with a ~0.005 px std")
 def test_no_silent_wrong_answer_over_1000_degraded_images():
     rng = np.random.default_rng(16)
     wrong, found = [], 0

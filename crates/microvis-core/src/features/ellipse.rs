@@ -460,6 +460,13 @@ pub struct FitScratch {
     solver: GaussNewtonScratch<5>,
 }
 
+impl FitScratch {
+    /// Whether each point of the last fit supports it (its final robust weight is not zero).
+    pub fn supports(&self, i: usize) -> bool {
+        self.solver.weights.get(i).is_some_and(|&w| w > 0.0)
+    }
+}
+
 /// Foot point of `(u, v)` (ellipse frame) on the ellipse of semi-axes `a, b`: the eccentric
 /// anomaly, by Newton's method on the orthogonality condition from `guess` (the previous
 /// iteration's foot point, whose sine and cosine are reused) or, when that is unknown, from the

@@ -22,7 +22,7 @@ use crate::features::ellipse::{
     CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
-use crate::features::noise_scale;
+use crate::features::{noise_scale, occluder};
 use crate::image::{ImageView, Pixel, roi_view};
 
 /// Options of the image measurements.
@@ -113,7 +113,26 @@ struct Band {
     scratch: Vec<f32>,
     /// The residuals behind the calibrated std (noise_scale).
     residuals: Vec<f64>,
+    /// Points kept by the occluder test.
+    keep: Vec<bool>,
     fit: FitScratch,
+}
+
+impl Band {
+    /// Keeps the points `i` with `mask[i]` (in order, with their site data).
+    fn retain(&mut self, mask: &[bool]) {
+        fn keep<T>(v: &mut Vec<T>, mask: &[bool]) {
+            let mut i = 0;
+            v.retain(|_| {
+                i += 1;
+                mask[i - 1]
+            });
+        }
+        keep(&mut self.points, mask);
+        keep(&mut self.anomalies, mask);
+        keep(&mut self.width2, mask);
+        keep(&mut self.strength, mask);
+    }
 }
 
 /// Counts of one band pass.
@@ -249,18 +268,49 @@ fn band_fit<T: Pixel>(
         robust: true,
         variance_inflation: PROBE_VARIANCE_INFLATION,
     };
-    let fit = fit_geometric_reusing(
+    let not_found = |e: CoreError| {
+        CoreError::FeatureNotFound(format!(
+            "no elliptical rim: the edge points do not fit ({e})"
+        ))
+    };
+    let mut fit = fit_geometric_reusing(
         &band.points,
         Some(&band.anomalies),
         predicted,
         &options,
         &mut band.fit,
     )
-    .map_err(|e| {
-        CoreError::FeatureNotFound(format!(
-            "no elliptical rim: the edge points do not fit ({e})"
-        ))
-    })?;
+    .map_err(not_found)?;
+    // An occluder's straight edge found in place of the hidden rim: drop it and refit, so the
+    // rim has the gap it really has (occluder module).
+    band.keep.clear();
+    band.keep
+        .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
+    let supported = band.keep.clone();
+    if occluder::reject_straight_runs(
+        &band.points,
+        &fit.ellipse,
+        &mut band.keep,
+        &mut band.residuals,
+    ) > 0
+    {
+        // The fit's own outliers stay (it weighs them again); the straight run goes.
+        let mask: Vec<bool> = band
+            .keep
+            .iter()
+            .zip(&supported)
+            .map(|(&k, &s)| k || !s)
+            .collect();
+        band.retain(&mask);
+        fit = fit_geometric_reusing(
+            &band.points,
+            Some(&band.anomalies),
+            &fit.ellipse,
+            &options,
+            &mut band.fit,
+        )
+        .map_err(not_found)?;
+    }
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
         return Err(CoreError::FeatureNotFound(format!(
             "no elliptical rim: {} of {} sites fit, RMS residual {:.3} px",
@@ -268,7 +318,13 @@ fn band_fit<T: Pixel>(
         )));
     }
     Ok(EllipseMeasurement {
-        fit: noise_scale::calibrated(fit, &band.points, &band.anomalies, &mut band.residuals),
+        fit: noise_scale::calibrated(
+            fit,
+            &band.points,
+            &band.anomalies,
+            |i| band.fit.supports(i),
+            &mut band.residuals,
+        ),
         outward_sign: sign,
         bias_variance,
         strength: median_abs_f32(&mut band.strength),

@@ -8,5 +8,6 @@ pub mod focus;
 pub mod line;
 pub mod locate;
 pub mod noise_scale;
+pub mod occluder;
 pub mod side_view;
 pub mod vector;

@@ -31,24 +31,30 @@ const SHAPE_CORRELATION: f64 = 1.0 / 12.0;
 const MIN_POINTS: usize = 64;
 
 /// Largest gap between successive `anomalies` (increasing, in [0, 2 pi)), wrapping around.
-pub fn largest_gap(anomalies: &[f64]) -> f64 {
-    let (Some(first), Some(last)) = (anomalies.first(), anomalies.last()) else {
+pub fn largest_gap(anomalies: impl IntoIterator<Item = f64>) -> f64 {
+    let mut it = anomalies.into_iter();
+    let Some(first) = it.next() else {
         return 2.0 * PI;
     };
-    anomalies
-        .windows(2)
-        .map(|w| w[1] - w[0])
-        .fold(2.0 * PI - last + first, f64::max)
+    let (mut last, mut gap) = (first, 0.0f64);
+    for t in it {
+        gap = gap.max(t - last);
+        last = t;
+    }
+    gap.max(2.0 * PI - last + first)
 }
 
 /// `fit` with its covariance scaled to the noise measured on the rim, plus the rim's correlated
 /// shape error when the rim has a gap (module documentation); unchanged with too few points.
-/// `points` are in site order along the rim, at eccentric anomalies `anomalies`; `scratch` is
-/// reused for the residuals (the tracking step allocates nothing once warm).
+/// `points` are in site order along the rim, at eccentric anomalies `anomalies`; `supports(i)`
+/// tells the points the fit kept: only they cover the rim (an occluder's edge found near the rim
+/// but rejected by the fit is a gap, not rim). `scratch` is reused for the residuals (the
+/// tracking step allocates nothing once warm).
 pub fn calibrated(
     fit: EllipseFit,
     points: &[[f64; 2]],
     anomalies: &[f64],
+    supports: impl Fn(usize) -> bool,
     scratch: &mut Vec<f64>,
 ) -> EllipseFit {
     if points.len() < MIN_POINTS.max(2 * LAG + 1) {
@@ -71,7 +77,12 @@ pub fn calibrated(
         return fit;
     }
     let noise_var = noise_var.min(residual_var);
-    let k = if largest_gap(anomalies) > MAX_WHOLE_RIM_GAP {
+    let covered = anomalies
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| supports(i))
+        .map(|(_, &t)| t);
+    let k = if largest_gap(covered) > MAX_WHOLE_RIM_GAP {
         let shape_var = residual_var - noise_var;
         (noise_var + shape_var * SHAPE_CORRELATION * points.len() as f64) / residual_var
     } else {
@@ -120,7 +131,7 @@ mod tests {
         for seed in 0..60 {
             let (pts, ts, e) = rim(0.7, 0.05, seed, 0.0);
             let fit = fit_geometric(&pts, Some(&ts), &e, &opts).unwrap();
-            let cal = calibrated(fit, &pts, &ts, &mut Vec::new());
+            let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
             assert!(cal.std[0] < 0.2 * fit.std[0]);
             xs.push(cal.ellipse.xc);
             stds.push(cal.std[0]);
@@ -136,7 +147,7 @@ mod tests {
     fn a_rim_with_a_gap_reports_the_bias_its_shape_may_carry() {
         let (pts, ts, e) = rim(0.7, 0.05, 1, 0.6);
         let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
-        let cal = calibrated(fit, &pts, &ts, &mut Vec::new());
+        let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
         let err = (cal.ellipse.xc - e.xc).hypot(cal.ellipse.yc - e.yc);
         assert!(
             err < 5.0 * cal.std[0].hypot(cal.std[1]),
@@ -144,7 +155,7 @@ mod tests {
             cal.std
         );
         assert!(cal.std[0] > 3.0 * fit.std[0]);
-        assert!((largest_gap(&ts) - 0.6).abs() < 0.02);
-        assert_eq!(largest_gap(&[]), 2.0 * PI);
+        assert!((largest_gap(ts.iter().copied()) - 0.6).abs() < 0.02);
+        assert_eq!(largest_gap([]), 2.0 * PI);
     }
 }
