@@ -49,3 +49,29 @@ def test_bad_arguments():
         focus_measure(np.zeros((2, 20), np.uint8))
     with pytest.raises(ValueError, match="roi"):
         focus_measure(img, roi=(15, 15, 10, 10))
+
+
+# -- gating: a view too defocused to trust ------------------------------------------------------
+
+
+def test_the_rim_blur_tells_a_view_too_defocused_to_trust():
+    """Moving the part along Y takes both end faces out of microscopes 1 and 3's focal planes: the
+    blur measured on the rim follows the scene's defocus (the chamfer widens the edge a little) and
+    `defocused` flips beyond the depth of field's edge (MAX_TRUSTED_BLUR_PX)."""
+    from microvis_rs.simulation.scene import scene_preset
+
+    scene = scene_preset("realistic")
+    seen = set()
+    for ty in (0.0, 0.1, 0.2, 0.3, 0.45):
+        pose = [0.02, ty, -0.01, 0.0, 0.0, 0.0]
+        for index in (1, 3):
+            truth = scene.defocus_sigma(index, pose)
+            fit = microvis_rs.fit_ellipse(scene.render(index, pose, seed=3), polarity="bright")
+            assert fit.blur_px == pytest.approx(truth, abs=0.35), (ty, index)
+            if abs(truth - microvis_rs.MAX_TRUSTED_BLUR_PX) > 0.3:
+                assert fit.defocused == (truth > microvis_rs.MAX_TRUSTED_BLUR_PX), (ty, index, fit.blur_px)
+                seen.add(fit.defocused)
+    assert seen == {True, False}
+    assert microvis_rs.MAX_TRUSTED_BLUR_PX == 2.5
+    given = microvis_rs.Ellipse(10.0, 10.0, 5.0, 4.0, 0.0)
+    assert np.isnan(given.blur_px) and not given.defocused

@@ -12,6 +12,7 @@ __all__ = [
     "BUILD_PROFILE",
     "FEATURE_NAMES",
     "FOCUS_METHODS",
+    "MAX_TRUSTED_BLUR_PX",
     "ContinuousServo",
     "Ellipse",
     "EllipseTracker",
@@ -59,6 +60,8 @@ class FeatureNotFound(RuntimeError):
 
 # --- side view, lines, focus (crates/microvis-py/src/side_view.rs) ---
 FOCUS_METHODS: list[str]
+#: Largest edge blur sigma (px) of a view the servo trusts (`Ellipse.defocused`).
+MAX_TRUSTED_BLUR_PX: float
 
 @final
 class Line:
@@ -305,6 +308,12 @@ class Ellipse:
     def inliers(self) -> int: ...
     @property
     def rms_px(self) -> float: ...
+    @property
+    def blur_px(self) -> float:
+        """Optical blur sigma measured on the rim's edge profiles, px (NaN for a given ellipse)."""
+    @property
+    def defocused(self) -> bool:
+        """Whether the view is too defocused to trust (`blur_px > MAX_TRUSTED_BLUR_PX`)."""
     def to_tuple(self) -> tuple[float, float, float, float, float]:
         """`(xc, yc, a, b, theta)`."""
     def to_opencv(self) -> tuple[tuple[float, float], tuple[float, float], float]:

@@ -10,6 +10,7 @@ use microvis_core::features::ellipse_track::{
     EllipseParams, EllipseTracker as CoreTracker, fit_ellipse as core_fit_ellipse,
     fit_sphere as core_fit_sphere,
 };
+use microvis_core::features::focus::too_defocused;
 use microvis_core::features::locate::Polarity;
 use microvis_core::image::roi_view;
 use nalgebra::DMatrix;
@@ -36,6 +37,7 @@ fn given(e: Ellipse) -> EllipseFit {
         cov: [[0.0; 5]; 5],
         inliers: 0,
         rms_px: 0.0,
+        blur_px: f64::NAN,
     }
 }
 
@@ -93,6 +95,16 @@ impl PyEllipse {
     #[getter]
     fn rms_px(&self) -> f64 {
         self.0.rms_px
+    }
+    /// Optical blur sigma measured on the rim's edge profiles, px (NaN for a given ellipse).
+    #[getter]
+    fn blur_px(&self) -> f64 {
+        self.0.blur_px
+    }
+    /// Whether the view is too defocused to trust (`blur_px > MAX_TRUSTED_BLUR_PX`).
+    #[getter]
+    fn defocused(&self) -> bool {
+        too_defocused(self.0.blur_px)
     }
     /// `(xc, yc, a, b, theta)`.
     fn to_tuple(&self) -> Parameters {

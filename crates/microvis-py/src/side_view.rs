@@ -4,7 +4,9 @@
 use crate::convert::{ImageArg, Roi, Wrap, detached, on_pixels};
 use crate::errors::Result;
 use crate::features::points_xy;
-use microvis_core::features::focus::{FocusMethod, focus_measure as core_focus};
+use microvis_core::features::focus::{
+    FocusMethod, MAX_TRUSTED_BLUR_PX, focus_measure as core_focus,
+};
 use microvis_core::features::line::{Line, fit_line_points as core_fit_line};
 use microvis_core::features::locate::Polarity;
 use microvis_core::features::side_view::{
@@ -288,5 +290,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_side_view, m)?)?;
     m.add_function(wrap_pyfunction!(focus_measure, m)?)?;
     m.add("FOCUS_METHODS", FocusMethod::NAMES.to_vec())?;
+    m.add("MAX_TRUSTED_BLUR_PX", MAX_TRUSTED_BLUR_PX)?;
     Ok(())
 }

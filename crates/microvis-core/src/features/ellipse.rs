@@ -143,6 +143,9 @@ pub struct EllipseFit {
     pub inliers: usize,
     /// RMS orthogonal residual of the inliers, px.
     pub rms_px: f64,
+    /// Optical blur sigma of the rim measured from its edge profiles, px (NaN for a fit of
+    /// given points); see [`crate::features::focus::MAX_TRUSTED_BLUR_PX`].
+    pub blur_px: f64,
 }
 
 /// How [`fit_points`] models and weighs the points.
@@ -575,6 +578,7 @@ fn finish(
         cov: out,
         inliers,
         rms_px,
+        blur_px: f64::NAN,
     })
 }
 
@@ -789,6 +793,7 @@ pub fn fit_points(points: &[[f64; 2]], options: &FitOptions) -> CoreResult<Ellip
             cov: [[f64::NAN; 5]; 5],
             inliers: 5,
             rms_px: 0.0,
+            blur_px: f64::NAN,
         });
     }
     fit_geometric(points, None, &initial, options)

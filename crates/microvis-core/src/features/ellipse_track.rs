@@ -119,7 +119,8 @@ struct Band {
 }
 
 impl Band {
-    /// Keeps the points `i` with `mask[i]` (in order, with their site data).
+    /// Keeps the points `i` with `mask[i]` (in order, with their site data; `width2`, only
+    /// used for its median, was reordered by it).
     fn retain(&mut self, mask: &[bool]) {
         fn keep<T>(v: &mut Vec<T>, mask: &[bool]) {
             let mut i = 0;
@@ -130,7 +131,6 @@ impl Band {
         }
         keep(&mut self.points, mask);
         keep(&mut self.anomalies, mask);
-        keep(&mut self.width2, mask);
         keep(&mut self.strength, mask);
     }
 }
@@ -259,9 +259,12 @@ fn band_fit<T: Pixel>(
             counts.sites
         )));
     }
+    // The blur the edge profiles show (also reported when the caller gives it: focus gating).
+    let measured_variance =
+        (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE);
     let bias_variance = match bias_variance {
         Some(v) => v,
-        None => (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE),
+        None => measured_variance,
     };
     let options = FitOptions {
         bias_variance,
@@ -311,6 +314,7 @@ fn band_fit<T: Pixel>(
         )
         .map_err(not_found)?;
     }
+    fit.blur_px = (measured_variance - UNBLURRED_VARIANCE).sqrt();
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
         return Err(CoreError::FeatureNotFound(format!(
             "no elliptical rim: {} of {} sites fit, RMS residual {:.3} px",

@@ -3,6 +3,18 @@
 //! ROIs of different sizes compare.
 
 use crate::error::{CoreError, CoreResult};
+
+/// Largest blur sigma (px, measured on a feature's edge profiles) of a view the servo trusts:
+/// the blur at the edge of the microscopes' depth of field (the scene's defocus model, 1 px in
+/// focus). Beyond it the edge shifts that uneven reflectance and dust cause grow as the blur
+/// squared (0.1-0.2 px centre errors at 2-3 px on textured faces), beyond the reported std.
+pub const MAX_TRUSTED_BLUR_PX: f64 = 2.5;
+
+/// Whether a feature whose edges are blurred by `blur_px` is too defocused to trust (false when
+/// the blur is unknown, NaN).
+pub fn too_defocused(blur_px: f64) -> bool {
+    blur_px > MAX_TRUSTED_BLUR_PX
+}
 use crate::image::{ImageView, Pixel};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
