@@ -52,6 +52,10 @@ REALISTIC: dict[str, Any] = {
 
 #: Where the highlight sits on the face (face-normalised units, rim at radius 1) and its width.
 HIGHLIGHT_AT = (-0.35, -0.3, 0.18)
+#: How far the holder's jaw reaches (face-normalised): a radius beyond the rim, far
+#: outside any rim search band, and the render's blurred region stays near the face (a jaw three
+#: radii wide made the front-lit views 1.6x slower to render).
+JAW_REACH = 2.0
 #: Dust grain radii on the part (mm) and sensor-dust shadow sigma (px) and attenuation ranges.
 PART_DUST_RADIUS_MM = (0.003, 0.01)
 SENSOR_DUST_SIGMA_PX = (4.0, 12.0)
@@ -96,7 +100,8 @@ def face_shapes(
         u = math.cos(t0) * e1 + math.sin(t0) * e2
         w = -math.sin(t0) * e1 + math.cos(t0) * e2
         near = math.cos(math.pi * scene.occlusion_fraction)
-        corners = [(near, -3.0), (3.0, -3.0), (3.0, 3.0), (near, 3.0)]
+        reach = JAW_REACH
+        corners = [(near, -reach), (reach, -reach), (reach, reach), (near, reach)]
         jaw = np.array([face + r * (p * u + q * w) for p, q in corners])
         shapes.append((1.3 * dark, scene.project(index, jaw)))
     return shapes

@@ -290,12 +290,7 @@ fn band_fit<T: Pixel>(
     band.keep
         .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
     let supported = band.keep.clone();
-    if occluder::reject_straight_runs(
-        &band.points,
-        &fit.ellipse,
-        &mut band.keep,
-        &mut band.residuals,
-    ) > 0
+    if occluder::reject_straight_runs(&band.points, &band.anomalies, predicted, &mut band.keep) > 0
     {
         // The fit's own outliers stay (it weighs them again); the straight run goes.
         let mask: Vec<bool> = band

@@ -5,19 +5,18 @@
 //! the rim hidden) the probes find the jaw's edge instead of the missing rim, the fit keeps those
 //! points (their residuals, up to the sagitta, are within the robust cut-off of a textured rim),
 //! they pull the centre by ~0.1-0.2 px, and the rim looks whole, so the reported std does not
-//! cover the bias. A rim, even an irregular one, is curved everywhere like its ellipse: over
-//! [`WINDOW`] consecutive points its sagitta is ~1 px. A run of points that a straight line fits
-//! much better than the ellipse is the occluder's edge, not rim.
+//! cover the bias. A rim, even an irregular one, is curved like its ellipse (a machined rim's
+//! harmonics change the curvature by a few %): over [`WINDOW`] consecutive points a straight line
+//! misses the ellipse's own arc by ~0.3 px RMS. A run of points that a line fits much better than
+//! it fits the ellipse's arc through the same sites is the occluder's edge, not rim.
 
-use crate::features::ellipse::{Ellipse, orthogonal_distance};
+use crate::features::ellipse::Ellipse;
 
 /// Consecutive points of one test (at 1 px spacing: 32 px of arc, sagitta ~1 px at a 120 px radius).
 pub const WINDOW: usize = 32;
-/// A window is straight when the line's RMS residual is below this fraction of the spread of its
-/// residuals about the ellipse.
+/// A window is straight when its points' RMS distance to their line is below this fraction of
+/// that of the ellipse's arc through the same sites.
 const STRAIGHTER: f64 = 0.5;
-/// ...and that spread exceeds this (px): a well-fitting window is rim whatever the line says.
-const MIN_SPREAD_PX: f64 = 0.1;
 
 /// RMS distance of `pts` to their total-least-squares line.
 fn line_rms(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
@@ -35,41 +34,27 @@ fn line_rms(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
     smallest.max(0.0).sqrt()
 }
 
-/// Clears `keep[i]` for the points (in site order along the rim, `keep` = the fit's inliers) that
-/// lie on a straight run; returns how many it cleared. `residuals` is scratch.
+/// Clears `keep[i]` for the points (in site order along the rim, measured at eccentric anomalies
+/// `anomalies` of `ellipse`; `keep` = the fit's inliers) that lie on a straight run; returns how
+/// many it cleared.
 pub fn reject_straight_runs(
     points: &[[f64; 2]],
+    anomalies: &[f64],
     ellipse: &Ellipse,
     keep: &mut [bool],
-    residuals: &mut Vec<f64>,
 ) -> usize {
     let kept: Vec<usize> = (0..points.len()).filter(|&i| keep[i]).collect();
-    if kept.len() < 4 * WINDOW {
+    let n = kept.len();
+    if n < 4 * WINDOW {
         return 0;
     }
-    residuals.clear();
-    residuals.extend(
-        kept.iter()
-            .map(|&i| orthogonal_distance(ellipse, points[i])),
-    );
-    let mut straight = vec![false; kept.len()];
-    let n = kept.len();
-    let step = WINDOW / 4;
+    let mut straight = vec![false; n];
     // Windows wrap around the rim's start.
-    for start in (0..n).step_by(step) {
-        let idx = (start..start + WINDOW).map(|k| k % n);
-        let mean = idx.clone().map(|k| residuals[k]).sum::<f64>() / WINDOW as f64;
-        let spread = (idx
-            .clone()
-            .map(|k| (residuals[k] - mean).powi(2))
-            .sum::<f64>()
-            / WINDOW as f64)
-            .sqrt();
-        if spread < MIN_SPREAD_PX {
-            continue;
-        }
-        if line_rms(idx.clone().map(|k| points[kept[k]])) < STRAIGHTER * spread {
-            idx.for_each(|k| straight[k] = true);
+    for start in (0..n).step_by(WINDOW / 4) {
+        let idx = (start..start + WINDOW).map(|k| kept[k % n]);
+        let arc = line_rms(idx.clone().map(|i| ellipse.point_normal(anomalies[i]).0));
+        if line_rms(idx.map(|i| points[i])) < STRAIGHTER * arc {
+            (start..start + WINDOW).for_each(|k| straight[k % n] = true);
         }
     }
     let mut cleared = 0;
@@ -88,9 +73,9 @@ mod tests {
     use std::f64::consts::PI;
 
     /// A rim with its arc |t| < half_angle replaced by the chord, sampled every ~1 px.
-    fn rim_with_chord(half_angle: f64) -> (Vec<[f64; 2]>, Ellipse, usize) {
+    fn rim_with_chord(half_angle: f64) -> (Vec<[f64; 2]>, Vec<f64>, Ellipse, usize) {
         let e = Ellipse::new(200.0, 150.0, 120.0, 90.0, 0.3).unwrap();
-        let (mut pts, mut on_chord) = (Vec::new(), 0);
+        let (mut pts, mut ts, mut on_chord) = (Vec::new(), Vec::new(), 0);
         let n = 660;
         let (p0, _) = e.point_normal(-half_angle);
         let (p1, _) = e.point_normal(half_angle);
@@ -98,7 +83,8 @@ mod tests {
             let t = 2.0 * PI * i as f64 / n as f64;
             let t = if t > PI { t - 2.0 * PI } else { t };
             let (p, nrm) = e.point_normal(t);
-            let wobble = 0.3 * (5.0 * t).sin() + 0.03 * (37.0 * t).sin();
+            let wobble =
+                0.5 * (3.0 * t).sin() + 0.2 * (8.0 * t + 1.0).cos() + 0.03 * (37.0 * t).sin();
             let mut q = [p[0] + wobble * nrm[0], p[1] + wobble * nrm[1]];
             if t.abs() < half_angle {
                 let f = (t + half_angle) / (2.0 * half_angle);
@@ -106,22 +92,20 @@ mod tests {
                 on_chord += 1;
             }
             pts.push(q);
+            ts.push(t);
         }
-        (pts, e, on_chord)
+        (pts, ts, e, on_chord)
     }
 
     #[test]
     fn a_chord_is_rejected_and_an_irregular_rim_is_not() {
-        let (pts, e, on_chord) = rim_with_chord(0.05 * PI);
+        let (pts, ts, e, on_chord) = rim_with_chord(0.05 * PI);
         let mut keep = vec![true; pts.len()];
-        let cleared = reject_straight_runs(&pts, &e, &mut keep, &mut Vec::new());
+        let cleared = reject_straight_runs(&pts, &ts, &e, &mut keep);
         assert!(cleared >= on_chord / 2, "{cleared} of {on_chord}");
         assert!(cleared <= on_chord + WINDOW, "{cleared} of {on_chord}");
-        let (pts, e, _) = rim_with_chord(0.0);
+        let (pts, ts, e, _) = rim_with_chord(0.0);
         let mut keep = vec![true; pts.len()];
-        assert_eq!(
-            reject_straight_runs(&pts, &e, &mut keep, &mut Vec::new()),
-            0
-        );
+        assert_eq!(reject_straight_runs(&pts, &ts, &e, &mut keep), 0);
     }
 }
