@@ -10,6 +10,7 @@ use microvis_core::features::ellipse_track::{
     EllipseParams, EllipseTracker as CoreTracker, fit_ellipse as core_fit_ellipse,
     fit_sphere as core_fit_sphere,
 };
+use microvis_core::features::focus::too_defocused;
 use microvis_core::features::locate::Polarity;
 use microvis_core::image::roi_view;
 use numpy::ndarray::Array2;
@@ -37,6 +38,10 @@ pub struct PyEllipse {
     cov: NdArray<[[f64; 5]; 5]>,
     inliers: usize,
     rms_px: f64,
+    /// Optical blur sigma measured on the rim's edge profiles, px (NaN for a given ellipse).
+    blur_px: f64,
+    /// Whether the view is too defocused to trust (`blur_px > MAX_TRUSTED_BLUR_PX`).
+    defocused: bool,
 }
 
 impl From<EllipseFit> for PyEllipse {
@@ -59,6 +64,8 @@ impl From<EllipseFit> for PyEllipse {
             cov: NdArray(fit.cov),
             inliers: fit.inliers,
             rms_px: fit.rms_px,
+            blur_px: fit.blur_px,
+            defocused: too_defocused(fit.blur_px),
         }
     }
 }
@@ -71,6 +78,7 @@ fn given(ellipse: Ellipse) -> PyEllipse {
         cov: [[0.0; 5]; 5],
         inliers: 0,
         rms_px: 0.0,
+        blur_px: f64::NAN,
     })
 }
 
