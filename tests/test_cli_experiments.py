@@ -94,7 +94,7 @@ def test_configuration_overrides_and_quick_settings(tmp_path):
     assert ex.gains.kp == (0.1, 0.1, 0.1) and ex.gains.ki == PAPER_EXPERIMENTS["ibvc-3dof"].gains.ki
     assert ex.stop.translation_um == 5.0
     assert config.run.tuned_stop.translation_um == 2.5 and config.run.tuned_stop.rotation_deg == 0.004
-    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 5
+    assert "pbvc-5dof" not in config.enabled and len(config.enabled) == 7  # with the 2 push experiments
     assert (
         load_config(None).run.samples_per_step == 2
         and load_config(None, quick=True).run.samples_per_step == 1

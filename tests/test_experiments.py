@@ -22,7 +22,7 @@ from microvis_rs.io.rig import load_rig
 from microvis_rs.servo import EXPERIMENTS
 
 CLI = [sys.executable, "-m", "microvis_rs.cli"]
-NAMES = list(EXPERIMENTS)
+NAMES = [n for n, e in EXPERIMENTS.items() if not e.pushes]  # the push experiments: continuous mode
 
 
 def _microvis(*args, timeout=120):

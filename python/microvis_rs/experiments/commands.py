@@ -34,7 +34,7 @@ from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
 from .rundir import RunDirectory
-from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
+from .runner import CONTINUOUS_SCHEMES, GAIN_SETS, Session, default_out, progress, run_experiments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 EXIT_CODES = (
@@ -98,10 +98,20 @@ def add_subcommands(sub: Any) -> None:
         return parser
 
     demo = add(
-        "demo", "calibrate, explore and run the paper's five experiments with paper and tuned gains", _demo
+        "demo",
+        "calibrate, explore and run the paper's five experiments with paper and tuned gains, in step "
+        "and in continuous mode (with the push experiments)",
+        _demo,
     )
     _common(demo)
     _live(demo)
+    demo.add_argument(
+        "--mode",
+        choices=("step", "continuous", "both"),
+        default="both",
+        help="step mode (look-then-move), continuous mode (its runs in DIR/continuous), or both "
+        "(default); under --quick, continuous mode runs the tuned gains only",
+    )
     calibrate = add(
         "calibrate",
         "calibrate the clear imaging planes with the sphere (PBVC)",
@@ -187,8 +197,9 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     from ..io.rig import load_rig
 
     config = load_config(args.config, quick=args.quick)
-    if getattr(args, "mode", None):
-        config = replace(config, run=replace(config.run, mode=args.mode))
+    mode = getattr(args, "mode", None)
+    if mode:  # the demo's "both" starts in step mode (_demo)
+        config = replace(config, run=replace(config.run, mode="step" if mode == "both" else mode))
     rig = load_rig(args.rig)
     plant = getattr(args, "plant", None) or config.run.plant
     # A rig file that points at a real controller runs the hardware path whatever --plant says.
@@ -262,7 +273,14 @@ def _session(
     except OSError as exc:
         print(f"microvis {command}: {_os_error(exc)}", file=sys.stderr)
         return EXIT_ERROR
-    experiments = [e for e in experiments if e in config.enabled]
+    # The push experiments run in continuous mode; in step mode only when asked for by name (refused).
+    asked = getattr(args, "experiment", None)
+    experiments = [
+        e
+        for e in experiments
+        if e in config.enabled
+        and (config.run.mode == "continuous" or not EXPERIMENTS[e].pushes or e == asked)
+    ]
     try:
         run = RunDirectory(
             out,
@@ -290,8 +308,11 @@ def _session(
         # Continuous mode paces itself on the real-time Ticker: its rig must run in real time too.
         virtual = args.clock == "virtual" and in_process and config.run.mode == "step"
         clock = VirtualClock() if virtual else WALL_CLOCK
+        exposure = config.run.continuous_exposure_us if config.run.mode == "continuous" else None
         try:
-            rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
+            rig = open_experiment_rig(
+                rig_spec, plant, seed=config.run.seed, clock=clock, exposure_us=exposure
+            )
         except SafetyError as exc:
             if isinstance(exc, FaultLatchedError | ConnectionLostError | MotionTimeoutError):
                 raise
@@ -340,7 +361,7 @@ def _session(
         progress(f"cannot write the report in {out}: {_os_error(exc)}")
         return EXIT_ERROR if code in (EXIT_OK, EXIT_FAILED) else code
     progress(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
-    if experiments:
+    if experiments or "continuous_run" in summary:
         if code == EXIT_OK and not all_converged(summary):
             code = EXIT_FAILED
     progress(f"{command}: done in {time.monotonic() - started:.1f} s (exit code {code})")
@@ -393,16 +414,66 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
 
 def _demo(args: argparse.Namespace) -> int:
     names = list(EXPERIMENTS)
+    if args.mode == "continuous":
+        names = [n for n in names if EXPERIMENTS[n].scheme in CONTINUOUS_SCHEMES]
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
-        _explore_phase(
-            session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.run.info["experiments"]]
-        )
+        _explore_phase(session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.config.enabled])
         run_experiments(session, session.run.info["experiments"])
+        if args.mode == "both" and session.rig.plant == "scene":
+            progress("continuous mode: needs a camera rig (the scene plant has no images); not run")
+        elif args.mode == "both":
+            _continuous_part(session, args)
         return EXIT_OK
 
     return _session(args, "demo", names, GAIN_SETS, body)
+
+
+def _continuous_part(session: Session, args: argparse.Namespace) -> None:
+    """The demo's continuous mode after its step mode: the experiments of the schemes continuous
+    mode runs, and the push experiments, in DIR/continuous (its own run directory and report). An
+    in-process simulated rig is opened again on the wall clock (continuous mode's Ticker runs in
+    real time) with the continuous cameras' exposure; calibration and Jacobians are the step part's."""
+    from ..io.rig import load_rig
+
+    config = replace(session.config, run=replace(session.config.run, mode="continuous"))
+    enabled = [n for n in config.enabled if n in EXPERIMENTS]
+    names = [n for n in enabled if EXPERIMENTS[n].scheme in CONTINUOUS_SCHEMES]
+    gain_sets = ("tuned",) if session.quick else GAIN_SETS
+    skipped = [n for n in enabled if n not in names]
+    if skipped:
+        progress(f"continuous mode: not available for {', '.join(skipped)} yet (IBVC only)")
+    out = session.run.path / "continuous"
+    info = dict(session.run.info, mode="continuous", experiments=names, gain_sets=list(gain_sets))
+    info = {k: v for k, v in info.items() if k not in ("started", "finished", "calibration")}
+    run = RunDirectory(out, {**info, "skipped": skipped})
+    progress(f"continuous mode: run directory {out}")
+    rig = session.rig
+    if rig.clock.virtual:
+        rig = open_experiment_rig(
+            load_rig(args.rig),
+            rig.plant,
+            seed=config.run.seed,
+            clock=WALL_CLOCK,
+            exposure_us=config.run.continuous_exposure_us,
+        )
+    status = "error"
+    try:
+        part = Session(rig, run, config, session.quick, session.calibration, session.live)
+        part.models.update(session.models)  # identified on the same (simulated) hardware
+        part.failures.update(session.failures)
+        run_experiments(part, names, gain_sets)
+        status = "finished"
+    finally:
+        run.finish(status=status)
+        if rig is not session.rig:
+            rig.close()
+    summary = rebuild(out, figures=not session.quick)
+    converged = sum(1 for e in summary["experiments"] if e["converged"])
+    session.run.note(
+        "continuous_run", {"path": "continuous", "runs": len(summary["experiments"]), "converged": converged}
+    )
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -435,7 +506,8 @@ def _servo(args: argparse.Namespace) -> int:
     gain_sets = GAIN_SETS if args.gains == "both" else (args.gains,)
 
     def body(session: Session) -> int:
-        if args.scheme == "pbvc" and session.calibration is None:
+        runnable = session.config.run.mode == "step" or args.scheme in CONTINUOUS_SCHEMES
+        if args.scheme == "pbvc" and session.calibration is None and runnable:
             _calibrate_phase(session)
         run_experiments(session, session.run.info["experiments"], gain_sets)
         return EXIT_OK

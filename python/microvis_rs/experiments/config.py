@@ -60,6 +60,11 @@ class RunSettings:
     # triple on the shared 2-vCPU machine) and the frame watchdog's periods.
     continuous_period_s: float = 0.1
     watchdog_periods: int = 10
+    # Continuous mode on the in-process rendered rig: its cameras' exposure (where the rig file sets
+    # none). At the default 10 ms the moving part's motion blur is rendered from 13 or more
+    # sub-frames per view (4-6 s a triple here, far behind the frame rate); at 0.5 ms it moves
+    # 0.5 um (0.16 px) at 1 mm/s and renders as one frame. A real rig's exposure is its rig file's.
+    continuous_exposure_us: float = 500.0
     teach_samples: int = 4
     samples_per_step: int = 2
     exploration_samples: int = 2
@@ -117,6 +122,14 @@ def _run_settings(section: _Section, base: RunSettings, *, quick: bool) -> RunSe
             f"{section.key('continuous_period_s')}: expected a number in (0, 1], got {period!r}"
         )
     values["continuous_period_s"] = float(period)
+    exposure = section.get(
+        "continuous_exposure_us", (int, float), base.continuous_exposure_us, what="a number in (0, 66000]"
+    )
+    if not (math.isfinite(exposure) and 0 < exposure <= 66000):
+        raise ExperimentConfigError(
+            f"{section.key('continuous_exposure_us')}: expected a number in (0, 66000], got {exposure!r}"
+        )
+    values["continuous_exposure_us"] = float(exposure)
     for key in ("teach_samples", "samples_per_step", "exploration_samples"):
         values[key] = _int(section, key, getattr(base, key), 1, 64)
     values["max_steps"] = _int(section, "max_steps", base.max_steps, 1, 1000)

@@ -78,9 +78,13 @@ def build_summary(run: str | Path) -> dict[str, Any]:
             if entry is None:
                 continue
             ex = EXPERIMENTS[name]
-            entry = {**entry, "reported_steps": ex.reported_steps, "reported_final": REPORTED_FINAL[name]}
+            reported = REPORTED_FINAL.get(name, [])  # the push experiments are ours (issue 13)
+            entry = {**entry, "reported_steps": ex.reported_steps, "reported_final": reported}
             experiments.append(entry)
-    return {"plant": plant, "quick": info.get("quick", False), "experiments": experiments}
+    summary = {"plant": plant, "quick": info.get("quick", False), "mode": info.get("mode", "step")}
+    if "continuous_run" in info:  # the demo's continuous part, in its own run directory
+        summary["continuous_run"] = info["continuous_run"]
+    return {**summary, "experiments": experiments}
 
 
 def _count(value: int | None) -> str:
@@ -257,7 +261,15 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
         f"- quick: {summary['quick']}; software {info.get('software_version')} ({info.get('native_build')}); "
         f"started {info.get('started')}; finished {info.get('finished', 'no (interrupted)')}",
         f"- rig: {info.get('rig', {}).get('source', '?')}",
+        f"- mode: {summary.get('mode', 'step')}"
+        + ("" if summary.get("mode") != "continuous" else " (at the camera rate, on the wall clock)"),
     ]
+    if "continuous_run" in summary:
+        part = summary["continuous_run"]
+        lines.append(
+            f"- continuous mode: [{part['path']}/report.md]({part['path']}/report.md) "
+            f"({part['converged']} of {part['runs']} runs converged)"
+        )
     safety = info.get("rig", {}).get("raw", {}).get("safety", {})
     if safety and summary["experiments"]:
         lines.append(
@@ -315,6 +327,8 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
     from .sweep import read_sweep, sweep_report_lines
 
     lines += time_report_lines(summary)
+    lines += push_report_lines(summary)
+    lines += loop_timing_lines(summary)
     lines += sweep_report_lines(read_sweep(run))
     if figures:
         lines += ["", "## Figures", ""]
@@ -350,6 +364,64 @@ def time_report_lines(summary: Mapping[str, Any]) -> list[str]:
         cells = [f"{parts[p]:.3f}" if p in parts else "-" for p in TIME_PARTS]
         shown = "-" if seconds is None else f"{seconds:.3f}"
         lines.append(f"| {e['name']} | {e['gains']} | {shown} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def push_report_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The "Pushes" section: per push, when, by how much, and the recovery time back to tolerance."""
+    rows = []
+    for e in summary["experiments"]:
+        for p in e.get("pushes") or []:
+            recovery = "not recovered" if p["recovery_s"] is None else f"{p['recovery_s']:.3f}"
+            rows.append(
+                f"| {e['name']} | {e['gains']} | {p['at_s']:.1f} | {format_vector(p['delta'][:3], 3)} "
+                f"| {p['peak_error_tolerances']:.1f} | {recovery} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        "## Pushes",
+        "",
+        "The target pushed during the run through the emulator's `PUSH` (the controller does not know)."
+        " Recovery: from the push to the exposure of the first frame whose measured error is back within"
+        " the stop tolerance, after one that showed it outside; peak: the largest measured error after"
+        " the push, in tolerances.",
+        "",
+        "| experiment | gains | push at (s) | push (mm) | peak (tolerances) | recovery (s) |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def loop_timing_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The "Loop timing" section of continuous runs: the Ticker's lateness, overruns, stage times."""
+    entries = [e for e in summary["experiments"] if e.get("loop_timing")]
+    if not entries:
+        return []
+
+    def ms(stat: Mapping[str, Any]) -> str:
+        return "-" if stat["p50_ms"] is None else f"{stat['p50_ms']:.2f} / {stat['p99_ms']:.2f}"
+
+    lines = [
+        "",
+        "## Loop timing (continuous mode)",
+        "",
+        "Per run, over its ticks (ms, p50 / p99): the wake-up's lateness past the deadline, the"
+        " decision's (when the new target is known), and the stages of the ticks that had a frame.",
+        "",
+        "| experiment | gains | ticks | commands | no frame | overruns | wake lateness | decision lateness "
+        "| frame wait | features | control | command | skipped frames | dropped |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in entries:
+        t = e["loop_timing"]
+        stages = " | ".join(ms(t["stages"][k]) for k in ("frame_wait", "features", "control", "command"))
+        lines.append(
+            f"| {e['name']} | {e['gains']} | {t['ticks']} | {t['commands']} | {t['no_frame_ticks']} "
+            f"| {t['overruns']} | {ms(t['wake_lateness'])} | {ms(t['decision_lateness'])} | {stages} "
+            f"| {t['skipped_frames']} | {t['dropped']} |"
+        )
     return lines
 
 
@@ -396,5 +468,9 @@ def rebuild(run: str | Path, *, figures: bool = True) -> dict[str, Any]:
 
 
 def all_converged(summary: Mapping[str, Any]) -> bool:
+    """Every experiment converged (and every run of the demo's continuous part, if it had one)."""
     entries = summary["experiments"]
-    return bool(entries) and all(e["converged"] for e in entries)
+    part = summary.get("continuous_run")
+    if part is not None and part["converged"] < part["runs"]:
+        return False
+    return (bool(entries) or part is not None) and all(e["converged"] for e in entries)

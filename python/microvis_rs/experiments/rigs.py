@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from ..calibration import Calibration, SweepPlan, calibrate_with_sphere
 from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import Rig as RigSpec
 from ..servo import HexapodRig
-from ..servo.model import GCS_AXES, POSE_KEYS, Measurement
+from ..servo.model import GCS_AXES, POSE_KEYS, Measurement, ServoError
 from ..servo.plant import ScenePlant, SyntheticRig
 from ..servo.rig import pose_dict
 from .views import TRACK_RANGE_PX, ViewTap
@@ -169,6 +170,8 @@ class ExperimentRig:
     views: ViewTap | None = None  # the frames the servo measured (rigs with images)
     # The last calibration's sphere centres: camera -> {"points_mm": n x 3, "pixels": n x 2}.
     calibration_points: dict[str, Any] | None = None
+    # The emulator's true-pose channel (tcp://HOST:PORT) of a separate-process simulated rig.
+    pose_channel: str | None = None
 
     @property
     def clock(self) -> RigClock:
@@ -188,6 +191,23 @@ class ExperimentRig:
             self.rig.disturb(pose)
         else:
             self.move_to(pose)
+
+    def push(self, delta: Sequence[float]) -> list[float]:
+        """Push the target by ``delta`` (tx..rz, mm and deg) behind the controller's back: the
+        emulator's ``PUSH``, in process or over its pose channel; returns the total push. Raises
+        ServoError ``no-push`` on a rig without one (hardware, the scene plant)."""
+        emulator = getattr(self.hexapod, "emulator", None)
+        if emulator is not None:
+            return list(emulator.push(delta))
+        if self.pose_channel is not None:
+            from ..simulation.pose_channel import PoseClient
+
+            with PoseClient(self.pose_channel) as channel:
+                return channel.push(delta)
+        raise ServoError(
+            "no-push",
+            f"the {self.plant} rig cannot push the target: pushes need the simulated hexapod's PUSH",
+        )
 
     def calibrate(self, plan: SweepPlan) -> Calibration:
         """Clear-plane calibration with the sphere (paper III.A) about the home pose. On the rendered
@@ -230,12 +250,26 @@ class ExperimentRig:
             self.hexapod.close()
 
 
+def _pose_channel(spec: RigSpec) -> str | None:
+    """The pose channel the rig's simulated cameras render from (``sim://N?pose=...``), if any."""
+    for camera in spec.cameras.values():
+        parts = urlsplit(camera.address)
+        if parts.scheme == "sim" and "pose" in parse_qs(parts.query):
+            return parse_qs(parts.query)["pose"][0]
+    return None
+
+
 def open_experiment_rig(
-    spec: RigSpec, plant: str, seed: int = 0, clock: RigClock | None = None
+    spec: RigSpec,
+    plant: str,
+    seed: int = 0,
+    clock: RigClock | None = None,
+    exposure_us: float | None = None,
 ) -> ExperimentRig:
     """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig.
     ``clock``: the rig clock of the in-process simulated rig (default: a new VirtualClock); any other
-    rig runs on the wall clock."""
+    rig runs on the wall clock. ``exposure_us``: the in-process rendered cameras' exposure where
+    the rig file sets none (default: the camera's)."""
     from ..simulation.scene import Scene
 
     in_process = spec.hexapod_address.startswith("sim://")
@@ -267,7 +301,7 @@ def open_experiment_rig(
             for camera in cameras.values():
                 camera.close()
             raise
-        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap)
+        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap, pose_channel=_pose_channel(spec))
     scene = Scene()  # the default part: 1 mm x 3 mm with a 2 um irregular rim
     if plant == "scene":
         synthetic = SyntheticRig(
@@ -292,6 +326,7 @@ def open_experiment_rig(
             "clock": clock,
             **({"fps": c.fps} if c.fps is not None else {}),
             **({"exposure_us": c.exposure_us} if c.exposure_us is not None else {}),
+            **({"exposure_us": exposure_us} if c.exposure_us is None and exposure_us is not None else {}),
         }
         for name, c in spec.cameras.items()
     }

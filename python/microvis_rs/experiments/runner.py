@@ -34,7 +34,7 @@ from ..servo import (
 )
 from ..servo.approach import FinalApproach
 from ..servo.budget import precision_budget, standstill_frames
-from ..servo.continuous import ContinuousSettings, run_continuous
+from ..servo.continuous import ContinuousSettings, loop_timing, run_continuous
 from ..servo.gains import PaperExperiment
 from ..servo.log import History
 from ..servo.loop import average_measurements
@@ -42,10 +42,13 @@ from ..servo.model import POSE_KEYS
 from .config import ExperimentConfig
 from .live import LiveView
 from .precision import budget_entry
+from .push import Pusher, recovery_times
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
 GAIN_SETS = ("paper", "tuned")
+# The schemes continuous mode runs (servo/continuous.py); PBVC's is not there yet (issue 13).
+CONTINUOUS_SCHEMES = ("ibvc",)
 # A single move along a microscope's optical axis stays within its depth of field (paper IV.A:
 # microscopes 1 and 3 look along Y, 0.43 mm; microscope 2 along Z, 1.73 mm): along Y tighter
 # than the simulated rig's 1 mm per move. The paper's own moves along Y are at most 0.4 mm.
@@ -194,9 +197,11 @@ class Session:
         stop: StopCondition,
         *,
         settings: LoopSettings | None = None,
+        hold_s: float = 0.0,
         **kwargs: Any,
     ) -> ServoResult:
-        """One servo run in the configured mode (``settings``: the step loop's, default the session's)."""
+        """One servo run in the configured mode (``settings``: the step loop's, default the session's;
+        ``hold_s``: continuous mode stops no sooner than this after its start)."""
         if self.config.run.mode == "step":
             return scheme.run(self.rig.rig, gains, stop, settings=settings or self.settings, **kwargs)
         if not isinstance(scheme, IBVC) or not isinstance(self.rig.rig, HexapodRig):
@@ -204,8 +209,27 @@ class Session:
         if settings is not None and settings.approach is not None:
             raise ServoError("unsupported-mode", "the precision approach ([run] precision) is step mode only")
         r = self.config.run
-        continuous = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
+        continuous = ContinuousSettings(
+            period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods, hold_s=hold_s
+        )
         return run_continuous(self.rig.rig, scheme, gains, stop, settings=continuous, **kwargs)
+
+    def check_mode(self, ex: PaperExperiment) -> None:
+        """Refuse, before anything moves, an experiment the configured mode or the rig cannot run."""
+        mode = self.config.run.mode
+        if ex.pushes and mode != "continuous":
+            raise ServoError(
+                "unsupported-mode",
+                f"{ex.name} pushes the target during one continuous run: use --mode continuous",
+            )
+        if mode == "continuous" and ex.scheme not in CONTINUOUS_SCHEMES:
+            raise ServoError(
+                "unsupported-mode",
+                f"{ex.name}: continuous mode for {ex.scheme.upper()} is not available yet "
+                f"(continuous schemes: {', '.join(CONTINUOUS_SCHEMES)})",
+            )
+        if ex.pushes:
+            self.rig.push([0.0] * 6)  # reads the total push: raises on a rig that cannot push
 
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
@@ -228,7 +252,9 @@ class Session:
         times: list[float | None] = []
         breakdowns: list[dict[str, float]] = []
         record["clock"] = "virtual" if self.rig.clock.virtual else "wall"
+        histories: list[History] = []
         try:
+            self.check_mode(ex)
             scheme = self.scheme(ex)
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
@@ -255,32 +281,56 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
-                result = self.drive(
-                    scheme,
-                    gains,
-                    stop,
-                    settings=settings,
-                    goal_pose=ex.goal,
-                    log_path=log,
-                    on_step=None if self.live is None else self.live.step,
-                    header={
-                        "experiment": ex.name,
-                        "gain_set": which,
-                        "segment": i,
-                        "start": list(start),
-                        "goal": list(ex.goal),
-                    },
-                )
+                pusher = Pusher(self.rig.push, ex.pushes) if ex.pushes else None
+                # The stop rule waits for frames exposed after the last push (and its first frame).
+                hold = ex.pushes[-1][0] + 2 * self.config.run.continuous_period_s if ex.pushes else 0.0
+                if pusher is not None:
+                    pusher.start()
+                try:
+                    result = self.drive(
+                        scheme,
+                        gains,
+                        stop,
+                        settings=settings,
+                        hold_s=hold,
+                        goal_pose=ex.goal,
+                        log_path=log,
+                        on_step=None if self.live is None else self.live.step,
+                        header={
+                            "experiment": ex.name,
+                            "gain_set": which,
+                            "segment": i,
+                            "start": list(start),
+                            "goal": list(ex.goal),
+                            **({"pushes": [[t, list(d)] for t, d in ex.pushes]} if ex.pushes else {}),
+                        },
+                    )
+                finally:
+                    if pusher is not None:
+                        pusher.stop()
+                histories.append(result.history)
+                if pusher is not None:
+                    record["pushes"] = recovery_times(
+                        result.history, pusher.times, stop.tolerances(ex.dofs), ex.pushes
+                    )
+                    if pusher.error is not None:
+                        raise ServoError("push-failed", f"{type(pusher.error).__name__}: {pusher.error}")
                 times.append(result.time_to_position_s)
                 breakdowns.extend([result.time_breakdown] if result.time_breakdown else [])
                 if not result.converged:
                     break
             assert result is not None
+            recovered = all(p["recovery_s"] is not None for p in record.get("pushes", []))
+            pushed = len(record.get("pushes", [])) == len(ex.pushes)
+            status, reason, message = result.status, result.reason, result.message
+            if result.converged and not (recovered and pushed):
+                status, reason = "not-recovered", "push-not-recovered"
+                message = f"converged, but not back within the tolerance after every push: {record['pushes']}"
             record.update(
-                converged=result.converged and len(logs) == len(segments),
-                status=result.status,
-                reason=result.reason,
-                message=result.message,
+                converged=result.converged and len(logs) == len(segments) and recovered and pushed,
+                status=status,
+                reason=reason,
+                message=message,
                 steps=result.steps,
                 iterations=result.iterations,
                 segments=len(logs),
@@ -311,6 +361,8 @@ class Session:
                 final_error_deg=[None] * 3,
             )
         record.update(time_result(times, breakdowns, len(segments)))
+        if self.config.run.mode == "continuous" and histories:
+            record["loop_timing"] = loop_timing(histories)
         record["logs"] = logs
         if self.live is not None:
             self.live.stop()

@@ -11,6 +11,7 @@ Typical use (the same code on the simulated rig and a real one)::
 from .gains import (
     EXPERIMENTS,
     PAPER_EXPERIMENTS,
+    PUSH_EXPERIMENTS,
     Gains,
     PaperExperiment,
     closed_loop_poles,
@@ -52,6 +53,7 @@ __all__ = [
     "PAPER_EXPERIMENTS",
     "PBVC",
     "POSE_KEYS",
+    "PUSH_EXPERIMENTS",
     "ExplorationPlan",
     "Gains",
     "GateSettings",

@@ -45,7 +45,9 @@ class ContinuousSettings:
     those velocities, ``command_delay_s`` after each decision); ``in_tolerance_frames``: N of the
     stop rule; ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this
     many consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
-    ``max_time_s``: give up after this long; ``priority``: SCHED_FIFO priority of the loop thread
+    ``max_time_s``: give up after this long; ``hold_s``: the stop rule counts only frames exposed
+    at least this long after the start (a run that must go on, e.g. through set pushes);
+    ``priority``: SCHED_FIFO priority of the loop thread
     (1-99, needs CAP_SYS_NICE; keeps other processes from delaying the tick on a busy machine);
     ``feature_options``: ``FeatureTracker`` keywords."""
 
@@ -60,6 +62,7 @@ class ContinuousSettings:
     divergence_ticks: int = 10
     divergence_factor: float = 3.0
     max_time_s: float = 30.0
+    hold_s: float = 0.0
     settle_timeout_s: float = 5.0
     verify_samples: int = 1
     priority: int | None = None
@@ -68,6 +71,8 @@ class ContinuousSettings:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"period_s: expected a positive period, got {self.period_s!r}")
+        if not (np.isfinite(self.hold_s) and 0 <= self.hold_s < self.max_time_s):
+            raise ValueError(f"hold_s: expected seconds in [0, max_time_s), got {self.hold_s!r}")
         for name in ("in_tolerance_frames", "watchdog_periods", "divergence_ticks", "verify_samples"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -139,6 +144,50 @@ def _tick_timing(d: Mapping[str, Any]) -> dict[str, Any]:
         "late_frames",
     )
     return {k: d[k] for k in keys}
+
+
+def _percentiles_ms(values: Sequence[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {
+        "p50_ms": round(p50 * 1e3, 3),
+        "p99_ms": round(p99 * 1e3, 3),
+        "max_ms": round(max(values) * 1e3, 3),
+    }
+
+
+def loop_timing(histories: Sequence[History]) -> dict[str, Any]:
+    """The loop-timing figures of continuous runs (one history per run, e.g. per segment): ticks,
+    overruns and missed deadlines, the wake-up lateness past each deadline and the decision's
+    lateness (p50 / p99 / max), the stage times (frame wait, features, control, and the command
+    for the ticks that sent one), frames skipped or late, decisions dropped, and each run's own
+    Ticker statistics."""
+    ticks = [(r.extra["tick"], r.move_s) for h in histories for r in h.records if "tick" in r.extra]
+    ends = [h.end or {} for h in histories]
+    worked = [t for t, _ in ticks if t["status"] in ("command", "acquired", "failed")]
+    return {
+        "ticks": len(ticks),
+        "commands": sum(1 for t, _ in ticks if t["status"] == "command"),
+        "no_frame_ticks": sum(1 for t, _ in ticks if t["status"] == "no-frame"),
+        "overruns": sum(1 for t, _ in ticks if t["overrun"]),
+        "missed": sum(int(t["missed"]) for t, _ in ticks),
+        "wake_lateness": _percentiles_ms([t["wake_lateness_s"] for t, _ in ticks]),
+        "decision_lateness": _percentiles_ms([t["lateness_s"] for t in worked]),
+        "stages": {
+            "frame_wait": _percentiles_ms([t["frame_wait_s"] for t in worked]),
+            "features": _percentiles_ms([t["features_s"] for t in worked]),
+            "control": _percentiles_ms([t["control_s"] for t in worked]),
+            "command": _percentiles_ms([m for t, m in ticks if t["status"] == "command" and m is not None]),
+        },
+        "skipped_frames": sum(int(e.get("skipped", 0)) for e in ends),
+        "late_frames": sum(  # counted by each engine from its start
+            max((int(r.extra["tick"]["late_frames"]) for r in h.records if "tick" in r.extra), default=0)
+            for h in histories
+        ),
+        "dropped": sum(int(e.get("dropped", 0)) for e in ends),
+        "ticker": [e.get("tick_stats") for e in ends],
+    }
 
 
 def run_continuous(
@@ -288,7 +337,8 @@ def run_continuous(
                     e = np.asarray(d["error"])
                     size = float(np.max(np.abs(e) / tolerances))
                     first_size = size if first_size is None else first_size
-                    in_tolerance = in_tolerance + 1 if size < 1.0 else 0
+                    held = d["exposure_s"] < started + settings.hold_s
+                    in_tolerance = in_tolerance + 1 if size < 1.0 and not held else 0
                     far = size > settings.divergence_factor * first_size
                     growing = growing + 1 if size > previous_size and far else 0
                     previous_size = size

@@ -60,6 +60,9 @@ class PaperExperiment:
     stop: StopCondition
     reported_steps: int | None
     disturbances: tuple[tuple[float, ...], ...] = ()
+    # Unannounced pushes of the target during one continuous run: (seconds after its start, pose
+    # increment tx..rz in mm and deg), through the emulator's PUSH (the controller does not know).
+    pushes: tuple[tuple[float, tuple[float, ...]], ...] = ()
 
     @property
     def gains(self) -> Gains:
@@ -99,15 +102,36 @@ PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {
 # IBVC scheme were also carried out", section IV.D) without printing it: the same start, goal and
 # pushes, with the IBVC 3-DOF gains and stop condition.
 _DISTURBANCE = PAPER_EXPERIMENTS["pbvc-3dof-disturbance"]
+_IBVC_DISTURBANCE = replace(
+    _DISTURBANCE,
+    name="ibvc-3dof-disturbance",
+    scheme="ibvc",
+    gains_kp_ki=PAPER_EXPERIMENTS["ibvc-3dof"].gains_kp_ki,
+    stop=PAPER_EXPERIMENTS["ibvc-3dof"].stop,
+)
+
+# Issue 13: the disturbance experiment as unannounced pushes during one continuous run. The target
+# starts at the goal and is pushed, at set times, to the paper's two disturbed robot positions (each
+# push its position less the goal: after the recovery from one push the part is back at the goal).
+PUSH_TIMES_S = (1.0, 4.0)
+
+
+def _push_experiment(base: PaperExperiment) -> PaperExperiment:
+    pushes = tuple(
+        (t, tuple(round(d - g, 9) + 0.0 for d, g in zip(disturbed, base.goal, strict=True)))
+        for t, disturbed in zip(PUSH_TIMES_S, base.disturbances, strict=True)
+    )
+    name = base.name.replace("-disturbance", "-push")
+    return replace(base, name=name, start=base.goal, disturbances=(), pushes=pushes, reported_steps=None)
+
+
+PUSH_EXPERIMENTS: dict[str, PaperExperiment] = {
+    e.name: e for e in (_push_experiment(_IBVC_DISTURBANCE), _push_experiment(_DISTURBANCE))
+}
 EXPERIMENTS: dict[str, PaperExperiment] = {
     **PAPER_EXPERIMENTS,
-    "ibvc-3dof-disturbance": replace(
-        _DISTURBANCE,
-        name="ibvc-3dof-disturbance",
-        scheme="ibvc",
-        gains_kp_ki=PAPER_EXPERIMENTS["ibvc-3dof"].gains_kp_ki,
-        stop=PAPER_EXPERIMENTS["ibvc-3dof"].stop,
-    ),
+    _IBVC_DISTURBANCE.name: _IBVC_DISTURBANCE,
+    **PUSH_EXPERIMENTS,
 }
 
 
