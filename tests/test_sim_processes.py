@@ -414,3 +414,116 @@ def test_cli_reports_a_pose_port_in_use(emulator_process) -> None:
     _out, err = process.communicate(timeout=10)
     assert process.returncode == 1
     assert f"port {emulator_process.pose[1]} on 127.0.0.1 is already in use" in err
+
+
+# --- continuous mode over GCS against the separate-process emulator (issue 13) ---
+
+
+class Stallable:
+    """A camera whose grabs block, as a stalled camera's do, once ``stalled`` is set."""
+
+    def __init__(self, camera: object) -> None:
+        self.camera, self.stalled = camera, False
+
+    def grab(self, timeout_s: float = 1.0) -> object:
+        if self.stalled:
+            time.sleep(timeout_s)
+            raise TimeoutError("stalled")
+        return self.camera.grab(timeout_s)  # type: ignore[attr-defined]
+
+
+GOAL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+START = (0.15, -0.06, 0.08, 0.0, 0.0, 0.0)
+
+
+def _to(rig: object, pose: tuple[float, ...]) -> None:
+    rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))  # type: ignore[attr-defined]
+
+
+@pytest.fixture(scope="module")
+def continuous_rig(emulator_process: EmulatorProcess) -> Iterator[tuple[object, object, object]]:
+    from microvis_rs.servo import (
+        IBVC,
+        ExplorationPlan,
+        HexapodRig,
+        StopCondition,
+        identify,
+        teach,
+        tune_gains,
+    )
+
+    text = resources.files("microvis_rs").joinpath("rigs/sim-processes.toml").read_text(encoding="utf-8")
+    text = text.replace("127.0.0.1:50000", "{}:{}".format(*emulator_process.gcs))
+    text = text.replace("tcp://127.0.0.1:50001", emulator_process.pose_url)
+    # A 0.1 ms exposure: the platform moves at 20 mm/s here, 2 um (0.6 px) per exposure.
+    text = text.replace(f'{emulator_process.pose_url}"', f'{emulator_process.pose_url}"\nexposure_us = 100')
+    spec = parse_rig(tomllib.loads(text), "sim-processes.toml (test ports, 0.1 ms exposure)")
+    hexapod = spec.open_hexapod()  # type: ignore[attr-defined]
+    cameras = spec.open_cameras()  # type: ignore[attr-defined]
+    try:
+        tracker = microvis_rs.FeatureTracker()
+        views = [Stallable(cameras[m]) for m in ("m1", "m2", "m3")]
+        rig = HexapodRig(hexapod, views, tracker.update, reset=tracker.reset, frame_timeout_s=2.0)
+        _to(rig, GOAL)
+        goal = teach(rig, samples=2)
+        stop = StopCondition(5.0)
+        model = identify(rig, ("tx", "ty", "tz"), stop, plan=ExplorationPlan(translation_mm=(0.05,)))
+        yield rig, IBVC(model, goal), tune_gains(model.dofs)[0]
+    finally:
+        for camera in cameras.values():
+            camera.close()
+        hexapod.close()
+
+
+def test_continuous_mode_converges_over_gcs_on_the_separate_process_rig(continuous_rig) -> None:
+    from microvis_rs.servo import StopCondition
+    from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
+
+    rig, ibvc, gains = continuous_rig
+    _to(rig, START)
+    stop = StopCondition(5.0)
+    settings = ContinuousSettings(period_s=0.1, watchdog_periods=20, max_time_s=20.0)
+    result = run_continuous(rig, ibvc, gains, stop, settings=settings)
+    assert result.converged, result.message
+    commands = [r for r in result.history if r.extra.get("tick", {}).get("status") == "command"]
+    assert len(commands) == result.steps >= 2 and result.history.records[-1].extra["verify"]
+    # Judged by the true pose the emulator publishes (the frames' meta): within the 5 um stop
+    # plus the hexapod's repeatability.
+    true_pose = rig.cameras[0].camera.grab(2.0).meta["pose"]  # type: ignore[attr-defined]
+    assert np.all(np.abs(true_pose[:3] - np.asarray(GOAL[:3])) < 5e-3 + np.array(REPEATABILITY[:3])), (
+        true_pose
+    )
+
+
+def test_a_stalled_camera_halts_continuous_mode_within_k_periods_over_gcs(continuous_rig) -> None:
+    from microvis_rs.servo import StopCondition
+    from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
+
+    rig, ibvc, gains = continuous_rig
+    _to(rig, START)
+    # Slow enough that the move takes several periods: 0.15 mm at the loop's 0.2 mm/s bound.
+    settings = ContinuousSettings(period_s=0.1, watchdog_periods=3, max_time_s=20.0, velocity_mm_s=0.2)
+
+    def stall_soon() -> None:
+        time.sleep(0.4)
+        for camera in rig.cameras:  # type: ignore[attr-defined]
+            camera.stalled = True
+
+    staller = threading.Thread(target=stall_soon)
+    staller.start()
+    try:
+        result = run_continuous(rig, ibvc, gains, StopCondition(5.0), settings=settings)
+    finally:
+        staller.join()
+        for camera in rig.cameras:  # type: ignore[attr-defined]
+            camera.stalled = False
+    assert (result.status, result.reason) == ("halted", "watchdog"), result.message
+    assert "no new frame for 3 periods" in result.message
+    ticks = [r.extra["tick"] for r in result.history if "tick" in r.extra]
+    last_command = max(i for i, t in enumerate(ticks) if t["status"] == "command")
+    assert all(t["status"] == "no-frame" for t in ticks[last_command + 1 :])
+    assert len(ticks) - 1 - last_command < settings.watchdog_periods
+    # HLT over GCS: the platform stopped where it was, short of the goal.
+    position, target = rig.hexapod.position(), rig.hexapod.target()  # type: ignore[attr-defined]
+    assert all(abs(position[a] - target[a]) < 1e-6 for a in position), (position, target)
+    assert abs(position["X"] - GOAL[0]) > 0.01
