@@ -133,3 +133,31 @@ def test_a_push_needs_a_rig_that_can_push(tmp_path):
     code, entry, _ = _servo(tmp_path, "ibvc-3dof-push", "--mode", "continuous", "--plant", "scene")
     assert code == 1 and entry["status"] == "failed" and entry["reason"] == "no-push"
     assert "cannot push the target" in entry["message"]
+
+
+def test_the_demo_runs_step_and_continuous_mode_with_the_push_experiment(tmp_path):
+    names = [n for n in EXPERIMENTS if n not in ("ibvc-3dof", "ibvc-3dof-push")]
+    config = tmp_path / "demo.toml"
+    config.write_text(
+        "[run]\nwatchdog_periods = 30\n" + "".join(f"[experiment.{n}]\nenabled = false\n" for n in names)
+    )
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--config", str(config), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "step" and [(e["name"], e["mode"]) for e in summary["experiments"]] == [
+        ("ibvc-3dof", "step"),
+        ("ibvc-3dof", "step"),
+    ]
+    assert summary["continuous_run"] == {"path": "continuous", "runs": 2, "converged": 2}
+    part = json.loads((out / "continuous" / "summary.json").read_text())
+    assert part["mode"] == "continuous"
+    entries = {e["name"]: e for e in part["experiments"]}
+    assert sorted(entries) == ["ibvc-3dof", "ibvc-3dof-push"]
+    assert all(
+        e["mode"] == "continuous" and e["gains"] == "tuned" and e["converged"] for e in entries.values()
+    )
+    assert all(p["recovery_s"] is not None for p in entries["ibvc-3dof-push"]["pushes"])
+    assert entries["ibvc-3dof"]["time_to_position_s"] > 0 and entries["ibvc-3dof"]["clock"] == "wall"
+    report = (out / "report.md").read_text()
+    assert "- mode: step" in report and "[continuous/report.md](continuous/report.md) (2 of 2" in report
+    assert "- mode: continuous" in (out / "continuous" / "report.md").read_text()

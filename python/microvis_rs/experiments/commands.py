@@ -110,7 +110,8 @@ def add_subcommands(sub: Any) -> None:
         choices=("step", "continuous", "both"),
         default="both",
         help="step mode (look-then-move), continuous mode (its runs in DIR/continuous), or both "
-        "(default); under --quick, continuous mode runs the tuned gains only",
+        "(default); under --quick, continuous mode runs the tuned gains only, and the push "
+        "experiments instead of the disturbance ones",
     )
     calibrate = add(
         "calibrate",
@@ -441,6 +442,8 @@ def _continuous_part(session: Session, args: argparse.Namespace) -> None:
     enabled = [n for n in config.enabled if n in EXPERIMENTS]
     names = [n for n in enabled if EXPERIMENTS[n].scheme in CONTINUOUS_SCHEMES]
     gain_sets = ("tuned",) if session.quick else GAIN_SETS
+    if session.quick:  # the time budget: the push experiments stand for the disturbance ones
+        names = [n for n in names if not EXPERIMENTS[n].disturbances]
     skipped = [n for n in enabled if n not in names]
     if skipped:
         progress(f"continuous mode: not available for {', '.join(skipped)} yet (IBVC only)")

@@ -307,14 +307,22 @@ def write_report(run: str | Path, summary: Mapping[str, Any], figures: Sequence[
             " paper counts as steps; for the disturbance experiments, after the last push.",
             "",
             *results_lines(summary),
-            "",
-            "## Versus the paper",
-            "",
-            "Paper: steps and final pose as reported in section IV (after each push for the disturbance"
-            " experiments; the last one is compared).",
-            "",
-            *paper_lines(summary),
         ]
+        if summary.get("mode") == "continuous":  # its iterations are ticks, not look-then-move steps
+            lines += [
+                "",
+                "Continuous mode: an iteration is a tick of the loop (the paper's steps are moves).",
+            ]
+        else:
+            lines += [
+                "",
+                "## Versus the paper",
+                "",
+                "Paper: steps and final pose as reported in section IV (after each push for the disturbance"
+                " experiments; the last one is compared).",
+                "",
+                *paper_lines(summary),
+            ]
         lines += gains_lines(summary)
     failures = [e for e in summary["experiments"] if not e["converged"]]
     if failures:

@@ -100,6 +100,7 @@ class FrameFeeder:
         self.cameras, self.engine, self.period_s, self.timeout_s = list(cameras), engine, period_s, timeout_s
         self.error: BaseException | None = None
         self.grabs = 0
+        self.first_delivery: float | None = None  # the first triple's timestamp (the rig clock)
         self._stop = threading.Event()
         self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="microvis-grab")
         self._thread = threading.Thread(target=self._run, name="microvis-feeder", daemon=True)
@@ -113,6 +114,8 @@ class FrameFeeder:
         try:
             while not self._stop.is_set():
                 frames = list(self._pool.map(lambda c: c.grab(self.timeout_s), self.cameras))
+                if self.first_delivery is None:
+                    self.first_delivery = max(float(f.timestamp) for f in frames)
                 exposure = float(np.mean([exposure_time(f) for f in frames]))
                 self.engine.push(*(f.image for f in frames), exposure)
                 self.grabs += 1
@@ -248,11 +251,13 @@ def run_continuous(
     engine: Any = None
     feeder: FrameFeeder | None = None
     stats: dict[str, Any] = {}
+    first_delivery: float | None = None
 
     def close_engine() -> None:
-        nonlocal engine, feeder
+        nonlocal engine, feeder, first_delivery
         if feeder is not None:
             feeder.stop()
+            first_delivery = feeder.first_delivery if first_delivery is None else first_delivery
             feeder = None
         if engine is not None:
             engine.stop()
@@ -260,14 +265,37 @@ def run_continuous(
             stats.update(dropped=engine.dropped, pushed=engine.pushed, skipped=engine.skipped)
             engine = None
 
-    def finish(status: str, reason: str, message: str, e: np.ndarray | None) -> ServoResult:
+    def finish(
+        status: str, reason: str, message: str, e: np.ndarray | None, verified_at: float | None = None
+    ) -> ServoResult:
         if status != "converged":
             rig.halt()
         close_engine()
         truth = None if rig.truth is None or goal is None else (pose_vector(rig.truth()) - goal)[index]
-        history.finish(status, reason, message=message, steps=commands, iterations=ticks, **stats)
+        # As in step mode: from the first frame triple to the one that verified the pose at standstill.
+        seconds = None if verified_at is None or first_delivery is None else verified_at - first_delivery
+        history.finish(
+            status,
+            reason,
+            message=message,
+            steps=commands,
+            iterations=ticks,
+            time_to_position_s=seconds,
+            clock="wall",
+            **stats,
+        )
         return ServoResult(
-            status, reason, commands, dofs, history, e, truth, message, extra=dict(stats), iterations=ticks
+            status,
+            reason,
+            commands,
+            dofs,
+            history,
+            e,
+            truth,
+            message,
+            extra=dict(stats),
+            iterations=ticks,
+            time_to_position_s=seconds,
         )
 
     e: np.ndarray | None = None
@@ -383,7 +411,8 @@ def run_continuous(
                 )
             )
             if stop.met(e, dofs):
-                return finish("converged", "stop-condition", f"converged after {commands} commands", e)
+                message = f"converged after {commands} commands"
+                return finish("converged", "stop-condition", message, e, measurement.timestamp)
     except BaseException as exc:
         rig.halt()
         close_engine()
