@@ -3,8 +3,10 @@ continuous run, the recovery time after each push, and the refusals (step mode, 
 continuous mode exists, a rig that cannot push)."""
 
 import json
+import math
 import threading
 import time
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -74,11 +76,33 @@ def test_the_pusher_pushes_at_its_times_and_pushes_the_total_back():
     assert pusher.error is None
 
 
+def test_a_pusher_waits_for_the_middle_between_two_exposures():
+    made = []
+    pusher = Pusher(made.append, [(0.01, [0.1, 0, 0, 0, 0, 0])], frame_period_s=0.1).start()
+    time.sleep(0.3)
+    pusher.stop()
+    # the first instant (k + 1/2) x 100 ms of the monotonic clock at or after the scheduled one
+    due = (math.ceil((pusher.started + 0.01) / 0.1 - 0.5) + 0.5) * 0.1
+    assert len(pusher.times) == 1 and due <= pusher.times[0]
+    assert due - pusher.started <= 0.01 + 0.1
+
+
 def test_a_pusher_stopped_before_its_pushes_makes_none():
     made = []
     pusher = Pusher(made.append, [(5.0, [0.1, 0, 0, 0, 0, 0])]).start()
     pusher.stop()
     assert made == [] and pusher.times == []
+
+
+@pytest.fixture
+def patient_rig(tmp_path):
+    """The default simulated rig with a 3 s grab timeout: on the loaded 2-core machine a rendered
+    frame triple can take over the default 1 s, and a grab that times out stops the feeding."""
+    text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")
+    path = tmp_path / "rig.toml"
+    path.write_text(text.replace("frame_timeout_s = 1.0", "frame_timeout_s = 3.0"))
+    assert "frame_timeout_s = 3.0" in path.read_text()
+    return str(path)
 
 
 def _servo(tmp_path, name, *extra):
@@ -88,12 +112,14 @@ def _servo(tmp_path, name, *extra):
     return code, entry, out
 
 
-def test_a_push_is_recovered_from_in_continuous_mode(tmp_path):
+def test_a_push_is_recovered_from_in_continuous_mode(tmp_path, patient_rig):
     # The loaded 2-core machine renders the frame a push lands in slowly (its motion blur): a
     # watchdog of 3 s here, not the default 1 s.
     config = tmp_path / "c.toml"
     config.write_text("[run]\nwatchdog_periods = 30\n")
-    code, entry, out = _servo(tmp_path, "ibvc-3dof-push", "--mode", "continuous", "--config", str(config))
+    code, entry, out = _servo(
+        tmp_path, "ibvc-3dof-push", "--mode", "continuous", "--config", str(config), "--rig", patient_rig
+    )
     assert entry["mode"] == "continuous" and entry["clock"] == "wall"
     assert code == 0 and entry["converged"], entry["message"]
     pushes = entry["pushes"]
@@ -135,14 +161,14 @@ def test_a_push_needs_a_rig_that_can_push(tmp_path):
     assert "cannot push the target" in entry["message"]
 
 
-def test_the_demo_runs_step_and_continuous_mode_with_the_push_experiment(tmp_path):
+def test_the_demo_runs_step_and_continuous_mode_with_the_push_experiment(tmp_path, patient_rig):
     names = [n for n in EXPERIMENTS if n not in ("ibvc-3dof", "ibvc-3dof-push")]
     config = tmp_path / "demo.toml"
     config.write_text(
         "[run]\nwatchdog_periods = 30\n" + "".join(f"[experiment.{n}]\nenabled = false\n" for n in names)
     )
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--config", str(config), "--out", str(out)]) == 0
+    assert main(["demo", "--quick", "--config", str(config), "--rig", patient_rig, "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "step" and [(e["name"], e["mode"]) for e in summary["experiments"]] == [
         ("ibvc-3dof", "step"),

@@ -9,6 +9,7 @@ whose measured error is inside the tolerance again, after one that showed it out
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,12 +24,21 @@ class Pusher:
     """Pushes ``schedule`` = ((seconds after :meth:`start`, pose increment), ...) through ``push``
     from a thread; :attr:`times` are the monotonic times of the pushes made, :attr:`error` a push
     that failed (the later ones are then not made). :meth:`stop` pushes the total back, so that the
-    rig is left as it was found."""
+    rig is left as it was found.
+
+    ``frame_period_s``: each push waits for the middle between two exposures of cameras that
+    free-run on the grid ``k * frame_period_s`` of the monotonic clock (the simulated ones): they
+    render a push inside an exposure as motion blur from up to 41 sub-frames per view, seconds of
+    rendering that would stall the loop's frames; a real push is not timed."""
 
     def __init__(
-        self, push: Callable[[Sequence[float]], Any], schedule: Sequence[tuple[float, Sequence[float]]]
+        self,
+        push: Callable[[Sequence[float]], Any],
+        schedule: Sequence[tuple[float, Sequence[float]]],
+        frame_period_s: float | None = None,
     ):
         self.push, self.schedule = push, [(float(t), [float(v) for v in d]) for t, d in schedule]
+        self.frame_period_s = frame_period_s
         self.times: list[float] = []
         self.error: BaseException | None = None
         self._total = np.zeros(6)
@@ -44,7 +54,10 @@ class Pusher:
     def _run(self) -> None:
         try:
             for at, delta in self.schedule:
-                if self._stop.wait(max(0.0, self.started + at - time.monotonic())):
+                when = self.started + at
+                if self.frame_period_s:
+                    when = (math.ceil(when / self.frame_period_s - 0.5) + 0.5) * self.frame_period_s
+                if self._stop.wait(max(0.0, when - time.monotonic())):
                     return
                 self.times.append(time.monotonic())
                 self.push(delta)
