@@ -281,13 +281,14 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
-                fps = getattr(next(iter(getattr(self.rig.rig, "cameras", [])), None), "fps", None)
-                period = 1.0 / fps if fps else None  # the simulated cameras' frame grid
-                pusher = Pusher(self.rig.push, ex.pushes, period) if ex.pushes else None
-                # The stop rule waits for frames exposed after the last push (and its first frame).
-                hold = ex.pushes[-1][0] + 2 * self.config.run.continuous_period_s if ex.pushes else 0.0
-                if pusher is not None:
-                    pusher.start()
+                pusher, hold = None, 0.0
+                if ex.pushes:
+                    fps = getattr(self.rig.rig.cameras[0], "fps", None)  # the simulated cameras' grid
+                    grid = 1.0 / fps if fps else None
+                    pusher = Pusher(self.rig.push, ex.pushes, grid).start()
+                    # The stop rule waits for frames exposed after the last push (which waits up
+                    # to a frame period for the middle between two exposures) and its first frame.
+                    hold = ex.pushes[-1][0] + (grid or 0.0) + 2 * self.config.run.continuous_period_s
                 try:
                     result = self.drive(
                         scheme,
