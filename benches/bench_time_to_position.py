@@ -13,7 +13,7 @@ Run: python -m pytest benches/bench_time_to_position.py --benchmark-enable --ben
 
 ``test_time_to_position_continuous_against_step`` (issue 13): in one run, over seeded start poses
 (the sweep's box inside the depth of field; 20 with --benchmark-enable, 2 without), 5 DOF, each
-continuous scheme (IBVC; PBVC once it runs continuously): step mode with the paper's and the
+scheme (IBVC and PBVC): step mode with the paper's and the
 tuned gains on the VirtualClock, continuous mode (tuned gains) on the wall clock, each start's
 physical limit (the emulator's analytic profile: ``MotionModel.move_duration`` +
 ``settle_duration`` for that start error at VLS, plus two frame periods), median and worst.
@@ -32,7 +32,7 @@ from microvis_rs.clock import WALL_CLOCK, VirtualClock
 from microvis_rs.experiments.config import load_config
 from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
-from microvis_rs.experiments.runner import CONTINUOUS_SCHEMES, GAIN_SETS, Session, run_experiments
+from microvis_rs.experiments.runner import GAIN_SETS, Session, run_experiments
 from microvis_rs.experiments.sweep import random_starts
 from microvis_rs.io import load_rig
 from microvis_rs.servo import EXPERIMENTS
@@ -120,9 +120,8 @@ def _compare(out, starts_n):
     step, continuous = sessions["step"], sessions["continuous"]
     rows = []
     try:
-        schemes = [s for s in ("ibvc", "pbvc") if s in CONTINUOUS_SCHEMES]
-        if "pbvc" in schemes:
-            continuous.calibration = step.calibrate()
+        schemes = ("ibvc", "pbvc")
+        continuous.calibration = step.calibrate()
         starts = random_starts(step.rig.scene, starts_n, START_SEED)
         for scheme in schemes:
             base = EXPERIMENTS[f"{scheme}-5dof"]

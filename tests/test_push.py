@@ -1,6 +1,6 @@
 """The push experiments (issue 13): the target pushed through the emulator's PUSH during one
-continuous run, the recovery time after each push, and the refusals (step mode, PBVC until its
-continuous mode exists, a rig that cannot push)."""
+continuous run, the recovery time after each push, and the refusals (step mode, a rig that
+cannot push)."""
 
 import json
 import math
@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from microvis_rs.cli import main
 from microvis_rs.experiments.push import Pusher, recovery_times
-from microvis_rs.experiments.runner import CONTINUOUS_SCHEMES
 from microvis_rs.servo import EXPERIMENTS, PUSH_EXPERIMENTS
 from microvis_rs.servo.log import History, StepRecord
 
@@ -112,13 +111,14 @@ def _servo(tmp_path, name, *extra):
     return code, entry, out
 
 
-def test_a_push_is_recovered_from_in_continuous_mode(tmp_path, patient_rig):
+@pytest.mark.parametrize("name", ["ibvc-3dof-push", "pbvc-3dof-push"])
+def test_a_push_is_recovered_from_in_continuous_mode(tmp_path, patient_rig, name):
     # The loaded 2-core machine renders the frame a push lands in slowly (its motion blur): a
     # watchdog of 3 s here, not the default 1 s.
     config = tmp_path / "c.toml"
     config.write_text("[run]\nwatchdog_periods = 30\n")
     code, entry, out = _servo(
-        tmp_path, "ibvc-3dof-push", "--mode", "continuous", "--config", str(config), "--rig", patient_rig
+        tmp_path, name, "--mode", "continuous", "--config", str(config), "--rig", patient_rig
     )
     assert entry["mode"] == "continuous" and entry["clock"] == "wall"
     assert code == 0 and entry["converged"], entry["message"]
@@ -144,15 +144,6 @@ def test_a_push_experiment_in_step_mode_is_refused_before_anything_moves(tmp_pat
     code, entry, _ = _servo(tmp_path, "ibvc-3dof-push", "--mode", "step")
     assert code == 1 and entry["status"] == "failed" and entry["reason"] == "unsupported-mode"
     assert "use --mode continuous" in entry["message"] and entry["steps"] is None
-
-
-@pytest.mark.skipif("pbvc" in CONTINUOUS_SCHEMES, reason="PBVC runs continuously now")
-def test_pbvc_push_refuses_until_pbvc_runs_continuously(tmp_path):
-    code, entry, out = _servo(tmp_path, "pbvc-3dof-push", "--mode", "continuous")
-    assert code == 1 and entry["status"] == "failed" and entry["reason"] == "unsupported-mode"
-    assert "continuous mode for PBVC is not available yet" in entry["message"]
-    assert entry["steps"] is None and entry["logs"] == [], "nothing ran (no IBVC in its place)"
-    assert not (out / "calibration.json").exists()
 
 
 def test_a_push_needs_a_rig_that_can_push(tmp_path):

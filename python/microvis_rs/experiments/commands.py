@@ -34,7 +34,7 @@ from .live import LiveView, LiveViewError
 from .report import all_converged, rebuild
 from .rigs import open_experiment_rig
 from .rundir import RunDirectory
-from .runner import CONTINUOUS_SCHEMES, GAIN_SETS, Session, default_out, progress, run_experiments
+from .runner import GAIN_SETS, Session, default_out, progress, run_experiments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 EXIT_CODES = (
@@ -415,8 +415,6 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
 
 def _demo(args: argparse.Namespace) -> int:
     names = list(EXPERIMENTS)
-    if args.mode == "continuous":
-        names = [n for n in names if EXPERIMENTS[n].scheme in CONTINUOUS_SCHEMES]
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
@@ -432,25 +430,21 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _continuous_part(session: Session, args: argparse.Namespace) -> None:
-    """The demo's continuous mode after its step mode: the experiments of the schemes continuous
-    mode runs, and the push experiments, in DIR/continuous (its own run directory and report). An
+    """The demo's continuous mode after its step mode: the experiments and the push experiments
+    in DIR/continuous (its own run directory and report). An
     in-process simulated rig is opened again on the wall clock (continuous mode's Ticker runs in
     real time) with the continuous cameras' exposure; calibration and Jacobians are the step part's."""
     from ..io.rig import load_rig
 
     config = replace(session.config, run=replace(session.config.run, mode="continuous"))
-    enabled = [n for n in config.enabled if n in EXPERIMENTS]
-    names = [n for n in enabled if EXPERIMENTS[n].scheme in CONTINUOUS_SCHEMES]
+    names = list(config.enabled)
     gain_sets = ("tuned",) if session.quick else GAIN_SETS
     if session.quick:  # the time budget: the push experiments stand for the disturbance ones
         names = [n for n in names if not EXPERIMENTS[n].disturbances]
-    skipped = [n for n in enabled if n not in names]
-    if skipped:
-        progress(f"continuous mode: not available for {', '.join(skipped)} yet (IBVC only)")
     out = session.run.path / "continuous"
     info = dict(session.run.info, mode="continuous", experiments=names, gain_sets=list(gain_sets))
     info = {k: v for k, v in info.items() if k not in ("started", "finished", "calibration")}
-    run = RunDirectory(out, {**info, "skipped": skipped})
+    run = RunDirectory(out, info)
     progress(f"continuous mode: run directory {out}")
     rig = session.rig
     if rig.clock.virtual:
@@ -509,8 +503,7 @@ def _servo(args: argparse.Namespace) -> int:
     gain_sets = GAIN_SETS if args.gains == "both" else (args.gains,)
 
     def body(session: Session) -> int:
-        runnable = session.config.run.mode == "step" or args.scheme in CONTINUOUS_SCHEMES
-        if args.scheme == "pbvc" and session.calibration is None and runnable:
+        if args.scheme == "pbvc" and session.calibration is None:
             _calibrate_phase(session)
         run_experiments(session, session.run.info["experiments"], gain_sets)
         return EXIT_OK

@@ -47,8 +47,6 @@ from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
 GAIN_SETS = ("paper", "tuned")
-# The schemes continuous mode runs (servo/continuous.py); PBVC's is not there yet (issue 13).
-CONTINUOUS_SCHEMES = ("ibvc",)
 # A single move along a microscope's optical axis stays within its depth of field (paper IV.A:
 # microscopes 1 and 3 look along Y, 0.43 mm; microscope 2 along Z, 1.73 mm): along Y tighter
 # than the simulated rig's 1 mm per move. The paper's own moves along Y are at most 0.4 mm.
@@ -221,12 +219,6 @@ class Session:
             raise ServoError(
                 "unsupported-mode",
                 f"{ex.name} pushes the target during one continuous run: use --mode continuous",
-            )
-        if mode == "continuous" and ex.scheme not in CONTINUOUS_SCHEMES:
-            raise ServoError(
-                "unsupported-mode",
-                f"{ex.name}: continuous mode for {ex.scheme.upper()} is not available yet "
-                f"(continuous schemes: {', '.join(CONTINUOUS_SCHEMES)})",
             )
         if ex.pushes:
             self.rig.push([0.0] * 6)  # reads the total push: raises on a rig that cannot push

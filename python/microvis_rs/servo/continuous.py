@@ -507,6 +507,8 @@ def run_continuous(
             t0 = time.monotonic()
             measurement = measure_mean(rig, settings.verify_samples)
             e, info = source.error(measurement)
+            # the ticks' feature error (PBVC's own error info has none): one shape for every record
+            info = {**info, "feature_error": -feature_difference(control.goal, measurement.s)}
             truth = measurement.truth
             history.append(
                 StepRecord.from_measurement(
