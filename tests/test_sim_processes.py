@@ -436,6 +436,14 @@ GOAL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 START = (0.15, -0.06, 0.08, 0.0, 0.0, 0.0)
 
 
+def emulator_motion_law() -> object:
+    """The motion law of the emulator process's config, for the latency compensation (the servo
+    cannot read it from a controller in another process)."""
+    from microvis_rs.simulation.hexapod_emulator.motion import motion_law
+
+    return motion_law(HexapodConfig.from_mapping(tomllib.loads(EMULATOR_TOML)))
+
+
 def _to(rig: object, pose: tuple[float, ...]) -> None:
     rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))  # type: ignore[attr-defined]
 
@@ -482,7 +490,9 @@ def test_continuous_mode_converges_over_gcs_on_the_separate_process_rig(continuo
     rig, ibvc, gains = continuous_rig
     _to(rig, START)
     stop = StopCondition(5.0)
-    settings = ContinuousSettings(period_s=0.1, watchdog_periods=20, max_time_s=20.0)
+    settings = ContinuousSettings(
+        period_s=0.1, watchdog_periods=20, max_time_s=20.0, motion=emulator_motion_law()
+    )
     result = run_continuous(rig, ibvc, gains, stop, settings=settings)
     assert result.converged, result.message
     commands = [r for r in result.history if r.extra.get("tick", {}).get("status") == "command"]
@@ -502,7 +512,9 @@ def test_a_stalled_camera_halts_continuous_mode_within_k_periods_over_gcs(contin
     rig, ibvc, gains = continuous_rig
     _to(rig, START)
     # Slow enough that the move takes several periods: 0.15 mm at the loop's 0.2 mm/s bound.
-    settings = ContinuousSettings(period_s=0.1, watchdog_periods=3, max_time_s=20.0, velocity_mm_s=0.2)
+    settings = ContinuousSettings(
+        period_s=0.1, watchdog_periods=3, max_time_s=20.0, velocity_mm_s=0.2, motion=emulator_motion_law()
+    )
 
     def stall_soon() -> None:
         time.sleep(0.4)
