@@ -81,7 +81,7 @@ class ContinuousSettings:
     velocity_mm_s: float | None = None
     velocity_deg_s: float | None = None
     latency_compensation: bool = True
-    motion: Any = None
+    motion: _native.MotionModel | None = None
     command_delay_s: float | None = None
     adaptive_gain: tuple[float, float, float] | None = None
     broyden_min_motion: float = 10.0
@@ -150,8 +150,7 @@ class _ControlMatrix:
         return np.asarray(self.source.model.control_matrix, float)
 
     def refresh(self, d: Mapping[str, Any], history: History) -> np.ndarray | None:
-        if d["status"] not in ("acquired", "command"):
-            return None
+        """After the newest measured decision ``d`` (acquired or command) of a batch."""
         if self.pbvc:
             return self.source.control_matrix_at(np.asarray(d["features"]), np.asarray(d["edges"]))
         if not self.broyden or d["status"] != "command":
@@ -410,6 +409,12 @@ def run_continuous(
             time_to_position_s=seconds,
         )
 
+    def refresh_control(measured: Mapping[str, Any] | None) -> None:
+        """G from the newest features, for the next tick (after the command: it does not wait)."""
+        refreshed = None if measured is None else control.refresh(measured, history)
+        if refreshed is not None:
+            engine.set_control(refreshed)
+
     e: np.ndarray | None = None
     try:
         while True:
@@ -441,6 +446,7 @@ def run_continuous(
                     return finish("halted", "watchdog", "no decision from the loop in time", e)
                 newest: dict[str, Any] | None = None
                 newest_record: StepRecord | None = None
+                measured: dict[str, Any] | None = None
                 for d in decisions:
                     ticks += 1
                     status = d["status"]
@@ -470,9 +476,8 @@ def run_continuous(
                         },
                     )
                     history.append(record)
-                    refreshed = control.refresh(d, history)
-                    if refreshed is not None:
-                        engine.set_control(refreshed)
+                    if status in ("acquired", "command"):
+                        measured = d
                     if status != "command":
                         continue
                     newest, newest_record = d, record
@@ -487,6 +492,7 @@ def run_continuous(
                     if growing >= settings.divergence_ticks:
                         return finish("halted", "diverging", f"error grew for {growing} consecutive ticks", e)
                 if newest is None or newest_record is None:
+                    refresh_control(measured)
                     continue
                 target = base.copy()
                 target[index] = newest["target"]
@@ -501,6 +507,7 @@ def run_continuous(
                 engine.sent(newest["index"], time.monotonic())
                 commands += 1
                 newest_record.move_s = time.monotonic() - t0
+                refresh_control(measured)
                 reached = in_tolerance >= settings.in_tolerance_frames
             close_engine()
             hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
