@@ -116,11 +116,22 @@ def add_subcommands(sub: Any) -> None:
         return parser
 
     demo = add(
-        "demo", "calibrate, explore and run the paper's five experiments with paper and tuned gains", _demo
+        "demo",
+        "calibrate, explore and run the paper's five experiments with paper and tuned gains, in step "
+        "and in continuous mode (with the push experiments)",
+        _demo,
     )
     _common(demo)
     _live(demo)
     _record(demo)
+    demo.add_argument(
+        "--mode",
+        choices=("step", "continuous", "both"),
+        default="both",
+        help="step mode (look-then-move), continuous mode (its runs in DIR/continuous), or both "
+        "(default); under --quick, continuous mode runs the tuned gains only, and the push "
+        "experiments instead of the disturbance ones",
+    )
     calibrate = add(
         "calibrate",
         "calibrate the clear imaging planes with the sphere (PBVC)",
@@ -217,8 +228,9 @@ def _prepare(args: argparse.Namespace, command: str) -> tuple[ExperimentConfig, 
     from ..io.rig import load_rig
 
     config = load_config(args.config, quick=args.quick)
-    if getattr(args, "mode", None):
-        config = replace(config, run=replace(config.run, mode=args.mode))
+    mode = getattr(args, "mode", None)
+    if mode:  # the demo's "both" starts in step mode (_demo)
+        config = replace(config, run=replace(config.run, mode="step" if mode == "both" else mode))
     rig = _with_scene(load_rig(args.rig), args)
     plant = getattr(args, "plant", None) or config.run.plant
     # A rig file that points at a real controller runs the hardware path whatever --plant says.
@@ -300,7 +312,14 @@ def _session(
     except OSError as exc:
         print(f"microvis {command}: {_os_error(exc)}", file=sys.stderr)
         return EXIT_ERROR
-    experiments = [e for e in experiments if e in config.enabled]
+    # The push experiments run in continuous mode; in step mode only when asked for by name (refused).
+    asked = getattr(args, "experiment", None)
+    experiments = [
+        e
+        for e in experiments
+        if e in config.enabled
+        and (config.run.mode == "continuous" or not EXPERIMENTS[e].pushes or e == asked)
+    ]
     try:
         run = RunDirectory(
             out,
@@ -329,8 +348,11 @@ def _session(
         virtual = args.clock == "virtual" and in_process and config.run.mode == "step"
         # A sweep learns its models on a clock where computing takes no time: the same every time.
         clock = VirtualClock(measured_compute=command != "sweep") if virtual else WALL_CLOCK
+        exposure = config.run.continuous_exposure_us if config.run.mode == "continuous" else None
         try:
-            rig = open_experiment_rig(rig_spec, plant, seed=config.run.seed, clock=clock)
+            rig = open_experiment_rig(
+                rig_spec, plant, seed=config.run.seed, clock=clock, exposure_us=exposure
+            )
         except SafetyError as exc:
             if isinstance(exc, FaultLatchedError | ConnectionLostError | MotionTimeoutError):
                 raise
@@ -381,7 +403,7 @@ def _session(
         progress(f"cannot write the report in {out}: {_os_error(exc)}")
         return EXIT_ERROR if code in (EXIT_OK, EXIT_FAILED) else code
     progress(f"summary: {out / 'summary.json'}, report: {out / 'report.md'}")
-    if experiments:
+    if experiments or "continuous_run" in summary:
         if code == EXIT_OK and not all_converged(summary):
             code = EXIT_FAILED
     progress(f"{command}: done in {time.monotonic() - started:.1f} s (exit code {code})")
@@ -437,13 +459,59 @@ def _demo(args: argparse.Namespace) -> int:
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
-        _explore_phase(
-            session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.run.info["experiments"]]
-        )
+        _explore_phase(session, [n for n in ("ibvc-3dof", "ibvc-5dof") if n in session.config.enabled])
         run_experiments(session, session.run.info["experiments"])
+        if args.mode == "both" and session.rig.plant == "scene":
+            progress("continuous mode: needs a camera rig (the scene plant has no images); not run")
+        elif args.mode == "both":
+            _continuous_part(session, args)
         return EXIT_OK
 
     return _session(args, "demo", names, GAIN_SETS, body)
+
+
+def _continuous_part(session: Session, args: argparse.Namespace) -> None:
+    """The demo's continuous mode after its step mode: the experiments and the push experiments
+    in DIR/continuous (its own run directory and report). An
+    in-process simulated rig is opened again on the wall clock (continuous mode's Ticker runs in
+    real time) with the continuous cameras' exposure; calibration and Jacobians are the step part's."""
+    from ..io.rig import load_rig
+
+    config = replace(session.config, run=replace(session.config.run, mode="continuous"))
+    names = list(config.enabled)
+    gain_sets = ("tuned",) if session.quick else GAIN_SETS
+    if session.quick:  # the time budget: the push experiments stand for the disturbance ones
+        names = [n for n in names if not EXPERIMENTS[n].disturbances]
+    out = session.run.path / "continuous"
+    info = dict(session.run.info, mode="continuous", experiments=names, gain_sets=list(gain_sets))
+    info = {k: v for k, v in info.items() if k not in ("started", "finished", "calibration")}
+    run = RunDirectory(out, info)
+    progress(f"continuous mode: run directory {out}")
+    rig = session.rig
+    if rig.clock.virtual:
+        rig = open_experiment_rig(
+            load_rig(args.rig),
+            rig.plant,
+            seed=config.run.seed,
+            clock=WALL_CLOCK,
+            exposure_us=config.run.continuous_exposure_us,
+        )
+    status = "error"
+    try:
+        part = Session(rig, run, config, session.quick, session.calibration, session.live)
+        part.models.update(session.models)  # identified on the same (simulated) hardware
+        part.failures.update(session.failures)
+        run_experiments(part, names, gain_sets)
+        status = "finished"
+    finally:
+        run.finish(status=status)
+        if rig is not session.rig:
+            rig.close()
+    summary = rebuild(out, figures=not session.quick)
+    converged = sum(1 for e in summary["experiments"] if e["converged"])
+    session.run.note(
+        "continuous_run", {"path": "continuous", "runs": len(summary["experiments"]), "converged": converged}
+    )
 
 
 def _calibrate(args: argparse.Namespace) -> int:

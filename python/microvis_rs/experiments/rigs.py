@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from ..clock import WALL_CLOCK, RigClock, VirtualClock
 from ..io.rig import RigSpec
 from ..servo import HexapodRig
 from ..servo.focus import FocusGate
+from ..servo.model import ServoError
 from ..simulation.plants import ScenePlant, SyntheticRig
 from ..vocabulary import DOF_MASKS, GCS_AXES, POSE_KEYS, Measurement, pose_dict
 from .replay import FrameRecorder
@@ -184,6 +186,9 @@ class ExperimentRig:
         self.rig.on_frames = self.recorder.frames
         return self.recorder
 
+    # The emulator's true-pose channel (tcp://HOST:PORT) of a separate-process simulated rig.
+    pose_channel: str | None = None
+
     @property
     def clock(self) -> RigClock:
         return getattr(self.rig, "clock", WALL_CLOCK)
@@ -202,6 +207,23 @@ class ExperimentRig:
             self.rig.disturb(pose)
         else:
             self.move_to(pose)
+
+    def push(self, delta: Sequence[float]) -> list[float]:
+        """Push the target by ``delta`` (tx..rz, mm and deg) behind the controller's back: the
+        emulator's ``PUSH``, in process or over its pose channel; returns the total push. Raises
+        ServoError ``no-push`` on a rig without one (hardware, the scene plant)."""
+        emulator = getattr(self.hexapod, "emulator", None)
+        if emulator is not None:
+            return list(emulator.push(delta))
+        if self.pose_channel is not None:
+            from ..simulation.pose_channel import PoseClient
+
+            with PoseClient(self.pose_channel) as channel:
+                return channel.push(delta)
+        raise ServoError(
+            "no-push",
+            f"the {self.plant} rig cannot push the target: pushes need the simulated hexapod's PUSH",
+        )
 
     def calibrate(self, plan: SweepPlan) -> Calibration:
         """Clear-plane calibration with the sphere (paper III.A) about the home pose. On the rendered
@@ -248,12 +270,26 @@ class ExperimentRig:
                 self.recorder.close()
 
 
+def _pose_channel(spec: RigSpec) -> str | None:
+    """The pose channel the rig's simulated cameras render from (``sim://N?pose=...``), if any."""
+    for camera in spec.cameras.values():
+        parts = urlsplit(camera.address)
+        if parts.scheme == "sim" and "pose" in parse_qs(parts.query):
+            return parse_qs(parts.query)["pose"][0]
+    return None
+
+
 def open_experiment_rig(
-    spec: RigSpec, plant: str, seed: int = 0, clock: RigClock | None = None
+    spec: RigSpec,
+    plant: str,
+    seed: int = 0,
+    clock: RigClock | None = None,
+    exposure_us: float | None = None,
 ) -> ExperimentRig:
     """Open ``spec`` for the experiments; ``plant`` ("rendered" or "scene") applies to a simulated rig.
     ``clock``: the rig clock of the in-process simulated rig (default: a new VirtualClock); any other
-    rig runs on the wall clock."""
+    rig runs on the wall clock. ``exposure_us``: the in-process rendered cameras' exposure where
+    the rig file sets none (default: the camera's)."""
     in_process = spec.hexapod_address.startswith("sim://")
     if not in_process and clock is not None and clock.virtual:
         raise ValueError(
@@ -284,7 +320,7 @@ def open_experiment_rig(
             for camera in cameras.values():
                 camera.close()
             raise
-        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap)
+        return ExperimentRig(rig, "hardware", hexapod=hexapod, views=tap, pose_channel=_pose_channel(spec))
     # The rig's [scene] (default: the part, 1 mm x 3 mm with a 2 um irregular rim, on clean images).
     scene, camera_options = spec.simulated_scene()
     if plant == "scene":
@@ -311,6 +347,7 @@ def open_experiment_rig(
             "clock": clock,
             **({"fps": c.fps} if c.fps is not None else {}),
             **({"exposure_us": c.exposure_us} if c.exposure_us is not None else {}),
+            **({"exposure_us": exposure_us} if c.exposure_us is None and exposure_us is not None else {}),
         }
         for name, c in spec.cameras.items()
     }

@@ -33,7 +33,7 @@ from ..servo import (
 )
 from ..servo.approach import FinalApproach, approach_after
 from ..servo.budget import precision_budget, standstill_frames
-from ..servo.continuous import ContinuousSettings, run_continuous
+from ..servo.continuous import ContinuousSettings, loop_timing, run_continuous
 from ..servo.log import History
 from ..servo.loop import average_measurements
 from ..vocabulary import POSE_KEYS, Measurement
@@ -41,6 +41,7 @@ from .config import ExperimentConfig
 from .live import LiveView
 from .paper_experiments import PaperExperiment
 from .precision import budget_entry, precision_scheme
+from .push import Pusher, recovery_times
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
 
@@ -209,15 +210,19 @@ class Session:
         stop: StopCondition,
         *,
         settings: LoopSettings | None = None,
+        hold_s: float = 0.0,
         **kwargs: Any,
     ) -> ServoResult:
-        """One servo run in the configured mode (``settings``: the step loop's, default the session's)."""
+        """One servo run in the configured mode (``settings``: the step loop's, default the session's;
+        ``hold_s``: continuous mode stops no sooner than this after its start)."""
         if self.config.run.mode == "step":
             return scheme.run(self.rig.rig, gains, stop, settings=settings or self.settings, **kwargs)
         if not isinstance(self.rig.rig, HexapodRig):
             raise ServoError("unsupported-mode", "continuous mode needs a camera rig (HexapodRig)")
         r = self.config.run
-        continuous = ContinuousSettings(period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods)
+        continuous = ContinuousSettings(
+            period_s=r.continuous_period_s, watchdog_periods=r.watchdog_periods, hold_s=hold_s
+        )
         approach = None if settings is None else settings.approach
         if approach is None:
             return run_continuous(self.rig.rig, scheme, gains, stop, settings=continuous, **kwargs)
@@ -235,6 +240,17 @@ class Session:
             log_path=None if log is None else Path(log).with_suffix(".approach.jsonl"),
             header=kwargs.get("header"),
         )
+
+    def check_mode(self, ex: PaperExperiment) -> None:
+        """Refuse, before anything moves, an experiment the configured mode or the rig cannot run."""
+        mode = self.config.run.mode
+        if ex.pushes and mode != "continuous":
+            raise ServoError(
+                "unsupported-mode",
+                f"{ex.name} pushes the target during one continuous run: use --mode continuous",
+            )
+        if ex.pushes:
+            self.rig.push([0.0] * 6)  # reads the total push: raises on a rig that cannot push
 
     def servo(self, ex: PaperExperiment, which: str) -> dict[str, Any]:
         """One experiment with one gain set; never raises for a failure of the experiment itself."""
@@ -257,7 +273,9 @@ class Session:
         times: list[float | None] = []
         breakdowns: list[dict[str, float]] = []
         record["clock"] = "virtual" if self.rig.clock.virtual else "wall"
+        histories: list[History] = []
         try:
+            self.check_mode(ex)
             scheme = self.scheme(ex)
             if which == "tuned" and self.config.run.precision:
                 scheme = precision_scheme(self, ex, scheme)
@@ -286,35 +304,62 @@ class Session:
                     self.rig.disturb(start)
                 log = self.run.step_log(ex.name, which, i)
                 logs.append(log.name)
+                pusher, hold = None, 0.0
+                if ex.pushes:
+                    fps = getattr(self.rig.rig.cameras[0], "fps", None)  # the simulated cameras' grid
+                    grid = 1.0 / fps if fps else None
+                    pusher = Pusher(self.rig.push, ex.pushes, grid).start()
+                    # The stop rule waits for frames exposed after the last push (which waits up
+                    # to a frame period for the middle between two exposures) and its first frame.
+                    hold = ex.pushes[-1][0] + (grid or 0.0) + 2 * self.config.run.continuous_period_s
                 self.label_frames(f"logs/{log.name}")
-                result = self.drive(
-                    scheme,
-                    gains,
-                    stop,
-                    settings=settings,
-                    goal_pose=ex.goal,
-                    log_path=log,
-                    on_step=None if self.live is None else self.live.step,
-                    header={
-                        "experiment": ex.name,
-                        "gain_set": which,
-                        "segment": i,
-                        "start": list(start),
-                        "goal": list(ex.goal),
-                    },
-                )
+                try:
+                    result = self.drive(
+                        scheme,
+                        gains,
+                        stop,
+                        settings=settings,
+                        hold_s=hold,
+                        goal_pose=ex.goal,
+                        log_path=log,
+                        on_step=None if self.live is None else self.live.step,
+                        header={
+                            "experiment": ex.name,
+                            "gain_set": which,
+                            "segment": i,
+                            "start": list(start),
+                            "goal": list(ex.goal),
+                            **({"pushes": [[t, list(d)] for t, d in ex.pushes]} if ex.pushes else {}),
+                        },
+                    )
+                finally:
+                    if pusher is not None:
+                        pusher.stop()
                 if result.extra.get("approach_log"):  # continuous mode's final approach
                     logs.append(Path(result.extra["approach_log"]).name)
+                histories.append(result.history)
+                if pusher is not None:
+                    record["pushes"] = recovery_times(
+                        result.history, pusher.times, stop.tolerances(ex.dofs), ex.pushes
+                    )
+                    if pusher.error is not None:
+                        raise ServoError("push-failed", f"{type(pusher.error).__name__}: {pusher.error}")
                 times.append(result.time_to_position_s)
                 breakdowns.extend([result.time_breakdown] if result.time_breakdown else [])
                 if not result.converged:
                     break
             assert result is not None
+            recovered = all(p["recovery_s"] is not None for p in record.get("pushes", []))
+            pushed = len(record.get("pushes", [])) == len(ex.pushes)
+            status, reason, message = result.status, result.reason, result.message
+            if result.converged and not (recovered and pushed):
+                status, reason = "not-recovered", "push-not-recovered"
+                message = f"converged, but not back within the tolerance after every push: {record['pushes']}"
             record.update(
-                converged=result.converged and len(logs) == len(segments),
-                status=result.status,
-                reason=result.reason,
-                message=result.message,
+                converged=result.converged and len(logs) == len(segments) and recovered and pushed,
+                status=status,
+                reason=reason,
+                message=message,
                 steps=result.steps,
                 iterations=result.iterations,
                 segments=len(logs),
@@ -345,6 +390,8 @@ class Session:
                 final_error_deg=[None] * 3,
             )
         record.update(time_result(times, breakdowns, len(segments)))
+        if self.config.run.mode == "continuous" and histories:
+            record["loop_timing"] = loop_timing(histories)
         record["logs"] = logs
         if self.live is not None:
             self.live.stop()
