@@ -11,8 +11,8 @@ from importlib import resources
 import numpy as np
 import pytest
 from microvis_rs.cli import main
+from microvis_rs.experiments.paper_experiments import EXPERIMENTS, PUSH_EXPERIMENTS
 from microvis_rs.experiments.push import Pusher, recovery_times
-from microvis_rs.servo import EXPERIMENTS, PUSH_EXPERIMENTS
 from microvis_rs.servo.log import History, StepRecord
 
 

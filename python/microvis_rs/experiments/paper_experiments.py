@@ -98,3 +98,10 @@ EXPERIMENTS: dict[str, PaperExperiment] = {
     _IBVC_DISTURBANCE.name: _IBVC_DISTURBANCE,
     **PUSH_EXPERIMENTS,
 }
+
+
+def paper_gains(experiment: str) -> Gains:
+    """The paper's PI gains for one of its experiments (names as in paper.toml)."""
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"experiment: expected one of {sorted(EXPERIMENTS)}, got {experiment!r}")
+    return EXPERIMENTS[experiment].gains
