@@ -261,9 +261,9 @@ def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_flo
     lines = (tmp_path / "approach.jsonl").read_text().splitlines()
     phases = [json.loads(line).get("extra", {}).get("phase") for line in lines]
     assert phases.count("handover") == 1 and phases.count("approach") >= 1
-    # The continuous engine does not time itself yet: the approach's own rig seconds only.
-    assert coarse.time_to_position_s is None and result.time_to_position_s is None
-    assert result.extra["approach_s"] > 0
+    # The whole time to position: the continuous run's, then the approach's own rig seconds.
+    assert coarse.time_to_position_s is not None and result.extra["approach_s"] > 0
+    assert result.time_to_position_s == pytest.approx(coarse.time_to_position_s + result.extra["approach_s"])
     assert result.iterations > coarse.iterations and result.steps >= coarse.steps + 1
 
 
