@@ -127,10 +127,11 @@ def add_subcommands(sub: Any) -> None:
     demo.add_argument(
         "--mode",
         choices=("step", "continuous", "both"),
-        default="both",
+        default=None,
         help="step mode (look-then-move), continuous mode (its runs in DIR/continuous), or both "
-        "(default); under --quick, continuous mode runs the tuned gains only, and the push "
-        "experiments instead of the disturbance ones",
+        "(default; with --quick, step: the quick demo keeps its one-minute budget); under --quick, "
+        "continuous mode runs the tuned gains only, and the push experiments instead of the "
+        "disturbance ones",
     )
     calibrate = add(
         "calibrate",
@@ -456,6 +457,8 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
 
 def _demo(args: argparse.Namespace) -> int:
     names = list(EXPERIMENTS)
+    if args.mode is None:
+        args.mode = "step" if args.quick else "both"
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
