@@ -10,7 +10,8 @@ from importlib import resources
 
 import numpy as np
 import pytest
-from microvis_rs.cli import main
+from microvis_rs.cli import build_parser, main
+from microvis_rs.experiments.commands import demo_mode
 from microvis_rs.experiments.paper_experiments import EXPERIMENTS, PUSH_EXPERIMENTS
 from microvis_rs.experiments.push import Pusher, recovery_times
 from microvis_rs.servo.log import History, StepRecord
@@ -152,6 +153,12 @@ def test_a_push_needs_a_rig_that_can_push(tmp_path):
     assert "cannot push the target" in entry["message"]
 
 
+def test_the_demo_runs_both_modes_by_default_and_step_mode_alone_under_quick():
+    assert demo_mode(None, quick=False) == "both" and demo_mode(None, quick=True) == "step"
+    assert demo_mode("continuous", quick=True) == "continuous" and demo_mode("both", quick=True) == "both"
+    assert build_parser().parse_args(["demo"]).mode is None
+
+
 def test_the_demo_runs_step_and_continuous_mode_with_the_push_experiment(tmp_path, patient_rig):
     names = [n for n in EXPERIMENTS if n not in ("ibvc-3dof", "ibvc-3dof-push")]
     config = tmp_path / "demo.toml"
@@ -159,7 +166,23 @@ def test_the_demo_runs_step_and_continuous_mode_with_the_push_experiment(tmp_pat
         "[run]\nwatchdog_periods = 30\n" + "".join(f"[experiment.{n}]\nenabled = false\n" for n in names)
     )
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--config", str(config), "--rig", patient_rig, "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "demo",
+                "--quick",
+                "--mode",
+                "both",
+                "--config",
+                str(config),
+                "--rig",
+                patient_rig,
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "step" and [(e["name"], e["mode"]) for e in summary["experiments"]] == [
         ("ibvc-3dof", "step"),

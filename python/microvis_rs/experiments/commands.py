@@ -455,10 +455,15 @@ def _explore_phase(session: Session, names: Sequence[str]) -> bool:
     return ok
 
 
+def demo_mode(mode: str | None, quick: bool) -> str:
+    """The demo's ``--mode``: as given, else both modes, or step mode alone under ``--quick`` (the
+    quick demo's one-minute budget; its continuous part adds about 40 s)."""
+    return mode or ("step" if quick else "both")
+
+
 def _demo(args: argparse.Namespace) -> int:
     names = list(EXPERIMENTS)
-    if args.mode is None:
-        args.mode = "step" if args.quick else "both"
+    args.mode = demo_mode(args.mode, args.quick)
 
     def body(session: Session) -> int:
         _calibrate_phase(session)
