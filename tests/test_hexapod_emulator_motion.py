@@ -109,8 +109,13 @@ def test_on_target_only_after_settling_and_the_dwell(rig) -> None:
 
 @pytest.mark.parametrize(
     "retarget",
-    ["MOV X 0.3 Y 0.4", "MOV X 2", "MOV X -0.5"],
-    ids=["new direction: brake, then go", "further ahead: keep going", "behind: brake, come back"],
+    ["MOV X 0.3 Y 0.4", "MOV X 2", "MOV X 1.2 Y 0.004", "MOV X -0.5"],
+    ids=[
+        "new direction: brake, then go",
+        "further ahead: keep going",
+        "just off the line: keep going",
+        "behind: brake, come back",
+    ],
 )
 def test_a_retarget_mid_move_keeps_position_and_velocity_continuous(rig, retarget) -> None:
     dev, clock, _emu = rig
@@ -136,6 +141,34 @@ def test_a_retarget_mid_move_keeps_position_and_velocity_continuous(rig, retarge
     clock.t += 5.0
     assert dev.qONT("X")["X"]
     assert dev.qPOS(list(target)) == pytest.approx(target, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("retarget", "keeps_going"),
+    [("MOV X 2", True), ("MOV X 1.2 Y 0.004 Z -0.003", True), ("MOV X 0.3 Y 0.4", False)],
+    ids=["on the line", "just off the line", "a sharp turn"],
+)
+def test_a_retarget_near_the_line_goes_on_without_braking_to_rest(rig, retarget, keeps_going) -> None:
+    """The continuous servo's case: a new target every frame, never exactly on the line."""
+    dev, clock, _emu = rig
+    dt = 0.001
+    start = clock.t
+    command(dev, "MOV X 1")
+    clock.t = start + 0.3
+    cruising = sample_x(dev, clock, clock.t - 2 * dt, 2, dt)
+    speed = (cruising[1] - cruising[0]) / dt
+    assert speed > 0.85
+    command(dev, retarget)
+    poses = []
+    for k in range(400):  # 0.4 s, before the final deceleration of the moves that go on
+        clock.t = start + 0.3 + k * dt
+        answer = dev.qPOS(["X", "Y", "Z"])
+        poses.append([answer["X"], answer["Y"], answer["Z"]])
+    slowest = np.min(np.max(np.abs(np.diff(np.array(poses), axis=0) / dt), axis=1))
+    if keeps_going:
+        assert slowest > 0.5 * speed
+    else:
+        assert slowest < 0.05 * speed
 
 
 def test_a_halt_brakes_within_the_limits_and_sets_error_10(rig) -> None:

@@ -12,8 +12,18 @@
 //!   planned at the limits divided by that gain.
 //!
 //! A new move while moving (assumption: PI does not document it) re-plans from the reference's
-//! position, velocity and acceleration: toward a target further along the same line it keeps
-//! going; otherwise it brakes to rest along its line and then moves straight to the new target.
+//! position, velocity and acceleration without stopping when it can: the new straight line to the
+//! target starts from the current position with the current velocity's and acceleration's parts
+//! along it (their Euclidean projections in path units) as its initial speed and acceleration.
+//! It may do so when what the projection drops, the parts across the new line, is no more than the
+//! limits change in one servo cycle of the controller ([`SERVO_CYCLE_S`], assumption: ~1 kHz, as
+//! its 1 ms wave-table points suggest): velocity by at most `acceleration * cycle`, acceleration by
+//! at most `jerk * cycle`, per axis. On the same line that part is zero and the profile simply
+//! goes on, as a target just off it does (the continuous servo's case). Otherwise (a sharper turn,
+//! a target behind, or one too close to stop at) it brakes to rest along its line and then moves
+//! straight to the new target. The reference's position is continuous either way, its velocity
+//! within that one-cycle step; the encoder, the reference through the servo, is continuous in
+//! position, velocity and acceleration.
 //! Everything is fixed-size (`Copy`), so planning and evaluating allocate nothing.
 
 use crate::error::{CoreError, CoreResult};
@@ -23,6 +33,9 @@ pub const AXES: usize = 6;
 /// Pieces of one plan: braking (3), a move to rest (7), the final rest.
 pub const MAX_PIECES: usize = 11;
 const BISECTIONS: usize = 80;
+/// The controller's servo cycle (s, assumption): a re-plan may change the reference's velocity
+/// and acceleration at once by what the acceleration and jerk limits allow in one cycle.
+pub const SERVO_CYCLE_S: f64 = 1e-3;
 const GRID_PER_HALF_PERIOD: f64 = 32.0;
 /// Below this (mm, mm/s) the servo's ringing counts as gone.
 pub const REST_MM: f64 = 1e-12;
@@ -358,28 +371,34 @@ impl MotionModel {
         let (mut off, mut distance) = offset(&here);
         let mut legs: [Option<Leg>; 2] = [None, None];
         if v > 0.0 || a != 0.0 {
-            let same_line = distance > 0.0
-                && (0..AXES)
-                    .all(|i| (off[i] / distance - piece.direction[i] * scale[i]).abs() < 1e-9);
-            let ahead = if same_line {
-                plan_to_rest(v, a, distance, &limits)
+            let onward = if distance > 0.0 {
+                self.onward(&piece.direction, v, a, &off, distance, &limits)
             } else {
                 None
             };
-            let brake = ahead.is_none();
-            let segments = ahead.unwrap_or_else(|| velocity_change(v, a, 0.0, &limits));
-            legs[0] = Some(Leg {
-                origin: here,
-                direction: piece.direction,
-                v0: v,
-                a0: a,
-                segments,
-            });
-            if brake {
-                here = along(&here, &piece.direction, run(&segments, v, a).0);
-                (off, distance) = offset(&here);
-            } else {
-                distance = 0.0;
+            match onward {
+                Some((direction, v0, a0, segments)) => {
+                    legs[0] = Some(Leg {
+                        origin: here,
+                        direction,
+                        v0,
+                        a0,
+                        segments,
+                    });
+                    distance = 0.0;
+                }
+                None => {
+                    let segments = velocity_change(v, a, 0.0, &limits);
+                    legs[0] = Some(Leg {
+                        origin: here,
+                        direction: piece.direction,
+                        v0: v,
+                        a0: a,
+                        segments,
+                    });
+                    here = along(&here, &piece.direction, run(&segments, v, a).0);
+                    (off, distance) = offset(&here);
+                }
             }
         }
         if distance > 0.0 {
@@ -398,6 +417,42 @@ impl MotionModel {
         }
         let planned = legs.iter().any(Option::is_some);
         self.build(&legs, now, y, y_dot, if planned { end } else { &here })
+    }
+
+    /// The move that goes on from path velocity `v` and acceleration `a` along `direction` to the
+    /// path offset `off` (`distance` its largest part), without stopping: its direction, initial
+    /// speed and acceleration and segments. None when the motion across the new line is more than
+    /// one servo cycle's change, it points away, or the target is too close to stop at.
+    fn onward(
+        &self,
+        direction: &Pose,
+        v: f64,
+        a: f64,
+        off: &Pose,
+        distance: f64,
+        limits: &PathLimits,
+    ) -> Option<(Pose, f64, f64, Segments)> {
+        let scale = &self.params.path_scale;
+        let old: Pose = std::array::from_fn(|i| direction[i] * scale[i]);
+        let new: Pose = std::array::from_fn(|i| off[i] / distance);
+        let dot = |p: &Pose, q: &Pose| (0..AXES).map(|i| p[i] * q[i]).sum::<f64>();
+        let share = dot(&old, &new) / dot(&new, &new);
+        // never faster than the limit, unless already so (VLS lowered while moving)
+        let v0 = (v * share).min(v.max(limits.velocity));
+        let a0 = (a * share).clamp(-limits.acceleration, limits.acceleration);
+        let dropped = |before: f64, after: f64| {
+            (0..AXES)
+                .map(|i| (before * old[i] - after * new[i]).abs())
+                .fold(0.0, f64::max)
+        };
+        if v0 < 0.0
+            || dropped(v, v0) > limits.acceleration * SERVO_CYCLE_S
+            || dropped(a, a0) > limits.jerk * SERVO_CYCLE_S
+        {
+            return None;
+        }
+        let segments = plan_to_rest(v0, a0, distance, limits)?;
+        Some((std::array::from_fn(|i| new[i] / scale[i]), v0, a0, segments))
     }
 
     /// Stop as soon as the limits at `velocity` allow, along the current line.

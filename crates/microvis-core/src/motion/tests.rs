@@ -92,6 +92,95 @@ fn a_retarget_keeps_the_motion_continuous() {
     }
 }
 
+/// The largest |finite difference| of order 1..=3 of `pose` over `[t0, t1]`, all axes.
+fn extremes(pose: impl Fn(f64) -> Pose, t0: f64, t1: f64) -> [f64; 3] {
+    let dt = 1e-3;
+    let poses: Vec<Pose> = (0..=((t1 - t0) / dt) as usize)
+        .map(|k| pose(t0 + k as f64 * dt))
+        .collect();
+    let mut out = [0.0; 3];
+    for i in 0..AXES {
+        let mut d: Vec<f64> = poses.iter().map(|q| q[i]).collect();
+        for slot in &mut out {
+            d = d.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+            *slot = d.iter().fold(*slot, |m: f64, x| m.max(x.abs()));
+        }
+    }
+    out
+}
+
+fn speed(model: &MotionModel, p: &Profile, t: f64) -> f64 {
+    let dt = 1e-6;
+    let (a, b) = (model.encoder(p, t), model.encoder(p, t + dt));
+    (0..AXES)
+        .map(|i| ((b[i] - a[i]) / dt).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_retarget_further_along_the_line_keeps_the_profile() {
+    let model = realistic();
+    let rest = model.at_rest(&[0.0; AXES], 0.0);
+    let first = model.retarget(&rest, 0.0, &x(1.0), 1.0);
+    let second = model.retarget(&first, 0.3, &x(2.0), 1.0);
+    // as if the move had gone to 2 mm from the start
+    assert!((second.profile_end - model.move_duration(2.0, 1.0)).abs() < 1e-9);
+    assert_eq!(model.encoder(&second, second.rest_at), x(2.0));
+}
+
+#[test]
+fn a_retarget_just_off_the_line_goes_on_without_braking_within_the_limits() {
+    let model = realistic();
+    let rest = model.at_rest(&[0.0; AXES], 0.0);
+    let first = model.retarget(&rest, 0.0, &x(1.0), 1.0);
+    let t = 0.3;
+    let end = [1.2, 0.004, -0.003, 0.0, 0.0, 0.002];
+    let second = model.retarget(&first, t, &end, 1.0);
+    let cruising = speed(&model, &first, t);
+    assert!(cruising > 0.85, "{cruising}");
+    // no braking to rest: the speed stays up until the final deceleration
+    for k in 0..700 {
+        let now = t + k as f64 * 1e-3;
+        assert!(speed(&model, &second, now) > 0.5 * cruising, "{now}");
+    }
+    let remaining = model.path_length(&model.encoder(&first, t), &end);
+    assert!(
+        second.profile_end - t < remaining / cruising + 0.1,
+        "{}",
+        second.profile_end
+    );
+    // continuous in position and velocity at the retarget
+    let (dt, before, after) = (1e-6, model.encoder(&first, t), model.encoder(&second, t));
+    let (b0, a1) = (
+        model.encoder(&first, t - dt),
+        model.encoder(&second, t + dt),
+    );
+    for i in 0..AXES {
+        assert!((before[i] - after[i]).abs() < 1e-12);
+        assert!(((before[i] - b0[i]) / dt - (a1[i] - after[i]) / dt).abs() < 1e-3);
+    }
+    // within the encoder's limits (velocity 1, 20 mm/s^2, 5000 mm/s^3) across the retarget
+    let encoder = |now: f64| model.encoder(if now < t { &first } else { &second }, now);
+    let [v, a, j] = extremes(encoder, t - 0.05, second.rest_at);
+    assert!(
+        v <= 1.0 + 1e-6 && a <= 20.0 * 1.01 && j <= 5000.0 * 1.01,
+        "{v} {a} {j}"
+    );
+    assert_eq!(model.encoder(&second, second.rest_at), end);
+}
+
+#[test]
+fn a_sharp_turn_still_brakes_to_rest_first() {
+    let model = realistic();
+    let rest = model.at_rest(&[0.0; AXES], 0.0);
+    let first = model.retarget(&rest, 0.0, &x(1.0), 1.0);
+    let second = model.retarget(&first, 0.3, &[0.5, 0.5, 0.0, 0.0, 0.0, 0.0], 1.0);
+    let slowest = (0..400)
+        .map(|k| speed(&model, &second, 0.3 + k as f64 * 1e-3))
+        .fold(f64::INFINITY, f64::min);
+    assert!(slowest < 0.05, "{slowest}");
+}
+
 #[test]
 fn a_brake_stops_short_along_the_line() {
     let model = realistic();

@@ -27,7 +27,9 @@ Behaviour, and the choices made where PI's documentation is not at hand:
   (profile and settling), ``ONT?`` turns true once the encoder has stayed within the on-target
   tolerance for the dwell time. :meth:`HexapodEmulator.true_pose` adds the move errors of
   :mod:`.errors` (a long, reversing move sees the paper's repeatability), which the controller
-  cannot see (as on the real rig, where only vision sees it).
+  cannot see (as on the real rig, where only vision sees it). A new move while moving re-plans
+  from the current motion (assumption): it goes on without stopping toward a target on or just
+  off the current line, and brakes to rest first for a sharper turn (:mod:`.motion`).
 - ``HLT``, ``STP`` and ``#24`` brake the platform to rest (the target becomes that pose), abort
   referencing and set error 10. ``SPI`` needs U = V = W = 0 (else error 9); ``VLS`` is refused
   while moving (error 53) or outside (0, ``max_velocity_mm_s``] (error 8).

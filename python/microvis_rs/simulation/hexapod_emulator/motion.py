@@ -18,11 +18,19 @@ works, virtual ones included):
   overshoot included, within the velocity, acceleration and jerk limits.
 
 A new move while moving (assumption: PI's documentation of this is not at hand) re-plans from the
-reference's current position, velocity and acceleration. Toward a target further along the same
-line it keeps going (one profile from the current state); otherwise the platform brakes to rest
-along its current line within the limits and then moves straight to the new target. Either way
-the position, velocity and acceleration stay continuous. A stop (``HLT``, ``STP``, ``#24``) is the
-same braking without a new move.
+reference's current position, velocity and acceleration, without stopping when it can: the new
+straight line to the target starts from the current position with the current velocity's and
+acceleration's parts along it (their projections in path units) as its initial speed and
+acceleration. It may do so when the parts across the new line, which the re-plan drops, are no more
+than the limits change in one servo cycle of the controller (``SERVO_CYCLE_S`` in the law, 1 ms,
+an assumption from the C-887's 1 ms wave-table points): velocity by ``acceleration * 1 ms``,
+acceleration by ``jerk * 1 ms``, per axis. A target further along the same line or just off it
+(the continuous servo's new target every frame) is thus approached in one profile. Otherwise (a
+sharper turn, a target behind, or one too close to stop at) the platform brakes to rest along its
+current line within the limits and then moves straight to the new target. The encoder pose stays
+continuous in position, velocity and acceleration either way (the reference's velocity steps by at
+most that one-cycle change). A stop (``HLT``, ``STP``, ``#24``) is the same braking without a new
+move.
 
 This module adds what is the controller's, not the law's: ``ONT?`` (the on-target window and its
 dwell) and the repeatability error blended in along each move.
