@@ -19,9 +19,10 @@
 //! limits change in one servo cycle of the controller ([`SERVO_CYCLE_S`], assumption: ~1 kHz, as
 //! its 1 ms wave-table points suggest): velocity by at most `acceleration * cycle`, acceleration by
 //! at most `jerk * cycle`, per axis. On the same line that part is zero and the profile simply
-//! goes on, as a target just off it does (the continuous servo's case). Otherwise (a sharper turn,
-//! a target behind, or one too close to stop at) it brakes to rest along its line and then moves
-//! straight to the new target. The reference's position is continuous either way, its velocity
+//! goes on, as a target just off it does (the continuous servo's case). For a sharper turn it
+//! first slows down along its line to the corner speed at which the part across the new line is
+//! half that change, then goes on the same way. Otherwise (a target behind, or one too close to
+//! stop at) it brakes to rest along its line and then moves straight to the new target. The reference's position is continuous either way, its velocity
 //! within that one-cycle step; the encoder, the reference through the servo, is continuous in
 //! position, velocity and acceleration.
 //! Everything is fixed-size (`Copy`), so planning and evaluating allocate nothing.
@@ -388,16 +389,44 @@ impl MotionModel {
                     distance = 0.0;
                 }
                 None => {
-                    let segments = velocity_change(v, a, 0.0, &limits);
+                    // slow down along the line to a speed the turn allows, then go on; else stop
+                    let turn = self.corner_speed(&piece.direction, &off, distance, &limits);
+                    let slowed = turn.and_then(|corner| {
+                        let segments = velocity_change(v, a, corner.min(v), &limits);
+                        let (length, v1, a1) = run(&segments, v, a);
+                        let there = along(&here, &piece.direction, length);
+                        let (off, distance) = offset(&there);
+                        let onward = if distance > 0.0 {
+                            self.onward(&piece.direction, v1, a1, &off, distance, &limits)
+                        } else {
+                            None
+                        };
+                        onward.map(|next| (segments, there, next))
+                    });
+                    let full_stop = velocity_change(v, a, 0.0, &limits);
                     legs[0] = Some(Leg {
                         origin: here,
                         direction: piece.direction,
                         v0: v,
                         a0: a,
-                        segments,
+                        segments: slowed.map_or(full_stop, |(segments, ..)| segments),
                     });
-                    here = along(&here, &piece.direction, run(&segments, v, a).0);
-                    (off, distance) = offset(&here);
+                    match slowed {
+                        Some((_, there, (direction, v0, a0, segments))) => {
+                            legs[1] = Some(Leg {
+                                origin: there,
+                                direction,
+                                v0,
+                                a0,
+                                segments,
+                            });
+                            distance = 0.0;
+                        }
+                        None => {
+                            here = along(&here, &piece.direction, run(&full_stop, v, a).0);
+                            (off, distance) = offset(&here);
+                        }
+                    }
                 }
             }
         }
@@ -419,6 +448,16 @@ impl MotionModel {
         self.build(&legs, now, y, y_dot, if planned { end } else { &here })
     }
 
+    /// The old and new lines' directions in path units (largest part 1) and the share of a motion
+    /// along the old one that lies along the new one (Euclidean projection).
+    fn turn(&self, direction: &Pose, off: &Pose, distance: f64) -> (Pose, Pose, f64) {
+        let scale = &self.params.path_scale;
+        let old: Pose = std::array::from_fn(|i| direction[i] * scale[i]);
+        let new: Pose = std::array::from_fn(|i| off[i] / distance);
+        let dot = |p: &Pose, q: &Pose| (0..AXES).map(|i| p[i] * q[i]).sum::<f64>();
+        (old, new, dot(&old, &new) / dot(&new, &new))
+    }
+
     /// The move that goes on from path velocity `v` and acceleration `a` along `direction` to the
     /// path offset `off` (`distance` its largest part), without stopping: its direction, initial
     /// speed and acceleration and segments. None when the motion across the new line is more than
@@ -432,11 +471,7 @@ impl MotionModel {
         distance: f64,
         limits: &PathLimits,
     ) -> Option<(Pose, f64, f64, Segments)> {
-        let scale = &self.params.path_scale;
-        let old: Pose = std::array::from_fn(|i| direction[i] * scale[i]);
-        let new: Pose = std::array::from_fn(|i| off[i] / distance);
-        let dot = |p: &Pose, q: &Pose| (0..AXES).map(|i| p[i] * q[i]).sum::<f64>();
-        let share = dot(&old, &new) / dot(&new, &new);
+        let (old, new, share) = self.turn(direction, off, distance);
         // never faster than the limit, unless already so (VLS lowered while moving)
         let v0 = (v * share).min(v.max(limits.velocity));
         let a0 = (a * share).clamp(-limits.acceleration, limits.acceleration);
@@ -452,7 +487,25 @@ impl MotionModel {
             return None;
         }
         let segments = plan_to_rest(v0, a0, distance, limits)?;
+        let scale = &self.params.path_scale;
         Some((std::array::from_fn(|i| new[i] / scale[i]), v0, a0, segments))
+    }
+
+    /// The speed along `direction` at which turning toward the path offset `off` drops at most
+    /// half of one servo cycle's velocity change (half: the slowing-down moves the corner a
+    /// little); None when the new line points back.
+    fn corner_speed(
+        &self,
+        direction: &Pose,
+        off: &Pose,
+        distance: f64,
+        limits: &PathLimits,
+    ) -> Option<f64> {
+        let (old, new, share) = self.turn(direction, off, distance);
+        let across = (0..AXES)
+            .map(|i| (old[i] - share * new[i]).abs())
+            .fold(0.0, f64::max);
+        (share > 0.0 && across > 0.0).then(|| 0.5 * limits.acceleration * SERVO_CYCLE_S / across)
     }
 
     /// Stop as soon as the limits at `velocity` allow, along the current line.

@@ -170,15 +170,32 @@ fn a_retarget_just_off_the_line_goes_on_without_braking_within_the_limits() {
 }
 
 #[test]
-fn a_sharp_turn_still_brakes_to_rest_first() {
+fn a_turn_slows_to_its_corner_speed_and_goes_on_within_the_limits() {
     let model = realistic();
     let rest = model.at_rest(&[0.0; AXES], 0.0);
     let first = model.retarget(&rest, 0.0, &x(1.0), 1.0);
-    let second = model.retarget(&first, 0.3, &[0.5, 0.5, 0.0, 0.0, 0.0, 0.0], 1.0);
-    let slowest = (0..400)
-        .map(|k| speed(&model, &second, 0.3 + k as f64 * 1e-3))
-        .fold(f64::INFINITY, f64::min);
-    assert!(slowest < 0.05, "{slowest}");
+    let t = 0.3;
+    let speed_at = |p: &Profile, k: usize| speed(&model, p, t + k as f64 * 1e-3);
+    let slowest = |p: &Profile| {
+        (0..400)
+            .map(|k| speed_at(p, k))
+            .fold(f64::INFINITY, f64::min)
+    };
+    // 1.4 degrees: slows to about 0.4 of the cruise, never to rest
+    let gentle = [1.0, 0.018, 0.0, 0.0, 0.0, 0.0];
+    let second = model.retarget(&first, t, &gentle, 1.0);
+    let low = slowest(&second);
+    assert!(low > 0.2 && low < 0.8, "{low}");
+    let encoder = |now: f64| model.encoder(if now < t { &first } else { &second }, now);
+    let [v, a, j] = extremes(encoder, t - 0.05, second.rest_at);
+    assert!(
+        v <= 1.0 + 1e-6 && a <= 20.0 * 1.01 && j <= 5000.0 * 1.01,
+        "{v} {a} {j}"
+    );
+    assert_eq!(model.encoder(&second, second.rest_at), gentle);
+    // a sharp turn slows nearly to rest
+    let sharp = model.retarget(&first, t, &[0.5, 0.5, 0.0, 0.0, 0.0, 0.0], 1.0);
+    assert!(slowest(&sharp) < 0.05, "{}", slowest(&sharp));
 }
 
 #[test]

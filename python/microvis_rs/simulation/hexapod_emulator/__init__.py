@@ -29,7 +29,8 @@ Behaviour, and the choices made where PI's documentation is not at hand:
   :mod:`.errors` (a long, reversing move sees the paper's repeatability), which the controller
   cannot see (as on the real rig, where only vision sees it). A new move while moving re-plans
   from the current motion (assumption): it goes on without stopping toward a target on or just
-  off the current line, and brakes to rest first for a sharper turn (:mod:`.motion`).
+  off the current line, slows down to a corner speed first for a sharper turn, and brakes to
+  rest first for a target behind (:mod:`.motion`).
 - ``HLT``, ``STP`` and ``#24`` brake the platform to rest (the target becomes that pose), abort
   referencing and set error 10. ``SPI`` needs U = V = W = 0 (else error 9); ``VLS`` is refused
   while moving (error 53) or outside (0, ``max_velocity_mm_s``] (error 8).

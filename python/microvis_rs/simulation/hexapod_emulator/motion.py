@@ -25,9 +25,11 @@ acceleration. It may do so when the parts across the new line, which the re-plan
 than the limits change in one servo cycle of the controller (``SERVO_CYCLE_S`` in the law, 1 ms,
 an assumption from the C-887's 1 ms wave-table points): velocity by ``acceleration * 1 ms``,
 acceleration by ``jerk * 1 ms``, per axis. A target further along the same line or just off it
-(the continuous servo's new target every frame) is thus approached in one profile. Otherwise (a
-sharper turn, a target behind, or one too close to stop at) the platform brakes to rest along its
-current line within the limits and then moves straight to the new target. The encoder pose stays
+(the continuous servo's new target every frame) is thus approached in one profile. For a sharper
+turn the platform first slows down along its line to the corner speed at which that part is half
+the one-cycle change, then goes on. Otherwise (a target behind, or one too close to stop at) it
+brakes to rest along its current line within the limits and then moves straight to the new
+target. The encoder pose stays
 continuous in position, velocity and acceleration either way (the reference's velocity steps by at
 most that one-cycle change). A stop (``HLT``, ``STP``, ``#24``) is the same braking without a new
 move.
