@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -123,6 +124,35 @@ def test_a_dying_run_is_retried_once_and_counted_once_and_workers_are_reused(tmp
     assert all(r["index"] == i for i, (r, _) in by_index.items() if isinstance(r, dict))
     # two workers for the sweep, plus one started for each of the 4 that died
     assert len({r["pid"] for r in rows}) <= 2 + 4
+
+
+def _revive(marker, how):
+    """Unpickled in each worker as it starts: the first worker to start is killed by a signal
+    (``how="killed"``), or every worker fails by itself (``how="fails"``)."""
+    if how == "fails":
+        raise RuntimeError("cannot start")
+    if not marker.exists():
+        marker.touch()
+        os.kill(os.getpid(), signal.SIGKILL)
+    return {"dir": marker.parent, "once": set(), "always": set()}
+
+
+class _StartingContext:
+    def __init__(self, marker, how):
+        self.marker, self.how = marker, how
+
+    def __reduce__(self):
+        return _revive, (self.marker, self.how)
+
+
+def test_a_worker_killed_while_starting_is_replaced_and_one_that_cannot_start_is_an_error(tmp_path):
+    tasks = [_Task(i) for i in range(8)]
+    killed = _StartingContext(tmp_path / "killed", "killed")
+    outcomes = list(execute(_dies_on, killed, tasks, workers=2))
+    assert sorted(t.index for t, _, _ in outcomes) == list(range(8)) and (tmp_path / "killed").exists()
+    assert all(isinstance(o, dict) and attempts == 1 for _, o, attempts in outcomes), "no run charged"
+    with pytest.raises(RuntimeError, match=r"a sweep worker failed to start \(exit code 1\)"):
+        list(execute(_dies_on, _StartingContext(tmp_path / "fails", "fails"), tasks, workers=2))
 
 
 class _DyingContext(dict):
@@ -373,13 +403,22 @@ def _workers_of(pid):
     return found
 
 
+def _workers_with_rows(out, workers):
+    done = {r["execution"]["worker"] for r in read_json_lines(out / "sweep.jsonl")}
+    return [pid for pid in workers if f"{socket.gethostname()}:{pid}" in done]
+
+
 def test_a_worker_killed_mid_sweep_loses_nothing_and_counts_nothing_twice(tmp_path, reference):
     out = tmp_path / "sweep"
     proc = _start(out, 30, 2)
     _wait_for_lines(out / "sweep.jsonl", 4, proc)
     workers = _workers_of(proc.pid)
     assert len(workers) == 2
-    os.kill(workers[0], signal.SIGKILL)
+    # Kill one that has run already (it is past its start-up, so a run is in flight on it).
+    deadline = time.monotonic() + 60
+    while not (running := _workers_with_rows(out, workers)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(running[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     raw = read_json_lines(out / "sweep.jsonl")

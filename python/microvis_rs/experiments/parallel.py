@@ -167,6 +167,7 @@ def _local(
     payload = pickle.dumps((function, context))
     pool: list[_Worker] = []
     finished = False
+    killed_starting = 0
     try:
         pool = [_Worker(spawn, payload) for _ in range(min(workers, len(pending)))]
         while pending or any(w.sent for w in pool):
@@ -180,9 +181,14 @@ def _local(
                 yield from ((task, row, attempts[task.index] + 1) for task, row in rows)
                 if alive:
                     continue
+                worker.process.join(timeout=5)  # its exit code (a closed pipe can come first)
                 code = worker.process.exitcode
                 if not worker.ready:
-                    raise RuntimeError(f"a sweep worker failed to start (exit code {code})")
+                    # Killed by a signal while starting (nothing sent to it yet): replaced, a few
+                    # times at most; one that fails by itself would fail again.
+                    killed_starting += 1
+                    if code is None or code >= 0 or killed_starting > workers:
+                        raise RuntimeError(f"a sweep worker failed to start (exit code {code})")
                 pool.remove(worker)
                 worker.stop(wait=False)
                 if worker.sent:
