@@ -113,8 +113,10 @@ struct Band {
     scratch: Vec<f32>,
     /// The residuals behind the calibrated std (noise_scale).
     residuals: Vec<f64>,
-    /// Points kept by the occluder test.
+    /// Points kept by the occluder test, and those the first fit supported.
     keep: Vec<bool>,
+    supported: Vec<bool>,
+    occluder: occluder::Scratch,
     fit: FitScratch,
 }
 
@@ -289,17 +291,22 @@ fn band_fit<T: Pixel>(
     band.keep.clear();
     band.keep
         .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
-    let supported = band.keep.clone();
-    if occluder::reject_straight_runs(&band.points, &band.anomalies, predicted, &mut band.keep) > 0
-    {
+    band.supported.clone_from(&band.keep);
+    let straight = occluder::reject_straight_runs(
+        &band.points,
+        &band.anomalies,
+        predicted,
+        &mut band.keep,
+        &mut band.occluder,
+    );
+    if straight > 0 {
         // The fit's own outliers stay (it weighs them again); the straight run goes.
-        let mask: Vec<bool> = band
-            .keep
-            .iter()
-            .zip(&supported)
-            .map(|(&k, &s)| k || !s)
-            .collect();
+        let mut mask = std::mem::take(&mut band.keep);
+        mask.iter_mut()
+            .zip(&band.supported)
+            .for_each(|(k, &s)| *k = *k || !s);
         band.retain(&mask);
+        band.keep = mask;
         fit = fit_geometric_reusing(
             &band.points,
             Some(&band.anomalies),

@@ -34,6 +34,13 @@ fn line_rms(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
     smallest.max(0.0).sqrt()
 }
 
+/// Reusable buffers of [`reject_straight_runs`] (the tracking step allocates nothing once warm).
+#[derive(Debug, Default)]
+pub struct Scratch {
+    kept: Vec<usize>,
+    straight: Vec<bool>,
+}
+
 /// Clears `keep[i]` for the points (in site order along the rim, measured at eccentric anomalies
 /// `anomalies` of `ellipse`; `keep` = the fit's inliers) that lie on a straight run; returns how
 /// many it cleared.
@@ -42,13 +49,17 @@ pub fn reject_straight_runs(
     anomalies: &[f64],
     ellipse: &Ellipse,
     keep: &mut [bool],
+    scratch: &mut Scratch,
 ) -> usize {
-    let kept: Vec<usize> = (0..points.len()).filter(|&i| keep[i]).collect();
+    let Scratch { kept, straight } = scratch;
+    kept.clear();
+    kept.extend((0..points.len()).filter(|&i| keep[i]));
     let n = kept.len();
     if n < 4 * WINDOW {
         return 0;
     }
-    let mut straight = vec![false; n];
+    straight.clear();
+    straight.resize(n, false);
     // Windows wrap around the rim's start.
     for start in (0..n).step_by(WINDOW / 4) {
         let idx = (start..start + WINDOW).map(|k| kept[k % n]);
@@ -101,11 +112,14 @@ mod tests {
     fn a_chord_is_rejected_and_an_irregular_rim_is_not() {
         let (pts, ts, e, on_chord) = rim_with_chord(0.05 * PI);
         let mut keep = vec![true; pts.len()];
-        let cleared = reject_straight_runs(&pts, &ts, &e, &mut keep);
+        let cleared = reject_straight_runs(&pts, &ts, &e, &mut keep, &mut Scratch::default());
         assert!(cleared >= on_chord / 2, "{cleared} of {on_chord}");
         assert!(cleared <= on_chord + WINDOW, "{cleared} of {on_chord}");
         let (pts, ts, e, _) = rim_with_chord(0.0);
         let mut keep = vec![true; pts.len()];
-        assert_eq!(reject_straight_runs(&pts, &ts, &e, &mut keep), 0);
+        assert_eq!(
+            reject_straight_runs(&pts, &ts, &e, &mut keep, &mut Scratch::default()),
+            0
+        );
     }
 }
