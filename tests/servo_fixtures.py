@@ -80,3 +80,14 @@ def truth_calibration(plant: CylinderPlant, **kwargs):
     """A calibration from the synthetic plant's exact plane points (ground truth: unit tests only,
     in tests whose name says so)."""
     return calibrate_from_points(plane_observations(plant, **kwargs), rig="synthetic")
+
+
+def assert_halted_by_the_watchdog(result, settings, periods: int) -> None:
+    """A continuous run halted by its frame watchdog after ``periods`` ticks without a frame:
+    after the last command only empty ticks, fewer than the watchdog's periods, none sent stale."""
+    assert (result.status, result.reason) == ("halted", "watchdog"), result.message
+    assert f"no new frame for {periods} periods" in result.message
+    ticks = [r.extra["tick"] for r in result.history if "tick" in r.extra]
+    last_command = max(i for i, t in enumerate(ticks) if t["status"] == "command")
+    assert all(t["status"] == "no-frame" for t in ticks[last_command + 1 :])
+    assert len(ticks) - 1 - last_command < settings.watchdog_periods

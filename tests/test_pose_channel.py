@@ -23,6 +23,7 @@ from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulat
 from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
 from microvis_rs.simulation.scene import Scene, parse_scene_table
 from pipython import pitools
+from servo_fixtures import assert_halted_by_the_watchdog
 
 # The scene of emulator_fixtures.EMULATOR_TOML (a smaller sensor renders faster; seeing it in the
 # frames proves the cameras took the emulator's scene).
@@ -478,12 +479,7 @@ def test_a_stalled_camera_halts_continuous_mode_within_k_periods_over_gcs(contin
         staller.join()
         for camera in rig.cameras:  # type: ignore[attr-defined]
             camera.stalled = False
-    assert (result.status, result.reason) == ("halted", "watchdog"), result.message
-    assert "no new frame for 3 periods" in result.message
-    ticks = [r.extra["tick"] for r in result.history if "tick" in r.extra]
-    last_command = max(i for i, t in enumerate(ticks) if t["status"] == "command")
-    assert all(t["status"] == "no-frame" for t in ticks[last_command + 1 :])
-    assert len(ticks) - 1 - last_command < settings.watchdog_periods
+    assert_halted_by_the_watchdog(result, settings, periods=3)
     # HLT over GCS: the platform stopped where it was, short of the goal.
     position, target = rig.hexapod.position(), rig.hexapod.target()  # type: ignore[attr-defined]
     assert all(abs(position[a] - target[a]) < 1e-6 for a in position), (position, target)

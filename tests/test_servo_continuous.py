@@ -33,6 +33,7 @@ from microvis_rs.servo.continuous import ContinuousSettings, exposure_time, run_
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
+from servo_fixtures import assert_halted_by_the_watchdog
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
@@ -226,12 +227,7 @@ def test_a_stalled_camera_halts_within_the_watchdog_periods(setup):
         staller.join()
         for camera in rig.cameras:
             camera.stalled = False
-    assert (result.status, result.reason) == ("halted", "watchdog"), result.message
-    assert "no new frame for 3 periods" in result.message
-    ticks = [r.extra["tick"] for r in result.history if "tick" in r.extra]
-    last_command = max(i for i, t in enumerate(ticks) if t["status"] == "command")
-    assert all(t["status"] == "no-frame" for t in ticks[last_command + 1 :])
-    assert len(ticks) - 1 - last_command < settings.watchdog_periods
+    assert_halted_by_the_watchdog(result, settings, periods=3)
     # HLT: the platform stopped where it was, short of the goal.
     position, target = rig.hexapod.position(), rig.hexapod.target()
     assert all(abs(position[a] - target[a]) < 1e-6 for a in position), (position, target)
