@@ -134,11 +134,12 @@ def test_latency_compensation_removes_the_overshoot(setup):
     tx = 0  # the DOF of the largest start error (1.3 mm): its overshoot is the loop's delay's
     tol_mm = STOP.translation_um * 1e-3
     # Measured on the realistic profile (10 fps here, 2 ms command latency, decisions up to 0.1 s
-    # late on the loaded machine): tx 0-6 um with the compensation, 0.23-0.27 mm without. The
-    # truth carries the repeatability error the loop cannot see (2 um on tx), as in the bound of
-    # the convergence test: no overshoot beyond the stop tolerance.
+    # late on the loaded machine): tx 0-6 um with the compensation, 0.19-0.27 mm without (the
+    # less, the less late the decisions: 0.19 mm on an idle CI machine). The truth carries the
+    # repeatability error the loop cannot see (2 um on tx), as in the bound of the convergence
+    # test: no overshoot beyond the stop tolerance with it; without it, more than 1.5 frame periods
+    # of travel at 1 mm/s on every DOF (below).
     assert overshoot[True][tx] < tol_mm + 3e-3, overshoot
-    assert overshoot[False][tx] > 40 * tol_mm, overshoot
     # The other DOFs start 0.4 and 0.2 mm off. ty still passes its goal by 15-50 um with the
     # compensation: not the delay but the Jacobian's cross-coupling while tx travels 1.3 mm (the
     # error it predicts for ty is off by that much until tx arrives); 0.25 mm without.
