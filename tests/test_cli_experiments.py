@@ -51,6 +51,8 @@ def test_demo_help_names_its_options(capsys):
         ("[run]\ntuned_model_error = 1.5\n", "[run].tuned_model_error", "in [0, 1)"),
         ("[run]\ntuned_stop_rotation_deg = 0\n", "[run].tuned_stop_rotation_deg", "(0, 3]"),
         ("[run]\ntuned_stop_translation_um = 'x'\n", "[run].tuned_stop_translation_um", "(0, 1000]"),
+        ("[run]\ncontinuous_period_s = nan\n", "[run].continuous_period_s", "(0, 1], got nan"),
+        ("[run]\ncontinuous_exposure_us = 7e4\n", "[run].continuous_exposure_us", "(0, 66000], got 70000.0"),
         ("[quick]\nplant = 'scene'\n", "[quick].plant", "unknown key"),
         ("[experiment.ibvc-3dof]\nkp = [0.1]\n", "[experiment.ibvc-3dof].kp", "expected 3 numbers"),
         ("[experiment.ibvc-3dof]\nki = [0.5, -0.1, 0.4]\n", "[experiment.ibvc-3dof].ki", "in [0, 2]"),

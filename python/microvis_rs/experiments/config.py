@@ -103,6 +103,18 @@ def _int(section: TomlTable, key: str, default: int, lo: int, hi: int) -> int:
     return int(value)
 
 
+def _number(
+    section: TomlTable, key: str, default: float, lo: float, hi: float, *, hi_open: bool = False
+) -> float:
+    """A finite number in (lo, hi], or in [lo, hi) with ``hi_open``."""
+    interval = f"[{lo:g}, {hi:g})" if hi_open else f"({lo:g}, {hi:g}]"
+    value = section.get(key, (int, float), default, what=f"a number in {interval}")
+    inside = lo <= value < hi if hi_open else lo < value <= hi
+    if not (math.isfinite(value) and inside):
+        raise ExperimentConfigError(f"{section.key(key)}: expected a number in {interval}, got {value!r}")
+    return float(value)
+
+
 def _run_settings(section: TomlTable, base: RunSettings, *, quick: bool) -> RunSettings:
     values: dict[str, Any] = {}
     if not quick:
@@ -118,39 +130,19 @@ def _run_settings(section: TomlTable, base: RunSettings, *, quick: bool) -> RunS
         raise ExperimentConfigError(f"{section.key('mode')}: expected one of {list(MODES)}, got {mode!r}")
     values["mode"] = mode
     values["watchdog_periods"] = _int(section, "watchdog_periods", base.watchdog_periods, 1, 1000)
-    period = section.get(
-        "continuous_period_s", (int, float), base.continuous_period_s, what="a number in (0, 1]"
+    values["continuous_period_s"] = _number(section, "continuous_period_s", base.continuous_period_s, 0, 1)
+    values["continuous_exposure_us"] = _number(
+        section, "continuous_exposure_us", base.continuous_exposure_us, 0, 66000
     )
-    if not (math.isfinite(period) and 0 < period <= 1):
-        raise ExperimentConfigError(
-            f"{section.key('continuous_period_s')}: expected a number in (0, 1], got {period!r}"
-        )
-    values["continuous_period_s"] = float(period)
-    exposure = section.get(
-        "continuous_exposure_us", (int, float), base.continuous_exposure_us, what="a number in (0, 66000]"
-    )
-    if not (math.isfinite(exposure) and 0 < exposure <= 66000):
-        raise ExperimentConfigError(
-            f"{section.key('continuous_exposure_us')}: expected a number in (0, 66000], got {exposure!r}"
-        )
-    values["continuous_exposure_us"] = float(exposure)
     for key in ("teach_samples", "samples_per_step", "exploration_samples"):
         values[key] = _int(section, key, getattr(base, key), 1, 64)
     values["max_steps"] = _int(section, "max_steps", base.max_steps, 1, 1000)
-    error = section.get("tuned_model_error", (int, float), base.tuned_model_error, what="a number in [0, 1)")
-    if not (math.isfinite(error) and 0 <= error < 1):
-        raise ExperimentConfigError(
-            f"{section.key('tuned_model_error')}: expected a number in [0, 1), got {error!r}"
-        )
-    values["tuned_model_error"] = float(error)
+    values["tuned_model_error"] = _number(
+        section, "tuned_model_error", base.tuned_model_error, 0, 1, hi_open=True
+    )
     values["precision"] = section.get("precision", bool, base.precision, what="true or false")
     for key, hi in (("tuned_stop_translation_um", 1000.0), ("tuned_stop_rotation_deg", 3.0)):
-        value = section.get(key, (int, float), getattr(base, key), what=f"a number in (0, {hi:g}]")
-        if not (math.isfinite(value) and 0 < value <= hi):
-            raise ExperimentConfigError(
-                f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}"
-            )
-        values[key] = float(value)
+        values[key] = _number(section, key, getattr(base, key), 0, hi)
     section.done()
     return replace(base, **values)
 
@@ -179,12 +171,7 @@ def _experiment(section: TomlTable, ex: PaperExperiment) -> tuple[PaperExperimen
         ("stop_translation_um", ex.stop.translation_um, 1000.0),
         ("stop_rotation_deg", ex.stop.rotation_deg, 3.0),
     ):
-        value = section.get(key, (int, float), default, what=f"a number in (0, {hi:g}]")
-        if not (math.isfinite(value) and 0 < value <= hi):
-            raise ExperimentConfigError(
-                f"{section.key(key)}: expected a number in (0, {hi:g}], got {value!r}"
-            )
-        stop[key.removeprefix("stop_")] = float(value)
+        stop[key.removeprefix("stop_")] = _number(section, key, default, 0, hi)
     enabled = section.get("enabled", bool, True, what="true or false")
     section.done()
     updated = replace(ex, gains_kp_ki=tuple(zip(kp, ki, strict=True)), stop=StopCondition(**stop))
