@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import CameraError
 from .frames import Frame
+from .registry import SchemeRegistry
 
 FrameListener = Callable[[Frame], object]
 #: (latch command, latched value) of a camera's timestamp counter: GenICam SFNC, GigE Vision 1.x.
@@ -423,20 +424,17 @@ class CameraBackend:
     features: tuple[str, ...] = ()
 
 
-_BACKENDS: dict[str, CameraBackend] = {}
+_BACKENDS: SchemeRegistry[CameraBackend] = SchemeRegistry()
 
 
 def register_camera_backend(scheme: str, backend: CameraBackend) -> None:
-    """Make ``SCHEME://...`` addresses open through ``backend`` (the simulated rig registers
-    ``sim://`` this way; a second registration of a scheme replaces the first)."""
-    if not (isinstance(scheme, str) and scheme.isidentifier()):
-        raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
-    _BACKENDS[scheme] = backend
+    """Make ``SCHEME://...`` camera addresses open through ``backend`` (see :class:`SchemeRegistry`)."""
+    _BACKENDS.register(scheme, backend)
 
 
 def camera_backends() -> dict[str, CameraBackend]:
     """The registered backends by scheme, in registration order."""
-    return dict(_BACKENDS)
+    return _BACKENDS.all()
 
 
 def bounded(lo: float, hi: float, kind: Callable[[str], Any] = float) -> Callable[[str], Any]:
@@ -471,7 +469,7 @@ def check_camera_address(address: str) -> str:
         raise TypeError(f"address: expected a str, got {type(address).__name__}")
     scheme, sep, rest = address.partition("://")
     if not sep or scheme not in _BACKENDS:
-        schemes = ", ".join(s + "://" for s in _BACKENDS)
+        schemes = ", ".join(s + "://" for s in _BACKENDS.all())
         raise ValueError(
             f"camera address {address!r}: unknown scheme {scheme if sep else address!r} "
             f"(no camera backend registered for it); expected one of {schemes}"

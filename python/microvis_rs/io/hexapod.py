@@ -34,6 +34,7 @@ from ..errors import (
     SafetyError,
 )
 from ..vocabulary import GCS_AXES
+from .registry import SchemeRegistry
 from .safety import SafetyLimits, Watchdog, frame_watchdogs, normalize_command, unit_of
 
 log = logging.getLogger(__name__)
@@ -568,15 +569,12 @@ class HexapodBackend:
     scene: Callable[[Any], tuple[Any, dict[str, Any]]] | None = None
 
 
-_BACKENDS: dict[str, HexapodBackend] = {}
+_BACKENDS: SchemeRegistry[HexapodBackend] = SchemeRegistry()
 
 
 def register_hexapod_backend(scheme: str, backend: HexapodBackend) -> None:
-    """Make ``SCHEME://...`` addresses open through ``backend`` (the simulated rig registers
-    ``sim://`` this way; a second registration of a scheme replaces the first)."""
-    if not (isinstance(scheme, str) and scheme.isidentifier()):
-        raise ValueError(f"scheme: expected a name such as 'sim', got {scheme!r}")
-    _BACKENDS[scheme] = backend
+    """Make ``SCHEME://...`` hexapod addresses open through ``backend`` (see :class:`SchemeRegistry`)."""
+    _BACKENDS.register(scheme, backend)
 
 
 def hexapod_backend(address: str) -> HexapodBackend | None:
@@ -585,7 +583,7 @@ def hexapod_backend(address: str) -> HexapodBackend | None:
 
 
 def _address_forms() -> str:
-    forms = [*_GCS_FORMS, *(backend.form for backend in _BACKENDS.values())]
+    forms = [*_GCS_FORMS, *(backend.form for backend in _BACKENDS.all().values())]
     return ", ".join(forms[:-1]) + " or " + forms[-1]
 
 
