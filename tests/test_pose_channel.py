@@ -22,6 +22,7 @@ from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
 from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
 from microvis_rs.simulation.scene import Scene, parse_scene_table
+from microvis_rs.vocabulary import pose_dict
 from pipython import pitools
 from servo_fixtures import assert_halted_by_the_watchdog
 
@@ -395,7 +396,7 @@ def emulator_motion_law() -> object:
 
 
 def _to(rig: object, pose: tuple[float, ...]) -> None:
-    rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))  # type: ignore[attr-defined]
+    rig.move_absolute(pose_dict(pose))  # type: ignore[attr-defined]
 
 
 @pytest.fixture(scope="module")

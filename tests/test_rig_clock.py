@@ -14,6 +14,7 @@ from microvis_rs.servo.log import TIME_PARTS, read_history
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import pose_dict
 from servo_fixtures import scene_truth_calibration
 
 EX = PAPER_EXPERIMENTS["pbvc-3dof"]
@@ -34,9 +35,9 @@ def _positioning(clock, log_path):
         tracker = microvis_rs.FeatureTracker()
         rig = HexapodRig(hexapod, cameras, tracker.update, truth=pose, reset=tracker.reset)
         assert rig.clock is clock
-        rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), EX.goal, strict=True)))
+        rig.move_absolute(pose_dict(EX.goal))
         scheme = PBVC(scene_truth_calibration(Scene(target="sphere")), teach(rig, samples=1), EX.dofs)
-        rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), EX.start, strict=True)))
+        rig.move_absolute(pose_dict(EX.start))
         gains, _ = tune_gains(scheme.dofs, model_error=0.1)
         return scheme.run(rig, gains, StopCondition(5.0), goal_pose=EX.goal, log_path=log_path)
     finally:

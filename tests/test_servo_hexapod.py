@@ -11,6 +11,7 @@ from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import IBVC, PBVC, HexapodRig, StopCondition, identify, teach, tune_gains
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.plants import CylinderPlant
+from microvis_rs.vocabulary import pose_dict
 from servo_fixtures import truth_calibration
 
 EX3 = PAPER_EXPERIMENTS["ibvc-3dof"]
@@ -57,7 +58,7 @@ def rig():
 
 
 def _go(rig, pose):
-    rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))
+    rig.move_absolute(pose_dict(pose))
 
 
 def test_rig_takes_the_hexapods_limits(rig):

@@ -26,6 +26,7 @@ from microvis_rs.servo import (
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import pose_dict
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
 STOP = StopCondition(5.0)
@@ -46,7 +47,7 @@ def rig():
 
 
 def _go(rig, pose):
-    rig.move_absolute(dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), pose, strict=True)))
+    rig.move_absolute(pose_dict(pose))
 
 
 def test_ibvc_3dof_on_the_rendered_rig(rig, tmp_path):
