@@ -6,21 +6,10 @@ import socket
 import time
 
 import pytest
-from emulator_fixtures import FAST
+from emulator_fixtures import FAST, read_bytes
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import FaultInjection, FaultSettings, HexapodEmulator
 from pipython import GCSError, gcserror, pitools
-
-
-def receive_exactly(sock: socket.socket, count: int) -> bytes:
-    sock.settimeout(2.0)
-    data = b""
-    while len(data) < count:
-        chunk = sock.recv(count - len(data))
-        if not chunk:
-            raise ConnectionError(f"closed after {data!r}")
-        data += chunk
-    return data
 
 
 def test_delayed_replies_arrive_late_and_in_order(emulator) -> None:
@@ -34,7 +23,7 @@ def test_delayed_replies_arrive_late_and_in_order(emulator) -> None:
         emulator.faults.set_reply_delay(0)  # a shorter delay later must not overtake earlier replies
         sock.sendall(b"ERR?\n")
         expected = b"2.0\nX=20.000000\n0\n"
-        assert receive_exactly(sock, len(expected)) == expected
+        assert read_bytes(sock, len(expected)) == expected
         assert time.monotonic() - start >= 0.075
 
 
@@ -79,7 +68,7 @@ def test_every_reply_dropped_at_probability_one(emulator) -> None:
             sock.recv(64)
         emulator.faults.clear()
         sock.sendall(b"CSV?\n")
-        assert receive_exactly(sock, 4) == b"2.0\n"
+        assert read_bytes(sock, 4) == b"2.0\n"
 
 
 def test_disconnect_after_n_commands_executes_the_last_without_answering(emulator) -> None:
@@ -91,7 +80,7 @@ def test_disconnect_after_n_commands_executes_the_last_without_answering(emulato
         assert sock.recv(64) == b""
     with socket.create_connection(emulator.address) as sock:
         sock.sendall(b"SVO? X\nERR?\n")
-        assert receive_exactly(sock, 6) == b"X=1\n2\n"  # both commands took effect
+        assert read_bytes(sock, 6) == b"X=1\n2\n"  # both commands took effect
 
 
 def test_disconnect_on_demand_and_pipython_reconnects(emulator) -> None:
@@ -111,7 +100,7 @@ def test_faults_from_the_config_apply_from_the_first_command() -> None:
     config = {**FAST, "faults": {"drop_next": 1, "disconnect_after_commands": 3}}
     with HexapodEmulator(config) as emu, socket.create_connection(emu.address) as sock:
         sock.sendall(b"CSV?\nTMN? X\n")
-        assert receive_exactly(sock, 13) == b"X=-20.000000\n"  # the first reply was dropped
+        assert read_bytes(sock, 13) == b"X=-20.000000\n"  # the first reply was dropped
         sock.sendall(b"CSV?\n")
         sock.settimeout(2.0)
         assert sock.recv(64) == b""
