@@ -15,6 +15,15 @@ def centre_error(fit, truth):
     return math.hypot(fit.xc - truth[0], fit.yc - truth[1])
 
 
+def total(fit, k):
+    """Parameter ``k``'s whole uncertainty: the noise std and the bias bound of a rim's gap."""
+    return math.hypot(fit.std[k], fit.bias_bound[k])
+
+
+def centre_uncertainty(fit):
+    return math.hypot(total(fit, 0), total(fit, 1))
+
+
 def fit_or_none(image):
     try:
         return mv.fit_ellipse(image, polarity="bright")
@@ -88,9 +97,10 @@ def test_the_face_the_microscopes_see_is_the_flat_inside_the_chamfer(realistic_v
     for view, key in ((v1, "ellipse1"), (v3, "ellipse3")):
         fit = mv.fit_ellipse(view, polarity="bright")
         true = truth[key]
-        assert centre_error(fit, true) < max(5 * math.hypot(*fit.std[:2]), 0.1)
-        for k in (2, 3):  # semi-axes: right within the reported std (the rim is 15 % hidden)
-            assert abs(fit.to_tuple()[k] - true[k]) < max(5 * fit.std[k], 0.1)
+        assert centre_error(fit, true) < max(5 * centre_uncertainty(fit), 0.1)
+        for k in (2, 3):  # semi-axes: right within the reported uncertainty (the rim is 15 % hidden)
+            assert abs(fit.to_tuple()[k] - true[k]) < max(5 * total(fit, k), 0.1)
+        assert fit.bias_bound[0] > 0  # the hidden rim flags itself
 
 
 # -- robust fits on the degraded generator -----------------------------------------------------
@@ -109,8 +119,8 @@ def test_no_silent_wrong_answer_over_1000_degraded_images():
             continue
         found += 1
         err = centre_error(fit, truth)
-        if err > 5 * math.hypot(*fit.std[:2]) and err > 0.1:
-            wrong.append((k, degradation, err, fit.std[:2]))
+        if err > 5 * centre_uncertainty(fit) and err > 0.1:
+            wrong.append((k, degradation, err, fit.std[:2], fit.bias_bound[:2]))
     assert not wrong, wrong[:5]
     assert found >= 950
 
@@ -140,13 +150,14 @@ def test_accuracy_with_texture_vignetting_and_dust(degradation, centre_goal):
     assert np.all(axes_rms <= 0.05), axes_rms
 
 
-@pytest.mark.parametrize("degradation", ["clean", "all"])
-def test_reported_std_is_within_2x_of_the_scatter(degradation):
-    """Same geometry and degradations, new pixel noise each frame (a static part filmed repeatedly)."""
+@pytest.mark.parametrize(("degradation", "occlusion"), [("clean", 0.0), ("all", 0.0), ("all", 0.15)])
+def test_reported_std_is_within_2x_of_the_scatter(degradation, occlusion):
+    """Same geometry and degradations, new pixel noise each frame (a static part filmed repeatedly).
+    With 15 % of the rim hidden the std stays the noise's; the hidden rim's bias goes to bias_bound."""
     fits = []
     for noise_seed in range(80):
         image, _ = realistic.degraded_ellipse(
-            np.random.default_rng(8), degradation, occlusion=0.0, noise_seed=noise_seed
+            np.random.default_rng(8), degradation, occlusion=occlusion, noise_seed=noise_seed
         )
         fit = fit_or_none(image)
         if fit is not None:
@@ -157,3 +168,5 @@ def test_reported_std_is_within_2x_of_the_scatter(degradation):
     reported = np.array([f.std[:2] for f in fits]).mean(axis=0)
     ratio = reported / scatter
     assert np.all((ratio >= 0.5) & (ratio <= 2.0)), ratio
+    bias_bound = np.array([f.bias_bound[:2] for f in fits]).mean(axis=0)
+    assert np.all(bias_bound > 0) if occlusion else np.all(bias_bound == 0), bias_bound

@@ -131,7 +131,11 @@ class SideView:
         """`[rho1, alpha1, rho2, alpha2, x0, y0]`, the side-view part of the feature vector."""
     @property
     def std(self) -> npt.NDArray[np.float64]:
-        """Standard deviations of `s`."""
+        """Standard deviations of `s` from the image noise (the scatter over repeated frames)."""
+    @property
+    def bias_bound(self) -> npt.NDArray[np.float64]:
+        """Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
+        for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`."""
     @property
     def polarity(self) -> str:
         """`"dark"` (part darker than the background) or `"bright"`."""
@@ -209,7 +213,11 @@ class Features:
         """`[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`."""
     @property
     def std(self) -> npt.NDArray[np.float64]:
-        """Standard deviations of `s`."""
+        """Standard deviations of `s` from the image noise (the scatter over repeated frames)."""
+    @property
+    def bias_bound(self) -> npt.NDArray[np.float64]:
+        """Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
+        for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`."""
     @property
     def names(self) -> list[str]:
         """The names of the entries of `s` (`FEATURE_NAMES`)."""
@@ -266,7 +274,9 @@ def measure_features(
 class Ellipse:
     """An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
     from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
-    the same five numbers (zeros for a given ellipse), `inliers` the supporting edge points.
+    the same five numbers from the image noise (zeros for a given ellipse), `bias_bound` the bound
+    on their systematic error from a gap in the rim (zeros for a whole rim; total uncertainty
+    `hypot(std, bias_bound)`), `inliers` the supporting edge points.
     """
     def __new__(cls, xc: float, yc: float, a: float, b: float, theta: float) -> Ellipse: ...
     @staticmethod
@@ -286,7 +296,11 @@ class Ellipse:
     def theta(self) -> float: ...
     @property
     def std(self) -> tuple[float, float, float, float, float]:
-        """Standard deviations of `(xc, yc, a, b, theta)`."""
+        """Standard deviations of `(xc, yc, a, b, theta)` from the image noise."""
+    @property
+    def bias_bound(self) -> tuple[float, float, float, float, float]:
+        """Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim (zeros
+        for a whole rim)."""
     @property
     def cov(self) -> npt.NDArray[np.float64]:
         """5x5 covariance of `(xc, yc, a, b, theta)`."""

@@ -23,7 +23,9 @@ type Parameters = (f64, f64, f64, f64, f64);
 
 /// An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
 /// from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
-/// the same five numbers (zeros for a given ellipse), `inliers` the supporting edge points.
+/// the same five numbers from the image noise (zeros for a given ellipse), `bias_bound` the bound
+/// on their systematic error from a gap in the rim (zeros for a whole rim; total uncertainty
+/// `hypot(std, bias_bound)`), `inliers` the supporting edge points.
 #[pyclass(frozen, get_all, name = "Ellipse", module = "microvis_rs")]
 #[derive(Clone)]
 pub struct PyEllipse {
@@ -32,8 +34,11 @@ pub struct PyEllipse {
     a: f64,
     b: f64,
     theta: f64,
-    /// Standard deviations of `(xc, yc, a, b, theta)`.
+    /// Standard deviations of `(xc, yc, a, b, theta)` from the image noise.
     std: Parameters,
+    /// Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim (zeros for
+    /// a whole rim).
+    bias_bound: Parameters,
     /// 5x5 covariance of `(xc, yc, a, b, theta)`.
     cov: NdArray<[[f64; 5]; 5]>,
     inliers: usize,
@@ -54,6 +59,7 @@ impl From<EllipseFit> for PyEllipse {
             theta,
         } = fit.ellipse;
         let [s0, s1, s2, s3, s4] = fit.std;
+        let [b0, b1, b2, b3, b4] = fit.bias_bound;
         PyEllipse {
             xc,
             yc,
@@ -61,6 +67,7 @@ impl From<EllipseFit> for PyEllipse {
             b,
             theta,
             std: (s0, s1, s2, s3, s4),
+            bias_bound: (b0, b1, b2, b3, b4),
             cov: NdArray(fit.cov),
             inliers: fit.inliers,
             rms_px: fit.rms_px,
@@ -79,6 +86,7 @@ fn given(ellipse: Ellipse) -> PyEllipse {
         inliers: 0,
         rms_px: 0.0,
         blur_px: f64::NAN,
+        bias_bound: [0.0; 5],
     })
 }
 

@@ -24,9 +24,13 @@ pub struct PyFeatures {
     /// `[x1, y1, a1, b1, theta1, x2, y2, a2, b2, theta2, rho1, alpha1, rho2, alpha2, x0, y0]`.
     #[pyo3(get)]
     s: NdArray<[f64; 16]>,
-    /// Standard deviations of `s`.
+    /// Standard deviations of `s` from the image noise (the scatter over repeated frames).
     #[pyo3(get)]
     std: NdArray<[f64; 16]>,
+    /// Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
+    /// for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`.
+    #[pyo3(get)]
+    bias_bound: NdArray<[f64; 16]>,
     /// The names of the entries of `s` (`FEATURE_NAMES`).
     #[pyo3(get)]
     names: &'static [&'static str],
@@ -51,6 +55,7 @@ impl From<Features> for PyFeatures {
             features,
             s: NdArray(features.vector()),
             std: NdArray(features.std()),
+            bias_bound: NdArray(features.bias_bound()),
             names: &FEATURE_NAMES,
             ellipse1: PyEllipse::from(features.ellipses[0].fit),
             ellipse2: PyEllipse::from(features.ellipses[1].fit),

@@ -135,10 +135,16 @@ impl Ellipse {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EllipseFit {
     pub ellipse: Ellipse,
-    /// Standard deviations of `(xc, yc, a, b, theta)`.
+    /// Standard deviations of `(xc, yc, a, b, theta)` from the image noise: the scatter over
+    /// repeated frames of a static part.
     pub std: [f64; 5],
-    /// Covariance of `(xc, yc, a, b, theta)`.
+    /// Covariance of `(xc, yc, a, b, theta)` from the image noise.
     pub cov: [[f64; 5]; 5],
+    /// One-sigma bound on the systematic error of `(xc, yc, a, b, theta)` that a gap in the rim
+    /// (occlusion, image border) lets the rim's shape error cause; zeros for a whole rim (see
+    /// [`crate::features::noise_scale`]). A frame-to-frame constant, not noise: the total
+    /// uncertainty of a parameter is `hypot(std, bias_bound)`.
+    pub bias_bound: [f64; 5],
     /// Points with a non-zero robust weight.
     pub inliers: usize,
     /// RMS orthogonal residual of the inliers, px.
@@ -579,6 +585,7 @@ fn finish(
         inliers,
         rms_px,
         blur_px: f64::NAN,
+        bias_bound: [0.0; 5],
     })
 }
 
@@ -794,6 +801,7 @@ pub fn fit_points(points: &[[f64; 2]], options: &FitOptions) -> CoreResult<Ellip
             inliers: 5,
             rms_px: 0.0,
             blur_px: f64::NAN,
+            bias_bound: [f64::NAN; 5],
         });
     }
     fit_geometric(points, None, &initial, options)

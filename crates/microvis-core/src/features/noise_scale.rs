@@ -12,8 +12,10 @@
 //! With a gap in the rim (occlusion by the holder, the image border, a large dust grain) the
 //! shape error no longer averages out and biases the fit: the shape part of the residual variance
 //! then counts as correlated over [`SHAPE_CORRELATION`] of the sites (the lowest rim harmonic, 3,
-//! keeps its sign over a sixth of the rim), which inflates the covariance so that a partly hidden
-//! irregular rim reports the bias it may carry.
+//! keeps its sign over a sixth of the rim), which gives `bias_bound`, the bias a partly hidden
+//! irregular rim may carry. It is reported beside the noise `std`, not in it: it does not change
+//! from frame to frame (45-83x the scatter on the realistic preset's 15 % occlusion), so folding
+//! it in made a feature weighting by `std` distrust the occluded ellipses' small noise.
 
 use crate::features::ellipse::{EllipseFit, orthogonal_distance};
 use std::f64::consts::PI;
@@ -44,8 +46,9 @@ pub fn largest_gap(anomalies: impl IntoIterator<Item = f64>) -> f64 {
     gap.max(2.0 * PI - last + first)
 }
 
-/// `fit` with its covariance scaled to the noise measured on the rim, plus the rim's correlated
-/// shape error when the rim has a gap (module documentation); unchanged with too few points.
+/// `fit` with its covariance scaled to the noise measured on the rim, and the bias bound of the
+/// rim's correlated shape error when the rim has a gap (module documentation); unchanged with too
+/// few points.
 /// `points` are in site order along the rim, at eccentric anomalies `anomalies`; `supports(i)`
 /// tells the points the fit kept: only they cover the rim (an occluder's edge found near the rim
 /// but rejected by the fit is a gap, not rim). `scratch` is reused for the residuals (the
@@ -82,16 +85,18 @@ pub fn calibrated(
         .enumerate()
         .filter(|&(i, _)| supports(i))
         .map(|(_, &t)| t);
-    let k = if largest_gap(covered) > MAX_WHOLE_RIM_GAP {
-        let shape_var = residual_var - noise_var;
-        (noise_var + shape_var * SHAPE_CORRELATION * points.len() as f64) / residual_var
+    let noise_k = noise_var / residual_var;
+    // The shape part, correlated along the rim, only biases a fit whose rim has a gap.
+    let bias_k = if largest_gap(covered) > MAX_WHOLE_RIM_GAP {
+        (residual_var - noise_var) * SHAPE_CORRELATION * points.len() as f64 / residual_var
     } else {
-        noise_var / residual_var
+        0.0
     };
     let mut out = fit;
-    for (row, std) in out.cov.iter_mut().zip(out.std.iter_mut()) {
-        row.iter_mut().for_each(|c| *c *= k);
-        *std *= k.sqrt();
+    for ((row, std), bias) in out.cov.iter_mut().zip(&mut out.std).zip(&mut out.bias_bound) {
+        row.iter_mut().for_each(|c| *c *= noise_k);
+        *bias = *std * bias_k.sqrt();
+        *std *= noise_k.sqrt();
     }
     out
 }
@@ -133,6 +138,7 @@ mod tests {
             let fit = fit_geometric(&pts, Some(&ts), &e, &opts).unwrap();
             let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
             assert!(cal.std[0] < 0.2 * fit.std[0]);
+            assert_eq!(cal.bias_bound, [0.0; 5]);
             xs.push(cal.ellipse.xc);
             stds.push(cal.std[0]);
         }
@@ -149,12 +155,16 @@ mod tests {
         let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
         let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
         let err = (cal.ellipse.xc - e.xc).hypot(cal.ellipse.yc - e.yc);
+        let total = |i: usize| cal.std[i].hypot(cal.bias_bound[i]);
         assert!(
-            err < 5.0 * cal.std[0].hypot(cal.std[1]),
-            "{err} vs {:?}",
-            cal.std
+            err < 5.0 * total(0).hypot(total(1)),
+            "{err} vs {:?} + {:?}",
+            cal.std,
+            cal.bias_bound
         );
-        assert!(cal.std[0] > 3.0 * fit.std[0]);
+        assert!(cal.bias_bound[0] > 3.0 * fit.std[0]);
+        // the noise part stays the noise's: below the whole rim's plain least-squares std
+        assert!(cal.std[0] < fit.std[0]);
         assert!((largest_gap(ts.iter().copied()) - 0.6).abs() < 0.02);
         assert_eq!(largest_gap([]), 2.0 * PI);
     }

@@ -57,7 +57,7 @@ impl Features {
         s
     }
 
-    /// Standard deviations of [`Self::vector`].
+    /// Standard deviations of [`Self::vector`] from the image noise.
     pub fn std(&self) -> [f64; 16] {
         let mut s = [0.0; 16];
         for (k, m) in self.ellipses.iter().enumerate() {
@@ -72,6 +72,16 @@ impl Features {
             self.side.std_x0,
             self.side.std_y0,
         ]);
+        s
+    }
+
+    /// The bias bounds of [`Self::vector`]: the end-face ellipses' `bias_bound` (a rim with a
+    /// gap), zeros for the side view.
+    pub fn bias_bound(&self) -> [f64; 16] {
+        let mut s = [0.0; 16];
+        for (k, m) in self.ellipses.iter().enumerate() {
+            s[5 * k..5 * k + 5].copy_from_slice(&m.fit.bias_bound);
+        }
         s
     }
 }
