@@ -1,6 +1,7 @@
 """The realistic scene preset and robust, honestly-uncertain ellipse fits on it."""
 
 import math
+from dataclasses import replace
 
 import microvis_rs as mv
 import numpy as np
@@ -170,3 +171,23 @@ def test_reported_std_is_within_2x_of_the_scatter(degradation, occlusion):
     assert np.all((ratio >= 0.5) & (ratio <= 2.0)), ratio
     bias_bound = np.array([f.bias_bound[:2] for f in fits]).mean(axis=0)
     assert np.all(bias_bound > 0) if occlusion else np.all(bias_bound == 0), bias_bound
+
+
+# -- the calibration sphere under uneven illumination ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "keys",
+    [{"illumination_gradient": [0.3, 0.2]}, {"vignetting": 0.3}, {"preset": "realistic"}],
+    ids=["gradient", "vignetting", "realistic"],
+)
+def test_the_sphere_is_found_under_an_illumination_gradient_and_vignetting(keys):
+    """The back-lit microscope 2 is where they spread the background over more grey levels than
+    separate it from the small sphere; the fit matches the one on the evenly lit image."""
+    lit = replace(parse_scene_table(keys)[0], target="sphere")
+    even = replace(Scene(), target="sphere")
+    for index in (1, 2, 3):
+        for pose in ([0.0] * 6, [0.3, 0.0, 0.3, 0.0, 0.0, 0.0], [-0.3, 0.1, -0.3, 0.0, 0.0, 0.0]):
+            fit = mv.fit_sphere(lit.render(index, pose, seed=1))
+            reference = mv.fit_sphere(even.render(index, pose, seed=1))
+            assert np.allclose(fit.to_tuple(), reference.to_tuple(), atol=0.02), (index, pose)

@@ -1,7 +1,15 @@
 //! Coarse localisation of the dominant elliptical blob, cheap enough to run on a full frame:
-//! block-mean decimation, Otsu's threshold, 4-connected components of both classes, and the
-//! largest component that does not touch the border and is shaped like an ellipse (its area
-//! matches the ellipse of its second moments). The result seeds the sub-pixel band measurement.
+//! block-mean decimation, the smooth background's variation removed, Otsu's threshold,
+//! 4-connected components of both classes, and the largest component that does not touch the
+//! border and is shaped like an ellipse (its area matches the ellipse of its second moments).
+//! The result seeds the sub-pixel band measurement.
+//!
+//! **Uneven illumination.** An illumination gradient or vignetting spreads a back-lit
+//! background over more grey levels than separate it from a small target (30 % of 200 DN
+//! against a sphere 1 % of the frame): Otsu then splits the background, and the dark corner
+//! swallows the target or the bright middle passes for it. A quadratic surface (a gradient
+//! and a radial fall-off are quadratic) is fitted to the decimated image, the target and other
+//! outliers excluded by a MAD test, and its variation subtracted before thresholding.
 
 use crate::error::{CoreError, CoreResult};
 use crate::features::ellipse::Ellipse;
@@ -91,6 +99,10 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
             T::MAX
         )));
     }
+    let dec = flatten_background(dec, dw, dh);
+    let (lo, hi) = dec
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, u), &v| (l.min(v), u.max(v)));
     let (threshold, contrast) = otsu(&dec, lo, hi);
     let noise = decimated_noise(&dec, dw, dh);
     if contrast < MIN_CONTRAST_SNR * noise {
@@ -164,6 +176,76 @@ fn decimate<T: Pixel>(img: &ImageView<'_, T>, step: usize, dw: usize, dh: usize)
         }
     }
     out
+}
+
+/// Least-squares passes of the background surface (each after excluding the previous outliers).
+const BACKGROUND_PASSES: usize = 3;
+/// The surface is fitted to every this many pixels of the decimated image (six parameters need
+/// far fewer than its 32k pixels; the full set cost ~1.5 ms of the full-frame search).
+const BACKGROUND_SUBSAMPLE: usize = 5;
+/// Residuals beyond this many robust sigmas are not background.
+const BACKGROUND_OUTLIER_SIGMAS: f32 = 3.0;
+
+/// The monomials `1, x, y, x^2, xy, y^2` of a decimated pixel, `x, y` scaled to [-1, 1].
+fn quadratic_terms(col: usize, row: usize, dw: usize, dh: usize) -> [f64; 6] {
+    let x = 2.0 * col as f64 / (dw - 1) as f64 - 1.0;
+    let y = 2.0 * row as f64 / (dh - 1) as f64 - 1.0;
+    [1.0, x, y, x * x, x * y, y * y]
+}
+
+/// `dec` minus the variation of its smooth background (module documentation): the quadratic
+/// surface fitted first to a band along the frame border (background unless the target is cut),
+/// then to the pixels within [`BACKGROUND_OUTLIER_SIGMAS`] of the last fit, less its value at
+/// the frame centre. Unchanged when the fit is degenerate.
+fn flatten_background(mut dec: Vec<f32>, dw: usize, dh: usize) -> Vec<f32> {
+    let border = (dw.min(dh) / 16).max(2);
+    let in_border = |i: usize| {
+        let (col, row) = (i % dw, i / dw);
+        col < border || row < border || col + border >= dw || row + border >= dh
+    };
+    let mut coef = nalgebra::Vector6::<f64>::zeros();
+    let mut residuals = Vec::with_capacity(dec.len() / BACKGROUND_SUBSAMPLE + 1);
+    let mut limit: Option<f32> = None;
+    for _ in 0..BACKGROUND_PASSES {
+        let (mut ata, mut atb) = (
+            nalgebra::Matrix6::<f64>::zeros(),
+            nalgebra::Vector6::zeros(),
+        );
+        for (i, &v) in dec.iter().enumerate().step_by(BACKGROUND_SUBSAMPLE) {
+            let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
+            let background = match limit {
+                None => in_border(i),
+                Some(l) => (v - t.dot(&coef) as f32).abs() <= l,
+            };
+            if background {
+                ata.ger(1.0, &t, &t, 1.0);
+                atb += t * f64::from(v);
+            }
+        }
+        let Some(solved) = ata.cholesky().map(|c| c.solve(&atb)) else {
+            return dec;
+        };
+        coef = solved;
+        residuals.clear();
+        residuals.extend(
+            dec.iter()
+                .enumerate()
+                .step_by(BACKGROUND_SUBSAMPLE)
+                .map(|(i, &v)| {
+                    let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
+                    (v - t.dot(&coef) as f32).abs()
+                }),
+        );
+        let mid = residuals.len() / 2;
+        let mad = *residuals.select_nth_unstable_by(mid, f32::total_cmp).1;
+        limit = Some(BACKGROUND_OUTLIER_SIGMAS * 1.4826 * mad.max(1e-3));
+    }
+    // The level at the frame centre (the constant term) stays: contrasts keep their scale.
+    for (i, v) in dec.iter_mut().enumerate() {
+        let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
+        *v -= (t.dot(&coef) - coef[0]) as f32;
+    }
+    dec
 }
 
 /// Otsu's threshold over 256 bins spanning `[lo, hi]`, and the difference of the class means.
