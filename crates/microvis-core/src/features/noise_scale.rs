@@ -93,7 +93,12 @@ pub fn calibrated(
         0.0
     };
     let mut out = fit;
-    for ((row, std), bias) in out.cov.iter_mut().zip(&mut out.std).zip(&mut out.bias_bound) {
+    for ((row, std), bias) in out
+        .cov
+        .iter_mut()
+        .zip(&mut out.std)
+        .zip(&mut out.bias_bound)
+    {
         row.iter_mut().for_each(|c| *c *= noise_k);
         *bias = *std * bias_k.sqrt();
         *std *= noise_k.sqrt();
