@@ -107,8 +107,10 @@ def test_the_face_the_microscopes_see_is_the_flat_inside_the_chamfer(realistic_v
 # -- robust fits on the degraded generator -----------------------------------------------------
 
 
-def test_no_silent_wrong_answer_over_1000_degraded_images():
-    rng = np.random.default_rng(16)
+@pytest.mark.parametrize("seed", [16, 1, 2, 3])
+def test_no_silent_wrong_answer_over_1000_degraded_images(seed):
+    """Defocus with face mottle shifts whole rims' edges by 0.1-0.2 px: bias_bound reports it."""
+    rng = np.random.default_rng(seed)
     wrong, found = [], 0
     for k in range(1000):
         degradation = realistic.DEGRADATIONS[k % len(realistic.DEGRADATIONS)]
@@ -169,8 +171,9 @@ def test_reported_std_is_within_2x_of_the_scatter(degradation, occlusion):
     reported = np.array([f.std[:2] for f in fits]).mean(axis=0)
     ratio = reported / scatter
     assert np.all((ratio >= 0.5) & (ratio <= 2.0)), ratio
-    bias_bound = np.array([f.bias_bound[:2] for f in fits]).mean(axis=0)
-    assert np.all(bias_bound > 0) if occlusion else np.all(bias_bound == 0), bias_bound
+    if occlusion:  # the hidden rim flags itself
+        bias_bound = np.array([f.bias_bound[:2] for f in fits]).mean(axis=0)
+        assert np.all(bias_bound > 10 * reported), bias_bound
 
 
 # -- the calibration sphere under uneven illumination ------------------------------------------

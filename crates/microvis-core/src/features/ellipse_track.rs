@@ -323,14 +323,25 @@ fn band_fit<T: Pixel>(
             fit.inliers, counts.sites, fit.rms_px
         )));
     }
+    let mut fit = noise_scale::calibrated(
+        fit,
+        &band.points,
+        &band.anomalies,
+        |i| band.fit.supports(i),
+        &mut band.residuals,
+    );
+    let reflectance = noise_scale::reflectance_bias(
+        &band.points,
+        &band.anomalies,
+        &band.strength,
+        measured_variance + kernel.sigma().powi(2),
+        2.0 * params.site_spacing,
+    );
+    for b in &mut fit.bias_bound[..2] {
+        *b = b.hypot(reflectance);
+    }
     Ok(EllipseMeasurement {
-        fit: noise_scale::calibrated(
-            fit,
-            &band.points,
-            &band.anomalies,
-            |i| band.fit.supports(i),
-            &mut band.residuals,
-        ),
+        fit,
         outward_sign: sign,
         bias_variance,
         strength: median_abs_f32(&mut band.strength),

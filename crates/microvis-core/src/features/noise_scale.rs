@@ -106,6 +106,70 @@ pub fn calibrated(
     out
 }
 
+/// Points between the two edge strengths of a tangential reflectance slope: beyond the probe's
+/// correlation length, well below the face mottle's scale.
+const SLOPE_LAG: usize = 4;
+
+/// Bound on the centre shift (px) that uneven face reflectance causes through defocus.
+///
+/// A blurred step whose height changes along the normal by `a` per px (a face brighter towards
+/// the rim) has its derivative peak `2 (a / A) w^2` from the true edge, `A` the step and `w^2`
+/// the peak's squared width (blur and probe kernel): the shifts grow as the blur squared. The
+/// normal slope is not seen, but the tangential one is, in the edge strengths (proportional to
+/// the local step) along the rim, and a smooth isotropic reflectance field has the same slope
+/// statistics both ways. The bound is the first rim harmonic (what moves the centre) of the
+/// shifts those tangential slopes would cause, or their RMS times `sqrt(2 SHAPE_CORRELATION)`
+/// (the correlated-shape bound; the estimates' own noise, seen in the differences of shifts
+/// `SLOPE_LAG` apart, removed), whichever is larger. `points`, `anomalies` and `strength` are in
+/// site order; 0 with too few points.
+pub fn reflectance_bias(
+    points: &[[f64; 2]],
+    anomalies: &[f64],
+    strength: &[f32],
+    width2: f64,
+    max_step_px: f64,
+) -> f64 {
+    if points.len() < MIN_POINTS.max(2 * SLOPE_LAG) {
+        return 0.0;
+    }
+    // The shift the tangential slope between points i and i + SLOPE_LAG implies, and where.
+    let shift = |i: usize| -> Option<(f64, f64)> {
+        let j = i + SLOPE_LAG;
+        let d = (points[j][0] - points[i][0]).hypot(points[j][1] - points[i][1]);
+        let (si, sj) = (f64::from(strength[i].abs()), f64::from(strength[j].abs()));
+        // not across a gap, nor from a degenerate pair
+        (d > 0.0 && d <= max_step_px * SLOPE_LAG as f64 && si > 0.0 && sj > 0.0).then(|| {
+            (
+                2.0 * width2 * (sj / si).ln() / d,
+                0.5 * (anomalies[i] + anomalies[j]),
+            )
+        })
+    };
+    let (mut c, mut s, mut sq, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let (mut diff2, mut pairs) = (0.0, 0usize);
+    for i in 0..points.len() - SLOPE_LAG {
+        let Some((v, t)) = shift(i) else { continue };
+        c += v * t.cos();
+        s += v * t.sin();
+        sq += v * v;
+        n += 1;
+        // Shifts SLOPE_LAG apart share no samples: their difference is the estimates' noise.
+        if i + 2 * SLOPE_LAG < points.len()
+            && let Some((w, _)) = shift(i + SLOPE_LAG)
+        {
+            diff2 += (v - w).powi(2);
+            pairs += 1;
+        }
+    }
+    if n < MIN_POINTS || pairs == 0 {
+        return 0.0;
+    }
+    let n = n as f64;
+    let harmonic = 2.0 * c.hypot(s) / n;
+    let rms = (sq / n - 0.5 * diff2 / pairs as f64).max(0.0).sqrt();
+    harmonic.max(rms * (2.0 * SHAPE_CORRELATION).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -172,5 +236,26 @@ mod tests {
         assert!(cal.std[0] < fit.std[0]);
         assert!((largest_gap(ts.iter().copied()) - 0.6).abs() < 0.02);
         assert_eq!(largest_gap([]), 2.0 * PI);
+    }
+
+    #[test]
+    fn a_reflectance_gradient_bounds_the_centre_shift_it_causes_through_blur() {
+        // Face reflectance 1 + g x: the normal slope g cos t shifts the edges by 2 g w^2 cos t,
+        // the centre by 2 g w^2; the tangential slope (-g sin t) has the same first harmonic.
+        let (r, g, width2) = (100.0, 0.003, 15.0);
+        let n = 628;
+        let (mut pts, mut ts, mut strength) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            let t = 2.0 * PI * i as f64 / n as f64;
+            pts.push([200.0 + r * t.cos(), 150.0 + r * t.sin()]);
+            ts.push(t);
+            strength.push((20.0 * (1.0 + g * r * t.cos())) as f32);
+        }
+        let bound = reflectance_bias(&pts, &ts, &strength, width2, 2.0);
+        let shift = 2.0 * g * width2;
+        assert!((bound / shift - 1.0).abs() < 0.05, "{bound} vs {shift}");
+        // a uniform face: no bound
+        let flat = vec![20.0f32; n];
+        assert!(reflectance_bias(&pts, &ts, &flat, width2, 2.0) < 1e-12);
     }
 }
