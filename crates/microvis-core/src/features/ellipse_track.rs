@@ -111,7 +111,8 @@ struct Band {
     width2: Vec<f64>,
     strength: Vec<f32>,
     scratch: Vec<f32>,
-    /// The residuals behind the calibrated std (noise_scale).
+    /// The residuals behind the calibrated std and the log edge strengths behind the
+    /// reflectance bias bound (noise_scale).
     residuals: Vec<f64>,
     /// Points kept by the occluder test, and those the first fit supported.
     keep: Vec<bool>,
@@ -336,6 +337,7 @@ fn band_fit<T: Pixel>(
         &band.strength,
         measured_variance + kernel.sigma().powi(2),
         2.0 * params.site_spacing,
+        &mut band.residuals,
     );
     for b in &mut fit.bias_bound[..2] {
         *b = b.hypot(reflectance);

@@ -121,26 +121,31 @@ const SLOPE_LAG: usize = 4;
 /// shifts those tangential slopes would cause, or their RMS times `sqrt(2 SHAPE_CORRELATION)`
 /// (the correlated-shape bound; the estimates' own noise, seen in the differences of shifts
 /// `SLOPE_LAG` apart, removed), whichever is larger. `points`, `anomalies` and `strength` are in
-/// site order; 0 with too few points.
+/// site order; 0 with too few points. `scratch` is reused for the log strengths.
 pub fn reflectance_bias(
     points: &[[f64; 2]],
     anomalies: &[f64],
     strength: &[f32],
     width2: f64,
     max_step_px: f64,
+    scratch: &mut Vec<f64>,
 ) -> f64 {
     if points.len() < MIN_POINTS.max(2 * SLOPE_LAG) {
         return 0.0;
     }
+    scratch.clear();
+    // ln 0 = -inf marks a degenerate point
+    scratch.extend(strength.iter().map(|s| f64::from(s.abs()).ln()));
+    let log_strength = &scratch[..];
     // The shift the tangential slope between points i and i + SLOPE_LAG implies, and where.
     let shift = |i: usize| -> Option<(f64, f64)> {
         let j = i + SLOPE_LAG;
         let d = (points[j][0] - points[i][0]).hypot(points[j][1] - points[i][1]);
-        let (si, sj) = (f64::from(strength[i].abs()), f64::from(strength[j].abs()));
+        let ratio = log_strength[j] - log_strength[i];
         // not across a gap, nor from a degenerate pair
-        (d > 0.0 && d <= max_step_px * SLOPE_LAG as f64 && si > 0.0 && sj > 0.0).then(|| {
+        (d > 0.0 && d <= max_step_px * SLOPE_LAG as f64 && ratio.is_finite()).then(|| {
             (
-                2.0 * width2 * (sj / si).ln() / d,
+                2.0 * width2 * ratio / d,
                 0.5 * (anomalies[i] + anomalies[j]),
             )
         })
@@ -149,8 +154,9 @@ pub fn reflectance_bias(
     let (mut diff2, mut pairs) = (0.0, 0usize);
     for i in 0..points.len() - SLOPE_LAG {
         let Some((v, t)) = shift(i) else { continue };
-        c += v * t.cos();
-        s += v * t.sin();
+        let (sin, cos) = t.sin_cos();
+        c += v * cos;
+        s += v * sin;
         sq += v * v;
         n += 1;
         // Shifts SLOPE_LAG apart share no samples: their difference is the estimates' noise.
@@ -251,11 +257,11 @@ mod tests {
             ts.push(t);
             strength.push((20.0 * (1.0 + g * r * t.cos())) as f32);
         }
-        let bound = reflectance_bias(&pts, &ts, &strength, width2, 2.0);
+        let bound = reflectance_bias(&pts, &ts, &strength, width2, 2.0, &mut Vec::new());
         let shift = 2.0 * g * width2;
         assert!((bound / shift - 1.0).abs() < 0.05, "{bound} vs {shift}");
         // a uniform face: no bound
         let flat = vec![20.0f32; n];
-        assert!(reflectance_bias(&pts, &ts, &flat, width2, 2.0) < 1e-12);
+        assert!(reflectance_bias(&pts, &ts, &flat, width2, 2.0, &mut Vec::new()) < 1e-12);
     }
 }
