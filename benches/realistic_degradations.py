@@ -1,9 +1,9 @@
 """Which key of the realistic preset breaks which scheme: each key alone on the rendered rig.
 
 For every key of ``REALISTIC`` alone (then all of them): microscope 1's end-face fit at the 5-DOF
-goal over 8 noise realisations (scatter of the centre, mean reported std, bias against the scene's
-ground truth), which is what IBVC weights its features by; and whether the calibration sphere is
-found by each microscope at three calibration poses, which PBVC's clear-plane calibration needs.
+goal over 8 noise realisations (scatter of the centre, mean reported std, which is what IBVC weights
+its features by, mean bias bound, bias against the scene's ground truth); and whether the calibration
+sphere is found by each microscope at three calibration poses, which PBVC's clear-plane calibration needs.
 Prints a Markdown table (BENCHMARKS.md, "The servo on the realistic preset").
 
     python benches/realistic_degradations.py
@@ -34,13 +34,15 @@ def end_face(table: dict[str, Any]) -> str:
         except mv.FeatureNotFound:
             pass
     if len(fits) < 2:
-        return f"{len(fits)}/8 fits | | |"
+        return f"{len(fits)}/8 fits | | | |"
     xy = np.array([[f.xc, f.yc] for f in fits])
     scatter, reported = xy.std(axis=0, ddof=1), np.array([f.std[:2] for f in fits]).mean(axis=0)
     bias = xy.mean(axis=0) - truth[:2]
+    bound = np.array([f.bias_bound[:2] for f in fits]).mean(axis=0)
+    ratio = np.max(np.maximum(reported / scatter, scatter / reported))
     return (
         f"{scatter[0]:.4f}, {scatter[1]:.4f} | {reported[0]:.4f}, {reported[1]:.4f} "
-        f"({np.max(reported / scatter):.0f}x) | {bias[0]:+.3f}, {bias[1]:+.3f}"
+        f"({ratio:.1f}x) | {bound[0]:.3f}, {bound[1]:.3f} | {bias[0]:+.3f}, {bias[1]:+.3f}"
     )
 
 
@@ -57,8 +59,11 @@ def sphere(table: dict[str, Any]) -> str:
 
 
 def main() -> None:
-    print("| key alone | m1 centre scatter (px) | reported std (px) | bias (px) | calibration sphere |")
-    print("|---|---|---|---|---|")
+    print(
+        "| key alone | m1 centre scatter (px) | reported std (px) | bias bound (px) | bias (px) "
+        "| calibration sphere |"
+    )
+    print("|---|---|---|---|---|---|")
     rows = [("none (default scene)", {})]
     rows += [(f"`{k} = {v}`", {k: v}) for k, v in REALISTIC.items()]
     rows.append(("all (`preset = realistic`)", {"preset": "realistic"}))
