@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 from dataclasses import replace
+from types import SimpleNamespace
 
 import microvis_rs
 import numpy as np
@@ -16,9 +17,9 @@ from microvis_rs.calibration.planes import rotation_error_deg
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
 from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
-from microvis_rs.experiments.rigs import open_experiment_rig
+from microvis_rs.experiments.rigs import ExperimentRig, open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
-from microvis_rs.experiments.runner import Session
+from microvis_rs.experiments.runner import Session, sweep_plan
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
 from microvis_rs.io.safety import SafetyLimits
@@ -53,6 +54,7 @@ from microvis_rs.servo.continuous import ContinuousSettings, run_continuous
 from microvis_rs.servo.log import History
 from microvis_rs.servo.loop import LoopSettings, ServoResult, average_measurements, measure_mean
 from microvis_rs.servo.pbvc import PBVC, measure_lever, platform_move
+from microvis_rs.servo.rig import measure_settled
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.plants import CylinderPlant, SyntheticRig
@@ -156,6 +158,52 @@ def test_a_correction_against_the_last_direction_lands_only_when_made_from_the_s
     assert abs(one_sided_error) <= config.min_increment[0] + 0.1e-3
 
 
+def test_a_settled_measurement_is_kept_only_once_the_tracker_has_tracked_its_settle_frames():
+    """After an absolute move (a tracker reset), measure_settled keeps the 4th triple of a rig that
+    settles in 3 and plain measurements count towards them; relative moves reset nothing; a
+    re-grab inside the measurement (a reset) makes it settle again."""
+
+    class Tracker:
+        since_reset = 0
+
+        def update(self, *images):
+            self.since_reset += 1
+            ellipse = SimpleNamespace(xc=0.0, yc=0.0)
+            side = SimpleNamespace(edges=np.zeros((2, 2)))
+            s = np.full(16, float(self.since_reset))
+            return SimpleNamespace(s=s, std=np.ones(16), ellipse1=ellipse, ellipse2=ellipse, side=side)
+
+        def reset(self):
+            self.since_reset = 0
+
+    tracker = Tracker()
+    hexapod = SimpleNamespace(move_absolute=lambda axes: None, move_relative=lambda axes: None)
+    camera = SimpleNamespace(grab=lambda timeout: SimpleNamespace(image=np.zeros((2, 2)), timestamp=0.0))
+    rig = HexapodRig(hexapod, [camera] * 3, tracker.update, reset=tracker.reset, settle_frames=3)
+    assert measure_settled(rig).s[0] == 1  # never reset: settled
+    rig.move_absolute({"tx": 1.0})
+    assert rig.measure().s[0] == 1 and not rig.settled
+    assert measure_settled(rig).s[0] == 4 and rig.settled
+    rig.move_relative({"tx": 1e-3})
+    assert measure_settled(rig).s[0] == 5
+
+    class Regrabbing(HexapodRig):
+        lost = False
+
+        def measure(self):
+            if self.lost:  # as RegrabbingRig does on a lost feature
+                self.lost = False
+                self.reset()
+            return super().measure()
+
+    rig = Regrabbing(hexapod, [camera] * 3, tracker.update, reset=tracker.reset, settle_frames=3)
+    rig.measure()
+    rig.lost = True
+    assert measure_settled(rig).s[0] == 4
+    with pytest.raises(ValueError, match="settle_frames"):
+        HexapodRig(hexapod, [camera] * 3, tracker.update, settle_frames=-1)
+
+
 def test_a_platform_move_takes_back_what_its_rotation_does_to_the_part():
     lever = np.array([0.5, -1.0, 30.0])
     dp, dr_deg = np.array([1e-3, -2e-3, 0.5e-3]), np.array([2e-3, 0.0, -1e-3])
@@ -217,12 +265,13 @@ def test_the_side_views_calibrated_std_is_its_scatter_where_the_reported_one_is_
     assert np.all(reported[rims] <= 2.0 * scatter[rims])
 
 
-def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(tmp_path):
-    """IBVC 3 DOF, continuous to the tuned 2.5 um stop on the rendered rig (a hexapod that reaches
-    its speed at once, as in test_servo_continuous.py), then the averaged standstill measurements and
-    one-sided corrections: within 1 um of the taught pose and twice the floor, logged in the
-    approach's own history, timed on top of the continuous phase."""
-    ex = PAPER_EXPERIMENTS["ibvc-3dof"]
+def _continuous_then_approach(tmp_path, scheme):
+    """``scheme`` (ibvc or pbvc) 3 DOF, continuous to the tuned 2.5 um stop on the rendered rig (a
+    hexapod that reaches its speed at once, as in test_servo_continuous.py), then the final
+    approach; PBVC with the quick clear-plane calibration measured on this rig's rendered sphere
+    and weighted as the precision runs weight it (experiments/precision.py). Returns the
+    continuous result, the approach's, the approach and the taught pose (truth)."""
+    ex = PAPER_EXPERIMENTS[f"{scheme}-3dof"]
     config = HexapodConfig(
         velocity_mm_s=2.0, max_velocity_mm_s=2.0, acceleration_mm_s2=1e6, jerk_mm_s3=1e11, seed=4
     )
@@ -232,30 +281,52 @@ def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_flo
         cameras = [SimCamera(Scene(), i, true_pose, seed=i, exposure_us=50.0) for i in (1, 2, 3)]
         tracker = microvis_rs.FeatureTracker()
         rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
+        if scheme == "pbvc":
+            sphere = {f"m{i}": SimCamera(Scene(target="sphere"), i, true_pose, seed=i) for i in (1, 2, 3)}
+            try:
+                calibration = ExperimentRig(rig, "rendered", sphere_cameras=sphere).calibrate(
+                    sweep_plan(quick=True)
+                )
+            finally:
+                for camera in sphere.values():
+                    camera.close()
         rig.move_absolute(dict(zip(POSE_KEYS, ex.goal, strict=True)))
         frames = [rig.measure() for _ in range(16)]
         goal = average_measurements(frames[:4])
-        plan = ExplorationPlan(translation_mm=(0.05,))
-        ibvc = IBVC(identify(rig, ex.dofs, StopCondition(5.0), plan=plan), goal)
-        approach = FinalApproach.from_budget(precision_budget(ibvc, frames, rig, teach_samples=4))
-        gains, _ = tune_gains(ibvc.dofs)
+        if scheme == "ibvc":
+            plan = ExplorationPlan(translation_mm=(0.05,))
+            source = IBVC(identify(rig, ex.dofs, StopCondition(5.0), plan=plan), goal)
+            gains, _ = tune_gains(source.dofs)
+        else:
+            part = PBVC(calibration, goal, ex.dofs)
+            source = part.refined(measure_lever(rig, part), calibrated_std(frames).edge_centre_px)
+            gains, _ = tune_gains(source.dofs, model_error=0.1)
+        approach = FinalApproach.from_budget(precision_budget(source, frames, rig, teach_samples=4))
         rig.move_absolute(dict(zip(POSE_KEYS, ex.start, strict=True)))
-        settings = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=20.0)
-        coarse = run_continuous(rig, ibvc, gains, StopCondition(2.5), settings=settings, goal_pose=ex.goal)
+        settings = ContinuousSettings(period_s=0.1, watchdog_periods=40, max_time_s=30.0)
+        coarse = run_continuous(rig, source, gains, StopCondition(2.5), settings=settings, goal_pose=ex.goal)
         result = approach_after(
             approach,
             rig,
-            ibvc,
+            source,
             coarse,
-            limits=LoopSettings().limits(ibvc.dofs),
+            limits=LoopSettings().limits(source.dofs),
             goal_pose=ex.goal,
             log_path=tmp_path / "approach.jsonl",
         )
     finally:
         hexapod.close()
+    return coarse, result, approach, goal.truth
+
+
+@pytest.mark.parametrize("scheme", ["ibvc", "pbvc"])
+def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(tmp_path, scheme):
+    """Both schemes, 3 DOF, continuous to the tuned 2.5 um stop, then the averaged standstill
+    measurements and one-sided corrections: within 1 um of the taught pose and twice the floor,
+    logged in the approach's own history, timed on top of the continuous phase."""
+    coarse, result, approach, taught = _continuous_then_approach(tmp_path, scheme)
     assert coarse.converged, coarse.message
     assert result.converged, result.message
-    taught = goal.truth
     error = np.abs(np.asarray(result.history.records[-1].truth)[:3] - taught[:3])
     assert np.all(error <= 1e-3) and np.all(error <= 2 * approach.tolerances), (error, approach.tolerances)
     lines = (tmp_path / "approach.jsonl").read_text().splitlines()

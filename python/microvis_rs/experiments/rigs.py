@@ -49,6 +49,8 @@ REGRABS = 4
 SCENE_NOISE_PX = {"centre_std_px": 0.012, "edge_std_px": 0.03}
 # The options of the rigs' FeatureTracker (recorded with the frames, for the replay).
 TRACKER_OPTIONS: dict[str, Any] = {"range_px": TRACK_RANGE_PX}
+# Triples the tracker takes to settle after a full-frame search (servo.rig.measure_settled).
+TRACKER_SETTLE_FRAMES = 4
 
 
 def _workspace(spec: RigSpec) -> dict[str, tuple[float, float]]:
@@ -313,6 +315,7 @@ def open_experiment_rig(
                 tap,
                 frame_timeout_s=spec.frame_timeout_s,
                 reset=tracker.reset,
+                settle_frames=TRACKER_SETTLE_FRAMES,
             )
             rig.focus_gate = FocusGate()
         except BaseException:
@@ -362,7 +365,15 @@ def open_experiment_rig(
     }
     tracker = microvis_rs.FeatureTracker(**TRACKER_OPTIONS)
     tap = ViewTap(tracker)
-    rig = RegrabbingRig(hexapod, views, tap, truth=true_pose, reset=tracker.reset, clock=clock)
+    rig = RegrabbingRig(
+        hexapod,
+        views,
+        tap,
+        truth=true_pose,
+        reset=tracker.reset,
+        clock=clock,
+        settle_frames=TRACKER_SETTLE_FRAMES,
+    )
     rig.focus_gate = FocusGate()
     return ExperimentRig(
         rig, "rendered", scene=scene, hexapod=hexapod, sphere_cameras=sphere_cameras, views=tap

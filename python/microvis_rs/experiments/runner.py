@@ -36,6 +36,7 @@ from ..servo.budget import precision_budget, standstill_frames
 from ..servo.continuous import ContinuousSettings, loop_timing, run_continuous
 from ..servo.log import History
 from ..servo.loop import average_measurements
+from ..servo.rig import measure_settled
 from ..vocabulary import POSE_KEYS, Measurement
 from .config import ExperimentConfig
 from .live import LiveView
@@ -108,7 +109,7 @@ class Session:
                 gate.reference = None
             # Teach-by-showing from frames kept for the precision budget's noise (their scatter),
             # with more of them for the final approach.
-            frames = [self.rig.rig.measure() for _ in range(self.config.run.teach_samples)]
+            frames = [measure_settled(self.rig.rig) for _ in range(self.config.run.teach_samples)]
             self.goals[key] = average_measurements(frames)
             if gate is not None:
                 self.focus[key] = list(gate.last)

@@ -143,7 +143,7 @@ class FinalApproach:
         for i in range(measurements + 1):
             if i > 0:
                 t0, before = clock.now(), spent()
-                measurement = measure_mean(rig, self.samples)
+                measurement = measure_mean(rig, self.samples, settled=True)
                 t1, measured = clock.now(), spent()
                 e, info = source.error(measurement)
                 truth = measurement.truth

@@ -32,7 +32,7 @@ from .. import paper
 from ..vocabulary import FEATURE_NAMES, POSE_KEYS, Measurement, feature_difference, is_rotation
 from .loop import ErrorSource
 from .model import StopCondition
-from .rig import ServoRig
+from .rig import ServoRig, measure_settled
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment
 # 0.1 um / 1e-4 deg (assumption; PI quotes 0.1-0.5 um for this class). Used when the rig does not
@@ -83,10 +83,11 @@ def hexapod_resolution(rig: Any) -> HexapodResolution:
 
 
 def standstill_frames(rig: ServoRig, frames: int = SCATTER_FRAMES) -> list[Measurement]:
-    """``frames`` single measurements at standstill, for :func:`measured_pose_noise`."""
+    """``frames`` single measurements at standstill (of a settled tracker), for
+    :func:`measured_pose_noise`."""
     if frames < 2:
         raise ValueError(f"frames: expected >= 2 to measure a scatter, got {frames}")
-    return [rig.measure() for _ in range(frames)]
+    return [measure_settled(rig) for _ in range(frames)]
 
 
 def measured_pose_noise(scheme: ErrorSource, frames: Sequence[Measurement]) -> np.ndarray:

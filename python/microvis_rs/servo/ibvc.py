@@ -31,8 +31,9 @@ DEFAULT_BOUNDS = {"tx": 0.3, "ty": 0.15, "tz": 0.3, "rx": 0.3, "ry": 0.3, "rz": 
 
 
 def teach(rig: ServoRig, samples: int = 1) -> Measurement:
-    """Teach-by-showing: the features at the current pose (the mean of ``samples`` measurements)."""
-    return measure_mean(rig, samples)
+    """Teach-by-showing: the features at the current pose (the mean of ``samples`` measurements of
+    a settled tracker, :func:`~.rig.measure_settled`)."""
+    return measure_mean(rig, samples, settled=True)
 
 
 @dataclass(frozen=True)

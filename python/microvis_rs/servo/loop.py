@@ -25,7 +25,7 @@ from .focus import ViewDefocused
 from .gains import Gains
 from .log import History, StepRecord, time_to_position
 from .model import GoalOutsideWorkspace, StopCondition
-from .rig import ServoRig
+from .rig import ServoRig, measure_settled
 
 
 class ErrorSource(Protocol):
@@ -125,15 +125,17 @@ class LoopSettings:
         return np.array([min(v, self.dof_limits.get(d, v)) for d, v in zip(dofs, default, strict=True)])
 
 
-def measure_mean(rig: ServoRig, samples: int = 1) -> Measurement:
+def measure_mean(rig: ServoRig, samples: int = 1, settled: bool = False) -> Measurement:
     """The mean of ``samples`` measurements at standstill (angle features averaged as wrapped
-    differences from the first); its stds are divided by sqrt(samples)."""
+    differences from the first); its stds are divided by sqrt(samples). ``settled``: each from a
+    settled tracker (:func:`~.rig.measure_settled`)."""
     if samples < 1:
         raise ValueError(f"samples: expected >= 1, got {samples}")
-    first = rig.measure()
+    measure = (lambda: measure_settled(rig)) if settled else rig.measure
+    first = measure()
     if samples == 1:
         return first
-    return average_measurements([first, *(rig.measure() for _ in range(samples - 1))])
+    return average_measurements([first, *(measure() for _ in range(samples - 1))])
 
 
 def average_measurements(measurements: Sequence[Measurement]) -> Measurement:

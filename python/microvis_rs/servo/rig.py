@@ -20,6 +20,8 @@ from .focus import FocusGate
 
 #: The rig-clock time a rig spends, by cause (cumulative seconds in :attr:`HexapodRig.timing`).
 RIG_TIME_PARTS = ("frames_s", "motion_s", "settling_s", "communication_s")
+# How often measure_settled retakes a measurement that reset the tracker again (a re-grab).
+SETTLE_RETRIES = 3
 
 
 @runtime_checkable
@@ -58,6 +60,8 @@ class HexapodRig:
     cleanly instead of having a move refused. ``truth`` (simulation only, e.g. the emulator's
     ``true_pose``) fills :attr:`Measurement.truth` for the logs. ``reset`` (e.g. a
     ``FeatureTracker``'s ``reset``) is called after each absolute move: a jump invalidates tracking.
+    ``settle_frames``: the triples tracked after a reset before :func:`measure_settled` keeps one
+    (see there).
     ``clock`` (default: the hexapod's) is the rig clock; :attr:`timing` adds up, on it, the time spent
     waiting for frames and, from the hexapod's :attr:`~microvis_rs.io.Hexapod.last_wait`, in motion,
     in settling and in the rest of each hexapod call (communication: commands, replies, checks).
@@ -76,6 +80,7 @@ class HexapodRig:
         truth: Callable[[], Sequence[float]] | None = None,
         reset: Callable[[], None] | None = None,
         clock: RigClock | None = None,
+        settle_frames: int = 0,
     ) -> None:
         if len(cameras) != 3:
             raise ValueError(f"cameras: expected the three microscopes (m1, m2, m3), got {len(cameras)}")
@@ -84,7 +89,11 @@ class HexapodRig:
         self.measure_images = measure_images
         self.frame_timeout_s = frame_timeout_s
         self.truth = truth
-        self.reset = reset
+        if settle_frames < 0:
+            raise ValueError(f"settle_frames: expected >= 0, got {settle_frames}")
+        self.settle_frames = settle_frames
+        self._unsettled = 0  # triples still to track since the last reset (settle)
+        self.reset = None if reset is None else self._settling_after(reset)
         self.clock: RigClock = clock if clock is not None else getattr(hexapod, "clock", WALL_CLOCK)
         self.timing = dict.fromkeys(RIG_TIME_PARTS, 0.0)
         limits = getattr(hexapod, "limits", None)
@@ -112,6 +121,26 @@ class HexapodRig:
             return list(grab_all(self.cameras, self.frame_timeout_s))
         return [camera.grab(self.frame_timeout_s) for camera in self.cameras]
 
+    def _settling_after(self, reset: Callable[[], None]) -> Callable[[], None]:
+        def settling_reset() -> None:
+            reset()
+            self._unsettled = self.settle_frames
+
+        return settling_reset
+
+    def settle(self) -> None:
+        """Measure and discard triples until ``settle_frames`` have been tracked since the last
+        reset (none if settled; a re-grab among them starts the count again, up to
+        :data:`SETTLE_RETRIES` times)."""
+        for _ in range(self.settle_frames * SETTLE_RETRIES):
+            if self._unsettled == 0:
+                return
+            self.measure()
+
+    @property
+    def settled(self) -> bool:
+        return self._unsettled == 0
+
     def measure(self) -> Measurement:
         started = self.clock.now()
         frames = self._grab()
@@ -120,6 +149,7 @@ class HexapodRig:
             self.on_frames(frames)
         images = [frame.image for frame in frames]
         features = self.measure_images(*images)
+        self._unsettled = max(0, self._unsettled - 1)
         if self.focus_gate is not None:
             self.focus_gate.check(images, features)
         e1, e2 = features.ellipse1, features.ellipse2
@@ -161,3 +191,23 @@ class HexapodRig:
 
     def halt(self) -> None:
         self.hexapod.halt()
+
+
+def measure_settled(rig: ServoRig) -> Measurement:
+    """One measurement of a settled tracker, for what is compared with a steady state (the taught
+    goal, the budget's scatter, the final approach): a tracker's full-frame search (after an
+    absolute move or a re-grab) can differ from its steady band-tracked result, which it reaches
+    over a few frames (on the realistic preset, the holder hiding part of microscope 3's rim: 0.3 px
+    in y at the first frame, 0.06 px at the second, within the frames' scatter after four), and a
+    goal taught from that transient is a pose the settled servo never sees again. A
+    :class:`HexapodRig` first tracks (and discards) triples until ``settle_frames`` have been
+    tracked since its last reset, and measures again (at most :data:`SETTLE_RETRIES` times) when
+    the measurement itself reset the tracker; any other rig just measures."""
+    if not isinstance(rig, HexapodRig):
+        return rig.measure()
+    for _ in range(SETTLE_RETRIES):
+        rig.settle()
+        measurement = rig.measure()
+        if rig.settled:
+            return measurement
+    return measurement
