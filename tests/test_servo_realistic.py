@@ -1,11 +1,14 @@
-"""The tuned 5-DOF servo on the realistic preset (rendered rig, --quick), without the one
-degradation that breaks each scheme (BENCHMARKS.md, "The servo on the realistic preset"):
+"""The tuned servo on the realistic preset (rendered rig, --quick; BENCHMARKS.md, "The servo on
+the realistic preset"):
 
-- IBVC: the holder's occlusion. With 15 % of each rim hidden the ellipse fits report a std of
-  ~0.2 px, 60-80 times their scatter; weighted by it, the five DOF are not observable enough and
-  the exploration's gate refuses the Jacobian (cond(W L T) ~3000 > 1000). Nothing moves after.
-- PBVC: the illumination gradient and the vignetting. On the back-lit microscope 2 the sphere of
-  the clear-plane calibration is no longer found (its blob touches the border; no elliptical rim).
+- the full preset: the 3-DOF runs of both schemes reach the goal (the clear-plane calibration
+  finds the sphere under the illumination gradient and the vignetting; the Jacobian's gate passes
+  with the ellipses weighted by their noise-only std, the occlusion's bias bound apart);
+- 5 DOF without the holder's occlusion, both schemes. With it, microscope 3's end-face fit is
+  bistable (the hidden arc leaves its centre's y and its minor axis traded off: the full-frame
+  search's fit and the band-tracked one are 0.33 px apart in y2, and the tracker moves between
+  them with the motion), which is ~1 um of the far end's height, 0.006 deg of rx, and through the
+  30 mm rod ~3 um of ty: the 5-DOF runs then stop ~3 um / 0.006 deg off.
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ def rig_file(tmp_path, scene: str):
 @pytest.mark.parametrize(
     ("experiment", "scene"),
     [
+        ("ibvc-3dof", ""),
+        ("pbvc-3dof", ""),
         ("ibvc-5dof", "occlusion_fraction = 0.0"),
-        ("pbvc-5dof", "illumination_gradient = [0.0, 0.0]\nvignetting = 0.0\nocclusion_fraction = 0.0"),
+        ("pbvc-5dof", "occlusion_fraction = 0.0"),
     ],
 )
 def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experiment, scene):

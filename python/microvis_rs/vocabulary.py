@@ -80,7 +80,9 @@ class Measurement:
     ``s``/``std``: the 16 features of eq. 11 (px and rad) and their standard deviations;
     ``ellipse_centres``: ``(2, 2)`` px, the end-face ellipse centres in microscopes 1 and 3;
     ``edge_centres``: ``(2, 2)`` px, the two end-edge centres in microscope 2 (for PBVC);
-    ``truth``: the true pose ``[tx..rz]`` in simulation, else None.
+    ``truth``: the true pose ``[tx..rz]`` in simulation, else None; ``bias_bound`` (16, or None
+    when the tracker gives none): the bounds on the features' systematic error from a gap in an
+    end-face rim (occlusion), apart from their noise ``std``.
     """
 
     s: np.ndarray
@@ -90,6 +92,7 @@ class Measurement:
     truth: np.ndarray | None = None
     timestamp: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)
+    bias_bound: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name, shape in (
@@ -102,6 +105,11 @@ class Measurement:
             if value.shape != shape:
                 raise ValueError(f"Measurement.{name}: expected shape {shape}, got {value.shape}")
             object.__setattr__(self, name, value)
+        if self.bias_bound is not None:
+            bound = np.asarray(self.bias_bound, dtype=float)
+            if bound.shape != (16,):
+                raise ValueError(f"Measurement.bias_bound: expected shape (16,), got {bound.shape}")
+            object.__setattr__(self, "bias_bound", bound)
 
 
 def feature_difference(s: np.ndarray, reference: np.ndarray) -> np.ndarray:

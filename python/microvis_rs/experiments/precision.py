@@ -14,7 +14,7 @@ from ..servo.approach import MAX_ITERATIONS, PRECISION_GOAL, FinalApproach
 from ..servo.budget import PrecisionBudget, calibrated_std, precision_budget
 from ..servo.ibvc import IBVC
 from ..servo.pbvc import PBVC, measure_lever
-from ..vocabulary import POSE_KEYS
+from ..vocabulary import FEATURE_NAMES, POSE_KEYS
 
 if TYPE_CHECKING:
     from .paper_experiments import PaperExperiment
@@ -98,7 +98,29 @@ def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
         )
     sources = sorted({e["budget"]["resolution_source"] for e in entries})
     lines += ["", f"Minimum increment from: {'; '.join(sources)}."]
+    hidden = sorted({name for e in entries for name in rim_biased_features(e["budget"])})
+    if hidden:
+        lines += [
+            "",
+            f"Fits on a partly hidden rim (bias bound over {RIM_BIAS_RATIO:g}x the scatter): "
+            f"{', '.join(hidden)}. Teaching by showing cancels a bias the fit reproduces, so it is not"
+            " in the floor; these features are only as repeatable as their fits.",
+        ]
     return lines
+
+
+# A feature's bias bound this many times its scatter: its fit rests on a partly hidden rim.
+RIM_BIAS_RATIO = 10.0
+
+
+def rim_biased_features(budget: Mapping[str, Any]) -> list[str]:
+    """The features of a budget entry whose bias bound is over :data:`RIM_BIAS_RATIO` times their
+    scatter (none without bias bounds)."""
+    bound = budget.get("feature_bias_bound")
+    if bound is None:
+        return []
+    scatter = budget["feature_scatter"]
+    return [n for n, b, s in zip(FEATURE_NAMES, bound, scatter, strict=True) if b > RIM_BIAS_RATIO * s]
 
 
 def within_floor(entry: Mapping[str, Any], factor: float = 2.0) -> bool | None:

@@ -104,6 +104,12 @@ def feature_scatter(frames: Sequence[Measurement]) -> np.ndarray:
     return np.std([feature_difference(f.s, frames[0].s) for f in frames], axis=0, ddof=1)
 
 
+def feature_bias_bound(frames: Sequence[Measurement]) -> np.ndarray | None:
+    """Per feature, the largest bias bound over ``frames`` (None if a frame has none)."""
+    bounds = [f.bias_bound for f in frames if f.bias_bound is not None]
+    return np.max(bounds, axis=0) if len(bounds) == len(frames) else None
+
+
 @dataclass(frozen=True)
 class CalibratedStd:
     """The features' noise for the weights: ``features`` (16, px and rad) is the tracker's reported
@@ -138,6 +144,11 @@ class PrecisionBudget:
     resolution_source: str
     scatter_frames: int
     feature_scatter: np.ndarray  # 16, px and rad
+    # 16, px and rad: the largest bound over the frames on the features' bias from a partly hidden
+    # rim (None without one). Teaching by showing cancels a bias the fit reproduces; it is no
+    # noise, so not in the floor, but a feature resting on a hidden arc is only as repeatable as
+    # its fit (on the realistic preset, microscope 3's is bistable: see tests/test_servo_realistic.py).
+    feature_bias_bound: np.ndarray | None = None
 
     def estimate_noise(self, samples: int) -> np.ndarray:
         """1 sigma of the estimated error after averaging ``samples`` frames (goal noise included)."""
@@ -174,6 +185,9 @@ class PrecisionBudget:
             "dofs": list(self.dofs),
             "units": ["deg" if is_rotation(d) else "um" for d in self.dofs],
             "feature_scatter": [round(float(v), 7) for v in self.feature_scatter],
+            "feature_bias_bound": None
+            if self.feature_bias_bound is None
+            else [round(float(v), 7) for v in self.feature_bias_bound],
             "scatter_frames": self.scatter_frames,
             "pose_noise_per_frame": shown(self.pose_noise),
             "samples": samples,
@@ -207,4 +221,5 @@ def precision_budget(
         resolution.source,
         len(frames),
         feature_scatter(frames),
+        feature_bias_bound(frames),
     )

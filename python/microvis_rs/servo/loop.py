@@ -143,6 +143,7 @@ def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
     first, samples = measurements[0], len(measurements)
     if samples == 1:
         return first
+    bounds = [m.bias_bound for m in measurements if m.bias_bound is not None]
     return Measurement(
         s=first.s + np.mean([feature_difference(m.s, first.s) for m in measurements], axis=0),
         std=np.mean([m.std for m in measurements], axis=0) / np.sqrt(samples),
@@ -150,6 +151,7 @@ def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
         edge_centres=np.mean([m.edge_centres for m in measurements], axis=0),
         truth=first.truth,
         timestamp=measurements[-1].timestamp,
+        bias_bound=np.max(bounds, axis=0) if len(bounds) == samples else None,  # a bias does not average out
     )
 
 

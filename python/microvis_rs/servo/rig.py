@@ -160,6 +160,7 @@ class HexapodRig:
             edge_centres=np.asarray(features.side.edges, dtype=float).reshape(2, 2),
             truth=None if self.truth is None else pose_vector(self.truth(), "truth"),
             timestamp=max(frame.timestamp for frame in frames),
+            bias_bound=getattr(features, "bias_bound", None),
         )
 
     def _timed_call(self, call: Callable[[], Any], moves: bool) -> Any:
