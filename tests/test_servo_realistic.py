@@ -18,6 +18,8 @@ from importlib import resources
 
 import pytest
 from microvis_rs.cli import main
+from microvis_rs.experiments.precision import rim_biased_features
+from microvis_rs.vocabulary import FEATURE_NAMES
 
 GOAL_UM, GOAL_DEG = 3.0, 0.005  # the issue's goal for the tuned gains
 
@@ -50,11 +52,17 @@ def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experime
     assert max(abs(v) for v in result["final_error_deg"]) <= GOAL_DEG, result["final_error_deg"]
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert run["rig"]["scene"]["preset"] == "realistic"
+    # The budget names the fits that rest on a partly hidden rim: end-face features only, and only
+    # with the occlusion.
+    biased = rim_biased_features(result["budget"])
+    assert set(biased) <= set(FEATURE_NAMES[:10]) and bool(biased) == (scene == ""), biased
 
 
-def test_the_precision_mode_positions_ibvc_below_a_micrometre_on_the_realistic_preset(tmp_path):
-    """Issue 18's goal, IBVC 5 DOF, tuned gains, [run] precision: <= 1 um and <= 0.002 deg from the
-    taught goal (the true pose the servo was shown), within 2x the predicted floor, <= 8 iterations."""
+@pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])
+def test_the_precision_mode_positions_below_a_micrometre_on_the_realistic_preset(tmp_path, experiment):
+    """Issue 18's goal, 5 DOF, tuned gains, [run] precision, the preset without the occlusion: <= 1 um
+    and <= 0.002 deg from the taught goal (the true pose the servo was shown), within 2x the
+    predicted floor, <= 8 iterations."""
     config = tmp_path / "precision.toml"
     config.write_text("[run]\nprecision = true\n", encoding="utf-8")
     out = tmp_path / "run"
@@ -66,7 +74,7 @@ def test_the_precision_mode_positions_ibvc_below_a_micrometre_on_the_realistic_p
         "--config",
         str(config),
         "--experiment",
-        "ibvc-5dof",
+        experiment,
         "--gains",
         "tuned",
     ]
