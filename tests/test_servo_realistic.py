@@ -52,10 +52,9 @@ def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experime
     assert max(abs(v) for v in result["final_error_deg"]) <= GOAL_DEG, result["final_error_deg"]
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert run["rig"]["scene"]["preset"] == "realistic"
-    # The budget names the fits that rest on a partly hidden rim: end-face features only, and only
-    # with the occlusion.
+    # The budget names the biased fits: end-face features only, some always on the full preset.
     biased = rim_biased_features(result["budget"])
-    assert set(biased) <= set(FEATURE_NAMES[:10]) and bool(biased) == (scene == ""), biased
+    assert set(biased) <= set(FEATURE_NAMES[:10]) and (scene != "" or biased), biased
 
 
 @pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])

@@ -81,8 +81,8 @@ class Measurement:
     ``ellipse_centres``: ``(2, 2)`` px, the end-face ellipse centres in microscopes 1 and 3;
     ``edge_centres``: ``(2, 2)`` px, the two end-edge centres in microscope 2 (for PBVC);
     ``truth``: the true pose ``[tx..rz]`` in simulation, else None; ``bias_bound`` (16, or None
-    when the tracker gives none): the bounds on the features' systematic error from a gap in an
-    end-face rim (occlusion), apart from their noise ``std``.
+    when the tracker gives none): the bounds on the features' systematic error (a gap in an end-face
+    rim, uneven face reflectance), apart from their noise ``std``.
     """
 
     s: np.ndarray

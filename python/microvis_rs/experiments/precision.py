@@ -102,14 +102,16 @@ def budget_report_lines(summary: Mapping[str, Any]) -> list[str]:
     if hidden:
         lines += [
             "",
-            f"Fits on a partly hidden rim (bias bound over {RIM_BIAS_RATIO:g}x the scatter): "
-            f"{', '.join(hidden)}. Teaching by showing cancels a bias the fit reproduces, so it is not"
-            " in the floor; these features are only as repeatable as their fits.",
+            f"Features whose fit's bias bound (a partly hidden rim, uneven face reflectance) is over "
+            f"{RIM_BIAS_RATIO:g}x their scatter: {', '.join(hidden)}. Teaching by showing cancels a bias"
+            " the fit reproduces, so it is not in the floor; these features are only as repeatable as"
+            " their fits.",
         ]
     return lines
 
 
-# A feature's bias bound this many times its scatter: its fit rests on a partly hidden rim.
+# A feature's bias bound this many times its scatter: named in the report (its fit is biased,
+# e.g. by a partly hidden rim, and only as repeatable as the fit).
 RIM_BIAS_RATIO = 10.0
 
 

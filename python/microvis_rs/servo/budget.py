@@ -144,10 +144,10 @@ class PrecisionBudget:
     resolution_source: str
     scatter_frames: int
     feature_scatter: np.ndarray  # 16, px and rad
-    # 16, px and rad: the largest bound over the frames on the features' bias from a partly hidden
-    # rim (None without one). Teaching by showing cancels a bias the fit reproduces; it is no
-    # noise, so not in the floor, but a feature resting on a hidden arc is only as repeatable as
-    # its fit (on the realistic preset, microscope 3's is bistable: see tests/test_servo_realistic.py).
+    # 16, px and rad: the largest bound over the frames on the features' bias (a partly hidden rim,
+    # uneven face reflectance; None without one). Teaching by showing cancels a bias the fit
+    # reproduces; it is no noise, so not in the floor, but a biased feature is only as repeatable
+    # as its fit (on the realistic preset, microscope 3's is not: see tests/test_servo_realistic.py).
     feature_bias_bound: np.ndarray | None = None
 
     def estimate_noise(self, samples: int) -> np.ndarray:
