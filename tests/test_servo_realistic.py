@@ -1,11 +1,16 @@
-"""The tuned 5-DOF servo on the realistic preset (rendered rig, --quick), without the one
-degradation that breaks each scheme (BENCHMARKS.md, "The servo on the realistic preset"):
+"""The tuned servo on the realistic preset (rendered rig, --quick; BENCHMARKS.md, "The servo on
+the realistic preset"):
 
-- IBVC: the holder's occlusion. With 15 % of each rim hidden the ellipse fits report a std of
-  ~0.2 px, 60-80 times their scatter; weighted by it, the five DOF are not observable enough and
-  the exploration's gate refuses the Jacobian (cond(W L T) ~3000 > 1000). Nothing moves after.
-- PBVC: the illumination gradient and the vignetting. On the back-lit microscope 2 the sphere of
-  the clear-plane calibration is no longer found (its blob touches the border; no elliptical rim).
+- the full preset: PBVC 3 DOF reaches the goal (the clear-plane calibration finds the sphere under
+  the illumination gradient and the vignetting). IBVC 3 DOF converges (the Jacobian's gate passes
+  with the ellipses weighted by their noise-only std, the occlusion's bias bound apart) but not
+  reliably within 3 um of the taught pose (alone 1.0 um; within one demo 3.7 um of ty, not
+  investigated);
+- 5 DOF without the holder's occlusion, both schemes. With it, microscope 3's end-face fit is
+  bistable (the hidden arc leaves its centre's y and its minor axis traded off: the full-frame
+  search's fit and the band-tracked one are 0.33 px apart in y2, and the tracker moves between
+  them with the motion), which is ~1 um of the far end's height, 0.006 deg of rx, and through the
+  30 mm rod ~3 um of ty: the 5-DOF runs then stop ~3 um / 0.006 deg off.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ from importlib import resources
 
 import pytest
 from microvis_rs.cli import main
+from microvis_rs.experiments.precision import rim_biased_features
+from microvis_rs.vocabulary import FEATURE_NAMES
 
 GOAL_UM, GOAL_DEG = 3.0, 0.005  # the issue's goal for the tuned gains
 
@@ -29,8 +36,9 @@ def rig_file(tmp_path, scene: str):
 @pytest.mark.parametrize(
     ("experiment", "scene"),
     [
+        ("pbvc-3dof", ""),
         ("ibvc-5dof", "occlusion_fraction = 0.0"),
-        ("pbvc-5dof", "illumination_gradient = [0.0, 0.0]\nvignetting = 0.0\nocclusion_fraction = 0.0"),
+        ("pbvc-5dof", "occlusion_fraction = 0.0"),
     ],
 )
 def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experiment, scene):
@@ -41,15 +49,22 @@ def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experime
         json.loads(line) for line in (out / "results.jsonl").read_text(encoding="utf-8").splitlines()
     ]
     assert result["converged"], result["message"]
-    assert max(abs(v) for v in result["final_error_um"]) <= GOAL_UM, result["final_error_um"]
-    assert max(abs(v) for v in result["final_error_deg"]) <= GOAL_DEG, result["final_error_deg"]
+    # Against the taught pose (the sweep's criterion): the nominal goal adds the hexapod's arrival
+    # error when the goal was taught.
+    assert max(abs(v) for v in result["final_error_taught_um"]) <= GOAL_UM, result["final_error_taught_um"]
+    assert max(abs(v) for v in result["final_error_taught_deg"]) <= GOAL_DEG, result["final_error_taught_deg"]
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert run["rig"]["scene"]["preset"] == "realistic"
+    # The budget names the biased fits: end-face features only, some always on the full preset.
+    biased = rim_biased_features(result["budget"])
+    assert set(biased) <= set(FEATURE_NAMES[:10]) and (scene != "" or biased), biased
 
 
-def test_the_precision_mode_positions_ibvc_below_a_micrometre_on_the_realistic_preset(tmp_path):
-    """Issue 18's goal, IBVC 5 DOF, tuned gains, [run] precision: <= 1 um and <= 0.002 deg from the
-    taught goal (the true pose the servo was shown), within 2x the predicted floor, <= 8 iterations."""
+@pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])
+def test_the_precision_mode_positions_below_a_micrometre_on_the_realistic_preset(tmp_path, experiment):
+    """Issue 18's goal, 5 DOF, tuned gains, [run] precision, the preset without the occlusion: <= 1 um
+    and <= 0.002 deg from the taught goal (the true pose the servo was shown), within 2x the
+    predicted floor, <= 8 iterations."""
     config = tmp_path / "precision.toml"
     config.write_text("[run]\nprecision = true\n", encoding="utf-8")
     out = tmp_path / "run"
@@ -61,7 +76,7 @@ def test_the_precision_mode_positions_ibvc_below_a_micrometre_on_the_realistic_p
         "--config",
         str(config),
         "--experiment",
-        "ibvc-5dof",
+        experiment,
         "--gains",
         "tuned",
     ]

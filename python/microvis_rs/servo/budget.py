@@ -32,7 +32,7 @@ from .. import paper
 from ..vocabulary import FEATURE_NAMES, POSE_KEYS, Measurement, feature_difference, is_rotation
 from .loop import ErrorSource
 from .model import StopCondition
-from .rig import ServoRig
+from .rig import ServoRig, measure_settled
 
 # An M-810-class hexapod (the paper's): repeatability from the paper's table, minimum increment
 # 0.1 um / 1e-4 deg (assumption; PI quotes 0.1-0.5 um for this class). Used when the rig does not
@@ -83,10 +83,11 @@ def hexapod_resolution(rig: Any) -> HexapodResolution:
 
 
 def standstill_frames(rig: ServoRig, frames: int = SCATTER_FRAMES) -> list[Measurement]:
-    """``frames`` single measurements at standstill, for :func:`measured_pose_noise`."""
+    """``frames`` single measurements at standstill (of a settled tracker), for
+    :func:`measured_pose_noise`."""
     if frames < 2:
         raise ValueError(f"frames: expected >= 2 to measure a scatter, got {frames}")
-    return [rig.measure() for _ in range(frames)]
+    return [measure_settled(rig) for _ in range(frames)]
 
 
 def measured_pose_noise(scheme: ErrorSource, frames: Sequence[Measurement]) -> np.ndarray:
@@ -101,6 +102,12 @@ def measured_pose_noise(scheme: ErrorSource, frames: Sequence[Measurement]) -> n
 def feature_scatter(frames: Sequence[Measurement]) -> np.ndarray:
     """Per-feature std over ``frames`` (angle features as wrapped differences from the first)."""
     return np.std([feature_difference(f.s, frames[0].s) for f in frames], axis=0, ddof=1)
+
+
+def feature_bias_bound(frames: Sequence[Measurement]) -> np.ndarray | None:
+    """Per feature, the largest bias bound over ``frames`` (None if a frame has none)."""
+    bounds = [f.bias_bound for f in frames if f.bias_bound is not None]
+    return np.max(bounds, axis=0) if len(bounds) == len(frames) else None
 
 
 @dataclass(frozen=True)
@@ -137,6 +144,11 @@ class PrecisionBudget:
     resolution_source: str
     scatter_frames: int
     feature_scatter: np.ndarray  # 16, px and rad
+    # 16, px and rad: the largest bound over the frames on the features' bias (a partly hidden rim,
+    # uneven face reflectance; None without one). Teaching by showing cancels a bias the fit
+    # reproduces; it is no noise, so not in the floor, but a biased feature is only as repeatable
+    # as its fit (on the realistic preset, microscope 3's is not: see tests/test_servo_realistic.py).
+    feature_bias_bound: np.ndarray | None = None
 
     def estimate_noise(self, samples: int) -> np.ndarray:
         """1 sigma of the estimated error after averaging ``samples`` frames (goal noise included)."""
@@ -173,6 +185,9 @@ class PrecisionBudget:
             "dofs": list(self.dofs),
             "units": ["deg" if is_rotation(d) else "um" for d in self.dofs],
             "feature_scatter": [round(float(v), 7) for v in self.feature_scatter],
+            "feature_bias_bound": None
+            if self.feature_bias_bound is None
+            else [round(float(v), 7) for v in self.feature_bias_bound],
             "scatter_frames": self.scatter_frames,
             "pose_noise_per_frame": shown(self.pose_noise),
             "samples": samples,
@@ -206,4 +221,5 @@ def precision_budget(
         resolution.source,
         len(frames),
         feature_scatter(frames),
+        feature_bias_bound(frames),
     )
