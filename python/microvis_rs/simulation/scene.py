@@ -39,6 +39,7 @@ mean.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -363,16 +364,10 @@ class Scene:
     def _irregular_rim(
         self, index: int, face: np.ndarray, r: float, e1: np.ndarray, e2: np.ndarray
     ) -> np.ndarray:
-        """Rim radius r + d(phi), d = harmonics 3..8 with seeded N(0, 1/k^2) weights, RMS-scaled
-        to ``rim_irregularity_mm`` (harmonics 0-2 would move or reshape the ellipse itself)."""
-        rng = np.random.default_rng([self.rim_seed, index])
-        k = np.arange(3, 9)
-        ca, cb = rng.normal(size=6) / k, rng.normal(size=6) / k
-        scale = self.rim_irregularity_mm / math.sqrt(0.5 * float(np.sum(ca**2 + cb**2)))
-        phi = 2 * math.pi * np.arange(4 * self.polygon_vertices) / (4 * self.polygon_vertices)
-        d = scale * (np.cos(np.outer(phi, k)) @ ca + np.sin(np.outer(phi, k)) @ cb)
+        """Rim radius r + d(phi) (see :func:`_rim_profile`), projected into view ``index``."""
+        cos, sin, d = _rim_profile(self.rim_seed, index, 4 * self.polygon_vertices, self.rim_irregularity_mm)
         rad = r + d
-        pts = face + (rad * np.cos(phi))[:, None] * e1 + (rad * np.sin(phi))[:, None] * e2
+        pts = face + (rad * cos)[:, None] * e1 + (rad * sin)[:, None] * e2
         return self.project(index, pts)
 
     def render(
@@ -401,6 +396,25 @@ class Scene:
             return render_shapes(self.width, self.height, shapes, **common)
         extra = realistic.effects(self, index, self._face_ellipse(index, pose))
         return render_realistic(self.width, self.height, shapes, **common, **extra)
+
+
+@functools.lru_cache(maxsize=16)
+def _rim_profile(
+    seed: int, index: int, vertices: int, irregularity_mm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cos phi, sin phi, d(phi)) of an irregular rim of ``vertices`` points: d = harmonics 3..8
+    with seeded N(0, 1/k^2) weights, RMS-scaled to ``irregularity_mm`` (harmonics 0-2 would move
+    or reshape the ellipse itself). It depends on no pose, so every frame reuses it."""
+    rng = np.random.default_rng([seed, index])
+    k = np.arange(3, 9)
+    ca, cb = rng.normal(size=6) / k, rng.normal(size=6) / k
+    scale = irregularity_mm / math.sqrt(0.5 * float(np.sum(ca**2 + cb**2)))
+    phi = 2 * math.pi * np.arange(vertices) / vertices
+    d = scale * (np.cos(np.outer(phi, k)) @ ca + np.sin(np.outer(phi, k)) @ cb)
+    profile = (np.cos(phi), np.sin(phi), d)
+    for a in profile:
+        a.flags.writeable = False
+    return profile
 
 
 # The [scene] table of ``microvis hexapod-sim --config FILE``: key -> (what it must be, check). The

@@ -105,32 +105,78 @@ impl BlurKernel {
     }
 
     /// Separable convolution with `c_0` of the `in_w x in_h` buffer (row-major) into the
-    /// `(in_w - 2R) x (in_h - 2R)` interior.
+    /// `(in_w - 2R) x (in_h - 2R)` interior. The input is piecewise constant (shapes filled with
+    /// one value, cut cells only along their boundaries): an output whose whole support holds one
+    /// value `v` is `Σ_k c_0[k] v`, summed in the same order as the direct sum (so bit for bit
+    /// equal to it) and computed once per run of such outputs. Only the outputs within the
+    /// support of a change of value pay for the taps.
     pub fn convolve_valid(&self, input: &[f64], in_w: usize, in_h: usize) -> Vec<f64> {
         let r = self.radius;
         let taps = &self.taps[0];
+        let n = taps.len();
         let out_w = in_w - 2 * r;
         let out_h = in_h - 2 * r;
-        // Horizontal pass over every input row.
+        let mut uniform = UniformSum::new(taps);
+        // Horizontal pass over every input row: outputs [a, b - 2R) of a run [a, b) are uniform.
         let mut tmp = vec![0.0; out_w * in_h];
         for y in 0..in_h {
             let src = &input[y * in_w..(y + 1) * in_w];
             let dst = &mut tmp[y * out_w..(y + 1) * out_w];
-            for (k, &t) in taps.iter().enumerate() {
-                for (d, s) in dst.iter_mut().zip(&src[k..k + out_w]) {
-                    *d += t * s;
+            let mut done = 0;
+            let mut a = 0;
+            while a < in_w {
+                let v = src[a];
+                let b = a + src[a..].iter().take_while(|&&s| s == v).count();
+                if b - a >= n {
+                    convolve_row(taps, src, dst, done..a);
+                    dst[a..b - 2 * r].fill(uniform.of(v));
+                    done = b - 2 * r;
+                }
+                a = b;
+            }
+            convolve_row(taps, src, dst, done..out_w);
+        }
+        // Vertical pass, row by row so that the inner loops run along contiguous memory; `equal`
+        // counts the rows, up to the current one, over which each column has kept its value.
+        let mut out = vec![0.0; out_w * out_h];
+        let mut equal = vec![0usize; out_w];
+        for last in 0..in_h {
+            let row = &tmp[last * out_w..(last + 1) * out_w];
+            if last == 0 {
+                equal.fill(1);
+            } else {
+                let above = &tmp[(last - 1) * out_w..last * out_w];
+                for ((e, v), u) in equal.iter_mut().zip(row).zip(above) {
+                    *e = if v == u { *e + 1 } else { 1 };
                 }
             }
-        }
-        // Vertical pass, row by row so that the inner loop runs along contiguous memory.
-        let mut out = vec![0.0; out_w * out_h];
-        for y in 0..out_h {
+            let Some(y) = (last + 1).checked_sub(n) else {
+                continue;
+            };
             let dst = &mut out[y * out_w..(y + 1) * out_w];
-            for (k, &t) in taps.iter().enumerate() {
-                let src = &tmp[(y + k) * out_w..(y + k + 1) * out_w];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += t * s;
+            let mut x0 = 0;
+            while x0 < out_w {
+                let flat = equal[x0] >= n;
+                let x1 = x0
+                    + equal[x0..]
+                        .iter()
+                        .take_while(|&&e| (e >= n) == flat)
+                        .count();
+                if flat {
+                    for (d, &v) in dst[x0..x1].iter_mut().zip(&row[x0..x1]) {
+                        *d = uniform.of(v);
+                    }
+                } else {
+                    let seg = &mut dst[x0..x1];
+                    seg.fill(0.0);
+                    for (k, &t) in taps.iter().enumerate() {
+                        let src = &tmp[(y + k) * out_w + x0..(y + k) * out_w + x1];
+                        for (d, s) in seg.iter_mut().zip(src) {
+                            *d += t * s;
+                        }
+                    }
                 }
+                x0 = x1;
             }
         }
         out
@@ -188,6 +234,44 @@ impl BlurKernel {
     }
 }
 
+/// `dst[x] = Σ_k taps[k] src[x + k]` for the outputs `xs`, summed in tap order.
+fn convolve_row(taps: &[f64], src: &[f64], dst: &mut [f64], xs: std::ops::Range<usize>) {
+    let seg = &mut dst[xs.clone()];
+    seg.fill(0.0);
+    for (k, &t) in taps.iter().enumerate() {
+        for (d, s) in seg.iter_mut().zip(&src[xs.start + k..xs.end + k]) {
+            *d += t * s;
+        }
+    }
+}
+
+/// `Σ_k taps[k] v` in tap order (the direct sum over a constant support), for the last `v` asked.
+struct UniformSum<'a> {
+    taps: &'a [f64],
+    value: f64,
+    sum: f64,
+}
+
+impl<'a> UniformSum<'a> {
+    fn new(taps: &'a [f64]) -> Self {
+        UniformSum {
+            taps,
+            value: f64::NAN,
+            sum: f64::NAN,
+        }
+    }
+
+    /// (`-0.0` and `0.0` compare equal and have the same sum, `+0.0`.)
+    #[inline]
+    fn of(&mut self, v: f64) -> f64 {
+        if v != self.value {
+            self.value = v;
+            self.sum = self.taps.iter().fold(0.0, |acc, t| acc + t * v);
+        }
+        self.sum
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -212,5 +296,60 @@ mod tests {
             assert!(sum2.abs() < 1e-15, "{sigma}: {sum2}");
         }
         assert!(BlurKernel::new(0.0).is_none());
+    }
+
+    /// The direct separable sum, every output over every tap.
+    fn direct(k: &BlurKernel, input: &[f64], in_w: usize, in_h: usize) -> Vec<f64> {
+        let (r, taps) = (k.radius, &k.taps[0]);
+        let (out_w, out_h) = (in_w - 2 * r, in_h - 2 * r);
+        let mut tmp = vec![0.0; out_w * in_h];
+        for y in 0..in_h {
+            for x in 0..out_w {
+                tmp[y * out_w + x] =
+                    (0..taps.len()).fold(0.0, |acc, i| acc + taps[i] * input[y * in_w + x + i]);
+            }
+        }
+        let mut out = vec![0.0; out_w * out_h];
+        for y in 0..out_h {
+            for x in 0..out_w {
+                out[y * out_w + x] =
+                    (0..taps.len()).fold(0.0, |acc, i| acc + taps[i] * tmp[(y + i) * out_w + x]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn constant_runs_give_the_direct_sum_bit_for_bit() {
+        // Shapes of constant values with cut cells along their edges, on a background.
+        let (in_w, in_h) = (90, 70);
+        let mut input = vec![35.0; in_w * in_h];
+        let mut rng = crate::render::noise::Rng::new(3);
+        for y in 0..in_h {
+            for x in 0..in_w {
+                let (dx, dy) = (x as f64 - 40.3, y as f64 - 33.8);
+                let rho = (dx * dx + 1.7 * dy * dy).sqrt();
+                let v = &mut input[y * in_w + x];
+                if rho < 20.0 {
+                    *v = 205.0;
+                } else if rho < 21.5 {
+                    *v = 35.0 + 170.0 * rng.uniform();
+                }
+                if (10..14).contains(&y) && x > 50 {
+                    *v = if y == 10 { 0.0 } else { -0.0 };
+                }
+            }
+        }
+        for sigma in [0.8, 1.5, 3.4] {
+            let k = BlurKernel::new(sigma).unwrap();
+            let got = k.convolve_valid(&input, in_w, in_h);
+            let want = direct(&k, &input, in_w, in_h);
+            assert!(
+                got.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "sigma {sigma}"
+            );
+        }
     }
 }

@@ -301,7 +301,7 @@ fn finish(
                 face.apply_row(y, mid, c0, bg);
             }
             add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
-            store(&mut pixels, row0 + c0, mid, max);
+            store(&mut pixels, row0 + c0, mid, None, max);
             continue;
         }
         if let Some(lut) = &shade_lut {
@@ -320,9 +320,13 @@ fn finish(
                 face.apply_row(y, &mut line, 0, bg);
             }
         }
+        let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
+        if shade_lut.is_some() && !effects.is_some_and(|e| e.dust_reaches_row(y)) {
+            // Noise is in and no dust shadow here: gain and quantisation in one pass.
+            store(&mut pixels, row0, &line, Some((row_gain, &col_gain)), max);
+            continue;
+        }
         if has_gradient {
-            let row_gain =
-                1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
             for (v, g) in line.iter_mut().zip(&col_gain) {
                 *v *= row_gain + g;
             }
@@ -333,12 +337,11 @@ fn finish(
         if shade_lut.is_none() {
             add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
         }
-        store(&mut pixels, row0, &line, max);
+        store(&mut pixels, row0, &line, None, max);
     }
     if let Some(e) = effects.filter(|e| e.hot_pixel_fraction > 0.0) {
-        let hot = [e.hot_level];
         for at in e.hot_pixels(width, height) {
-            store(&mut pixels, at, &hot, max);
+            store(&mut pixels, at, &[e.hot_level], None, max);
         }
     }
     Rendered {
@@ -367,25 +370,46 @@ fn add_noise(
     }
 }
 
-/// Rounds half up and clamps to `[0, max]` (clamping first makes the cast a plain truncation).
+/// Rounds half up and clamps to `[0, max]` (NaN gives 0), `max` < 2^16. A plain truncating cast
+/// (no saturation checks), so that the loops over a row vectorise.
 #[inline]
-fn quantise(values: &[f64], max: f64) -> impl Iterator<Item = u32> + '_ {
-    values.iter().map(move |v| (v.clamp(0.0, max) + 0.5) as u32)
+fn quantise(v: f64, max: f64) -> i32 {
+    debug_assert!(max < 65536.0);
+    let v = if v > 0.0 { v } else { 0.0 };
+    let v = if v < max { v } else { max };
+    // SAFETY: v + 0.5 is finite and in [0.5, 2^16), which i32 represents.
+    unsafe { (v + 0.5).to_int_unchecked::<i32>() }
 }
 
-/// Writes `values` at offset `at` of the output, quantised unless the output is float.
-fn store(pixels: &mut Pixels, at: usize, values: &[f64], max: f64) {
+/// Writes `values` (times `row_gain + col_gain[i]` if a gain is given) at offset `at` of the
+/// output, quantised unless the output is float.
+fn store(pixels: &mut Pixels, at: usize, values: &[f64], gain: Option<(f64, &[f64])>, max: f64) {
     let range = at..at + values.len();
     match pixels {
-        Pixels::F64(p) => p[range].copy_from_slice(values),
-        Pixels::U8(p) => p[range]
+        Pixels::F64(p) => write_row(&mut p[range], values, gain, |v| v),
+        Pixels::U8(p) => write_row(&mut p[range], values, gain, |v| quantise(v, max) as u8),
+        Pixels::U16(p) => write_row(&mut p[range], values, gain, |v| quantise(v, max) as u16),
+    }
+}
+
+/// `dst[i] = convert(values[i])`, or `convert(values[i] * (row_gain + col_gain[i]))`.
+#[inline]
+fn write_row<T>(
+    dst: &mut [T],
+    values: &[f64],
+    gain: Option<(f64, &[f64])>,
+    convert: impl Fn(f64) -> T,
+) {
+    match gain {
+        None => dst
             .iter_mut()
-            .zip(quantise(values, max))
-            .for_each(|(d, q)| *d = q as u8),
-        Pixels::U16(p) => p[range]
+            .zip(values)
+            .for_each(|(d, v)| *d = convert(*v)),
+        Some((row_gain, col_gain)) => dst
             .iter_mut()
-            .zip(quantise(values, max))
-            .for_each(|(d, q)| *d = q as u16),
+            .zip(values)
+            .zip(col_gain)
+            .for_each(|((d, v), g)| *d = convert(v * (row_gain + g))),
     }
 }
 

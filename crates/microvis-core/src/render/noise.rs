@@ -66,6 +66,8 @@ impl Rng {
 
 const TABLE_BITS: u32 = 12;
 const TABLE_LEN: usize = 1 << TABLE_BITS;
+/// Table indices drawn from one 64-bit output.
+const PER_WORD: usize = (64 / TABLE_BITS) as usize;
 
 /// Acklam's rational approximation of the normal quantile, refined by one Halley step.
 fn normal_quantile(p: f64) -> f64 {
@@ -151,11 +153,20 @@ impl GaussianStream {
 
     /// Fills `out` with `lut[k]` for successive draws `k` of the table index.
     pub fn fill_from<T: Copy>(&mut self, out: &mut [T], lut: &[T]) {
-        let per_word = (64 / TABLE_BITS) as usize;
         let mask = TABLE_LEN as u64 - 1;
-        for chunk in out.chunks_mut(per_word) {
+        let lut: &[T; TABLE_LEN] = lut.try_into().expect("a table from lookup_table");
+        let mut chunks = out.chunks_exact_mut(PER_WORD);
+        for chunk in &mut chunks {
             let mut bits = self.rng.next_u64();
             for o in chunk.iter_mut() {
+                *o = lut[(bits & mask) as usize];
+                bits >>= TABLE_BITS;
+            }
+        }
+        let rest = chunks.into_remainder();
+        if !rest.is_empty() {
+            let mut bits = self.rng.next_u64();
+            for o in rest {
                 *o = lut[(bits & mask) as usize];
                 bits >>= TABLE_BITS;
             }
@@ -164,9 +175,9 @@ impl GaussianStream {
 
     /// Adds `scale[i] * N(0, 1)` (or `scale[0] *` for a one-element `scale`) to each value.
     pub fn add_scaled(&mut self, values: &mut [f64], scale: &[f64]) {
-        let per_word = (64 / TABLE_BITS) as usize;
+        let per_word = PER_WORD;
         let mask = TABLE_LEN as u64 - 1;
-        let table = self.table;
+        let table: &[f32; TABLE_LEN] = self.table.try_into().expect("the quantile table");
         let uniform = scale.len() == 1;
         for (i, chunk) in values.chunks_mut(per_word).enumerate() {
             let mut bits = self.rng.next_u64();

@@ -76,6 +76,9 @@ const MARKS_TABLE: usize = 256;
 /// Plane waves of the mottle.
 const MOTTLE_WAVES: usize = 4;
 
+/// A dust shadow is drawn out to this many sigmas from its centre.
+const DUST_REACH_SIGMAS: f64 = 3.0;
+
 /// The reflectance reaches 20 % beyond the rim (where the contrast is only the blur tail).
 const FACE_MARGIN: f64 = 1.2;
 
@@ -220,11 +223,19 @@ impl Effects {
         (row, col)
     }
 
+    /// Whether a dust shadow reaches row `y` (see `shade_dust_row`).
+    pub(super) fn dust_reaches_row(&self, y: usize) -> bool {
+        let y = y as f64;
+        self.sensor_dust
+            .iter()
+            .any(|&[_, dy, sigma, _]| (y - dy).abs() <= DUST_REACH_SIGMAS * sigma)
+    }
+
     /// Multiplies row `y` by the dust shadows that reach it.
     pub(super) fn shade_dust_row(&self, y: usize, line: &mut [f64]) {
         let y = y as f64;
         for &[dx, dy, sigma, att] in &self.sensor_dust {
-            let reach = 3.0 * sigma;
+            let reach = DUST_REACH_SIGMAS * sigma;
             if (y - dy).abs() > reach {
                 continue;
             }
