@@ -105,51 +105,58 @@ impl BlurKernel {
     }
 
     /// Separable convolution with `c_0` of the `in_w x in_h` buffer (row-major) into the
-    /// `(in_w - 2R) x (in_h - 2R)` interior. The input is piecewise constant (shapes filled with
-    /// one value, cut cells only along their boundaries): an output whose whole support holds one
-    /// value `v` is `Σ_k c_0[k] v`, summed in the same order as the direct sum (so bit for bit
-    /// equal to it) and computed once per run of such outputs. Only the outputs within the
-    /// support of a change of value pay for the taps.
-    pub fn convolve_valid(&self, input: &[f64], in_w: usize, in_h: usize) -> Vec<f64> {
+    /// `(in_w - 2R) x (in_h - 2R)` interior, written to `out`. The input is piecewise constant
+    /// (shapes filled with one value, cut cells only along their boundaries): an output whose
+    /// whole support holds one value `v` is `Σ_k c_0[k] v`, summed in the same order as the direct
+    /// sum (so bit for bit equal to it) and computed once per run of such outputs. Only the
+    /// outputs within the support of a change of value pay for the taps.
+    pub fn convolve_valid(
+        &self,
+        input: &[f64],
+        in_w: usize,
+        in_h: usize,
+        out: &mut Vec<f64>,
+        scratch: &mut BlurScratch,
+    ) {
         let r = self.radius;
         let taps = &self.taps[0];
         let n = taps.len();
         let out_w = in_w - 2 * r;
         let out_h = in_h - 2 * r;
         let mut uniform = UniformSum::new(taps);
-        // Horizontal pass over every input row: outputs [a, b - 2R) of a run [a, b) are uniform.
-        let mut tmp = vec![0.0; out_w * in_h];
-        for y in 0..in_h {
-            let src = &input[y * in_w..(y + 1) * in_w];
-            let dst = &mut tmp[y * out_w..(y + 1) * out_w];
-            let mut done = 0;
+        // The horizontal pass's last n rows (row y in slot y % n), and for each column the number
+        // of rows, up to the current one, over which it has kept its value.
+        let rows = reset(&mut scratch.rows, n * out_w, 0.0);
+        let equal = reset(&mut scratch.equal, out_w, 0);
+        let out = reset(out, out_w * out_h, 0.0);
+        let slot = |y: usize| y % n * out_w..y % n * out_w + out_w;
+        for last in 0..in_h {
+            // Outputs [a, b - 2R) of a run [a, b) of the input row are uniform.
+            let src = &input[last * in_w..(last + 1) * in_w];
+            let row = &mut rows[slot(last)];
+            let mut written = 0;
             let mut a = 0;
             while a < in_w {
                 let v = src[a];
                 let b = a + src[a..].iter().take_while(|&&s| s == v).count();
                 if b - a >= n {
-                    convolve_row(taps, src, dst, done..a);
-                    dst[a..b - 2 * r].fill(uniform.of(v));
-                    done = b - 2 * r;
+                    convolve_row(taps, src, row, written..a);
+                    row[a..b - 2 * r].fill(uniform.of(v));
+                    written = b - 2 * r;
                 }
                 a = b;
             }
-            convolve_row(taps, src, dst, done..out_w);
-        }
-        // Vertical pass, row by row so that the inner loops run along contiguous memory; `equal`
-        // counts the rows, up to the current one, over which each column has kept its value.
-        let mut out = vec![0.0; out_w * out_h];
-        let mut equal = vec![0usize; out_w];
-        for last in 0..in_h {
-            let row = &tmp[last * out_w..(last + 1) * out_w];
+            convolve_row(taps, src, row, written..out_w);
+            let row = &rows[slot(last)];
             if last == 0 {
                 equal.fill(1);
             } else {
-                let above = &tmp[(last - 1) * out_w..last * out_w];
+                let above = &rows[slot(last - 1)];
                 for ((e, v), u) in equal.iter_mut().zip(row).zip(above) {
                     *e = if v == u { *e + 1 } else { 1 };
                 }
             }
+            // Vertical pass of output row y (input rows y..=last), along contiguous memory.
             let Some(y) = (last + 1).checked_sub(n) else {
                 continue;
             };
@@ -170,7 +177,7 @@ impl BlurKernel {
                     let seg = &mut dst[x0..x1];
                     seg.fill(0.0);
                     for (k, &t) in taps.iter().enumerate() {
-                        let src = &tmp[(y + k) * out_w + x0..(y + k) * out_w + x1];
+                        let src = &rows[slot(y + k)][x0..x1];
                         for (d, s) in seg.iter_mut().zip(src) {
                             *d += t * s;
                         }
@@ -179,59 +186,126 @@ impl BlurKernel {
                 x0 = x1;
             }
         }
-        out
     }
 
-    /// Adds the higher-moment part of one cut cell (weighted by the layer contrast) to the
-    /// blurred buffer `out` of width `out_w`; `(x, y)` is the cell's position in `out`
-    /// (may lie outside, only the overlap is written). `scratch` is reused between calls.
-    pub fn splat_moments(
+    /// Adds the higher-moment part of the cut cells to the blurred buffer `out` of width
+    /// `out_w`. A cell `(x, y, weight, moments)` sits at `(x, y)` of `out` (it may lie outside:
+    /// only the overlap is written) and is weighted by its layer's contrast. Its part is
+    /// separable, `Σ_j c_j(dy) row_j(dx)`, so the cells of one row are summed into three row
+    /// profiles first, then spread over the rows they reach once per group of neighbouring
+    /// cells (a cut edge along a row is one group, not one 2-D stamp per cell). `cells` is
+    /// sorted in place.
+    pub fn splat_cells(
         &self,
         out: &mut [f64],
         out_w: usize,
-        (x, y): (i64, i64),
-        m: &CellMoments,
-        weight: f64,
-        scratch: &mut Vec<[f64; 3]>,
+        cells: &mut [(i64, i64, f64, CellMoments)],
+        scratch: &mut BlurScratch,
     ) {
         let r = self.radius as i64;
+        let n = 2 * r + 1;
         let out_h = (out.len() / out_w) as i64;
         let [c0, c1, c2] = &self.taps;
-        let n = c0.len();
-        let (l10, l01, l20, l11, l02) = (
-            weight * m[1],
-            weight * m[2],
-            weight * m[3],
-            weight * m[4],
-            weight * m[5],
-        );
-        // Row profiles for the three vertical orders j = 0, 1, 2.
-        scratch.clear();
-        scratch.resize(n, [0.0; 3]);
-        let rows = &mut scratch[..];
-        for (k, row) in rows.iter_mut().enumerate() {
-            row[0] = c1[k] * l10 + c2[k] * l20;
-            row[1] = c0[k] * l01 + c1[k] * l11;
-            row[2] = c0[k] * l02;
-        }
-        let x_lo = (x - r).max(0);
-        let x_hi = (x + r + 1).min(out_w as i64);
-        if x_lo >= x_hi {
-            return;
-        }
-        for ky in 0..n {
-            let oy = y + ky as i64 - r;
-            if oy < 0 || oy >= out_h {
+        cells.sort_unstable_by_key(|&(x, y, ..)| (y, x));
+        let mut start = 0;
+        while start < cells.len() {
+            // A group: one row, each cell within the support of the one before.
+            let (x0, y) = (cells[start].0, cells[start].1);
+            let mut end = start + 1;
+            while end < cells.len() && cells[end].1 == y && cells[end].0 - cells[end - 1].0 <= n {
+                end += 1;
+            }
+            let group = &cells[start..end];
+            start = end;
+            let x1 = group[group.len() - 1].0;
+            let (lo, hi) = ((x0 - r).max(0), (x1 + r + 1).min(out_w as i64));
+            if lo >= hi || y + r < 0 || y - r >= out_h {
                 continue;
             }
-            let (v0, v1, v2) = (c0[ky], c1[ky], c2[ky]);
-            let base = oy as usize * out_w;
-            for ox in x_lo..x_hi {
-                let row = rows[(ox - x + r) as usize];
-                out[base + ox as usize] += v0 * row[0] + v1 * row[1] + v2 * row[2];
+            let len = (hi - lo) as usize;
+            let [p0, p1, p2] = &mut scratch.profiles;
+            let (p0, p1, p2) = (
+                reset(p0, len, 0.0),
+                reset(p1, len, 0.0),
+                reset(p2, len, 0.0),
+            );
+            for &(x, _, weight, m) in group {
+                if weight == 0.0 {
+                    continue; // hidden by a later layer
+                }
+                let (l10, l01, l20, l11, l02) = (
+                    weight * m[1],
+                    weight * m[2],
+                    weight * m[3],
+                    weight * m[4],
+                    weight * m[5],
+                );
+                // Taps k reach column x - r + k; keep those inside [lo, hi).
+                let k0 = (lo - (x - r)).max(0) as usize;
+                let k1 = (hi - (x - r)).min(n) as usize;
+                if k0 >= k1 {
+                    continue;
+                }
+                let at = (x - r + k0 as i64 - lo) as usize;
+                let span = at..at + (k1 - k0);
+                let taps = c0[k0..k1].iter().zip(&c1[k0..k1]).zip(&c2[k0..k1]);
+                let profiles = p0[span.clone()]
+                    .iter_mut()
+                    .zip(&mut p1[span.clone()])
+                    .zip(&mut p2[span]);
+                for (((q0, q1), q2), ((t0, t1), t2)) in profiles.zip(taps) {
+                    *q0 += t1 * l10 + t2 * l20;
+                    *q1 += t0 * l01 + t1 * l11;
+                    *q2 += t0 * l02;
+                }
+            }
+            for ky in 0..n as usize {
+                let oy = y + ky as i64 - r;
+                if oy < 0 || oy >= out_h {
+                    continue;
+                }
+                let (v0, v1, v2) = (c0[ky], c1[ky], c2[ky]);
+                let base = oy as usize * out_w + lo as usize;
+                let profiles = p0.iter().zip(p1.iter()).zip(p2.iter());
+                for (o, ((q0, q1), q2)) in out[base..base + len].iter_mut().zip(profiles) {
+                    *o += v0 * q0 + v1 * q1 + v2 * q2;
+                }
             }
         }
     }
+}
+
+/// Buffers of [`BlurKernel::convolve_valid`] and [`BlurKernel::splat_cells`], reused between
+/// calls.
+#[derive(Debug, Default)]
+pub struct BlurScratch {
+    rows: Vec<f64>,
+    equal: Vec<usize>,
+    profiles: [Vec<f64>; 3],
+}
+
+impl BlurScratch {
+    /// Frees the buffers grown past `max_len` elements.
+    pub fn trim(&mut self, max_len: usize) {
+        if self.rows.capacity() > max_len {
+            self.rows = Vec::new();
+        }
+        if self.equal.capacity() > max_len {
+            self.equal = Vec::new();
+        }
+        for p in &mut self.profiles {
+            if p.capacity() > max_len {
+                *p = Vec::new();
+            }
+        }
+    }
+}
+
+/// `buffer` as `len` copies of `value`, its allocation reused.
+pub fn reset<T: Clone>(buffer: &mut Vec<T>, len: usize, value: T) -> &mut [T] {
+    buffer.clear();
+    buffer.resize(len, value);
+    buffer
 }
 
 /// `dst[x] = Σ_k taps[k] src[x + k]` for the outputs `xs`, summed in tap order.
@@ -319,6 +393,62 @@ mod tests {
         out
     }
 
+    /// One cut cell's part stamped alone, over its whole 2-D support.
+    fn stamp(k: &BlurKernel, out: &mut [f64], out_w: usize, cell: &(i64, i64, f64, CellMoments)) {
+        let (x, y, w, m) = *cell;
+        let (r, out_h) = (k.radius as i64, (out.len() / out_w) as i64);
+        let [c0, c1, c2] = &k.taps;
+        for (ky, (v0, (v1, v2))) in c0.iter().zip(c1.iter().zip(c2)).enumerate() {
+            for (kx, (t0, (t1, t2))) in c0.iter().zip(c1.iter().zip(c2)).enumerate() {
+                let (ox, oy) = (x + kx as i64 - r, y + ky as i64 - r);
+                if (0..out_w as i64).contains(&ox) && (0..out_h).contains(&oy) {
+                    let row = [t1 * m[1] + t2 * m[3], t0 * m[2] + t1 * m[4], t0 * m[5]];
+                    out[oy as usize * out_w + ox as usize] +=
+                        w * (v0 * row[0] + v1 * row[1] + v2 * row[2]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn grouped_cells_add_what_each_cell_adds_alone() {
+        let (out_w, out_h) = (60, 40);
+        let mut rng = crate::render::noise::Rng::new(5);
+        let mut moment = || rng.uniform() - 0.5;
+        // A run of cells along a row, isolated ones, some off the buffer, one hidden.
+        let mut cells: Vec<(i64, i64, f64, CellMoments)> = Vec::new();
+        for (x, y) in
+            (5..30)
+                .map(|x| (x, 12))
+                .chain([(50, 12), (3, 30), (-4, 2), (58, 43), (20, -6)])
+        {
+            let m = [0.5, moment(), moment(), moment(), moment(), moment()];
+            cells.push((x, y, 150.0, m));
+        }
+        cells[7].2 = 0.0;
+        for sigma in [1.0, 2.7] {
+            let k = BlurKernel::new(sigma).unwrap();
+            let mut want = vec![0.0; out_w * out_h];
+            for c in &cells {
+                stamp(&k, &mut want, out_w, c);
+            }
+            let mut got = vec![0.0; out_w * out_h];
+            k.splat_cells(
+                &mut got,
+                out_w,
+                &mut cells.clone(),
+                &mut BlurScratch::default(),
+            );
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-12, "sigma {sigma}: {worst}");
+            assert!(want.iter().any(|v| v.abs() > 0.5));
+        }
+    }
+
     #[test]
     fn constant_runs_give_the_direct_sum_bit_for_bit() {
         // Shapes of constant values with cut cells along their edges, on a background.
@@ -342,7 +472,8 @@ mod tests {
         }
         for sigma in [0.8, 1.5, 3.4] {
             let k = BlurKernel::new(sigma).unwrap();
-            let got = k.convolve_valid(&input, in_w, in_h);
+            let mut got = Vec::new();
+            k.convolve_valid(&input, in_w, in_h, &mut got, &mut BlurScratch::default());
             let want = direct(&k, &input, in_w, in_h);
             assert!(
                 got.iter()

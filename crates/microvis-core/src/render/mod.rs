@@ -14,7 +14,7 @@ pub mod noise;
 pub mod realistic;
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
-use blur::BlurKernel;
+use blur::{BlurKernel, BlurScratch, reset};
 use coverage::{CellMoments, Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
 use noise::{GaussianStream, Rng};
 use realistic::Effects;
@@ -83,11 +83,45 @@ pub struct Rendered {
 }
 
 /// The blurred, not yet finished image: a rectangle of computed values in a constant field.
-struct Composite {
+struct Composite<'a> {
     background: f64,
     /// `(row0, col0, width, height)` of `values` in the image, or None if all background.
     region: Option<(usize, usize, usize, usize)>,
+    values: &'a [f64],
+}
+
+/// The working buffers of a rendering, kept by each thread for its next one: a frame then
+/// allocates only its result (a fresh page costs a fault, and the blurred region's buffers are
+/// megabytes). Buffers grown past `RETAINED_LEN` are freed after the frame.
+#[derive(Default)]
+struct Scratch {
+    input: Vec<f64>,
+    cut_at: Vec<u32>,
+    cut: Vec<(i64, i64, f64, CellMoments)>,
     values: Vec<f64>,
+    blur: BlurScratch,
+}
+
+/// Largest buffer (elements) a thread keeps between renderings: a full 2448 x 2048 frame.
+const RETAINED_LEN: usize = 1 << 23;
+
+impl Scratch {
+    fn trim(&mut self) {
+        fn trim<T>(v: &mut Vec<T>) {
+            if v.capacity() > RETAINED_LEN {
+                *v = Vec::new();
+            }
+        }
+        trim(&mut self.input);
+        trim(&mut self.cut_at);
+        trim(&mut self.cut);
+        trim(&mut self.values);
+        self.blur.trim(RETAINED_LEN);
+    }
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
 }
 
 /// Checks an image size.
@@ -120,13 +154,14 @@ pub fn coverage_window(width: usize, height: usize, blur_sigma: f64) -> Window {
     Window::around_image(width, height, BlurKernel::radius_for(blur_sigma))
 }
 
-fn compose(
+fn compose<'s>(
     width: usize,
     height: usize,
     background: f64,
     layers: &[Layer<'_>],
     blur_sigma: f64,
-) -> Composite {
+    scratch: &'s mut Scratch,
+) -> Composite<'s> {
     let kernel = BlurKernel::new(blur_sigma);
     let r = kernel.as_ref().map_or(0, |k| k.radius) as i64;
     let bounds = layers
@@ -141,7 +176,7 @@ fn compose(
     let empty = Composite {
         background,
         region: None,
-        values: Vec::new(),
+        values: &[],
     };
     let Some(b) = bounds else { return empty };
     // Output rectangle: where the blurred image can differ from the background.
@@ -156,16 +191,19 @@ fn compose(
     let (ir0, ic0) = (or0 - r, oc0 - r);
     let in_w = (oc1 - oc0 + 2 * r) as usize;
     let in_h = (or1 - or0 + 2 * r) as usize;
-    let mut input = vec![background; in_w * in_h];
+    let Scratch {
+        input,
+        cut_at,
+        cut,
+        values,
+        blur,
+    } = scratch;
+    let input = reset(input, in_w * in_h, background);
     // Cut cells' higher moments, splatted after the blur. A later layer hides what it covers:
     // `cut_at` finds an earlier entry of a pixel so that it can be scaled by the uncovered part.
-    let mut cut: Vec<(i64, i64, f64, CellMoments)> = Vec::new();
+    cut.clear();
     let track = kernel.is_some() && layers.len() > 1;
-    let mut cut_at = if track {
-        vec![u32::MAX; in_w * in_h]
-    } else {
-        Vec::new()
-    };
+    let cut_at = reset(cut_at, if track { in_w * in_h } else { 0 }, u32::MAX);
     for layer in layers {
         let v = layer.value;
         for s in &layer.coverage.spans {
@@ -206,15 +244,12 @@ fn compose(
         }
     }
     let (out_w, out_h) = ((oc1 - oc0) as usize, (or1 - or0) as usize);
-    let values = match &kernel {
+    let values: &[f64] = match &kernel {
         None => input,
         Some(k) => {
-            let mut out = k.convolve_valid(&input, in_w, in_h);
-            let mut scratch = Vec::new();
-            for (x, y, contrast, m) in &cut {
-                k.splat_moments(&mut out, out_w, (*x, *y), m, *contrast, &mut scratch);
-            }
-            out
+            k.convolve_valid(input, in_w, in_h, values, blur);
+            k.splat_cells(values, out_w, cut, blur);
+            values
         }
     };
     Composite {
@@ -450,8 +485,12 @@ fn render_layers_with(
         ensure_finite("layer value", &[l.value])?;
     }
     check_finish(finish_with)?;
-    let comp = compose(width, height, background, layers, blur_sigma);
-    Ok(finish(width, height, &comp, finish_with, effects))
+    Ok(SCRATCH.with_borrow_mut(|scratch| {
+        let comp = compose(width, height, background, layers, blur_sigma, scratch);
+        let rendered = finish(width, height, &comp, finish_with, effects);
+        scratch.trim();
+        rendered
+    }))
 }
 
 fn check_finish(f: &Finish) -> CoreResult<()> {
