@@ -13,7 +13,8 @@ use microvis_core::features::locate::Polarity;
 use microvis_core::features::side_view::SideViewOptions;
 use microvis_core::features::vector::FeatureOptions;
 use microvis_core::image::{ImageView, Pixel};
-use microvis_core::render::{self, Finish, Output, Shape, TestImage};
+use microvis_core::render::realistic::{Effects, render_realistic};
+use microvis_core::render::{self, Finish, Output, Rendered, Shape, TestImage};
 use nalgebra::DMatrix;
 use numpy::ndarray::Dimension;
 use numpy::{
@@ -228,6 +229,16 @@ impl ShapesArgs {
                 seed,
             },
         })
+    }
+
+    /// Renders the scene: plain (`render_shapes`), or with a real microscope's `effects`
+    /// (`render_realistic`).
+    pub fn render(&self, effects: Option<&Effects>) -> CoreResult<Rendered> {
+        let (w, h, bg, shapes) = (self.width, self.height, self.background, &self.shapes);
+        match effects {
+            None => render::render_shapes(w, h, bg, shapes, self.blur_sigma, &self.finish),
+            Some(e) => render_realistic(w, h, bg, shapes, self.blur_sigma, &self.finish, e),
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! Bindings of the realistic renderer (`render::realistic`): argument conversion only. The
 //! keywords are `render_shapes`' (taken by the shared [`ShapesArgs`]) plus the effects below.
 
-use microvis_core::render::realistic::{Effects, FaceTexture, render_realistic as core_render};
+use microvis_core::render::realistic::{Effects, FaceTexture};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -25,17 +25,7 @@ fn render_realistic<'py>(
     let scene = ShapesArgs::take(width, height, shapes, background, &mut kw)?;
     let effects = take_effects(&mut kw)?;
     kw.finish()?;
-    let r = py.detach(|| {
-        core_render(
-            scene.width,
-            scene.height,
-            scene.background,
-            &scene.shapes,
-            scene.blur_sigma,
-            &scene.finish,
-            &effects,
-        )
-    })?;
+    let r = py.detach(|| scene.render(Some(&effects)))?;
     to_numpy(py, r)
 }
 

@@ -83,16 +83,7 @@ fn render_shapes<'py>(
     let mut kw = Keywords::new("render_shapes", options)?;
     let scene = ShapesArgs::take(width, height, shapes, background, &mut kw)?;
     kw.finish()?;
-    let r = py.detach(|| {
-        render::render_shapes(
-            scene.width,
-            scene.height,
-            scene.background,
-            &scene.shapes,
-            scene.blur_sigma,
-            &scene.finish,
-        )
-    })?;
+    let r = py.detach(|| scene.render(None))?;
     to_numpy(py, r)
 }
 
