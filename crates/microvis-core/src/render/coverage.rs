@@ -315,6 +315,7 @@ fn legendre_from_raw(m0: f64, mx: f64, my: f64, mxx: f64, mxy: f64, myy: f64) ->
 
 /// One edge piece inside one cell: its direct moments and what it carries to the cells to its
 /// right in the same row (the winding-number accumulation of scanline rasterisers).
+#[derive(Clone, Copy)]
 struct Piece {
     row: i64,
     col: i64,
@@ -401,8 +402,35 @@ pub fn polygon_coverage(vertices: &[[f64; 2]], window: &Window) -> CoreResult<Co
             &mut pieces,
         );
     }
-    pieces.sort_unstable_by_key(|p| (p.row, p.col));
-    sweep_rows(&pieces, window)
+    sweep_rows(&sorted_by_cell(pieces), window)
+}
+
+/// The pieces in (row, column) order: a counting sort by row (a boundary's pieces span few rows
+/// each, and 88-byte pieces are costly to swap), then each row's few pieces by column.
+fn sorted_by_cell(pieces: Vec<Piece>) -> Vec<Piece> {
+    let Some(first) = pieces.iter().map(|p| p.row).min() else {
+        return pieces;
+    };
+    let last = pieces.iter().map(|p| p.row).max().unwrap_or(first);
+    let mut starts = vec![0usize; (last - first + 2) as usize];
+    for p in &pieces {
+        starts[(p.row - first + 1) as usize] += 1;
+    }
+    for i in 1..starts.len() {
+        starts[i] += starts[i - 1];
+    }
+    let bounds = starts.clone();
+    let mut order = vec![0u32; pieces.len()];
+    for (i, p) in pieces.iter().enumerate() {
+        let at = &mut starts[(p.row - first) as usize];
+        order[*at] = i as u32;
+        *at += 1;
+    }
+    let mut sorted: Vec<Piece> = order.iter().map(|&i| pieces[i as usize]).collect();
+    for row in bounds.windows(2) {
+        sorted[row[0]..row[1]].sort_by_key(|p| p.col);
+    }
+    sorted
 }
 
 /// Splits edge p -> q into cell pieces (rows, then columns), clipped to the window's rows.
