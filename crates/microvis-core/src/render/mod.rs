@@ -422,9 +422,58 @@ fn store(pixels: &mut Pixels, at: usize, values: &[f64], gain: Option<(f64, &[f6
     let range = at..at + values.len();
     match pixels {
         Pixels::F64(p) => write_row(&mut p[range], values, gain, |v| v),
-        Pixels::U8(p) => write_row(&mut p[range], values, gain, |v| quantise(v, max) as u8),
+        Pixels::U8(p) => {
+            let dst = &mut p[range];
+            let done = quantise_u8_by_eight(dst, values, gain, max);
+            let gain = gain.map(|(row, col)| (row, &col[done..]));
+            write_row(&mut dst[done..], &values[done..], gain, |v| {
+                quantise(v, max) as u8
+            });
+        }
         Pixels::U16(p) => write_row(&mut p[range], values, gain, |v| quantise(v, max) as u16),
     }
+}
+
+/// [`write_row`] of 8-bit pixels, eight at a time in SSE2 (the same operations, so the same
+/// bits; LLVM vectorises the plain loop only two at a time). Returns how many were written.
+#[cfg(target_arch = "x86_64")]
+fn quantise_u8_by_eight(
+    dst: &mut [u8],
+    values: &[f64],
+    gain: Option<(f64, &[f64])>,
+    max: f64,
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = dst.len() / 8 * 8;
+    let (row_gain, col_gain) = gain.unwrap_or((1.0, &[]));
+    assert!(values.len() >= n && (gain.is_none() || col_gain.len() >= n));
+    // SAFETY: SSE2 is part of x86_64; every load reads i + j .. i + j + 2 <= n elements of
+    // `values` and `col_gain` (checked above), every store 8 bytes at i + 8 <= n of `dst`.
+    unsafe {
+        let (zero, top, half) = (_mm_setzero_pd(), _mm_set1_pd(max), _mm_set1_pd(0.5));
+        let row = _mm_set1_pd(row_gain);
+        let two = |i: usize| {
+            let mut v = _mm_loadu_pd(values.as_ptr().add(i));
+            if gain.is_some() {
+                v = _mm_mul_pd(v, _mm_add_pd(row, _mm_loadu_pd(col_gain.as_ptr().add(i))));
+            }
+            // max/min return their second operand on NaN, as `quantise`'s selects do.
+            let v = _mm_min_pd(_mm_max_pd(v, zero), top);
+            _mm_cvttpd_epi32(_mm_add_pd(v, half))
+        };
+        for i in (0..n).step_by(8) {
+            let lo = _mm_unpacklo_epi64(two(i), two(i + 2));
+            let hi = _mm_unpacklo_epi64(two(i + 4), two(i + 6));
+            let bytes = _mm_packus_epi16(_mm_packs_epi32(lo, hi), _mm_setzero_si128());
+            _mm_storel_epi64(dst.as_mut_ptr().add(i).cast(), bytes);
+        }
+    }
+    n
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn quantise_u8_by_eight(_: &mut [u8], _: &[f64], _: Option<(f64, &[f64])>, _: f64) -> usize {
+    0
 }
 
 /// `dst[i] = convert(values[i])`, or `convert(values[i] * (row_gain + col_gain[i]))`.
@@ -811,6 +860,41 @@ mod tests {
         };
         assert_eq!(*p.iter().max().unwrap(), 4095);
         assert_eq!(*p.iter().min().unwrap(), 0);
+    }
+
+    #[test]
+    fn eight_bit_rows_quantise_as_one_pixel_at_a_time() {
+        let mut values = vec![
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -1.0,
+            -0.0,
+            0.0,
+            0.49999,
+            0.5,
+            1.5,
+            2.5,
+            254.5,
+            255.4,
+            255.5,
+            300.0,
+        ];
+        let mut rng = noise::Rng::new(4);
+        values.extend((0..50).map(|_| 300.0 * rng.uniform() - 20.0));
+        let col_gain: Vec<f64> = (0..values.len()).map(|i| 0.01 * i as f64 - 0.2).collect();
+        for gain in [None, Some((0.9, &col_gain[..]))] {
+            let mut pixels = Pixels::U8(vec![0; values.len() + 3]);
+            store(&mut pixels, 3, &values, gain, 255.0);
+            let mut want = vec![0u8; values.len()];
+            write_row(&mut want, &values, gain, |v| quantise(v, 255.0) as u8);
+            let Pixels::U8(got) = pixels else { panic!() };
+            assert_eq!(got[3..], want[..]);
+            if gain.is_none() {
+                let edges = [0, 255, 0, 0, 0, 0, 0, 1, 2, 3, 255, 255, 255, 255];
+                assert_eq!(want[..14], edges[..]);
+            }
+        }
     }
 
     #[test]
