@@ -14,7 +14,7 @@ pub mod noise;
 pub mod realistic;
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
-use blur::BlurKernel;
+use blur::{BlurKernel, BlurScratch, reset};
 use coverage::{CellMoments, Coverage, EllipseShape, Window, ellipse_coverage, polygon_coverage};
 use noise::{GaussianStream, Rng};
 use realistic::Effects;
@@ -83,11 +83,45 @@ pub struct Rendered {
 }
 
 /// The blurred, not yet finished image: a rectangle of computed values in a constant field.
-struct Composite {
+struct Composite<'a> {
     background: f64,
     /// `(row0, col0, width, height)` of `values` in the image, or None if all background.
     region: Option<(usize, usize, usize, usize)>,
+    values: &'a [f64],
+}
+
+/// The working buffers of a rendering, kept by each thread for its next one: a frame then
+/// allocates only its result (a fresh page costs a fault, and the blurred region's buffers are
+/// megabytes). Buffers grown past `RETAINED_LEN` are freed after the frame.
+#[derive(Default)]
+struct Scratch {
+    input: Vec<f64>,
+    cut_at: Vec<u32>,
+    cut: Vec<(i64, i64, f64, CellMoments)>,
     values: Vec<f64>,
+    blur: BlurScratch,
+}
+
+/// Largest buffer (elements) a thread keeps between renderings: a full 2448 x 2048 frame.
+const RETAINED_LEN: usize = 1 << 23;
+
+impl Scratch {
+    fn trim(&mut self) {
+        fn trim<T>(v: &mut Vec<T>) {
+            if v.capacity() > RETAINED_LEN {
+                *v = Vec::new();
+            }
+        }
+        trim(&mut self.input);
+        trim(&mut self.cut_at);
+        trim(&mut self.cut);
+        trim(&mut self.values);
+        self.blur.trim(RETAINED_LEN);
+    }
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
 }
 
 /// Checks an image size.
@@ -120,13 +154,14 @@ pub fn coverage_window(width: usize, height: usize, blur_sigma: f64) -> Window {
     Window::around_image(width, height, BlurKernel::radius_for(blur_sigma))
 }
 
-fn compose(
+fn compose<'s>(
     width: usize,
     height: usize,
     background: f64,
     layers: &[Layer<'_>],
     blur_sigma: f64,
-) -> Composite {
+    scratch: &'s mut Scratch,
+) -> Composite<'s> {
     let kernel = BlurKernel::new(blur_sigma);
     let r = kernel.as_ref().map_or(0, |k| k.radius) as i64;
     let bounds = layers
@@ -141,7 +176,7 @@ fn compose(
     let empty = Composite {
         background,
         region: None,
-        values: Vec::new(),
+        values: &[],
     };
     let Some(b) = bounds else { return empty };
     // Output rectangle: where the blurred image can differ from the background.
@@ -156,16 +191,19 @@ fn compose(
     let (ir0, ic0) = (or0 - r, oc0 - r);
     let in_w = (oc1 - oc0 + 2 * r) as usize;
     let in_h = (or1 - or0 + 2 * r) as usize;
-    let mut input = vec![background; in_w * in_h];
+    let Scratch {
+        input,
+        cut_at,
+        cut,
+        values,
+        blur,
+    } = scratch;
+    let input = reset(input, in_w * in_h, background);
     // Cut cells' higher moments, splatted after the blur. A later layer hides what it covers:
     // `cut_at` finds an earlier entry of a pixel so that it can be scaled by the uncovered part.
-    let mut cut: Vec<(i64, i64, f64, CellMoments)> = Vec::new();
+    cut.clear();
     let track = kernel.is_some() && layers.len() > 1;
-    let mut cut_at = if track {
-        vec![u32::MAX; in_w * in_h]
-    } else {
-        Vec::new()
-    };
+    let cut_at = reset(cut_at, if track { in_w * in_h } else { 0 }, u32::MAX);
     for layer in layers {
         let v = layer.value;
         for s in &layer.coverage.spans {
@@ -206,15 +244,12 @@ fn compose(
         }
     }
     let (out_w, out_h) = ((oc1 - oc0) as usize, (or1 - or0) as usize);
-    let values = match &kernel {
+    let values: &[f64] = match &kernel {
         None => input,
         Some(k) => {
-            let mut out = k.convolve_valid(&input, in_w, in_h);
-            let mut scratch = Vec::new();
-            for (x, y, contrast, m) in &cut {
-                k.splat_moments(&mut out, out_w, (*x, *y), m, *contrast, &mut scratch);
-            }
-            out
+            k.convolve_valid(input, in_w, in_h, values, blur);
+            k.splat_cells(values, out_w, cut, blur);
+            values
         }
     };
     Composite {
@@ -301,7 +336,7 @@ fn finish(
                 face.apply_row(y, mid, c0, bg);
             }
             add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
-            store(&mut pixels, row0 + c0, mid, max);
+            store(&mut pixels, row0 + c0, mid, None, max);
             continue;
         }
         if let Some(lut) = &shade_lut {
@@ -320,9 +355,13 @@ fn finish(
                 face.apply_row(y, &mut line, 0, bg);
             }
         }
+        let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
+        if shade_lut.is_some() && !effects.is_some_and(|e| e.dust_reaches_row(y)) {
+            // Noise is in and no dust shadow here: gain and quantisation in one pass.
+            store(&mut pixels, row0, &line, Some((row_gain, &col_gain)), max);
+            continue;
+        }
         if has_gradient {
-            let row_gain =
-                1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
             for (v, g) in line.iter_mut().zip(&col_gain) {
                 *v *= row_gain + g;
             }
@@ -333,12 +372,11 @@ fn finish(
         if shade_lut.is_none() {
             add_noise(&mut gauss, &mut line, &mut sd, f, &sigma_of);
         }
-        store(&mut pixels, row0, &line, max);
+        store(&mut pixels, row0, &line, None, max);
     }
     if let Some(e) = effects.filter(|e| e.hot_pixel_fraction > 0.0) {
-        let hot = [e.hot_level];
         for at in e.hot_pixels(width, height) {
-            store(&mut pixels, at, &hot, max);
+            store(&mut pixels, at, &[e.hot_level], None, max);
         }
     }
     Rendered {
@@ -367,25 +405,95 @@ fn add_noise(
     }
 }
 
-/// Rounds half up and clamps to `[0, max]` (clamping first makes the cast a plain truncation).
+/// Rounds half up and clamps to `[0, max]` (NaN gives 0), `max` < 2^16. A plain truncating cast
+/// (no saturation checks), so that the loops over a row vectorise.
 #[inline]
-fn quantise(values: &[f64], max: f64) -> impl Iterator<Item = u32> + '_ {
-    values.iter().map(move |v| (v.clamp(0.0, max) + 0.5) as u32)
+fn quantise(v: f64, max: f64) -> i32 {
+    debug_assert!(max < 65536.0);
+    let v = if v > 0.0 { v } else { 0.0 };
+    let v = if v < max { v } else { max };
+    // SAFETY: v + 0.5 is finite and in [0.5, 2^16), which i32 represents.
+    unsafe { (v + 0.5).to_int_unchecked::<i32>() }
 }
 
-/// Writes `values` at offset `at` of the output, quantised unless the output is float.
-fn store(pixels: &mut Pixels, at: usize, values: &[f64], max: f64) {
+/// Writes `values` (times `row_gain + col_gain[i]` if a gain is given) at offset `at` of the
+/// output, quantised unless the output is float.
+fn store(pixels: &mut Pixels, at: usize, values: &[f64], gain: Option<(f64, &[f64])>, max: f64) {
     let range = at..at + values.len();
     match pixels {
-        Pixels::F64(p) => p[range].copy_from_slice(values),
-        Pixels::U8(p) => p[range]
+        Pixels::F64(p) => write_row(&mut p[range], values, gain, |v| v),
+        Pixels::U8(p) => {
+            let dst = &mut p[range];
+            let done = quantise_u8_by_eight(dst, values, gain, max);
+            let gain = gain.map(|(row, col)| (row, &col[done..]));
+            write_row(&mut dst[done..], &values[done..], gain, |v| {
+                quantise(v, max) as u8
+            });
+        }
+        Pixels::U16(p) => write_row(&mut p[range], values, gain, |v| quantise(v, max) as u16),
+    }
+}
+
+/// [`write_row`] of 8-bit pixels, eight at a time in SSE2 (the same operations, so the same
+/// bits; LLVM vectorises the plain loop only two at a time). Returns how many were written.
+#[cfg(target_arch = "x86_64")]
+fn quantise_u8_by_eight(
+    dst: &mut [u8],
+    values: &[f64],
+    gain: Option<(f64, &[f64])>,
+    max: f64,
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = dst.len() / 8 * 8;
+    let (row_gain, col_gain) = gain.unwrap_or((1.0, &[]));
+    assert!(values.len() >= n && (gain.is_none() || col_gain.len() >= n));
+    // SAFETY: SSE2 is part of x86_64; every load reads i + j .. i + j + 2 <= n elements of
+    // `values` and `col_gain` (checked above), every store 8 bytes at i + 8 <= n of `dst`.
+    unsafe {
+        let (zero, top, half) = (_mm_setzero_pd(), _mm_set1_pd(max), _mm_set1_pd(0.5));
+        let row = _mm_set1_pd(row_gain);
+        let two = |i: usize| {
+            let mut v = _mm_loadu_pd(values.as_ptr().add(i));
+            if gain.is_some() {
+                v = _mm_mul_pd(v, _mm_add_pd(row, _mm_loadu_pd(col_gain.as_ptr().add(i))));
+            }
+            // max/min return their second operand on NaN, as `quantise`'s selects do.
+            let v = _mm_min_pd(_mm_max_pd(v, zero), top);
+            _mm_cvttpd_epi32(_mm_add_pd(v, half))
+        };
+        for i in (0..n).step_by(8) {
+            let lo = _mm_unpacklo_epi64(two(i), two(i + 2));
+            let hi = _mm_unpacklo_epi64(two(i + 4), two(i + 6));
+            let bytes = _mm_packus_epi16(_mm_packs_epi32(lo, hi), _mm_setzero_si128());
+            _mm_storel_epi64(dst.as_mut_ptr().add(i).cast(), bytes);
+        }
+    }
+    n
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn quantise_u8_by_eight(_: &mut [u8], _: &[f64], _: Option<(f64, &[f64])>, _: f64) -> usize {
+    0
+}
+
+/// `dst[i] = convert(values[i])`, or `convert(values[i] * (row_gain + col_gain[i]))`.
+#[inline]
+fn write_row<T>(
+    dst: &mut [T],
+    values: &[f64],
+    gain: Option<(f64, &[f64])>,
+    convert: impl Fn(f64) -> T,
+) {
+    match gain {
+        None => dst
             .iter_mut()
-            .zip(quantise(values, max))
-            .for_each(|(d, q)| *d = q as u8),
-        Pixels::U16(p) => p[range]
+            .zip(values)
+            .for_each(|(d, v)| *d = convert(*v)),
+        Some((row_gain, col_gain)) => dst
             .iter_mut()
-            .zip(quantise(values, max))
-            .for_each(|(d, q)| *d = q as u16),
+            .zip(values)
+            .zip(col_gain)
+            .for_each(|((d, v), g)| *d = convert(v * (row_gain + g))),
     }
 }
 
@@ -426,8 +534,12 @@ fn render_layers_with(
         ensure_finite("layer value", &[l.value])?;
     }
     check_finish(finish_with)?;
-    let comp = compose(width, height, background, layers, blur_sigma);
-    Ok(finish(width, height, &comp, finish_with, effects))
+    Ok(SCRATCH.with_borrow_mut(|scratch| {
+        let comp = compose(width, height, background, layers, blur_sigma, scratch);
+        let rendered = finish(width, height, &comp, finish_with, effects);
+        scratch.trim();
+        rendered
+    }))
 }
 
 fn check_finish(f: &Finish) -> CoreResult<()> {
@@ -748,6 +860,41 @@ mod tests {
         };
         assert_eq!(*p.iter().max().unwrap(), 4095);
         assert_eq!(*p.iter().min().unwrap(), 0);
+    }
+
+    #[test]
+    fn eight_bit_rows_quantise_as_one_pixel_at_a_time() {
+        let mut values = vec![
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -1.0,
+            -0.0,
+            0.0,
+            0.49999,
+            0.5,
+            1.5,
+            2.5,
+            254.5,
+            255.4,
+            255.5,
+            300.0,
+        ];
+        let mut rng = noise::Rng::new(4);
+        values.extend((0..50).map(|_| 300.0 * rng.uniform() - 20.0));
+        let col_gain: Vec<f64> = (0..values.len()).map(|i| 0.01 * i as f64 - 0.2).collect();
+        for gain in [None, Some((0.9, &col_gain[..]))] {
+            let mut pixels = Pixels::U8(vec![0; values.len() + 3]);
+            store(&mut pixels, 3, &values, gain, 255.0);
+            let mut want = vec![0u8; values.len()];
+            write_row(&mut want, &values, gain, |v| quantise(v, 255.0) as u8);
+            let Pixels::U8(got) = pixels else { panic!() };
+            assert_eq!(got[3..], want[..]);
+            if gain.is_none() {
+                let edges = [0, 255, 0, 0, 0, 0, 0, 1, 2, 3, 255, 255, 255, 255];
+                assert_eq!(want[..14], edges[..]);
+            }
+        }
     }
 
     #[test]
