@@ -159,7 +159,7 @@ def _run_continuous(triples, control, period_s, ticks, priority=None):
         camera.start(start)
         while len(lateness) < ticks:
             for d in servo.recv(timeout_s=5.0):
-                if d["status"] == "acquired":
+                if d["acquired"]:
                     continue
                 if lateness or d["status"] == "command":  # count from the first command
                     lateness.append(d["lateness_s"])

@@ -33,6 +33,7 @@ from microvis_rs.servo.continuous import ContinuousSettings, exposure_time, run_
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
+from microvis_rs.vocabulary import POSE_KEYS
 from servo_fixtures import assert_halted_by_the_watchdog
 
 EX = PAPER_EXPERIMENTS["ibvc-3dof"]
@@ -112,7 +113,7 @@ def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
     assert seqs == sorted(set(seqs)), "a triple is acted on once"
     assert all(r.move_s > 0 for r in result.history if r.extra.get("tick", {}).get("status") == "command")
     stats = result.extra["decision_stats"]
-    assert stats["ticks"] >= len([t for t in ticks if t["status"] != "acquired"])
+    assert stats["ticks"] >= len([t for t in ticks if not t["acquired"]])
     assert result.history.end["tick_stats"]["ticks"] >= len(ticks)
     assert result.history.header["mode"] == "continuous"
 
@@ -134,17 +135,20 @@ def test_latency_compensation_removes_the_overshoot(setup):
     tx = 0  # the DOF of the largest start error (1.3 mm): its overshoot is the loop's delay's
     tol_mm = STOP.translation_um * 1e-3
     # Measured on the realistic profile (10 fps here, 2 ms command latency, decisions up to 0.1 s
-    # late on the loaded machine): tx 0-6 um with the compensation, 0.19-0.27 mm without (the
+    # late on the loaded machine): tx 0-6 um with the compensation, 0.19-0.29 mm without (the
     # less, the less late the decisions: 0.19 mm on an idle CI machine). The truth carries the
     # repeatability error the loop cannot see (2 um on tx), as in the bound of the convergence
-    # test: no overshoot beyond the stop tolerance with it; without it, more than 1.5 frame periods
-    # of travel at 1 mm/s on every DOF (below).
+    # test: no overshoot beyond the stop tolerance with it.
     assert overshoot[True][tx] < tol_mm + 3e-3, overshoot
-    # The other DOFs start 0.4 and 0.2 mm off. ty still passes its goal by 15-50 um with the
-    # compensation: not the delay but the Jacobian's cross-coupling while tx travels 1.3 mm (the
-    # error it predicts for ty is off by that much until tx arrives); 0.25 mm without.
-    assert np.all(overshoot[True] < 0.1), overshoot
-    assert np.all(overshoot[False] > 0.15), overshoot
+    # The clamp keeps the step's direction, so the DOFs arrive together: ty and tz (0.4 and 0.2 mm
+    # off) pass the goal by 3 um at most with the compensation (15-50 um under the old per-axis
+    # clamp, ty's error predicted off by the Jacobian's cross-coupling while tx still travelled).
+    assert np.all(overshoot[True] < 0.02), overshoot
+    # Without it each DOF overshoots by its own speed along the line times the delay: more than
+    # 1.5 frame periods of travel at 1 mm/s, scaled by its share of the start error (tx the most;
+    # measured ty 0.23 mm, tz 0.044 mm).
+    start = np.abs(np.array(EX.start) - np.array(EX.goal))[[POSE_KEYS.index(d) for d in EX.dofs]]
+    assert np.all(overshoot[False] > 0.15 * start / start.max()), (overshoot, start)
 
 
 def test_the_adaptive_gain_is_high_near_the_goal_and_lower_far_from_it(setup):

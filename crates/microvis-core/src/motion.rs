@@ -235,6 +235,7 @@ pub struct MotionModel {
     c3: f64,
 }
 
+#[derive(Clone, Copy)]
 struct Leg {
     origin: Pose,
     direction: Pose,
@@ -372,20 +373,9 @@ impl MotionModel {
         let (mut off, mut distance) = offset(&here);
         let mut legs: [Option<Leg>; 2] = [None, None];
         if v > 0.0 || a != 0.0 {
-            let onward = if distance > 0.0 {
-                self.onward(&piece.direction, v, a, &off, distance, &limits)
-            } else {
-                None
-            };
-            match onward {
-                Some((direction, v0, a0, segments)) => {
-                    legs[0] = Some(Leg {
-                        origin: here,
-                        direction,
-                        v0,
-                        a0,
-                        segments,
-                    });
+            match self.onward(&here, &piece.direction, v, a, &off, distance, &limits) {
+                Some(leg) => {
+                    legs[0] = Some(leg);
                     distance = 0.0;
                 }
                 None => {
@@ -396,12 +386,8 @@ impl MotionModel {
                         let (length, v1, a1) = run(&segments, v, a);
                         let there = along(&here, &piece.direction, length);
                         let (off, distance) = offset(&there);
-                        let onward = if distance > 0.0 {
-                            self.onward(&piece.direction, v1, a1, &off, distance, &limits)
-                        } else {
-                            None
-                        };
-                        onward.map(|next| (segments, there, next))
+                        self.onward(&there, &piece.direction, v1, a1, &off, distance, &limits)
+                            .map(|next| (segments, next))
                     });
                     let full_stop = velocity_change(v, a, 0.0, &limits);
                     legs[0] = Some(Leg {
@@ -412,14 +398,8 @@ impl MotionModel {
                         segments: slowed.map_or(full_stop, |(segments, ..)| segments),
                     });
                     match slowed {
-                        Some((_, there, (direction, v0, a0, segments))) => {
-                            legs[1] = Some(Leg {
-                                origin: there,
-                                direction,
-                                v0,
-                                a0,
-                                segments,
-                            });
+                        Some((_, next)) => {
+                            legs[1] = Some(next);
                             distance = 0.0;
                         }
                         None => {
@@ -458,19 +438,24 @@ impl MotionModel {
         (old, new, dot(&old, &new) / dot(&new, &new))
     }
 
-    /// The move that goes on from path velocity `v` and acceleration `a` along `direction` to the
-    /// path offset `off` (`distance` its largest part), without stopping: its direction, initial
-    /// speed and acceleration and segments. None when the motion across the new line is more than
-    /// one servo cycle's change, it points away, or the target is too close to stop at.
+    /// The leg from `origin` that goes on from path velocity `v` and acceleration `a` along
+    /// `direction` to the path offset `off` (`distance` its largest part), without stopping. None
+    /// when there is no offset, the motion across the new line is more than one servo cycle's
+    /// change, it points away, or the target is too close to stop at.
+    #[allow(clippy::too_many_arguments)]
     fn onward(
         &self,
+        origin: &Pose,
         direction: &Pose,
         v: f64,
         a: f64,
         off: &Pose,
         distance: f64,
         limits: &PathLimits,
-    ) -> Option<(Pose, f64, f64, Segments)> {
+    ) -> Option<Leg> {
+        if distance <= 0.0 {
+            return None;
+        }
         let (old, new, share) = self.turn(direction, off, distance);
         // never faster than the limit, unless already so (VLS lowered while moving)
         let v0 = (v * share).min(v.max(limits.velocity));
@@ -488,7 +473,13 @@ impl MotionModel {
         }
         let segments = plan_to_rest(v0, a0, distance, limits)?;
         let scale = &self.params.path_scale;
-        Some((std::array::from_fn(|i| new[i] / scale[i]), v0, a0, segments))
+        Some(Leg {
+            origin: *origin,
+            direction: std::array::from_fn(|i| new[i] / scale[i]),
+            v0,
+            a0,
+            segments,
+        })
     }
 
     /// The speed along `direction` at which turning toward the path offset `off` drops at most

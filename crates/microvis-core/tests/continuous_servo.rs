@@ -99,7 +99,7 @@ fn x1_of(frames: &Frames) -> f64 {
     let servo = ContinuousServo::start(config(0.0, Compensation::Off)).unwrap();
     let d = run(frames, &servo, 1, None)
         .into_iter()
-        .find(|d| d.status == Status::Acquired)
+        .find(|d| d.acquired)
         .unwrap();
     d.features[0]
 }
@@ -132,7 +132,7 @@ fn commands_follow_new_frames_and_compensation_removes_the_commanded_motion() {
             .iter()
             .find(|d| d.status != Status::NoFrame)
             .unwrap();
-        assert_eq!(first.status, Status::Acquired);
+        assert!(first.acquired && first.status == Status::Command);
         let commands: Vec<&Decision> = decisions
             .iter()
             .filter(|d| d.status == Status::Command)

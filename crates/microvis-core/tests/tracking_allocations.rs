@@ -189,9 +189,8 @@ fn continuous_ticks(width: usize, height: usize, ticks: usize) -> (usize, usize)
             }
         }
     };
-    assert_eq!(tick(1), Status::Acquired);
-    for k in 0..3 {
-        assert_eq!(tick(2 + k), Status::Command);
+    for k in 0..4 {
+        assert_eq!(tick(1 + k), Status::Command);
     }
     let (calls, bytes, ()) = allocations(|| {
         for k in 0..ticks {

@@ -40,6 +40,7 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
     out.set_item("lateness_s", s(d.lateness_ns))?;
     out.set_item("overrun", d.overrun)?;
     out.set_item("frame_seq", d.frame_seq)?;
+    out.set_item("acquired", d.acquired)?;
     out.set_item("exposure_s", (d.frame_seq > 0).then(|| s(d.exposure_ns)))?;
     out.set_item("frame_wait_s", s(d.frame_wait_ns))?;
     out.set_item("features_s", s(d.features_ns))?;
@@ -63,7 +64,9 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
 /// The continuous visual servo loop on its own Rust thread (see `microvis_rs.servo.continuous`).
 ///
 /// ``control``: ``dof x 16`` matrix ``G`` with ``e = G (s* - s)`` (mm, deg); ``goal``: ``s*``;
-/// ``kp``, ``ki``: PI gains for the period; ``limit``: per-tick clamp of each DOF's target change;
+/// ``kp``, ``ki``: PI gains for the period; ``limit``: per-tick bound of each DOF's target change,
+/// met by scaling the whole step (its direction kept), times the periods since the last command
+/// (at most 2); the first triple's decision (``acquired``, a full-frame search) is a command too;
 /// ``start_target``: the hexapod's commanded pose for the DOFs. ``motion`` (a ``MotionModel``)
 /// switches the latency compensation on: the motion commanded since each exposure, planned by
 /// that law at system velocity ``velocity_mm_s`` from ``command_delay_s`` after each command

@@ -61,7 +61,9 @@ class ContinuousSettings:
     gain_at_infinity, slope_at_zero)`` of ViSP's ``vpAdaptiveGain`` law of the error's infinity
     norm (mm, deg), multiplying the PI step (None: constant gains); ``broyden_min_motion``: IBVC
     with ``broyden_alpha`` updates its Jacobian once the motion since the last update reaches this
-    many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule;
+    many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule (2: the pose is
+    then verified at standstill anyway, and each further frame costs a frame period of the loop's
+    rate, 0.13 s on the simulated rig);
     ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this many
     consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
     ``max_time_s``: give up after this long; ``hold_s``: the stop rule counts only frames exposed
@@ -73,8 +75,12 @@ class ContinuousSettings:
     Tuned for time to position on the realistic emulated rig (ibvc-3dof, 1.3 mm start error, 1 mm/s
     VLS; BENCHMARKS.md): the gains to pass are ``tune_gains``' (the incremental PI placed for the
     sampling period, nearly deadbeat: ``ki`` ~ 1 per tick), the clamp at the hexapod's own velocity
-    and no adaptive gain. Far from the goal the clamp, not the gain, sets the pace (the target
-    leads the platform by one period's travel), so a gain that is lower there only slows the run
+    and no adaptive gain. The clamp scales the whole step (its direction kept, so the targets stay
+    on the error's line and the hexapod's re-plans do not slow for corners) and spans the periods
+    since the last command (at most two: a tick without a new frame does not slow the target below
+    the velocity bound); the first triple's full-frame acquisition is acted on. Far from the goal
+    the clamp, not the gain, sets the pace (the target leads the platform by about one period's
+    travel), so a gain that is lower there only slows the run
     (3.5-4.2 s to the tolerance against 3.0-3.5 s); a clamp at twice VLS gains nothing (the
     profile is already at its cruise velocity); near the goal the full gain is what ends the run."""
 
@@ -86,7 +92,7 @@ class ContinuousSettings:
     command_delay_s: float | None = None
     adaptive_gain: tuple[float, float, float] | None = None
     broyden_min_motion: float = 10.0
-    in_tolerance_frames: int = 3
+    in_tolerance_frames: int = 2
     watchdog_periods: int = 3
     divergence_ticks: int = 10
     divergence_factor: float = 3.0
@@ -151,7 +157,7 @@ class _ControlMatrix:
         return np.asarray(self.source.model.control_matrix, float)
 
     def refresh(self, d: Mapping[str, Any], history: History) -> np.ndarray | None:
-        """After the newest measured decision ``d`` (acquired or command) of a batch."""
+        """After the newest command ``d`` of a batch."""
         if self.pbvc:
             return self.source.control_matrix_at(np.asarray(d["features"]), np.asarray(d["edges"]))
         if not self.broyden or d["status"] != "command":
@@ -233,6 +239,7 @@ def _tick_timing(d: Mapping[str, Any]) -> dict[str, Any]:
         "missed",
         "overrun",
         "frame_seq",
+        "acquired",
         "exposure_s",
         "frame_wait_s",
         "features_s",
@@ -262,7 +269,7 @@ def loop_timing(histories: Sequence[History]) -> dict[str, Any]:
     Ticker statistics."""
     ticks = [(r.extra["tick"], r.move_s) for h in histories for r in h.records if "tick" in r.extra]
     ends = [h.end or {} for h in histories]
-    worked = [t for t, _ in ticks if t["status"] in ("command", "acquired", "failed")]
+    worked = [t for t, _ in ticks if t["status"] in ("command", "failed") and not t["acquired"]]
     return {
         "ticks": len(ticks),
         "commands": sum(1 for t, _ in ticks if t["status"] == "command"),
@@ -410,9 +417,9 @@ def run_continuous(
             time_to_position_s=seconds,
         )
 
-    def refresh_control(measured: Mapping[str, Any] | None) -> None:
+    def refresh_control(measured: Mapping[str, Any]) -> None:
         """G from the newest features, for the next tick (after the command: it does not wait)."""
-        refreshed = None if measured is None else control.refresh(measured, history)
+        refreshed = control.refresh(measured, history)
         if refreshed is not None:
             engine.set_control(refreshed)
 
@@ -447,7 +454,6 @@ def run_continuous(
                     return finish("halted", "watchdog", "no decision from the loop in time", e)
                 newest: dict[str, Any] | None = None
                 newest_record: StepRecord | None = None
-                measured: dict[str, Any] | None = None
                 for d in decisions:
                     ticks += 1
                     status = d["status"]
@@ -473,12 +479,11 @@ def run_continuous(
                             "tick": _tick_timing(d),
                             "target": d["target"],
                             "compensated": d["compensated"],
+                            "exposure_pose": d["exposure_pose"],
                             "gain": d["gain"],
                         },
                     )
                     history.append(record)
-                    if status in ("acquired", "command"):
-                        measured = d
                     if status != "command":
                         continue
                     newest, newest_record = d, record
@@ -493,7 +498,6 @@ def run_continuous(
                     if growing >= settings.divergence_ticks:
                         return finish("halted", "diverging", f"error grew for {growing} consecutive ticks", e)
                 if newest is None or newest_record is None:
-                    refresh_control(measured)
                     continue
                 target = base.copy()
                 target[index] = newest["target"]
@@ -508,7 +512,7 @@ def run_continuous(
                 engine.sent(newest["index"], time.monotonic())
                 commands += 1
                 newest_record.move_s = time.monotonic() - t0
-                refresh_control(measured)
+                refresh_control(newest)
                 reached = in_tolerance >= settings.in_tolerance_frames
             close_engine()
             hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)

@@ -10,6 +10,13 @@
 //! per-tick clamp (the velocity bound) and publish the new absolute target with the tick's timing
 //! in a bounded channel.
 //!
+//! The clamp scales the whole step down ([`Limit::Direction`]) rather than each DOF on its own, so
+//! that successive targets stay on the line of the error: the hexapod's re-plan then goes on at
+//! speed instead of slowing for a corner (`motion.rs`). It bounds the target's change by the
+//! velocity times the periods since the last command, at most [`MAX_REACH`] of them: a tick
+//! without a new frame does not slow the target down (on average the bound is the velocity), and
+//! no target jumps further than two ticks' travel.
+//!
 //! A tick without a new frame publishes no command (never a stale one); after
 //! `watchdog_periods` such ticks in a row, or on a measurement failure, the loop halts itself.
 
@@ -34,6 +41,8 @@ pub const FEATURES: usize = 16;
 const ANGLE_FEATURES: [usize; 4] = [4, 9, 11, 13];
 /// Commanded plans kept for the latency compensation (about two seconds at 15 Hz).
 const HISTORY: usize = 32;
+/// The most periods one command's clamp spans (the ticks since the last command).
+pub const MAX_REACH: u64 = 2;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -323,7 +332,9 @@ pub struct ContinuousConfig {
     pub goal: [f64; FEATURES],
     pub kp: Vec<f64>,
     pub ki: Vec<f64>,
-    /// Per-tick clamp of each DOF's target change (the velocity bound times the period).
+    /// Per-tick bound of each DOF's target change (the velocity bound times the period), met by
+    /// scaling the whole step ([`Limit::Direction`]), times the periods since the last command (at
+    /// most [`MAX_REACH`]).
     pub limit: Vec<f64>,
     /// The absolute target the loop starts from (the hexapod's commanded pose, `dof` values).
     pub start_target: Vec<f64>,
@@ -339,9 +350,8 @@ pub struct ContinuousConfig {
 /// What a tick decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Status {
-    /// The first triple, measured by a full-frame search and not acted on.
-    Acquired,
-    /// A new absolute target to send.
+    /// A new absolute target to send (the first one from the full-frame acquisition:
+    /// [`Decision::acquired`]).
     Command,
     /// No new frame since the last tick: nothing to send.
     NoFrame,
@@ -354,7 +364,6 @@ pub enum Status {
 impl Status {
     pub fn name(self) -> &'static str {
         match self {
-            Status::Acquired => "acquired",
             Status::Command => "command",
             Status::NoFrame => "no-frame",
             Status::Watchdog => "watchdog",
@@ -375,6 +384,9 @@ pub struct Decision {
     /// The decision came after the next deadline.
     pub overrun: bool,
     pub frame_seq: u64,
+    /// The features came from the full-frame search of the first triple (its decision is not in
+    /// the decision statistics: the search is not the loop's steady work).
+    pub acquired: bool,
     pub exposure_ns: i64,
     /// Taking the frame from the mailbox; measuring the features; error, PI and clamp.
     pub frame_wait_ns: i64,
@@ -520,8 +532,8 @@ impl Engine {
         d.lateness_ns = now - d.tick.deadline_ns;
         d.overrun = d.lateness_ns >= self.period_ns;
         let start = d.tick.deadline_ns - d.tick.index as i64 * self.period_ns;
-        // The acquisition searches whole frames once, before any control: not a decision.
-        if d.status != Status::Acquired {
+        // The acquisition searches whole frames once: not the loop's steady timing.
+        if !d.acquired {
             self.shared.decision_stats.record(
                 start,
                 &Tick {
@@ -557,6 +569,7 @@ impl Engine {
             lateness_ns: 0,
             overrun: false,
             frame_seq: 0,
+            acquired: false,
             exposure_ns: 0,
             frame_wait_ns: 0,
             features_ns: 0,
@@ -610,14 +623,10 @@ impl Engine {
         d.features = features.vector();
         let [e0, e1] = features.side.edges;
         d.edges = [e0.x, e0.y, e1.x, e1.y];
-        if !self.started {
-            // The first triple is a full-frame acquisition: measured, never acted on, so that
-            // every commanded tick runs on the warm tracking path.
-            self.started = true;
-            d.status = Status::Acquired;
-            self.publish(d);
-            return true;
-        }
+        // The first triple is a full-frame acquisition, acted on like any other: waiting for the
+        // next one would cost a frame period before the first command.
+        d.acquired = !self.started;
+        self.started = true;
         let n = self.dof;
         let mut ds = [0.0; FEATURES];
         for (j, v) in ds.iter_mut().enumerate() {
@@ -655,9 +664,14 @@ impl Engine {
                 .fold(0.0, |m: f64, v| m.max(v.abs()));
             d.gain = adaptive.value(size);
         }
-        if let Err(e) = self
-            .pi
-            .step_scaled(&d.compensated[..n], &mut d.du[..n], d.gain)
+        let reach = if self.last_command == 0 {
+            1
+        } else {
+            (tick.index + 1 - self.last_command).min(MAX_REACH)
+        };
+        if let Err(e) =
+            self.pi
+                .step_within(&d.compensated[..n], &mut d.du[..n], d.gain, reach as f64)
         {
             return self.fail(d, Status::Failed, format!("tick {}: {e}", tick.index));
         }
@@ -690,7 +704,7 @@ impl ContinuousServo {
         validate(&config)?;
         let dof = config.dof;
         let limit = config.limit.clone();
-        let pi = IncrementalPi::new(&config.kp, &config.ki, Limit::PerAxis(&limit))?;
+        let pi = IncrementalPi::new(&config.kp, &config.ki, Limit::Direction(&limit))?;
         if !(1..=super::periodic::MAX_CAPACITY).contains(&config.capacity) {
             return Err(CoreError::value(
                 "capacity",

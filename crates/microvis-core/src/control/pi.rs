@@ -1,5 +1,6 @@
 //! The incremental PI law of the paper (eq. 15) with diagonal gains:
-//! `du(k) = Kp (e(k) - e(k-1)) + Ki e(k)`, `e(-1) = 0`, each component clamped to `+/-limit[i]`.
+//! `du(k) = Kp (e(k) - e(k-1)) + Ki e(k)`, `e(-1) = 0`, each component clamped to `+/-limit[i]`
+//! (or the whole step scaled down until every component is within its limit, keeping its direction).
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
 
@@ -15,6 +16,10 @@ pub enum Limit<'a> {
     Uniform(f64),
     /// One limit per axis (same length as the gains).
     PerAxis(&'a [f64]),
+    /// One limit per axis, met by scaling the whole step down: `du` keeps the direction of the
+    /// unclamped step (a velocity bound that does not bend the path), each component within its
+    /// limit as with [`Limit::PerAxis`].
+    Direction(&'a [f64]),
 }
 
 /// Incremental (velocity-form) PI controller. Fixed capacity, no allocation after construction.
@@ -26,6 +31,7 @@ pub struct IncrementalPi {
     /// `f64::INFINITY` on every axis when there is no clamp.
     limit: [f64; MAX_DOF],
     clamped: bool,
+    keep_direction: bool,
     previous_error: [f64; MAX_DOF],
     steps: u64,
 }
@@ -57,7 +63,7 @@ impl IncrementalPi {
                 limits[..dof].fill(value);
                 true
             }
-            Limit::PerAxis(values) => {
+            Limit::PerAxis(values) | Limit::Direction(values) => {
                 if values.len() != dof {
                     return Err(CoreError::shape(
                         "limit",
@@ -81,6 +87,7 @@ impl IncrementalPi {
             ki: [0.0; MAX_DOF],
             limit: limits,
             clamped,
+            keep_direction: matches!(limit, Limit::Direction(_)),
             previous_error: [0.0; MAX_DOF],
             steps: 0,
         };
@@ -98,6 +105,18 @@ impl IncrementalPi {
     /// [`Self::step`] with both gains multiplied by `scale` for this step (an adaptive gain),
     /// before the clamp.
     pub fn step_scaled(&mut self, e: &[f64], du: &mut [f64], scale: f64) -> CoreResult<()> {
+        self.step_within(e, du, scale, 1.0)
+    }
+
+    /// [`Self::step_scaled`] with the limits times `reach` (> 0) for this step (e.g. the periods
+    /// since the last step, for a velocity bound over the time that passed).
+    pub fn step_within(
+        &mut self,
+        e: &[f64],
+        du: &mut [f64],
+        scale: f64,
+        reach: f64,
+    ) -> CoreResult<()> {
         let n = self.dof;
         if e.len() != n {
             return Err(CoreError::shape(
@@ -113,15 +132,28 @@ impl IncrementalPi {
                 format!("{}", du.len()),
             ));
         }
+        if !(reach.is_finite() && reach > 0.0) {
+            return Err(CoreError::value(
+                "reach",
+                format!("expected a finite value > 0, got {reach}"),
+            ));
+        }
         ensure_finite("e", e)?;
         for i in 0..n {
-            let raw = scale * (self.kp[i] * (e[i] - self.previous_error[i]) + self.ki[i] * e[i]);
-            // min/max order matches the plain-Python reference `min(max(du, -l), l)` exactly.
-            du[i] = if self.clamped {
-                raw.max(-self.limit[i]).min(self.limit[i])
-            } else {
-                raw
-            };
+            du[i] = scale * (self.kp[i] * (e[i] - self.previous_error[i]) + self.ki[i] * e[i]);
+        }
+        if self.clamped && self.keep_direction {
+            let over = (0..n)
+                .map(|i| du[i].abs() / (self.limit[i] * reach))
+                .fold(0.0, f64::max);
+            if over > 1.0 {
+                du[..n].iter_mut().for_each(|v| *v /= over);
+            }
+        } else if self.clamped {
+            for (v, limit) in du[..n].iter_mut().zip(&self.limit) {
+                // min/max order matches the plain-Python reference `min(max(du, -l), l)` exactly.
+                *v = v.max(-limit * reach).min(limit * reach);
+            }
         }
         if let Some(bad) = du.iter().position(|v| !v.is_finite()) {
             return Err(CoreError::value(
@@ -185,6 +217,39 @@ mod tests {
         assert_eq!(run(&mut pi, &[0.5, 0.0]), vec![0.125, 2.0]);
         assert_eq!(pi.steps(), 3);
         assert_eq!(pi.previous_error(), &[0.5, 0.0]);
+    }
+
+    #[test]
+    fn a_direction_limit_scales_the_whole_step_and_keeps_its_direction() {
+        let limits = [0.1, 1.0, 5.0];
+        let mut pi = IncrementalPi::new(&[0.0; 3], &[1.0; 3], Limit::Direction(&limits)).unwrap();
+        // the first component is 5x over its limit: everything is divided by 5
+        let du = run(&mut pi, &[0.5, -3.0, 2.0]);
+        assert_eq!(du, vec![0.1, -0.6, 0.4]);
+        // within every limit: unchanged
+        let mut pi = IncrementalPi::new(&[0.0; 3], &[1.0; 3], Limit::Direction(&limits)).unwrap();
+        assert_eq!(run(&mut pi, &[0.05, -0.5, 2.0]), vec![0.05, -0.5, 2.0]);
+        assert_eq!(pi.limit(), Some(&limits[..]));
+    }
+
+    #[test]
+    fn reach_multiplies_the_limits_for_one_step() {
+        let mut pi = IncrementalPi::new(&[0.0; 2], &[1.0; 2], Limit::PerAxis(&[0.1, 1.0])).unwrap();
+        let mut du = [0.0; 2];
+        pi.step_within(&[0.5, -3.0], &mut du, 1.0, 2.0).unwrap();
+        assert_eq!(du, [0.2, -2.0]);
+        let mut pi =
+            IncrementalPi::new(&[0.0; 2], &[1.0; 2], Limit::Direction(&[0.1, 1.0])).unwrap();
+        pi.step_within(&[0.5, -3.0], &mut du, 1.0, 2.0).unwrap();
+        assert!(
+            (du[0] - 0.2).abs() < 1e-15 && (du[1] + 1.2).abs() < 1e-15,
+            "{du:?}"
+        );
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let err = pi.step_within(&[0.5, -3.0], &mut du, 1.0, bad).unwrap_err();
+            assert!(err.to_string().starts_with("reach:"), "{err}");
+        }
+        assert_eq!(pi.steps(), 1, "a refused step changes nothing");
     }
 
     #[test]
