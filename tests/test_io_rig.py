@@ -251,3 +251,48 @@ def test_the_in_process_rigs_scene_table_and_the_scene_option() -> None:
         RigConfigError, match=r"^--scene: a scene is rendered by the in-process simulated rig"
     ):
         parse_rig(real, "lab.toml").with_scene("realistic")
+
+
+def test_the_separate_process_rig_carries_the_emulators_motion_law() -> None:
+    """sim-processes.toml's [hexapod.motion] is the hexapod-sim's default config: the law continuous
+    mode's latency compensation plans with, and the command latency."""
+    from microvis_rs.simulation.hexapod_emulator import HexapodConfig
+
+    path = resources.files("microvis_rs").joinpath("rigs/sim-processes.toml")
+    rig = load_rig(Path(str(path)))
+    config = HexapodConfig()
+    keys = ("acceleration_mm_s2", "jerk_mm_s3", "servo_overshoot", "servo_settling_time_s")
+    assert rig.motion == {
+        **{k: getattr(config, k) for k in (*keys, "rotation_deg_per_mm")},
+        "command_delay_s": config.command_latency_s,
+    }
+    law, delay = rig.motion_law()
+    assert delay == config.command_latency_s
+    assert law.rotation_deg_per_mm == config.rotation_deg_per_mm
+    assert law.servo_gain == pytest.approx((1 + config.servo_overshoot) / (1 - config.servo_overshoot))
+    assert load_rig().motion is None and load_rig().motion_law() is None  # sim://: the emulator's own
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("servo_overshoot", 0.7, r"\[hexapod.motion\]\.servo_overshoot: expected a number in \[1e-06, 0.5\]"),
+        ("jerk_mm_s", 1.0, r"`\[hexapod.motion\]\.jerk_mm_s`: unknown key; did you mean `jerk_mm_s3`\?"),
+        ("acceleration_mm_s2", KeyError, r"\[hexapod.motion\]\.acceleration_mm_s2: missing"),
+    ],
+)
+def test_a_bad_motion_table_names_the_key(key: str, value: Any, message: str) -> None:
+    data = sim_rig()
+    data["hexapod"]["motion"] = {
+        "acceleration_mm_s2": 20.0,
+        "jerk_mm_s3": 5000.0,
+        "servo_overshoot": 0.05,
+        "servo_settling_time_s": 0.03,
+        "rotation_deg_per_mm": 1.375,
+    }
+    if value is KeyError:
+        del data["hexapod"]["motion"][key]
+    else:
+        data["hexapod"]["motion"][key] = value
+    with pytest.raises(RigConfigError, match=message):
+        parse_rig(data, "bad.toml")

@@ -386,12 +386,18 @@ GOAL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 START = (0.15, -0.06, 0.08, 0.0, 0.0, 0.0)
 
 
-def emulator_motion_law() -> object:
-    """The motion law of the emulator process's config, for the latency compensation (the servo
-    cannot read it from a controller in another process)."""
-    from microvis_rs.simulation.hexapod_emulator.motion import motion_law
-
-    return motion_law(HexapodConfig.from_mapping(tomllib.loads(EMULATOR_TOML)))
+def emulator_motion() -> dict[str, float]:
+    """The rig file's [hexapod.motion] for the emulator process's config: the law the latency
+    compensation plans with (the servo cannot read it from a controller in another process)."""
+    config = HexapodConfig.from_mapping(tomllib.loads(EMULATOR_TOML))
+    keys = (
+        "acceleration_mm_s2",
+        "jerk_mm_s3",
+        "servo_overshoot",
+        "servo_settling_time_s",
+        "rotation_deg_per_mm",
+    )
+    return {**{k: getattr(config, k) for k in keys}, "command_delay_s": config.command_latency_s}
 
 
 def _to(rig: object, pose: tuple[float, ...]) -> None:
@@ -416,6 +422,7 @@ def continuous_rig(emulator_process: EmulatorProcess) -> Iterator[tuple[object, 
     # A 0.1 ms exposure: the platform moves at 20 mm/s here, 2 um (0.6 px) per exposure.
     text = text.replace(f'{emulator_process.pose_url}"', f'{emulator_process.pose_url}"\nexposure_us = 100')
     spec = parse_rig(tomllib.loads(text), "sim-processes.toml (test ports, 0.1 ms exposure)")
+    spec = replace(spec, motion=emulator_motion())  # the test emulator's fast preset
     hexapod = spec.open_hexapod()  # type: ignore[attr-defined]
     cameras = spec.open_cameras()  # type: ignore[attr-defined]
     try:
@@ -440,11 +447,14 @@ def test_continuous_mode_converges_over_gcs_on_the_separate_process_rig(continuo
     rig, ibvc, gains = continuous_rig
     _to(rig, START)
     stop = StopCondition(5.0)
-    settings = ContinuousSettings(
-        period_s=0.1, watchdog_periods=20, max_time_s=20.0, motion=emulator_motion_law()
-    )
+    settings = ContinuousSettings(period_s=0.1, watchdog_periods=20, max_time_s=20.0)
     result = run_continuous(rig, ibvc, gains, stop, settings=settings)
     assert result.converged, result.message
+    # compensated with the rig file's law (the hexapod in another process lends none)
+    header = result.history.header
+    assert (
+        header["latency_compensation"] and header["command_delay_s"] == emulator_motion()["command_delay_s"]
+    )
     commands = [r for r in result.history if r.extra.get("tick", {}).get("status") == "command"]
     assert len(commands) == result.steps >= 2 and result.history.records[-1].extra["verify"]
     # Judged by the true pose the emulator publishes (the frames' meta): within the 5 um stop
@@ -462,9 +472,7 @@ def test_a_stalled_camera_halts_continuous_mode_within_k_periods_over_gcs(contin
     rig, ibvc, gains = continuous_rig
     _to(rig, START)
     # Slow enough that the move takes several periods: 0.15 mm at the loop's 0.2 mm/s bound.
-    settings = ContinuousSettings(
-        period_s=0.1, watchdog_periods=3, max_time_s=20.0, velocity_mm_s=0.2, motion=emulator_motion_law()
-    )
+    settings = ContinuousSettings(period_s=0.1, watchdog_periods=3, max_time_s=20.0, velocity_mm_s=0.2)
 
     def stall_soon() -> None:
         time.sleep(0.4)

@@ -69,6 +69,9 @@ class Hexapod:
     #: The in-process emulator behind a ``sim://`` address (its ``true_pose`` feeds simulated
     #: cameras); None for a real controller.
     emulator: Any = None
+    #: ``(MotionModel, command_delay_s)``: the controller's motion law from the rig file's
+    #: ``[hexapod.motion]`` (what the continuous servo's latency compensation plans with), or None.
+    motion_law: Any = None
 
     def __init__(
         self,

@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .. import _native
 from ..errors import CameraError, RigConfigError
 from ..vocabulary import GCS_AXES
 from .camera import Camera, camera_backends, check_camera_address, open_camera
@@ -66,6 +67,16 @@ class RigSpec:
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
     #: The in-process simulated rig's ``[scene]`` table (``simulation.scene.SCENE_KEYS``; validated).
     scene: dict[str, Any] = field(default_factory=dict)
+    #: ``[hexapod.motion]``: the controller's motion law (``MOTION_KEYS``; ``command_delay_s``
+    #: defaults to 0), or None.
+    motion: dict[str, float] | None = None
+
+    def motion_law(self) -> tuple[_native.MotionModel, float] | None:
+        """``[hexapod.motion]`` as the continuous servo's ``(MotionModel, command_delay_s)``, or None."""
+        if self.motion is None:
+            return None
+        law = {k: v for k, v in self.motion.items() if k != "command_delay_s"}
+        return _native.MotionModel(**law), self.motion.get("command_delay_s", 0.0)
 
     def with_scene(self, preset: str) -> RigSpec:
         """This rig with its scene on ``preset`` (the ``[scene]`` table's other keys still override it)."""
@@ -78,6 +89,7 @@ class RigSpec:
 
     def open_hexapod(self, **options: Any) -> Hexapod:
         hexapod = open_hexapod(self.hexapod_address, limits=self.safety, reference=self.reference, **options)
+        hexapod.motion_law = self.motion_law()
         try:
             if self.velocity is not None:
                 hexapod.set_velocity(self.velocity)
@@ -113,7 +125,24 @@ RANGES = {
     "gain_db": (-50.0, 50.0, "dB"),
     "diameter_mm": (1e-3, 100.0, "mm"),
     "length_mm": (1e-3, 100.0, "mm"),
+    # [hexapod.motion]: the controller's motion law (what the continuous servo's latency
+    # compensation plans with on a hexapod that is not the in-process emulator); the emulator's
+    # own config ranges
+    "acceleration_mm_s2": (1e-6, 1e9, "mm/s^2"),
+    "jerk_mm_s3": (1e-6, 1e12, "mm/s^3"),
+    "servo_overshoot": (1e-6, 0.5, "(a fraction)"),
+    "servo_settling_time_s": (1e-5, 10.0, "s"),
+    "rotation_deg_per_mm": (1e-6, 1e3, "deg/mm"),
+    "command_delay_s": (0.0, 0.99, "s"),
 }
+MOTION_KEYS = (
+    "acceleration_mm_s2",
+    "jerk_mm_s3",
+    "servo_overshoot",
+    "servo_settling_time_s",
+    "rotation_deg_per_mm",
+    "command_delay_s",
+)
 
 
 class TomlTable:
@@ -214,7 +243,9 @@ def _parse(data: dict[str, Any], source: str) -> RigSpec:
     root = TomlTable(data, "", ("hexapod", "cameras", "target", "safety", "scene"))
 
     hexapod = TomlTable(
-        root.get("hexapod", dict, what="a [hexapod] table"), "[hexapod]", ("address", "reference", "velocity")
+        root.get("hexapod", dict, what="a [hexapod] table"),
+        "[hexapod]",
+        ("address", "reference", "velocity", "motion"),
     )
     address = hexapod.get("address", str, what="an address such as 'sim://' or 'gcs+tcp://HOST:PORT'")
     try:
@@ -223,6 +254,16 @@ def _parse(data: dict[str, Any], source: str) -> RigSpec:
         raise RigConfigError(f"{hexapod.key('address')}: {exc}") from None
     reference = hexapod.get("reference", bool, True, what="true or false")
     velocity = hexapod.number("velocity", None)
+    motion_table = hexapod.table("motion", None, MOTION_KEYS)
+    motion = None
+    if motion_table is not None:
+        motion = {k: motion_table.number(k) for k in MOTION_KEYS if k != "command_delay_s"}
+        motion["command_delay_s"] = motion_table.number("command_delay_s", 0.0)
+        law = {k: v for k, v in motion.items() if k != "command_delay_s"}
+        try:
+            _native.MotionModel(**law)
+        except ValueError as exc:
+            raise RigConfigError(f"[hexapod.motion]: {exc}") from None
 
     cameras_table = TomlTable(
         root.get("cameras", dict, what="a [cameras] table with m1, m2, m3"), "[cameras]", CAMERA_NAMES
@@ -286,6 +327,7 @@ def _parse(data: dict[str, Any], source: str) -> RigSpec:
         source=source,
         raw=data,
         scene=root.get("scene", dict, {}, what="a [scene] table"),
+        motion=motion,
     )
     return _checked_scene(rig, "[scene]")
 

@@ -55,9 +55,10 @@ class ContinuousSettings:
     ``velocity_mm_s`` / ``velocity_deg_s``: the per-tick motion bound (times the period; default
     the hexapod's ``VLS?`` and ``VLS * rotation_deg_per_mm``); ``latency_compensation``: refer the
     error to the exposure time through the commanded motion, planned by ``motion`` (a
-    :class:`microvis_rs.MotionModel`, the hexapod's motion law; default the in-process emulator's,
-    a real rig must give its own) at ``VLS``, each command taking effect ``command_delay_s`` after
-    it left (default the emulator's command latency, else 0); ``adaptive_gain``: ``(gain_at_zero,
+    :class:`microvis_rs.MotionModel`, the hexapod's motion law; default the rig file's
+    ``[hexapod.motion]``, else the in-process emulator's) at ``VLS``, each command taking effect
+    ``command_delay_s`` after it left (default the rig file's, else the emulator's command
+    latency, else 0); ``adaptive_gain``: ``(gain_at_zero,
     gain_at_infinity, slope_at_zero)`` of ViSP's ``vpAdaptiveGain`` law of the error's infinity
     norm (mm, deg), multiplying the PI step (None: constant gains); ``broyden_min_motion``: IBVC
     with ``broyden_alpha`` updates its Jacobian once the motion since the last update reaches this
@@ -126,13 +127,20 @@ class ContinuousSettings:
 
 
 def _motion_law(rig: HexapodRig, settings: ContinuousSettings) -> tuple[Any, float]:
-    """The hexapod's motion law and command delay: the settings', else the in-process emulator's
-    (None when neither is known)."""
+    """The hexapod's motion law and command delay: the settings', else the rig file's
+    (``[hexapod.motion]``, on ``hexapod.motion_law``), else the in-process emulator's (None when none
+    is known)."""
+    if settings.motion is not None:
+        return settings.motion, float(settings.command_delay_s or 0.0)
+    from_rig = getattr(rig.hexapod, "motion_law", None)
+    if from_rig is not None:
+        law, delay = from_rig
+        return law, float(delay if settings.command_delay_s is None else settings.command_delay_s)
     emulator = getattr(rig.hexapod, "emulator", None)
-    law = settings.motion if settings.motion is not None else getattr(emulator, "motion_law", None)
+    law = getattr(emulator, "motion_law", None)
     delay = settings.command_delay_s
     if delay is None:
-        delay = emulator.config.command_latency_s if emulator is not None and settings.motion is None else 0.0
+        delay = emulator.config.command_latency_s if emulator is not None else 0.0
     return law, float(delay)
 
 
@@ -324,7 +332,8 @@ def run_continuous(
     if settings.latency_compensation and law is None:
         raise ValueError(
             "ContinuousSettings.motion: the latency compensation needs the hexapod's motion law "
-            "(a microvis_rs.MotionModel); only the in-process emulator's is known without it"
+            "(a microvis_rs.MotionModel, or the rig file's [hexapod.motion]); only the in-process "
+            "emulator's is known without it"
         )
     tolerances = stop.tolerances(dofs)
     control = _ControlMatrix(source, tolerances, settings.broyden_min_motion)
