@@ -201,24 +201,11 @@ def exposure_time(frame: Any) -> float:
 
 class FrameFeeder:
     """A thread that grabs the three cameras together and pushes each triple to the engine, at
-    most once per ``period_s`` (a free-running camera paces itself). ``grab``: the rig's grab of
-    all three at once where it has one (simulated cameras then sample their poses at the same
-    instants; grabbed one per thread, each samples when its thread runs, and while the platform
-    moves a late one shows another pose than the others: views up to 13 um apart, rotation errors
-    of 0.2-0.3 deg in the PBVC reconstruction), else each camera on its own thread. A grab error
-    stops the feeding (the engine's frame watchdog then halts the loop) and is kept in
-    :attr:`error`."""
+    most once per ``period_s`` (a free-running camera paces itself). A grab error stops the
+    feeding (the engine's frame watchdog then halts the loop) and is kept in :attr:`error`."""
 
-    def __init__(
-        self,
-        cameras: Sequence[Any],
-        engine: Any,
-        period_s: float,
-        timeout_s: float,
-        grab: Callable[[], Sequence[Any]] | None = None,
-    ) -> None:
+    def __init__(self, cameras: Sequence[Any], engine: Any, period_s: float, timeout_s: float) -> None:
         self.cameras, self.engine, self.period_s, self.timeout_s = list(cameras), engine, period_s, timeout_s
-        self.grab = grab
         self.error: BaseException | None = None
         self.grabs = 0
         self.first_delivery: float | None = None  # the first triple's timestamp (the rig clock)
@@ -234,10 +221,7 @@ class FrameFeeder:
         next_slot = time.monotonic()
         try:
             while not self._stop.is_set():
-                if self.grab is not None:
-                    frames = list(self.grab())
-                else:
-                    frames = list(self._pool.map(lambda c: c.grab(self.timeout_s), self.cameras))
+                frames = list(self._pool.map(lambda c: c.grab(self.timeout_s), self.cameras))
                 if self.first_delivery is None:
                     self.first_delivery = max(float(f.timestamp) for f in frames)
                 exposure = float(np.mean([exposure_time(f) for f in frames]))
@@ -466,10 +450,7 @@ def run_continuous(
                 priority=settings.priority,
                 **settings.feature_options,
             )
-            together = rig.grab_frames if rig.grabs_together else None
-            feeder = FrameFeeder(
-                rig.cameras, engine, settings.period_s, rig.frame_timeout_s, together
-            ).start()
+            feeder = FrameFeeder(rig.cameras, engine, settings.period_s, rig.frame_timeout_s).start()
             in_tolerance = growing = 0
             first_size: float | None = None
             previous_size = np.inf

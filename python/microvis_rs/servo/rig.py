@@ -101,34 +101,20 @@ class HexapodRig:
                 k: float(limits.max_step_deg if k.startswith("r") else limits.max_step_mm) for k in POSE_KEYS
             }
 
-    @property
-    def grabs_together(self) -> bool:
-        """The three cameras have a grab of all at once: simulated ones one exposure (their poses
-        sampled together), live ones ``grab_all``."""
-        from ..io.camera import Camera
+    def _grab(self) -> list[Any]:
+        from ..io.camera import Camera, grab_all
 
         first = self.cameras[0]
-        group = getattr(first, "group_grab", None) is not None
-        return (group and all(type(c) is type(first) for c in self.cameras)) or all(
-            isinstance(c, Camera) for c in self.cameras
-        )
-
-    def grab_frames(self) -> list[Any]:
-        """One frame from each camera: together where they can (:attr:`grabs_together`), else one
-        after the other."""
-        from ..io.camera import grab_all
-
-        first = self.cameras[0]
-        if not self.grabs_together:
-            return [camera.grab(self.frame_timeout_s) for camera in self.cameras]
         group = getattr(first, "group_grab", None)
         if group is not None and all(type(c) is type(first) for c in self.cameras):
             return list(group(self.cameras, self.frame_timeout_s))
-        return list(grab_all(self.cameras, self.frame_timeout_s))
+        if all(isinstance(c, Camera) for c in self.cameras):
+            return list(grab_all(self.cameras, self.frame_timeout_s))
+        return [camera.grab(self.frame_timeout_s) for camera in self.cameras]
 
     def measure(self) -> Measurement:
         started = self.clock.now()
-        frames = self.grab_frames()
+        frames = self._grab()
         self.timing["frames_s"] += self.clock.now() - started
         if self.on_frames is not None:
             self.on_frames(frames)
