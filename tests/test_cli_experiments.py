@@ -114,7 +114,7 @@ def test_exit_codes_for_usage_errors(tmp_path, capsys):
     bad_rig.write_text("[hexapod]\naddress = 'sim://'\nspeed = 3\n")
     assert main(["calibrate", "--rig", str(bad_rig), "--out", str(tmp_path / "y")]) == 2
     assert (
-        "`[hexapod].speed`: unknown key; expected one of ['address', 'reference', 'velocity']"
+        "`[hexapod].speed`: unknown key; expected one of ['address', 'motion', 'reference', 'velocity']"
         in capsys.readouterr().err
     )
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
