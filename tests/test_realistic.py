@@ -194,3 +194,50 @@ def test_the_sphere_is_found_under_an_illumination_gradient_and_vignetting(keys)
             fit = mv.fit_sphere(lit.render(index, pose, seed=1))
             reference = mv.fit_sphere(even.render(index, pose, seed=1))
             assert np.allclose(fit.to_tuple(), reference.to_tuple(), atol=0.02), (index, pose)
+
+
+# -- the tracked fit on the full preset depends on the image alone -------------------------------
+
+
+@pytest.fixture(scope="module")
+def jaw_scene():
+    """Microscope 3 at the 5-DOF servo's goal on the full preset: the jaw hides 15 % of the rim."""
+    from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
+
+    scene = scene_preset("realistic")
+    return scene, np.array(PAPER_EXPERIMENTS["ibvc-5dof"].goal)
+
+
+def agree(a, b, k):
+    """Parameter ``k`` of two fits of one image agrees within 3x the noise std they report."""
+    return abs(a.to_tuple()[k] - b.to_tuple()[k]) <= 3.0 * math.hypot(a.std[k], b.std[k])
+
+
+@pytest.mark.parametrize("offset_um", [(0.4, 0.0, 0.0), (0.0, 0.0, -0.4), (0.0, 0.0, 0.4), (-0.3, 0.0, 0.6)])
+def test_the_tracked_fit_next_to_a_jaw_does_not_depend_on_the_previous_fit(jaw_scene, offset_um):
+    """The jaw's straight edge at the ends of the rim's gap was kept or not depending on the band
+    (tracked y 0.31 px from the full-frame fit's, b traded against it): the same frame tracked
+    from fits ~0.1 px apart, and searched over the whole frame, agrees within 3x the std."""
+    scene, goal = jaw_scene
+    frame = scene.render(3, goal, seed=1)
+    full = mv.fit_ellipse(frame, polarity="bright")
+    before = goal + np.concatenate([np.asarray(offset_um) * 1e-3, np.zeros(3)])
+    tracker = mv.EllipseTracker(polarity="bright")
+    previous = tracker.update(scene.render(3, before, seed=2))
+    assert math.hypot(previous.xc - full.xc, previous.yc - full.yc) > 0.05
+    tracked = tracker.update(frame)
+    assert not tracker.reacquired
+    for k in range(4):  # xc, yc, a, b
+        assert agree(tracked, full, k), (k, tracked.to_tuple(), full.to_tuple(), tracked.std, full.std)
+
+
+def test_the_tracked_fit_next_to_a_jaw_scatters_as_its_std_says(jaw_scene):
+    """Consecutive frames of a part at rest: the centre's scatter is within 2x the reported std
+    (it drifted over the first frames by 0.05 px while the band collected the jaw's edge)."""
+    scene, goal = jaw_scene
+    tracker = mv.EllipseTracker(polarity="bright")
+    fits = [tracker.update(scene.render(3, goal, seed=10 + s)) for s in range(12)]
+    for k in (0, 1):
+        scatter = np.std([f.to_tuple()[k] for f in fits], ddof=1)
+        reported = np.mean([f.std[k] for f in fits])
+        assert reported / 2 <= scatter <= 2 * reported, (k, scatter, reported)

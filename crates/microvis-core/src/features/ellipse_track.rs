@@ -146,6 +146,11 @@ struct BandCounts {
 
 /// Edge strength a peak must reach, as a fraction of the expected one.
 const MIN_STRENGTH_FRACTION: f32 = 0.3;
+/// A point next to a gap in the rim further from the fit than this many times its RMS
+/// residual is an occluder's edge (occluder::trim_gap_ends).
+const GAP_END_TOLERANCE: f64 = 1.5;
+/// Most trim-and-refit rounds at the gaps' ends (each round moves the fit out towards the rim).
+const MAX_GAP_TRIMS: usize = 3;
 /// Tracking band half-width, px (the largest motion between two frames).
 const DEFAULT_TRACK_RANGE: f64 = 4.0;
 /// Fraction of the sites whose profile may leave the image before the target counts as cut.
@@ -306,6 +311,36 @@ fn band_fit<T: Pixel>(
         mask.iter_mut()
             .zip(&band.supported)
             .for_each(|(k, &s)| *k = *k || !s);
+        band.retain(&mask);
+        band.keep = mask;
+        fit = fit_geometric_reusing(
+            &band.points,
+            Some(&band.anomalies),
+            &fit.ellipse,
+            &options,
+            &mut band.fit,
+        )
+        .map_err(not_found)?;
+    }
+    // A jaw's edge at the ends of a gap: trimmed and refitted until both ends meet the arc (the
+    // fit's outliers go too: the refit must not weigh the jaw's edge in again).
+    for _ in 0..MAX_GAP_TRIMS {
+        band.keep.clear();
+        band.keep
+            .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
+        let trimmed = occluder::trim_gap_ends(
+            &band.points,
+            &band.anomalies,
+            &fit.ellipse,
+            params.site_spacing,
+            GAP_END_TOLERANCE * fit.rms_px,
+            &mut band.keep,
+            &mut band.occluder,
+        );
+        if trimmed == 0 {
+            break;
+        }
+        let mask = std::mem::take(&mut band.keep);
         band.retain(&mask);
         band.keep = mask;
         fit = fit_geometric_reusing(

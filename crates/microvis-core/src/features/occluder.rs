@@ -10,7 +10,7 @@
 //! misses the ellipse's own arc by ~0.3 px RMS. A run of points that a line fits much better than
 //! it fits the ellipse's arc through the same sites is the occluder's edge, not rim.
 
-use crate::features::ellipse::Ellipse;
+use crate::features::ellipse::{Ellipse, orthogonal_distance};
 
 /// Consecutive points of one test (at 1 px spacing: 32 px of arc, sagitta ~1 px at a 120 px radius).
 pub const WINDOW: usize = 32;
@@ -78,6 +78,70 @@ pub fn reject_straight_runs(
     cleared
 }
 
+/// Arc length between two sites (px) beyond which the rim has a gap there.
+const GAP_SITES: f64 = 3.0;
+
+/// Clears `keep[i]` (the fit's inliers) for the points at the ends of a gap in the rim that
+/// lie inside `ellipse` (the fit) by more than `tolerance` px, walking from each gap end until a
+/// point is within it. Returns how many it cleared.
+///
+/// A jaw hiding a larger arc than the straight-run test sees cuts the rim with its edge at an
+/// angle: next to each end of the gap the probes find that edge, up to the band's half-width
+/// inside the rim, and the points nearest the rim are within the fit's robust cut-off. Which of
+/// them the fit keeps then depends on the predicted contour (the band's reach into the jaw), so
+/// the fit moved with its own past. The jaw's edge leaves the arc monotonically towards the
+/// gap, a rim's irregularity does not, so trimming from the gap until the arc is met again
+/// depends on the image alone. `points` are in site order, at eccentric anomalies `anomalies`
+/// `spacing` px apart.
+pub fn trim_gap_ends(
+    points: &[[f64; 2]],
+    anomalies: &[f64],
+    ellipse: &Ellipse,
+    spacing: f64,
+    tolerance: f64,
+    keep: &mut [bool],
+    scratch: &mut Scratch,
+) -> usize {
+    let kept = &mut scratch.kept;
+    kept.clear();
+    kept.extend((0..points.len()).filter(|&i| keep[i]));
+    let n = kept.len();
+    if n < 4 * WINDOW {
+        return 0;
+    }
+    let radius = (ellipse.a * ellipse.b).sqrt();
+    let min_gap = GAP_SITES * spacing / radius;
+    let two_pi = 2.0 * std::f64::consts::PI;
+    // The jaw hides the rim: its edge lies inside.
+    let leaves = |i: usize| orthogonal_distance(ellipse, points[i]) < -tolerance;
+    let mut cleared = 0;
+    for k in 0..n {
+        let (before, after) = (kept[k], kept[(k + 1) % n]);
+        let gap = (anomalies[after] - anomalies[before]).rem_euclid(two_pi);
+        if gap <= min_gap {
+            continue;
+        }
+        // At most a window from each end: a jaw's edge leaves the band within it.
+        for step in 0..WINDOW {
+            let i = kept[(k + 1 + step) % n];
+            if !keep[i] || !leaves(i) {
+                break;
+            }
+            keep[i] = false;
+            cleared += 1;
+        }
+        for step in 0..WINDOW {
+            let i = kept[(k + n - step) % n];
+            if !keep[i] || !leaves(i) {
+                break;
+            }
+            keep[i] = false;
+            cleared += 1;
+        }
+    }
+    cleared
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,6 +183,56 @@ mod tests {
         let mut keep = vec![true; pts.len()];
         assert_eq!(
             reject_straight_runs(&pts, &ts, &e, &mut keep, &mut Scratch::default()),
+            0
+        );
+    }
+
+    #[test]
+    fn a_jaw_edge_at_the_ends_of_a_gap_is_trimmed_and_the_rim_is_not() {
+        // 15 % of the rim hidden: the chord is in the 4 px band only next to the gap's ends.
+        let (pts, ts, e, _) = rim_with_chord(0.15 * PI);
+        let inside: Vec<f64> = pts.iter().map(|&q| -orthogonal_distance(&e, q)).collect();
+        let in_band: Vec<usize> = (0..pts.len())
+            .filter(|&i| ts[i].abs() >= 0.15 * PI || inside[i] < 4.0)
+            .collect();
+        let pts: Vec<_> = in_band.iter().map(|&i| pts[i]).collect();
+        let ts: Vec<_> = in_band
+            .iter()
+            .map(|&i| ts[i].rem_euclid(2.0 * PI))
+            .collect();
+        let inside: Vec<_> = in_band.iter().map(|&i| inside[i]).collect();
+        let on_chord = |k: usize| (ts[k] - 2.0 * PI * (ts[k] > PI) as u8 as f64).abs() < 0.15 * PI;
+        let mut keep = vec![true; pts.len()];
+        let tolerance = 1.0;
+        let cleared = trim_gap_ends(
+            &pts,
+            &ts,
+            &e,
+            1.0,
+            tolerance,
+            &mut keep,
+            &mut Scratch::default(),
+        );
+        for k in 0..pts.len() {
+            if on_chord(k) && inside[k] > tolerance {
+                assert!(!keep[k], "chord point {k} at {:.2} px kept", inside[k]);
+            }
+            assert!(keep[k] || on_chord(k), "rim point {k} trimmed");
+        }
+        assert!(cleared >= 10, "{cleared}");
+        // Without a gap nothing goes.
+        let (pts, ts, e, _) = rim_with_chord(0.0);
+        let mut keep = vec![true; pts.len()];
+        assert_eq!(
+            trim_gap_ends(
+                &pts,
+                &ts,
+                &e,
+                1.0,
+                tolerance,
+                &mut keep,
+                &mut Scratch::default()
+            ),
             0
         );
     }
