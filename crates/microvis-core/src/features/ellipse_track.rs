@@ -149,8 +149,9 @@ const MIN_STRENGTH_FRACTION: f32 = 0.3;
 /// A point next to a gap in the rim further from the fit than this many times its RMS
 /// residual is an occluder's edge (occluder::trim_gap_ends).
 const GAP_END_TOLERANCE: f64 = 1.5;
-/// Most trim-and-refit rounds at the gaps' ends (each round moves the fit out towards the rim).
-const MAX_GAP_TRIMS: usize = 3;
+/// Most trim-and-refit rounds at the gaps' ends (each round moves the fit out towards the rim;
+/// two come within the std of the fixed point on the full realistic preset, each ~0.15 ms a view).
+const MAX_GAP_TRIMS: usize = 2;
 /// Tracking band half-width, px (the largest motion between two frames).
 const DEFAULT_TRACK_RANGE: f64 = 4.0;
 /// Fraction of the sites whose profile may leave the image before the target counts as cut.
