@@ -150,8 +150,9 @@ const MIN_STRENGTH_FRACTION: f32 = 0.3;
 /// residual is an occluder's edge (occluder::trim_gap_ends).
 const GAP_END_TOLERANCE: f64 = 1.5;
 /// Most trim-and-refit rounds at the gaps' ends (each round moves the fit out towards the rim;
-/// two come within the std of the fixed point on the full realistic preset, each ~0.15 ms a view).
-const MAX_GAP_TRIMS: usize = 2;
+/// on the full realistic preset fewer than three leave the fit short of it, by ~3x the std, and
+/// the servo sees that history: ~0.15 ms a round and a view).
+const MAX_GAP_TRIMS: usize = 3;
 /// Tracking band half-width, px (the largest motion between two frames).
 const DEFAULT_TRACK_RANGE: f64 = 4.0;
 /// Fraction of the sites whose profile may leave the image before the target counts as cut.
