@@ -1,16 +1,11 @@
-"""The tuned servo on the realistic preset (rendered rig, --quick; BENCHMARKS.md, "The servo on
-the realistic preset"):
-
-- the full preset: PBVC 3 DOF reaches the goal (the clear-plane calibration finds the sphere under
-  the illumination gradient and the vignetting). IBVC 3 DOF converges (the Jacobian's gate passes
-  with the ellipses weighted by their noise-only std, the occlusion's bias bound apart) but not
-  reliably within 3 um of the taught pose (alone 1.0 um; within one demo 3.7 um of ty, not
-  investigated);
-- 5 DOF without the holder's occlusion, both schemes. With it, microscope 3's end-face fit is
-  bistable (the hidden arc leaves its centre's y and its minor axis traded off: the full-frame
-  search's fit and the band-tracked one are 0.33 px apart in y2, and the tracker moves between
-  them with the motion), which is ~1 um of the far end's height, 0.006 deg of rx, and through the
-  30 mm rod ~3 um of ty: the 5-DOF runs then stop ~3 um / 0.006 deg off.
+"""The tuned servo on the full realistic preset (rendered rig, --quick; BENCHMARKS.md, "The servo on
+the realistic preset"): the clear-plane calibration finds the sphere under the illumination
+gradient and the vignetting; the Jacobian's gate passes with the ellipses weighted by their
+noise-only std, the occlusion's bias bound apart; and the end-face fit beside the holder's jaw
+repeats (the jaw-edge points at the ends of the rim's gap trimmed): PBVC 3 DOF and both schemes
+in 5 DOF reach the goal, and the precision mode positions below a micrometre. Before the trim,
+microscope 3's fit was bistable (0.33 px apart in y2, ~3 um of ty through the 30 mm rod), and the
+5-DOF runs stopped ~3 um / 0.006 deg off.
 """
 
 from __future__ import annotations
@@ -26,24 +21,17 @@ from microvis_rs.vocabulary import FEATURE_NAMES
 GOAL_UM, GOAL_DEG = 3.0, 0.005  # the issue's goal for the tuned gains
 
 
-def rig_file(tmp_path, scene: str):
+def rig_file(tmp_path):
     text = resources.files("microvis_rs").joinpath("rigs/sim.toml").read_text(encoding="utf-8")
     path = tmp_path / "rig.toml"
-    path.write_text(text + '\n[scene]\npreset = "realistic"\n' + scene + "\n", encoding="utf-8")
+    path.write_text(text + '\n[scene]\npreset = "realistic"\n', encoding="utf-8")
     return path
 
 
-@pytest.mark.parametrize(
-    ("experiment", "scene"),
-    [
-        ("pbvc-3dof", ""),
-        ("ibvc-5dof", "occlusion_fraction = 0.0"),
-        ("pbvc-5dof", "occlusion_fraction = 0.0"),
-    ],
-)
-def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experiment, scene):
+@pytest.mark.parametrize("experiment", ["pbvc-3dof", "ibvc-5dof", "pbvc-5dof"])
+def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experiment):
     out = tmp_path / "run"
-    argv = ["servo", "--rig", str(rig_file(tmp_path, scene)), "--experiment", experiment, "--gains", "tuned"]
+    argv = ["servo", "--rig", str(rig_file(tmp_path)), "--experiment", experiment, "--gains", "tuned"]
     assert main([*argv, "--quick", "--out", str(out)]) == 0
     (result,) = [
         json.loads(line) for line in (out / "results.jsonl").read_text(encoding="utf-8").splitlines()
@@ -57,18 +45,18 @@ def test_a_tuned_run_on_the_realistic_preset_reaches_the_goal(tmp_path, experime
     assert run["rig"]["scene"]["preset"] == "realistic"
     # The budget names the biased fits: end-face features only, some always on the full preset.
     biased = rim_biased_features(result["budget"])
-    assert set(biased) <= set(FEATURE_NAMES[:10]) and (scene != "" or biased), biased
+    assert biased and set(biased) <= set(FEATURE_NAMES[:10]), biased
 
 
 @pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])
 def test_the_precision_mode_positions_below_a_micrometre_on_the_realistic_preset(tmp_path, experiment):
-    """Issue 18's goal, 5 DOF, tuned gains, [run] precision, the preset without the occlusion: <= 1 um
+    """Issue 18's goal, 5 DOF, tuned gains, [run] precision, the full preset: <= 1 um
     and <= 0.002 deg from the taught goal (the true pose the servo was shown), within 2x the
     predicted floor, <= 8 iterations."""
     config = tmp_path / "precision.toml"
     config.write_text("[run]\nprecision = true\n", encoding="utf-8")
     out = tmp_path / "run"
-    rig = rig_file(tmp_path, "occlusion_fraction = 0.0")
+    rig = rig_file(tmp_path)
     argv = [
         "servo",
         "--rig",
