@@ -29,8 +29,8 @@ from ..clock import WALL_CLOCK
 from ..errors import SafetyError
 from ..vocabulary import POSE_KEYS, pose_vector, workspace_violation
 from .budget import PrecisionBudget
-from .log import History, StepRecord, time_to_position
-from .loop import ErrorSource, ServoResult, measure_mean, timing_delta
+from .log import History, StepRecord, time_to_position, timing_delta
+from .loop import ErrorSource, ServoResult, measure_mean
 from .model import StopCondition
 from .rig import ServoRig
 
@@ -199,10 +199,7 @@ class FinalApproach:
                     )
                 moves += 1
             moved = spent()
-            record.move_s = clock.now() - t2
-            record.motion_s = timing_delta(moved, computed, "motion_s")
-            record.settling_s = timing_delta(moved, computed, "settling_s")
-            record.communication_s += timing_delta(moved, computed, "communication_s")
+            record.charge_move(clock.now() - t2, moved, computed)
             history.append(record)
         raise AssertionError("unreachable: the last iteration returns")  # pragma: no cover
 

@@ -94,6 +94,19 @@ class StepRecord:
             **fields,
         )
 
+    def charge_move(self, move_s: float, after: Mapping[str, float], before: Mapping[str, float]) -> None:
+        """The move's ``move_s`` and its parts, from the rig's cumulative ``timing`` snapshots
+        before and after it (its round trips added to the step's ``communication_s``)."""
+        self.move_s = move_s
+        self.motion_s = timing_delta(after, before, "motion_s")
+        self.settling_s = timing_delta(after, before, "settling_s")
+        self.communication_s += timing_delta(after, before, "communication_s")
+
+
+def timing_delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
+    """How much of the rig's cumulative ``timing`` ``part`` went by between two snapshots."""
+    return after.get(part, 0.0) - before.get(part, 0.0)
+
 
 #: The parts of :func:`time_to_position`'s breakdown.
 TIME_PARTS = ("motion_s", "settling_s", "frames_s", "compute_s", "communication_s", "other_s")

@@ -23,7 +23,7 @@ from ..errors import SafetyError
 from ..vocabulary import POSE_KEYS, Measurement, feature_difference, pose_vector, workspace_violation
 from .focus import ViewDefocused
 from .gains import Gains
-from .log import History, StepRecord, time_to_position
+from .log import History, StepRecord, time_to_position, timing_delta
 from .model import GoalOutsideWorkspace, StopCondition
 from .rig import ServoRig, measure_settled
 
@@ -153,11 +153,6 @@ def average_measurements(measurements: Sequence[Measurement]) -> Measurement:
         timestamp=measurements[-1].timestamp,
         bias_bound=np.max(bounds, axis=0) if len(bounds) == samples else None,  # a bias does not average out
     )
-
-
-def timing_delta(after: Mapping[str, float], before: Mapping[str, float], part: str) -> float:
-    """How much of the rig's cumulative ``timing`` ``part`` went by between two snapshots."""
-    return after.get(part, 0.0) - before.get(part, 0.0)
 
 
 def check_goal(
@@ -343,10 +338,7 @@ def run_servo(
                 return finish("halted", "safety", f"step {k}: {exc}", e, truth_error)
             moves += 1
             moved = spent()
-            record.move_s = clock.now() - t2
-            record.motion_s = timing_delta(moved, computed, "motion_s")
-            record.settling_s = timing_delta(moved, computed, "settling_s")
-            record.communication_s += timing_delta(moved, computed, "communication_s")
+            record.charge_move(clock.now() - t2, moved, computed)
             history.append(record)
             previous, last_du = measurement, du
     except BaseException as exc:
