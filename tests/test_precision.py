@@ -20,6 +20,7 @@ from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precis
 from microvis_rs.experiments.rigs import ExperimentRig, open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
 from microvis_rs.experiments.runner import Session, sweep_plan
+from microvis_rs.experiments.sweep import SweepTask, prepare_context, run_task
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
 from microvis_rs.io.safety import SafetyLimits
@@ -414,3 +415,40 @@ def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
     # an earlier main, its miss within twice the floor but never stopped within it in 8 iterations).
     for name, done in runs.items():
         assert sum(meets_goal(r) for r in done) >= 48, name
+
+
+def test_tuned_pbvc_stops_on_the_platforms_pose_error_in_the_demo_and_the_sweep(tmp_path):
+    """Scene plant (exact moves, a 30 mm lever): from the goal moved by 3.2 um in Y and 0.0035 deg
+    about X the part's pose error is within the tuned stop (ty 3.2 - 30 mm x 0.0035 deg = 1.4 um)
+    but the platform's, which success is judged on, is not. The tuned PBVC runs, the demo's and the
+    sweep's, move and stop within the tuned stop of the taught pose (before they worked in the
+    platform's frame, both stopped at once, 3.2 um off: the sweep's off-goal)."""
+    rig = open_experiment_rig(load_rig(None), "scene", seed=0)
+    run = RunDirectory(tmp_path, {"command": "test"})
+    config = load_config(None, quick=True)
+    session = Session(rig, run, config, quick=True)
+    try:
+        session.calibrate()
+        ex = config.experiments["pbvc-5dof"]
+        start = np.asarray(ex.goal, float) + np.array([0.0, 3.2e-3, 0.0, 0.0035, 0.0, 0.0])
+        record = session.servo(replace(ex, start=tuple(start)), "tuned")
+        context = prepare_context(session, load_rig(None), calibrated=True)
+    finally:
+        rig.close()
+        run.finish(status="finished")
+    tolerance_um, tolerance_deg = config.run.tuned_stop_translation_um, config.run.tuned_stop_rotation_deg
+    assert record["converged"] and record["steps"] >= 1, record
+    assert np.all(np.abs(record["final_error_taught_um"]) <= tolerance_um), record
+    assert np.all(np.abs(record["final_error_taught_deg"]) <= tolerance_deg), record
+    task = SweepTask(0, "sweep", "000", "pbvc-5dof", tuple(start), (), (1, 0))
+    row = run_task(context, task)
+    assert row["success"] and row["iterations"] >= 2, row
+    assert np.all(np.abs(row["error_taught_um"]) <= tolerance_um), row
+    assert np.all(np.abs(row["error_taught_deg"]) <= tolerance_deg), row
+    lever = session.levers[tuple(ex.goal)]
+    assert lever[2] == pytest.approx(30.0, abs=0.5) and np.all(np.abs(lever[:2]) < 0.5), lever
+    assert context.levers is not None and context.levers[1.0] == pytest.approx(lever, abs=0.1)
+    # The sensitivity runs' levers, measured through their calibrations (each homography's pixel
+    # scale times ``scale``, so the reconstructed millimetres over it).
+    for scale in (0.95, 1.05):
+        assert context.levers[scale] == pytest.approx(lever / scale, abs=0.15), scale

@@ -31,11 +31,20 @@ def precision_scheme(session: Session, ex: PaperExperiment, scheme: IBVC | PBVC)
     if isinstance(scheme, IBVC):
         model = replace(scheme.model, std=std.features, matrix=scheme.model.matrix.copy())
         return IBVC(model, scheme.goal, broyden_alpha=scheme.broyden_alpha)
+    return platform_frame(session, ex, scheme, std.edge_centre_px)
+
+
+def platform_frame(
+    session: Session, ex: PaperExperiment, scheme: PBVC, edge_std_px: float | None = None
+) -> PBVC:
+    """``scheme`` with its error in the platform's frame (the tuned runs': their stop is then on the
+    platform's pose error, which success is judged on), its lever measured once per goal at the
+    goal through the reconstruction; ``edge_std_px`` as :meth:`~..servo.pbvc.PBVC.refined`."""
     key = tuple(ex.goal)
     if key not in session.levers:
         session.rig.move_to(ex.goal)
         session.levers[key] = measure_lever(session.rig.rig, scheme)
-    return scheme.refined(session.levers[key], std.edge_centre_px)
+    return scheme.refined(session.levers[key], edge_std_px)
 
 
 def final_true_error(record: Mapping[str, Any], dofs: list[str]) -> list[float | None] | None:

@@ -41,7 +41,7 @@ from ..vocabulary import POSE_KEYS, Measurement
 from .config import ExperimentConfig
 from .live import LiveView
 from .paper_experiments import PaperExperiment
-from .precision import budget_entry, precision_scheme
+from .precision import budget_entry, platform_frame, precision_scheme
 from .push import Pusher, recovery_times
 from .rigs import ExperimentRig
 from .rundir import RunDirectory
@@ -280,6 +280,8 @@ class Session:
             scheme = self.scheme(ex)
             if which == "tuned" and self.config.run.precision:
                 scheme = precision_scheme(self, ex, scheme)
+            elif which == "tuned" and isinstance(scheme, PBVC):
+                scheme = platform_frame(self, ex, scheme)  # the paper's runs keep the paper's frame
             gains = self.gains(ex, which)
             record["kp"], record["ki"] = list(gains.kp), list(gains.ki)
             frames = self.standstill[tuple(ex.goal)]  # taken with the goal, by self.scheme

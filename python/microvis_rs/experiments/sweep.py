@@ -39,6 +39,7 @@ from ..clock import VirtualClock
 from ..errors import SafetyError
 from ..servo import IBVC, PBVC
 from ..servo.model import ServoError
+from ..servo.pbvc import measure_lever
 from ..vocabulary import POSE_KEYS
 from .runner import Session, final_errors
 
@@ -244,6 +245,9 @@ class SweepContext:
     models: dict[str, Any] | None = None
     failures: dict[str, tuple[str, str]] | None = None  # experiment -> (failure class, message)
     log_dir: Path | None = None
+    # PBVC's lever (servo/pbvc.py) per calibration scale, measured through that calibration: the
+    # tuned runs servo the platform's pose, which success is judged on.
+    levers: dict[float, Any] | None = None
 
     def digest(self) -> str:
         """A hash of the learnt models: a resumed sweep must run on the same ones."""
@@ -255,12 +259,18 @@ class SweepContext:
         if self.calibration is not None:
             for cam in self.calibration.cameras.values():
                 h.update(np.ascontiguousarray(cam.homography, float).tobytes())
+        for scale in sorted(self.levers or {}):
+            h.update(np.ascontiguousarray((self.levers or {})[scale], float).tobytes())
         return h.hexdigest()[:16]
 
 
-def prepare_context(session: Session, rig_spec: Any, calibrated: bool) -> SweepContext:
+def prepare_context(
+    session: Session, rig_spec: Any, calibrated: bool, grid: Mapping[str, Sequence[float]] | None = None
+) -> SweepContext:
     """Teach the goals and collect the models of the session (exploration done, calibration done
-    when ``calibrated``); a failed phase becomes the failure of every run that needs it."""
+    when ``calibrated``), and measure PBVC's lever at its goal through each calibration the runs use
+    (the nominal, the sensitivity runs' and ``grid``'s scales); a failed phase becomes the failure
+    of every run that needs it."""
     context = SweepContext(
         rig_spec,
         session.rig.plant,
@@ -273,8 +283,11 @@ def prepare_context(session: Session, rig_spec: Any, calibrated: bool) -> SweepC
         models={},
         failures={},
         log_dir=(session.run.path / "logs").resolve(),
+        levers={},
     )
-    assert context.models is not None and context.failures is not None
+    assert context.models is not None and context.failures is not None and context.levers is not None
+    scales = {1.0, *(grid or {}).get("calibration_scale", ())}
+    scales |= {f["calibration_scale"] for _, _, f in SENSITIVITY if "calibration_scale" in f}
     for name in SWEEP_EXPERIMENTS:
         ex = session.config.experiments[name]
         context.goals[name] = session.goal(ex.goal)
@@ -286,6 +299,13 @@ def prepare_context(session: Session, rig_spec: Any, calibrated: bool) -> SweepC
                 context.failures[name] = ("error", str(exc))
         elif calibrated and session.calibration is not None:
             context.calibration = session.calibration
+            try:
+                for scale in sorted(scales):
+                    session.rig.move_to(ex.goal)
+                    part = PBVC(scaled(session.calibration, scale), context.goals[name], ex.dofs)
+                    context.levers[scale] = measure_lever(session.rig.rig, part)
+            except (ServoError, _native.FeatureNotFound) as exc:
+                context.failures[name] = (_failure_of(exc), f"measuring PBVC's lever: {exc}")
         else:
             failed = session.failures.get("calibration")
             context.failures[name] = ("calibration-failed", str(failed or "not calibrated"))
@@ -305,13 +325,8 @@ def _scheme(context: SweepContext, name: str, factors: Mapping[str, float]) -> I
         raise _RunRefused(*(context.failures or {})[name])
     goal = context.goals[name]
     if ex.scheme == "pbvc":
-        calibration = context.calibration
         scale = factors.get("calibration_scale", 1.0)
-        if scale != 1.0:
-            calibration = copy.deepcopy(calibration)
-            for cam in calibration.cameras.values():
-                cam.homography[:2, :2] *= scale  # every pixel scale off by the same factor
-        return PBVC(calibration, goal, ex.dofs)
+        return PBVC(scaled(context.calibration, scale), goal, ex.dofs, (context.levers or {})[scale])
     model = (context.models or {})[name]
     scale, element = factors.get("jacobian_scale", 1.0), factors.get("jacobian_error", 0.0)
     if scale != 1.0 or element != 0.0:
@@ -320,6 +335,16 @@ def _scheme(context: SweepContext, name: str, factors: Mapping[str, float]) -> I
         pattern = np.random.default_rng(context.seed).uniform(-1.0, 1.0, model.matrix.shape)
         model.matrix = model.matrix * scale * (1.0 + pattern * element)
     return IBVC(model, goal)
+
+
+def scaled(calibration: Any, scale: float) -> Any:
+    """``calibration`` with every pixel scale off by ``scale`` (itself at 1)."""
+    if scale == 1.0:
+        return calibration
+    calibration = copy.deepcopy(calibration)
+    for cam in calibration.cameras.values():
+        cam.homography[:2, :2] *= scale
+    return calibration
 
 
 def rig_seed(seed: int, noise_key: Sequence[int]) -> int:
@@ -706,7 +731,7 @@ def run_sweep(
         raise ValueError("the sweep draws start poses inside the simulated depth of field: simulation only")
     check_plant(grid, session.rig.plant)
     starts = random_starts(scene, poses, seed, getattr(session.rig.rig, "workspace", None))
-    context = prepare_context(session, rig_spec, calibrated)
+    context = prepare_context(session, rig_spec, calibrated, grid)
     tasks = build_tasks(starts, grid, session.config)
     run_ids = {t.run_id for t in tasks}
     done = {r["run_id"]: r for r in read_sweep(session.run.path)} if resume else {}

@@ -8,10 +8,11 @@ translation loop then corrects (the paper's connecting rod).
 
 With a measured ``lever`` (the part's centre from the pivot, :func:`measure_lever`), the error is
 instead the platform move that makes that pose change (:func:`platform_move`), in the hexapod's
-pose frame like IBVC's: what the precision approach corrects in one step and what its budget and
-the true pose error are expressed in. Without it, a rotation error ``dr`` left at the stop is a
-platform translation error ``dr x lever`` that the part's pose does not show (on the rendered rig,
-0.3 mdeg about X through the 30 mm rod is 0.16 um in Y).
+pose frame like IBVC's: what the true pose error, the tuned runs' stop, the precision approach's
+one-step corrections and its budget are expressed in. Without it, a rotation error ``dr`` left at
+the stop is a platform translation error ``dr x lever`` that the part's pose does not show (on the
+rendered rig, 0.3 mdeg about X through the 30 mm rod is 0.16 um in Y; the tuned stop's 0.004 deg,
+2.1 um).
 
 A loop that computes its error from the features alone (the continuous engine's ``e = G (s* - s)``)
 takes :meth:`PBVC.control_matrix_at`: the reconstruction linearised at the current features.
@@ -102,12 +103,17 @@ class PBVC(Scheme):
             [self.goal.position - current.position, rotation_error_deg(current.axis, self.goal.axis)]
         )
 
-    def error(self, measurement: Measurement) -> tuple[np.ndarray, dict[str, Any]]:
-        current = self.reconstruct(measurement)
+    def servoed_error(self, current: TargetPose) -> np.ndarray:
+        """The error in the servoed DOFs: the part's pose error, or with a ``lever`` the platform
+        move that makes it."""
         pose_error = self.pose_error(current)
         if self.lever is not None:
             pose_error = platform_move(pose_error, self.lever)
-        e = pose_error[self._index]
+        return pose_error[self._index]
+
+    def error(self, measurement: Measurement) -> tuple[np.ndarray, dict[str, Any]]:
+        current = self.reconstruct(measurement)
+        e = self.servoed_error(current)
         return e, {"feature_error": [], "cond": None, "position": current.position.tolist()}
 
     def update(self, before: Measurement, after: Measurement, du: np.ndarray) -> str | None:
@@ -116,10 +122,10 @@ class PBVC(Scheme):
     def control_matrix_at(self, s: np.ndarray, edge_centres: np.ndarray, step_px: float = 1e-3) -> np.ndarray:
         """``G`` (DOFs x 16) with ``G (s* - s)`` this scheme's error at the features ``s`` (and the
         end edges ``edge_centres``, 2 x 2 px), ``s*`` the goal's: the reconstruction's Jacobian
-        ``d pose / d s`` there (central differences of ``step_px``; the two edges move with their
-        midpoint x0 y0, their offset held), plus the rank-one secant term along ``s* - s`` that
-        makes ``G (s* - s)`` the error exactly at ``s``. It is zero at the goal and the PBVC error
-        to first order near ``s``."""
+        ``d pose / d s`` there, in the platform's frame with a ``lever`` (central differences of
+        ``step_px``; the two edges move with their midpoint x0 y0, their offset held), plus the
+        rank-one secant term along ``s* - s`` that makes ``G (s* - s)`` the error exactly at ``s``.
+        It is zero at the goal and the PBVC error to first order near ``s``."""
         s = np.asarray(s, float)
         edges = np.asarray(edge_centres, float).reshape(2, 2)
         offset = edges - edges.mean(axis=0)
@@ -128,7 +134,7 @@ class PBVC(Scheme):
             current = self.calibration.reconstruct(
                 x[[0, 1, 5, 6]].reshape(2, 2), x[14:16] + offset, **self._weights
             )
-            return self.pose_error(current)[self._index]
+            return self.servoed_error(current)
 
         g = np.zeros((len(self.dofs), 16))
         for j in RECONSTRUCTED_FEATURES:
