@@ -2,7 +2,8 @@
 
 - Sweep: seeded random start poses inside the workspace and the depth of field of all three
   microscopes; both schemes (5 DOF, the paper's goal, tuned gains and stop) from each of them,
-  crossed with the levels of the varied factors (:data:`FACTORS`) that act on the scheme.
+  crossed with the levels of the varied factors (:data:`FACTORS`) that act on the scheme; PBVC in
+  the platform's frame (its lever measured once, servo/pbvc.py), so its stop is on the pose judged.
   A run succeeds when it converges and its final pose is within the goal's 3 um and 0.005 deg of
   the pose the goal was taught at (ground truth); every other run gets one of :data:`FAILURE_CLASSES`.
 - Sensitivity, from the paper's start pose: PBVC with every calibrated homography's scale off by
