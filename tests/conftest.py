@@ -7,10 +7,15 @@ import signal
 import socket
 import threading
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 from emulator_fixtures import EMULATOR_TOML, FAST, EmulatorProcess, emulator_process_on
 from hypothesis import settings
+from microvis_rs.calibration import Calibration
+from microvis_rs.experiments.rigs import open_experiment_rig
+from microvis_rs.experiments.runner import sweep_plan
+from microvis_rs.io.rig import load_rig
 from microvis_rs.simulation.hexapod_emulator import HexapodEmulator
 
 # CI replays the same examples on every run, so a failure there always reproduces; local runs keep
@@ -66,3 +71,20 @@ def emulator_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Emula
     config.write_text(EMULATOR_TOML)
     with emulator_process_on(config) as process:
         yield process
+
+
+@pytest.fixture(scope="session")
+def rendered_calibration(tmp_path_factory: pytest.TempPathFactory) -> tuple[Calibration, Path]:
+    """The quick clear-plane calibration of the in-process rendered rig (the sphere's pixels, 3 x 3
+    points x 7 depths), measured once on that rig's virtual clock and saved as the file a lab passes
+    to ``--calibration``. The continuous PBVC tests run on the wall clock, where the calibration's
+    63 moves at the realistic hexapod profile would take 80-120 s each time; the microscopes and the
+    scene are the same."""
+    rig = open_experiment_rig(load_rig(None), "rendered", seed=4)
+    try:
+        calibration = rig.calibrate(sweep_plan(quick=True))
+    finally:
+        rig.close()
+    path = tmp_path_factory.mktemp("calibration") / "calibration.json"
+    calibration.save(path)
+    return calibration, path

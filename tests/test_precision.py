@@ -17,9 +17,9 @@ from microvis_rs.calibration.planes import rotation_error_deg
 from microvis_rs.experiments.config import ExperimentConfigError, load_config, parse_config
 from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
 from microvis_rs.experiments.precision import MAX_ITERATIONS, meets_goal, precision_sweep, within_floor
-from microvis_rs.experiments.rigs import ExperimentRig, open_experiment_rig
+from microvis_rs.experiments.rigs import open_experiment_rig
 from microvis_rs.experiments.rundir import RunDirectory
-from microvis_rs.experiments.runner import Session, sweep_plan
+from microvis_rs.experiments.runner import Session
 from microvis_rs.experiments.sweep import SweepTask, prepare_context, run_task
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.rig import load_rig
@@ -266,12 +266,13 @@ def test_the_side_views_calibrated_std_is_its_scatter_where_the_reported_one_is_
     assert np.all(reported[rims] <= 2.0 * scatter[rims])
 
 
-def _continuous_then_approach(tmp_path, scheme):
+def _continuous_then_approach(tmp_path, scheme, calibration):
     """``scheme`` (ibvc or pbvc) 3 DOF, continuous to the tuned 2.5 um stop on the rendered rig (a
     hexapod that reaches its speed at once, as in test_servo_continuous.py), then the final
-    approach; PBVC with the quick clear-plane calibration measured on this rig's rendered sphere
-    and weighted as the precision runs weight it (experiments/precision.py). Returns the
-    continuous result, the approach's, the approach and the taught pose (truth)."""
+    approach; PBVC with the quick clear-plane calibration measured on the rendered sphere's pixels
+    (``rendered_calibration``) and weighted as the precision runs weight it
+    (experiments/precision.py). Returns the continuous result, the approach's, the approach and
+    the taught pose (truth)."""
     ex = PAPER_EXPERIMENTS[f"{scheme}-3dof"]
     config = HexapodConfig(
         velocity_mm_s=2.0, max_velocity_mm_s=2.0, acceleration_mm_s2=1e6, jerk_mm_s3=1e11, seed=4
@@ -282,15 +283,6 @@ def _continuous_then_approach(tmp_path, scheme):
         cameras = [SimCamera(Scene(), i, true_pose, seed=i, exposure_us=50.0) for i in (1, 2, 3)]
         tracker = microvis_rs.FeatureTracker()
         rig = HexapodRig(hexapod, cameras, tracker.update, truth=true_pose, reset=tracker.reset)
-        if scheme == "pbvc":
-            sphere = {f"m{i}": SimCamera(Scene(target="sphere"), i, true_pose, seed=i) for i in (1, 2, 3)}
-            try:
-                calibration = ExperimentRig(rig, "rendered", sphere_cameras=sphere).calibrate(
-                    sweep_plan(quick=True)
-                )
-            finally:
-                for camera in sphere.values():
-                    camera.close()
         rig.move_absolute(dict(zip(POSE_KEYS, ex.goal, strict=True)))
         frames = [rig.measure() for _ in range(16)]
         goal = average_measurements(frames[:4])
@@ -321,11 +313,13 @@ def _continuous_then_approach(tmp_path, scheme):
 
 
 @pytest.mark.parametrize("scheme", ["ibvc", "pbvc"])
-def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(tmp_path, scheme):
+def test_continuous_mode_to_the_3um_stop_then_the_final_approach_reaches_the_floor(
+    tmp_path, scheme, rendered_calibration
+):
     """Both schemes, 3 DOF, continuous to the tuned 2.5 um stop, then the averaged standstill
     measurements and one-sided corrections: within 1 um of the taught pose and twice the floor,
     logged in the approach's own history, timed on top of the continuous phase."""
-    coarse, result, approach, taught = _continuous_then_approach(tmp_path, scheme)
+    coarse, result, approach, taught = _continuous_then_approach(tmp_path, scheme, rendered_calibration[0])
     assert coarse.converged, coarse.message
     assert result.converged, result.message
     error = np.abs(np.asarray(result.history.records[-1].truth)[:3] - taught[:3])

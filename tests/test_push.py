@@ -113,13 +113,14 @@ def _servo(tmp_path, name, *extra):
 
 
 @pytest.mark.parametrize("name", ["ibvc-3dof-push", "pbvc-3dof-push"])
-def test_a_push_is_recovered_from_in_continuous_mode(tmp_path, patient_rig, name):
+def test_a_push_is_recovered_from_in_continuous_mode(tmp_path, patient_rig, rendered_calibration, name):
     # The loaded 2-core machine renders the frame a push lands in slowly (its motion blur): a
-    # watchdog of 3 s here, not the default 1 s.
+    # watchdog of 3 s here, not the default 1 s. PBVC takes the calibration file a lab would pass.
     config = tmp_path / "c.toml"
     config.write_text("[run]\nwatchdog_periods = 30\n")
+    extra = ["--calibration", str(rendered_calibration[1])] if name.startswith("pbvc") else []
     code, entry, out = _servo(
-        tmp_path, name, "--mode", "continuous", "--config", str(config), "--rig", patient_rig
+        tmp_path, name, "--mode", "continuous", "--config", str(config), "--rig", patient_rig, *extra
     )
     assert entry["mode"] == "continuous" and entry["clock"] == "wall"
     assert code == 0 and entry["converged"], entry["message"]

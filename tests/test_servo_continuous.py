@@ -15,8 +15,6 @@ import numpy as np
 import pytest
 from microvis_rs import _native
 from microvis_rs.experiments.paper_experiments import PAPER_EXPERIMENTS
-from microvis_rs.experiments.rigs import ExperimentRig
-from microvis_rs.experiments.runner import sweep_plan
 from microvis_rs.io import open_hexapod
 from microvis_rs.io.safety import SafetyLimits
 from microvis_rs.servo import (
@@ -189,17 +187,12 @@ def test_broyden_corrects_a_wrong_jacobian_in_continuous_mode(setup):
     assert np.all(np.abs(result.final_truth_error) < STOP.tolerances(EX.dofs) + 3e-3)
 
 
-def test_pbvc_converges_in_continuous_mode(setup):
-    """PBVC with the quick clear-plane calibration measured on this rig's rendered sphere."""
+def test_pbvc_converges_in_continuous_mode(setup, rendered_calibration):
+    """PBVC with the quick clear-plane calibration measured on the rendered sphere's pixels (the
+    same microscopes, calibrated once on the virtual clock: ``rendered_calibration``)."""
     rig, _ibvc, _gains = setup
     ex = PAPER_EXPERIMENTS["pbvc-3dof"]
-    true_pose = rig.hexapod.emulator.true_pose
-    sphere = {f"m{i}": SimCamera(Scene(target="sphere"), i, true_pose, seed=i) for i in (1, 2, 3)}
-    try:
-        calibration = ExperimentRig(rig, "rendered", sphere_cameras=sphere).calibrate(sweep_plan(quick=True))
-    finally:
-        for camera in sphere.values():
-            camera.close()
+    calibration, _ = rendered_calibration
     _go(rig, ex.goal)
     pbvc = PBVC(calibration, teach(rig, samples=2), ex.dofs)
     gains, _ = tune_gains(pbvc.dofs, model_error=0.1)

@@ -133,10 +133,6 @@ class SideView:
     def std(self) -> npt.NDArray[np.float64]:
         """Standard deviations of `s` from the image noise (the scatter over repeated frames)."""
     @property
-    def bias_bound(self) -> npt.NDArray[np.float64]:
-        """Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
-        for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`."""
-    @property
     def polarity(self) -> str:
         """`"dark"` (part darker than the background) or `"bright"`."""
     @property
@@ -216,8 +212,9 @@ class Features:
         """Standard deviations of `s` from the image noise (the scatter over repeated frames)."""
     @property
     def bias_bound(self) -> npt.NDArray[np.float64]:
-        """Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
-        for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`."""
+        """Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion) or uneven
+        face reflectance seen through defocus (the centres); zeros for a whole, sharp, evenly lit
+        rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`."""
     @property
     def names(self) -> list[str]:
         """The names of the entries of `s` (`FEATURE_NAMES`)."""
@@ -275,7 +272,8 @@ class Ellipse:
     """An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
     from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
     the same five numbers from the image noise (zeros for a given ellipse), `bias_bound` the bound
-    on their systematic error from a gap in the rim (zeros for a whole rim; total uncertainty
+    on their systematic error from a gap in the rim or, for the centre, uneven face reflectance
+    seen through defocus (zeros for a whole, sharp, evenly lit rim; total uncertainty
     `hypot(std, bias_bound)`), `inliers` the supporting edge points.
     """
     def __new__(cls, xc: float, yc: float, a: float, b: float, theta: float) -> Ellipse: ...
@@ -299,8 +297,9 @@ class Ellipse:
         """Standard deviations of `(xc, yc, a, b, theta)` from the image noise."""
     @property
     def bias_bound(self) -> tuple[float, float, float, float, float]:
-        """Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim (zeros
-        for a whole rim)."""
+        """Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim or, for
+        the centre, uneven face reflectance seen through defocus (zeros for a whole, sharp, evenly
+        lit rim)."""
     @property
     def cov(self) -> npt.NDArray[np.float64]:
         """5x5 covariance of `(xc, yc, a, b, theta)`."""

@@ -24,7 +24,8 @@ type Parameters = (f64, f64, f64, f64, f64);
 /// An ellipse `(xc, yc, a, b, theta)`: centre px, semi-axes `a >= b` px, `theta` the major axis
 /// from +x towards +y in radians, in `(-pi/2, pi/2]`. `std` holds the standard deviations of
 /// the same five numbers from the image noise (zeros for a given ellipse), `bias_bound` the bound
-/// on their systematic error from a gap in the rim (zeros for a whole rim; total uncertainty
+/// on their systematic error from a gap in the rim or, for the centre, uneven face reflectance
+/// seen through defocus (zeros for a whole, sharp, evenly lit rim; total uncertainty
 /// `hypot(std, bias_bound)`), `inliers` the supporting edge points.
 #[pyclass(frozen, get_all, name = "Ellipse", module = "microvis_rs")]
 #[derive(Clone)]
@@ -36,8 +37,9 @@ pub struct PyEllipse {
     theta: f64,
     /// Standard deviations of `(xc, yc, a, b, theta)` from the image noise.
     std: Parameters,
-    /// Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim (zeros for
-    /// a whole rim).
+    /// Bound on the systematic error of `(xc, yc, a, b, theta)` from a gap in the rim or, for the
+    /// centre, uneven face reflectance seen through defocus (zeros for a whole, sharp, evenly lit
+    /// rim).
     bias_bound: Parameters,
     /// 5x5 covariance of `(xc, yc, a, b, theta)`.
     cov: NdArray<[[f64; 5]; 5]>,

@@ -27,8 +27,9 @@ pub struct PyFeatures {
     /// Standard deviations of `s` from the image noise (the scatter over repeated frames).
     #[pyo3(get)]
     std: NdArray<[f64; 16]>,
-    /// Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion); zeros
-    /// for a whole rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`.
+    /// Bounds on the systematic error of `s` from a gap in an end-face rim (occlusion) or uneven
+    /// face reflectance seen through defocus (the centres); zeros for a whole, sharp, evenly lit
+    /// rim and for the side view. Total uncertainty: `hypot(std, bias_bound)`.
     #[pyo3(get)]
     bias_bound: NdArray<[f64; 16]>,
     /// The names of the entries of `s` (`FEATURE_NAMES`).

@@ -141,8 +141,9 @@ pub struct EllipseFit {
     /// Covariance of `(xc, yc, a, b, theta)` from the image noise.
     pub cov: [[f64; 5]; 5],
     /// One-sigma bound on the systematic error of `(xc, yc, a, b, theta)` that a gap in the rim
-    /// (occlusion, image border) lets the rim's shape error cause; zeros for a whole rim (see
-    /// [`crate::features::noise_scale`]). A frame-to-frame constant, not noise: the total
+    /// (occlusion, image border) lets the rim's shape error cause, and for the centre the edge
+    /// shift uneven face reflectance causes through defocus; zeros for a whole, sharp, evenly lit
+    /// rim (see [`crate::features::noise_scale`]). A frame-to-frame constant, not noise: the total
     /// uncertainty of a parameter is `hypot(std, bias_bound)`.
     pub bias_bound: [f64; 5],
     /// Points with a non-zero robust weight.
