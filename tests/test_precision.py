@@ -352,9 +352,9 @@ def test_precision_is_off_by_default_and_checked():
 
 @pytest.mark.parametrize("experiment", ["ibvc-5dof", "pbvc-5dof"])
 def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path, experiment):
-    """5 DOF, tuned gains, final approach, rendered rig (the realistic image preset does not exist
-    yet): within 1 um and 0.002 deg of the taught pose, within twice the predicted floor, in at most
-    8 iterations."""
+    """5 DOF, tuned gains, final approach, rendered rig, default scene (the realistic preset's in
+    test_servo_realistic.py): within 1 um and 0.002 deg of the taught pose, within twice the
+    predicted floor, in at most 8 iterations."""
     config = tmp_path / "precision.toml"
     config.write_text("[run]\nprecision = true\n[quick]\nprecision = true\n")
     out = tmp_path / "run"
@@ -370,8 +370,9 @@ def test_both_schemes_reach_the_sub_micrometre_goal_on_the_rendered_rig(tmp_path
     assert "## Precision budget" in (out / "report.md").read_text()
 
 
-def _sweep_session(tmp_path):
-    rig = open_experiment_rig(load_rig(None), "rendered", seed=0)
+def _sweep_session(tmp_path, scene="default"):
+    spec = load_rig(None) if scene == "default" else load_rig(None).with_scene(scene)
+    rig = open_experiment_rig(spec, "rendered", seed=0)
     run = RunDirectory(tmp_path, {"command": "test"})
     config = load_config(None)
     config = replace(config, run=replace(config.run, precision=True))  # 12 more frames at the goal
@@ -394,8 +395,9 @@ def test_pbvc_stops_within_its_budget_from_the_sweeps_first_twelve_starts(tmp_pa
 
 
 @pytest.mark.slow
-def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
-    session = _sweep_session(tmp_path)
+@pytest.mark.parametrize("scene", ["default", "realistic"])
+def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path, scene):
+    session = _sweep_session(tmp_path, scene)
     try:
         rows = precision_sweep(session, 50, seed=0, report=print)
     finally:
@@ -405,8 +407,9 @@ def test_the_fifty_start_sweep_reaches_the_sub_micrometre_goal(tmp_path):
     runs = {name: [r for r in rows if r["name"] == name] for name in ("ibvc-5dof", "pbvc-5dof")}
     assert [len(r) for r in runs.values()] == [50, 50]
     # Both: within 1 um / 0.002 deg of the taught pose in <= 8 iterations, stopped within the
-    # budget's floor, the true error within twice it: >= 95 % (measured: 50/50 each; IBVC 49/50 on
-    # an earlier main, its miss within twice the floor but never stopped within it in 8 iterations).
+    # budget's floor, the true error within twice it: >= 95 % (measured: 50/50 each on both scenes;
+    # IBVC 49/50 on an earlier main, its miss within twice the floor but never stopped within it in
+    # 8 iterations).
     for name, done in runs.items():
         assert sum(meets_goal(r) for r in done) >= 48, name
 
