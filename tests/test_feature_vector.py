@@ -44,6 +44,30 @@ def test_vector_is_the_per_view_measurements_in_conventions_order(views):
     np.testing.assert_array_equal(mv.measure_features(img1, img2, img3, parallel=False).s, f.s)
 
 
+@pytest.mark.parametrize(
+    "step",
+    # platform moves of one frame of a continuous run: 3-4.5 px in the end-face views, 2-3 px in
+    # the side view, and a focus change
+    [[0.014, 0, 0, 0, 0, 0], [0, 0, 0.015, 0, 0, 0], [0.01, 0, 0.01, 0, 0, 0], [0, 0.012, 0, 0, 0, 0]],
+)
+def test_a_part_moving_most_of_the_band_is_tracked_as_the_full_frame_search_finds_it(step):
+    """Bands re-centred on a tracked result that moved: before, an edge near its band's side was
+    probed with part of its profile cut off and the end-face fits were 0.09-0.74 px off the
+    full-frame fit (rendered scene), still counted as tracked; now within 0.01 px."""
+    from microvis_rs.simulation.scene import Scene
+
+    scene = Scene()
+    tracker = mv.FeatureTracker()
+    tracker.update(*(scene.render(i, np.zeros(6), seed=0) for i in (1, 2, 3)))
+    moved = [scene.render(i, np.array(step, float), seed=1) for i in (1, 2, 3)]
+    tracked, full = tracker.update(*moved), mv.measure_features(*moved)
+    assert tracked.reacquired == (False, False, False)
+    position = [0, 1, 2, 3, 5, 6, 7, 8, 10, 12, 14, 15]  # px: centres, axes, rhos, side centre
+    np.testing.assert_allclose(tracked.s[position], full.s[position], atol=0.01)
+    for fit, reference in ((tracked.ellipse1, full.ellipse1), (tracked.ellipse2, full.ellipse2)):
+        assert abs(np.sin(fit.theta - reference.theta)) * (reference.a - reference.b) < 0.01
+
+
 def test_tracker_tracks_all_three_views(views):
     img1, img2, img3 = views
     tracker = mv.FeatureTracker()

@@ -22,7 +22,7 @@ use crate::features::ellipse::{
     CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
-use crate::features::{noise_scale, occluder};
+use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION, noise_scale, occluder};
 use crate::image::{ImageView, Pixel, roi_view};
 
 /// Options of the image measurements.
@@ -388,6 +388,15 @@ fn band_fit<T: Pixel>(
     })
 }
 
+/// A bound of how far apart the contours of two ellipses lie, px: the centres' distance, plus the
+/// largest change of a semi-axis, plus the rotation's sweep of the elongation.
+fn contour_distance(p: &Ellipse, q: &Ellipse) -> f64 {
+    let turn = (p.theta - q.theta).sin().abs(); // the axes' directions are defined modulo pi
+    (p.xc - q.xc).hypot(p.yc - q.yc)
+        + (p.a - q.a).abs().max((p.b - q.b).abs())
+        + (p.a - p.b).abs().max((q.a - q.b).abs()) * turn
+}
+
 fn shifted(e: &Ellipse, dx: f64, dy: f64) -> Ellipse {
     Ellipse {
         xc: e.xc + dx,
@@ -526,6 +535,14 @@ impl EllipseTracker {
         self.state = None;
     }
 
+    /// Moves the band of the next update by `(dx, dy)` px from the last result (a prediction of
+    /// the target's motion); nothing without a last result.
+    pub fn shift_band(&mut self, dx: f64, dy: f64) {
+        if let Some(s) = &mut self.state {
+            s.ellipse = shifted(&s.ellipse, dx, dy);
+        }
+    }
+
     /// The last tracked ellipse, if any.
     pub fn ellipse(&self) -> Option<Ellipse> {
         self.state.as_ref().map(|s| s.ellipse)
@@ -552,7 +569,7 @@ impl EllipseTracker {
     ) -> CoreResult<(EllipseMeasurement, bool)> {
         let (view, dx, dy) = roi_view(img, self.roi)?;
         if let Some(s) = &self.state {
-            let predicted = shifted(&s.ellipse, -dx, -dy);
+            let mut predicted = shifted(&s.ellipse, -dx, -dy);
             // A bounded number of sites keeps the time per view bounded for large ellipses.
             let params = EllipseParams {
                 site_spacing: self
@@ -561,17 +578,23 @@ impl EllipseTracker {
                     .max(predicted.perimeter() / MAX_TRACK_SITES),
                 ..self.params
             };
-            let tracked = band_fit(
-                &view,
-                &predicted,
-                s.outward_sign,
-                &s.kernel,
-                MIN_STRENGTH_FRACTION * s.strength,
-                Some(s.bias_variance),
-                &params,
-                &mut self.band,
-            );
-            if let Ok(mut m) = tracked {
+            for _ in 0..=MAX_RECENTRES {
+                let Ok(mut m) = band_fit(
+                    &view,
+                    &predicted,
+                    s.outward_sign,
+                    &s.kernel,
+                    MIN_STRENGTH_FRACTION * s.strength,
+                    Some(s.bias_variance),
+                    &params,
+                    &mut self.band,
+                ) else {
+                    break;
+                };
+                if contour_distance(&m.fit.ellipse, &predicted) > RECENTRE_FRACTION * self.range {
+                    predicted = m.fit.ellipse;
+                    continue;
+                }
                 self.state.as_mut().expect("state checked above").ellipse =
                     shifted(&m.fit.ellipse, dx, dy);
                 m.fit.ellipse = shifted(&m.fit.ellipse, dx, dy);

@@ -152,6 +152,10 @@ fn update_ellipse(
     }
 }
 
+/// The most frame intervals [`FeatureTracker::update_at`] extrapolates the motion over: beyond,
+/// the bands go where the last result was.
+const MAX_EXTRAPOLATION: f64 = 2.0;
+
 /// Keeps the three views tracked from one update to the next.
 pub struct FeatureTracker {
     ellipses: [EllipseTracker; 2],
@@ -160,6 +164,8 @@ pub struct FeatureTracker {
     side: Option<SideView>,
     side_scratch: SideViewScratch,
     parallel: bool,
+    /// The last two results of [`Self::update_at`] with their times (ns), newest last.
+    timed: [Option<(i64, Features)>; 2],
 }
 
 impl FeatureTracker {
@@ -179,6 +185,7 @@ impl FeatureTracker {
             side: None,
             side_scratch: SideViewScratch::default(),
             parallel: options.parallel,
+            timed: [None, None],
         })
     }
 
@@ -188,6 +195,38 @@ impl FeatureTracker {
             t.reset();
         }
         self.side = None;
+        self.timed = [None, None];
+    }
+
+    /// [`Self::update`] of images exposed at `time_ns`, with the bands placed where the last two
+    /// results of this call, extrapolated at constant velocity, put the targets then (at most
+    /// [`MAX_EXTRAPOLATION`] frame intervals ahead). A part moving steadily by more than the band
+    /// between frames (a continuous servo's platform at speed) stays tracked instead of being
+    /// searched for over the whole frames every time.
+    pub fn update_at(&mut self, images: [&AnyImage<'_>; 3], time_ns: i64) -> CoreResult<Features> {
+        if let [Some((t0, before)), Some((t1, last))] = &self.timed
+            && t1 > t0
+            && time_ns > *t1
+        {
+            let ratio = ((time_ns - t1) as f64 / (t1 - t0) as f64).min(MAX_EXTRAPOLATION);
+            for (tracker, (a, b)) in self
+                .ellipses
+                .iter_mut()
+                .zip(before.ellipses.iter().zip(&last.ellipses))
+            {
+                let (e0, e1) = (&a.fit.ellipse, &b.fit.ellipse);
+                tracker.shift_band(ratio * (e1.xc - e0.xc), ratio * (e1.yc - e0.yc));
+            }
+            if self.side.is_some() {
+                self.side = Some(last.side.extrapolated(&before.side, ratio));
+            }
+        }
+        let result = self.update(images);
+        match &result {
+            Ok(f) => self.timed = [self.timed[1], Some((time_ns, *f))],
+            Err(_) => self.timed = [None, None],
+        }
+        result
     }
 
     /// Continues tracking from a known result.

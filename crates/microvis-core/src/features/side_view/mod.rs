@@ -29,6 +29,7 @@
 use crate::error::{CoreError, CoreResult};
 use crate::features::line::{Line, LineScratch, fit_line_reusing, wrap_angle};
 use crate::features::locate::Polarity;
+use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION};
 use crate::image::roi_view;
 use crate::image::{ImageView, Pixel};
 use nalgebra::{Matrix3, Vector3};
@@ -104,19 +105,46 @@ pub fn fit_side_view_reusing<T: Pixel>(
         y0: y0 as isize,
     };
     if let Some(prev) = previous {
-        let mut predicted = Geometry::from_side_view(prev);
-        if options.polarity != Polarity::Any {
-            predicted.polarity = options.polarity;
-        }
-        if let Some(b) = options.blur_sigma {
-            predicted.sigma_g = profile_sigma(b);
-        }
-        if let Ok(mut found) = measure(&frame, &predicted, options.range_px, false, scratch) {
+        let mut reference = *prev;
+        for _ in 0..=MAX_RECENTRES {
+            let mut predicted = Geometry::from_side_view(&reference);
+            if options.polarity != Polarity::Any {
+                predicted.polarity = options.polarity;
+            }
+            if let Some(b) = options.blur_sigma {
+                predicted.sigma_g = profile_sigma(b);
+            }
+            let Ok(mut found) = measure(&frame, &predicted, options.range_px, false, scratch)
+            else {
+                break;
+            };
+            if displacement(&found, &reference) > RECENTRE_FRACTION * options.range_px {
+                reference = found;
+                continue;
+            }
             found.tracked = true;
             return Ok(found);
         }
     }
     detect(&frame, options, scratch)
+}
+
+/// How far the side view's edges moved from `from` to `to`, px: the largest shift of a silhouette
+/// line at either end edge, or of an end edge.
+fn displacement(to: &SideView, from: &SideView) -> f64 {
+    let across =
+        |line: &Line, e: &EndEdge| e.x * line.alpha.cos() + e.y * line.alpha.sin() - line.rho;
+    let lines = to.lines.iter().zip(&from.lines).flat_map(|(new, old)| {
+        from.edges
+            .iter()
+            .map(move |e| (across(new, e) - across(old, e)).abs())
+    });
+    let edges = to
+        .edges
+        .iter()
+        .zip(&from.edges)
+        .map(|(new, old)| (new.x - old.x).hypot(new.y - old.y));
+    lines.chain(edges).fold(0.0, f64::max)
 }
 
 /// Full-frame detection: coarse silhouette from grey-level moments, then two refinement passes.

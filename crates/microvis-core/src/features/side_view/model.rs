@@ -62,6 +62,27 @@ pub struct SideView {
     pub tracked: bool,
 }
 
+impl SideView {
+    /// This result moved on by `ratio` times its change since `before` (lines, end edges and
+    /// their centre): where a steady motion puts the side view one or more frames later. The
+    /// lines' angles change through [`wrap_angle`], so a canonical flip does not throw them off.
+    pub fn extrapolated(&self, before: &SideView, ratio: f64) -> SideView {
+        let on = |now: f64, then: f64| now + ratio * (now - then);
+        let mut next = *self;
+        for (line, old) in next.lines.iter_mut().zip(&before.lines) {
+            line.rho = on(line.rho, old.rho);
+            line.alpha = wrap_angle(line.alpha + ratio * wrap_angle(line.alpha - old.alpha));
+        }
+        for (edge, old) in next.edges.iter_mut().zip(&before.edges) {
+            edge.x = on(edge.x, old.x);
+            edge.y = on(edge.y, old.y);
+        }
+        next.x0 = on(self.x0, before.x0);
+        next.y0 = on(self.y0, before.y0);
+        next
+    }
+}
+
 /// A view with the full-image coordinates of its first pixel.
 pub(super) struct Frame<'a, T> {
     pub(super) view: ImageView<'a, T>,
