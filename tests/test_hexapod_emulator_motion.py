@@ -318,3 +318,29 @@ def test_the_motion_law_refuses_bad_arguments_by_name() -> None:
         law.encoder(rest, float("inf"))
     # the emulator's model is this law: the same durations
     assert law.move_duration(HOME, [1, 0, 0, 0, 0, 0], 1.0) == MODEL.move_duration(HOME, [1, 0, 0, 0, 0, 0])
+
+
+def test_the_true_pose_at_a_past_instant_is_what_it_was_then(rig) -> None:
+    """A simulated camera samples its exposure's instants after the fact (its thread may run
+    late): the pose at a past instant must be the one the platform had then, across retargets,
+    a halt and a push."""
+    dev, clock, emu = rig
+    start = clock.t
+    seen = []
+    for k in range(400):
+        clock.t = start + k * 0.002
+        if k == 0:
+            command(dev, "MOV X 1 Y 0.2")
+        if k == 150:
+            command(dev, "MOV X 0.3 Z 0.1")  # a retarget while moving
+        if k == 250:
+            emu.push([0.0, 0.003, 0.0, 0.0, 0.0, 0.0])
+        if k == 300:
+            command(dev, "HLT", error=10)
+        seen.append((clock.t, emu.true_pose()))
+    for t, pose in seen:
+        assert emu.true_pose(at=t) == pytest.approx(pose, abs=1e-12), t
+    assert emu.true_pose(at=clock.t + 1.0) == pytest.approx(emu.true_pose())  # the future reads now
+    clock.t += 11.0
+    with pytest.raises(ValueError, match="at most 10.0 s ago"):
+        emu.true_pose(at=start)

@@ -120,3 +120,20 @@ def test_device_clock_maps_camera_timestamps_onto_the_rig_clock():
     clock.synchronise()  # 40 s later, the camera's clock is found 1 ms behind: drift is corrected
     assert clock.uncertainty_s == pytest.approx(0.002)
     assert clock.exposure(frame_tick, 125e6, 8000.0)["exposure_start"] == pytest.approx(10.502, abs=1e-7)
+
+
+def test_exact_instants_sample_the_pose_source_at_the_exposure_instants_however_late_the_thread():
+    """On the wall clock a busy process wakes a camera's thread late; a pose source that takes the
+    instant (the emulator keeps its recent past) is asked for each exposure instant itself, so
+    cameras grabbed on separate threads see a moving part at the same poses."""
+    asked = []
+
+    def pose_at(t):
+        asked.append(t)
+        return [t, 0.0, 0.0, 0.0, 0.0, 0.0]  # tx grows with time: the rendered pose tells when
+
+    camera = SimCamera(Scene(width=320, height=256), 1, pose_at, noise=False, exact_instants=True)
+    frame = camera.grab()
+    start, end = frame.meta["exposure_start"], frame.meta["exposure_end"]
+    np.testing.assert_allclose(asked, np.linspace(start, end, len(asked)), rtol=0, atol=1e-12)
+    assert frame.meta["pose"][0] == pytest.approx(0.5 * (start + end), abs=1e-9)

@@ -356,11 +356,14 @@ def open_experiment_rig(
     }
     noise = {"noise": camera_options["noise"]} if "noise" in camera_options else {}
     views = [
-        SimCamera(scene, i, true_pose, seed=seed * 10 + i, **noise, **timing[f"m{i}"]) for i in (1, 2, 3)
+        SimCamera(scene, i, true_pose, seed=seed * 10 + i, exact_instants=True, **noise, **timing[f"m{i}"])
+        for i in (1, 2, 3)
     ]
     sphere = replace(scene, target="sphere")  # the same optics and sensor image the sphere
     sphere_cameras = {
-        f"m{i}": SimCamera(sphere, i, true_pose, seed=seed * 10 + i, **noise, **timing[f"m{i}"])
+        f"m{i}": SimCamera(
+            sphere, i, true_pose, seed=seed * 10 + i, exact_instants=True, **noise, **timing[f"m{i}"]
+        )
         for i in (1, 2, 3)
     }
     tracker = microvis_rs.FeatureTracker(**TRACKER_OPTIONS)

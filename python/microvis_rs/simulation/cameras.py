@@ -98,6 +98,11 @@ class SimCamera:
     whose pivot then replaces the scene's; the camera knows nothing else about the hexapod.
     ``clock`` is the rig's clock (the pose source's time must be on it); ``fps``, ``exposure_us``
     and ``trigger`` (``"free"`` or ``"software"``) set the timing of the module doc.
+    ``exact_instants``: ``pose_source(t)`` takes the rig-clock instant to sample (e.g.
+    ``HexapodEmulator.true_pose``, which keeps its recent past), so each exposure's poses are
+    sampled at their instants however late the camera's thread runs (on the wall clock, a busy
+    process wakes it late, and cameras grabbed on separate threads would see a moving part at
+    different poses); otherwise ``pose_source()`` is sampled when the thread runs.
 
     Fault injection: each grab is dropped with probability ``drop_rate`` (the grab then waits
     ``timeout_s`` and raises ``TimeoutError``, like a real camera whose frame never arrives);
@@ -123,6 +128,7 @@ class SimCamera:
         fps: float = GRAS_50S5M_FPS,
         exposure_us: float = DEFAULT_EXPOSURE_US,
         trigger: str = "free",
+        exact_instants: bool = False,
     ) -> None:
         if index not in (1, 2, 3):
             raise ValueError(f"index: expected a microscope number 1, 2 or 3, got {index!r}")
@@ -143,6 +149,7 @@ class SimCamera:
         self.index = index
         self.address = f"sim://{index}"
         self._pose_source = pose_source
+        self.exact_instants = bool(exact_instants)
         self._seed = seed
         self.drop_rate = drop_rate
         self.delay_s = delay_s
@@ -210,11 +217,15 @@ class SimCamera:
         self._last_start = start
         return start
 
-    def _sample(self) -> tuple[float, np.ndarray, PoseSample | None]:
-        sample = self._pose_source()
+    def _sample(self, instant: float) -> tuple[float, np.ndarray, PoseSample | None]:
+        sample = self._pose_source(instant) if self.exact_instants else self._pose_source()
         if isinstance(sample, PoseSample):
             return sample.time, np.asarray(sample.pose, dtype=float).reshape(6), sample
-        return self.clock.now(), np.asarray(sample, dtype=float).reshape(6), None
+        return (
+            (instant if self.exact_instants else self.clock.now()),
+            np.asarray(sample, dtype=float).reshape(6),
+            None,
+        )
 
     def _render(self, scene: Scene, times: np.ndarray, poses: np.ndarray, seed: int) -> tuple[Any, dict]:
         span = float(times[-1] - times[0])
@@ -264,6 +275,11 @@ class SimCamera:
             start = self._exposure_start(requested)
         return _Exposure(self, frame_index, dropped, jitter, requested, start, start + self._exposure_s)
 
+    #: The continuous servo's feeder asks for this many frames ahead (servo/continuous.py): a grab
+    #: exposes the next frame after the request, so one asked for only once the last is read out
+    #: would skip a frame of the grid.
+    grabs_in_flight = 2
+
     def grab(self, timeout_s: float = 1.0) -> Frame:
         """The next frame exposed after this call (see the module doc), at its delivery time."""
         return grab_together([self], timeout_s)[0]
@@ -304,8 +320,8 @@ class _Exposure:
         self.scene = camera.scene
         self.meta: dict[str, Any] = {}
 
-    def sample(self) -> None:
-        t, pose, sample = self.camera._sample()
+    def sample(self, instant: float) -> None:
+        t, pose, sample = self.camera._sample(instant)
         if sample is not None and not self.poses:
             if sample.pivot != self.scene.pivot:
                 self.scene = replace(self.scene, pivot=sample.pivot)
@@ -370,7 +386,7 @@ def grab_together(cameras: Sequence[SimCamera], timeout_s: float = 1.0) -> list[
         x = exposures[i]
         if not delivery:
             clock.sleep_until(t)
-            x.sample()
+            x.sample(t)
             if len(x.poses) == len(x.instants):
                 developing[i] = pool.submit(x.develop)
             continue

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 from collections.abc import Sequence
+from typing import TypeVar
 
 from ...clock import WALL_CLOCK, RigClock
 from ..gcs_protocol import GcsCommandError, GcsErrorCode
@@ -23,6 +25,10 @@ from .motion import MotionModel, Trajectory
 from .workspace import within_travel
 
 _ANGLE_TOLERANCE_DEG = 1e-9
+#: How far back :meth:`HexapodController.pose_sample` can look (s): the trajectories and pushes
+#: of the last ten seconds, far longer than any exposure, readout and render of a camera frame.
+POSE_HISTORY_S = 10.0
+_T = TypeVar("_T")
 
 
 class HexapodController:
@@ -35,11 +41,13 @@ class HexapodController:
         self.errors = MoveErrors(config, seed)
         self._lock = threading.Lock()
         self._started = clock.now()
-        self.trajectory: Trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, self._started)
+        self._trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, self._started)
+        # (since, trajectory) and (since, total push), oldest first: the true pose at a past instant
+        self._trajectories: deque[tuple[float, Trajectory]] = deque([(-math.inf, self._trajectory)])
+        self._pushes: deque[tuple[float, tuple[float, ...]]] = deque([(-math.inf, (0.0,) * 6)])
         self.target: list[float] = list(config.initial_pose)
         self.velocity: float = config.velocity_mm_s
         self.pivot_point: list[float] = list(config.pivot)
-        self._push = [0.0] * 6
         self.servo: bool = False
         self.referenced: bool = False
         self._referenced_at: float | None = None  # while referencing: when it completes
@@ -69,28 +77,48 @@ class HexapodController:
 
     # --- views (the simulated cameras call them from other threads) ---
 
-    def true_pose(self) -> list[float]:
-        return list(self.pose_sample().pose)
+    def true_pose(self, at: float | None = None) -> list[float]:
+        return list(self.pose_sample(at).pose)
 
-    def pose_sample(self) -> PoseSample:
-        """The true pose (encoder pose + repeatability error + push) and the pivot, at one instant."""
+    @property
+    def trajectory(self) -> Trajectory:
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, trajectory: Trajectory) -> None:
+        """Every re-plan starts at ``clock.now()`` (the command's time): kept with it for
+        :meth:`pose_sample` at past instants."""
+        self._trajectory = trajectory
+        _keep(self._trajectories, self.clock.now(), trajectory)
+
+    def pose_sample(self, at: float | None = None) -> PoseSample:
+        """The true pose (encoder pose + repeatability error + push) and the pivot, at one instant:
+        now, or the rig-clock time ``at`` (at most :data:`POSE_HISTORY_S` ago; later than now reads
+        now). A simulated camera samples its exposure's instants so, however late its thread runs."""
         with self._lock:
             now = self.clock.now()
-            pose = self.trajectory.encoder(now, self.motion)
-            error = self.trajectory.error(now)
-            slow = self.errors.at_rest(now - self._started, resting=not self.trajectory.moving(now))
-            true = tuple(p + e + d + w for p, e, d, w in zip(pose, error, self._push, slow, strict=True))
-            return PoseSample(now, true, (self.pivot_point[0], self.pivot_point[1], self.pivot_point[2]))
+            when = now if at is None else min(float(at), now)
+            if not when >= now - POSE_HISTORY_S:
+                raise ValueError(
+                    f"at: expected a time at most {POSE_HISTORY_S} s ago, got {at!r} (now {now})"
+                )
+            trajectory = _in_effect(self._trajectories, when)
+            push = _in_effect(self._pushes, when)
+            pose = trajectory.encoder(when, self.motion)
+            error = trajectory.error(when)
+            slow = self.errors.at_rest(when - self._started, resting=not trajectory.moving(when))
+            true = tuple(p + e + d + w for p, e, d, w in zip(pose, error, push, slow, strict=True))
+            return PoseSample(when, true, (self.pivot_point[0], self.pivot_point[1], self.pivot_point[2]))
 
     def push(self, delta: Sequence[float]) -> list[float]:
         """Move the target by ``delta`` (a pose increment) behind the controller's back; returns the
         total push. It stays until pushed back: the controller's own positions never include it."""
         step = check_vector("delta", delta, 6)
         with self._lock:
-            total = [value + d for value, d in zip(self._push, step, strict=True)]
+            total = tuple(value + d for value, d in zip(self._pushes[-1][1], step, strict=True))
             if not all(math.isfinite(value) for value in total):
-                raise ValueError(f"the total push {total} would not be finite; refused")
-            self._push = total
+                raise ValueError(f"the total push {list(total)} would not be finite; refused")
+            _keep(self._pushes, self.clock.now(), total)
             return list(total)
 
     def encoder_pose(self, now: float | None = None) -> list[float]:
@@ -184,3 +212,18 @@ class HexapodController:
             raise GcsCommandError(GcsErrorCode.SET_PIVOT_NOT_POSSIBLE)
         for index, value in values:
             self.pivot_point[index] = value
+
+
+def _keep(history: deque[tuple[float, _T]], since: float, value: _T) -> None:
+    """Append ``(since, value)`` and forget what went out of effect before :data:`POSE_HISTORY_S`."""
+    history.append((since, value))
+    while len(history) > 1 and history[1][0] <= since - POSE_HISTORY_S:
+        history.popleft()
+
+
+def _in_effect(history: deque[tuple[float, _T]], when: float) -> _T:
+    """The value of ``history`` in effect at ``when`` (the last one set at or before it)."""
+    for since, value in reversed(history):
+        if since <= when:
+            return value
+    return history[0][1]

@@ -112,14 +112,15 @@ class HexapodEmulator(LoopbackServer):
 
     # --- views for tests and the simulated cameras ---
 
-    def true_pose(self) -> list[float]:
-        """The platform's true pose [tx, ty, tz, rx, ry, rz] (mm, deg) now, repeatability error,
-        motion in progress and pushes included."""
-        return self.controller.true_pose()
+    def true_pose(self, at: float | None = None) -> list[float]:
+        """The platform's true pose [tx, ty, tz, rx, ry, rz] (mm, deg) now or at the recent rig-clock
+        time ``at``, repeatability error, motion in progress and pushes included."""
+        return self.controller.true_pose(at)
 
-    def pose_sample(self) -> PoseSample:
-        """Monotonic time, true pose and pivot sampled together: what the simulated cameras render."""
-        return self.controller.pose_sample()
+    def pose_sample(self, at: float | None = None) -> PoseSample:
+        """Monotonic time, true pose and pivot sampled together (now or at ``at``): what the
+        simulated cameras render."""
+        return self.controller.pose_sample(at)
 
     @property
     def motion_law(self) -> Any:
