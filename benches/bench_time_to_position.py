@@ -44,8 +44,8 @@ from microvis_rs.simulation.hexapod_emulator.motion import MotionModel
 STARTS_TIMED, STARTS_SMOKE, START_SEED = 20, 2, 13
 CONTINUOUS_VS_STEP_GOAL, PHYSICAL_LIMIT_GOAL = 0.5, 1.5
 # The in-process renderer shares the 2 cores with the loop: on a loaded machine a frame triple can
-# take seconds, so the frame watchdog waits 3 s here (the default 10 periods is 1 s).
-WATCHDOG_PERIODS = 30
+# take seconds, so the frame watchdog waits 3 s here (45 periods of 1/15 s).
+WATCHDOG_PERIODS = 45
 
 
 def _run_demo(out, quick):

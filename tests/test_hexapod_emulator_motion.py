@@ -342,5 +342,5 @@ def test_the_true_pose_at_a_past_instant_is_what_it_was_then(rig) -> None:
         assert emu.true_pose(at=t) == pytest.approx(pose, abs=1e-12), t
     assert emu.true_pose(at=clock.t + 1.0) == pytest.approx(emu.true_pose())  # the future reads now
     clock.t += 11.0
-    with pytest.raises(ValueError, match="at most 10.0 s ago"):
+    with pytest.raises(ValueError, match=r"at most 10\.0 s ago"):
         emu.true_pose(at=start)

@@ -7,6 +7,7 @@ none without one)."""
 
 import copy
 import json
+import sys
 import threading
 import time
 
@@ -27,7 +28,7 @@ from microvis_rs.servo import (
     teach,
     tune_gains,
 )
-from microvis_rs.servo.continuous import ContinuousSettings, exposure_time, run_continuous
+from microvis_rs.servo.continuous import ContinuousSettings, FrameFeeder, exposure_time, run_continuous
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
@@ -95,10 +96,12 @@ def _overshoot(result):
 def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
     rig, ibvc, gains = setup
     _go(rig, EX.start)
+    sys.setswitchinterval(0.005)
     result = run_continuous(
         rig, ibvc, gains, STOP, settings=SETTINGS, goal_pose=EX.goal, log_path=tmp_path / "c.jsonl"
     )
     assert result.converged, result.message
+    assert sys.getswitchinterval() == pytest.approx(0.005), "the loop's switch interval is restored"
     # The truth includes the hexapod's repeatability error (2, 2, 0.5 um) on top of the 5 um tolerance.
     assert np.all(np.abs(result.final_truth_error) < STOP.tolerances(EX.dofs) + 3e-3), (
         result.final_truth_error
@@ -241,6 +244,57 @@ def test_exposure_time_prefers_the_cameras_own_stamps():
     assert exposure_time(Frame(5.0, {"pose_time": 3.0})) == 3.0
     assert exposure_time(Frame(5.0, {"render_s": 0.25})) == 4.75
     assert exposure_time(Frame(5.0, {})) == 5.0
+
+
+def test_the_feeder_delivers_every_frame_of_the_grid_with_the_three_views_on_one_frame():
+    """Simulated cameras expose only the frames asked for: the feeder asks for the next triple
+    while the last is read out (15 Hz, not every other frame), and one request time for the three
+    puts their exposures on the same frame of the grid."""
+    pushed = []
+
+    class Engine:
+        def push(self, img1, img2, img3, exposure_s):
+            pushed.append(exposure_s)
+
+    scene = Scene(width=320, height=256)
+    cameras = [SimCamera(scene, i, lambda: np.zeros(6), exposure_us=500.0) for i in (1, 2, 3)]
+    starts = []
+    for camera in cameras:
+        grab = camera.grab
+
+        def recorded(timeout_s=1.0, grab=grab, index=camera.index):
+            frame = grab(timeout_s)
+            starts.append((index, frame.meta["exposure_start"]))
+            return frame
+
+        camera.grab = recorded  # per-camera grabs: the feeder must not use them
+    feeder = FrameFeeder(cameras, Engine(), 1 / 15, 1.0)
+    assert feeder.in_flight == 2
+    feeder.start()
+    time.sleep(1.0)
+    feeder.stop()
+    assert not starts and feeder.error is None
+    period = 1 / cameras[0].fps
+    gaps = np.diff(pushed) / period
+    assert len(pushed) >= 12 and np.allclose(gaps, 1.0, atol=1e-6), gaps
+
+
+def test_a_hold_band_holds_the_target_and_sends_nothing():
+    views = [Scene().render(i, np.zeros(6), seed=i) for i in (1, 2, 3)]
+    args = (np.zeros((3, 16)), np.zeros(16), [0.0] * 3, [1.0] * 3, [1.0] * 3, [0.1, 0.2, 0.3])
+    for band, status in (([1e-3] * 3, "hold"), (None, "command")):
+        servo = _native.ContinuousServo(*args, period_s=0.02, hold_band=band)
+        measured = []
+        while len(measured) < 3:
+            servo.push(*views, time.monotonic())
+            measured += [d for d in servo.recv(timeout_s=2.0) if d["status"] != "no-frame"]
+        servo.stop()
+        assert all(d["status"] == status and d["target"] == [0.1, 0.2, 0.3] for d in measured), measured
+    with pytest.raises(ValueError, match="hold_band"):
+        _native.ContinuousServo(*args, period_s=0.02, hold_band=[-1.0, 0.0, 0.0])
+    for bad in ({"hold_band": 1.0}, {"hold_band": -0.1}, {"switch_interval_s": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ContinuousSettings(**bad)
 
 
 def test_engine_refuses_bad_arguments():

@@ -608,8 +608,9 @@ class ContinuousServo:
     the error referred to the exposure time (``motion``: latency compensation on, through that
     motion law), the PI step (times the ``adaptive_gain`` schedule's factor) with its per-tick
     clamp, and the new absolute target, published with the tick's timing (``recv``). No command
-    without a new frame; the loop halts itself after ``watchdog_periods`` without one or when a
-    measurement fails (``failure``). GIL released in every blocking call."""
+    without a new frame, nor when the error is within ``hold_band`` (per DOF, mm/deg) on every
+    DOF (status ``"hold"``: the target stays); the loop halts itself after ``watchdog_periods``
+    without one or when a measurement fails (``failure``). GIL released in every blocking call."""
 
     def __new__(
         cls,
@@ -628,6 +629,7 @@ class ContinuousServo:
         velocity_mm_s: float | None = None,
         command_delay_s: float = 0.0,
         adaptive_gain: tuple[float, float, float] | None = None,
+        hold_band: _Vector | None = None,
         watchdog_periods: int = 3,
         capacity: int = 1024,
         **options: Unpack[_ViewOptions],

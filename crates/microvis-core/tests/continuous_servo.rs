@@ -59,6 +59,7 @@ fn config(x1: f64, compensation: Compensation) -> ContinuousConfig {
         watchdog_periods: 5,
         capacity: 256,
         adaptive_gain: None,
+        hold_band: None,
     }
 }
 
@@ -171,6 +172,35 @@ fn commands_follow_new_frames_and_compensation_removes_the_commanded_motion() {
 }
 
 #[test]
+fn an_error_within_the_hold_band_holds_the_target() {
+    let frames = Frames::new();
+    let x1 = x1_of(&frames);
+    // The frames show 0.01 mm of error: a band of 0.02 mm holds from the first decision on (the
+    // target stays at the start), a band of 0.005 mm never holds.
+    let decisions = |band: f64| {
+        let servo = ContinuousServo::start(ContinuousConfig {
+            hold_band: Some(vec![band]),
+            ..config(x1, Compensation::Off)
+        })
+        .unwrap();
+        run(&frames, &servo, 4, None)
+    };
+    let held = decisions(0.02);
+    for d in held.iter().filter(|d| d.status != Status::NoFrame) {
+        assert_eq!(d.status, Status::Hold, "{d:?}");
+        assert!((d.error[0] - 0.01).abs() < 1e-4 && d.du[0] == 0.0);
+        assert_eq!(d.target[0], 2.0, "the target stays");
+    }
+    let stepping = decisions(0.005);
+    assert!(
+        stepping
+            .iter()
+            .filter(|d| d.status != Status::NoFrame)
+            .all(|d| d.status == Status::Command)
+    );
+}
+
+#[test]
 fn watchdog_halts_after_k_periods_without_a_frame() {
     let frames = Frames::new();
     let servo = ContinuousServo::start(config(0.0, Compensation::Off)).unwrap();
@@ -243,6 +273,14 @@ fn refuses_bad_configs() {
     let mut bad = config(0.0, Compensation::Off);
     bad.watchdog_periods = 0;
     assert!(ContinuousServo::start(bad).is_err());
+    for band in [vec![0.1, 0.1], vec![-0.1], vec![f64::NAN]] {
+        let bad = ContinuousConfig {
+            hold_band: Some(band),
+            ..config(0.0, Compensation::Off)
+        };
+        let err = ContinuousServo::start(bad).err().unwrap();
+        assert!(err.to_string().starts_with("hold_band"), "{err}");
+    }
     let mut profile = MotionParams {
         acceleration_mm_s2: 20.0,
         jerk_mm_s3: 5000.0,

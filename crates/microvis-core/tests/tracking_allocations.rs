@@ -177,6 +177,7 @@ fn continuous_ticks(width: usize, height: usize, ticks: usize) -> (usize, usize)
         watchdog_periods: 1_000,
         capacity: 64,
         adaptive_gain: Some(AdaptiveGain::new(2.0, 0.5, 10.0).unwrap()),
+        hold_band: Some(vec![1e-9; 1]),
     })
     .unwrap();
     let tick = |exposure_ns: i64| {

@@ -72,7 +72,9 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision) -> PyResult<Bound<'py, PyDi
 /// that law at system velocity ``velocity_mm_s`` from ``command_delay_s`` after each command
 /// left, is subtracted from the error; ``axes`` names each DOF's pose axis (0..5, X..W).
 /// ``adaptive_gain`` ``(gain_at_zero, gain_at_infinity, slope_at_zero)`` multiplies each PI step
-/// by ViSP's ``vpAdaptiveGain`` law of the compensated error's infinity norm (mm, deg). ``watchdog_periods``: periods without a new frame before the loop
+/// by ViSP's ``vpAdaptiveGain`` law of the compensated error's infinity norm (mm, deg).
+/// ``hold_band`` (``dof`` values, mm/deg): a compensated error within it on every DOF holds the
+/// target (status ``"hold"``, nothing to send). ``watchdog_periods``: periods without a new frame before the loop
 /// halts itself. ``priority`` requests SCHED_FIFO (1..99) for the loop thread (a RuntimeWarning if
 /// refused). The feature keywords are those of ``FeatureTracker``.
 #[pyclass(name = "ContinuousServo", module = "microvis_rs", frozen)]
@@ -87,11 +89,11 @@ impl PyContinuousServo {
         signature = (
         control, goal, kp, ki, limit, start_target, *, period_s, spin_s = DEFAULT_SPIN_S,
         priority = None, motion = None, axes = None, velocity_mm_s = None, command_delay_s = 0.0,
-        adaptive_gain = None, watchdog_periods = 3, capacity = 1024, **options
+        adaptive_gain = None, hold_band = None, watchdog_periods = 3, capacity = 1024, **options
     ),
     text_signature = "(control, goal, kp, ki, limit, start_target, *, period_s, spin_s=..., \
         priority=None, motion=None, axes=None, velocity_mm_s=None, command_delay_s=0.0, \
-        adaptive_gain=None, watchdog_periods=3, capacity=1024, \
+        adaptive_gain=None, hold_band=None, watchdog_periods=3, capacity=1024, \
         roi1=None, roi2=None, roi3=None, polarity1=None, polarity2=None, polarity3=None, \
         blur_sigma=None, range_px=4.0)")]
     #[allow(clippy::too_many_arguments)]
@@ -111,6 +113,7 @@ impl PyContinuousServo {
         velocity_mm_s: Option<f64>,
         command_delay_s: f64,
         adaptive_gain: Option<(Real, Real, Real)>,
+        hold_band: Option<&Bound<'_, PyAny>>,
         watchdog_periods: u32,
         capacity: usize,
         options: Option<&Bound<'_, PyDict>>,
@@ -178,6 +181,7 @@ impl PyContinuousServo {
             adaptive_gain: adaptive_gain
                 .map(|(zero, infinity, slope)| AdaptiveGain::new(zero.0, infinity.0, slope.0))
                 .transpose()?,
+            hold_band: hold_band.map(|b| vector_f64("hold_band", b)).transpose()?,
             watchdog_periods,
             capacity,
         };

@@ -56,14 +56,14 @@ class RunSettings:
     plant: str = "rendered"
     seed: int = 0
     mode: str = "step"  # "step" (look-then-move) or "continuous" (servo/continuous.py)
-    # Continuous mode: the loop's period (the simulated cameras render on demand, 30-130 ms per
-    # triple on the shared 2-vCPU machine) and the frame watchdog's periods: 3 s, because a
-    # simulated exposure that a push or a late pose sample spans renders up to 41 motion-blur
-    # sub-frames per camera (seconds on 2 cores; 10 periods halted the demo's pbvc-3dof-push on an
-    # idle machine). Without frames the hexapod only finishes its last target, one velocity-bounded
-    # tick away; a real rig can set fewer.
-    continuous_period_s: float = 0.1
-    watchdog_periods: int = 30
+    # Continuous mode: the loop's period (the simulated cameras' frame period, 15 fps; they render
+    # on demand, 20-130 ms per triple on the shared 2-vCPU machine) and the frame watchdog's
+    # periods: 3 s, because a simulated exposure that a push spans renders up to 41 motion-blur
+    # sub-frames per camera (seconds on 2 cores; 1 s halted the demo's pbvc-3dof-push on an idle
+    # machine). Without frames the hexapod only finishes its last target, one velocity-bounded tick
+    # away; a real rig can set fewer.
+    continuous_period_s: float = 1 / 15
+    watchdog_periods: int = 45
     # Continuous mode on the in-process rendered rig: its cameras' exposure (where the rig file sets
     # none). At the default 10 ms the moving part's motion blur is rendered from 13 or more
     # sub-frames per view (4-6 s a triple here, far behind the frame rate); at 0.5 ms it moves

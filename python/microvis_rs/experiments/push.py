@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..servo.continuous import MEASURED
 from ..servo.log import History
 
 
@@ -86,7 +87,7 @@ def recovery_times(
     ticks = [
         (float(r.extra["tick"]["exposure_s"]), float(np.max(np.abs(np.asarray(r.error, float)) / tolerances)))
         for r in history.records
-        if r.extra.get("tick", {}).get("status") == "command"
+        if r.extra.get("tick", {}).get("status") in MEASURED
     ]
     out = []
     for i, pushed in enumerate(push_times):

@@ -28,10 +28,13 @@ standstill, as in step mode; a failed verification resumes the loop.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +49,7 @@ from .log import History, StepRecord
 from .loop import ServoResult, measure_mean
 from .model import StopCondition
 from .pbvc import PBVC
-from .rig import HexapodRig
+from .rig import HexapodRig, grab_triple
 
 
 @dataclass(frozen=True)
@@ -60,17 +63,27 @@ class ContinuousSettings:
     ``command_delay_s`` after it left (default the rig file's, else the emulator's command
     latency, else 0); ``adaptive_gain``: ``(gain_at_zero,
     gain_at_infinity, slope_at_zero)`` of ViSP's ``vpAdaptiveGain`` law of the error's infinity
-    norm (mm, deg), multiplying the PI step (None: constant gains); ``broyden_min_motion``: IBVC
+    norm (mm, deg), multiplying the PI step (None: constant gains); ``hold_band``: a tick whose
+    error (referred to the exposure) is within this fraction of the stop tolerances on every DOF
+    holds the target instead of stepping (status ``"hold"``, no command; None: every tick steps):
+    near the goal, a nearly deadbeat PI would pass each frame's noise into the target, and every
+    retarget is a move and its settling (the continuous runs ended by chattering around the goal,
+    and the verification at standstill then failed); ``broyden_min_motion``: IBVC
     with ``broyden_alpha`` updates its Jacobian once the motion since the last update reaches this
     many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule (2: the pose is
     then verified at standstill anyway, and each further frame costs a frame period of the loop's
-    rate, 0.13 s on the simulated rig);
+    rate, 0.067 s on the simulated rig);
     ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this many
     consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
     ``max_time_s``: give up after this long; ``hold_s``: the stop rule counts only frames exposed
     at least this long after the start (a run that must go on, e.g. through set pushes);
     ``priority``: SCHED_FIFO priority of the loop thread
     (1-99, needs CAP_SYS_NICE; keeps other processes from delaying the tick on a busy machine);
+    ``switch_interval_s``: the interpreter's thread switch interval while the loop runs (restored
+    after; None: left as it is). The tick is Rust, but each command's round trips are Python and
+    wait for the interpreter: at its default 5 ms a busy Python thread (the frame feeder, a camera
+    callback, an in-process emulator) delays each (a command's calls took 32 ms median on the
+    emulated rig, 22 ms at 0.5 ms);
     ``feature_options``: ``FeatureTracker`` keywords.
 
     Tuned for time to position on the realistic emulated rig (ibvc-3dof, 1.3 mm start error, 1 mm/s
@@ -92,6 +105,7 @@ class ContinuousSettings:
     motion: _native.MotionModel | None = None
     command_delay_s: float | None = None
     adaptive_gain: tuple[float, float, float] | None = None
+    hold_band: float | None = 0.5
     broyden_min_motion: float = 10.0
     in_tolerance_frames: int = 2
     watchdog_periods: int = 3
@@ -102,6 +116,7 @@ class ContinuousSettings:
     settle_timeout_s: float = 5.0
     verify_samples: int = 1
     priority: int | None = None
+    switch_interval_s: float | None = 0.0005
     feature_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -122,8 +137,29 @@ class ContinuousSettings:
                 "adaptive_gain: expected (gain_at_zero, gain_at_infinity, slope_at_zero), "
                 f"got {self.adaptive_gain!r}"
             )
+        if self.switch_interval_s is not None and not (0 < self.switch_interval_s <= 0.1):
+            raise ValueError(
+                f"switch_interval_s: expected seconds in (0, 0.1] or None, got {self.switch_interval_s!r}"
+            )
+        if self.hold_band is not None and not (np.isfinite(self.hold_band) and 0 <= self.hold_band < 1):
+            raise ValueError(
+                f"hold_band: expected a fraction of the stop tolerances in [0, 1) or None, "
+                f"got {self.hold_band!r}"
+            )
         if not (np.isfinite(self.broyden_min_motion) and self.broyden_min_motion > 0):
             raise ValueError(f"broyden_min_motion: expected a number > 0, got {self.broyden_min_motion!r}")
+
+
+@contextmanager
+def _switch_interval(seconds: float | None) -> Iterator[None]:
+    """``sys.setswitchinterval(seconds)`` for the block (None: unchanged), restored after."""
+    previous = sys.getswitchinterval()
+    if seconds is not None:
+        sys.setswitchinterval(seconds)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
 
 
 def _motion_law(rig: HexapodRig, settings: ContinuousSettings) -> tuple[Any, float]:
@@ -200,17 +236,23 @@ def exposure_time(frame: Any) -> float:
 
 
 class FrameFeeder:
-    """A thread that grabs the three cameras together and pushes each triple to the engine, at
-    most once per ``period_s`` (a free-running camera paces itself). A grab error stops the
-    feeding (the engine's frame watchdog then halts the loop) and is kept in :attr:`error`."""
+    """A thread that grabs the three cameras together (:func:`~.rig.grab_triple`) and pushes each
+    triple to the engine, in order, asking for a triple at most once per ``period_s`` (a
+    free-running camera paces itself).
+    Up to ``grabs_in_flight`` triples are asked for at once (the cameras' least
+    ``grabs_in_flight``, default 1): a simulated camera exposes only the frames asked for, so the
+    next one is asked for while the last one is still read out, or it would deliver every other
+    frame of its rate. A grab error stops the feeding (the engine's frame watchdog then halts the
+    loop) and is kept in :attr:`error`."""
 
     def __init__(self, cameras: Sequence[Any], engine: Any, period_s: float, timeout_s: float) -> None:
         self.cameras, self.engine, self.period_s, self.timeout_s = list(cameras), engine, period_s, timeout_s
+        self.in_flight = max(1, min(int(getattr(c, "grabs_in_flight", 1)) for c in self.cameras))
         self.error: BaseException | None = None
         self.grabs = 0
         self.first_delivery: float | None = None  # the first triple's timestamp (the rig clock)
         self._stop = threading.Event()
-        self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="microvis-grab")
+        self._pool = ThreadPoolExecutor(max_workers=self.in_flight, thread_name_prefix="microvis-grab")
         self._thread = threading.Thread(target=self._run, name="microvis-feeder", daemon=True)
 
     def start(self) -> FrameFeeder:
@@ -218,17 +260,21 @@ class FrameFeeder:
         return self
 
     def _run(self) -> None:
-        next_slot = time.monotonic()
+        asked: deque[Future[list[Any]]] = deque()
+        next_ask = time.monotonic()
         try:
             while not self._stop.is_set():
-                frames = list(self._pool.map(lambda c: c.grab(self.timeout_s), self.cameras))
+                while len(asked) < self.in_flight:
+                    if self._stop.wait(max(0.0, next_ask - time.monotonic())):
+                        return
+                    asked.append(self._pool.submit(grab_triple, self.cameras, self.timeout_s))
+                    next_ask = max(next_ask + self.period_s, time.monotonic())
+                frames = list(asked.popleft().result())
                 if self.first_delivery is None:
                     self.first_delivery = max(float(f.timestamp) for f in frames)
                 exposure = float(np.mean([exposure_time(f) for f in frames]))
                 self.engine.push(*(f.image for f in frames), exposure)
                 self.grabs += 1
-                next_slot = max(next_slot + self.period_s, time.monotonic())
-                self._stop.wait(max(0.0, next_slot - time.monotonic()))
         except BaseException as exc:  # kept for the loop to report
             self.error = exc
 
@@ -236,6 +282,10 @@ class FrameFeeder:
         self._stop.set()
         self._thread.join(timeout=5.0)
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+#: The statuses of the ticks that measured the features (the engine's "command" and "hold").
+MEASURED = ("command", "hold")
 
 
 def _tick_timing(d: Mapping[str, Any]) -> dict[str, Any]:
@@ -277,10 +327,11 @@ def loop_timing(histories: Sequence[History]) -> dict[str, Any]:
     Ticker statistics."""
     ticks = [(r.extra["tick"], r.move_s) for h in histories for r in h.records if "tick" in r.extra]
     ends = [h.end or {} for h in histories]
-    worked = [t for t, _ in ticks if t["status"] in ("command", "failed") and not t["acquired"]]
+    worked = [t for t, _ in ticks if t["status"] in (*MEASURED, "failed") and not t["acquired"]]
     return {
         "ticks": len(ticks),
         "commands": sum(1 for t, _ in ticks if t["status"] == "command"),
+        "holds": sum(1 for t, _ in ticks if t["status"] == "hold"),
         "no_frame_ticks": sum(1 for t, _ in ticks if t["status"] == "no-frame"),
         "overruns": sum(1 for t, _ in ticks if t["overrun"]),
         "missed": sum(int(t["missed"]) for t, _ in ticks),
@@ -433,124 +484,140 @@ def run_continuous(
             engine.set_control(refreshed)
 
     e: np.ndarray | None = None
-    try:
-        while True:
-            base = pose_vector(hexapod.target(), "hexapod target")
-            engine = _native.ContinuousServo(
-                control.initial(),
-                control.goal,
-                list(gains.kp),
-                list(gains.ki),
-                limit.tolist(),
-                base[index].tolist(),
-                period_s=settings.period_s,
-                **compensation,
-                adaptive_gain=settings.adaptive_gain,
-                watchdog_periods=settings.watchdog_periods,
-                priority=settings.priority,
-                **settings.feature_options,
-            )
-            feeder = FrameFeeder(rig.cameras, engine, settings.period_s, rig.frame_timeout_s).start()
-            in_tolerance = growing = 0
-            first_size: float | None = None
-            previous_size = np.inf
-            reached = False
-            while not reached:
-                if time.monotonic() - started > settings.max_time_s:
-                    return finish("max-time", "max-time", f"not converged in {settings.max_time_s} s", e)
-                decisions = engine.recv(timeout_s=settings.watchdog_periods * settings.period_s + 0.5)
-                if not decisions:
-                    return finish("halted", "watchdog", "no decision from the loop in time", e)
-                newest: dict[str, Any] | None = None
-                newest_record: StepRecord | None = None
-                for d in decisions:
-                    ticks += 1
-                    status = d["status"]
-                    if status in ("watchdog", "failed"):
-                        cause = f"; camera: {feeder.error}" if feeder.error else ""
-                        reason = "watchdog" if status == "watchdog" else "feature-lost"
-                        return finish("halted", reason, f"{engine.failure}{cause}", e)
-                    # Same shapes as step mode's records (NaN where a tick computed nothing); the
-                    # position is not queried per tick (the loop sends, it does not poll), and the
-                    # truth is the simulator's when the decision was handled, for the logs only.
-                    truth = None if rig.truth is None else pose_vector(rig.truth(), "truth")
-                    record = StepRecord.from_measurement(
-                        ticks - 1,
-                        d["decided_s"] - started,
-                        d["features"],
-                        d["error"],
-                        d["du"],
-                        None,
-                        info={"feature_error": -feature_difference(control.goal, np.asarray(d["features"]))},
+    with _switch_interval(settings.switch_interval_s):
+        try:
+            while True:
+                base = pose_vector(hexapod.target(), "hexapod target")
+                engine = _native.ContinuousServo(
+                    control.initial(),
+                    control.goal,
+                    list(gains.kp),
+                    list(gains.ki),
+                    limit.tolist(),
+                    base[index].tolist(),
+                    period_s=settings.period_s,
+                    **compensation,
+                    adaptive_gain=settings.adaptive_gain,
+                    hold_band=None
+                    if settings.hold_band is None
+                    else (settings.hold_band * tolerances).tolist(),
+                    watchdog_periods=settings.watchdog_periods,
+                    priority=settings.priority,
+                    **settings.feature_options,
+                )
+                feeder = FrameFeeder(rig.cameras, engine, settings.period_s, rig.frame_timeout_s).start()
+                in_tolerance = growing = 0
+                first_size: float | None = None
+                previous_size = np.inf
+                reached = False
+                while not reached:
+                    if time.monotonic() - started > settings.max_time_s:
+                        return finish("max-time", "max-time", f"not converged in {settings.max_time_s} s", e)
+                    decisions = engine.recv(timeout_s=settings.watchdog_periods * settings.period_s + 0.5)
+                    if not decisions:
+                        return finish("halted", "watchdog", "no decision from the loop in time", e)
+                    newest: dict[str, Any] | None = None  # the batch's newest command
+                    newest_record: StepRecord | None = None
+                    measured: dict[str, Any] | None = None  # its newest command or hold
+                    for d in decisions:
+                        ticks += 1
+                        status = d["status"]
+                        if status in ("watchdog", "failed"):
+                            cause = f"; camera: {feeder.error}" if feeder.error else ""
+                            reason = "watchdog" if status == "watchdog" else "feature-lost"
+                            return finish("halted", reason, f"{engine.failure}{cause}", e)
+                        # Same shapes as step mode's records (NaN where a tick computed nothing); the
+                        # position is not queried per tick (the loop sends, it does not poll), and the
+                        # truth is the simulator's when the decision was handled, for the logs only.
+                        truth = None if rig.truth is None else pose_vector(rig.truth(), "truth")
+                        record = StepRecord.from_measurement(
+                            ticks - 1,
+                            d["decided_s"] - started,
+                            d["features"],
+                            d["error"],
+                            d["du"],
+                            None,
+                            info={
+                                "feature_error": -feature_difference(control.goal, np.asarray(d["features"]))
+                            },
+                            truth=truth,
+                            truth_error=None if truth is None or goal is None else (truth - goal)[index],
+                            extra={
+                                "tick": _tick_timing(d),
+                                "target": d["target"],
+                                "compensated": d["compensated"],
+                                "exposure_pose": d["exposure_pose"],
+                                "gain": d["gain"],
+                            },
+                        )
+                        history.append(record)
+                        if status not in MEASURED:
+                            continue
+                        measured = d
+                        if status == "command":
+                            newest, newest_record = d, record
+                        e = np.asarray(d["error"])
+                        size = float(np.max(np.abs(e) / tolerances))
+                        first_size = size if first_size is None else first_size
+                        held = d["exposure_s"] < started + settings.hold_s
+                        in_tolerance = in_tolerance + 1 if size < 1.0 and not held else 0
+                        far = size > settings.divergence_factor * first_size
+                        growing = growing + 1 if size > previous_size and far else 0
+                        previous_size = size
+                        if growing >= settings.divergence_ticks:
+                            return finish(
+                                "halted", "diverging", f"error grew for {growing} consecutive ticks", e
+                            )
+                    if newest is not None and newest_record is not None:
+                        target = base.copy()
+                        target[index] = newest["target"]
+                        problem = workspace_violation(workspace, target)
+                        if problem is not None:
+                            return finish(
+                                "halted", "outside-workspace", f"tick {newest['index']}: {problem}", e
+                            )
+                        t0 = time.monotonic()
+                        try:
+                            # all six axes (the others at the loop's base): no MOV? round trip for them
+                            hexapod.move_absolute(
+                                dict(zip(GCS_AXES, map(float, target), strict=True)), wait=False
+                            )
+                        except SafetyError as exc:
+                            return finish("halted", "safety", f"tick {newest['index']}: {exc}", e)
+                        engine.sent(newest["index"], time.monotonic())
+                        commands += 1
+                        newest_record.move_s = time.monotonic() - t0
+                    if measured is not None:
+                        refresh_control(measured)
+                    reached = in_tolerance >= settings.in_tolerance_frames
+                close_engine()
+                hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
+                t0 = time.monotonic()
+                measurement = measure_mean(rig, settings.verify_samples)
+                e, info = source.error(measurement)
+                # the ticks' feature error (PBVC's own error info has none): one shape for every record
+                info = {**info, "feature_error": -feature_difference(control.goal, measurement.s)}
+                truth = measurement.truth
+                history.append(
+                    StepRecord.from_measurement(
+                        ticks,
+                        t0 - started,
+                        measurement.s,
+                        e,
+                        np.zeros(len(dofs)),
+                        pose_vector(rig.position(), "rig position"),
+                        info=info,
                         truth=truth,
                         truth_error=None if truth is None or goal is None else (truth - goal)[index],
-                        extra={
-                            "tick": _tick_timing(d),
-                            "target": d["target"],
-                            "compensated": d["compensated"],
-                            "exposure_pose": d["exposure_pose"],
-                            "gain": d["gain"],
-                        },
+                        measure_s=time.monotonic() - t0,
+                        extra={"verify": True, "met": stop.met(e, dofs)},
                     )
-                    history.append(record)
-                    if status != "command":
-                        continue
-                    newest, newest_record = d, record
-                    e = np.asarray(d["error"])
-                    size = float(np.max(np.abs(e) / tolerances))
-                    first_size = size if first_size is None else first_size
-                    held = d["exposure_s"] < started + settings.hold_s
-                    in_tolerance = in_tolerance + 1 if size < 1.0 and not held else 0
-                    far = size > settings.divergence_factor * first_size
-                    growing = growing + 1 if size > previous_size and far else 0
-                    previous_size = size
-                    if growing >= settings.divergence_ticks:
-                        return finish("halted", "diverging", f"error grew for {growing} consecutive ticks", e)
-                if newest is None or newest_record is None:
-                    continue
-                target = base.copy()
-                target[index] = newest["target"]
-                problem = workspace_violation(workspace, target)
-                if problem is not None:
-                    return finish("halted", "outside-workspace", f"tick {newest['index']}: {problem}", e)
-                t0 = time.monotonic()
-                try:
-                    hexapod.move_absolute({GCS_AXES[i]: float(target[i]) for i in index}, wait=False)
-                except SafetyError as exc:
-                    return finish("halted", "safety", f"tick {newest['index']}: {exc}", e)
-                engine.sent(newest["index"], time.monotonic())
-                commands += 1
-                newest_record.move_s = time.monotonic() - t0
-                refresh_control(newest)
-                reached = in_tolerance >= settings.in_tolerance_frames
-            close_engine()
-            hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
-            t0 = time.monotonic()
-            measurement = measure_mean(rig, settings.verify_samples)
-            e, info = source.error(measurement)
-            # the ticks' feature error (PBVC's own error info has none): one shape for every record
-            info = {**info, "feature_error": -feature_difference(control.goal, measurement.s)}
-            truth = measurement.truth
-            history.append(
-                StepRecord.from_measurement(
-                    ticks,
-                    t0 - started,
-                    measurement.s,
-                    e,
-                    np.zeros(len(dofs)),
-                    pose_vector(rig.position(), "rig position"),
-                    info=info,
-                    truth=truth,
-                    truth_error=None if truth is None or goal is None else (truth - goal)[index],
-                    measure_s=time.monotonic() - t0,
-                    extra={"verify": True, "met": stop.met(e, dofs)},
                 )
-            )
-            if stop.met(e, dofs):
-                message = f"converged after {commands} commands"
-                return finish("converged", "stop-condition", message, e, measurement.timestamp)
-    except BaseException as exc:
-        rig.halt()
-        close_engine()
-        history.finish("aborted", type(exc).__name__, message=str(exc), steps=commands, **stats)
-        raise
+                if stop.met(e, dofs):
+                    message = f"converged after {commands} commands"
+                    return finish("converged", "stop-condition", message, e, measurement.timestamp)
+        except BaseException as exc:
+            rig.halt()
+            close_engine()
+            history.finish("aborted", type(exc).__name__, message=str(exc), steps=commands, **stats)
+            raise

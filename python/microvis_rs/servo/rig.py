@@ -10,6 +10,7 @@ is :class:`microvis_rs.experiments.rigs.ExperimentRig`.)
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -111,15 +112,7 @@ class HexapodRig:
             }
 
     def _grab(self) -> list[Any]:
-        from ..io.camera import Camera, grab_all
-
-        first = self.cameras[0]
-        group = getattr(first, "group_grab", None)
-        if group is not None and all(type(c) is type(first) for c in self.cameras):
-            return list(group(self.cameras, self.frame_timeout_s))
-        if all(isinstance(c, Camera) for c in self.cameras):
-            return list(grab_all(self.cameras, self.frame_timeout_s))
-        return [camera.grab(self.frame_timeout_s) for camera in self.cameras]
+        return grab_triple(self.cameras, self.frame_timeout_s)
 
     def _settling_after(self, reset: Callable[[], None]) -> Callable[[], None]:
         def settling_reset() -> None:
@@ -192,6 +185,26 @@ class HexapodRig:
 
     def halt(self) -> None:
         self.hexapod.halt()
+
+
+#: Threads for cameras grabbed neither as a group nor as live cameras (6: two triples in flight).
+_GRABBERS = ThreadPoolExecutor(6, thread_name_prefix="microvis-camera")
+
+
+def grab_triple(cameras: Sequence[Any], timeout_s: float) -> list[Any]:
+    """One frame from each camera, grabbed together: simulated ones through their ``group_grab``
+    (one request time for all, so they expose the same frame of their grid; grabbed one by one, a
+    request can fall on either side of a frame boundary), live ones with ``grab_all``, others each
+    on a thread of its own."""
+    from ..io.camera import Camera, grab_all
+
+    first = cameras[0]
+    group = getattr(first, "group_grab", None)
+    if group is not None and all(type(c) is type(first) for c in cameras):
+        return list(group(cameras, timeout_s))
+    if all(isinstance(c, Camera) for c in cameras):
+        return list(grab_all(cameras, timeout_s))
+    return list(_GRABBERS.map(lambda camera: camera.grab(timeout_s), cameras))
 
 
 def measure_settled(rig: ServoRig) -> Measurement:

@@ -3,7 +3,8 @@
 //!
 //! Python fills a latest-wins [`FrameMailbox`] with frame triples and sends the published targets
 //! to the hexapod; everything between runs here, per tick and without allocating once warm:
-//! take the newest complete triple (never one already used), track the 16 features, compute the
+//! take the newest complete triple (never one already used), track the 16 features (the bands
+//! placed where the part's steady motion puts it: `FeatureTracker::update_at`), compute the
 //! error `e = G (s* - s)` through the control matrix `G` Python supplies, refer it to the exposure
 //! time (subtract the motion commanded since then, planned by the hexapod's motion law,
 //! [`crate::motion`]), run the incremental PI step (times an optional [`AdaptiveGain`]) with its
@@ -341,6 +342,10 @@ pub struct ContinuousConfig {
     pub compensation: Compensation,
     /// Multiplies the PI step by `lambda(||e||_inf)` of the compensated error (mm, deg).
     pub adaptive_gain: Option<AdaptiveGain>,
+    /// Per DOF (`dof` values >= 0): a compensated error within it on every DOF holds the target
+    /// ([`Status::Hold`]) instead of stepping, so that single-frame noise near the goal does not
+    /// keep the platform moving (each retarget is a move and its settling). None: always step.
+    pub hold_band: Option<Vec<f64>>,
     /// Consecutive ticks without a new frame after which the loop halts (>= 1).
     pub watchdog_periods: u32,
     /// Decision channel capacity.
@@ -353,6 +358,8 @@ pub enum Status {
     /// A new absolute target to send (the first one from the full-frame acquisition:
     /// [`Decision::acquired`]).
     Command,
+    /// Measured, within the hold band: the target stays, nothing to send.
+    Hold,
     /// No new frame since the last tick: nothing to send.
     NoFrame,
     /// The frame watchdog fired; the loop has halted.
@@ -365,6 +372,7 @@ impl Status {
     pub fn name(self) -> &'static str {
         match self {
             Status::Command => "command",
+            Status::Hold => "hold",
             Status::NoFrame => "no-frame",
             Status::Watchdog => "watchdog",
             Status::Failed => "failed",
@@ -440,6 +448,7 @@ struct Engine {
     pi: IncrementalPi,
     compensation: Option<Commanded>,
     adaptive_gain: Option<AdaptiveGain>,
+    hold_band: Option<[f64; MAX_DOF]>,
     goal: [f64; FEATURES],
     target: [f64; MAX_DOF],
     dof: usize,
@@ -485,6 +494,21 @@ fn validate(config: &ContinuousConfig) -> CoreResult<()> {
     }
     if config.watchdog_periods == 0 {
         return Err(CoreError::value("watchdog_periods", "expected >= 1"));
+    }
+    if let Some(band) = &config.hold_band {
+        if band.len() != dof {
+            return Err(CoreError::shape(
+                "hold_band",
+                format!("{dof} values"),
+                band.len().to_string(),
+            ));
+        }
+        if !band.iter().all(|b| b.is_finite() && *b >= 0.0) {
+            return Err(CoreError::value(
+                "hold_band",
+                format!("expected finite values >= 0, got {band:?}"),
+            ));
+        }
     }
     if let Compensation::Profile {
         axes,
@@ -610,10 +634,10 @@ impl Engine {
         d.late_frames = self.late_frames;
         d.frame_seq = self.triple.seq;
         d.exposure_ns = self.triple.exposure_ns;
-        let measured = self
-            .triple
-            .views()
-            .and_then(|views| self.tracker.update([&views[0], &views[1], &views[2]]));
+        let measured = self.triple.views().and_then(|views| {
+            self.tracker
+                .update_at([&views[0], &views[1], &views[2]], self.triple.exposure_ns)
+        });
         let t2 = clock.now_ns();
         d.features_ns = t2 - t1;
         let features = match measured {
@@ -663,6 +687,17 @@ impl Engine {
                 .iter()
                 .fold(0.0, |m: f64, v| m.max(v.abs()));
             d.gain = adaptive.value(size);
+        }
+        if let Some(band) = &self.hold_band
+            && d.compensated[..n]
+                .iter()
+                .zip(band)
+                .all(|(e, b)| e.abs() <= *b)
+        {
+            d.status = Status::Hold;
+            d.control_ns = clock.now_ns() - t2;
+            self.publish(d);
+            return true;
         }
         let reach = if self.last_command == 0 {
             1
@@ -752,6 +787,11 @@ impl ContinuousServo {
         };
         let mut target = [0.0; MAX_DOF];
         target[..dof].copy_from_slice(&config.start_target);
+        let hold_band = config.hold_band.as_ref().map(|band| {
+            let mut b = [0.0; MAX_DOF];
+            b[..dof].copy_from_slice(band);
+            b
+        });
         let mut engine = Engine {
             shared: Arc::clone(&shared),
             tx,
@@ -760,6 +800,7 @@ impl ContinuousServo {
             pi,
             compensation,
             adaptive_gain: config.adaptive_gain,
+            hold_band,
             goal: config.goal,
             target,
             dof,
