@@ -141,7 +141,7 @@ def test_time_per_image(benchmark, method, degradation):
 @pytest.mark.parametrize(
     "degradation",
     [
-        pytest.param(d, marks=pytest.mark.xfail(reason="texture at the rim: 2.0x the best peer, not 3x"))
+        pytest.param(d, marks=pytest.mark.xfail(reason="texture at the rim: 2.98x the best peer, not 3x"))
         if d == "texture"
         else d
         for d in DEGRADATIONS

@@ -134,12 +134,8 @@ def test_fifteen_percent_of_the_rim_hidden_still_fits():
     assert sum(r is not None for r in results) >= 95
 
 
-@pytest.mark.parametrize(
-    ("degradation", "centre_goal"),
-    # texture reaching the rim moves the edges it modulates: 0.0135 px measured, above the 0.01 goal
-    [("texture", 0.015), ("vignetting", 0.01), ("dust", 0.01)],
-)
-def test_accuracy_with_texture_vignetting_and_dust(degradation, centre_goal):
+@pytest.mark.parametrize("degradation", ["texture", "vignetting", "dust"])
+def test_accuracy_with_texture_vignetting_and_dust(degradation):
     rng = np.random.default_rng(3)
     errs = []
     for _ in range(20):
@@ -149,7 +145,7 @@ def test_accuracy_with_texture_vignetting_and_dust(degradation, centre_goal):
     e = np.array(errs)
     centre_rms = math.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))
     axes_rms = np.sqrt(np.mean(e[:, 2:] ** 2, axis=0))
-    assert centre_rms <= centre_goal, centre_rms
+    assert centre_rms <= 0.01, centre_rms
     assert np.all(axes_rms <= 0.05), axes_rms
 
 

@@ -15,12 +15,25 @@
 //!   mode's budget) at the same accuracy once the optical blur is >= 0.7 px (measured on the
 //!   accuracy tests' images); it smooths by a phase-dependent variance of 1/6 px^2 on average,
 //!   which the measured peak width and the curvature bias then include alike
-//!   ([`INTERPOLATION_VARIANCE`]).
+//!   ([`INTERPOLATION_VARIANCE`]). With a plateau lever ([`ProbeKernel::with_plateau_lever`])
+//!   the peak is corrected for the slopes of the two plateaus beside the edge (below).
+//!
+//! **Plateau slopes.** A face whose reflectance varies (mottle, a highlight's flank) meets the rim
+//! with a slope: the sharp profile is a step times `1 + s t`, and after the blur the derivative is
+//! a Gaussian peak of area `C` plus a blurred step of height `C s`, which moves the peak by
+//! `s sigma^2` (`sigma^2` the peak's width; a slope shared by both sides, e.g. the illumination's,
+//! only adds a constant, which moves nothing). The probe reads the derivative a lever of ~3 sigma
+//! either side of the peak, where the peak itself has faded, and takes that blurred step (its
+//! rise from one side to the other, centred on the peak, of the peak's width) off the three
+//! samples of the sub-pixel fit: a 1 %/px slope moved the plain peak by 0.035 px and the
+//! corrected one by 0.002 px; on the degraded generator's textured faces the centre RMS went from
+//! 0.0135 to 0.0083 px, and on untextured ones the reading's noise costs ~0.001 px.
 //!
 //! Coordinates: pixel `(row r, column c)` has its centre at `x = c, y = r` of the view.
 
 use crate::error::{CoreError, CoreResult};
 use crate::image::{ImageView, Pixel};
+use crate::render::blur::norm_cdf;
 
 /// Parameters of [`detect`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -277,6 +290,19 @@ fn peak_offset(a: f32, b: f32, c: f32) -> (f64, f64) {
     ((0.5 * num / den).clamp(-0.5, 0.5), den)
 }
 
+/// The derivative of the profile `samples` at index `i` (`half_taps`: the positive half of the
+/// kernel's odd taps, so only half of them are multiplied).
+#[inline(always)]
+fn derivative(samples: &[f32], half_taps: &[f32], i: usize) -> f32 {
+    let radius = half_taps.len();
+    half_taps
+        .iter()
+        .zip(&samples[i + 1..=i + radius])
+        .zip(samples[i - radius..i].iter().rev())
+        .map(|((k, after), before)| k * (after - before))
+        .sum()
+}
+
 /// Mean variance, px^2, by which [`probe`]'s bilinear interpolation smooths the image: `f (1 - f)`
 /// per axis at sub-pixel phase `f`, 1/6 averaged over the phases (a blur that, like the optical
 /// one, both widens the derivative peaks and shifts curved edges inward).
@@ -289,6 +315,8 @@ pub struct ProbeKernel {
     /// `taps[j]` weights sample `t + j - radius`; normalised so a unit ramp gives 1.
     taps: Vec<f32>,
     half_range: usize,
+    /// Distance from the peak at which the plateaus' slopes are read, px (0: not corrected).
+    plateau_lever: f64,
 }
 
 impl ProbeKernel {
@@ -313,6 +341,23 @@ impl ProbeKernel {
             sigma,
             taps: raw.iter().map(|v| (v / norm) as f32).collect(),
             half_range: half_range.ceil() as usize,
+            plateau_lever: 0.0,
+        })
+    }
+    /// The kernel with [`probe`]'s plateau-slope correction (module documentation): the slopes
+    /// are read `lever` px either side of each peak, about 3x the peak's expected width (closer,
+    /// the peak's own tail leaks in; further, the slope read is less the edge's own). Where the
+    /// image ends before the lever does, the peak stays uncorrected.
+    pub fn with_plateau_lever(self, lever: f64) -> CoreResult<Self> {
+        if !lever.is_finite() || !(1.0..=100.0).contains(&lever) {
+            return Err(CoreError::value(
+                "lever",
+                format!("plateau lever must be in [1, 100] px, got {lever}"),
+            ));
+        }
+        Ok(Self {
+            plateau_lever: lever,
+            ..self
         })
     }
     pub fn sigma(&self) -> f64 {
@@ -328,14 +373,48 @@ impl ProbeKernel {
     /// pixel to spare around the interpolation's footprint.
     pub fn fits<T: Pixel>(&self, img: &ImageView<'_, T>, x: f64, y: f64, nx: f64, ny: f64) -> bool {
         let reach = (self.profile_len() / 2) as f64;
-        let (w, h) = (img.width() as f64, img.height() as f64);
-        let inside = |px: f64, py: f64| px >= 1.0 && py >= 1.0 && px < w - 2.0 && py < h - 2.0;
-        inside(x - reach * nx, y - reach * ny) && inside(x + reach * nx, y + reach * ny)
+        interpolable(img, x - reach * nx, y - reach * ny)
+            && interpolable(img, x + reach * nx, y + reach * ny)
     }
-    /// Profile samples one probe reads (the scratch length it needs).
+    /// Profile samples every probe reads (those [`Self::fits`] checks).
     pub fn profile_len(&self) -> usize {
         2 * (self.half_range + 1 + self.radius()) + 1
     }
+    /// Samples beyond the profile on either side that the plateau lever may read.
+    fn lever_extension(&self) -> usize {
+        if self.plateau_lever > 0.0 {
+            self.plateau_lever.ceil() as usize + 1
+        } else {
+            0
+        }
+    }
+    /// The scratch length [`probe`] needs.
+    pub fn scratch_len(&self) -> usize {
+        self.profile_len() + 2 * self.lever_extension()
+    }
+}
+
+/// Largest rise of the derivative across an edge that [`probe`] takes for the plateaus' slopes,
+/// as a fraction of the peak: 3x the most the textured, vignetted and highlighted faces of the
+/// degraded generator show (0.08; the noise alone reaches 0.07). Beyond it another edge lies
+/// within the lever (a dust grain, a chamfer), and the peak stays as it is.
+const MAX_PLATEAU_RISE: f32 = 0.25;
+
+/// Whether [`bilinear`] may read `(px, py)`, with a pixel to spare.
+fn interpolable<T: Pixel>(img: &ImageView<'_, T>, px: f64, py: f64) -> bool {
+    px >= 1.0 && py >= 1.0 && px < img.width() as f64 - 2.0 && py < img.height() as f64 - 2.0
+}
+
+/// The bilinear interpolation of the view at `(px, py)`, which must be [`interpolable`].
+#[inline(always)]
+fn bilinear<T: Pixel>(img: &ImageView<'_, T>, px: f64, py: f64) -> f32 {
+    // `interpolable` keeps px, py >= 1, so truncation is the floor (and avoids a libm call).
+    let (cx, cy) = (px as usize, py as usize);
+    let (fx, fy) = ((px - cx as f64) as f32, (py - cy as f64) as f32);
+    let (above, below) = (&img.row(cy)[cx..cx + 2], &img.row(cy + 1)[cx..cx + 2]);
+    let top = above[0].to_f32() + fx * (above[1].to_f32() - above[0].to_f32());
+    let bottom = below[0].to_f32() + fx * (below[1].to_f32() - below[0].to_f32());
+    top + fy * (bottom - top)
 }
 
 /// The edge found by [`probe`].
@@ -355,8 +434,9 @@ pub struct ProbeEdge {
 /// The edge on the line through `(x, y)` along the unit normal `(nx, ny)`: the strongest
 /// derivative peak within the kernel's half-range whose sign matches `polarity` (+1: intensity
 /// increases along the normal, -1: decreases, 0: either) and whose magnitude reaches
-/// `min_strength`. `None` when there is none or the profile leaves the image. `scratch` is
-/// resized to [`ProbeKernel::profile_len`] (no allocation once it has that capacity).
+/// `min_strength`, corrected for the plateaus' slopes if the kernel has a lever. `None` when
+/// there is none or the profile leaves the image. `scratch` is resized to
+/// [`ProbeKernel::scratch_len`] (no allocation once it has that capacity).
 #[expect(clippy::too_many_arguments)]
 pub fn probe<T: Pixel>(
     img: &ImageView<'_, T>,
@@ -372,33 +452,20 @@ pub fn probe<T: Pixel>(
     if !kernel.fits(img, x, y, nx, ny) {
         return None;
     }
+    // The profile fills `scratch[extension..extension + n]`; the lever's samples beyond it are
+    // read only where a peak needs them.
     let n = kernel.profile_len();
-    let reach = (n / 2) as f64;
+    let extension = kernel.lever_extension();
+    let centre = extension + n / 2;
+    let t_of = |k: usize| k as f64 - centre as f64;
     scratch.clear();
-    scratch.resize(n, 0.0);
-    for (k, s) in scratch.iter_mut().enumerate() {
-        let t = k as f64 - reach;
-        let (px, py) = (x + t * nx, y + t * ny);
-        // `fits` keeps px, py >= 1, so truncation is the floor (and avoids a libm call).
-        let (cx, cy) = (px as usize, py as usize);
-        let (fx, fy) = ((px - cx as f64) as f32, (py - cy as f64) as f32);
-        let (above, below) = (&img.row(cy)[cx..cx + 2], &img.row(cy + 1)[cx..cx + 2]);
-        let top = above[0].to_f32() + fx * (above[1].to_f32() - above[0].to_f32());
-        let bottom = below[0].to_f32() + fx * (below[1].to_f32() - below[0].to_f32());
-        *s = top + fy * (bottom - top);
+    scratch.resize(n + 2 * extension, 0.0);
+    let sample = |k: usize| bilinear(img, x + t_of(k) * nx, y + t_of(k) * ny);
+    for (k, s) in scratch.iter_mut().enumerate().skip(extension).take(n) {
+        *s = sample(k);
     }
-    // Derivative at profile index i (t = i - reach), for |t| <= half_range + 1. The taps are
-    // odd (taps[radius + j] = -taps[radius - j]), so only half of them are multiplied.
     let radius = kernel.radius();
     let half_taps = &kernel.taps[radius + 1..];
-    let deriv = |i: usize| -> f32 {
-        half_taps
-            .iter()
-            .zip(&scratch[i + 1..=i + radius])
-            .zip(scratch[i - radius..i].iter().rev())
-            .map(|((k, after), before)| k * (after - before))
-            .sum()
-    };
     let sign = if polarity > 0.0 {
         1.0
     } else if polarity < 0.0 {
@@ -406,36 +473,78 @@ pub fn probe<T: Pixel>(
     } else {
         0.0
     };
-    let centre = n / 2;
     let hr = kernel.half_range;
-    let mut best: Option<(usize, f32, f32, f32)> = None;
-    let mut prev = deriv(centre - hr - 1);
-    let mut cur = deriv(centre - hr);
+    let mut best: Option<(usize, f32, f32, f32, f32)> = None;
+    let mut prev = derivative(scratch, half_taps, centre - hr - 1);
+    let mut cur = derivative(scratch, half_taps, centre - hr);
     for i in centre - hr..=centre + hr {
-        let next = deriv(i + 1);
+        let next = derivative(scratch, half_taps, i + 1);
         let s = if sign == 0.0 { cur.signum() } else { sign };
         let (a, b, c) = (s * prev, s * cur, s * next);
-        if b >= min_strength && a < b && b >= c && best.is_none_or(|(_, _, bb, _)| b > bb) {
-            best = Some((i, a, b, c));
+        if b >= min_strength && a < b && b >= c && best.is_none_or(|(_, _, bb, ..)| b > bb) {
+            best = Some((i, a, b, c, s));
         }
         prev = cur;
         cur = next;
     }
-    let (i, a, b, c) = best?;
+    let (i, a, b, c, peak_sign) = best?;
     let (off, curvature) = peak_offset(a, b, c);
-    let t = i as f64 - reach + off;
-    let s = if sign == 0.0 { 1.0 } else { sign };
-    Some(ProbeEdge {
+    let width2 = if curvature < 0.0 {
+        -1.0 / curvature
+    } else {
+        f64::INFINITY
+    };
+    let strength = if sign == 0.0 { b } else { sign * b };
+    let edge = |t: f64| ProbeEdge {
         x: x + t * nx,
         y: y + t * ny,
         offset: t,
-        strength: s * b,
-        width2: if curvature < 0.0 {
-            -1.0 / curvature
-        } else {
-            f64::INFINITY
-        },
-    })
+        strength,
+        width2,
+    };
+    let ti = t_of(i);
+    let lever = kernel.plateau_lever;
+    if lever > 0.0 && width2.is_finite() {
+        // The derivative's levels `lever` px either side of the peak, interpolated between the
+        // samples' (which `extension` keeps inside the scratch).
+        let (inner, outer) = (
+            (i as f64 + off - lever).floor() as usize,
+            (i as f64 + off + lever).floor() as usize,
+        );
+        let (first, last) = (inner - radius, outer + 1 + radius);
+        if !(interpolable(img, x + t_of(first) * nx, y + t_of(first) * ny)
+            && interpolable(img, x + t_of(last) * nx, y + t_of(last) * ny))
+        {
+            return Some(edge(ti + off));
+        }
+        for k in (first..extension).chain(extension + n..=last) {
+            scratch[k] = sample(k);
+        }
+        let level = |m: usize, u: f64| {
+            let (d0, d1) = (
+                derivative(scratch, half_taps, m),
+                derivative(scratch, half_taps, m + 1),
+            );
+            let f = (u - t_of(m)) as f32;
+            peak_sign * (d0 + f * (d1 - d0))
+        };
+        let t = ti + off;
+        let (before, after) = (level(inner, t - lever), level(outer, t + lever));
+        if (after - before).abs() > MAX_PLATEAU_RISE * b {
+            return Some(edge(t));
+        }
+        // The blurred step between them, centred on the peak and of its width, comes off the
+        // peak's samples (module documentation).
+        let sigma = width2.sqrt();
+        let step = |u: f64| {
+            (f64::from(before) + f64::from(after - before) * norm_cdf((u - t) / sigma)) as f32
+        };
+        let (a2, b2, c2) = (a - step(ti - 1.0), b - step(ti), c - step(ti + 1.0));
+        if b2 > 0.0 && a2 < b2 && b2 >= c2 {
+            return Some(edge(ti + peak_offset(a2, b2, c2).0));
+        }
+    }
+    Some(edge(ti + off))
 }
 
 #[cfg(test)]
@@ -465,6 +574,78 @@ mod tests {
             s += f(k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
         }
         s * h / 3.0 * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    /// A vertical edge at x = `edge`, 16-bit: the face on the right with a reflectance rising by
+    /// `slope` (relative, per px) into it, blurred by `blur` after the reflectance, plus a slope
+    /// of `shared` grey levels per px over the whole image (the illumination's).
+    fn sloped_face_image(
+        w: usize,
+        h: usize,
+        edge: f64,
+        blur: f64,
+        slope: f64,
+        shared: f64,
+    ) -> Vec<u16> {
+        let (background, contrast) = (5000.0, 40000.0);
+        let row: Vec<u16> = (0..w)
+            .map(|c| {
+                let u = c as f64 - edge;
+                let cdf = 0.5 * (1.0 + erf(u / (blur * std::f64::consts::SQRT_2)));
+                let pdf = (-0.5 * (u / blur).powi(2)).exp()
+                    / (blur * (2.0 * std::f64::consts::PI).sqrt());
+                // The blur of step(u) * (1 + slope u).
+                let face = (1.0 + slope * u) * cdf + slope * blur * blur * pdf;
+                (background + shared * c as f64 + contrast * face).round() as u16
+            })
+            .collect();
+        row.repeat(h)
+    }
+
+    #[test]
+    fn the_plateau_lever_removes_the_shift_of_a_sloped_face() {
+        let (w, h, edge, blur) = (60, 12, 30.3, 1.2);
+        let plain = ProbeKernel::new(blur, 4.0).unwrap();
+        // Three widths of the derivative peak (blur, kernel and the interpolation's smoothing).
+        let lever = 3.0 * (2.0 * blur * blur + INTERPOLATION_VARIANCE).sqrt();
+        let levered = plain.clone().with_plateau_lever(lever).unwrap();
+        let mut scratch = Vec::new();
+        // The edge's position relative to the flat face's (the same sampling, so the same
+        // sub-pixel interpolation error, -0.008 px here).
+        let mut shift = |slope: f64, shared: f64, kernel: &ProbeKernel| {
+            let mut at = |data: &[u16]| {
+                let img = ImageView::contiguous(data, w, h).unwrap();
+                probe(&img, kernel, 29.6, 6.0, 1.0, 0.0, 1.0, 5.0, &mut scratch)
+                    .unwrap()
+                    .x
+            };
+            at(&sloped_face_image(w, h, edge, blur, slope, shared))
+                - at(&sloped_face_image(w, h, edge, blur, 0.0, 0.0))
+        };
+        // 1 % per px into the face: the plain peak moves by slope * width^2 = 0.035 px, the
+        // levered one by 0.002 px.
+        let moved = shift(0.01, 0.0, &plain);
+        assert!(moved > 0.03, "{moved}");
+        let moved = shift(0.01, 0.0, &levered);
+        assert!(moved.abs() < 0.003, "{moved}");
+        // A slope both sides share (100 grey levels per px on a 40000 contrast) moves neither.
+        for kernel in [&plain, &levered] {
+            let moved = shift(0.0, 100.0, kernel);
+            assert!(moved.abs() < 0.003, "{moved}");
+        }
+        // Where the image ends before the lever, the peak stays uncorrected.
+        let data = sloped_face_image(w, h, edge, blur, 0.01, 0.0);
+        let img = ImageView::contiguous(&data, w, h).unwrap();
+        let short = ProbeKernel::new(blur, 4.0)
+            .unwrap()
+            .with_plateau_lever(40.0)
+            .unwrap();
+        let (a, b) = (
+            probe(&img, &plain, 29.6, 6.0, 1.0, 0.0, 1.0, 5.0, &mut scratch).unwrap(),
+            probe(&img, &short, 29.6, 6.0, 1.0, 0.0, 1.0, 5.0, &mut scratch).unwrap(),
+        );
+        assert_eq!(a, b);
+        assert!(plain.with_plateau_lever(0.5).is_err());
     }
 
     #[test]

@@ -47,6 +47,10 @@ const STEP_TOLERANCE: f64 = 1e-5;
 const MAX_UNSETTLED_STEP: f64 = 1e-3;
 /// Step below which the Tukey phase hands over to the 0/1 phase, px or rad.
 const TUKEY_PHASE_TOLERANCE: f64 = 1e-2;
+/// Iterations of the 0/1 phase after which its inlier set is kept as it is: a point at the
+/// cut-off can flip in and out at every step, and the fit with it (3e-3 px to and fro for 30
+/// iterations on a dusty, textured face); either set is as good, the fit of a fixed one converges.
+const FROZEN_TRIM_AFTER: usize = 10;
 /// Largest inlier RMS residual of a geometric fit, as a fraction of the minor semi-axis: beyond
 /// it the points are not an ellipse (or the fit ran away), whatever the caller accepts.
 const MAX_RMS_FRACTION_OF_B: f64 = 0.1;
@@ -332,8 +336,10 @@ fn robust_gauss_newton<const P: usize, C>(
         for (i, row) in rows.iter_mut().enumerate() {
             *row = residual(&prepared, i);
         }
-        // Robust scale from the current residuals (MAD, floored).
-        if robust {
+        // Robust scale from the current residuals (MAD, floored); a 0/1 set kept past
+        // FROZEN_TRIM_AFTER.
+        let frozen = trimmed && iteration - phase_start >= FROZEN_TRIM_AFTER;
+        if robust && !frozen {
             for (a, row) in abs_res.iter_mut().zip(rows.iter()) {
                 *a = row.0.abs();
             }

@@ -6,7 +6,8 @@
 //! curvature-bias model. Cost is proportional to the contour length, not the frame.
 //!
 //! - [`fit_ellipse`]: coarse blob ([`locate`]) -> a wide band (a few decimation steps) -> a
-//!   narrow band with the smoothing matched to the measured blur and the bias correction.
+//!   narrow band with the smoothing matched to the measured blur, the bias correction and the
+//!   probes' plateau-slope correction (a textured face meeting the rim; edges module).
 //! - [`EllipseTracker`]: only the narrow band around the previous result; falls back to
 //!   [`fit_ellipse`] when the target is lost (too few inliers or a large residual). Once warm it
 //!   allocates nothing proportional to the frame, only to the number of sites.
@@ -234,6 +235,18 @@ fn kernel_sigma(bias_variance: f64) -> f64 {
         .clamp(1.0, 4.0)
 }
 
+/// The plateau lever of the narrow probes in widths of their derivative peaks (edges module):
+/// the peak's tail has faded to 1 % there.
+const PLATEAU_LEVER_WIDTHS: f64 = 3.0;
+
+/// The probe kernel of the narrow band and of tracking: smoothing matched to the blur variance
+/// `sigma_e^2`, peaks corrected for the plateaus' slopes.
+fn narrow_kernel(bias_variance: f64, half_range: f64) -> CoreResult<ProbeKernel> {
+    let sigma = kernel_sigma(bias_variance);
+    let peak_width = (bias_variance + sigma * sigma).sqrt();
+    ProbeKernel::new(sigma, half_range)?.with_plateau_lever(PLATEAU_LEVER_WIDTHS * peak_width)
+}
+
 /// One band pass and its fit; errors say why the target was not found.
 #[expect(clippy::too_many_arguments)]
 fn band_fit<T: Pixel>(
@@ -436,7 +449,7 @@ fn measure_full<T: Pixel>(
     let variance = given_variance.unwrap_or_else(|| {
         (median_f64(&mut band.width2) - sigma1 * sigma1).max(UNBLURRED_VARIANCE)
     });
-    let narrow = ProbeKernel::new(kernel_sigma(variance), DEFAULT_TRACK_RANGE)?;
+    let narrow = narrow_kernel(variance, DEFAULT_TRACK_RANGE)?;
     let mut result = first;
     for _ in 0..2 {
         let previous = result.fit.ellipse;
@@ -549,7 +562,7 @@ impl EllipseTracker {
     }
 
     fn adopt(&mut self, m: &EllipseMeasurement, dx: f64, dy: f64) -> CoreResult<()> {
-        let kernel = ProbeKernel::new(kernel_sigma(m.bias_variance), self.range)?;
+        let kernel = narrow_kernel(m.bias_variance, self.range)?;
         self.state = Some(TrackState {
             ellipse: shifted(&m.fit.ellipse, dx, dy),
             outward_sign: m.outward_sign,

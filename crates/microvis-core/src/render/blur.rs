@@ -20,7 +20,7 @@ pub struct BlurKernel {
     pub taps: [Vec<f64>; 3],
 }
 
-fn norm_cdf(z: f64) -> f64 {
+pub(crate) fn norm_cdf(z: f64) -> f64 {
     0.5 * libm::erfc(-z / std::f64::consts::SQRT_2)
 }
 
