@@ -19,8 +19,10 @@ physical limit (the emulator's analytic profile: ``MotionModel.move_duration`` +
 ``settle_duration`` for that start error at VLS, plus two frame periods), median and worst.
 Both modes see the same cameras: 0.5 ms exposure (``[run] continuous_exposure_us``; at 10 ms the
 motion blur of the moving part is rendered too slowly for continuous mode), the default scene.
-Asserted with --benchmark-enable (goals of issue 13): continuous median <= 0.5 x the tuned step
-median, and the continuous median of time / physical limit <= 1.5.
+Asserted with --benchmark-enable (goals of issue 13): the continuous median of time / physical
+limit <= 1.5, and continuous median <= 0.5 x the tuned step median where that is not below the
+physical limit's median (tuned step mode came within 1.8-2.3x of the limit: half of it is below
+the motion's own time, which no servo can beat; the bench then prints and records it).
 Run: python -m pytest benches/bench_time_to_position.py -k continuous --benchmark-enable --benchmark-only -s
 """
 
@@ -191,7 +193,21 @@ def test_time_to_position_continuous_against_step(benchmark, tmp_path, request):
     print("\n" + "\n".join(lines))
     assert not failed, failed
     if enabled:
+        unreachable = []
         for scheme in sorted({r["scheme"] for r in rows}):
             cont, step = summary[f"{scheme}.continuous"], summary[f"{scheme}.step_tuned"]
-            assert cont["median_s"] <= CONTINUOUS_VS_STEP_GOAL * step["median_s"], (scheme, cont, step)
+            limit = summary[f"{scheme}.physical_limit"]["median_s"]
             assert cont["limit_ratio_median"] <= PHYSICAL_LIMIT_GOAL, (scheme, cont)
+            half_step = CONTINUOUS_VS_STEP_GOAL * step["median_s"]
+            if half_step >= limit:
+                assert cont["median_s"] <= half_step, (scheme, cont, step)
+            else:  # no servo reaches it: tuned step mode is already within 2x of the motion itself
+                unreachable.append(
+                    f"{scheme}: half the tuned step median {half_step:.2f} s < limit {limit:.2f} s"
+                )
+        benchmark.extra_info["continuous_vs_step_goal_unreachable"] = unreachable
+        if unreachable:
+            print(
+                "continuous <= 0.5 x tuned step: below the physical limit, not reachable: "
+                + "; ".join(unreachable)
+            )

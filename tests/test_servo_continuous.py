@@ -272,11 +272,17 @@ def test_the_feeder_delivers_every_frame_of_the_grid_with_the_three_views_on_one
     assert feeder.in_flight == 2
     feeder.start()
     time.sleep(1.0)
+    after = time.monotonic()  # the verification at standstill takes the stream's next triple
+    verified = feeder.triple_after(after, 1.0)
+    assert all(f.meta["exposure_start"] >= after for f in verified)
+    assert verified[0].meta["exposure_start"] - after < 1 / 15 + 1e-6, "the first exposure after it"
     feeder.stop()
     assert not starts and feeder.error is None
     period = 1 / cameras[0].fps
     gaps = np.diff(pushed) / period
     assert len(pushed) >= 12 and np.allclose(gaps, 1.0, atol=1e-6), gaps
+    with pytest.raises(TimeoutError, match="no frame triple exposed after"):
+        feeder.triple_after(time.monotonic() + 10.0, 0.2)  # stopped: none comes
 
 
 def test_a_hold_band_holds_the_target_and_sends_nothing():

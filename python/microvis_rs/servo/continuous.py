@@ -43,10 +43,17 @@ import numpy as np
 
 from .. import _native
 from ..errors import SafetyError
-from ..vocabulary import GCS_AXES, POSE_KEYS, feature_difference, pose_vector, workspace_violation
+from ..vocabulary import (
+    GCS_AXES,
+    POSE_KEYS,
+    Measurement,
+    feature_difference,
+    pose_vector,
+    workspace_violation,
+)
 from .gains import Gains
 from .log import History, StepRecord
-from .loop import ServoResult, measure_mean
+from .loop import ServoResult, average_measurements, measure_mean
 from .model import StopCondition
 from .pbvc import PBVC
 from .rig import HexapodRig, grab_triple
@@ -70,9 +77,9 @@ class ContinuousSettings:
     retarget is a move and its settling (the continuous runs ended by chattering around the goal,
     and the verification at standstill then failed); ``broyden_min_motion``: IBVC
     with ``broyden_alpha`` updates its Jacobian once the motion since the last update reaches this
-    many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule (2: the pose is
-    then verified at standstill anyway, and each further frame costs a frame period of the loop's
-    rate, 0.067 s on the simulated rig);
+    many stop tolerances on some DOF; ``in_tolerance_frames``: N of the stop rule (1: the pose is
+    then verified at standstill anyway, and each further frame costs a frame period, 0.067 s on
+    the simulated rig: 0.07-0.2 s off every run of 16 against 2, none failing its verification);
     ``watchdog_periods``: k of the frame watchdog; ``divergence_ticks``: halt after this many
     consecutive ticks of growing error beyond ``divergence_factor`` times the initial one;
     ``max_time_s``: give up after this long; ``hold_s``: the stop rule counts only frames exposed
@@ -107,7 +114,7 @@ class ContinuousSettings:
     adaptive_gain: tuple[float, float, float] | None = None
     hold_band: float | None = 0.5
     broyden_min_motion: float = 10.0
-    in_tolerance_frames: int = 2
+    in_tolerance_frames: int = 1
     watchdog_periods: int = 3
     divergence_ticks: int = 10
     divergence_factor: float = 3.0
@@ -223,6 +230,13 @@ class _ControlMatrix:
         return np.asarray(self.source.model.control_matrix, float)
 
 
+def exposure_start(frame: Any) -> float:
+    """When a frame's exposure began: ``meta["exposure_start"]`` where the camera gives it, else
+    :func:`exposure_time`."""
+    meta = getattr(frame, "meta", {}) or {}
+    return float(meta["exposure_start"]) if "exposure_start" in meta else exposure_time(frame)
+
+
 def exposure_time(frame: Any) -> float:
     """When a frame was exposed (``time.monotonic()`` s): the middle of ``meta["exposure_start"]``
     and ``meta["exposure_end"]`` where the camera gives them, else the time its pose was sampled
@@ -251,6 +265,8 @@ class FrameFeeder:
         self.error: BaseException | None = None
         self.grabs = 0
         self.first_delivery: float | None = None  # the first triple's timestamp (the rig clock)
+        self._delivered: deque[list[Any]] = deque(maxlen=4)  # the newest triples, for triple_after
+        self._arrived = threading.Condition()
         self._stop = threading.Event()
         self._pool = ThreadPoolExecutor(max_workers=self.in_flight, thread_name_prefix="microvis-grab")
         self._thread = threading.Thread(target=self._run, name="microvis-feeder", daemon=True)
@@ -275,8 +291,31 @@ class FrameFeeder:
                 exposure = float(np.mean([exposure_time(f) for f in frames]))
                 self.engine.push(*(f.image for f in frames), exposure)
                 self.grabs += 1
+                with self._arrived:
+                    self._delivered.append(frames)
+                    self._arrived.notify_all()
         except BaseException as exc:  # kept for the loop to report
             self.error = exc
+            with self._arrived:
+                self._arrived.notify_all()
+
+    def triple_after(self, t: float, timeout_s: float) -> list[Any]:
+        """The first triple fed whose three exposures started at or after ``t`` (the rig clock):
+        the pose at standstill from the running stream, without stopping it and grabbing anew
+        (which cost the in-flight grabs and a wait for the next exposure: 2.6 frame periods from
+        the stop rule to the verified pose, against ~1.5 on the stream)."""
+        deadline = time.monotonic() + timeout_s
+        with self._arrived:
+            while True:
+                for frames in self._delivered:
+                    if min(exposure_start(f) for f in frames) >= t:
+                        return frames
+                if self.error is not None:
+                    raise self.error
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._thread.is_alive():
+                    raise TimeoutError(f"no frame triple exposed after {t:.3f} within {timeout_s} s")
+                self._arrived.wait(remaining)
 
     def stop(self) -> None:
         self._stop.set()
@@ -286,6 +325,25 @@ class FrameFeeder:
 
 #: The statuses of the ticks that measured the features (the engine's "command" and "hold").
 MEASURED = ("command", "hold")
+
+
+def verify_at_standstill(
+    rig: HexapodRig, feeder: FrameFeeder | None, on_target: float, settings: ContinuousSettings
+) -> Measurement:
+    """The mean of ``settings.verify_samples`` measurements of triples exposed after
+    ``on_target``, taken from the feeder's stream; grabbed anew where the stream has none in time
+    or its features fail (the rig then grabs again as it does in step mode)."""
+    if feeder is not None:
+        try:
+            measured, after = [], on_target
+            for _ in range(settings.verify_samples):
+                frames = feeder.triple_after(after, settings.watchdog_periods * settings.period_s)
+                measured.append(rig.measure_frames(frames))
+                after = max(exposure_start(f) for f in frames) + 1e-9
+            return average_measurements(measured)
+        except (TimeoutError, _native.FeatureNotFound):
+            pass
+    return measure_mean(rig, settings.verify_samples)
 
 
 def _tick_timing(d: Mapping[str, Any]) -> dict[str, Any]:
@@ -518,7 +576,6 @@ def run_continuous(
                         return finish("halted", "watchdog", "no decision from the loop in time", e)
                     newest: dict[str, Any] | None = None  # the batch's newest command
                     newest_record: StepRecord | None = None
-                    measured: dict[str, Any] | None = None  # its newest command or hold
                     for d in decisions:
                         ticks += 1
                         status = d["status"]
@@ -553,7 +610,6 @@ def run_continuous(
                         history.append(record)
                         if status not in MEASURED:
                             continue
-                        measured = d
                         if status == "command":
                             newest, newest_record = d, record
                         e = np.asarray(d["error"])
@@ -587,13 +643,12 @@ def run_continuous(
                         engine.sent(newest["index"], time.monotonic())
                         commands += 1
                         newest_record.move_s = time.monotonic() - t0
-                    if measured is not None:
-                        refresh_control(measured)
+                        refresh_control(newest)
                     reached = in_tolerance >= settings.in_tolerance_frames
-                close_engine()
                 hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
                 t0 = time.monotonic()
-                measurement = measure_mean(rig, settings.verify_samples)
+                measurement = verify_at_standstill(rig, feeder, rig.clock.now(), settings)
+                close_engine()
                 e, info = source.error(measurement)
                 # the ticks' feature error (PBVC's own error info has none): one shape for every record
                 info = {**info, "feature_error": -feature_difference(control.goal, measurement.s)}

@@ -138,6 +138,10 @@ class HexapodRig:
         started = self.clock.now()
         frames = self._grab()
         self.timing["frames_s"] += self.clock.now() - started
+        return self.measure_frames(frames)
+
+    def measure_frames(self, frames: Sequence[Any]) -> Measurement:
+        """The measurement of a triple grabbed elsewhere (continuous mode's frame feeder)."""
         if self.on_frames is not None:
             self.on_frames(frames)
         images = [frame.image for frame in frames]
