@@ -456,8 +456,11 @@ def test_continuous_mode_converges_over_gcs_on_the_separate_process_rig(continuo
     assert (
         header["latency_compensation"] and header["command_delay_s"] == emulator_motion()["command_delay_s"]
     )
-    commands = [r for r in result.history if r.extra.get("tick", {}).get("status") == "command"]
-    assert len(commands) == result.steps >= 2 and result.history.records[-1].extra["verify"]
+    statuses = [r.extra["tick"]["status"] for r in result.history if "tick" in r.extra]
+    # the fast preset (20 mm/s) can reach the goal on its first command, seen by the next frame
+    measured = [s for s in statuses if s in ("command", "hold")]
+    assert statuses.count("command") == result.steps >= 1 and len(measured) >= 2, statuses
+    assert result.history.records[-1].extra["verify"]
     # Judged by the true pose the emulator publishes (the frames' meta): within the 5 um stop
     # plus the hexapod's repeatability.
     true_pose = rig.cameras[0].camera.grab(2.0).meta["pose"]  # type: ignore[attr-defined]

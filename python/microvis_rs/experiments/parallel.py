@@ -121,9 +121,15 @@ class _Worker:
         self.ready = False
         self.sent: collections.deque[Any] = collections.deque()
 
-    def send(self, chunk: list[Any]) -> None:
-        self.connection.send(chunk)
+    def send(self, chunk: list[Any]) -> bool:
+        """Sends ``chunk``; False when the worker is already gone (its pipe broke): then none of it
+        counts as sent, and the death is handled as any other."""
+        try:
+            self.connection.send(chunk)
+        except OSError:
+            return False
         self.sent.extend(chunk)
+        return True
 
     def receive(self) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
         """The rows that have arrived, and whether the worker is still alive (asked first: what a
@@ -174,7 +180,9 @@ def _local(
             for worker in pool:
                 size = chunk_size(len(pending), len(pool))
                 if worker.ready and pending and len(worker.sent) < size:
-                    worker.send([pending.popleft() for _ in range(min(size, len(pending)))])
+                    chunk = [pending.popleft() for _ in range(min(size, len(pending)))]
+                    if not worker.send(chunk):  # it died since its last answer: back to the queue
+                        pending.extendleft(reversed(chunk))
             wait([w.connection for w in pool] + [w.process.sentinel for w in pool])
             for worker in list(pool):
                 rows, alive = worker.receive()

@@ -117,7 +117,7 @@ class SimCamera:
         self,
         scene: Scene,
         index: int,
-        pose_source: Callable[[], Sequence[float] | PoseSample],
+        pose_source: Callable[..., Sequence[float] | PoseSample],
         *,
         seed: int = 0,
         drop_rate: float = 0.0,
