@@ -41,9 +41,10 @@ class HexapodController:
         self.errors = MoveErrors(config, seed)
         self._lock = threading.Lock()
         self._started = clock.now()
-        self._trajectory = self.motion.at_rest(config.initial_pose, (0.0,) * 6, self._started)
-        # (since, trajectory) and (since, total push), oldest first: the true pose at a past instant
-        self._trajectories: deque[tuple[float, Trajectory]] = deque([(-math.inf, self._trajectory)])
+        at_rest = self.motion.at_rest(config.initial_pose, (0.0,) * 6, self._started)
+        # (since, trajectory) and (since, total push), oldest first: the true pose at a past
+        # instant; the newest entries are the present ones
+        self._trajectories: deque[tuple[float, Trajectory]] = deque([(-math.inf, at_rest)])
         self._pushes: deque[tuple[float, tuple[float, ...]]] = deque([(-math.inf, (0.0,) * 6)])
         self.target: list[float] = list(config.initial_pose)
         self.velocity: float = config.velocity_mm_s
@@ -82,13 +83,12 @@ class HexapodController:
 
     @property
     def trajectory(self) -> Trajectory:
-        return self._trajectory
+        return self._trajectories[-1][1]
 
     @trajectory.setter
     def trajectory(self, trajectory: Trajectory) -> None:
         """Every re-plan starts at ``clock.now()`` (the command's time): kept with it for
         :meth:`pose_sample` at past instants."""
-        self._trajectory = trajectory
         _keep(self._trajectories, self.clock.now(), trajectory)
 
     def pose_sample(self, at: float | None = None) -> PoseSample:
