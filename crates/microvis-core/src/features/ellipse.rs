@@ -481,6 +481,12 @@ impl FitScratch {
     pub fn supports(&self, i: usize) -> bool {
         self.solver.weights.get(i).is_some_and(|&w| w > 0.0)
     }
+    /// The residual of each point in the last fit's final iteration, px: its orthogonal
+    /// distance with the curvature-bias shift (smooth along the rim), at parameters within the
+    /// step tolerance of the result.
+    pub fn residuals(&self) -> impl ExactSizeIterator<Item = f64> + '_ {
+        self.solver.rows.iter().map(|row| row.0)
+    }
 }
 
 /// Foot point of `(u, v)` (ellipse frame) on the ellipse of semi-axes `a, b`: the eccentric

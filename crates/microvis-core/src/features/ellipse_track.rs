@@ -115,6 +115,8 @@ struct Band {
     /// The residuals behind the calibrated std and the log edge strengths behind the
     /// reflectance bias bound (noise_scale).
     residuals: Vec<f64>,
+    /// `sigma_e^2` the edge profiles of the last pass showed, px^2.
+    measured_variance: f64,
     /// Points kept by the occluder test, and those the first fit supported.
     keep: Vec<bool>,
     supported: Vec<bool>,
@@ -219,12 +221,12 @@ fn median_f64(values: &mut [f64]) -> f64 {
     *values.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
-fn median_abs_f32(values: &mut [f32]) -> f32 {
-    for v in values.iter_mut() {
-        *v = v.abs();
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f32::total_cmp).1
+/// The median of the magnitudes of `values`, which keep their order (`scratch` is reused).
+fn median_abs_f32(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend(values.iter().map(|v| v.abs()));
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// The smoothing sigma matched to a blur variance (>= 1 px: finer kernels lock to pixels).
@@ -247,7 +249,8 @@ fn narrow_kernel(bias_variance: f64, half_range: f64) -> CoreResult<ProbeKernel>
     ProbeKernel::new(sigma, half_range)?.with_plateau_lever(PLATEAU_LEVER_WIDTHS * peak_width)
 }
 
-/// One band pass and its fit; errors say why the target was not found.
+/// One band pass and its fit, its std the plain least-squares one ([`with_uncertainty`] gives
+/// the pass a result is kept from its calibrated one); errors say why the target was not found.
 #[expect(clippy::too_many_arguments)]
 fn band_fit<T: Pixel>(
     img: &ImageView<'_, T>,
@@ -374,31 +377,42 @@ fn band_fit<T: Pixel>(
             fit.inliers, counts.sites, fit.rms_px
         )));
     }
-    let mut fit = noise_scale::calibrated(
-        fit,
-        &band.points,
-        &band.anomalies,
-        |i| band.fit.supports(i),
-        &mut band.residuals,
-    );
-    let reflectance = noise_scale::reflectance_bias(
-        &band.points,
-        &band.anomalies,
-        &band.strength,
-        measured_variance + kernel.sigma().powi(2),
-        2.0 * params.site_spacing,
-        &mut band.residuals,
-    );
-    for b in &mut fit.bias_bound[..2] {
-        *b = b.hypot(reflectance);
-    }
+    band.measured_variance = measured_variance;
     Ok(EllipseMeasurement {
         fit,
         outward_sign: sign,
         bias_variance,
-        strength: median_abs_f32(&mut band.strength),
+        strength: median_abs_f32(&band.strength, &mut band.scratch),
         sites: counts.sites,
     })
+}
+
+/// `m`, the result of the last [`band_fit`] into `band` with `kernel`, with its uncertainty:
+/// the std calibrated to the rim's noise and the bias bounds of the rim's shape and the face's
+/// reflectance (noise_scale), from that pass's points.
+fn with_uncertainty(
+    mut m: EllipseMeasurement,
+    kernel: &ProbeKernel,
+    site_spacing: f64,
+    band: &mut Band,
+) -> EllipseMeasurement {
+    band.residuals.clear();
+    band.residuals.extend(band.fit.residuals());
+    m.fit = noise_scale::calibrated(m.fit, &mut band.residuals, &band.anomalies, |i| {
+        band.fit.supports(i)
+    });
+    let reflectance = noise_scale::reflectance_bias(
+        &band.points,
+        &band.anomalies,
+        &band.strength,
+        band.measured_variance + kernel.sigma().powi(2),
+        2.0 * site_spacing,
+        &mut band.residuals,
+    );
+    for b in &mut m.fit.bias_bound[..2] {
+        *b = b.hypot(reflectance);
+    }
+    m
 }
 
 /// A bound of how far apart the contours of two ellipses lie, px: the centres' distance, plus the
@@ -470,7 +484,7 @@ fn measure_full<T: Pixel>(
             break;
         }
     }
-    Ok(result)
+    Ok(with_uncertainty(result, &narrow, params.site_spacing, band))
 }
 
 /// The dominant ellipse of `img` (or its ROI `[x0, y0, width, height]`), in image coordinates.
@@ -608,6 +622,7 @@ impl EllipseTracker {
                     predicted = m.fit.ellipse;
                     continue;
                 }
+                m = with_uncertainty(m, &s.kernel, params.site_spacing, &mut self.band);
                 self.state.as_mut().expect("state checked above").ellipse =
                     shifted(&m.fit.ellipse, dx, dy);
                 m.fit.ellipse = shifted(&m.fit.ellipse, dx, dy);

@@ -104,7 +104,7 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
         .iter()
         .fold((f32::MAX, f32::MIN), |(l, u), &v| (l.min(v), u.max(v)));
     let (threshold, contrast) = otsu(&dec, lo, hi);
-    let noise = decimated_noise(&dec, dw, dh);
+    let noise = decimated_noise(&dec, dw);
     if contrast < MIN_CONTRAST_SNR * noise {
         return Err(CoreError::FeatureNotFound(format!(
             "no target: contrast {contrast:.1} is below {MIN_CONTRAST_SNR} x the noise ({noise:.2})"
@@ -180,17 +180,23 @@ fn decimate<T: Pixel>(img: &ImageView<'_, T>, step: usize, dw: usize, dh: usize)
 
 /// Least-squares passes of the background surface (each after excluding the previous outliers).
 const BACKGROUND_PASSES: usize = 3;
-/// The surface is fitted to every this many pixels of the decimated image (six parameters need
-/// far fewer than its 32k pixels; the full set cost ~1.5 ms of the full-frame search).
-const BACKGROUND_SUBSAMPLE: usize = 5;
+/// The surface is fitted to a grid of every this many rows and columns of the decimated image
+/// (six parameters need far fewer than its 32k pixels; the full set cost ~1.5 ms of the
+/// full-frame search, every 5th pixel 0.4 ms).
+const BACKGROUND_GRID: usize = 4;
 /// Residuals beyond this many robust sigmas are not background.
 const BACKGROUND_OUTLIER_SIGMAS: f32 = 3.0;
 
-/// The monomials `1, x, y, x^2, xy, y^2` of a decimated pixel, `x, y` scaled to [-1, 1].
-fn quadratic_terms(col: usize, row: usize, dw: usize, dh: usize) -> [f64; 6] {
-    let x = 2.0 * col as f64 / (dw - 1) as f64 - 1.0;
-    let y = 2.0 * row as f64 / (dh - 1) as f64 - 1.0;
-    [1.0, x, y, x * x, x * y, y * y]
+/// Decimated coordinates scaled to [-1, 1] (the surface's variables), one per column or row.
+fn unit_coordinates(n: usize) -> Vec<f64> {
+    (0..n)
+        .map(|i| 2.0 * i as f64 / (n - 1) as f64 - 1.0)
+        .collect()
+}
+
+/// The monomials `1, x, y, x^2, xy, y^2`.
+fn quadratic_terms(x: f64, y: f64) -> nalgebra::Vector6<f64> {
+    nalgebra::Vector6::new(1.0, x, y, x * x, x * y, y * y)
 }
 
 /// `dec` minus the variation of its smooth background (module documentation): the quadratic
@@ -199,26 +205,33 @@ fn quadratic_terms(col: usize, row: usize, dw: usize, dh: usize) -> [f64; 6] {
 /// the frame centre. Unchanged when the fit is degenerate.
 fn flatten_background(mut dec: Vec<f32>, dw: usize, dh: usize) -> Vec<f32> {
     let border = (dw.min(dh) / 16).max(2);
-    let in_border = |i: usize| {
-        let (col, row) = (i % dw, i / dw);
-        col < border || row < border || col + border >= dw || row + border >= dh
-    };
+    let (xs, ys) = (unit_coordinates(dw), unit_coordinates(dh));
+    // The grid's samples: (index, terms), the border band's flagged.
+    let samples: Vec<(usize, nalgebra::Vector6<f64>, bool)> = (0..dh)
+        .step_by(BACKGROUND_GRID)
+        .flat_map(|row| (0..dw).step_by(BACKGROUND_GRID).map(move |col| (row, col)))
+        .map(|(row, col)| {
+            let in_border =
+                col < border || row < border || col + border >= dw || row + border >= dh;
+            (row * dw + col, quadratic_terms(xs[col], ys[row]), in_border)
+        })
+        .collect();
     let mut coef = nalgebra::Vector6::<f64>::zeros();
-    let mut residuals = Vec::with_capacity(dec.len() / BACKGROUND_SUBSAMPLE + 1);
+    let mut residuals = Vec::with_capacity(samples.len());
     let mut limit: Option<f32> = None;
     for _ in 0..BACKGROUND_PASSES {
         let (mut ata, mut atb) = (
             nalgebra::Matrix6::<f64>::zeros(),
             nalgebra::Vector6::zeros(),
         );
-        for (i, &v) in dec.iter().enumerate().step_by(BACKGROUND_SUBSAMPLE) {
-            let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
+        for (i, t, in_border) in &samples {
+            let v = dec[*i];
             let background = match limit {
-                None => in_border(i),
+                None => *in_border,
                 Some(l) => (v - t.dot(&coef) as f32).abs() <= l,
             };
             if background {
-                ata.ger(1.0, &t, &t, 1.0);
+                ata.ger(1.0, t, t, 1.0);
                 atb += t * f64::from(v);
             }
         }
@@ -228,22 +241,28 @@ fn flatten_background(mut dec: Vec<f32>, dw: usize, dh: usize) -> Vec<f32> {
         coef = solved;
         residuals.clear();
         residuals.extend(
-            dec.iter()
-                .enumerate()
-                .step_by(BACKGROUND_SUBSAMPLE)
-                .map(|(i, &v)| {
-                    let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
-                    (v - t.dot(&coef) as f32).abs()
-                }),
+            samples
+                .iter()
+                .map(|(i, t, _)| (dec[*i] - t.dot(&coef) as f32).abs()),
         );
         let mid = residuals.len() / 2;
         let mad = *residuals.select_nth_unstable_by(mid, f32::total_cmp).1;
         limit = Some(BACKGROUND_OUTLIER_SIGMAS * 1.4826 * mad.max(1e-3));
     }
     // The level at the frame centre (the constant term) stays: contrasts keep their scale.
-    for (i, v) in dec.iter_mut().enumerate() {
-        let t = nalgebra::Vector6::from(quadratic_terms(i % dw, i / dw, dw, dh));
-        *v -= (t.dot(&coef) - coef[0]) as f32;
+    // Per row the surface is a quadratic in x: c0 + c1 x + c3 x^2 with c0, c1 depending on y.
+    let [_, cx, cy, cxx, cxy, cyy] = coef.into();
+    let xs: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
+    for (row, values) in dec.chunks_exact_mut(dw).enumerate() {
+        let y = ys[row];
+        let (c0, c1, c2) = (
+            (cy * y + cyy * y * y) as f32,
+            (cx + cxy * y) as f32,
+            cxx as f32,
+        );
+        for (v, &x) in values.iter_mut().zip(&xs) {
+            *v -= c0 + x * (c1 + c2 * x);
+        }
     }
     dec
 }
@@ -282,12 +301,16 @@ fn otsu(values: &[f32], lo: f32, hi: f32) -> (f32, f32) {
     )
 }
 
+/// Horizontal differences behind the noise estimate: one every this many pixels (a median of
+/// ~2k differences is good to a few %, all 32k took 0.1 ms).
+const NOISE_SUBSAMPLE: usize = 16;
+
 /// Noise sigma of the decimated image from the median absolute horizontal difference.
-fn decimated_noise(dec: &[f32], dw: usize, dh: usize) -> f32 {
-    let mut diffs: Vec<f32> = (0..dh)
-        .flat_map(|r| (1..dw).map(move |c| (r, c)))
-        .step_by(3)
-        .map(|(r, c)| (dec[r * dw + c] - dec[r * dw + c - 1]).abs())
+fn decimated_noise(dec: &[f32], dw: usize) -> f32 {
+    let mut diffs: Vec<f32> = (1..dec.len())
+        .step_by(NOISE_SUBSAMPLE)
+        .filter(|i| i % dw != 0)
+        .map(|i| (dec[i] - dec[i - 1]).abs())
         .collect();
     if diffs.is_empty() {
         return 0.0;
@@ -297,59 +320,105 @@ fn decimated_noise(dec: &[f32], dw: usize, dh: usize) -> f32 {
     med / (0.6745 * std::f32::consts::SQRT_2)
 }
 
-/// 4-connected components of `dec >= threshold` and of its complement, with their moments.
+/// A run of equal class in a row of the decimated image: columns `[start, end)`.
+#[derive(Clone, Copy)]
+struct Run {
+    row: usize,
+    start: usize,
+    end: usize,
+    high: bool,
+}
+
+/// The representative of run `i` (union-find with path halving).
+fn find(parent: &mut [usize], mut i: usize) -> usize {
+    while parent[i] != i {
+        parent[i] = parent[parent[i]];
+        i = parent[i];
+    }
+    i
+}
+
+/// 4-connected components of `dec >= threshold` and of its complement, with their moments,
+/// in the raster order of their first pixel. Labelled by runs: each row splits into runs of
+/// one class, a run joins the runs of its class it overlaps in the row above (union-find), and
+/// the moments of a run have a closed form; the per-pixel work is one comparison.
 fn components(dec: &[f32], dw: usize, dh: usize, threshold: f32) -> Vec<Component> {
-    let mut label = vec![u32::MAX; dw * dh];
-    let mut comps = Vec::new();
-    let mut stack = Vec::new();
-    for start in 0..dw * dh {
-        if label[start] != u32::MAX {
-            continue;
+    let mut runs: Vec<Run> = Vec::new();
+    let mut parent: Vec<usize> = Vec::new();
+    let mut above = 0..0; // the previous row's runs
+    for (row, values) in dec.chunks_exact(dw).enumerate() {
+        let first = runs.len();
+        let mut start = 0;
+        while start < dw {
+            let high = values[start] >= threshold;
+            let end = start
+                + values[start..]
+                    .iter()
+                    .position(|&v| (v >= threshold) != high)
+                    .unwrap_or(dw - start);
+            runs.push(Run {
+                row,
+                start,
+                end,
+                high,
+            });
+            parent.push(runs.len() - 1);
+            start = end;
         }
-        let high = dec[start] >= threshold;
-        let id = comps.len() as u32;
-        let mut c = Component {
-            high,
-            area: 0,
-            sx: 0.0,
-            sy: 0.0,
-            sxx: 0.0,
-            sxy: 0.0,
-            syy: 0.0,
-            touches_border: false,
-        };
-        label[start] = id;
-        stack.push(start);
-        while let Some(i) = stack.pop() {
-            let (r, col) = (i / dw, i % dw);
-            let (x, y) = (col as f64, r as f64);
-            c.area += 1;
-            c.sx += x;
-            c.sy += y;
-            c.sxx += x * x;
-            c.sxy += x * y;
-            c.syy += y * y;
-            c.touches_border |= r == 0 || col == 0 || r == dh - 1 || col == dw - 1;
-            let mut visit = |j: usize| {
-                if label[j] == u32::MAX && (dec[j] >= threshold) == high {
-                    label[j] = id;
-                    stack.push(j);
+        // Runs of one row alternate in class and tile it, so each overlaps a contiguous span
+        // of the runs above: merge the two rows like sorted lists.
+        let mut j = above.start;
+        for i in first..runs.len() {
+            let run = runs[i];
+            while j < above.end && runs[j].end <= run.start {
+                j += 1;
+            }
+            let mut k = j;
+            while k < above.end && runs[k].start < run.end {
+                if runs[k].high == run.high {
+                    let (a, b) = (find(&mut parent, i), find(&mut parent, k));
+                    // The earlier run represents: components stay in raster order.
+                    parent[a.max(b)] = a.min(b);
                 }
-            };
-            if col > 0 {
-                visit(i - 1);
-            }
-            if col + 1 < dw {
-                visit(i + 1);
-            }
-            if r > 0 {
-                visit(i - dw);
-            }
-            if r + 1 < dh {
-                visit(i + dw);
+                k += 1;
             }
         }
-        comps.push(c);
+        above = first..runs.len();
+    }
+    let mut index = vec![usize::MAX; runs.len()];
+    let mut comps: Vec<Component> = Vec::new();
+    for (i, run) in runs.iter().enumerate() {
+        let root = find(&mut parent, i);
+        if index[root] == usize::MAX {
+            index[root] = comps.len();
+            comps.push(Component {
+                high: run.high,
+                area: 0,
+                sx: 0.0,
+                sy: 0.0,
+                sxx: 0.0,
+                sxy: 0.0,
+                syy: 0.0,
+                touches_border: false,
+            });
+        }
+        let c = &mut comps[index[root]];
+        // Sums over the columns s..e-1: n, sum x and sum x^2 in closed form.
+        let (n, s, e) = (
+            (run.end - run.start) as f64,
+            run.start as f64,
+            run.end as f64,
+        );
+        let y = run.row as f64;
+        let sum_x = 0.5 * n * (s + e - 1.0);
+        let squares = |m: f64| (m - 1.0) * m * (2.0 * m - 1.0) / 6.0; // sum of k^2, k < m
+        c.area += run.end - run.start;
+        c.sx += sum_x;
+        c.sy += n * y;
+        c.sxx += squares(e) - squares(s);
+        c.sxy += y * sum_x;
+        c.syy += n * y * y;
+        c.touches_border |= run.row == 0 || run.row == dh - 1 || run.start == 0 || run.end == dw;
     }
     comps
 }
@@ -372,4 +441,71 @@ fn moment_ellipse(c: &Component) -> Option<Ellipse> {
     }
     let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
     Ellipse::new(mx, my, 2.0 * l1.sqrt(), 2.0 * l2.sqrt(), theta).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bright ring (with a dark hole, holding a bright dot) on a dark background that a
+    /// bright bar touching the right border crosses: the components, their order and moments.
+    #[test]
+    fn components_are_labelled_with_their_moments() {
+        let (dw, dh) = (24, 20);
+        let (cx, cy) = (9.0, 10.0);
+        let mut dec = vec![0f32; dw * dh];
+        for row in 0..dh {
+            for col in 0..dw {
+                let r = ((col as f64 - cx).powi(2) + (row as f64 - cy).powi(2)).sqrt();
+                let ring = (4.0..7.5).contains(&r);
+                let dot = r < 1.0;
+                let bar = col >= 20 && (8..12).contains(&row);
+                dec[row * dw + col] = if ring || dot || bar { 1.0 } else { 0.0 };
+            }
+        }
+        let comps = components(&dec, dw, dh, 0.5);
+        // Reference: the moments summed pixel by pixel, per class and connectivity by hand.
+        let moments = |pred: &dyn Fn(usize, usize) -> bool| {
+            let (mut n, mut sx, mut sxx, mut sxy) = (0usize, 0.0, 0.0, 0.0);
+            for row in 0..dh {
+                for col in 0..dw {
+                    if pred(row, col) {
+                        n += 1;
+                        sx += col as f64;
+                        sxx += (col * col) as f64;
+                        sxy += (col * row) as f64;
+                    }
+                }
+            }
+            (n, sx, sxx, sxy)
+        };
+        let radius =
+            |row: usize, col: usize| ((col as f64 - cx).powi(2) + (row as f64 - cy).powi(2)).sqrt();
+        let ring = moments(&|row, col| (4.0..7.5).contains(&radius(row, col)));
+        let hole = moments(&|row, col| (1.0..4.0).contains(&radius(row, col)));
+        let dot = moments(&|row, col| radius(row, col) < 1.0);
+        // Background (row 0), ring (row 3), hole (row 7), bar (row 8, touching the border), dot
+        // (row 10): the raster order of their first pixels.
+        assert_eq!(comps.len(), 5);
+        let by_area = |n: usize| comps.iter().find(|c| c.area == n).unwrap();
+        for (m, high, border) in [
+            (ring, true, false),
+            (hole, false, false),
+            (dot, true, false),
+        ] {
+            let c = by_area(m.0);
+            assert_eq!((c.high, c.touches_border), (high, border));
+            assert!((c.sx - m.1).abs() < 1e-9 && (c.sxx - m.2).abs() < 1e-9);
+            assert!((c.sxy - m.3).abs() < 1e-9);
+        }
+        assert!(!comps[0].high && comps[0].touches_border);
+        assert_eq!(comps[0].area + ring.0 + hole.0 + dot.0 + 4 * 4, dw * dh);
+        assert!(
+            comps
+                .iter()
+                .any(|c| c.high && c.touches_border && c.area == 16)
+        );
+        let classes: Vec<bool> = comps.iter().map(|c| c.high).collect();
+        assert_eq!(classes, [false, true, false, true, true]);
+    }
 }

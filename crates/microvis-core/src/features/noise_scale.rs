@@ -17,7 +17,7 @@
 //! from frame to frame (45-83x the scatter on the realistic preset's 15 % occlusion), so folding
 //! it in made a feature weighting by `std` distrust the occluded ellipses' small noise.
 
-use crate::features::ellipse::{EllipseFit, orthogonal_distance};
+use crate::features::ellipse::EllipseFit;
 use std::f64::consts::PI;
 
 /// Sites between the residuals of a second difference: beyond the probe's correlation length
@@ -49,24 +49,23 @@ pub fn largest_gap(anomalies: impl IntoIterator<Item = f64>) -> f64 {
 /// `fit` with its covariance scaled to the noise measured on the rim, and the bias bound of the
 /// rim's correlated shape error when the rim has a gap (module documentation); unchanged with too
 /// few points.
-/// `points` are in site order along the rim, at eccentric anomalies `anomalies`; `supports(i)`
-/// tells the points the fit kept: only they cover the rim (an occluder's edge found near the rim
-/// but rejected by the fit is a gap, not rim). `scratch` is reused for the residuals (the
-/// tracking step allocates nothing once warm).
+/// `residuals` are the points' residuals to the fit, in site order along the rim, at eccentric
+/// anomalies `anomalies` (overwritten: the second differences are formed in place, so the
+/// tracking step allocates nothing once warm); `supports(i)` tells the points the fit kept: only
+/// they cover the rim (an occluder's edge found near the rim but rejected by the fit is a gap,
+/// not rim).
 pub fn calibrated(
     fit: EllipseFit,
-    points: &[[f64; 2]],
+    residuals: &mut Vec<f64>,
     anomalies: &[f64],
     supports: impl Fn(usize) -> bool,
-    scratch: &mut Vec<f64>,
 ) -> EllipseFit {
-    if points.len() < MIN_POINTS.max(2 * LAG + 1) {
+    let points = residuals.len();
+    if points < MIN_POINTS.max(2 * LAG + 1) {
         return fit;
     }
-    scratch.clear();
-    scratch.extend(points.iter().map(|&q| orthogonal_distance(&fit.ellipse, q)));
     // Second differences in place: entry i only needs entries i, i + LAG and i + 2 LAG.
-    let d2 = scratch;
+    let d2 = residuals;
     for i in 0..d2.len() - 2 * LAG {
         d2[i] = (d2[i] - 2.0 * d2[i + LAG] + d2[i + 2 * LAG]).powi(2);
     }
@@ -88,7 +87,7 @@ pub fn calibrated(
     let noise_k = noise_var / residual_var;
     // The shape part, correlated along the rim, only biases a fit whose rim has a gap.
     let bias_k = if largest_gap(covered) > MAX_WHOLE_RIM_GAP {
-        (residual_var - noise_var) * SHAPE_CORRELATION * points.len() as f64 / residual_var
+        (residual_var - noise_var) * SHAPE_CORRELATION * points as f64 / residual_var
     } else {
         0.0
     };
@@ -179,8 +178,16 @@ pub fn reflectance_bias(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::features::ellipse::{Ellipse, FitOptions, fit_geometric};
+    use crate::features::ellipse::{
+        Ellipse, EllipseFit, FitOptions, fit_geometric, orthogonal_distance,
+    };
     use crate::render::noise::Rng;
+
+    fn residuals(fit: &EllipseFit, pts: &[[f64; 2]]) -> Vec<f64> {
+        pts.iter()
+            .map(|&q| orthogonal_distance(&fit.ellipse, q))
+            .collect()
+    }
 
     /// Points of a rim with a smooth shape error `shape` px and independent noise `noise` px.
     fn rim(shape: f64, noise: f64, seed: u64, gap: f64) -> (Vec<[f64; 2]>, Vec<f64>, Ellipse) {
@@ -211,7 +218,7 @@ mod tests {
         for seed in 0..60 {
             let (pts, ts, e) = rim(0.7, 0.05, seed, 0.0);
             let fit = fit_geometric(&pts, Some(&ts), &e, &opts).unwrap();
-            let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
+            let cal = calibrated(fit, &mut residuals(&fit, &pts), &ts, |_| true);
             assert!(cal.std[0] < 0.2 * fit.std[0]);
             assert_eq!(cal.bias_bound, [0.0; 5]);
             xs.push(cal.ellipse.xc);
@@ -228,7 +235,7 @@ mod tests {
     fn a_rim_with_a_gap_reports_the_bias_its_shape_may_carry() {
         let (pts, ts, e) = rim(0.7, 0.05, 1, 0.6);
         let fit = fit_geometric(&pts, Some(&ts), &e, &FitOptions::default()).unwrap();
-        let cal = calibrated(fit, &pts, &ts, |_| true, &mut Vec::new());
+        let cal = calibrated(fit, &mut residuals(&fit, &pts), &ts, |_| true);
         let err = (cal.ellipse.xc - e.xc).hypot(cal.ellipse.yc - e.yc);
         let total = |i: usize| cal.std[i].hypot(cal.bias_bound[i]);
         assert!(

@@ -18,19 +18,27 @@ pub const WINDOW: usize = 32;
 /// that of the ellipse's arc through the same sites.
 const STRAIGHTER: f64 = 0.5;
 
-/// RMS distance of `pts` to their total-least-squares line.
-fn line_rms(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
-    let n = pts.clone().count() as f64;
-    let (mx, my) = pts
-        .clone()
-        .fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));
-    let (sxx, syy, sxy) = pts.fold((0.0, 0.0, 0.0), |(a, b, c), p| {
-        let (dx, dy) = (p[0] - mx, p[1] - my);
-        (a + dx * dx / n, b + dy * dy / n, c + dx * dy / n)
-    });
+/// RMS distance of `pts` to their total-least-squares line, in one pass (moments about the
+/// first point: a window spans a few tens of px, so the sums lose nothing).
+fn line_rms(mut pts: impl Iterator<Item = [f64; 2]>) -> f64 {
+    let Some(origin) = pts.next() else {
+        return 0.0;
+    };
+    let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in pts {
+        let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
+        n += 1.0;
+        sx += dx;
+        sy += dy;
+        sxx += dx * dx;
+        syy += dy * dy;
+        sxy += dx * dy;
+    }
+    let (mx, my) = (sx / n, sy / n);
+    let (cxx, cyy, cxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
     // Smallest eigenvalue of the 2x2 scatter matrix.
-    let half_trace = 0.5 * (sxx + syy);
-    let smallest = half_trace - (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
+    let half_trace = 0.5 * (cxx + cyy);
+    let smallest = half_trace - (0.25 * (cxx - cyy).powi(2) + cxy * cxy).sqrt();
     smallest.max(0.0).sqrt()
 }
 
@@ -38,6 +46,8 @@ fn line_rms(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
 #[derive(Debug, Default)]
 pub struct Scratch {
     kept: Vec<usize>,
+    /// The ellipse's point at each kept point's site.
+    arc: Vec<[f64; 2]>,
     straight: Vec<bool>,
 }
 
@@ -51,20 +61,26 @@ pub fn reject_straight_runs(
     keep: &mut [bool],
     scratch: &mut Scratch,
 ) -> usize {
-    let Scratch { kept, straight } = scratch;
+    let Scratch {
+        kept,
+        arc,
+        straight,
+    } = scratch;
     kept.clear();
     kept.extend((0..points.len()).filter(|&i| keep[i]));
     let n = kept.len();
     if n < 4 * WINDOW {
         return 0;
     }
+    arc.clear();
+    arc.extend(kept.iter().map(|&i| ellipse.point_normal(anomalies[i]).0));
     straight.clear();
     straight.resize(n, false);
     // Windows wrap around the rim's start.
     for start in (0..n).step_by(WINDOW / 4) {
-        let idx = (start..start + WINDOW).map(|k| kept[k % n]);
-        let arc = line_rms(idx.clone().map(|i| ellipse.point_normal(anomalies[i]).0));
-        if line_rms(idx.map(|i| points[i])) < STRAIGHTER * arc {
+        let window = (start..start + WINDOW).map(|k| k % n);
+        let arc_rms = line_rms(window.clone().map(|k| arc[k]));
+        if line_rms(window.map(|k| points[kept[k]])) < STRAIGHTER * arc_rms {
             (start..start + WINDOW).for_each(|k| straight[k % n] = true);
         }
     }
