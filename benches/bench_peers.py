@@ -6,7 +6,7 @@ the partial-area-effect edges of ``subpixel-edges`` + fitEllipseAMS (benchmark-o
 
 Table for BENCHMARKS.md: ``python benches/bench_peers.py`` (prints markdown).
 Goals: >= 3x the accuracy (centre RMS) of the most accurate OpenCV peer on every degradation
-(asserted; texture is a strict xfail), at no more than that peer's time. The time is measured
+(asserted), at no more than that peer's time. The time is measured
 interleaved, the same images to both sides, on the generator's 400x340 crops and on frames of the
 rig's cameras (2448x2048, the part as large): with --benchmark-enable on a release build,
 ``test_time_against_the_most_accurate_fast_peer`` asserts it on the camera frames and records the
@@ -163,15 +163,7 @@ def most_accurate_fast_peer(degradation: str, data=None) -> tuple[str, float, di
     return name, peers[name][0], peers
 
 
-@pytest.mark.parametrize(
-    "degradation",
-    [
-        pytest.param(d, marks=pytest.mark.xfail(reason="texture at the rim: 2.98x the best peer, not 3x"))
-        if d == "texture"
-        else d
-        for d in DEGRADATIONS
-    ],
-)
+@pytest.mark.parametrize("degradation", DEGRADATIONS)
 def test_three_times_the_accuracy_of_the_best_fast_peer(degradation):
     ours, found, _ = accuracy("microvis_rs", degradation)
     assert found >= 0.95

@@ -94,6 +94,9 @@ pub fn reject_straight_runs(
     cleared
 }
 
+/// Points either side of the one [`trim_gap_ends`] tests whose distances it averages.
+const WALK_HALF_WIDTH: usize = 2;
+
 /// Arc length between two sites (px) beyond which the rim has a gap there.
 const GAP_SITES: f64 = 3.0;
 
@@ -128,8 +131,19 @@ pub fn trim_gap_ends(
     let radius = (ellipse.a * ellipse.b).sqrt();
     let min_gap = GAP_SITES * spacing / radius;
     let two_pi = 2.0 * std::f64::consts::PI;
-    // The jaw hides the rim: its edge lies inside.
-    let leaves = |i: usize| orthogonal_distance(ellipse, points[i]) < -tolerance;
+    // The jaw hides the rim: its edge lies inside. One point's distance is noisy (the rim's
+    // shape and the edge noise, ~0.5 px RMS against a tolerance of ~0.8 px), so the walk reads the
+    // mean over the points within WALK_HALF_WIDTH of it on the walk (clipped at the gap): one
+    // point inside the tolerance by chance no longer stops it short of the jaw's edge.
+    let leaves = |at: &dyn Fn(usize) -> usize, step: usize| {
+        let first = step.saturating_sub(WALK_HALF_WIDTH);
+        let last = step + WALK_HALF_WIDTH;
+        let mean = (first..=last)
+            .map(|s| orthogonal_distance(ellipse, points[at(s)]))
+            .sum::<f64>()
+            / (last - first + 1) as f64;
+        mean < -tolerance
+    };
     let mut cleared = 0;
     for k in 0..n {
         let (before, after) = (kept[k], kept[(k + 1) % n]);
@@ -137,22 +151,18 @@ pub fn trim_gap_ends(
         if gap <= min_gap {
             continue;
         }
+        let forward = |s: usize| kept[(k + 1 + s) % n];
+        let backward = |s: usize| kept[(k + n - s % n) % n];
         // At most a window from each end: a jaw's edge leaves the band within it.
-        for step in 0..WINDOW {
-            let i = kept[(k + 1 + step) % n];
-            if !keep[i] || !leaves(i) {
-                break;
+        for walk in [&forward as &dyn Fn(usize) -> usize, &backward] {
+            for step in 0..WINDOW {
+                let i = walk(step);
+                if !keep[i] || !leaves(walk, step) {
+                    break;
+                }
+                keep[i] = false;
+                cleared += 1;
             }
-            keep[i] = false;
-            cleared += 1;
-        }
-        for step in 0..WINDOW {
-            let i = kept[(k + n - step) % n];
-            if !keep[i] || !leaves(i) {
-                break;
-            }
-            keep[i] = false;
-            cleared += 1;
         }
     }
     cleared
@@ -201,6 +211,47 @@ mod tests {
             reject_straight_runs(&pts, &ts, &e, &mut keep, &mut Scratch::default()),
             0
         );
+    }
+
+    #[test]
+    fn one_jaw_point_near_the_arc_does_not_stop_the_trimming() {
+        // The chord of a 15 % gap in the band, one of its points (3 px inside) moved onto the
+        // arc, as the edge noise may put it: the points beyond it, still 1.5-2.5 px inside, go too.
+        let (pts, ts, e, _) = rim_with_chord(0.15 * PI);
+        let inside: Vec<f64> = pts.iter().map(|&q| -orthogonal_distance(&e, q)).collect();
+        let in_band: Vec<usize> = (0..pts.len())
+            .filter(|&i| ts[i].abs() >= 0.15 * PI || inside[i] < 4.0)
+            .collect();
+        let mut pts: Vec<_> = in_band.iter().map(|&i| pts[i]).collect();
+        let ts: Vec<_> = in_band
+            .iter()
+            .map(|&i| ts[i].rem_euclid(2.0 * PI))
+            .collect();
+        let inside: Vec<_> = in_band.iter().map(|&i| inside[i]).collect();
+        let after_gap = |k: usize| ts[k] < 0.15 * PI;
+        let moved = (0..pts.len())
+            .filter(|&k| after_gap(k) && inside[k] < 3.0)
+            .min_by(|&i, &j| ts[i].total_cmp(&ts[j]))
+            .unwrap();
+        pts[moved] = e.point_normal(ts[moved]).0;
+        let mut keep = vec![true; pts.len()];
+        let tolerance = 1.0;
+        trim_gap_ends(
+            &pts,
+            &ts,
+            &e,
+            1.0,
+            tolerance,
+            &mut keep,
+            &mut Scratch::default(),
+        );
+        let beyond: Vec<usize> = (0..pts.len())
+            .filter(|&k| after_gap(k) && ts[k] > ts[moved] && inside[k] > 1.5 * tolerance)
+            .collect();
+        assert!(beyond.len() >= 3, "{beyond:?}");
+        for k in beyond {
+            assert!(!keep[k], "chord point {k} at {:.2} px kept", inside[k]);
+        }
     }
 
     #[test]

@@ -98,6 +98,8 @@ struct Scratch {
     input: Vec<f64>,
     cut_at: Vec<u32>,
     cut: Vec<(i64, i64, f64, CellMoments)>,
+    /// The face's reflectance over `input` (realistic effects).
+    reflectance: Vec<f64>,
     values: Vec<f64>,
     blur: BlurScratch,
 }
@@ -115,6 +117,7 @@ impl Scratch {
         trim(&mut self.input);
         trim(&mut self.cut_at);
         trim(&mut self.cut);
+        trim(&mut self.reflectance);
         trim(&mut self.values);
         self.blur.trim(RETAINED_LEN);
     }
@@ -154,12 +157,15 @@ pub fn coverage_window(width: usize, height: usize, blur_sigma: f64) -> Window {
     Window::around_image(width, height, BlurKernel::radius_for(blur_sigma))
 }
 
+/// The layers painted over the background, times the face's reflectance when there is one (the
+/// optics image the object's radiance: reflectance times illumination, sharp), then blurred.
 fn compose<'s>(
     width: usize,
     height: usize,
     background: f64,
     layers: &[Layer<'_>],
     blur_sigma: f64,
+    face: Option<&realistic::FaceField>,
     scratch: &'s mut Scratch,
 ) -> Composite<'s> {
     let kernel = BlurKernel::new(blur_sigma);
@@ -195,6 +201,7 @@ fn compose<'s>(
         input,
         cut_at,
         cut,
+        reflectance,
         values,
         blur,
     } = scratch;
@@ -243,6 +250,23 @@ fn compose<'s>(
             }
         }
     }
+    if let Some(face) = face {
+        let refl = reset(reflectance, in_w * in_h, 1.0);
+        for (y, (row, row_refl)) in input
+            .chunks_exact_mut(in_w)
+            .zip(refl.chunks_exact_mut(in_w))
+            .enumerate()
+        {
+            let near = face.reflectance_row(ir0 + y as i64, ic0, row_refl);
+            for (v, k) in row[near.clone()].iter_mut().zip(&row_refl[near]) {
+                *v = background + (*v - background) * k;
+            }
+        }
+        // The reflectance scales a cell's sub-pixel moments as it scales the pixel.
+        for (x, y, contrast, _) in cut.iter_mut() {
+            *contrast *= refl[(*y + r) as usize * in_w + (*x + r) as usize];
+        }
+    }
     let (out_w, out_h) = ((oc1 - oc0) as usize, (or1 - or0) as usize);
     let values: &[f64] = match &kernel {
         None => input,
@@ -269,7 +293,6 @@ fn finish(
 ) -> Rendered {
     let [gx, gy] = f.gradient;
     let has_gradient = gx != 0.0 || gy != 0.0 || effects.is_some_and(Effects::shades_field);
-    let face = effects.and_then(Effects::face_field);
     let (row_vignetting, col_vignetting) = match effects {
         Some(e) if e.vignetting != 0.0 => e.vignetting_terms(width, height),
         _ => (vec![0.0; height], vec![0.0; width]),
@@ -332,9 +355,6 @@ fn finish(
             }
             let mid = &mut line[..src.len()];
             mid.copy_from_slice(src);
-            if let Some(face) = &face {
-                face.apply_row(y, mid, c0, bg);
-            }
             add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
             store(&mut pixels, row0 + c0, mid, None, max);
             continue;
@@ -344,16 +364,10 @@ fn finish(
             gauss.fill_from(&mut line[c1..], lut);
             let mid = &mut line[c0..c1];
             mid.copy_from_slice(src);
-            if let Some(face) = &face {
-                face.apply_row(y, mid, c0, bg);
-            }
             add_noise(&mut gauss, mid, &mut sd, f, &sigma_of);
         } else {
             line.fill(bg);
             line[c0..c1].copy_from_slice(src);
-            if let Some(face) = &face {
-                face.apply_row(y, &mut line, 0, bg);
-            }
         }
         let row_gain = 1.0 + gy * (y as f64 - height as f64 / 2.0) / height as f64 + row_vignetting;
         if shade_lut.is_some() && !effects.is_some_and(|e| e.dust_reaches_row(y)) {
@@ -535,7 +549,16 @@ fn render_layers_with(
     }
     check_finish(finish_with)?;
     Ok(SCRATCH.with_borrow_mut(|scratch| {
-        let comp = compose(width, height, background, layers, blur_sigma, scratch);
+        let face = effects.and_then(Effects::face_field);
+        let comp = compose(
+            width,
+            height,
+            background,
+            layers,
+            blur_sigma,
+            face.as_ref(),
+            scratch,
+        );
         let rendered = finish(width, height, &comp, finish_with, effects);
         scratch.trim();
         rendered

@@ -3,10 +3,14 @@
 //!
 //! Geometry that has an edge (chamfer ring, dust on the part, the holder hiding the rim) is
 //! painted as ordinary shapes, exactly; this module holds the smooth fields applied per pixel
-//! after the blur (reflectance of the face, illumination of the field, shadows of sensor dust)
-//! and the sensor defects applied after quantisation. Order per pixel: face reflectance, then
-//! illumination gain (gradient, vignetting, dust), then noise, rounding and clamping (which
-//! saturates highlights), then hot pixels.
+//! and the sensor defects applied after quantisation. Order: the face's reflectance multiplies
+//! the sharp picture, before the blur (the optics image the object's radiance, reflectance times
+//! illumination: a mottled face meeting the rim blurs into the edge as a sloped step); after the
+//! blur, the illumination gain (gradient and vignetting: smooth over the blur's width, so
+//! before or after is the same; the sensor dust's shadows: on the sensor), then noise, rounding
+//! and clamping (which saturates highlights), then hot pixels.
+
+use std::ops::Range;
 
 use super::noise::Rng;
 use super::{Finish, Rendered, Shape, render_shapes_with};
@@ -69,6 +73,8 @@ pub(super) struct FaceField {
     rows: (i64, i64),
     cols: (i64, i64),
     sin_cos: (f64, f64),
+    /// The reach in face coordinates (the rim at 1).
+    margin: f64,
 }
 
 /// Entries of the tabulated period of the turning marks.
@@ -79,15 +85,18 @@ const MOTTLE_WAVES: usize = 4;
 /// A dust shadow is drawn out to this many sigmas from its centre.
 const DUST_REACH_SIGMAS: f64 = 3.0;
 
-/// The reflectance reaches 20 % beyond the rim (where the contrast is only the blur tail).
-const FACE_MARGIN: f64 = 1.2;
+/// How far beyond the rim the reflectance reaches, px: over the rim's cut pixels (it multiplies
+/// the sharp picture, where nothing of the face lies further out).
+const FACE_MARGIN_PX: f64 = 2.0;
 
 impl FaceField {
     fn new(tex: &FaceTexture) -> Self {
         let [xc, yc, a, b, th] = tex.ellipse;
         let (s, c) = th.sin_cos();
-        let hx = FACE_MARGIN * (a * a * c * c + b * b * s * s).sqrt();
-        let hy = FACE_MARGIN * (a * a * s * s + b * b * c * c).sqrt();
+        // In face coordinates a pixel is at most 1/b (along the minor axis).
+        let margin = 1.0 + FACE_MARGIN_PX / b.min(a);
+        let hx = margin * (a * a * c * c + b * b * s * s).sqrt();
+        let hy = margin * (a * a * s * s + b * b * c * c).sqrt();
         FaceField {
             tex: tex.clone(),
             waves: mottle_waves(tex),
@@ -97,28 +106,28 @@ impl FaceField {
             rows: ((yc - hy).floor() as i64, (yc + hy).ceil() as i64 + 1),
             cols: ((xc - hx).floor() as i64, (xc + hx).ceil() as i64 + 1),
             sin_cos: (s, c),
+            margin,
         }
     }
 
-    /// `line[i] = background + (line[i] - background) * reflectance(col0 + i, y)` near the face.
-    pub(super) fn apply_row(&self, y: usize, line: &mut [f64], col0: usize, background: f64) {
-        let y = y as i64;
+    /// `out[i] = reflectance(col0 + i, y)` near the face (`col0` and `y` may lie outside the
+    /// image: the blur's margin); returns the range of `out` written (the rest is untouched).
+    pub(super) fn reflectance_row(&self, y: i64, col0: i64, out: &mut [f64]) -> Range<usize> {
         if y < self.rows.0 || y >= self.rows.1 {
-            return;
+            return 0..0;
         }
-        let x0 = (self.cols.0 - col0 as i64).clamp(0, line.len() as i64) as usize;
-        let x1 = (self.cols.1 - col0 as i64).clamp(0, line.len() as i64) as usize;
+        let x0 = (self.cols.0 - col0).clamp(0, out.len() as i64) as usize;
+        let x1 = (self.cols.1 - col0).clamp(0, out.len() as i64) as usize;
+        if x0 >= x1 {
+            return 0..0;
+        }
         let [xc, yc, a, b, _] = self.tex.ellipse;
         let (s, c) = self.sin_cos;
         let [hu, hv, hs, hpeak] = self.tex.highlight;
-        if x0 >= x1 {
-            return;
-        }
         // Marks: one period tabulated (rho -> phase -> table index), no sine per pixel.
         let marks_per_rho = a / self.tex.marks_period_px * MARKS_TABLE as f64;
-        let dy = y as f64 - yc;
+        let (dx0, dy) = ((col0 + x0 as i64) as f64 - xc, y as f64 - yc);
         let (du, dw) = (c / a, -s / b); // face coordinates per pixel along the row
-        let dx0 = (col0 + x0) as f64 - xc;
         let (mut u, mut w) = ((c * dx0 + s * dy) / a, (-s * dx0 + c * dy) / b);
         // The mottle's plane waves: (sin, cos) of each phase, rotated by its step per pixel.
         let mut waves: [(f64, f64, f64, f64, f64); MOTTLE_WAVES] =
@@ -129,9 +138,9 @@ impl FaceField {
             *state = (sn, cs, ss, cc, *amp);
         }
         let highlight_reach2 = 16.0 * hs * hs;
-        for v in &mut line[x0..x1] {
+        for r in &mut out[x0..x1] {
             let rho2 = u * u + w * w;
-            if rho2 <= FACE_MARGIN * FACE_MARGIN {
+            if rho2 <= self.margin * self.margin {
                 let mut refl = 1.0;
                 if self.tex.marks_amplitude != 0.0 {
                     let k = (rho2.sqrt() * marks_per_rho) as usize % MARKS_TABLE;
@@ -146,7 +155,7 @@ impl FaceField {
                         refl += hpeak * (-0.5 * d2 / (hs * hs)).exp();
                     }
                 }
-                *v = background + (*v - background) * refl;
+                *r = refl;
             }
             u += du;
             w += dw;
@@ -154,6 +163,7 @@ impl FaceField {
                 (*sn, *cs) = (*sn * *cc + *cs * *ss, *cs * *cc - *sn * *ss);
             }
         }
+        x0..x1
     }
 }
 
