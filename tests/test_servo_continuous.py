@@ -122,12 +122,16 @@ def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
 def test_latency_compensation_removes_the_overshoot(setup):
     rig, ibvc, gains = setup
     overshoot = {}
-    for compensate in (True, False):
+    # Without the compensation the loop never settles (a limit cycle until max_time_s): its largest
+    # overshoot is its first pass past the goal, 2.1 s in (measured; 0.22 mm on tx). 6 s holds that
+    # pass with margin on a loaded machine and saves the 14 s of cycling after it; the bound on it
+    # below is a lower one, so a shorter run can only make the check harder to pass.
+    for compensate, max_time_s in ((True, 20.0), (False, 6.0)):
         _go(rig, EX.start)
         settings = ContinuousSettings(
             period_s=SETTINGS.period_s,
             watchdog_periods=SETTINGS.watchdog_periods,
-            max_time_s=20.0,
+            max_time_s=max_time_s,
             latency_compensation=compensate,
         )
         result = run_continuous(rig, ibvc, gains, STOP, settings=settings, goal_pose=EX.goal)
