@@ -746,13 +746,14 @@ def render_shapes(
 ) -> npt.NDArray[Any]:
     """Several shapes painted in order over a background, blurred, with read and shot noise."""
 
-# render_realistic = render_shapes plus what a real microscope adds, per pixel after the blur:
+# render_realistic = render_shapes plus what a real microscope adds, per pixel: before the blur,
 # the end-face reflectance 1 + marks[0] sin(2 pi rho a / marks[1]) + mottle (seeded plane waves,
 # RMS `mottle`) + highlight[3] exp(-|(u, v) - highlight[:2]|^2 / (2 highlight[2]^2)) multiplying
-# the contrast above `background` near `face` (u, v face-normalised, rim at rho = 1); illumination
-# gain with `vignetting` (relative loss at the corners) and the shadows of `sensor_dust` (n x 4:
-# x, y, sigma px, attenuation); then noise, rounding and clamping (saturation); then
-# `hot_pixel_fraction` of the pixels (fixed by sensor_seed) set to hot_level.
+# the contrast above `background` on `face` (u, v face-normalised, rim at rho = 1, out to 2 px
+# beyond it); after the blur, illumination gain with `vignetting` (relative loss at the corners)
+# and the shadows of `sensor_dust` (n x 4: x, y, sigma px, attenuation); then noise, rounding and
+# clamping (saturation); then `hot_pixel_fraction` of the pixels (fixed by sensor_seed) set to
+# hot_level.
 def render_realistic(
     width: int,
     height: int,
