@@ -5,8 +5,9 @@ the partial-area-effect edges of ``subpixel-edges`` + fitEllipseAMS (benchmark-o
 ``bench`` extra; a missing peer is skipped).
 
 Table for BENCHMARKS.md: ``python benches/bench_peers.py`` (prints markdown).
-Goals: >= 3x the accuracy (centre RMS) of the most accurate OpenCV peer on every degradation
-(asserted), at no more than that peer's time. The time is measured
+Goals: >= 3x the accuracy (centre RMS) of the most accurate peer on every degradation (asserted
+against the OpenCV peers in the default run, against every installed peer with ``-m slow``), at
+no more than the most accurate OpenCV peer's time. The time is measured
 interleaved, the same images to both sides, on the generator's 400x340 crops and on frames of the
 rig's cameras (2448x2048, the part as large): with --benchmark-enable on a release build,
 ``test_time_against_the_most_accurate_fast_peer`` asserts it on the camera frames and records the
@@ -100,11 +101,10 @@ METHODS: dict[str, tuple[Fit, bool]] = {  # name -> (fit, available)
     "skimage-canny-ransac": (skimage_ransac, _installed("skimage")),
     "subpixel-edges-pae-AMS": (pae_ams, _installed("subpixel_edges")),
 }
-#: Images per degradation (the pure-Python peers take 10-100 s per image on a loaded 2-core VM,
-#: so they run on the clean and fully degraded images only).
-IMAGES = {"skimage-canny-ransac": 2, "subpixel-edges-pae-AMS": 1}
-SLOW_PEER_DEGRADATIONS = ("clean", "all")
-DEFAULT_IMAGES = 24
+#: Images per degradation. The slow peers (pure Python: 0.1-1 s per image here, 10-100 s on a
+#: loaded 2-core VM) are compared in the slow test and the table only.
+IMAGES = 24
+SLOW_PEERS = ("skimage-canny-ransac", "subpixel-edges-pae-AMS")
 
 
 CROP = (400, 340)
@@ -125,7 +125,7 @@ def accuracy(
     fit, _ = METHODS[method]
     errs, t = [], 0.0
     if data is None:
-        data = images(degradation, IMAGES.get(method, DEFAULT_IMAGES))
+        data = images(degradation, IMAGES)
     for img, truth in data:
         t0 = time.perf_counter()
         c = fit(img)
@@ -148,7 +148,7 @@ def test_time_per_image(benchmark, method, degradation):
     _skip_missing(method)
     img, _ = images(degradation, 1)[0]
     fit, _ = METHODS[method]
-    rounds = 1 if method in IMAGES else 5
+    rounds = 1 if method in SLOW_PEERS else 5
     benchmark.pedantic(fit, args=(img,), rounds=rounds, iterations=1)
 
 
@@ -168,6 +168,29 @@ def test_three_times_the_accuracy_of_the_best_fast_peer(degradation):
     ours, found, _ = accuracy("microvis_rs", degradation)
     assert found >= 0.95
     _, best, peers = most_accurate_fast_peer(degradation)
+    assert ours * 3 <= best, (ours, peers)
+
+
+#: Rows short of 3x the partial-area-effect edges of subpixel-edges (24 images, 2026-12-25).
+SHORT_OF_PAE = {
+    "vignetting": "2.56x subpixel-edges (0.0133 px)",
+    "highlight": "2.72x subpixel-edges (0.0147 px)",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "degradation",
+    [
+        pytest.param(d, marks=pytest.mark.xfail(reason=SHORT_OF_PAE[d])) if d in SHORT_OF_PAE else d
+        for d in DEGRADATIONS
+    ],
+)
+def test_three_times_the_accuracy_of_every_installed_peer(degradation):
+    """The goal against every peer, the slow ones too (~3 min: ``-m slow``)."""
+    ours, _, _ = accuracy("microvis_rs", degradation)
+    peers = {m: accuracy(m, degradation) for m, (_, ok) in METHODS.items() if ok and m != "microvis_rs"}
+    best = min(rms for rms, frac, _ in peers.values() if frac >= 0.9)
     assert ours * 3 <= best, (ours, peers)
 
 
@@ -218,11 +241,9 @@ def table() -> str:
     for d in DEGRADATIONS:
         cells = []
         for m, (_, ok) in METHODS.items():
-            if ok and (m not in IMAGES or d in SLOW_PEER_DEGRADATIONS):
+            if ok:
                 rms, frac, t = accuracy(m, d)
                 cells.append(f"{rms:.4f} px, {frac:.0%}, {t * 1e3:.1f} ms")
-            elif ok:
-                cells.append("—")
         lines.append(f"| {d} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -6,7 +6,7 @@ use divan::Bencher;
 use microvis_core::features::edges::{ProbeEdge, ProbeKernel, probe};
 use microvis_core::features::ellipse::{Ellipse, FitOptions, fit_geometric};
 use microvis_core::features::ellipse_track::{
-    EllipseMeasurement, EllipseParams, EllipseTracker, fit_ellipse,
+    EllipseMeasurement, EllipseParams, EllipseTracker, fit_ellipse, narrow_kernel,
 };
 use microvis_core::features::side_view::{SideViewOptions, fit_side_view};
 use microvis_core::image::ImageView;
@@ -84,7 +84,7 @@ fn ellipse_band_probes(bencher: Bencher) {
     let data = ellipse_frame();
     let img = ImageView::contiguous(&data, WIDTH, HEIGHT).unwrap();
     let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
-    let kernel = ProbeKernel::new(1.5, 4.0).unwrap();
+    let kernel = narrow_kernel(m.bias_variance, 4.0).unwrap(); // the tracker's
     let mut scratch = Vec::new();
     bencher.bench_local(|| {
         let mut found = 0usize;
@@ -103,7 +103,7 @@ fn ellipse_band_fit(bencher: Bencher) {
     let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
     let e: Ellipse = m.fit.ellipse;
     let (mut points, mut anomalies) = (Vec::new(), Vec::new());
-    let kernel = ProbeKernel::new(1.5, 4.0).unwrap();
+    let kernel = narrow_kernel(m.bias_variance, 4.0).unwrap(); // the tracker's
     probe_band(&img, &m, &kernel, &mut Vec::new(), |t, edge| {
         points.push([edge.x, edge.y]);
         anomalies.push(t);

@@ -139,6 +139,27 @@ impl Band {
         keep(&mut self.anomalies, mask);
         keep(&mut self.strength, mask);
     }
+
+    /// `keep` = the points the last fit supports.
+    fn keep_supported(&mut self) {
+        self.keep.clear();
+        self.keep
+            .extend((0..self.points.len()).map(|i| self.fit.supports(i)));
+    }
+
+    /// Keeps the points `keep` marks and fits them again, from `from`.
+    fn refit_kept(&mut self, from: &Ellipse, options: &FitOptions) -> CoreResult<EllipseFit> {
+        let mask = std::mem::take(&mut self.keep);
+        self.retain(&mask);
+        self.keep = mask;
+        fit_geometric_reusing(
+            &self.points,
+            Some(&self.anomalies),
+            from,
+            options,
+            &mut self.fit,
+        )
+    }
 }
 
 /// Counts of one band pass.
@@ -243,7 +264,7 @@ const PLATEAU_LEVER_WIDTHS: f64 = 3.0;
 
 /// The probe kernel of the narrow band and of tracking: smoothing matched to the blur variance
 /// `sigma_e^2`, peaks corrected for the plateaus' slopes.
-fn narrow_kernel(bias_variance: f64, half_range: f64) -> CoreResult<ProbeKernel> {
+pub fn narrow_kernel(bias_variance: f64, half_range: f64) -> CoreResult<ProbeKernel> {
     let sigma = kernel_sigma(bias_variance);
     let peak_width = (bias_variance + sigma * sigma).sqrt();
     ProbeKernel::new(sigma, half_range)?.with_plateau_lever(PLATEAU_LEVER_WIDTHS * peak_width)
@@ -312,9 +333,7 @@ fn band_fit<T: Pixel>(
     .map_err(not_found)?;
     // An occluder's straight edge found in place of the hidden rim: drop it and refit, so the
     // rim has the gap it really has (occluder module).
-    band.keep.clear();
-    band.keep
-        .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
+    band.keep_supported();
     band.supported.clone_from(&band.keep);
     let straight = occluder::reject_straight_runs(
         &band.points,
@@ -325,27 +344,16 @@ fn band_fit<T: Pixel>(
     );
     if straight > 0 {
         // The fit's own outliers stay (it weighs them again); the straight run goes.
-        let mut mask = std::mem::take(&mut band.keep);
-        mask.iter_mut()
+        band.keep
+            .iter_mut()
             .zip(&band.supported)
             .for_each(|(k, &s)| *k = *k || !s);
-        band.retain(&mask);
-        band.keep = mask;
-        fit = fit_geometric_reusing(
-            &band.points,
-            Some(&band.anomalies),
-            &fit.ellipse,
-            &options,
-            &mut band.fit,
-        )
-        .map_err(not_found)?;
+        fit = band.refit_kept(&fit.ellipse, &options).map_err(not_found)?;
     }
     // A jaw's edge at the ends of a gap: trimmed and refitted until both ends meet the arc (the
     // fit's outliers go too: the refit must not weigh the jaw's edge in again).
     for _ in 0..MAX_GAP_TRIMS {
-        band.keep.clear();
-        band.keep
-            .extend((0..band.points.len()).map(|i| band.fit.supports(i)));
+        band.keep_supported();
         let trimmed = occluder::trim_gap_ends(
             &band.points,
             &band.anomalies,
@@ -358,17 +366,7 @@ fn band_fit<T: Pixel>(
         if trimmed == 0 {
             break;
         }
-        let mask = std::mem::take(&mut band.keep);
-        band.retain(&mask);
-        band.keep = mask;
-        fit = fit_geometric_reusing(
-            &band.points,
-            Some(&band.anomalies),
-            &fit.ellipse,
-            &options,
-            &mut band.fit,
-        )
-        .map_err(not_found)?;
+        fit = band.refit_kept(&fit.ellipse, &options).map_err(not_found)?;
     }
     fit.blur_px = (measured_variance - UNBLURRED_VARIANCE).sqrt();
     if fit.inliers < needed || fit.rms_px > params.max_rms_px {
