@@ -213,21 +213,30 @@ mod tests {
         );
     }
 
-    #[test]
-    fn one_jaw_point_near_the_arc_does_not_stop_the_trimming() {
-        // The chord of a 15 % gap in the band, one of its points (3 px inside) moved onto the
-        // arc, as the edge noise may put it: the points beyond it, still 1.5-2.5 px inside, go too.
+    /// The rim of a 15 % gap as the 4 px band sees it: the chord's points only next to the gap's
+    /// ends. Points, their anomalies in [0, 2 pi), the ellipse, and each point's distance inside.
+    fn chord_in_band() -> (Vec<[f64; 2]>, Vec<f64>, Ellipse, Vec<f64>) {
         let (pts, ts, e, _) = rim_with_chord(0.15 * PI);
         let inside: Vec<f64> = pts.iter().map(|&q| -orthogonal_distance(&e, q)).collect();
         let in_band: Vec<usize> = (0..pts.len())
             .filter(|&i| ts[i].abs() >= 0.15 * PI || inside[i] < 4.0)
             .collect();
-        let mut pts: Vec<_> = in_band.iter().map(|&i| pts[i]).collect();
-        let ts: Vec<_> = in_band
-            .iter()
-            .map(|&i| ts[i].rem_euclid(2.0 * PI))
-            .collect();
-        let inside: Vec<_> = in_band.iter().map(|&i| inside[i]).collect();
+        (
+            in_band.iter().map(|&i| pts[i]).collect(),
+            in_band
+                .iter()
+                .map(|&i| ts[i].rem_euclid(2.0 * PI))
+                .collect(),
+            e,
+            in_band.iter().map(|&i| inside[i]).collect(),
+        )
+    }
+
+    #[test]
+    fn one_jaw_point_near_the_arc_does_not_stop_the_trimming() {
+        // One of the chord's points (3 px inside) moved onto the arc, as the edge noise may put
+        // it: the points beyond it, still 1.5-2.5 px inside, go too.
+        let (mut pts, ts, e, inside) = chord_in_band();
         let after_gap = |k: usize| ts[k] < 0.15 * PI;
         let moved = (0..pts.len())
             .filter(|&k| after_gap(k) && inside[k] < 3.0)
@@ -256,18 +265,7 @@ mod tests {
 
     #[test]
     fn a_jaw_edge_at_the_ends_of_a_gap_is_trimmed_and_the_rim_is_not() {
-        // 15 % of the rim hidden: the chord is in the 4 px band only next to the gap's ends.
-        let (pts, ts, e, _) = rim_with_chord(0.15 * PI);
-        let inside: Vec<f64> = pts.iter().map(|&q| -orthogonal_distance(&e, q)).collect();
-        let in_band: Vec<usize> = (0..pts.len())
-            .filter(|&i| ts[i].abs() >= 0.15 * PI || inside[i] < 4.0)
-            .collect();
-        let pts: Vec<_> = in_band.iter().map(|&i| pts[i]).collect();
-        let ts: Vec<_> = in_band
-            .iter()
-            .map(|&i| ts[i].rem_euclid(2.0 * PI))
-            .collect();
-        let inside: Vec<_> = in_band.iter().map(|&i| inside[i]).collect();
+        let (pts, ts, e, inside) = chord_in_band();
         let on_chord = |k: usize| (ts[k] - 2.0 * PI * (ts[k] > PI) as u8 as f64).abs() < 0.15 * PI;
         let mut keep = vec![true; pts.len()];
         let tolerance = 1.0;
