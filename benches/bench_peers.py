@@ -153,12 +153,13 @@ def test_time_per_image(benchmark, method, degradation):
 
 
 FAST_PEERS = ("opencv-otsu-fitEllipse", "opencv-canny-fitEllipseAMS")
+INSTALLED_PEERS = tuple(m for m, (_, ok) in METHODS.items() if ok and m != "microvis_rs")
 
 
-def most_accurate_fast_peer(degradation: str, data=None) -> tuple[str, float, dict]:
-    """(name, centre RMS) of the OpenCV peer that is most accurate (of those finding >= 90 % of the
-    images), and every fast peer's (RMS, fraction found, s per image)."""
-    peers = {m: accuracy(m, degradation, data) for m in FAST_PEERS}
+def most_accurate_peer(degradation: str, among=FAST_PEERS, data=None) -> tuple[str, float, dict]:
+    """(name, centre RMS) of the peer of ``among`` that is most accurate (of those finding >= 90 %
+    of the images), and each one's (RMS, fraction found, s per image)."""
+    peers = {m: accuracy(m, degradation, data) for m in among}
     name = min((m for m in peers if peers[m][1] >= 0.9), key=lambda m: peers[m][0])
     return name, peers[name][0], peers
 
@@ -167,7 +168,7 @@ def most_accurate_fast_peer(degradation: str, data=None) -> tuple[str, float, di
 def test_three_times_the_accuracy_of_the_best_fast_peer(degradation):
     ours, found, _ = accuracy("microvis_rs", degradation)
     assert found >= 0.95
-    _, best, peers = most_accurate_fast_peer(degradation)
+    _, best, peers = most_accurate_peer(degradation)
     assert ours * 3 <= best, (ours, peers)
 
 
@@ -189,8 +190,7 @@ SHORT_OF_PAE = {
 def test_three_times_the_accuracy_of_every_installed_peer(degradation):
     """The goal against every peer, the slow ones too (~3 min: ``-m slow``)."""
     ours, _, _ = accuracy("microvis_rs", degradation)
-    peers = {m: accuracy(m, degradation) for m, (_, ok) in METHODS.items() if ok and m != "microvis_rs"}
-    best = min(rms for rms, frac, _ in peers.values() if frac >= 0.9)
+    _, best, peers = most_accurate_peer(degradation, INSTALLED_PEERS)
     assert ours * 3 <= best, (ours, peers)
 
 
@@ -222,7 +222,7 @@ def test_time_against_the_most_accurate_fast_peer(benchmark, degradation, size):
     if mv.BUILD_PROFILE != "release":
         pytest.skip("timing goals apply to release builds")
     data = images(degradation, TIME_IMAGES, size)
-    peer, _, _ = most_accurate_fast_peer(degradation, data)
+    peer, _, _ = most_accurate_peer(degradation, data=data)
     medians = interleaved_medians({"microvis_rs": microvis, peer: METHODS[peer][0]}, data)
     ratio = medians["microvis_rs"] / medians[peer]
     benchmark.extra_info.update(peer=peer, medians_s=medians, time_ratio=ratio)
