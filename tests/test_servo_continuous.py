@@ -29,6 +29,7 @@ from microvis_rs.servo import (
     tune_gains,
 )
 from microvis_rs.servo.continuous import ContinuousSettings, FrameFeeder, exposure_time, run_continuous
+from microvis_rs.servo.log import read_history
 from microvis_rs.simulation.cameras import SimCamera
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig
 from microvis_rs.simulation.scene import Scene
@@ -113,6 +114,10 @@ def test_ibvc_converges_in_continuous_mode(setup, tmp_path):
     seqs = [t["frame_seq"] for t in commands]
     assert seqs == sorted(set(seqs)), "a triple is acted on once"
     assert all(r.move_s > 0 for r in result.history if r.extra.get("tick", {}).get("status") == "command")
+    # The log file holds what memory holds: each command's move time too (it was written as 0).
+    logged = read_history(tmp_path / "c.jsonl")
+    assert [r.move_s for r in logged.records] == [r.move_s for r in result.history.records]
+    assert [r.step for r in logged.records] == [r.step for r in result.history.records]
     stats = result.extra["decision_stats"]
     assert stats["ticks"] >= len([t for t in ticks if not t["acquired"]])
     assert result.history.end["tick_stats"]["ticks"] >= len(ticks)

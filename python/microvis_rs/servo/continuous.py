@@ -487,6 +487,13 @@ def run_continuous(
     feeder: FrameFeeder | None = None
     stats: dict[str, Any] = {}
     first_delivery: float | None = None
+    # A batch's records are written once its command is sent, so the command's carries its move_s.
+    unwritten: list[StepRecord] = []
+
+    def write_records() -> None:
+        for r in unwritten:
+            history.append(r)
+        unwritten.clear()
 
     def close_engine() -> None:
         nonlocal engine, feeder, first_delivery
@@ -508,6 +515,7 @@ def run_continuous(
         if status != "converged":
             rig.halt()
         close_engine()
+        write_records()
         truth = None if rig.truth is None or goal is None else (pose_vector(rig.truth()) - goal)[index]
         # As in step mode: from the first frame triple to the one that verified the pose at standstill.
         seconds = None if verified_at is None or first_delivery is None else verified_at - first_delivery
@@ -607,7 +615,7 @@ def run_continuous(
                                 "gain": d["gain"],
                             },
                         )
-                        history.append(record)
+                        unwritten.append(record)
                         if status not in MEASURED:
                             continue
                         if status == "command":
@@ -643,6 +651,8 @@ def run_continuous(
                         engine.sent(newest["index"], time.monotonic())
                         commands += 1
                         newest_record.move_s = time.monotonic() - t0
+                    write_records()
+                    if newest is not None:
                         refresh_control(newest)
                     reached = in_tolerance >= settings.in_tolerance_frames
                 hexapod.wait_on_target(timeout_s=settings.settle_timeout_s)
@@ -674,5 +684,6 @@ def run_continuous(
         except BaseException as exc:
             rig.halt()
             close_engine()
+            write_records()
             history.finish("aborted", type(exc).__name__, message=str(exc), steps=commands, **stats)
             raise
