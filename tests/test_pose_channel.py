@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -17,7 +18,7 @@ import pytest
 from emulator_fixtures import EMULATOR_TOML, EmulatorProcess, run_hexapod_sim
 from microvis_rs.errors import CameraError, CameraNotFoundError
 from microvis_rs.io import grab_all, open_camera, open_hexapod, parse_rig
-from microvis_rs.simulation.cameras import SimCamera
+from microvis_rs.simulation.cameras import EXPOSURE_SAMPLES, SimCamera
 from microvis_rs.simulation.gcs_client import connect
 from microvis_rs.simulation.hexapod_emulator import HexapodConfig, HexapodEmulator
 from microvis_rs.simulation.pose_channel import PoseClient, PoseServer
@@ -70,6 +71,35 @@ def test_a_camera_in_another_process_renders_the_true_pose(emulator_process, dev
     assert end_face_centre_error(scene, frame.image, pose) < CENTRE_PX
     moved = scene.ground_truth(pose)["ellipse1"][:2] - scene.ground_truth(np.zeros(6))["ellipse1"][:2]
     assert np.hypot(*moved) > 30  # 0.1 mm at ~320 px/mm: the target really moved in the image
+
+
+def test_a_camera_in_another_process_samples_the_pose_at_its_exposure_instants(
+    emulator_process, device
+) -> None:
+    """During a motion, the frame's poses are the emulator's at the exposure's instants, not when
+    the camera's thread got to ask (it asked 'POSE?' without a time before)."""
+    move(device, {"X": 0.0, "Z": 0.0})
+    with (
+        open_camera(f"sim://1?pose={emulator_process.pose_url}") as camera,
+        PoseClient(emulator_process.pose_url) as channel,
+    ):
+        device.MOV({"X": 2.0})  # type: ignore[attr-defined]  # >= 100 ms at 20 mm/s: > a frame period
+        frame = camera.grab(2.0)
+        start, end = frame.meta["exposure_start"], frame.meta["exposure_end"]
+        instants = np.linspace(start, end, EXPOSURE_SAMPLES)
+        seen = np.array([channel.sample(t).pose for t in instants])
+        pitools.waitontarget(device, **POLL)
+    move(device, {"X": 0.0})
+    assert frame.meta["pose_time"] == start
+    assert seen[-1][0] > seen[0][0], "the platform moved during the exposure"
+    # The rendered pose: the mean over the motion blur's sub-frames, interpolated between the
+    # samples (SimCamera), or the samples' mean for a still frame.
+    count = frame.meta["subframes"]
+    at = start + (np.arange(count) + 0.5) / count * (end - start)
+    rendered = (
+        [np.interp(at, instants, seen[:, j]).mean() for j in range(6)] if count > 1 else seen.mean(axis=0)
+    )
+    np.testing.assert_allclose(frame.meta["pose"], rendered, rtol=0, atol=1e-12)
 
 
 def test_a_push_reaches_the_other_process_but_not_pos(emulator_process, device) -> None:
@@ -269,6 +299,48 @@ def test_pose_replies_carry_time_true_pose_and_pivot(channel) -> None:
     values = [float(w) for w in words[1:]]
     assert before <= values[0] <= time.monotonic()
     assert values[1:7] == [0.001, 0, 0, 0, 0, 0.5] and values[7:] == [0, 0, 0]
+
+
+def test_a_pose_at_an_instant_is_the_emulators_pose_then(channel) -> None:
+    emulator, sock = channel
+    before = time.monotonic()
+    time.sleep(0.01)
+    emulator.push([0.001, 0, 0, 0, 0, 0])
+    sock.sendall(f"POSE? {before!r}\nPOSE? {time.monotonic() + 5.0!r}\n".encode())
+    past, future = ([float(w) for w in line.split()[1:]] for line in read_lines(sock, 2))
+    assert past[:7] == [before, 0, 0, 0, 0, 0, 0], "before the push"
+    assert past[1:7] == list(emulator.pose_sample(before).pose)
+    assert future[1:7] == [0.001, 0, 0, 0, 0, 0]
+    assert before < future[0] <= time.monotonic(), "a later instant reads now"
+
+
+@pytest.mark.parametrize(
+    "request_line, match",
+    [
+        (b"POSE? nan", b"ERR POSE?: the time 'nan' is not a finite decimal number"),
+        (b"POSE? soon", b"ERR POSE?: the time 'soon' is not a finite decimal number"),
+        (b"POSE? 1 2", b"ERR POSE?: expected no argument or one time t, got 2 words"),
+        (b"POSE? 0.5", b"ERR POSE?: at: expected a time at most 10.0 s ago"),
+    ],
+)
+def test_a_bad_pose_instant_is_refused_by_name(channel, request_line, match) -> None:
+    _emulator, sock = channel
+    sock.sendall(request_line + b"\n")
+    assert read_lines(sock, 1)[0].startswith(match)
+    sock.sendall(b"POSE?\n")
+    assert read_lines(sock, 1)[0].startswith(b"POSE "), "the channel keeps serving"
+
+
+def test_the_client_refuses_a_bad_instant_without_asking() -> None:
+    emulator = HexapodEmulator()
+    with emulator, PoseServer(emulator) as server:
+        host, port = server.address
+        client = PoseClient(f"tcp://{host}:{port}")
+        for bad in (math.nan, math.inf, "1.0", True):
+            with pytest.raises(ValueError, match="at: expected a finite time in seconds"):
+                client.sample(bad)  # type: ignore[arg-type]
+        assert client.sample(time.monotonic()).time <= time.monotonic()
+        client.close()
 
 
 def test_requests_sharing_a_segment_are_answered_in_order(channel) -> None:

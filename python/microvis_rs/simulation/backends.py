@@ -19,8 +19,10 @@ Where the pose comes from:
   ``HexapodEmulator.pose_sample`` to close the loop);
 * ``sim://N?pose=tcp://HOST:PORT`` in another process: the emulator's true-pose channel
   (``microvis hexapod-sim --pose-port PORT``, see ``microvis_rs.simulation.pose_channel``), asked at
-  every grab; the scene (target, lighting, noise, seed) is the emulator's ``[scene]``, fetched once
-  when the camera opens, so both processes agree. ``timeout_ms`` (default 1000) bounds each request.
+  every grab for the pose at each of the exposure's instants (``POSE? t``: the two processes share
+  the machine's monotonic clock), so a late camera thread still renders what the exposure saw. The
+  scene (target, lighting, noise, seed) is the emulator's ``[scene]``, fetched once when the camera
+  opens, so both processes agree. ``timeout_ms`` (default 1000) bounds each request.
   Nothing listening: :class:`CameraNotFoundError`; no reply in time or a lost connection during a
   run: the grab raises :class:`CameraError` naming the address (and the frame watchdog halts).
 
@@ -137,7 +139,8 @@ class SimulatedCamera(Camera):
                     raise CameraError(f"{address}: {exc}") from exc
                 except (TypeError, ValueError) as exc:
                     raise CameraError(f"{address}: the emulator's scene is not usable: {exc}") from exc
-                settings = {**camera_options, **settings}
+                # the channel samples past instants: each exposure's poses at their instants
+                settings = {"exact_instants": True, **camera_options, **settings}
                 self._camera = SimCamera(scene, self.index, self._client.sample, **settings)
             except BaseException:
                 self._client.close()

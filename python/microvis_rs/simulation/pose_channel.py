@@ -13,6 +13,9 @@ reply line ending in LF:
   platform's *true* pose (mm, deg; move errors, motion in progress and pushes included, which
   ``POS?`` does not show) and the pivot ``R S T`` (mm, what ``SPI?`` reports). Numbers in Python's shortest
   round-trip form.
+- ``POSE? t`` -> the same, sampled at the instant ``t`` of that clock (at most the emulator's
+  pose history, 10 s, ago; a later ``t`` reads now, and the reply's ``t`` says which instant it
+  is). A camera samples its exposure's instants so, however late its thread runs.
 - ``SCENE?`` -> ``SCENE {json}``: the emulator's validated ``[scene]`` table (see
   :func:`~microvis_rs.simulation.scene.parse_scene_table`); cameras build their scene from it, so
   both processes render the same target, lighting, noise and seed from one config file.
@@ -64,7 +67,7 @@ class PoseServerUnreachable(PoseChannelError):
 class Emulated(Protocol):
     """What the server needs from :class:`~microvis_rs.simulation.hexapod_emulator.HexapodEmulator`."""
 
-    def pose_sample(self) -> PoseSample: ...
+    def pose_sample(self, at: float | None = None) -> PoseSample: ...
     def push(self, delta: Sequence[float]) -> list[float]: ...
     @property
     def scene_table(self) -> dict[str, Any]: ...
@@ -173,8 +176,16 @@ class PoseServer(LoopbackServer):
 
     def _answer(self, line: str) -> str:
         words = line.split()
-        if words == ["POSE?"]:
-            sample = self._emulator.pose_sample()
+        if words[:1] == ["POSE?"]:
+            if len(words) > 2:
+                return f"ERR POSE?: expected no argument or one time t, got {len(words) - 1} words"
+            at = None if len(words) == 1 else parse_decimal(words[1])
+            if len(words) == 2 and at is None:
+                return f"ERR POSE?: the time {words[1][:40]!r} is not a finite decimal number"
+            try:
+                sample = self._emulator.pose_sample(at)
+            except ValueError as exc:
+                return f"ERR POSE?: {exc}"
             return "POSE " + " ".join(map(format_float, (sample.time, *sample.pose, *sample.pivot)))
         if words == ["SCENE?"]:
             return self._scene_line
@@ -221,9 +232,16 @@ class PoseClient:
             ) from exc
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-    def sample(self) -> PoseSample:
-        """The true pose now (one ``POSE?`` round trip)."""
-        values = self._numbers("POSE?", "POSE", 10)
+    def sample(self, at: float | None = None) -> PoseSample:
+        """The true pose now, or at the instant ``at`` (``time.monotonic()`` s) of the recent
+        past (one ``POSE?`` round trip)."""
+        if at is None:
+            request = "POSE?"
+        elif isinstance(at, int | float) and not isinstance(at, bool) and math.isfinite(at):
+            request = f"POSE? {format_float(at)}"
+        else:
+            raise ValueError(f"at: expected a finite time in seconds, got {at!r}")
+        values = self._numbers(request, "POSE", 10)
         return PoseSample(values[0], tuple(values[1:7]), (values[7], values[8], values[9]))
 
     def scene_table(self) -> dict[str, Any]:
