@@ -4,7 +4,8 @@ fitEllipse; Canny + fitEllipseAMS), scikit-image (EllipseModel with RANSAC on Ca
 the partial-area-effect edges of ``subpixel-edges`` + fitEllipseAMS (benchmark-only deps: the
 ``bench`` extra; a missing peer is skipped).
 
-Table for BENCHMARKS.md: ``python benches/bench_peers.py`` (prints markdown).
+Table for BENCHMARKS.md: ``python benches/bench_peers.py`` (prints markdown); where microvis_rs's
+error comes from, bias against noise per degradation: ``python benches/bench_peers.py --split``.
 Goals: >= 3x the accuracy (centre RMS) of the most accurate peer on every degradation (asserted
 against the OpenCV peers in the default run, against every installed peer with ``-m slow``), at
 no more than the most accurate OpenCV peer's time. The time is measured
@@ -248,5 +249,35 @@ def table() -> str:
     return "\n".join(lines)
 
 
+def error_split(degradation: str, parts: int = 16, films: int = 8) -> tuple[float, float, float]:
+    """microvis_rs's centre error on ``parts`` parts of a degradation, each filmed ``films`` times
+    (new noise, same part): (RMS of the per-part mean error, the bias; RMS scatter about it, the
+    noise's share; mean RMS residual of the rim points about the fit), px."""
+    bias2, scatter2, residual = [], [], []
+    for part in range(parts):
+        errors = []
+        for film in range(films):
+            rng = np.random.default_rng([99, part, DEGRADATIONS.index(degradation)])
+            img, truth = degraded_ellipse(rng, degradation, noise_seed=1000 + film)
+            f = mv.fit_ellipse(img, polarity="bright")
+            errors.append([f.xc - truth[0], f.yc - truth[1]])
+            residual.append(f.rms_px)
+        e = np.array(errors)
+        mean = e.mean(axis=0)
+        bias2.append(mean @ mean)
+        scatter2.append(((e - mean) ** 2).sum(axis=1).mean() * films / (films - 1))
+    return math.sqrt(np.mean(bias2)), math.sqrt(np.mean(scatter2)), float(np.mean(residual))
+
+
+def split_table() -> str:
+    lines = ["| degradation | bias px | scatter px | rim residual px |", "|---|---|---|---|"]
+    for d in DEGRADATIONS:
+        bias, scatter, residual = error_split(d)
+        lines.append(f"| {d} | {bias:.4f} | {scatter:.4f} | {residual:.4f} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    print(table())
+    import sys
+
+    print(split_table() if "--split" in sys.argv[1:] else table())
