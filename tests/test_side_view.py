@@ -170,6 +170,26 @@ def test_tracking_follows_and_falls_back():
     assert max(line_errors(again, far)) < 0.02
 
 
+@pytest.mark.parametrize("shift", [0.8, 1.7])
+def test_a_tracked_long_side_view_samples_the_columns_a_full_frame_fit_does(shift):
+    """A line longer than its 512 sites is thinned to every few columns: on a grid fixed in the
+    image, so a tracked fit whose prediction is off along the axis still reads the columns the
+    full-frame fit reads (thinned from the predicted end, it read the others: its lines were up
+    to 0.03 px from the full-frame fit's, their scatter 0.01 px)."""
+    shape = (480, 1400)
+    strip = Strip(700.0, 240.0, 0.004, 1100.0, 160.0)
+    base = fit_side_view(render_strip(shape, strip, noise_sigma=2.0))
+    moved = Strip(700.0 + shift, 240.0, 0.004, 1100.0, 160.0)
+    for seed in range(1, 4):
+        img = render_strip(shape, moved, noise_sigma=2.0, seed=seed)
+        tracked, full = fit_side_view(img, previous=base), fit_side_view(img)
+        assert tracked.tracked
+        for t, f, side in zip(tracked.lines, full.lines, (-1, 1), strict=True):
+            for point in moved.side_segment(side):
+                assert abs(t.distance(*point) - f.distance(*point)) < 0.002
+        np.testing.assert_allclose(tracked.edges, full.edges, atol=0.002)
+
+
 def test_roi_and_strided_views_use_full_image_coordinates():
     strip = Strip(250.0, 190.0, 0.01, 300.0, 100.0)
     img = render_strip(SHAPE, strip, noise_sigma=1.0)

@@ -94,6 +94,21 @@ impl<'a, T: Pixel> ImageView<'a, T> {
         &self.data[start..start + self.width]
     }
 
+    /// The pixels at columns `c, c + 1` of rows `r, r + 1`: `[top-left, top-right, bottom-left,
+    /// bottom-right]` (the four a bilinear interpolation reads). Needs `c + 1 < width` and
+    /// `r + 1 < height`.
+    #[inline(always)]
+    pub fn quad(&self, c: usize, r: usize) -> [T; 4] {
+        let start = r * self.row_stride + c;
+        let rows = &self.data[start..start + self.row_stride + 2];
+        [
+            rows[0],
+            rows[1],
+            rows[self.row_stride],
+            rows[self.row_stride + 1],
+        ]
+    }
+
     /// Pixel at column `c`, row `r` (x = c, y = r).
     #[inline]
     pub fn get(&self, c: usize, r: usize) -> T {

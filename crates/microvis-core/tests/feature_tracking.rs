@@ -72,3 +72,37 @@ fn a_steadily_moving_part_stays_tracked_where_the_full_frame_search_finds_it() {
         .unwrap();
     assert_eq!(back.reacquired, [true; 3]);
 }
+
+/// The tracking bands' 4 px reach every edge of a part that moved up to 3 px (the re-centring
+/// threshold, features::RECENTRE_FRACTION): one tracked pass is then as good as a full-frame
+/// fit. Noise-free frames, so that only the band's placement could make the two differ.
+#[test]
+fn a_part_moved_up_to_three_px_is_tracked_as_the_full_frame_fit_finds_it() {
+    use microvis_core::features::ellipse_track::{EllipseParams, EllipseTracker, fit_ellipse};
+    let truth = [320.3, 240.6, 130.0, 100.0, 0.5];
+    let mut still = look(200.0, 50.0, 0);
+    still.noise_sigma = 0.0;
+    let base = ellipse_frame(W, H, truth, &still);
+    for k in 0..8 {
+        let heading = std::f64::consts::TAU * k as f64 / 8.0;
+        let mut moved = truth;
+        moved[0] += 3.0 * heading.cos();
+        moved[1] += 3.0 * heading.sin();
+        let frame = ellipse_frame(W, H, moved, &still);
+        let img = ImageView::contiguous(&frame, W, H).unwrap();
+        let mut tracker = EllipseTracker::new(EllipseParams::default(), None, None).unwrap();
+        tracker
+            .update(&ImageView::contiguous(&base, W, H).unwrap())
+            .unwrap();
+        let (tracked, searched) = tracker.update(&img).unwrap();
+        assert!(!searched, "heading {heading:.2}: lost");
+        let full = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
+        let (t, f) = (tracked.fit.ellipse, full.fit.ellipse);
+        for (a, b) in [(t.xc, f.xc), (t.yc, f.yc), (t.a, f.a), (t.b, f.b)] {
+            assert!(
+                (a - b).abs() < 0.003,
+                "heading {heading:.2}: {t:?} vs {f:?}"
+            );
+        }
+    }
+}

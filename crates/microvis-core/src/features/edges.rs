@@ -279,8 +279,8 @@ fn link_chains(
 fn peak_offset(a: f32, b: f32, c: f32) -> (f64, f64) {
     let (a, b, c) = (f64::from(a), f64::from(b), f64::from(c));
     let (num, den) = if a > 0.0 && c > 0.0 {
-        let (la, lb, lc) = (a.ln(), b.ln(), c.ln());
-        (la - lc, la - 2.0 * lb + lc)
+        // ln a - ln c and ln a - 2 ln b + ln c, with two logarithms instead of three
+        ((a / c).ln(), (a * c / (b * b)).ln())
     } else {
         (a - c, (a - 2.0 * b + c) / b.max(f64::MIN_POSITIVE))
     };
@@ -317,6 +317,8 @@ pub struct ProbeKernel {
     half_range: usize,
     /// Distance from the peak at which the plateaus' slopes are read, px (0: not corrected).
     plateau_lever: f64,
+    /// Samples beyond the profile on either side that the plateau lever may read.
+    lever_extension: usize,
 }
 
 impl ProbeKernel {
@@ -342,6 +344,7 @@ impl ProbeKernel {
             taps: raw.iter().map(|v| (v / norm) as f32).collect(),
             half_range: half_range.ceil() as usize,
             plateau_lever: 0.0,
+            lever_extension: 0,
         })
     }
     /// The kernel with [`probe`]'s plateau-slope correction (module documentation): the slopes
@@ -357,6 +360,7 @@ impl ProbeKernel {
         }
         Ok(Self {
             plateau_lever: lever,
+            lever_extension: lever.ceil() as usize + 1,
             ..self
         })
     }
@@ -380,17 +384,11 @@ impl ProbeKernel {
     pub fn profile_len(&self) -> usize {
         2 * (self.half_range + 1 + self.radius()) + 1
     }
-    /// Samples beyond the profile on either side that the plateau lever may read.
-    fn lever_extension(&self) -> usize {
-        if self.plateau_lever > 0.0 {
-            self.plateau_lever.ceil() as usize + 1
-        } else {
-            0
-        }
-    }
     /// The scratch length [`probe`] needs.
     pub fn scratch_len(&self) -> usize {
-        self.profile_len() + 2 * self.lever_extension()
+        // the samples, then the derivatives at the 2 half_range + 1 searched positions and
+        // their two neighbours
+        self.profile_len() + 2 * self.lever_extension + 2 * self.half_range + 3
     }
 }
 
@@ -405,16 +403,47 @@ fn interpolable<T: Pixel>(img: &ImageView<'_, T>, px: f64, py: f64) -> bool {
     px >= 1.0 && py >= 1.0 && px < img.width() as f64 - 2.0 && py < img.height() as f64 - 2.0
 }
 
-/// The bilinear interpolation of the view at `(px, py)`, which must be [`interpolable`].
-#[inline(always)]
-fn bilinear<T: Pixel>(img: &ImageView<'_, T>, px: f64, py: f64) -> f32 {
-    // `interpolable` keeps px, py >= 1, so truncation is the floor (and avoids a libm call).
-    let (cx, cy) = (px as usize, py as usize);
-    let (fx, fy) = ((px - cx as f64) as f32, (py - cy as f64) as f32);
-    let (above, below) = (&img.row(cy)[cx..cx + 2], &img.row(cy + 1)[cx..cx + 2]);
-    let top = above[0].to_f32() + fx * (above[1].to_f32() - above[0].to_f32());
-    let bottom = below[0].to_f32() + fx * (below[1].to_f32() - below[0].to_f32());
-    top + fy * (bottom - top)
+/// The line a probe samples, in 32.32 fixed point: sample `k` of the scratch lies at
+/// `origin + k step`. Each sample then costs integer multiplications and shifts instead of
+/// float-to-integer conversions; positions are exact to ~1e-8 px.
+struct ProfileLine {
+    origin: [i64; 2],
+    step: [i64; 2],
+}
+
+/// 2^32, the fixed point's unit.
+const FIXED_ONE: f64 = 4_294_967_296.0;
+
+impl ProfileLine {
+    /// Sample `k` at `(x, y) + (k - centre) (nx, ny)`.
+    fn new(x: f64, y: f64, nx: f64, ny: f64, centre: usize) -> Self {
+        // truncated: 2^-32 px is below anything measured
+        let to_fixed = |v: f64| (v * FIXED_ONE) as i64;
+        let back = centre as f64;
+        Self {
+            origin: [to_fixed(x - back * nx), to_fixed(y - back * ny)],
+            step: [to_fixed(nx), to_fixed(ny)],
+        }
+    }
+
+    /// The bilinear interpolation of the view at sample `k`, whose position must be
+    /// [`interpolable`] (so it is positive: the shift is the floor).
+    #[inline(always)]
+    fn sample<T: Pixel>(&self, img: &ImageView<'_, T>, k: usize) -> f32 {
+        let k = k as i64;
+        let (px, py) = (
+            self.origin[0] + k * self.step[0],
+            self.origin[1] + k * self.step[1],
+        );
+        let fraction = |v: i64| (v as u32) as f32 * (1.0 / FIXED_ONE as f32);
+        let (fx, fy) = (fraction(px), fraction(py));
+        let [tl, tr, bl, br] = img
+            .quad((px >> 32) as usize, (py >> 32) as usize)
+            .map(Pixel::to_f32);
+        let top = tl + fx * (tr - tl);
+        let bottom = bl + fx * (br - bl);
+        top + fy * (bottom - top)
+    }
 }
 
 /// The edge found by [`probe`].
@@ -455,17 +484,34 @@ pub fn probe<T: Pixel>(
     // The profile fills `scratch[extension..extension + n]`; the lever's samples beyond it are
     // read only where a peak needs them.
     let n = kernel.profile_len();
-    let extension = kernel.lever_extension();
+    let extension = kernel.lever_extension;
     let centre = extension + n / 2;
-    let t_of = |k: usize| k as f64 - centre as f64;
-    scratch.clear();
-    scratch.resize(n + 2 * extension, 0.0);
-    let sample = |k: usize| bilinear(img, x + t_of(k) * nx, y + t_of(k) * ny);
-    for (k, s) in scratch.iter_mut().enumerate().skip(extension).take(n) {
+    // Indices are small: through u32, their conversion to f64 is a single instruction.
+    let t_of = |k: usize| f64::from(k as u32) - f64::from(centre as u32);
+    let hr = kernel.half_range;
+    // The samples, then the derivatives of the peak search at `from..from + searched`. Every
+    // sample read is written first: no zeroing, only the length (a tracker's probes all share
+    // one kernel).
+    let (from, searched) = (centre - hr - 1, 2 * hr + 3);
+    scratch.resize(kernel.scratch_len(), 0.0);
+    let (samples, derivatives) = scratch.split_at_mut(n + 2 * extension);
+    let line = ProfileLine::new(x, y, nx, ny, centre);
+    let sample = |k: usize| line.sample(img, k);
+    for (k, s) in samples.iter_mut().enumerate().skip(extension).take(n) {
         *s = sample(k);
     }
     let radius = kernel.radius();
     let half_taps = &kernel.taps[radius + 1..];
+    // Tap by tap over all the searched positions: the inner loop is contiguous and vectorises
+    // (the same sums, in the same order, as [`derivative`]).
+    derivatives.fill(0.0);
+    for (j, &k) in half_taps.iter().enumerate() {
+        let after = &samples[from + 1 + j..from + 1 + j + searched];
+        let before = &samples[from - 1 - j..from - 1 - j + searched];
+        for ((d, a), b) in derivatives.iter_mut().zip(after).zip(before) {
+            *d += k * (a - b);
+        }
+    }
     let sign = if polarity > 0.0 {
         1.0
     } else if polarity < 0.0 {
@@ -473,19 +519,13 @@ pub fn probe<T: Pixel>(
     } else {
         0.0
     };
-    let hr = kernel.half_range;
     let mut best: Option<(usize, f32, f32, f32, f32)> = None;
-    let mut prev = derivative(scratch, half_taps, centre - hr - 1);
-    let mut cur = derivative(scratch, half_taps, centre - hr);
-    for i in centre - hr..=centre + hr {
-        let next = derivative(scratch, half_taps, i + 1);
-        let s = if sign == 0.0 { cur.signum() } else { sign };
-        let (a, b, c) = (s * prev, s * cur, s * next);
+    for (k, w) in derivatives.windows(3).enumerate() {
+        let s = if sign == 0.0 { w[1].signum() } else { sign };
+        let (a, b, c) = (s * w[0], s * w[1], s * w[2]);
         if b >= min_strength && a < b && b >= c && best.is_none_or(|(_, _, bb, ..)| b > bb) {
-            best = Some((i, a, b, c, s));
+            best = Some((from + 1 + k, a, b, c, s));
         }
-        prev = cur;
-        cur = next;
     }
     let (i, a, b, c, peak_sign) = best?;
     let (off, curvature) = peak_offset(a, b, c);
@@ -506,10 +546,11 @@ pub fn probe<T: Pixel>(
     let lever = kernel.plateau_lever;
     if lever > 0.0 && width2.is_finite() {
         // The derivative's levels `lever` px either side of the peak, interpolated between the
-        // samples' (which `extension` keeps inside the scratch).
+        // samples' (which `extension` keeps inside the scratch, so the indices are positive and
+        // truncation is the floor).
         let (inner, outer) = (
-            (i as f64 + off - lever).floor() as usize,
-            (i as f64 + off + lever).floor() as usize,
+            (f64::from(i as u32) + off - lever) as usize,
+            (f64::from(i as u32) + off + lever) as usize,
         );
         let (first, last) = (inner - radius, outer + 1 + radius);
         if !(interpolable(img, x + t_of(first) * nx, y + t_of(first) * ny)
@@ -518,12 +559,12 @@ pub fn probe<T: Pixel>(
             return Some(edge(ti + off));
         }
         for k in (first..extension).chain(extension + n..=last) {
-            scratch[k] = sample(k);
+            samples[k] = sample(k);
         }
         let level = |m: usize, u: f64| {
             let (d0, d1) = (
-                derivative(scratch, half_taps, m),
-                derivative(scratch, half_taps, m + 1),
+                derivative(samples, half_taps, m),
+                derivative(samples, half_taps, m + 1),
             );
             let f = (u - t_of(m)) as f32;
             peak_sign * (d0 + f * (d1 - d0))
@@ -550,6 +591,35 @@ pub fn probe<T: Pixel>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn profile_samples_are_the_bilinear_interpolation_at_their_positions() {
+        let (w, h) = (64, 48);
+        let data: Vec<u8> = (0..w * h)
+            .map(|i| ((i * 37 + i / w * 11) % 251) as u8)
+            .collect();
+        let img = ImageView::contiguous(&data, w, h).unwrap();
+        let pixel = |c: usize, r: usize| f64::from(data[r * w + c]);
+        for (x, y, angle) in [(20.3, 17.8, 0.3), (31.01, 24.99, 2.2), (40.5, 30.25, -1.9)] {
+            let (nx, ny) = (f64::cos(angle), f64::sin(angle));
+            let centre = 12;
+            let line = ProfileLine::new(x, y, nx, ny, centre);
+            for k in 0..2 * centre + 1 {
+                let t = k as f64 - centre as f64;
+                let (px, py) = (x + t * nx, y + t * ny);
+                let (c, r) = (px.floor() as usize, py.floor() as usize);
+                let (fx, fy) = (px - px.floor(), py - py.floor());
+                let top = pixel(c, r) + fx * (pixel(c + 1, r) - pixel(c, r));
+                let bottom = pixel(c, r + 1) + fx * (pixel(c + 1, r + 1) - pixel(c, r + 1));
+                let expected = top + fy * (bottom - top);
+                let got = f64::from(line.sample(&img, k));
+                assert!(
+                    (got - expected).abs() < 1e-3,
+                    "{x} {y} {angle} k={k}: {got} vs {expected}"
+                );
+            }
+        }
+    }
 
     /// A vertical blurred step at x = `edge` (error-function profile), 8-bit.
     fn step_image(w: usize, h: usize, edge: f64, blur: f64) -> Vec<u8> {

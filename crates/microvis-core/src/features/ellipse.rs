@@ -58,6 +58,52 @@ const MAX_RMS_FRACTION_OF_B: f64 = 0.1;
 /// the (then negligible) second harmonic is taken along `c`.
 const MIN_HALF_DIFFERENCE_PX: f64 = 1e-9;
 
+/// Largest angle step [`AngleWalk`] and the foot-point Newton take by series rather than
+/// `sin_cos`: the series' error, dt^7 / 5040, is 2e-13 there.
+const SERIES_STEP_RAD: f64 = 0.05;
+
+/// `(sin, cos)` of the angle of `(s, c)` plus `dt` (`|dt| <= SERIES_STEP_RAD`), by the
+/// angle-addition rule with 6th-order series: a dozen operations where `sin_cos` costs ~130
+/// instructions (it was a tenth of a tracking update).
+#[inline]
+fn rotate_small((s, c): (f64, f64), dt: f64) -> (f64, f64) {
+    let d2 = dt * dt;
+    // multiplications by the constants' reciprocals: no divisions in the hot path
+    let s1 = dt * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
+    let c1 = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+    (s * c1 + c * s1, c * c1 - s * s1)
+}
+
+/// `sin_cos` along a sequence of angles that mostly move by small steps (the sites along a
+/// contour): a small step rotates the last value ([`rotate_small`]), a large one computes it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AngleWalk {
+    t: f64,
+    sin_cos: (f64, f64),
+}
+
+impl AngleWalk {
+    pub(crate) fn new(t: f64) -> Self {
+        Self {
+            t,
+            sin_cos: t.sin_cos(),
+        }
+    }
+
+    /// `t.sin_cos()`, to ~1e-13 per step taken (the steps' errors add: ~1e-11 after a contour).
+    #[inline]
+    pub(crate) fn to(&mut self, t: f64) -> (f64, f64) {
+        let dt = t - self.t;
+        self.sin_cos = if dt.abs() <= SERIES_STEP_RAD {
+            rotate_small(self.sin_cos, dt)
+        } else {
+            t.sin_cos()
+        };
+        self.t = t;
+        self.sin_cos
+    }
+}
+
 /// An ellipse in the project convention (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ellipse {
@@ -461,6 +507,14 @@ impl Foot {
         let turn = theta - self.theta;
         if turn.abs() < FOOT_REUSE_RAD {
             self
+        } else if turn.abs() <= SERIES_STEP_RAD {
+            let (st, ct) = rotate_small((self.st, self.ct), -turn);
+            Self {
+                t: self.t - turn,
+                st,
+                ct,
+                theta,
+            }
         } else {
             Self::at(self.t - turn, theta)
         }
@@ -513,11 +567,10 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
         }
         let dt = f / df;
         t -= dt;
-        if dt.abs() < 1e-3 {
-            // Rotate (sin, cos) by -dt with a 4th-order series: exact to ~1e-14 here, and no
-            // second sin_cos per point (the hot path of every fit).
-            let (s1, c1) = (dt - dt * dt * dt / 6.0, 1.0 - 0.5 * dt * dt);
-            (st, ct) = (st * c1 - ct * s1, ct * c1 + st * s1);
+        // A step from a nearby guess rotates (sin, cos): no sin_cos per point in the hot path of
+        // every fit.
+        if dt.abs() <= SERIES_STEP_RAD {
+            (st, ct) = rotate_small((st, ct), -dt);
             if dt.abs() < 1e-9 {
                 break;
             }
@@ -545,11 +598,13 @@ fn ellipse_residual(
     let (st, ct) = (found.st, found.ct);
     let (eu, ev) = (a * ct, b * st);
     let (mut nu, mut nv) = (b * ct, a * st);
-    let norm = (nu * nu + nv * nv).sqrt();
-    nu /= norm;
-    nv /= norm;
+    // one division for the unit normal and the curvature (this chain of square root and
+    // divisions bounds the fit's speed)
+    let inverse_norm = 1.0 / (nu * nu + nv * nv).sqrt();
+    nu *= inverse_norm;
+    nv *= inverse_norm;
     let dist = nu * (u - eu) + nv * (v - ev);
-    let kappa = a * b / norm.powi(3);
+    let kappa = a * b * inverse_norm.powi(3);
     let r = dist + 0.5 * bias_variance * kappa;
     let (nx, ny) = (c * nu - s * nv, s * nu + c * nv);
     let grad = Vector5::new(-nx, -ny, -nu * ct, -nv * st, nu * ev - nv * eu);
@@ -667,7 +722,16 @@ fn refine(
     feet.clear();
     match anomalies {
         Some(t) if t.len() == points.len() => {
-            feet.extend(t.iter().map(|&v| Cell::new(Foot::at(v, initial.theta))))
+            let mut walk = AngleWalk::new(t.first().copied().unwrap_or(0.0));
+            feet.extend(t.iter().map(|&v| {
+                let (st, ct) = walk.to(v);
+                Cell::new(Foot {
+                    t: v,
+                    st,
+                    ct,
+                    theta: initial.theta,
+                })
+            }))
         }
         _ => feet.resize(points.len(), Cell::new(Foot::UNKNOWN)),
     }
@@ -885,6 +949,24 @@ pub fn fit_circle(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_angle_walk_follows_sin_cos_along_a_contour_and_across_jumps() {
+        let mut walk = AngleWalk::new(-0.3);
+        let mut t = -0.3f64;
+        // small steps up to the series' limit, over more than a turn
+        for k in 0..400 {
+            t += SERIES_STEP_RAD * (k % 5 + 1) as f64 / 5.0;
+            let (s, c) = walk.to(t);
+            assert!(
+                (s - t.sin()).abs() < 1e-11 && (c - t.cos()).abs() < 1e-11,
+                "t = {t}"
+            );
+        }
+        // a jump (a gap in the rim, the wrap to its start) is computed afresh
+        assert_eq!(walk.to(0.5), 0.5f64.sin_cos());
+        assert_eq!(walk.to(0.5 + 0.06), (0.5f64 + 0.06).sin_cos());
+    }
 
     fn sample(e: &Ellipse, n: usize, from: f64, to: f64) -> Vec<[f64; 2]> {
         (0..n)

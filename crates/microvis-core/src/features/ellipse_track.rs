@@ -20,7 +20,8 @@
 use crate::error::{CoreError, CoreResult};
 use crate::features::edges::{INTERPOLATION_VARIANCE, ProbeKernel, probe};
 use crate::features::ellipse::{
-    CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle, fit_geometric_reusing,
+    AngleWalk, CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle,
+    fit_geometric_reusing,
 };
 use crate::features::locate::{Polarity, locate};
 use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION, noise_scale, occluder};
@@ -186,8 +187,9 @@ const MAX_OUTSIDE_FRACTION: f64 = 0.05;
 /// rendered images (0.93x with the bilinear probe, 0.83x with the former cubic one), so this
 /// keeps the reported std slightly conservative (tests/test_ellipse_accuracy.py checks the ratio).
 const PROBE_VARIANCE_INFLATION: f64 = 1.45;
-/// Most sites per view in tracking mode: bounds the time per view (~0.4 us per site) for large
-/// ellipses (their centre precision then stays about that of a 150 px ellipse at 1.5 px spacing).
+/// Most sites per view in tracking mode: bounds the time per view (~0.5 us per site, probe and
+/// fit) for large ellipses (their centre precision then stays about that of a 150 px ellipse at
+/// 1.5 px spacing).
 const MAX_TRACK_SITES: f64 = 700.0;
 /// Arc length between the sites of the wide (seeding) pass, px.
 const WIDE_SITE_SPACING: f64 = 3.0;
@@ -211,8 +213,9 @@ fn measure_band<T: Pixel>(
     let mut t = 0.0;
     let two_pi = 2.0 * std::f64::consts::PI;
     let rotation = predicted.theta.sin_cos();
+    let mut walk = AngleWalk::new(t);
     while t < two_pi {
-        let (p, n, speed) = predicted.point_normal_speed(t.sin_cos(), rotation);
+        let (p, n, speed) = predicted.point_normal_speed(walk.to(t), rotation);
         sites += 1;
         if !kernel.fits(img, p[0], p[1], n[0], n[1]) {
             outside += 1;

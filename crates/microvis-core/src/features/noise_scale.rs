@@ -17,7 +17,7 @@
 //! from frame to frame (45-83x the scatter on the realistic preset's 15 % occlusion), so folding
 //! it in made a feature weighting by `std` distrust the occluded ellipses' small noise.
 
-use crate::features::ellipse::EllipseFit;
+use crate::features::ellipse::{AngleWalk, EllipseFit};
 use std::f64::consts::PI;
 
 /// Sites between the residuals of a second difference: beyond the probe's correlation length
@@ -139,7 +139,8 @@ pub fn reflectance_bias(
     // The shift the tangential slope between points i and i + SLOPE_LAG implies, and where.
     let shift = |i: usize| -> Option<(f64, f64)> {
         let j = i + SLOPE_LAG;
-        let d = (points[j][0] - points[i][0]).hypot(points[j][1] - points[i][1]);
+        let (dx, dy) = (points[j][0] - points[i][0], points[j][1] - points[i][1]);
+        let d = (dx * dx + dy * dy).sqrt();
         let ratio = log_strength[j] - log_strength[i];
         // not across a gap, nor from a degenerate pair
         (d > 0.0 && d <= max_step_px * SLOPE_LAG as f64 && ratio.is_finite()).then(|| {
@@ -151,17 +152,24 @@ pub fn reflectance_bias(
     };
     let (mut c, mut s, mut sq, mut n) = (0.0, 0.0, 0.0, 0usize);
     let (mut diff2, mut pairs) = (0.0, 0usize);
+    // Each shift is computed once: `ahead[i % SLOPE_LAG]` holds shift(i) from step i - SLOPE_LAG.
+    let mut ahead: [Option<(f64, f64)>; SLOPE_LAG] = std::array::from_fn(shift);
+    let mut walk = AngleWalk::new(anomalies[0]);
     for i in 0..points.len() - SLOPE_LAG {
-        let Some((v, t)) = shift(i) else { continue };
-        let (sin, cos) = t.sin_cos();
+        let next = if i + 2 * SLOPE_LAG < points.len() {
+            shift(i + SLOPE_LAG)
+        } else {
+            None
+        };
+        let current = std::mem::replace(&mut ahead[i % SLOPE_LAG], next);
+        let Some((v, t)) = current else { continue };
+        let (sin, cos) = walk.to(t);
         c += v * cos;
         s += v * sin;
         sq += v * v;
         n += 1;
         // Shifts SLOPE_LAG apart share no samples: their difference is the estimates' noise.
-        if i + 2 * SLOPE_LAG < points.len()
-            && let Some((w, _)) = shift(i + SLOPE_LAG)
-        {
+        if let Some((w, _)) = next {
             diff2 += (v - w).powi(2);
             pairs += 1;
         }

@@ -10,7 +10,7 @@
 //! misses the ellipse's own arc by ~0.3 px RMS. A run of points that a line fits much better than
 //! it fits the ellipse's arc through the same sites is the occluder's edge, not rim.
 
-use crate::features::ellipse::{Ellipse, orthogonal_distance};
+use crate::features::ellipse::{AngleWalk, Ellipse, orthogonal_distance};
 
 /// Consecutive points of one test (at 1 px spacing: 32 px of arc, sagitta ~1 px at a 120 px radius).
 pub const WINDOW: usize = 32;
@@ -18,36 +18,80 @@ pub const WINDOW: usize = 32;
 /// that of the ellipse's arc through the same sites.
 const STRAIGHTER: f64 = 0.5;
 
-/// RMS distance of `pts` to their total-least-squares line, in one pass (moments about the
-/// first point: a window spans a few tens of px, so the sums lose nothing).
-fn line_rms(mut pts: impl Iterator<Item = [f64; 2]>) -> f64 {
-    let Some(origin) = pts.next() else {
-        return 0.0;
-    };
-    let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for p in pts {
-        let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
-        n += 1.0;
-        sx += dx;
-        sy += dy;
-        sxx += dx * dx;
-        syy += dy * dy;
-        sxy += dx * dy;
+/// Running sums of points' coordinates and their products about an origin: a window's line fit
+/// is the difference of two running sums (each window's own pass over its points was most of
+/// the straight-run test's work).
+#[derive(Clone, Copy, Debug, Default)]
+struct Moments {
+    n: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    syy: f64,
+    sxy: f64,
+}
+
+impl Moments {
+    fn add(self, [dx, dy]: [f64; 2]) -> Self {
+        Self {
+            n: self.n + 1.0,
+            sx: self.sx + dx,
+            sy: self.sy + dy,
+            sxx: self.sxx + dx * dx,
+            syy: self.syy + dy * dy,
+            sxy: self.sxy + dx * dy,
+        }
     }
-    let (mx, my) = (sx / n, sy / n);
-    let (cxx, cyy, cxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
-    // Smallest eigenvalue of the 2x2 scatter matrix.
-    let half_trace = 0.5 * (cxx + cyy);
-    let smallest = half_trace - (0.25 * (cxx - cyy).powi(2) + cxy * cxy).sqrt();
-    smallest.max(0.0).sqrt()
+
+    fn since(self, earlier: Self) -> Self {
+        Self {
+            n: self.n - earlier.n,
+            sx: self.sx - earlier.sx,
+            sy: self.sy - earlier.sy,
+            sxx: self.sxx - earlier.sxx,
+            syy: self.syy - earlier.syy,
+            sxy: self.sxy - earlier.sxy,
+        }
+    }
+
+    /// RMS distance of the points to their total-least-squares line (coordinates of a few
+    /// hundred px: the sums lose ~1e-9 px^2 of the 0.002-0.1 px^2 the test compares).
+    fn line_rms(self) -> f64 {
+        let n = self.n;
+        let (mx, my) = (self.sx / n, self.sy / n);
+        let (cxx, cyy, cxy) = (
+            self.sxx / n - mx * mx,
+            self.syy / n - my * my,
+            self.sxy / n - mx * my,
+        );
+        // Smallest eigenvalue of the 2x2 scatter matrix.
+        let half_trace = 0.5 * (cxx + cyy);
+        let smallest = half_trace - (0.25 * (cxx - cyy).powi(2) + cxy * cxy).sqrt();
+        smallest.max(0.0).sqrt()
+    }
+}
+
+/// `sums[k]` = the moments of points `0..k` of the `n` points `point(i)` about the first, the
+/// sequence continued over the rim's start for `WINDOW` more (windows wrap around).
+fn running_moments(sums: &mut Vec<Moments>, n: usize, mut point: impl FnMut(usize) -> [f64; 2]) {
+    let origin = point(0);
+    sums.clear();
+    sums.push(Moments::default());
+    let mut acc = Moments::default();
+    for k in 0..n + WINDOW {
+        let p = point(if k >= n { k - n } else { k });
+        acc = acc.add([p[0] - origin[0], p[1] - origin[1]]);
+        sums.push(acc);
+    }
 }
 
 /// Reusable buffers of [`reject_straight_runs`] (the tracking step allocates nothing once warm).
 #[derive(Debug, Default)]
 pub struct Scratch {
     kept: Vec<usize>,
-    /// The ellipse's point at each kept point's site.
-    arc: Vec<[f64; 2]>,
+    /// Running moments of the kept points, and of the ellipse's points at their sites.
+    point_sums: Vec<Moments>,
+    arc_sums: Vec<Moments>,
     straight: Vec<bool>,
 }
 
@@ -63,7 +107,8 @@ pub fn reject_straight_runs(
 ) -> usize {
     let Scratch {
         kept,
-        arc,
+        point_sums,
+        arc_sums,
         straight,
     } = scratch;
     kept.clear();
@@ -72,16 +117,20 @@ pub fn reject_straight_runs(
     if n < 4 * WINDOW {
         return 0;
     }
-    arc.clear();
-    arc.extend(kept.iter().map(|&i| ellipse.point_normal(anomalies[i]).0));
+    running_moments(point_sums, n, |k| points[kept[k]]);
+    let rotation = ellipse.theta.sin_cos();
+    let mut walk = AngleWalk::new(anomalies[kept[0]]);
+    running_moments(arc_sums, n, |k| {
+        ellipse
+            .point_normal_speed(walk.to(anomalies[kept[k]]), rotation)
+            .0
+    });
     straight.clear();
     straight.resize(n, false);
-    // Windows wrap around the rim's start.
     for start in (0..n).step_by(WINDOW / 4) {
-        let window = (start..start + WINDOW).map(|k| k % n);
-        let arc_rms = line_rms(window.clone().map(|k| arc[k]));
-        if line_rms(window.map(|k| points[kept[k]])) < STRAIGHTER * arc_rms {
-            (start..start + WINDOW).for_each(|k| straight[k % n] = true);
+        let window = |sums: &[Moments]| sums[start + WINDOW].since(sums[start]).line_rms();
+        if window(point_sums) < STRAIGHTER * window(arc_sums) {
+            (start..start + WINDOW).for_each(|k| straight[if k >= n { k - n } else { k }] = true);
         }
     }
     let mut cleared = 0;

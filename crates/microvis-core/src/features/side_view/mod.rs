@@ -313,6 +313,15 @@ fn measure<T: Pixel>(
     })
 }
 
+/// The first row/column from `first` on that is a multiple of `step`: thinned sites sit on a grid
+/// fixed in the image, so a tracked fit samples the rows/columns a full-frame one does whatever
+/// its prediction (sites thinned from the predicted end sampled the other half of a line's
+/// columns after a 1 px move: 0.03 px apart on a side view whose lines scatter by 0.01 px).
+fn on_grid(first: isize, step: usize) -> isize {
+    let step = step as isize;
+    first + (step - first.rem_euclid(step)) % step
+}
+
 #[expect(clippy::too_many_arguments)]
 fn measure_line<T: Pixel>(
     frame: &Frame<'_, T>,
@@ -363,7 +372,7 @@ fn measure_line<T: Pixel>(
     let step = span.div_ceil(MAX_LINE_SITES).max(1);
     points.clear();
     let mut sites = 0usize;
-    for q in (q_first..=q_last).step_by(step) {
+    for q in (on_grid(q_first, step)..=q_last).step_by(step) {
         let along = (line.rho - q as f64 * n_fixed) / n_along;
         let p = if axis == 1 {
             [q as f64, along]
@@ -468,7 +477,7 @@ fn measure_ends<T: Pixel>(
         let q_mid = c[fixed_axis] + t_end * u[fixed_axis];
         let q_first = floor(q_mid - reach).max(lo);
         let q_last = (floor(q_mid + reach) + 1).min(hi - 1);
-        for q in (q_first..=q_last).step_by(step) {
+        for q in (on_grid(q_first, step)..=q_last).step_by(step) {
             // Solve centre + t u + v n = q on the fixed axis, t following the predicted curve.
             let mut t = t_end;
             let mut v = (q as f64 - c[fixed_axis] - t * u[fixed_axis]) / n[fixed_axis];
