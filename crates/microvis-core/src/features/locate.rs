@@ -83,9 +83,7 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     let step = ((w * h / TARGET_PIXELS) as f64).sqrt().floor().max(1.0) as usize;
     let (dw, dh) = (w / step, h / step);
     let dec = decimate(img, step, dw, dh);
-    let (lo, hi) = dec
-        .iter()
-        .fold((f32::MAX, f32::MIN), |(l, u), &v| (l.min(v), u.max(v)));
+    let (lo, hi) = value_range(&dec);
     if hi - lo < 1e-3 * T::MAX {
         return Err(CoreError::FeatureNotFound(
             "no target: the image is blank or constant (no contrast)".into(),
@@ -100,9 +98,7 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
         )));
     }
     let dec = flatten_background(dec, dw, dh);
-    let (lo, hi) = dec
-        .iter()
-        .fold((f32::MAX, f32::MIN), |(l, u), &v| (l.min(v), u.max(v)));
+    let (lo, hi) = value_range(&dec);
     let (threshold, contrast) = otsu(&dec, lo, hi);
     let noise = decimated_noise(&dec, dw);
     if contrast < MIN_CONTRAST_SNR * noise {
@@ -154,6 +150,14 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
         outward_sign: if c.high { -1.0 } else { 1.0 },
         contrast,
         step,
+    })
+}
+
+/// The smallest and largest of `values` (finite: block means). Plain comparisons, not
+/// `f32::min`'s NaN handling: a third of the instructions of the fold.
+fn value_range(values: &[f32]) -> (f32, f32) {
+    values.iter().fold((f32::MAX, f32::MIN), |(lo, hi), &v| {
+        (if v < lo { v } else { lo }, if v > hi { v } else { hi })
     })
 }
 
@@ -231,10 +235,12 @@ fn flatten_background(mut dec: Vec<f32>, dw: usize, dh: usize) -> Vec<f32> {
                 Some(l) => (v - t.dot(&coef) as f32).abs() <= l,
             };
             if background {
-                ata.ger(1.0, t, t, 1.0);
+                // the lower triangle only (symmetric), filled in before the solve
+                ata.syger(1.0, t, t, 1.0);
                 atb += t * f64::from(v);
             }
         }
+        ata.fill_upper_triangle_with_lower_triangle();
         let Some(solved) = ata.cholesky().map(|c| c.solve(&atb)) else {
             return dec;
         };
@@ -273,7 +279,8 @@ fn otsu(values: &[f32], lo: f32, hi: f32) -> (f32, f32) {
     let scale = (bins - 1) as f32 / (hi - lo);
     let mut hist = vec![0u32; bins];
     for &v in values {
-        hist[((v - lo) * scale) as usize] += 1;
+        // in [0, 255] for v in [lo, hi]: through i32 the conversion is one instruction
+        hist[((v - lo) * scale) as i32 as usize] += 1;
     }
     let total = values.len() as f64;
     let sum_all: f64 = hist
