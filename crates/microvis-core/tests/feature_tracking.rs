@@ -83,11 +83,11 @@ fn a_part_moved_up_to_three_px_is_tracked_as_the_full_frame_fit_finds_it() {
     let mut still = look(200.0, 50.0, 0);
     still.noise_sigma = 0.0;
     let base = ellipse_frame(W, H, truth, &still);
-    for k in 0..8 {
+    for (k, distance) in (0..8).flat_map(|k| [(k, 1.5), (k, 3.0)]) {
         let heading = std::f64::consts::TAU * k as f64 / 8.0;
         let mut moved = truth;
-        moved[0] += 3.0 * heading.cos();
-        moved[1] += 3.0 * heading.sin();
+        moved[0] += distance * heading.cos();
+        moved[1] += distance * heading.sin();
         let frame = ellipse_frame(W, H, moved, &still);
         let img = ImageView::contiguous(&frame, W, H).unwrap();
         let mut tracker = EllipseTracker::new(EllipseParams::default(), None, None).unwrap();
@@ -95,13 +95,13 @@ fn a_part_moved_up_to_three_px_is_tracked_as_the_full_frame_fit_finds_it() {
             .update(&ImageView::contiguous(&base, W, H).unwrap())
             .unwrap();
         let (tracked, searched) = tracker.update(&img).unwrap();
-        assert!(!searched, "heading {heading:.2}: lost");
+        assert!(!searched, "heading {heading:.2}, {distance} px: lost");
         let full = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
         let (t, f) = (tracked.fit.ellipse, full.fit.ellipse);
         for (a, b) in [(t.xc, f.xc), (t.yc, f.yc), (t.a, f.a), (t.b, f.b)] {
             assert!(
                 (a - b).abs() < 0.003,
-                "heading {heading:.2}: {t:?} vs {f:?}"
+                "heading {heading:.2}, {distance} px: {t:?} vs {f:?}"
             );
         }
     }

@@ -153,8 +153,8 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     })
 }
 
-/// The smallest and largest of `values` (finite: block means). Plain comparisons, not
-/// `f32::min`'s NaN handling: a third of the instructions of the fold.
+/// The smallest and largest of `values` (finite: block means). Plain comparisons: with
+/// `f32::min`'s NaN handling the fold took half as many instructions again.
 fn value_range(values: &[f32]) -> (f32, f32) {
     values.iter().fold((f32::MAX, f32::MIN), |(lo, hi), &v| {
         (if v < lo { v } else { lo }, if v > hi { v } else { hi })
