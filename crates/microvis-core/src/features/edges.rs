@@ -398,7 +398,7 @@ impl ProbeKernel {
 /// within the lever (a dust grain, a chamfer), and the peak stays as it is.
 const MAX_PLATEAU_RISE: f32 = 0.25;
 
-/// Whether [`bilinear`] may read `(px, py)`, with a pixel to spare.
+/// Whether [`ProfileLine::sample`] may read position `(px, py)`, with a pixel to spare.
 fn interpolable<T: Pixel>(img: &ImageView<'_, T>, px: f64, py: f64) -> bool {
     px >= 1.0 && py >= 1.0 && px < img.width() as f64 - 2.0 && py < img.height() as f64 - 2.0
 }
