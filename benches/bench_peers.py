@@ -173,21 +173,8 @@ def test_three_times_the_accuracy_of_the_best_fast_peer(degradation):
     assert ours * 3 <= best, (ours, peers)
 
 
-#: Rows short of 3x the partial-area-effect edges of subpixel-edges (24 images, 2026-12-25).
-SHORT_OF_PAE = {
-    "vignetting": "2.56x subpixel-edges (0.0133 px)",
-    "highlight": "2.72x subpixel-edges (0.0147 px)",
-}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "degradation",
-    [
-        pytest.param(d, marks=pytest.mark.xfail(reason=SHORT_OF_PAE[d])) if d in SHORT_OF_PAE else d
-        for d in DEGRADATIONS
-    ],
-)
+@pytest.mark.parametrize("degradation", DEGRADATIONS)
 def test_three_times_the_accuracy_of_every_installed_peer(degradation):
     """The goal against every peer, the slow ones too (~3 min: ``-m slow``)."""
     ours, _, _ = accuracy("microvis_rs", degradation)

@@ -84,7 +84,7 @@ fn ellipse_band_probes(bencher: Bencher) {
     let data = ellipse_frame();
     let img = ImageView::contiguous(&data, WIDTH, HEIGHT).unwrap();
     let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
-    let kernel = narrow_kernel(m.bias_variance, 4.0).unwrap(); // the tracker's
+    let kernel = narrow_kernel(m.bias_variance, 4.0, m.face).unwrap(); // the tracker's
     let mut scratch = Vec::new();
     bencher.bench_local(|| {
         let mut found = 0usize;
@@ -103,7 +103,7 @@ fn ellipse_band_fit(bencher: Bencher) {
     let m = fit_ellipse(&img, None, &EllipseParams::default()).unwrap();
     let e: Ellipse = m.fit.ellipse;
     let (mut points, mut anomalies) = (Vec::new(), Vec::new());
-    let kernel = narrow_kernel(m.bias_variance, 4.0).unwrap(); // the tracker's
+    let kernel = narrow_kernel(m.bias_variance, 4.0, m.face).unwrap(); // the tracker's
     probe_band(&img, &m, &kernel, &mut Vec::new(), |t, edge| {
         points.push([edge.x, edge.y]);
         anomalies.push(t);

@@ -6,8 +6,9 @@
 //! curvature-bias model. Cost is proportional to the contour length, not the frame.
 //!
 //! - [`fit_ellipse`]: coarse blob ([`locate`]) -> a wide band (a few decimation steps) -> a
-//!   narrow band with the smoothing matched to the measured blur, the bias correction and the
-//!   probes' plateau-slope correction (a textured face meeting the rim; edges module).
+//!   narrow band with the smoothing matched to the measured blur (wider on a face of uniform
+//!   reflectance, [`face_finish`]), the bias correction and the probes' plateau-slope correction
+//!   (a textured face meeting the rim; edges module).
 //! - [`EllipseTracker`]: only the narrow band around the previous result; falls back to
 //!   [`fit_ellipse`] when the target is lost (too few inliers or a large residual). Once warm it
 //!   allocates nothing proportional to the frame, only to the number of sites.
@@ -23,6 +24,7 @@ use crate::features::ellipse::{
     AngleWalk, CircleFit, Ellipse, EllipseFit, FitOptions, FitScratch, fit_circle,
     fit_geometric_reusing,
 };
+use crate::features::face_finish::{FaceFinish, face_finish};
 use crate::features::locate::{Polarity, locate};
 use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION, noise_scale, occluder};
 use crate::image::{ImageView, Pixel, roi_view};
@@ -102,6 +104,8 @@ pub struct EllipseMeasurement {
     pub strength: f32,
     /// Sites probed in the last band.
     pub sites: usize,
+    /// The face's finish near the rim, which set the narrow probes' reach ([`narrow_kernel`]).
+    pub face: FaceFinish,
 }
 
 /// Reusable buffers of the band measurement.
@@ -187,10 +191,6 @@ const MAX_OUTSIDE_FRACTION: f64 = 0.05;
 /// rendered images (0.93x with the bilinear probe, 0.83x with the former cubic one), so this
 /// keeps the reported std slightly conservative (tests/test_ellipse_accuracy.py checks the ratio).
 const PROBE_VARIANCE_INFLATION: f64 = 1.45;
-/// Most sites per view in tracking mode: bounds the time per view (~0.5 us per site, probe and
-/// fit) for large ellipses (their centre precision then stays about that of a 150 px ellipse at
-/// 1.5 px spacing).
-const MAX_TRACK_SITES: f64 = 700.0;
 /// Arc length between the sites of the wide (seeding) pass, px.
 const WIDE_SITE_SPACING: f64 = 3.0;
 /// `sigma_e^2` of an edge without optical blur, px^2: the pixel box and the interpolation.
@@ -261,16 +261,52 @@ fn kernel_sigma(bias_variance: f64) -> f64 {
         .clamp(1.0, 4.0)
 }
 
-/// The plateau lever of the narrow probes in widths of their derivative peaks (edges module):
-/// the peak's tail has faded to 1 % there.
-const PLATEAU_LEVER_WIDTHS: f64 = 3.0;
+/// How far the narrow probes reach into the face and the background (face_finish module).
+struct Reach {
+    /// Smoothing, in sigmas matched to the blur.
+    sigmas: f64,
+    /// Plateau lever, in widths of the derivative peak (edges module; at 3 widths the peak's
+    /// tail has faded to 1 %).
+    lever_widths: f64,
+    /// Most sites per view in tracking mode: bounds the time per view for large ellipses
+    /// (~0.5 us a site, probe and fit, at the matched reach; 1.3x at the wide one, whose sites
+    /// are 0.77x as noisy, so fewer of them still give a more precise centre).
+    max_track_sites: f64,
+}
+
+/// The reach by the face's finish. On the degraded generator's uniform faces 1.4-1.8 sigmas
+/// with 4-5 widths all bring the centre RMS 21-27 % below the matched reach's (clean, 96
+/// images); 1.4 and 4 cost the fewest taps.
+fn reach(face: FaceFinish) -> Reach {
+    match face {
+        FaceFinish::Uniform => Reach {
+            sigmas: 1.4,
+            lever_widths: 4.0,
+            max_track_sites: 540.0,
+        },
+        FaceFinish::Mottled => Reach {
+            sigmas: 1.0,
+            lever_widths: 3.0,
+            max_track_sites: 700.0,
+        },
+    }
+}
 
 /// The probe kernel of the narrow band and of tracking: smoothing matched to the blur variance
-/// `sigma_e^2`, peaks corrected for the plateaus' slopes.
-pub fn narrow_kernel(bias_variance: f64, half_range: f64) -> CoreResult<ProbeKernel> {
-    let sigma = kernel_sigma(bias_variance);
+/// `sigma_e^2` (wider on a uniform face), peaks corrected for the plateaus' slopes.
+pub fn narrow_kernel(
+    bias_variance: f64,
+    half_range: f64,
+    face: FaceFinish,
+) -> CoreResult<ProbeKernel> {
+    let Reach {
+        sigmas,
+        lever_widths,
+        ..
+    } = reach(face);
+    let sigma = sigmas * kernel_sigma(bias_variance);
     let peak_width = (bias_variance + sigma * sigma).sqrt();
-    ProbeKernel::new(sigma, half_range)?.with_plateau_lever(PLATEAU_LEVER_WIDTHS * peak_width)
+    ProbeKernel::new(sigma, half_range)?.with_plateau_lever(lever_widths * peak_width)
 }
 
 /// One band pass and its fit, its std the plain least-squares one ([`with_uncertainty`] gives
@@ -283,6 +319,7 @@ fn band_fit<T: Pixel>(
     kernel: &ProbeKernel,
     min_strength: f32,
     bias_variance: Option<f64>,
+    face: FaceFinish,
     params: &EllipseParams,
     band: &mut Band,
 ) -> CoreResult<EllipseMeasurement> {
@@ -385,6 +422,7 @@ fn band_fit<T: Pixel>(
         bias_variance,
         strength: median_abs_f32(&band.strength, &mut band.scratch),
         sites: counts.sites,
+        face,
     })
 }
 
@@ -445,7 +483,8 @@ fn measure_full<T: Pixel>(
     let sigma1 = given_variance.map_or(1.5, kernel_sigma);
     let wide = ProbeKernel::new(sigma1, 1.5 * blob.step as f64 + 3.0)?;
     let expected = blob.contrast / (2.5066 * (sigma1 * sigma1 + 16.0).sqrt() as f32);
-    // The wide pass only seeds the narrow one: sparse sites suffice.
+    // The wide pass only seeds the narrow one: sparse sites suffice, and its probes read close
+    // to the edge whatever the face.
     let seed_params = EllipseParams {
         site_spacing: params.site_spacing.max(WIDE_SITE_SPACING),
         ..*params
@@ -457,6 +496,7 @@ fn measure_full<T: Pixel>(
         &wide,
         MIN_STRENGTH_FRACTION * expected,
         Some(0.0),
+        FaceFinish::Mottled,
         &seed_params,
         band,
     )?;
@@ -464,7 +504,8 @@ fn measure_full<T: Pixel>(
     let variance = given_variance.unwrap_or_else(|| {
         (median_f64(&mut band.width2) - sigma1 * sigma1).max(UNBLURRED_VARIANCE)
     });
-    let narrow = narrow_kernel(variance, DEFAULT_TRACK_RANGE)?;
+    let face = face_finish(view, &first.fit.ellipse);
+    let narrow = narrow_kernel(variance, DEFAULT_TRACK_RANGE, face)?;
     let mut result = first;
     for _ in 0..2 {
         let previous = result.fit.ellipse;
@@ -475,6 +516,7 @@ fn measure_full<T: Pixel>(
             &narrow,
             MIN_STRENGTH_FRACTION * first.strength,
             given_variance,
+            face,
             params,
             band,
         )?;
@@ -527,6 +569,7 @@ struct TrackState {
     outward_sign: f32,
     bias_variance: f64,
     strength: f32,
+    face: FaceFinish,
     kernel: ProbeKernel,
 }
 
@@ -577,12 +620,13 @@ impl EllipseTracker {
     }
 
     fn adopt(&mut self, m: &EllipseMeasurement, dx: f64, dy: f64) -> CoreResult<()> {
-        let kernel = narrow_kernel(m.bias_variance, self.range)?;
+        let kernel = narrow_kernel(m.bias_variance, self.range, m.face)?;
         self.state = Some(TrackState {
             ellipse: shifted(&m.fit.ellipse, dx, dy),
             outward_sign: m.outward_sign,
             bias_variance: m.bias_variance,
             strength: m.strength,
+            face: m.face,
             kernel,
         });
         Ok(())
@@ -603,7 +647,7 @@ impl EllipseTracker {
                 site_spacing: self
                     .params
                     .site_spacing
-                    .max(predicted.perimeter() / MAX_TRACK_SITES),
+                    .max(predicted.perimeter() / reach(s.face).max_track_sites),
                 ..self.params
             };
             for _ in 0..=MAX_RECENTRES {
@@ -614,6 +658,7 @@ impl EllipseTracker {
                     &s.kernel,
                     MIN_STRENGTH_FRACTION * s.strength,
                     Some(s.bias_variance),
+                    s.face,
                     &params,
                     &mut self.band,
                 ) else {

@@ -4,6 +4,7 @@
 pub mod edges;
 pub mod ellipse;
 pub mod ellipse_track;
+pub mod face_finish;
 pub mod focus;
 pub mod line;
 pub mod locate;
