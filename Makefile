@@ -15,6 +15,7 @@ fmt:
 lint:
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --locked -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc --locked -p microvis-core --no-deps --document-private-items
 	ruff check python tests benches
 	ruff format --check python tests benches
 	python -m mypy.stubtest microvis_rs._native

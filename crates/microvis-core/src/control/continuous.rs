@@ -726,7 +726,7 @@ impl Engine {
     }
 }
 
-/// The continuous servo loop: a [`PeriodicThread`] running [`Engine::tick`].
+/// The continuous servo loop: a [`PeriodicThread`] running `Engine::tick`.
 pub struct ContinuousServo {
     shared: Arc<Shared>,
     rx: Mutex<Receiver<Decision>>,

@@ -496,9 +496,14 @@ impl Foot {
         theta: f64::NAN,
     };
 
-    fn at(t: f64, theta: f64) -> Self {
-        let (st, ct) = t.sin_cos();
+    /// The foot at anomaly `t`, whose `(sin, cos)` are `(st, ct)`, in the frame of axis angle
+    /// `theta`.
+    fn new(t: f64, (st, ct): (f64, f64), theta: f64) -> Self {
         Self { t, st, ct, theta }
+    }
+
+    fn at(t: f64, theta: f64) -> Self {
+        Self::new(t, t.sin_cos(), theta)
     }
 
     /// The guess for a frame of axis angle `theta`: the same direction in the image (a
@@ -508,13 +513,11 @@ impl Foot {
         if turn.abs() < FOOT_REUSE_RAD {
             self
         } else if turn.abs() <= SERIES_STEP_RAD {
-            let (st, ct) = rotate_small((self.st, self.ct), -turn);
-            Self {
-                t: self.t - turn,
-                st,
-                ct,
+            Self::new(
+                self.t - turn,
+                rotate_small((self.st, self.ct), -turn),
                 theta,
-            }
+            )
         } else {
             Self::at(self.t - turn, theta)
         }
@@ -578,7 +581,7 @@ fn foot_anomaly(a: f64, b: f64, u: f64, v: f64, guess: Foot) -> Foot {
             (st, ct) = t.sin_cos();
         }
     }
-    Foot { t, st, ct, theta }
+    Foot::new(t, (st, ct), theta)
 }
 
 /// Signed orthogonal residual (outward positive, with the curvature-bias shift) of a point and
@@ -723,15 +726,10 @@ fn refine(
     match anomalies {
         Some(t) if t.len() == points.len() => {
             let mut walk = AngleWalk::new(t.first().copied().unwrap_or(0.0));
-            feet.extend(t.iter().map(|&v| {
-                let (st, ct) = walk.to(v);
-                Cell::new(Foot {
-                    t: v,
-                    st,
-                    ct,
-                    theta: initial.theta,
-                })
-            }))
+            feet.extend(
+                t.iter()
+                    .map(|&v| Cell::new(Foot::new(v, walk.to(v), initial.theta))),
+            )
         }
         _ => feet.resize(points.len(), Cell::new(Foot::UNKNOWN)),
     }

@@ -1,7 +1,7 @@
 //! Ellipses in images: the full-frame measurement and the tracking mode the control loop uses.
 //!
 //! Both measure edges only in a band around a predicted contour: sites every pixel of arc
-//! along the predicted ellipse, one [`edges::probe`] along the normal at each site (sub-pixel
+//! along the predicted ellipse, one [`probe`] along the normal at each site (sub-pixel
 //! derivative peak of the expected polarity), then the robust geometric fit with the
 //! curvature-bias model. Cost is proportional to the contour length, not the frame.
 //!

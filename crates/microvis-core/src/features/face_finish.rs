@@ -5,11 +5,12 @@
 //! face the best width is about `sqrt(5) sigma_e`: in white noise the variance of a derivative
 //! peak's location goes as `(sigma_e^2 + sigma_s^2)^3 / sigma_s^5` for a kernel `sigma_s`, 3x
 //! the Cramer-Rao bound at the matched `sigma_s = sigma_e` and 1.45x at the best width. A wider
-//! peak needs its plateau slopes read further out. On a mottled face (reflectance varying over tens of px, as a
-//! machined face's does) the slope read that far out is no longer the slope at the rim, and
-//! the peak takes the difference as a shift. On the degraded generator's 24-image rows the wide
-//! reach brings clean 0.0044 -> 0.0033 px, vignetting 0.0052 -> 0.0044 and highlight 0.0054 ->
-//! 0.0042, but texture 0.0070 -> 0.0120 (its turning marks alone gain: the mottle costs).
+//! peak needs its plateau slopes read further out. On a mottled face (reflectance varying over
+//! tens of px, as a machined face's does) the slope read that far out is no longer the slope at
+//! the rim, and the peak takes the difference as a shift. On the degraded generator's 24-image
+//! rows the wide reach brings clean 0.0044 -> 0.0033 px, vignetting 0.0052 -> 0.0044 and
+//! highlight 0.0054 -> 0.0042, but texture 0.0070 -> 0.0120 (its turning marks alone gain: the
+//! mottle costs).
 //!
 //! The finish is read from the face's contrast just inside the rim over the background's level
 //! just outside, site by site around it: an illumination gain (a gradient, vignetting)

@@ -11,7 +11,7 @@
 //!
 //! With a gap in the rim (occlusion by the holder, the image border, a large dust grain) the
 //! shape error no longer averages out and biases the fit: the shape part of the residual variance
-//! then counts as correlated over [`SHAPE_CORRELATION`] of the sites (the lowest rim harmonic, 3,
+//! then counts as correlated over `SHAPE_CORRELATION` of the sites (the lowest rim harmonic, 3,
 //! keeps its sign over a sixth of the rim), which gives `bias_bound`, the bias a partly hidden
 //! irregular rim may carry. It is reported beside the noise `std`, not in it: it does not change
 //! from frame to frame (45-83x the scatter on the realistic preset's 15 % occlusion), so folding

@@ -77,12 +77,18 @@ fn running_moments(sums: &mut Vec<Moments>, n: usize, mut point: impl FnMut(usiz
     let origin = point(0);
     sums.clear();
     sums.push(Moments::default());
-    let mut acc = Moments::default();
-    for k in 0..n + WINDOW {
-        let p = point(if k >= n { k - n } else { k });
+    let mut acc = Moments::default().add([0.0, 0.0]);
+    sums.push(acc);
+    for k in 1..n + WINDOW {
+        let p = point(wrap(k, n));
         acc = acc.add([p[0] - origin[0], p[1] - origin[1]]);
         sums.push(acc);
     }
+}
+
+/// Index `k < 2 n` of a sequence of `n` continued over its start.
+fn wrap(k: usize, n: usize) -> usize {
+    if k >= n { k - n } else { k }
 }
 
 /// Reusable buffers of [`reject_straight_runs`] (the tracking step allocates nothing once warm).
@@ -130,7 +136,7 @@ pub fn reject_straight_runs(
     for start in (0..n).step_by(WINDOW / 4) {
         let window = |sums: &[Moments]| sums[start + WINDOW].since(sums[start]).line_rms();
         if window(point_sums) < STRAIGHTER * window(arc_sums) {
-            (start..start + WINDOW).for_each(|k| straight[if k >= n { k - n } else { k }] = true);
+            (start..start + WINDOW).for_each(|k| straight[wrap(k, n)] = true);
         }
     }
     let mut cleared = 0;

@@ -200,7 +200,7 @@ impl FeatureTracker {
 
     /// [`Self::update`] of images exposed at `time_ns`, with the bands placed where the last two
     /// results of this call, extrapolated at constant velocity, put the targets then (at most
-    /// [`MAX_EXTRAPOLATION`] frame intervals ahead). A part moving steadily by more than the band
+    /// `MAX_EXTRAPOLATION` frame intervals ahead). A part moving steadily by more than the band
     /// between frames (a continuous servo's platform at speed) stays tracked instead of being
     /// searched for over the whole frames every time.
     pub fn update_at(&mut self, images: [&AnyImage<'_>; 3], time_ns: i64) -> CoreResult<Features> {

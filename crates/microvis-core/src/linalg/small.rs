@@ -117,7 +117,7 @@ impl Svd16 {
     }
 
     /// Decomposes `a` (shape checked by [`Svd16::fits`]; NaN and infinity are refused, naming
-    /// `what`); `vectors` also computes the factors needed by [`Svd16::pinv_into`].
+    /// `what`); `vectors` also computes the factors needed by `Svd16::pinv_into`.
     pub fn new(what: &str, a: MatrixRef<'_>, vectors: bool) -> CoreResult<Self> {
         let (rows, cols) = a.shape();
         if !Self::fits(rows, cols) {
