@@ -13,7 +13,10 @@ interleaved, the same images to both sides, on the generator's 400x340 crops and
 rig's cameras (2448x2048, the part as large): with --benchmark-enable on a release build,
 ``test_time_against_the_most_accurate_fast_peer`` asserts it on the camera frames and records the
 crops' ratio, which it does not meet (the OpenCV pipelines' cost grows with the pixels, ours with
-the rim and the decimated frame).
+the rim and the decimated frame). On the crops it also times one tracked band pass alone, the
+probes and fits of the rim without any search: the least a full-frame fit of ours costs. It takes
+longer than Otsu + ``fitEllipse``'s whole pipeline there, so no search however fast would meet
+that peer's time at this accuracy.
 """
 
 from __future__ import annotations
@@ -200,6 +203,22 @@ def interleaved_medians(fits: dict[str, Fit], data) -> dict[str, float]:
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
+def band_pass_alone(data) -> Fit:
+    """A tracked band pass on each image of ``data`` (a tracker warmed on it, 1 px sites as
+    ``fit_ellipse``'s narrow pass): the sub-pixel measurement without the search, the least
+    any full-frame fit of ours does."""
+    trackers = {}
+    for img, _ in data:
+        trackers[id(img)] = mv.EllipseTracker(polarity="bright", site_spacing=1.0)
+        trackers[id(img)].update(img)
+
+    def fit(img: np.ndarray) -> tuple[float, float]:
+        e = trackers[id(img)].update(img)
+        return e.xc, e.yc
+
+    return fit
+
+
 @pytest.mark.benchmark(group="peers-time-goal")
 @pytest.mark.parametrize("size", [CROP, CAMERA_FRAME], ids=["crop-400x340", "camera-2448x2048"])
 @pytest.mark.parametrize("degradation", DEGRADATIONS)
@@ -211,12 +230,15 @@ def test_time_against_the_most_accurate_fast_peer(benchmark, degradation, size):
         pytest.skip("timing goals apply to release builds")
     data = images(degradation, TIME_IMAGES, size)
     peer, _, _ = most_accurate_peer(degradation, data=data)
-    medians = interleaved_medians({"microvis_rs": microvis, peer: METHODS[peer][0]}, data)
+    fits = {"microvis_rs": microvis, peer: METHODS[peer][0]}
+    if size == CROP:  # the floor of our time there (module documentation)
+        fits["band-pass-alone"] = band_pass_alone(data)
+    medians = interleaved_medians(fits, data)
     ratio = medians["microvis_rs"] / medians[peer]
     benchmark.extra_info.update(peer=peer, medians_s=medians, time_ratio=ratio)
     benchmark.pedantic(microvis, args=(data[0][0],), rounds=TIME_ROUNDS, iterations=1)
-    ours_ms, peer_ms = medians["microvis_rs"] * 1e3, medians[peer] * 1e3
-    print(f"\n{degradation} {size}: ours {ours_ms:.2f} ms, {peer} {peer_ms:.2f} ms")
+    ms = {name: f"{m * 1e3:.2f} ms" for name, m in medians.items()}
+    print(f"\n{degradation} {size}: " + ", ".join(f"{name} {t}" for name, t in ms.items()))
     if size == CAMERA_FRAME:
         assert ratio <= 1.0, f"{degradation}: {ratio:.2f}x the time of {peer} on camera frames"
 

@@ -344,8 +344,9 @@ class Sphere:
 class EllipseTracker:
     """Tracking mode: `update(image)` measures in a band of `range_px` around the last ellipse and
     searches the whole frame (or `roi`) at the start, after `reset()` and when the target is lost.
-    Sites every `site_spacing` px of arc (1.5 by default: the cubic profiles overlap, so this
-    costs ~8 % of centre precision against 1.0 and saves a third of the time).
+    Sites every `site_spacing` px of arc (1.5 by default: neighbouring profiles overlap, so this
+    costs ~3 % of centre precision against 1.0 and saves a fifth of the time), and at most
+    540-700 sites a view (a large ellipse's are sparser).
     """
     def __new__(
         cls,
