@@ -34,17 +34,24 @@ pub enum FaceFinish {
 /// Largest robust spread of the face's relative contrast around the rim of a uniform face.
 pub const MAX_UNIFORM_SPREAD: f64 = 0.03;
 /// Distances from the rim, px, at which the face and the background are read: beyond the
-/// blurred edge (sigma_e <= ~3 px) and a chamfer, well inside a face of radius >= 30 px.
+/// blurred edge (sigma_e <= ~3 px) and a chamfer.
 const READ_DEPTHS: [f64; 3] = [8.0, 10.0, 12.0];
 /// Sites averaged along the rim (1 px apart) before the spread: the noise of 6 samples a site
 /// would otherwise dominate it; a mottle's wavelengths are tens of px.
 const SMOOTHING_SITES: usize = 21;
+/// Smallest semi-axis of a face whose finish is read: the deepest reading stays in its outer
+/// half.
+const MIN_SEMI_AXIS: f64 = 2.0 * READ_DEPTHS[2];
 /// Fewest readable sites for a measured finish.
 const MIN_SITES: usize = 64;
 
-/// The finish of the face inside `rim` (see the module documentation). `Mottled` when too little
-/// of the ring around the rim lies in the image, or the background is too dark to compare with.
+/// The finish of the face inside `rim` (see the module documentation). `Mottled` when the face is
+/// too small for the readings, too little of the ring around the rim lies in the image, or the
+/// background is too dark to compare with.
 pub fn face_finish<T: Pixel>(img: &ImageView<'_, T>, rim: &Ellipse) -> FaceFinish {
+    if rim.a.min(rim.b) < MIN_SEMI_AXIS {
+        return FaceFinish::Mottled;
+    }
     let sites = rim.perimeter().ceil() as usize;
     let axes = rim.theta.sin_cos();
     let mut walk = AngleWalk::new(0.0);
@@ -172,6 +179,17 @@ mod tests {
             (&vignetted, &mottled, FaceFinish::Mottled),
         ] {
             let data = render(w, h, &rim, gain, mottle);
+            let img = ImageView::contiguous(&data, w, h).unwrap();
+            assert_eq!(face_finish(&img, &rim), expected);
+        }
+    }
+
+    #[test]
+    fn a_small_face_counts_as_mottled() {
+        let (w, h) = (120, 100);
+        for (semi_axis, expected) in [(24.5, FaceFinish::Uniform), (23.5, FaceFinish::Mottled)] {
+            let rim = Ellipse::new(60.3, 50.8, 30.0, semi_axis, 0.5).unwrap();
+            let data = render(w, h, &rim, |_, _| 1.0, |_, _| 0.0);
             let img = ImageView::contiguous(&data, w, h).unwrap();
             assert_eq!(face_finish(&img, &rim), expected);
         }
