@@ -274,9 +274,9 @@ struct Reach {
     max_track_sites: f64,
 }
 
-/// The reach by the face's finish. On the degraded generator's uniform faces 1.4-1.8 sigmas
-/// with 4-5 widths all bring the centre RMS 21-27 % below the matched reach's (clean, 96
-/// images); 1.4 and 4 cost the fewest taps.
+/// The reach by the face's finish. On the degraded generator's uniform faces every wide setting
+/// tried (1.4, 1.6 and 1.8 sigmas with levers at 4 widths, 1.4 with 5) brings the centre RMS
+/// 21-27 % below the matched reach's (clean, 96 images); 1.4 and 4 cost the fewest taps.
 fn reach(face: FaceFinish) -> Reach {
     match face {
         FaceFinish::Uniform => Reach {

@@ -42,12 +42,12 @@ const SMOOTHING_SITES: usize = 21;
 /// Smallest semi-axis of a face whose finish is read: the deepest reading stays in its outer
 /// half.
 const MIN_SEMI_AXIS: f64 = 2.0 * READ_DEPTHS[2];
-/// Fewest readable sites for a measured finish.
-const MIN_SITES: usize = 64;
+/// Fraction of the rim's sites that must be readable for a measured finish.
+const MIN_READABLE_FRACTION: f64 = 0.5;
 
 /// The finish of the face inside `rim` (see the module documentation). `Mottled` when the face is
-/// too small for the readings, too little of the ring around the rim lies in the image, or the
-/// background is too dark to compare with.
+/// too small for the readings, less than half of the ring around the rim lies in the image, or
+/// the background is too dark to compare with.
 pub fn face_finish<T: Pixel>(img: &ImageView<'_, T>, rim: &Ellipse) -> FaceFinish {
     if rim.a.min(rim.b) < MIN_SEMI_AXIS {
         return FaceFinish::Mottled;
@@ -72,12 +72,15 @@ pub fn face_finish<T: Pixel>(img: &ImageView<'_, T>, rim: &Ellipse) -> FaceFinis
                 _ => readable = false,
             }
         }
-        if readable {
+        // a site whose background reads black (a dust shadow) has no relative contrast
+        if readable && outside > 0.0 {
             contrast.push(inside - outside);
             background.push(outside);
         }
     }
-    if contrast.len() < MIN_SITES {
+    if (contrast.len() as f64) < MIN_READABLE_FRACTION * sites as f64
+        || contrast.len() < SMOOTHING_SITES
+    {
         return FaceFinish::Mottled;
     }
     let level = median(&mut background.clone());
@@ -91,12 +94,12 @@ pub fn face_finish<T: Pixel>(img: &ImageView<'_, T>, rim: &Ellipse) -> FaceFinis
         .zip(&background)
         .map(|(c, b)| c / b)
         .collect();
-    let mut smoothed: Vec<f64> = relative
+    let smoothed: Vec<f64> = relative
         .windows(SMOOTHING_SITES)
         .map(|w| w.iter().sum::<f64>() / SMOOTHING_SITES as f64)
         .collect();
     let centre = median(&mut smoothed.clone());
-    let mut deviations: Vec<f64> = smoothed.iter_mut().map(|v| (*v - centre).abs()).collect();
+    let mut deviations: Vec<f64> = smoothed.iter().map(|v| (v - centre).abs()).collect();
     let spread = 1.4826 * median(&mut deviations) / centre.abs();
     if spread <= MAX_UNIFORM_SPREAD {
         FaceFinish::Uniform
@@ -196,16 +199,19 @@ mod tests {
     }
 
     #[test]
-    fn a_face_on_a_black_background_or_mostly_outside_the_image_counts_as_mottled() {
+    fn a_face_on_a_black_background_or_half_outside_the_image_counts_as_mottled() {
         let rim = Ellipse::new(150.3, 120.8, 110.0, 85.0, 0.5).unwrap();
         let (w, h) = (300, 245);
         let mut black = render(w, h, &rim, |_, _| 1.0, |_, _| 0.0);
         black.iter_mut().for_each(|v| *v = v.saturating_sub(40));
         let img = ImageView::contiguous(&black, w, h).unwrap();
         assert_eq!(face_finish(&img, &rim), FaceFinish::Mottled);
-        let outside = Ellipse::new(-200.0, 120.8, 110.0, 85.0, 0.5).unwrap();
-        let data = render(w, h, &rim, |_, _| 1.0, |_, _| 0.0);
-        let img = ImageView::contiguous(&data, w, h).unwrap();
-        assert_eq!(face_finish(&img, &outside), FaceFinish::Mottled);
+        // a uniform face cut by the image's left edge: 33 % of the ring outside, then 64 %
+        for (xc, expected) in [(60.0, FaceFinish::Uniform), (-40.0, FaceFinish::Mottled)] {
+            let cut = Ellipse::new(xc, 120.8, 110.0, 85.0, 0.5).unwrap();
+            let data = render(w, h, &cut, |_, _| 1.0, |_, _| 0.0);
+            let img = ImageView::contiguous(&data, w, h).unwrap();
+            assert_eq!(face_finish(&img, &cut), expected, "centre at x = {xc}");
+        }
     }
 }
