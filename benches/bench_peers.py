@@ -15,8 +15,8 @@ rig's cameras (2448x2048, the part as large): with --benchmark-enable on a relea
 crops' ratio, which it does not meet (the OpenCV pipelines' cost grows with the pixels, ours with
 the rim and the decimated frame). On the crops it also times one tracked band pass alone, the
 probes and fits of the rim without any search: the least a full-frame fit of ours costs. It takes
-longer than Otsu + ``fitEllipse``'s whole pipeline there, so no search however fast would meet
-that peer's time at this accuracy.
+longer than Otsu + ``fitEllipse``'s whole pipeline there, so on the rows where that is the most
+accurate OpenCV peer no search however fast would meet its time at this accuracy.
 """
 
 from __future__ import annotations
@@ -204,9 +204,9 @@ def interleaved_medians(fits: dict[str, Fit], data) -> dict[str, float]:
 
 
 def band_pass_alone(data) -> Fit:
-    """A tracked band pass on each image of ``data`` (a tracker warmed on it, 1 px sites as
-    ``fit_ellipse``'s narrow pass): the sub-pixel measurement without the search, the least
-    any full-frame fit of ours does."""
+    """A tracked band pass on each image of ``data`` (a tracker warmed on it; 1 px sites as in
+    ``fit_ellipse``'s narrow pass, or fewer under the tracker's cap on sites): the sub-pixel
+    measurement without the search, less than any full-frame fit of ours does."""
     trackers = {}
     for img, _ in data:
         trackers[id(img)] = mv.EllipseTracker(polarity="bright", site_spacing=1.0)
