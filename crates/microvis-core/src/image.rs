@@ -109,6 +109,19 @@ impl<'a, T: Pixel> ImageView<'a, T> {
         ]
     }
 
+    /// The bilinear interpolation between the pixels of [`Self::quad`]`(c, r)` at fractions
+    /// `(fx, fy)` in [0, 1) of the way to the next column and row.
+    #[inline(always)]
+    pub fn interpolate(&self, c: usize, r: usize, fx: f32, fy: f32) -> f32
+    where
+        T: Pixel,
+    {
+        let [tl, tr, bl, br] = self.quad(c, r).map(Pixel::to_f32);
+        let top = tl + fx * (tr - tl);
+        let bottom = bl + fx * (br - bl);
+        top + fy * (bottom - top)
+    }
+
     /// Pixel at column `c`, row `r` (x = c, y = r).
     #[inline]
     pub fn get(&self, c: usize, r: usize) -> T {

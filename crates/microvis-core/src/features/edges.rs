@@ -436,13 +436,12 @@ impl ProfileLine {
             self.origin[1] + k * self.step[1],
         );
         let fraction = |v: i64| (v as u32) as f32 * (1.0 / FIXED_ONE as f32);
-        let (fx, fy) = (fraction(px), fraction(py));
-        let [tl, tr, bl, br] = img
-            .quad((px >> 32) as usize, (py >> 32) as usize)
-            .map(Pixel::to_f32);
-        let top = tl + fx * (tr - tl);
-        let bottom = bl + fx * (br - bl);
-        top + fy * (bottom - top)
+        img.interpolate(
+            (px >> 32) as usize,
+            (py >> 32) as usize,
+            fraction(px),
+            fraction(py),
+        )
     }
 }
 

@@ -26,7 +26,7 @@ use crate::features::ellipse::{
 };
 use crate::features::face_finish::{FaceFinish, face_finish};
 use crate::features::locate::{Polarity, locate};
-use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION, noise_scale, occluder};
+use crate::features::{MAX_RECENTRES, RECENTRE_FRACTION, median, noise_scale, occluder};
 use crate::image::{ImageView, Pixel, roi_view};
 
 /// Options of the image measurements.
@@ -240,11 +240,6 @@ fn measure_band<T: Pixel>(
     BandCounts { sites, outside }
 }
 
-fn median_f64(values: &mut [f64]) -> f64 {
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f64::total_cmp).1
-}
-
 /// The median of the magnitudes of `values`, which keep their order (`scratch` is reused).
 fn median_abs_f32(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
     scratch.clear();
@@ -348,7 +343,7 @@ fn band_fit<T: Pixel>(
     }
     // The blur the edge profiles show (also reported when the caller gives it: focus gating).
     let measured_variance =
-        (median_f64(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE);
+        (median(&mut band.width2) - kernel.sigma().powi(2)).max(UNBLURRED_VARIANCE);
     let bias_variance = match bias_variance {
         Some(v) => v,
         None => measured_variance,
@@ -501,9 +496,8 @@ fn measure_full<T: Pixel>(
         band,
     )?;
     // Narrow pass around the refined contour, smoothing matched to the blur.
-    let variance = given_variance.unwrap_or_else(|| {
-        (median_f64(&mut band.width2) - sigma1 * sigma1).max(UNBLURRED_VARIANCE)
-    });
+    let variance = given_variance
+        .unwrap_or_else(|| (median(&mut band.width2) - sigma1 * sigma1).max(UNBLURRED_VARIANCE));
     let face = face_finish(view, &first.fit.ellipse);
     let narrow = narrow_kernel(variance, DEFAULT_TRACK_RANGE, face)?;
     let mut result = first;

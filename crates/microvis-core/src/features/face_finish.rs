@@ -20,6 +20,7 @@
 //! ones (`texture`, `all`; 60 images each); [`MAX_UNIFORM_SPREAD`] lies between.
 
 use crate::features::ellipse::{AngleWalk, Ellipse};
+use crate::features::median;
 use crate::image::{ImageView, Pixel};
 
 /// An end face's reflectance near its rim (module documentation).
@@ -83,34 +84,28 @@ pub fn face_finish<T: Pixel>(img: &ImageView<'_, T>, rim: &Ellipse) -> FaceFinis
     {
         return FaceFinish::Mottled;
     }
-    let level = median(&mut background.clone());
-    let typical_contrast = median(&mut contrast.clone()).abs();
-    if level <= 0.05 * typical_contrast {
-        return FaceFinish::Mottled;
-    }
-    // The face's contrast relative to the background's level, smoothed along the rim.
+    // The face's contrast relative to the background's level, smoothed along the rim (before
+    // the medians below reorder the sites).
     let relative: Vec<f64> = contrast
         .iter()
         .zip(&background)
         .map(|(c, b)| c / b)
         .collect();
-    let smoothed: Vec<f64> = relative
+    if median(&mut background) <= 0.05 * median(&mut contrast).abs() {
+        return FaceFinish::Mottled;
+    }
+    let mut smoothed: Vec<f64> = relative
         .windows(SMOOTHING_SITES)
         .map(|w| w.iter().sum::<f64>() / SMOOTHING_SITES as f64)
         .collect();
-    let centre = median(&mut smoothed.clone());
-    let mut deviations: Vec<f64> = smoothed.iter().map(|v| (v - centre).abs()).collect();
-    let spread = 1.4826 * median(&mut deviations) / centre.abs();
+    let centre = median(&mut smoothed);
+    smoothed.iter_mut().for_each(|v| *v = (*v - centre).abs());
+    let spread = 1.4826 * median(&mut smoothed) / centre.abs();
     if spread <= MAX_UNIFORM_SPREAD {
         FaceFinish::Uniform
     } else {
         FaceFinish::Mottled
     }
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// The bilinear interpolation of `img` at `(x, y)`, None outside it.
@@ -119,11 +114,8 @@ fn bilinear<T: Pixel>(img: &ImageView<'_, T>, x: f64, y: f64) -> Option<f64> {
         return None;
     }
     let (c, r) = (x as usize, y as usize);
-    let (fx, fy) = (x - c as f64, y - r as f64);
-    let [tl, tr, bl, br] = img.quad(c, r).map(|p| f64::from(p.to_f32()));
-    let top = tl + fx * (tr - tl);
-    let bottom = bl + fx * (br - bl);
-    Some(top + fy * (bottom - top))
+    let (fx, fy) = ((x - c as f64) as f32, (y - r as f64) as f32);
+    Some(f64::from(img.interpolate(c, r, fx, fy)))
 }
 
 #[cfg(test)]

@@ -11,6 +11,7 @@
 //! through the origin itself is ambiguous; there `alpha` is taken in `(-pi/2, pi/2]`.
 
 use crate::error::{CoreError, CoreResult, ensure_finite};
+use crate::features::median;
 use std::f64::consts::PI;
 
 /// Tukey's biweight constant (95 % efficiency under Gaussian noise), in units of the MAD scale.
@@ -211,12 +212,6 @@ pub fn fit_line_reusing(
         }
     }
     Ok(fit)
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    let mid = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
 }
 
 /// One weighted TLS solve with its statistics.

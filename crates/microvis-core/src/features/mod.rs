@@ -28,3 +28,9 @@ pub mod vector;
 pub(crate) const RECENTRE_FRACTION: f64 = 0.75;
 /// Most re-centred band passes per tracked update; a result still moving after them is lost.
 pub(crate) const MAX_RECENTRES: usize = 2;
+
+/// The median of `values` (the upper one of an even count), which it reorders.
+pub(crate) fn median(values: &mut [f64]) -> f64 {
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f64::total_cmp).1
+}
