@@ -1,5 +1,6 @@
 //! Tracking mode on 2448 x 2048 frames, and where its time goes: the edge probes along the
-//! normals versus the robust geometric fit of the ellipse, and the side view's tracking pass.
+//! normals versus the robust geometric fit of the ellipse, and the side view's tracking pass;
+//! and a full-frame ellipse fit on a 400 x 340 crop and on a camera frame.
 //! Run: cargo bench -p microvis-core --bench tracking
 
 use divan::Bencher;
@@ -131,5 +132,29 @@ fn side_view_tracking(bencher: Bencher) {
         let sv = fit_side_view(divan::black_box(&img), None, &options, Some(&first)).unwrap();
         assert!(sv.tracked);
         sv.x0
+    });
+}
+
+/// A full-frame fit (the search, the seeding pass, the face's finish and the narrow pass) of one
+/// end face, 112 x 90 px, on a 400 x 340 crop and on a camera frame: the search's cost is most
+/// of the difference (its decimated frame has ~32k blocks at either size).
+#[divan::bench(args = [(400, 340), (WIDTH, HEIGHT)])]
+fn ellipse_full_frame_fit(bencher: Bencher, (width, height): (usize, usize)) {
+    let face = [
+        0.5 * width as f64 + 1.3,
+        0.5 * height as f64 - 0.6,
+        112.0,
+        90.0,
+        1.9,
+    ];
+    let data = microvis_core::testing::ellipse_frame(width, height, face, &look(200.0, 50.0, 3));
+    let img = ImageView::contiguous(&data, width, height).unwrap();
+    let params = EllipseParams::default();
+    bencher.bench_local(|| {
+        fit_ellipse(divan::black_box(&img), None, &params)
+            .unwrap()
+            .fit
+            .ellipse
+            .xc
     });
 }

@@ -4,7 +4,7 @@
 use crate::error::{CoreError, CoreResult};
 
 /// A pixel type the measurements accept (8- and 16-bit mono).
-pub trait Pixel: Copy + Send + Sync + 'static {
+pub trait Pixel: Copy + Send + Sync + 'static + Into<u32> {
     /// The largest value the type can hold (a saturated pixel).
     const MAX: f32;
     fn to_f32(self) -> f32;

@@ -4,6 +4,13 @@
 //! border and is shaped like an ellipse (its area matches the ellipse of its second moments).
 //! The result seeds the sub-pixel band measurement.
 //!
+//! **Half resolution first.** The decimated frame has ~32k blocks whatever the frame's size, and
+//! its analysis (background, threshold, components) costs a fixed ~2.3 M instructions: on a
+//! 400x340 crop, whose sub-pixel fit is small, that was 23 % of a whole `fit_ellipse` (the
+//! search 40 %). The search runs first on 2x2 means of the decimated frame, for a quarter of
+//! that; a target with a semi-axis of at least 8 of those blocks is taken from there, any other
+//! result (a smaller target, or none) from the full decimation, as before.
+//!
 //! **Uneven illumination.** An illumination gradient or vignetting spreads a back-lit
 //! background over more grey levels than separate it from a small target (30 % of 200 DN
 //! against a sphere 1 % of the frame): Otsu then splits the background, and the dark corner
@@ -54,6 +61,10 @@ const TARGET_PIXELS: usize = 1 << 15;
 /// Shape test: area of the blob / area of its moment ellipse.
 const AREA_RATIO: std::ops::RangeInclusive<f64> = 0.8..=1.2;
 const MIN_BLOB_PIXELS: usize = 30;
+/// Smallest semi-axis, in blocks, of a target taken from the half-resolution search: at 8 blocks
+/// its moment ellipse is good to a fraction of a block, and the wide pass's reach of 1.5 blocks
+/// holds its rim (smaller targets are searched for at the full decimation).
+const MIN_COARSE_SEMI_AXIS: f64 = 8.0;
 /// Contrast needed, in units of the decimated image's noise.
 const MIN_CONTRAST_SNR: f32 = 8.0;
 /// Fraction of fully saturated blocks above which the image is refused.
@@ -97,6 +108,29 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
             T::MAX
         )));
     }
+    // A large target is found as well at half the resolution, for a quarter of the work
+    // (the decimated frame's analysis, not its reading, is most of a small frame's search).
+    let (cw, ch) = (dw / 2, dh / 2);
+    if cw >= 16 && ch >= 16 {
+        let coarse = halve(&dec, dw, cw, ch);
+        if let Ok(blob) = find_blob(coarse, cw, ch, 2 * step, polarity)
+            && blob.ellipse.b >= MIN_COARSE_SEMI_AXIS * blob.step as f64
+        {
+            return Ok(blob);
+        }
+    }
+    find_blob(dec, dw, dh, step, polarity)
+}
+
+/// The dominant elliptical blob of the decimated image `dec` (`dw x dh` blocks of `step x step`
+/// pixels), in full-resolution coordinates.
+fn find_blob(
+    dec: Vec<f32>,
+    dw: usize,
+    dh: usize,
+    step: usize,
+    polarity: Polarity,
+) -> CoreResult<Blob> {
     let dec = flatten_background(dec, dw, dh);
     let (lo, hi) = value_range(&dec);
     let (threshold, contrast) = otsu(&dec, lo, hi);
@@ -153,6 +187,21 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     })
 }
 
+/// Means of 2x2 blocks of `dec` (`dw` wide): the `cw x ch` image of twice the decimation step.
+fn halve(dec: &[f32], dw: usize, cw: usize, ch: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(cw * ch);
+    for rows in dec.chunks_exact(2 * dw).take(ch) {
+        let (top, bottom) = rows.split_at(dw);
+        out.extend(
+            top.chunks_exact(2)
+                .zip(bottom.chunks_exact(2))
+                .take(cw)
+                .map(|(t, b)| 0.25 * (t[0] + t[1] + b[0] + b[1])),
+        );
+    }
+    out
+}
+
 /// The smallest and largest of `values` (finite: block means). Plain comparisons: with
 /// `f32::min`'s NaN handling the fold took half as many instructions again.
 fn value_range(values: &[f32]) -> (f32, f32) {
@@ -162,24 +211,49 @@ fn value_range(values: &[f32]) -> (f32, f32) {
 }
 
 /// Block means of `step x step` pixels, from every other row of a block when it has four or more
-/// (half the memory traffic of the full-frame search; the noise still averages down).
+/// (half the memory traffic of the full-frame search; the noise still averages down). The rows
+/// add up in integers (vectorised; a u32 holds a block's sum of u16 pixels for any step under
+/// 362), then the columns of each block.
 fn decimate<T: Pixel>(img: &ImageView<'_, T>, step: usize, dw: usize, dh: usize) -> Vec<f32> {
     let mut out = vec![0f32; dw * dh];
-    let mut acc = vec![0f32; dw * step];
+    let mut rows = vec![0u32; dw * step];
     let row_step = if step >= 4 { 2 } else { 1 };
     let scale = 1.0 / (step * step.div_ceil(row_step)) as f32;
     for (br, dst) in out.chunks_exact_mut(dw).enumerate() {
-        acc.fill(0.0);
-        for r in (br * step..(br + 1) * step).step_by(row_step) {
-            for (a, p) in acc.iter_mut().zip(&img.row(r)[..dw * step]) {
-                *a += p.to_f32();
+        let mut block_rows = (br * step..(br + 1) * step).step_by(row_step);
+        let first = block_rows.next().expect("a step of at least 1 row");
+        for (a, &p) in rows.iter_mut().zip(&img.row(first)[..dw * step]) {
+            *a = p.into();
+        }
+        for r in block_rows {
+            for (a, &p) in rows.iter_mut().zip(&img.row(r)[..dw * step]) {
+                *a += p.into();
             }
         }
-        for (d, block) in dst.iter_mut().zip(acc.chunks_exact(step)) {
-            *d = block.iter().sum::<f32>() * scale;
+        match step {
+            1 => block_means::<1>(&rows, dst, scale),
+            2 => block_means::<2>(&rows, dst, scale),
+            3 => block_means::<3>(&rows, dst, scale),
+            4 => block_means::<4>(&rows, dst, scale),
+            _ => {
+                for (d, block) in dst.iter_mut().zip(rows.chunks_exact(step)) {
+                    *d = block.iter().sum::<u32>() as f32 * scale;
+                }
+            }
         }
     }
     out
+}
+
+/// `dst[j]`: the sum of `rows[j S..(j + 1) S]` times `scale`. The small frames' steps are
+/// compile-time constants here: a block's sum over a run-time length cost ~20 instructions a
+/// block more at step 2 (0.7 M of a 400x340 frame's 1.4 M of decimation); unrolled it costs a
+/// few.
+fn block_means<const S: usize>(rows: &[u32], dst: &mut [f32], scale: f32) {
+    let (blocks, _) = rows.as_chunks::<S>();
+    for (d, block) in dst.iter_mut().zip(blocks) {
+        *d = block.iter().sum::<u32>() as f32 * scale;
+    }
 }
 
 /// Least-squares passes of the background surface (each after excluding the previous outliers).
@@ -453,6 +527,65 @@ fn moment_ellipse(c: &Component) -> Option<Ellipse> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::{ellipse_frame, look};
+
+    /// The block means against a plain pixel-by-pixel reference, for the unrolled steps (1-4),
+    /// the general sum (5, 6, 12) and the every-other-row blocks (from 4), on u8 and u16.
+    #[test]
+    fn decimation_gives_the_block_means() {
+        let (w, h) = (61, 53);
+        let wide: Vec<u16> = (0..w * h)
+            .map(|i| ((i * 7919 + i / w * 104_729) % 65_536) as u16)
+            .collect();
+        let narrow: Vec<u8> = wide.iter().map(|&v| (v >> 8) as u8).collect();
+        fn check<T: Pixel>(data: &[T], w: usize, h: usize) {
+            let img = ImageView::contiguous(data, w, h).unwrap();
+            for step in [1, 2, 3, 4, 5, 6, 12] {
+                let (dw, dh) = (w / step, h / step);
+                let dec = decimate(&img, step, dw, dh);
+                let row_step = if step >= 4 { 2 } else { 1 };
+                for (j, &got) in dec.iter().enumerate() {
+                    let (bx, by) = (j % dw * step, j / dw * step);
+                    let (mut sum, mut n) = (0.0f64, 0.0);
+                    for r in (by..by + step).step_by(row_step) {
+                        for c in bx..bx + step {
+                            sum += f64::from(img.row(r)[c].to_f32());
+                            n += 1.0;
+                        }
+                    }
+                    let want = sum / n;
+                    assert!(
+                        (f64::from(got) - want).abs() <= 1e-6 * want.max(1.0),
+                        "step {step}, block {j}: {got} != {want}"
+                    );
+                }
+            }
+        }
+        check(&narrow, w, h);
+        check(&wide, w, h);
+    }
+
+    /// A target with a semi-axis of 8 blocks of the half resolution or more is taken from it
+    /// (twice the step), a smaller one from the full decimation; both within a block.
+    #[test]
+    fn a_large_target_is_found_at_half_the_resolution() {
+        let (w, h) = (400, 340); // a decimation step of 2, 4 at half the resolution
+        for (b, step) in [(40.0, 4), (30.0, 2)] {
+            let truth = [201.3, 168.6, b + 12.0, b, 0.4];
+            let frame = ellipse_frame(w, h, truth, &look(200.0, 40.0, 7));
+            let blob =
+                locate(&ImageView::contiguous(&frame, w, h).unwrap(), Polarity::Any).unwrap();
+            assert_eq!(blob.step, step, "semi-axis {b}");
+            let e = blob.ellipse;
+            let off = (e.xc - truth[0]).hypot(e.yc - truth[1]);
+            assert!(
+                off < 0.5 * step as f64,
+                "semi-axis {b}: centre off by {off}"
+            );
+            assert!((e.b - b).abs() < step as f64, "semi-axis {b}: b = {}", e.b);
+            assert_eq!(blob.outward_sign, -1.0);
+        }
+    }
 
     /// A bright ring (with a dark hole, holding a bright dot) on a dark background that a
     /// bright bar touching the right border crosses: the components, their order and moments.
