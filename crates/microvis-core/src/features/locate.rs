@@ -9,7 +9,8 @@
 //! 400x340 crop, whose sub-pixel fit is small, that was 23 % of a whole `fit_ellipse` (the
 //! search 40 %). The search runs first on 2x2 means of the decimated frame, for a quarter of
 //! that; a target with a semi-axis of at least 8 of those blocks is taken from there, any other
-//! result (a smaller target, or none) from the full decimation, as before.
+//! result (a smaller target, a larger blob not shaped like an ellipse beside it, or none) from
+//! the full decimation, as before.
 //!
 //! **Uneven illumination.** An illumination gradient or vignetting spreads a back-lit
 //! background over more grey levels than separate it from a small target (30 % of 200 DN
@@ -110,16 +111,26 @@ pub fn locate<T: Pixel>(img: &ImageView<'_, T>, polarity: Polarity) -> CoreResul
     }
     // A large target is found as well at half the resolution, for a quarter of the work
     // (the decimated frame's analysis, not its reading, is most of a small frame's search).
+    // A larger blob not shaped like an ellipse there may be one at the full resolution (the
+    // target merged with a neighbour): then the full decimation decides.
     let (cw, ch) = (dw / 2, dh / 2);
     if cw >= 16 && ch >= 16 {
         let coarse = halve(&dec, dw, cw, ch);
-        if let Ok(blob) = find_blob(coarse, cw, ch, 2 * step, polarity)
-            && blob.ellipse.b >= MIN_COARSE_SEMI_AXIS * blob.step as f64
+        if let Ok(found) = find_blob(coarse, cw, ch, 2 * step, polarity)
+            && found.unrivalled
+            && found.blob.ellipse.b >= MIN_COARSE_SEMI_AXIS * found.blob.step as f64
         {
-            return Ok(blob);
+            return Ok(found.blob);
         }
     }
-    find_blob(dec, dw, dh, step, polarity)
+    find_blob(dec, dw, dh, step, polarity).map(|found| found.blob)
+}
+
+/// The blob [`find_blob`] chose.
+struct Found {
+    blob: Blob,
+    /// No blob of the wanted polarity larger than it was refused for its shape.
+    unrivalled: bool,
 }
 
 /// The dominant elliptical blob of the decimated image `dec` (`dw x dh` blocks of `step x step`
@@ -130,7 +141,7 @@ fn find_blob(
     dh: usize,
     step: usize,
     polarity: Polarity,
-) -> CoreResult<Blob> {
+) -> CoreResult<Found> {
     let dec = flatten_background(dec, dw, dh);
     let (lo, hi) = value_range(&dec);
     let (threshold, contrast) = otsu(&dec, lo, hi);
@@ -154,7 +165,7 @@ fn find_blob(
         .max_by_key(|(_, c)| c.area)
         .map(|(i, _)| i);
     let mut best: Option<(&Component, Ellipse)> = None;
-    let mut cut_by_border = 0usize;
+    let (mut cut_by_border, mut misshapen) = (0usize, 0usize);
     for (i, c) in comps.iter().enumerate() {
         if !wanted(c) || c.area < MIN_BLOB_PIXELS || Some(i) == background {
             continue;
@@ -163,10 +174,12 @@ fn find_blob(
             cut_by_border = cut_by_border.max(c.area);
             continue;
         }
-        let Some(e) = moment_ellipse(c) else { continue };
-        let ratio = c.area as f64 / (std::f64::consts::PI * e.a * e.b);
-        if AREA_RATIO.contains(&ratio) && best.is_none_or(|(b, _)| c.area > b.area) {
-            best = Some((c, e));
+        let shape = moment_ellipse(c)
+            .filter(|e| AREA_RATIO.contains(&(c.area as f64 / (std::f64::consts::PI * e.a * e.b))));
+        match shape {
+            Some(e) if best.is_none_or(|(b, _)| c.area > b.area) => best = Some((c, e)),
+            Some(_) => {}
+            None => misshapen = misshapen.max(c.area),
         }
     }
     let Some((c, e)) = best.filter(|(b, _)| b.area >= cut_by_border) else {
@@ -179,11 +192,14 @@ fn find_blob(
     // Block (i, j) covers pixels [j step, (j + 1) step): its centre is at j step + (step - 1) / 2.
     let s = step as f64;
     let off = 0.5 * (s - 1.0);
-    Ok(Blob {
-        ellipse: Ellipse::new(s * e.xc + off, s * e.yc + off, s * e.a, s * e.b, e.theta)?,
-        outward_sign: if c.high { -1.0 } else { 1.0 },
-        contrast,
-        step,
+    Ok(Found {
+        blob: Blob {
+            ellipse: Ellipse::new(s * e.xc + off, s * e.yc + off, s * e.a, s * e.b, e.theta)?,
+            outward_sign: if c.high { -1.0 } else { 1.0 },
+            contrast,
+            step,
+        },
+        unrivalled: misshapen < c.area,
     })
 }
 
@@ -585,6 +601,31 @@ mod tests {
             assert!((e.b - b).abs() < step as f64, "semi-axis {b}: b = {}", e.b);
             assert_eq!(blob.outward_sign, -1.0);
         }
+    }
+
+    /// Beside a larger bright ring (refused for its shape at either resolution; at half the
+    /// resolution the target itself could be merged into such a blob), a target large enough
+    /// for the half-resolution search is taken from the full one.
+    #[test]
+    fn a_larger_misshapen_blob_leaves_the_choice_to_the_full_resolution() {
+        let (w, h) = (400, 340);
+        let truth = [130.4, 170.2, 52.0, 40.0, 0.2];
+        let mut frame = ellipse_frame(w, h, truth, &look(200.0, 40.0, 5));
+        for (i, v) in frame.iter_mut().enumerate() {
+            let r = ((i % w) as f64 - 300.0).hypot((i / w) as f64 - 170.0);
+            if (50.0..70.0).contains(&r) {
+                *v = 200; // 7540 px^2 against the target's 6535
+            }
+        }
+        let img = ImageView::contiguous(&frame, w, h).unwrap();
+        let blob = locate(&img, Polarity::Bright).unwrap();
+        assert_eq!(blob.step, 2);
+        let e = blob.ellipse;
+        assert!((e.xc - truth[0]).hypot(e.yc - truth[1]) < 1.0, "{e:?}");
+        // Without the bar the half resolution serves.
+        let alone = ellipse_frame(w, h, truth, &look(200.0, 40.0, 5));
+        let img = ImageView::contiguous(&alone, w, h).unwrap();
+        assert_eq!(locate(&img, Polarity::Bright).unwrap().step, 4);
     }
 
     /// A bright ring (with a dark hole, holding a bright dot) on a dark background that a
